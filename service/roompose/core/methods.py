@@ -1,0 +1,49 @@
+"""The localizer interface and the registry of methods ``--method`` can name.
+
+Every method is a stateful per-sensor object with the same two calls, so the CLI, the worker
+pool and the benchmarks treat the paper's baselines and the default localizer alike.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any, Protocol
+
+from roompose.core.room import Room
+from roompose.core.types import PoseEstimate, Scan
+
+METHODS = ("default", "bruteforce", "montecarlo", "sgd")
+
+
+class FrameLocalizer(Protocol):
+    def update(self, scan: Scan) -> PoseEstimate:
+        """Localize one frame; never raises for bad data (reports a status instead)."""
+        ...
+
+    def set_initial_pose(
+        self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
+    ) -> None:
+        """Seed tracking from an operator's / controller's pose."""
+        ...
+
+    def reset(self) -> None:
+        """Forget the track (the next frame relocalizes globally)."""
+        ...
+
+
+def make_localizer(room: Room, method: str = "default", **options: Any) -> FrameLocalizer:
+    """Build a localizer for ``room``. Imports lazily so each method's cost is paid on use."""
+    factory: Callable[..., FrameLocalizer]
+    if method == "default":
+        from roompose.core.localizer import Localizer
+
+        factory = Localizer
+    elif method in ("bruteforce", "montecarlo", "sgd"):
+        from roompose.core.paper_localizer import PaperLocalizer
+
+        def factory(room: Room, **kw: Any) -> FrameLocalizer:
+            return PaperLocalizer(room, method=method, **kw)
+    else:
+        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+    loc: FrameLocalizer = factory(room, **options)
+    return loc

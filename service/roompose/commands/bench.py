@@ -1,0 +1,77 @@
+"""``roompose bench``: run the benchmark suite, print a table per area and write JSON.
+
+Each area is a module ``roompose.benchmarks.<area>`` with ``run(quick: bool) -> dict`` and
+``table(result: dict) -> str``; areas are independent so one can be rerun alone with --only.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from roompose.errors import InputError
+
+HELP = "run the benchmark suite; prints a table and writes JSON"
+AREAS = ("codec", "sim", "localize", "paper", "service", "mqtt")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--only",
+        default=",".join(AREAS),
+        help=f"comma-separated areas to run (default: all of {', '.join(AREAS)})",
+    )
+    p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
+    p.add_argument(
+        "--output-dir", default="bench/results", help="where the JSON results go (default bench/results)"
+    )
+
+
+def _machine() -> dict[str, Any]:
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpus": os.cpu_count(),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    areas = [a.strip() for a in str(args.only).split(",") if a.strip()]
+    unknown = [a for a in areas if a not in AREAS]
+    if unknown:
+        raise InputError(f"unknown benchmark area {unknown[0]!r}; choose from {', '.join(AREAS)}")
+    out_dir = Path(args.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    failures = 0
+    for area in areas:
+        print(f"== {area} ==", flush=True)
+        t0 = time.perf_counter()
+        try:
+            mod = importlib.import_module(f"roompose.benchmarks.{area}")
+            result = mod.run(quick=bool(args.quick))
+        except Exception as exc:  # a broken area must not hide the others' figures
+            failures += 1
+            print(f"{area}: FAILED: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            continue
+        elapsed = time.perf_counter() - t0
+        doc = {
+            "area": area,
+            "quick": bool(args.quick),
+            "finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "elapsed_s": round(elapsed, 2),
+            "machine": _machine(),
+            "result": result,
+        }
+        suffix = "-quick" if args.quick else ""
+        (out_dir / f"{area}{suffix}.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
+        print(mod.table(result), flush=True)
+        print(f"({area}: {elapsed:.1f} s, written to {out_dir / f'{area}{suffix}.json'})\n", flush=True)
+    return 1 if failures else 0

@@ -1,0 +1,20 @@
+# roompose service image. Build: docker build -t roompose .
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
+    # Inside a container the service must listen beyond loopback; protect it with auth tokens.
+    ROOMPOSE_HTTP__HOST=0.0.0.0 \
+    ROOMPOSE_DATABASE__URL=sqlite+aiosqlite:////var/lib/roompose/roompose.db
+
+WORKDIR /app
+COPY pyproject.toml README.md ./
+COPY service ./service
+RUN pip install --no-cache-dir . && useradd --system --home /var/lib/roompose roompose \
+    && mkdir -p /var/lib/roompose && chown roompose /var/lib/roompose
+
+USER roompose
+WORKDIR /var/lib/roompose
+EXPOSE 8350
+HEALTHCHECK --interval=10s --timeout=3s CMD python -c "import urllib.request,sys; urllib.request.urlopen('http://127.0.0.1:8350/livez', timeout=2)" || exit 1
+ENTRYPOINT ["roompose"]
+CMD ["serve"]

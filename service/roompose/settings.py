@@ -1,0 +1,251 @@
+"""Service settings: a YAML/TOML file and/or ``ROOMPOSE_…`` environment variables.
+
+Environment variables override the file (``ROOMPOSE_HTTP__PORT=8351``; ``__`` nests). Unknown
+keys are an error that names the key, so a typo never silently turns a feature off.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+    YamlConfigSettingsSource,
+)
+
+from roompose.errors import ConfigError
+from roompose.mqtt.config import MqttSettings, Vda5050Identity
+
+DEFAULT_DB_URL = "sqlite+aiosqlite:///data/roompose.db"
+_SENSOR_ID = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class HttpSettings(_Strict):
+    host: str = Field(default="127.0.0.1", description="Address the HTTP server binds to.")
+    port: int = Field(default=8350, ge=0, le=65535, description="TCP port of the HTTP server.")
+    cors_origins: list[str] = Field(
+        default_factory=list,
+        description="Origins allowed by CORS (e.g. `https://ops.example.com`); empty = CORS off.",
+    )
+    max_upload_bytes: int = Field(
+        default=16 * 1024 * 1024,
+        ge=1024,
+        description="Largest request body accepted (room uploads); larger requests get 413.",
+    )
+
+
+class DatabaseSettings(_Strict):
+    url: str = Field(
+        default=DEFAULT_DB_URL,
+        description="SQLAlchemy async URL: `sqlite+aiosqlite:///path.db` (default, WAL) or "
+        "`postgresql+asyncpg://user:pass@host/db`.",
+    )
+
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, v: str) -> str:
+        if not (v.startswith("sqlite+aiosqlite://") or v.startswith("postgresql+asyncpg://")):
+            raise ValueError("must start with sqlite+aiosqlite:// or postgresql+asyncpg://")
+        return v
+
+
+class AuthSettings(_Strict):
+    tokens: dict[str, Literal["viewer", "operator"]] = Field(
+        default_factory=dict,
+        description="Bearer tokens and their role: `viewer` reads, `operator` also mutates. "
+        "Empty = no authentication (keep the service on loopback then).",
+    )
+
+
+class MountingSettings(_Strict):
+    x: float = Field(default=0.0, description="Sensor origin x in the vehicle frame (m).")
+    y: float = Field(default=0.0, description="Sensor origin y in the vehicle frame (m).")
+    theta: float = Field(
+        default=0.0, description="Sensor 0-index beam heading in the vehicle frame (rad)."
+    )
+
+
+class SensorSettings(_Strict):
+    id: str = Field(description="Sensor id (one per vehicle), used in URLs and topics.")
+    host: str = Field(description="Address of the NAV-350 (or an emulator / replayer).")
+    port: int = Field(default=2111, ge=1, le=65535, description="TCP port (2111 CoLa A, 2112 B).")
+    dialect: Literal["auto", "A", "B"] = Field(
+        default="auto", description="CoLa dialect: `auto` detects it from the first answer."
+    )
+    room: str | None = Field(
+        default=None, description="Stored room id to activate at start (overrides the stored one)."
+    )
+    vda5050: Vda5050Identity | None = Field(
+        default=None, description="VDA 5050 identity of the vehicle (MQTT topics)."
+    )
+    mounting: MountingSettings = Field(
+        default_factory=MountingSettings,
+        description="Sensor pose in the vehicle frame; poses are reported for the vehicle.",
+    )
+    use_device_pose: bool = Field(
+        default=False,
+        description="Also request the NAV-350's own reflector pose and report it as `device`.",
+    )
+
+    @field_validator("id")
+    @classmethod
+    def _check_id(cls, v: str) -> str:
+        if not _SENSOR_ID.match(v):
+            raise ValueError("1-64 characters of letters, digits, '_', '.', '-'")
+        return v
+
+
+class PipelineSettings(_Strict):
+    workers: int = Field(
+        default=0, ge=0, le=64, description="Localizer worker processes; 0 = one per CPU core."
+    )
+    ring_size: int = Field(
+        default=4,
+        ge=1,
+        le=1024,
+        description="Frames buffered per sensor before the oldest is dropped (and counted).",
+    )
+    history: int = Field(
+        default=1000, ge=1, le=1_000_000, description="Pose messages kept per sensor for history."
+    )
+    stale_after_s: float = Field(
+        default=1.0, gt=0, description="A latest pose older than this is reported `stale`."
+    )
+    save_pose_every_s: float = Field(
+        default=2.0, gt=0, description="How often the last good pose per sensor is persisted."
+    )
+    survey_max_frames: int = Field(
+        default=20_000, ge=10, description="Frames a survey records at most."
+    )
+
+
+class Settings(BaseSettings):
+    """Everything `roompose serve` is configured with (design.md, *Configuration*)."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="ROOMPOSE_", env_nested_delimiter="__", extra="forbid", case_sensitive=False
+    )
+
+    http: HttpSettings = Field(default_factory=HttpSettings, description="HTTP server.")
+    database: DatabaseSettings = Field(
+        default_factory=DatabaseSettings, description="Room / survey / pose store."
+    )
+    mqtt: MqttSettings | None = Field(
+        default=None, description="MQTT bridge (VDA 5050 + roompose topics); absent = off."
+    )
+    auth: AuthSettings = Field(default_factory=AuthSettings, description="Bearer tokens.")
+    sensors: list[SensorSettings] = Field(
+        default_factory=list, description="NAV-350 sensors, one per vehicle."
+    )
+    emulate: bool = Field(
+        default=False,
+        description="With no sensors: run the built-in emulated NAV-350 driving through the "
+        "paper's hall, its room pre-loaded.",
+    )
+    pipeline: PipelineSettings = Field(
+        default_factory=PipelineSettings, description="Worker pool, buffers and history."
+    )
+
+    @model_validator(mode="after")
+    def _unique_ids(self) -> Settings:
+        seen: set[str] = set()
+        for s in self.sensors:
+            if s.id in seen:
+                raise ValueError(f"duplicate sensor id {s.id!r}")
+            seen.add(s.id)
+        return self
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        path = _CONFIG_FILE.get("path")
+        sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
+        if path is not None:
+            if path.suffix.lower() == ".toml":
+                sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
+            else:
+                sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=path))
+        return tuple(sources)
+
+    def effective_workers(self) -> int:
+        return self.pipeline.workers or max(1, os.cpu_count() or 1)
+
+
+# The file source needs the path at class level; load_settings sets it for one call.
+_CONFIG_FILE: dict[str, Path | None] = {"path": None}
+
+
+def _unknown_env_keys() -> list[str]:
+    """ROOMPOSE_* variables that name no top-level field (pydantic ignores those silently)."""
+    fields = {name.upper() for name in Settings.model_fields}
+    bad = []
+    for key in os.environ:
+        up = key.upper()
+        if up.startswith("ROOMPOSE_"):
+            top = up[len("ROOMPOSE_") :].split("__", 1)[0]
+            if top not in fields:
+                bad.append(key)
+    return sorted(bad)
+
+
+def _format_error(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        loc = ".".join(str(p) for p in err["loc"]) or "(top level)"
+        if err["type"] == "extra_forbidden":
+            parts.append(f"{loc}: unknown key")
+        else:
+            parts.append(f"{loc}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def load_settings(config: str | Path | None = None, **overrides: Any) -> Settings:
+    """Settings from ``config`` (YAML or TOML) plus env vars; raises :class:`ConfigError`."""
+    path = Path(config) if config is not None else None
+    if path is not None:
+        if not path.is_file():
+            raise ConfigError(f"config file {path} does not exist")
+        if path.suffix.lower() not in (".yaml", ".yml", ".toml"):
+            raise ConfigError(f"config file {path} must end in .yaml, .yml or .toml")
+    bad = _unknown_env_keys()
+    if bad:
+        raise ConfigError(f"{bad[0]}: unknown setting")
+    _CONFIG_FILE["path"] = path
+    try:
+        return Settings(**overrides)
+    except ValidationError as exc:
+        raise ConfigError(f"invalid settings: {_format_error(exc)}") from None
+    except (ValueError, OSError) as exc:  # YAML / TOML syntax errors
+        raise ConfigError(f"cannot read {path}: {exc}") from None
+    finally:
+        _CONFIG_FILE["path"] = None
+
+
+__all__ = [
+    "DEFAULT_DB_URL",
+    "AuthSettings",
+    "DatabaseSettings",
+    "HttpSettings",
+    "MountingSettings",
+    "PipelineSettings",
+    "SensorSettings",
+    "Settings",
+    "load_settings",
+]

@@ -1,0 +1,453 @@
+"""The room store: rooms and their versions, surveys, active room and last good pose per sensor.
+
+SQLAlchemy 2 async Core on SQLite (file, WAL) or PostgreSQL (asyncpg). Every write is one
+transaction, so a failed upload or survey leaves the previously stored room untouched.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+import secrets
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from sqlalchemy import delete, event, func, insert, select, update
+from sqlalchemy.engine import make_url
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.ext.asyncio import AsyncConnection, AsyncEngine, create_async_engine
+
+from roompose.core.room import Room, parse_room, room_to_doc
+from roompose.errors import Conflict, InputError, NotFound, RoomposeError
+from roompose.store import schema as t
+from roompose.store.cache import RoomCache
+
+SURVEY_STATES = ("recording", "building", "done", "failed", "cancelled")
+_SLUG = re.compile(r"[^a-z0-9_.-]+")
+
+
+class StoreError(RoomposeError):
+    """The database is unusable (wrong schema version, unreachable)."""
+
+
+def now_utc() -> datetime:
+    return datetime.now(UTC)
+
+
+def _aware(d: datetime | None) -> datetime | None:
+    # SQLite hands back naive datetimes; everything stored is UTC.
+    if d is None:
+        return None
+    return d if d.tzinfo is not None else d.replace(tzinfo=UTC)
+
+
+def room_slug(name: str) -> str:
+    """The room id a document's name maps to (``Hall A`` → ``hall-a``)."""
+    slug = _SLUG.sub("-", name.strip().lower()).strip("-.")
+    return slug[:120] or "room"
+
+
+def canonical_checksum(doc: dict[str, Any]) -> str:
+    blob = json.dumps(doc, sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+def split_room_ref(ref: str) -> tuple[str, int | None]:
+    """``hall-a`` → (hall-a, None = latest); ``hall-a@3`` → (hall-a, 3)."""
+    if "@" in ref:
+        rid, _, ver = ref.rpartition("@")
+        if ver.isdigit():
+            return rid, int(ver)
+        raise InputError(f"bad room reference {ref!r}; use ID or ID@VERSION")
+    return ref, None
+
+
+@dataclass(frozen=True, slots=True)
+class StoredRoom:
+    id: str
+    name: str
+    version: int
+    checksum: str
+    created: datetime
+    source: str
+
+    @property
+    def ref(self) -> str:
+        return f"{self.id}@{self.version}"
+
+
+@dataclass(frozen=True, slots=True)
+class SurveyRecord:
+    id: str
+    sensor: str
+    name: str
+    state: str
+    frames: int
+    coverage: float
+    progress: float
+    room_id: str | None
+    error: str | None
+    created: datetime
+    updated: datetime
+
+
+@dataclass(frozen=True, slots=True)
+class SensorRecord:
+    sensor: str
+    room_id: str | None
+    room_version: int | None
+    pose: tuple[float, float, float] | None
+    pose_room: str | None
+    pose_stamp: datetime | None
+
+
+class RoomStore:
+    """Async facade over the SQL tables. ``await open()`` creates the schema if needed."""
+
+    def __init__(self, url: str, *, cache_size: int = 16) -> None:
+        self.url = url
+        self.cache = RoomCache(cache_size)
+        self._engine: AsyncEngine | None = None
+
+    # --- lifecycle ---------------------------------------------------------------------
+
+    @property
+    def engine(self) -> AsyncEngine:
+        if self._engine is None:
+            raise StoreError("the store is not open")
+        return self._engine
+
+    @property
+    def dialect(self) -> str:
+        return make_url(self.url).get_backend_name()
+
+    async def open(self) -> None:
+        url = make_url(self.url)
+        kwargs: dict[str, Any] = {}
+        if url.get_backend_name() == "sqlite":
+            db = url.database
+            if db and db != ":memory:":
+                Path(db).parent.mkdir(parents=True, exist_ok=True)
+        else:
+            kwargs.update(pool_size=5, max_overflow=5, pool_pre_ping=True)
+        engine = create_async_engine(self.url, **kwargs)
+        if url.get_backend_name() == "sqlite":
+
+            @event.listens_for(engine.sync_engine, "connect")
+            def _sqlite_pragmas(dbapi_conn: Any, _record: Any) -> None:
+                cur = dbapi_conn.cursor()
+                cur.execute("PRAGMA journal_mode=WAL")
+                cur.execute("PRAGMA foreign_keys=ON")
+                cur.execute("PRAGMA busy_timeout=5000")
+                cur.execute("PRAGMA synchronous=NORMAL")
+                cur.close()
+
+        self._engine = engine
+        try:
+            async with engine.begin() as conn:
+                await conn.run_sync(t.metadata.create_all)
+                row = (
+                    await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
+                ).first()
+                if row is None:
+                    await conn.execute(
+                        insert(t.meta).values(key="schema_version", value=str(t.SCHEMA_VERSION))
+                    )
+                elif int(row[0]) > t.SCHEMA_VERSION:
+                    raise StoreError(
+                        f"the database has schema version {row[0]}, newer than this roompose "
+                        f"({t.SCHEMA_VERSION}); upgrade roompose"
+                    )
+        except Exception:
+            await engine.dispose()
+            self._engine = None
+            raise
+
+    async def close(self) -> None:
+        if self._engine is not None:
+            await self._engine.dispose()
+            self._engine = None
+
+    async def ping(self) -> bool:
+        try:
+            async with self.engine.connect() as conn:
+                await conn.execute(select(1))
+            return True
+        except Exception:
+            return False
+
+    async def schema_version(self) -> int:
+        async with self.engine.connect() as conn:
+            v = await conn.scalar(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
+        return int(v or 0)
+
+    # --- rooms -------------------------------------------------------------------------
+
+    async def put_room(
+        self,
+        doc: Any,
+        *,
+        room_id: str | None = None,
+        source: str = "upload",
+        survey_id: str | None = None,
+    ) -> StoredRoom:
+        """Validate and store ``doc`` as the next version of its room (id from its name).
+
+        Raises :class:`RoomValidationError` before anything is written.
+        """
+        room = parse_room(doc)
+        norm = room_to_doc(room)
+        checksum = canonical_checksum(norm)
+        rid = room_id or room_slug(room.name)
+        when = now_utc()
+        for _attempt in range(3):
+            try:
+                async with self.engine.begin() as conn:
+                    cur = (
+                        await conn.execute(
+                            select(t.rooms.c.version).where(t.rooms.c.id == rid).with_for_update()
+                        )
+                    ).first()
+                    if cur is None:
+                        version = 1
+                        await conn.execute(
+                            insert(t.rooms).values(
+                                id=rid, name=room.name, version=1, created=when, updated=when
+                            )
+                        )
+                    else:
+                        version = int(cur[0]) + 1
+                        await conn.execute(
+                            update(t.rooms)
+                            .where(t.rooms.c.id == rid)
+                            .values(version=version, name=room.name, updated=when)
+                        )
+                    await conn.execute(
+                        insert(t.room_versions).values(
+                            room_id=rid,
+                            version=version,
+                            document=norm,
+                            checksum=checksum,
+                            source=source,
+                            created=when,
+                        )
+                    )
+                    if survey_id is not None:
+                        res = await conn.execute(
+                            update(t.surveys)
+                            .where(t.surveys.c.id == survey_id)
+                            .values(state="done", progress=1.0, room_id=f"{rid}@{version}", updated=when)
+                        )
+                        if res.rowcount == 0:
+                            raise NotFound(f"survey {survey_id!r} not found")
+                break
+            except IntegrityError:
+                # Two concurrent first uploads of the same id: the loser retries as version 2.
+                continue
+        else:
+            raise Conflict(f"room {rid!r} is being written concurrently; retry")
+        self.cache.put(checksum, room)
+        return StoredRoom(rid, room.name, version, checksum, when, source)
+
+    async def list_rooms(self) -> list[StoredRoom]:
+        q = (
+            select(
+                t.rooms.c.id,
+                t.rooms.c.name,
+                t.rooms.c.version,
+                t.room_versions.c.checksum,
+                t.room_versions.c.created,
+                t.room_versions.c.source,
+            )
+            .join(
+                t.room_versions,
+                (t.room_versions.c.room_id == t.rooms.c.id)
+                & (t.room_versions.c.version == t.rooms.c.version),
+            )
+            .order_by(t.rooms.c.id)
+        )
+        async with self.engine.connect() as conn:
+            rows = (await conn.execute(q)).all()
+        return [StoredRoom(r[0], r[1], int(r[2]), r[3], _aware(r[4]) or now_utc(), r[5]) for r in rows]
+
+    async def room_versions(self, room_id: str) -> list[StoredRoom]:
+        q = (
+            select(
+                t.room_versions.c.version,
+                t.room_versions.c.checksum,
+                t.room_versions.c.created,
+                t.room_versions.c.source,
+                t.rooms.c.name,
+            )
+            .join(t.rooms, t.rooms.c.id == t.room_versions.c.room_id)
+            .where(t.room_versions.c.room_id == room_id)
+            .order_by(t.room_versions.c.version)
+        )
+        async with self.engine.connect() as conn:
+            rows = (await conn.execute(q)).all()
+        if not rows:
+            raise NotFound(f"room {room_id!r} not found")
+        return [StoredRoom(room_id, r[4], int(r[0]), r[1], _aware(r[2]) or now_utc(), r[3]) for r in rows]
+
+    async def get_room(
+        self, room_id: str, version: int | None = None
+    ) -> tuple[StoredRoom, dict[str, Any]]:
+        """The stored document of ``room_id`` (latest version unless given)."""
+        async with self.engine.connect() as conn:
+            head = (
+                await conn.execute(
+                    select(t.rooms.c.name, t.rooms.c.version).where(t.rooms.c.id == room_id)
+                )
+            ).first()
+            if head is None:
+                raise NotFound(f"room {room_id!r} not found")
+            ver = int(head[1]) if version is None else version
+            row = (
+                await conn.execute(
+                    select(
+                        t.room_versions.c.document,
+                        t.room_versions.c.checksum,
+                        t.room_versions.c.created,
+                        t.room_versions.c.source,
+                    ).where(
+                        (t.room_versions.c.room_id == room_id) & (t.room_versions.c.version == ver)
+                    )
+                )
+            ).first()
+        if row is None:
+            raise NotFound(f"room {room_id!r} has no version {ver}")
+        doc = row[0] if isinstance(row[0], dict) else json.loads(row[0])
+        return StoredRoom(room_id, head[0], ver, row[1], _aware(row[2]) or now_utc(), row[3]), doc
+
+    async def load_room(self, room_id: str, version: int | None = None) -> tuple[StoredRoom, Room]:
+        """The parsed :class:`Room`, from the in-memory cache when its checksum is known."""
+        info, doc = await self.get_room(room_id, version)
+        room = self.cache.get(info.checksum)
+        if room is None:
+            room = parse_room(doc)
+            self.cache.put(info.checksum, room)
+        return info, room
+
+    async def delete_room(self, room_id: str) -> None:
+        """Delete a room and all its versions; :class:`Conflict` while a sensor has it active."""
+        async with self.engine.begin() as conn:
+            exists = await conn.scalar(select(func.count()).where(t.rooms.c.id == room_id))
+            if not exists:
+                raise NotFound(f"room {room_id!r} not found")
+            users = (
+                await conn.execute(
+                    select(t.sensor_state.c.sensor).where(t.sensor_state.c.room_id == room_id)
+                )
+            ).all()
+            if users:
+                names = ", ".join(sorted(r[0] for r in users))
+                raise Conflict(f"room {room_id!r} is active for sensor(s) {names}")
+            await conn.execute(delete(t.room_versions).where(t.room_versions.c.room_id == room_id))
+            await conn.execute(delete(t.rooms).where(t.rooms.c.id == room_id))
+
+    # --- sensors -----------------------------------------------------------------------
+
+    async def _upsert_sensor(self, conn: AsyncConnection, sensor: str, **values: Any) -> None:
+        values["updated"] = now_utc()
+        res = await conn.execute(
+            update(t.sensor_state).where(t.sensor_state.c.sensor == sensor).values(**values)
+        )
+        if res.rowcount == 0:
+            await conn.execute(insert(t.sensor_state).values(sensor=sensor, **values))
+
+    async def set_active_room(self, sensor: str, room_id: str | None, version: int | None) -> None:
+        async with self.engine.begin() as conn:
+            if room_id is not None:
+                ok = await conn.scalar(
+                    select(func.count()).where(
+                        (t.room_versions.c.room_id == room_id)
+                        & (t.room_versions.c.version == version)
+                    )
+                )
+                if not ok:
+                    raise NotFound(f"room {room_id}@{version} not found")
+            await self._upsert_sensor(conn, sensor, room_id=room_id, room_version=version)
+
+    async def save_pose(
+        self, sensor: str, x: float, y: float, theta: float, room_ref: str | None, stamp: datetime
+    ) -> None:
+        async with self.engine.begin() as conn:
+            await self._upsert_sensor(
+                conn, sensor, pose_x=x, pose_y=y, pose_theta=theta, pose_room=room_ref, pose_stamp=stamp
+            )
+
+    async def sensor_record(self, sensor: str) -> SensorRecord | None:
+        async with self.engine.connect() as conn:
+            r = (
+                await conn.execute(select(t.sensor_state).where(t.sensor_state.c.sensor == sensor))
+            ).first()
+        if r is None:
+            return None
+        m = r._mapping
+        pose = None
+        if m["pose_x"] is not None:
+            pose = (float(m["pose_x"]), float(m["pose_y"]), float(m["pose_theta"]))
+        return SensorRecord(
+            sensor, m["room_id"], m["room_version"], pose, m["pose_room"], _aware(m["pose_stamp"])
+        )
+
+    # --- surveys -----------------------------------------------------------------------
+
+    async def create_survey(self, sensor: str, name: str) -> SurveyRecord:
+        sid = "s-" + secrets.token_hex(6)
+        when = now_utc()
+        async with self.engine.begin() as conn:
+            await conn.execute(
+                insert(t.surveys).values(
+                    id=sid,
+                    sensor=sensor,
+                    name=name,
+                    state="recording",
+                    frames=0,
+                    coverage=0.0,
+                    progress=0.0,
+                    created=when,
+                    updated=when,
+                )
+            )
+        return SurveyRecord(sid, sensor, name, "recording", 0, 0.0, 0.0, None, None, when, when)
+
+    async def update_survey(self, survey_id: str, **values: Any) -> None:
+        if "state" in values and values["state"] not in SURVEY_STATES:
+            raise ValueError(f"bad survey state {values['state']!r}")
+        values["updated"] = now_utc()
+        async with self.engine.begin() as conn:
+            res = await conn.execute(
+                update(t.surveys).where(t.surveys.c.id == survey_id).values(**values)
+            )
+            if res.rowcount == 0:
+                raise NotFound(f"survey {survey_id!r} not found")
+
+    async def finish_survey_with_room(self, survey_id: str, doc: dict[str, Any]) -> StoredRoom:
+        """Store the built room and mark the survey done, in one transaction."""
+        return await self.put_room(doc, source="survey", survey_id=survey_id)
+
+    async def get_survey(self, survey_id: str) -> SurveyRecord:
+        async with self.engine.connect() as conn:
+            r = (await conn.execute(select(t.surveys).where(t.surveys.c.id == survey_id))).first()
+        if r is None:
+            raise NotFound(f"survey {survey_id!r} not found")
+        m = r._mapping
+        return SurveyRecord(
+            m["id"], m["sensor"], m["name"], m["state"], int(m["frames"]), float(m["coverage"]),
+            float(m["progress"]), m["room_id"], m["error"],
+            _aware(m["created"]) or now_utc(), _aware(m["updated"]) or now_utc(),
+        )
+
+    async def abandon_open_surveys(self) -> int:
+        """Surveys left recording/building by a previous run can never finish: mark them failed."""
+        async with self.engine.begin() as conn:
+            res = await conn.execute(
+                update(t.surveys)
+                .where(t.surveys.c.state.in_(("recording", "building")))
+                .values(state="failed", error="the service restarted during the survey", updated=now_utc())
+            )
+        return int(res.rowcount or 0)

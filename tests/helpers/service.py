@@ -1,0 +1,102 @@
+"""Fixtures and helpers of the service tests: real databases, a real server, emulated sensors."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import os
+import secrets
+import socket
+from collections.abc import AsyncIterator, Iterator
+from typing import Any
+
+import pytest
+
+PG_HOST = os.environ.get("ROOMPOSE_TEST_PG_HOST", "127.0.0.1")
+PG_PORT = int(os.environ.get("ROOMPOSE_TEST_PG_PORT", "5432"))
+PG_USER = os.environ.get("ROOMPOSE_TEST_PG_USER", "postgres")
+
+
+def pg_reachable() -> bool:
+    try:
+        with socket.create_connection((PG_HOST, PG_PORT), timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+async def _pg_admin(sql: str) -> None:
+    import asyncpg
+
+    conn = await asyncpg.connect(host=PG_HOST, port=PG_PORT, user=PG_USER, database="postgres")
+    try:
+        await conn.execute(sql)
+    finally:
+        await conn.close()
+
+
+@contextlib.asynccontextmanager
+async def throwaway_pg() -> AsyncIterator[str]:
+    """A fresh PostgreSQL database for one test run; dropped afterwards."""
+    name = "roompose_test_" + secrets.token_hex(4)
+    await _pg_admin(f'CREATE DATABASE "{name}"')
+    try:
+        yield f"postgresql+asyncpg://{PG_USER}@{PG_HOST}:{PG_PORT}/{name}"
+    finally:
+        await _pg_admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+def require_pg() -> None:
+    if not pg_reachable():
+        pytest.skip(
+            f"!!! NO POSTGRESQL SERVER reachable on {PG_HOST}:{PG_PORT} — the PostgreSQL store "
+            "tests did NOT run (set ROOMPOSE_TEST_PG_HOST/PORT/USER to point at one) !!!"
+        )
+
+
+def sqlite_url(tmp_path: Any, name: str = "roompose.db") -> str:
+    return f"sqlite+aiosqlite:///{tmp_path / name}"
+
+
+def box_room(name: str = "hall-a", w: float = 10.7, h: float = 8.9) -> dict[str, Any]:
+    """A plain rectangular room document with a pillar (so it is not symmetric)."""
+    hx, hy = w / 2, h / 2
+    return {
+        "format": "roompose.room/1",
+        "name": name,
+        "walls": [
+            [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]],
+            [[1.0, 1.0], [1.6, 1.0], [1.6, 1.5], [1.0, 1.5]],
+        ],
+        "landmarks": [{"id": "R1", "kind": "reflector", "x": -hx + 0.05, "y": -3.0}],
+        "meta": {"source": "test"},
+    }
+
+
+@contextlib.contextmanager
+def env(**values: str) -> Iterator[None]:
+    old = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+async def wait_for(pred: Any, timeout: float = 20.0, interval: float = 0.05) -> Any:
+    """Poll ``pred()`` (sync or async) until truthy; fail the test on timeout."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + timeout
+    while True:
+        v = pred()
+        if asyncio.iscoroutine(v):
+            v = await v
+        if v:
+            return v
+        if loop.time() > deadline:
+            pytest.fail(f"condition not met within {timeout} s")
+        await asyncio.sleep(interval)

@@ -1,0 +1,154 @@
+"""The room store against real databases: a SQLite file and the machine's PostgreSQL."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import copy
+from collections.abc import AsyncIterator
+from datetime import UTC, datetime
+
+import pytest
+from tests.helpers.service import box_room, require_pg, sqlite_url, throwaway_pg
+
+from roompose.errors import Conflict, NotFound, RoomValidationError
+from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
+from roompose.store import schema as t
+
+
+@contextlib.asynccontextmanager
+async def _url(kind: str, tmp_path) -> AsyncIterator[str]:
+    if kind == "sqlite":
+        yield sqlite_url(tmp_path)
+    else:
+        require_pg()
+        async with throwaway_pg() as url:
+            yield url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+async def store(request, tmp_path) -> AsyncIterator[RoomStore]:
+    async with _url(request.param, tmp_path) as url:
+        s = RoomStore(url)
+        await s.open()
+        try:
+            yield s
+        finally:
+            await s.close()
+
+
+async def test_versions_checksums_and_roundtrip(store: RoomStore) -> None:
+    doc = box_room("Hall A")
+    a = await store.put_room(doc)
+    assert (a.id, a.version) == ("hall-a", 1)
+    doc2 = copy.deepcopy(doc)
+    doc2["walls"][1] = [[2.0, 1.0], [2.6, 1.0], [2.6, 1.5], [2.0, 1.5]]
+    b = await store.put_room(doc2)
+    assert (b.id, b.version) == ("hall-a", 2)
+    assert a.checksum != b.checksum
+    info, got = await store.get_room("hall-a")
+    assert info.version == 2 and info.checksum == canonical_checksum(got)
+    assert got["walls"][1][0] == [2.0, 1.0]
+    _, old = await store.get_room("hall-a", 1)
+    assert old["walls"][1][0] == [1.0, 1.0]
+    assert [r.version for r in await store.room_versions("hall-a")] == [1, 2]
+    assert [r.id for r in await store.list_rooms()] == ["hall-a"]
+    assert await store.schema_version() == t.SCHEMA_VERSION
+    # The cache is keyed by checksum: the same document loads without re-parsing.
+    hits = store.cache.hits
+    _, room = await store.load_room("hall-a")
+    assert store.cache.hits == hits + 1 and room.name == "Hall A"
+
+
+async def test_invalid_upload_leaves_rooms_untouched(store: RoomStore) -> None:
+    await store.put_room(box_room("hall-a"))
+    bad = box_room("hall-a")
+    bad["walls"][0][2] = [float("nan"), 1.0]
+    with pytest.raises(RoomValidationError) as ei:
+        await store.put_room(bad)
+    assert ei.value.path == "$.walls[0][2][0]"
+    rooms = await store.list_rooms()
+    assert [(r.id, r.version) for r in rooms] == [("hall-a", 1)]
+
+
+async def test_active_room_blocks_delete_and_pose_persists(store: RoomStore) -> None:
+    r = await store.put_room(box_room("hall-a"))
+    await store.set_active_room("fl-07", r.id, r.version)
+    with pytest.raises(Conflict):
+        await store.delete_room("hall-a")
+    assert (await store.get_room("hall-a"))[0].version == 1
+    stamp = datetime(2026, 12, 13, 8, 0, 0, tzinfo=UTC)
+    await store.save_pose("fl-07", 1.25, -0.5, 0.125, r.ref, stamp)
+    rec = await store.sensor_record("fl-07")
+    assert rec is not None and rec.pose == (1.25, -0.5, 0.125) and rec.pose_stamp == stamp
+    assert (rec.room_id, rec.room_version) == ("hall-a", 1)
+    await store.set_active_room("fl-07", None, None)
+    await store.delete_room("hall-a")
+    with pytest.raises(NotFound):
+        await store.get_room("hall-a")
+    with pytest.raises(NotFound):
+        await store.delete_room("hall-a")
+    with pytest.raises(NotFound):
+        await store.set_active_room("fl-07", "nope", 1)
+
+
+async def test_survey_records_and_transactional_finish(store: RoomStore) -> None:
+    s = await store.create_survey("fl-07", "surveyed")
+    await store.update_survey(s.id, frames=12, coverage=0.4)
+    got = await store.get_survey(s.id)
+    assert (got.state, got.frames, got.coverage) == ("recording", 12, 0.4)
+    # A bad built document must neither store a room nor mark the survey done.
+    with pytest.raises(RoomValidationError):
+        await store.finish_survey_with_room(s.id, {"format": "roompose.room/1", "name": "x"})
+    assert (await store.get_survey(s.id)).state == "recording"
+    assert await store.list_rooms() == []
+    room = await store.finish_survey_with_room(s.id, box_room("surveyed"))
+    done = await store.get_survey(s.id)
+    assert done.state == "done" and done.room_id == room.ref == "surveyed@1"
+    # A finish for a survey that vanished rolls the room back too.
+    with pytest.raises(NotFound):
+        await store.finish_survey_with_room("s-missing", box_room("other"))
+    assert [r.id for r in await store.list_rooms()] == ["surveyed"]
+    s2 = await store.create_survey("fl-07", "left-open")
+    assert await store.abandon_open_surveys() == 1
+    assert (await store.get_survey(s2.id)).state == "failed"
+
+
+async def test_concurrent_uploads_get_distinct_versions(store: RoomStore) -> None:
+    docs = []
+    for i in range(6):
+        d = box_room("race")
+        d["meta"] = {"i": i}
+        docs.append(d)
+    res = await asyncio.gather(*(store.put_room(d) for d in docs))
+    assert sorted(r.version for r in res) == [1, 2, 3, 4, 5, 6]
+
+
+async def test_reopen_keeps_data_and_refuses_newer_schema(tmp_path) -> None:
+    url = sqlite_url(tmp_path, "nested/dir/r.db")
+    s = RoomStore(url)
+    await s.open()
+    await s.put_room(box_room("keep"))
+    async with s.engine.begin() as conn:
+        from sqlalchemy import update
+
+        await conn.execute(
+            update(t.meta).where(t.meta.c.key == "schema_version").values(value=str(t.SCHEMA_VERSION + 1))
+        )
+    await s.close()
+    from roompose.store import StoreError
+
+    with pytest.raises(StoreError, match="newer"):
+        await RoomStore(url).open()
+    # WAL is on for the file database.
+    import sqlite3
+
+    con = sqlite3.connect(tmp_path / "nested/dir/r.db")
+    assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    con.close()
+
+
+def test_slug_and_refs() -> None:
+    assert room_slug("  Hall A / North ") == "hall-a-north"
+    assert split_room_ref("hall-a@3") == ("hall-a", 3)
+    assert split_room_ref("hall-a") == ("hall-a", None)

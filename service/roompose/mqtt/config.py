@@ -117,10 +117,10 @@ class MqttSettings(BaseModel):
         default=0.25,
         gt=0,
         le=60,
-        description="First reconnect delay (seconds); doubles with jitter.",
+        description="First reconnect delay (seconds); doubles per failed attempt, times a random 0.5–1 jitter.",
     )
     reconnect_max_s: float = Field(
-        default=5.0, gt=0, le=600, description="Largest reconnect delay (seconds)."
+        default=4.0, gt=0, le=600, description="Largest reconnect delay (seconds)."
     )
     queue_size: int = Field(
         default=1024,

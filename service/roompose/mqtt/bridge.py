@@ -1,0 +1,499 @@
+"""The MQTT bridge: pose bus → VDA 5050 visualization / roompose topics; instantActions →
+``initPosition`` callback.
+
+Publishing never blocks the pose pipeline: the bus subscription only fills a bounded
+latest-value-per-topic outbox, and a separate sender drains it while connected. A broker
+that is down or refuses us costs dropped messages (counted), never a stalled pipeline.
+
+MQTT allows one last will per connection, but every sensor has its own retained
+``roompose/{sensor}/status``. The primary connection (all publishing and subscribing) carries
+the first sensor's will; each further sensor gets a small will-holder connection that only
+keeps its will armed and says ``online`` / ``offline``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import ssl
+import time
+from collections import OrderedDict, deque
+from collections.abc import Awaitable, Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import aiomqtt
+
+from roompose.errors import RoomposeError
+from roompose.mqtt import payloads as P
+from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
+from roompose.runtime.bus import PoseBus
+
+log = logging.getLogger("roompose.mqtt")
+
+InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
+RoomIdFor = Callable[[str], "str | None"]
+
+#: Timeout of one publish / subscribe call while connected (seconds).
+CALL_TIMEOUT_S = 5.0
+#: Repeated identical connection errors are logged at most this often (seconds).
+LOG_REPEAT_S = 30.0
+#: actionStates kept per sensor for the optional ``state``.
+MAX_ACTION_STATES = 16
+
+
+@dataclass(slots=True)
+class _Out:
+    payload: bytes | dict[str, Any]
+    qos: int = 0
+    retain: bool = False
+    #: VDA 5050 messages get their per-topic headerId when actually sent
+    vda: bool = False
+
+
+class _Outbox:
+    """Bounded, latest value per topic, oldest-first draining."""
+
+    def __init__(self, maxlen: int) -> None:
+        self._items: OrderedDict[str, _Out] = OrderedDict()
+        self._maxlen = maxlen
+        self._event = asyncio.Event()
+        self.dropped = 0
+
+    def put(self, topic: str, out: _Out) -> None:
+        if topic in self._items:
+            # A newer value supersedes the unsent one: that one is dropped.
+            del self._items[topic]
+            self.dropped += 1
+        elif len(self._items) >= self._maxlen:
+            self._items.popitem(last=False)
+            self.dropped += 1
+        self._items[topic] = out
+        self._event.set()
+
+    def put_back(self, topic: str, out: _Out) -> None:
+        """Return an unsent message to the front unless a newer one has arrived."""
+        if topic in self._items:
+            self.dropped += 1
+            return
+        self._items[topic] = out
+        self._items.move_to_end(topic, last=False)
+        self._event.set()
+
+    async def get(self) -> tuple[str, _Out]:
+        while not self._items:
+            self._event.clear()
+            await self._event.wait()
+        return self._items.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._items)
+
+
+def _describe(exc: BaseException) -> str:
+    """One-line, human reason for a connection failure."""
+    text = str(exc) or type(exc).__name__
+    rc = getattr(exc, "rc", None)
+    low = text.lower()
+    if rc in (4, 5, 134, 135) or "not authori" in low or "bad user" in low:
+        return f"the broker refused the credentials ({text}); check mqtt.username / mqtt.password"
+    if isinstance(exc, aiomqtt.MqttError) and ("refused" in low or "errno" in low):
+        return f"broker unreachable ({text})"
+    if "disconnect" in low:
+        return f"lost the connection to the broker ({text})"
+    if "timed out" in low:
+        return f"broker did not answer ({text})"
+    return text
+
+
+class MqttBridge:
+    """One MQTT client per service instance, publishing every sensor's poses.
+
+    ``sensors`` maps sensor id → VDA 5050 identity (None = defaults: serial number = sensor id).
+    ``on_init_position(sensor, init)`` is awaited for each ``initPosition`` action; raising
+    (anything) marks the action FAILED. ``room_id_for(sensor)`` gives the VDA 5050 ``mapId``
+    (the active room id); without it the pose message's ``room_id`` is used.
+    """
+
+    def __init__(
+        self,
+        settings: MqttSettings,
+        bus: PoseBus,
+        sensors: Mapping[str, Vda5050Identity | None],
+        on_init_position: InitPositionHandler | None = None,
+        room_id_for: RoomIdFor | None = None,
+        *,
+        clock: Callable[[], float] = time.time,
+    ) -> None:
+        self.settings = settings
+        self.bus = bus
+        self.identities: dict[str, Vda5050Identity] = {
+            s: resolve_identity(s, ident) for s, ident in sensors.items()
+        }
+        self.topics: dict[str, P.SensorTopics] = {
+            s: P.sensor_topics(settings, s, ident) for s, ident in self.identities.items()
+        }
+        self._actions_topic: dict[str, str] = {t.instant_actions: s for s, t in self.topics.items()}
+        self.on_init_position = on_init_position
+        self.room_id_for = room_id_for
+        self._clock = clock
+        self._outbox = _Outbox(settings.queue_size)
+        self._header_ids: dict[str, int] = {}
+        self._last_vis: dict[str, float] = {}
+        self._last_state: dict[str, float] = {}
+        self._last_pose: dict[str, dict[str, Any]] = {}
+        self._action_states: dict[str, deque[P.ActionState]] = {}
+        self._last_node: dict[str, str] = {}
+        self._tasks: set[asyncio.Task[None]] = set()
+        # status
+        self._connected = False
+        self._holders_connected: dict[str, bool] = {}
+        self.last_error: str | None = None
+        self.last_error_at: float | None = None
+        self.published = 0
+        self.publish_errors = 0
+        self.connects = 0
+        self.reconnects = 0
+        self.throttled = 0
+        self.malformed = 0
+        self.init_positions = 0
+        self.init_failures = 0
+        self.received = 0
+        self._logged: dict[str, tuple[str, float]] = {}
+
+    # --- public ------------------------------------------------------------------------
+
+    def status(self) -> dict[str, Any]:
+        """Connection state and counters, for ``/readyz`` and ``/metrics``."""
+        return {
+            "enabled": True,
+            "connected": self._connected,
+            "broker": self.settings.redacted_url(),
+            "client_id": self.settings.client_id,
+            "last_error": self.last_error,
+            "last_error_at": self.last_error_at,
+            "published": self.published,
+            "dropped": self._outbox.dropped,
+            "queued": len(self._outbox),
+            "throttled": self.throttled,
+            "publish_errors": self.publish_errors,
+            "connects": self.connects,
+            "reconnects": self.reconnects,
+            "received": self.received,
+            "malformed": self.malformed,
+            "init_positions": self.init_positions,
+            "init_failures": self.init_failures,
+            "will_holders_connected": dict(self._holders_connected),
+        }
+
+    async def run(self) -> None:
+        """Run until cancelled. Never raises otherwise (errors are logged and in status())."""
+        sub = self.bus.subscribe()
+        sensors = list(self.topics)
+        try:
+            async with asyncio.TaskGroup() as tg:
+                tg.create_task(self._consume(sub))
+                tg.create_task(self._link(sensors[0] if sensors else None, primary=True))
+                if self.settings.publish.status:
+                    for s in sensors[1:]:
+                        tg.create_task(self._link(s, primary=False))
+        finally:
+            sub.close()
+            for t in list(self._tasks):
+                t.cancel()
+            self._connected = False
+
+    # --- pose bus → outbox ------------------------------------------------------------
+
+    async def _consume(self, sub: Any) -> None:
+        async for msg in sub:
+            try:
+                self._enqueue_pose(msg)
+            except Exception:  # a bad message must not stop the bridge
+                log.exception("MQTT: could not build payloads for a pose message")
+
+    def _identity(self, sensor: str) -> tuple[Vda5050Identity, P.SensorTopics]:
+        if sensor not in self.identities:
+            # A sensor the bridge was not told about still gets default topics.
+            ident = resolve_identity(sensor, None)
+            self.identities[sensor] = ident
+            self.topics[sensor] = P.sensor_topics(self.settings, sensor, ident)
+        return self.identities[sensor], self.topics[sensor]
+
+    def _map_id(self, sensor: str) -> str | None:
+        if self.room_id_for is None:
+            return None
+        try:
+            return self.room_id_for(sensor)
+        except Exception:
+            return None
+
+    def _enqueue_pose(self, msg: dict[str, Any]) -> None:
+        sensor = str(msg.get("sensor"))
+        ident, topics = self._identity(sensor)
+        pub = self.settings.publish
+        now_mono = time.monotonic()
+        self._last_pose[sensor] = msg
+        if pub.pose:
+            self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
+        if pub.visualization:
+            hz = self.settings.visualization_max_hz
+            last = self._last_vis.get(sensor)
+            # 5 % slack so a sensor at exactly the configured rate is not halved by jitter
+            if hz is not None and last is not None and now_mono - last < 0.95 / hz:
+                self.throttled += 1
+            else:
+                self._last_vis[sensor] = now_mono
+                vis = P.visualization_payload(
+                    msg,
+                    header_id=0,
+                    settings=self.settings,
+                    ident=ident,
+                    now=self._clock(),
+                    map_id=self._map_id(sensor),
+                )
+                self._outbox.put(topics.visualization, _Out(vis, vda=True))
+        if pub.state:
+            last = self._last_state.get(sensor)
+            if last is None or now_mono - last >= 0.95 / self.settings.state_max_hz:
+                self._enqueue_state(sensor)
+
+    def _enqueue_state(self, sensor: str) -> None:
+        ident, topics = self._identity(sensor)
+        self._last_state[sensor] = time.monotonic()
+        st = P.state_payload(
+            self._last_pose.get(sensor),
+            header_id=0,
+            settings=self.settings,
+            ident=ident,
+            now=self._clock(),
+            action_states=list(self._action_states.get(sensor, ())),
+            last_node_id=self._last_node.get(sensor, ""),
+            map_id=self._map_id(sensor),
+        )
+        self._outbox.put(topics.state, _Out(st, vda=True))
+
+    # --- connections ------------------------------------------------------------------
+
+    def _client(self, will_sensor: str | None, suffix: str) -> aiomqtt.Client:
+        s = self.settings
+        user, password = s.credentials()
+        will = None
+        if will_sensor is not None and s.publish.status:
+            will = aiomqtt.Will(
+                self.topics[will_sensor].status, P.STATUS_OFFLINE, qos=1, retain=True
+            )
+        tls_params = None
+        if s.tls:
+            tls_params = aiomqtt.TLSParameters(
+                ca_certs=str(s.ca_file) if s.ca_file else None,
+                certfile=str(s.cert_file) if s.cert_file else None,
+                keyfile=str(s.key_file) if s.key_file else None,
+                cert_reqs=ssl.CERT_REQUIRED,
+            )
+        return aiomqtt.Client(
+            s.host,
+            s.port,
+            username=user,
+            password=password,
+            identifier=s.client_id + suffix,
+            keepalive=s.keepalive,
+            will=will,
+            clean_session=True,
+            timeout=CALL_TIMEOUT_S,
+            tls_params=tls_params,
+            tls_insecure=s.tls_insecure if s.tls else None,
+            logger=logging.getLogger("roompose.mqtt.paho"),
+        )
+
+    def _note_error(self, where: str, exc: BaseException, retry_in: float) -> None:
+        reason = _describe(exc)
+        self.last_error = reason
+        self.last_error_at = self._clock()
+        prev = self._logged.get(where)
+        now = time.monotonic()
+        if prev is None or prev[0] != reason or now - prev[1] > LOG_REPEAT_S:
+            self._logged[where] = (reason, now)
+            log.warning(
+                "MQTT %s %s: %s; retrying in %.1f s",
+                where,
+                self.settings.redacted_url(),
+                reason,
+                retry_in,
+            )
+
+    async def _link(self, will_sensor: str | None, *, primary: bool) -> None:
+        """One connection with its reconnect loop (jittered exponential backoff)."""
+        s = self.settings
+        where = "connection to" if primary else f"will holder of {will_sensor} at"
+        suffix = (
+            "" if primary or will_sensor is None else f"-w{list(self.topics).index(will_sensor)}"
+        )
+        attempt = 0
+        ever = False
+        while True:
+            connected_at: float | None = None
+            try:
+                async with self._client(will_sensor, suffix) as client:
+                    connected_at = time.monotonic()
+                    attempt = 0
+                    if primary:
+                        self.connects += 1
+                        if ever:
+                            self.reconnects += 1
+                        self._connected = True
+                        log.info("MQTT connected to %s as %s", s.redacted_url(), s.client_id)
+                    elif will_sensor is not None:
+                        self._holders_connected[will_sensor] = True
+                    ever = True
+                    try:
+                        await self._session(client, will_sensor, primary=primary)
+                    except asyncio.CancelledError:
+                        await self._say_offline(client, will_sensor, primary=primary)
+                        raise
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:
+                delay = min(s.reconnect_max_s, s.reconnect_min_s * (2.0 ** min(attempt, 16)))
+                delay *= random.uniform(0.5, 1.0)
+                attempt += 1
+                self._note_error(where, exc, delay)
+                if primary:
+                    self._connected = False
+                elif will_sensor is not None:
+                    self._holders_connected[will_sensor] = False
+                # A connection that lived a while starts the backoff from the bottom again.
+                if connected_at is not None and time.monotonic() - connected_at > s.reconnect_max_s:
+                    attempt = 0
+                await asyncio.sleep(delay)
+            finally:
+                if primary:
+                    self._connected = False
+
+    async def _say_offline(
+        self, client: aiomqtt.Client, will_sensor: str | None, *, primary: bool
+    ) -> None:
+        """Clean shutdown: retained ``offline`` for the sensors this connection speaks for."""
+        if not self.settings.publish.status:
+            return
+        sensors = self._status_sensors(will_sensor, primary=primary)
+        with contextlib.suppress(Exception):
+            for sensor in sensors:
+                await client.publish(
+                    self.topics[sensor].status, P.STATUS_OFFLINE, qos=1, retain=True, timeout=2.0
+                )
+
+    @staticmethod
+    def _status_sensors(will_sensor: str | None, *, primary: bool) -> list[str]:
+        # Each connection speaks only for the sensor whose will it carries.
+        return [will_sensor] if will_sensor is not None else []
+
+    async def _session(
+        self, client: aiomqtt.Client, will_sensor: str | None, *, primary: bool
+    ) -> None:
+        """Everything done while connected; returns or raises when the connection ends."""
+        if self.settings.publish.status:
+            for sensor in self._status_sensors(will_sensor, primary=primary):
+                await client.publish(
+                    self.topics[sensor].status, P.STATUS_ONLINE, qos=1, retain=True
+                )
+        if not primary:
+            # Holders only keep their will armed; the message iterator ends on disconnect.
+            async for _ in client.messages:
+                pass
+            raise aiomqtt.MqttError("disconnected")
+        if self.settings.publish.instant_actions:
+            for topic in self._actions_topic:
+                await client.subscribe(topic, qos=1)
+        reader = asyncio.create_task(self._read(client))
+        sender = asyncio.create_task(self._send(client))
+        try:
+            done, _ = await asyncio.wait({reader, sender}, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                t.result()
+            raise aiomqtt.MqttError("disconnected")
+        finally:
+            for t in (reader, sender):
+                t.cancel()
+            await asyncio.gather(reader, sender, return_exceptions=True)
+
+    async def _send(self, client: aiomqtt.Client) -> None:
+        while True:
+            topic, out = await self._outbox.get()
+            payload = out.payload
+            if isinstance(payload, dict):
+                hid = self._header_ids.get(topic, -1) + 1
+                payload = P.dumps({**payload, "headerId": hid})
+            else:
+                hid = None
+            try:
+                await client.publish(topic, payload, qos=out.qos, retain=out.retain)
+            except Exception:
+                self.publish_errors += 1
+                self._outbox.put_back(topic, out)
+                raise
+            if hid is not None:
+                self._header_ids[topic] = hid
+            self.published += 1
+
+    # --- instantActions ---------------------------------------------------------------
+
+    async def _read(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            self.received += 1
+            sensor = self._actions_topic.get(str(message.topic))
+            if sensor is None:
+                continue
+            raw = message.payload
+            data = raw if isinstance(raw, bytes | str) else b""
+            try:
+                parsed = P.parse_instant_actions(data)
+            except P.MalformedMessage as exc:
+                self.malformed += 1
+                log.warning("MQTT: malformed instantActions for %s skipped: %s", sensor, exc)
+                continue
+            for action_id, reason in parsed.rejected:
+                self.malformed += 1
+                log.warning(
+                    "MQTT: initPosition %s for %s rejected: %s", action_id or "?", sensor, reason
+                )
+                self._record_action(sensor, P.ActionState(action_id, "FAILED", reason))
+            for init in parsed.init_positions:
+                task = asyncio.create_task(self._apply(sensor, init))
+                self._tasks.add(task)
+                task.add_done_callback(self._tasks.discard)
+
+    async def _apply(self, sensor: str, init: P.InitPosition) -> None:
+        self.init_positions += 1
+        log.info(
+            "MQTT: initPosition %s for %s: x=%.3f y=%.3f theta=%.4f map=%s",
+            init.action_id or "?",
+            sensor,
+            init.x,
+            init.y,
+            init.theta,
+            init.map_id,
+        )
+        try:
+            if self.on_init_position is not None:
+                await self.on_init_position(sensor, init)
+        except Exception as exc:
+            self.init_failures += 1
+            reason = str(exc) if isinstance(exc, RoomposeError) else f"{type(exc).__name__}: {exc}"
+            log.warning("MQTT: initPosition for %s failed: %s", sensor, reason)
+            self._record_action(sensor, P.ActionState(init.action_id, "FAILED", reason))
+            return
+        if init.last_node_id:
+            self._last_node[sensor] = init.last_node_id
+        self._record_action(sensor, P.ActionState(init.action_id, "FINISHED"))
+
+    def _record_action(self, sensor: str, st: P.ActionState) -> None:
+        q = self._action_states.setdefault(sensor, deque(maxlen=MAX_ACTION_STATES))
+        q.append(st)
+        if self.settings.publish.state:
+            self._enqueue_state(sensor)
+
+
+__all__ = ["InitPositionHandler", "MqttBridge"]

@@ -1,0 +1,368 @@
+"""Topics and payloads of the MQTT bridge (pure: dicts and bytes in, dicts and bytes out).
+
+VDA 5050 2.x field names. Every number that leaves here is finite: a non-finite value
+either drops the field (optional fields) or the whole ``agvPosition`` (required ones).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from roompose.mqtt.config import MqttSettings, Vda5050Identity
+
+#: Statuses in which roompose vouches for the pose (VDA 5050 ``positionInitialized``).
+INITIALIZED_STATUSES = frozenset({"tracking"})
+#: ``deviationRange`` is this many standard deviations along the major axis of the
+#: position covariance — about the 95 % extent along the worst direction.
+DEVIATION_SIGMAS = 2.0
+
+STATUS_ONLINE = b"online"
+STATUS_OFFLINE = b"offline"
+
+
+# --- topics ------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class SensorTopics:
+    """Every topic of one sensor."""
+
+    visualization: str
+    state: str
+    instant_actions: str
+    pose: str
+    status: str
+
+
+def vda5050_base(settings: MqttSettings, ident: Vda5050Identity) -> str:
+    """``{interface}/{major}/{manufacturer}/{serial}`` of one vehicle."""
+    interface = ident.interface_name or settings.vda5050_interface
+    major = ident.major_version or settings.vda5050_major_version
+    return f"{interface}/{major}/{ident.manufacturer}/{ident.serial_number}"
+
+
+def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity) -> SensorTopics:
+    base = vda5050_base(settings, ident)
+    own = f"{settings.roompose_prefix}/{sensor}"
+    return SensorTopics(
+        visualization=f"{base}/visualization",
+        state=f"{base}/state",
+        instant_actions=f"{base}/instantActions",
+        pose=f"{own}/pose",
+        status=f"{own}/status",
+    )
+
+
+# --- helpers -----------------------------------------------------------------------------
+
+
+def iso_utc_ms(t: float) -> str:
+    """UTC ISO 8601 with milliseconds and ``Z`` (the VDA 5050 timestamp format)."""
+    return datetime.fromtimestamp(t, UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+
+
+def _num(v: Any) -> float | None:
+    """A finite float or None (bools are not numbers here)."""
+    if isinstance(v, bool) or v is None:
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return f if math.isfinite(f) else None
+
+
+def wrap_pi(a: float) -> float:
+    """Wrap to [-pi, pi] (VDA 5050 theta range)."""
+    w = math.atan2(math.sin(a), math.cos(a))
+    return w
+
+
+def deviation_range(covariance: Any) -> float | None:
+    """``DEVIATION_SIGMAS`` x the standard deviation along the major axis of the xy covariance."""
+    if covariance is None:
+        return None
+    try:
+        c = np.asarray(covariance, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
+        return None
+    xy = 0.5 * (c[:2, :2] + c[:2, :2].T)
+    lam = float(np.max(np.linalg.eigvalsh(xy)))
+    if not math.isfinite(lam) or lam < 0.0:
+        return None
+    return round(DEVIATION_SIGMAS * math.sqrt(lam), 6)
+
+
+def header(
+    header_id: int, timestamp: str, settings: MqttSettings, ident: Vda5050Identity
+) -> dict[str, Any]:
+    return {
+        "headerId": int(header_id),
+        "timestamp": timestamp,
+        "version": settings.vda5050_version,
+        "manufacturer": ident.manufacturer,
+        "serialNumber": ident.serial_number,
+    }
+
+
+def _stamp_of(pose_msg: Mapping[str, Any], now: float) -> str:
+    # The position refers to the scan instant, which the pose message carries already in
+    # the right format; fall back to "now" for a message without one.
+    s = pose_msg.get("stamp")
+    if isinstance(s, str) and s.endswith("Z"):
+        return s
+    return iso_utc_ms(now)
+
+
+# --- visualization / state ---------------------------------------------------------------
+
+
+def agv_position(pose_msg: Mapping[str, Any], map_id: str | None = None) -> dict[str, Any] | None:
+    """VDA 5050 ``agvPosition`` from a pose message; None when the message has no finite pose."""
+    x, y, th = _num(pose_msg.get("x")), _num(pose_msg.get("y")), _num(pose_msg.get("theta"))
+    if x is None or y is None or th is None:
+        return None
+    mid = map_id if map_id is not None else pose_msg.get("room_id")
+    pos: dict[str, Any] = {
+        "x": x,
+        "y": y,
+        "theta": wrap_pi(th),
+        "mapId": str(mid) if mid is not None else "",
+        "positionInitialized": pose_msg.get("status") in INITIALIZED_STATUSES,
+    }
+    q = _num(pose_msg.get("quality"))
+    if q is not None:
+        pos["localizationScore"] = min(1.0, max(0.0, q))
+    dev = deviation_range(pose_msg.get("covariance"))
+    if dev is not None:
+        pos["deviationRange"] = dev
+    return pos
+
+
+def visualization_payload(
+    pose_msg: Mapping[str, Any],
+    *,
+    header_id: int,
+    settings: MqttSettings,
+    ident: Vda5050Identity,
+    now: float,
+    map_id: str | None = None,
+) -> dict[str, Any]:
+    """The ``…/visualization`` message for one pose message.
+
+    Without a finite pose the message carries the header only (every visualization field is
+    optional), so a controller still sees the vehicle is alive but gets no made-up position.
+    """
+    msg = header(header_id, _stamp_of(pose_msg, now), settings, ident)
+    pos = agv_position(pose_msg, map_id)
+    if pos is not None:
+        msg["agvPosition"] = pos
+    return msg
+
+
+@dataclass(slots=True)
+class ActionState:
+    """State of one ``initPosition`` action, for the optional minimal ``state``."""
+
+    action_id: str
+    status: str  # VDA 5050 actionStatus: FINISHED | FAILED
+    description: str = ""
+
+
+def state_payload(
+    pose_msg: Mapping[str, Any] | None,
+    *,
+    header_id: int,
+    settings: MqttSettings,
+    ident: Vda5050Identity,
+    now: float,
+    action_states: Sequence[ActionState] = (),
+    last_node_id: str = "",
+    map_id: str | None = None,
+) -> dict[str, Any]:
+    """A minimal VDA 5050 ``state`` for setups where roompose is the vehicle's adapter.
+
+    It carries ``agvPosition`` and the ``actionStates`` of ``initPosition``; the other fields
+    the schema requires are neutral placeholders (no order, no errors, no e-stop), because
+    roompose knows nothing about orders, the battery or safety.
+    """
+    msg = header(header_id, iso_utc_ms(now), settings, ident)
+    msg.update(
+        {
+            "orderId": "",
+            "orderUpdateId": 0,
+            "lastNodeId": last_node_id,
+            "lastNodeSequenceId": 0,
+            "nodeStates": [],
+            "edgeStates": [],
+            "driving": False,
+            "actionStates": [
+                {
+                    "actionId": a.action_id,
+                    "actionType": "initPosition",
+                    "actionStatus": a.status,
+                    **({"resultDescription": a.description} if a.description else {}),
+                }
+                for a in action_states
+            ],
+            "batteryState": {"batteryCharge": 0.0, "charging": False},
+            "operatingMode": "AUTOMATIC",
+            "errors": [],
+            "safetyState": {"eStop": "NONE", "fieldViolation": False},
+        }
+    )
+    if pose_msg is not None:
+        pos = agv_position(pose_msg, map_id)
+        if pos is not None:
+            msg["agvPosition"] = pos
+    return msg
+
+
+def pose_payload(pose_msg: Mapping[str, Any]) -> bytes:
+    """``roompose/{sensor}/pose``: the pose message as is (already NaN-free)."""
+    return dumps(pose_msg)
+
+
+def dumps(obj: Any) -> bytes:
+    # allow_nan=False is the last line of defence: a NaN that slipped through is a bug we
+    # want to see as an error rather than as invalid JSON on the wire.
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+# --- instantActions ----------------------------------------------------------------------
+
+
+@dataclass(frozen=True, slots=True)
+class InitPosition:
+    """An ``initPosition`` instant action: set the vehicle's pose (metres / radians)."""
+
+    x: float
+    y: float
+    theta: float
+    map_id: str | None = None
+    last_node_id: str | None = None
+    action_id: str = ""
+
+
+@dataclass(slots=True)
+class InstantActions:
+    """What an ``instantActions`` message asked for."""
+
+    init_positions: list[InitPosition] = field(default_factory=list)
+    #: actions of other types (ignored by roompose)
+    ignored: int = 0
+    #: ``initPosition`` actions whose parameters were unusable (with the reason)
+    rejected: list[tuple[str, str]] = field(default_factory=list)
+    header_id: int | None = None
+
+
+class MalformedMessage(ValueError):
+    """The payload is not an instantActions message at all (not JSON, no actions list)."""
+
+
+def _params(action: Mapping[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    raw = action.get("actionParameters")
+    if isinstance(raw, list):
+        for p in raw:
+            if isinstance(p, Mapping) and isinstance(p.get("key"), str):
+                out[p["key"]] = p.get("value")
+    # VDA 5050 1.x carried the pose as one object parameter ``pose``.
+    pose = out.get("pose")
+    if isinstance(pose, Mapping):
+        for k, v in pose.items():
+            out.setdefault(str(k), v)
+    return out
+
+
+def _init_position(action: Mapping[str, Any]) -> InitPosition:
+    p = _params(action)
+    vals: dict[str, float] = {}
+    for k in ("x", "y", "theta"):
+        if k not in p:
+            raise ValueError(f"missing parameter {k!r}")
+        v = _num(p[k].strip() if isinstance(p[k], str) else p[k])
+        if v is None:
+            raise ValueError(f"parameter {k!r} is not a finite number: {p[k]!r}")
+        vals[k] = v
+    if max(abs(vals["x"]), abs(vals["y"])) > 1e6:
+        raise ValueError("position out of range")
+    map_id = p.get("mapId")
+    node = p.get("lastNodeId")
+    return InitPosition(
+        x=vals["x"],
+        y=vals["y"],
+        theta=wrap_pi(vals["theta"]),
+        map_id=str(map_id) if map_id not in (None, "") else None,
+        last_node_id=str(node) if node not in (None, "") else None,
+        action_id=str(action.get("actionId", "")),
+    )
+
+
+def parse_instant_actions(payload: bytes | str) -> InstantActions:
+    """Parse an ``instantActions`` message; raise :class:`MalformedMessage` if it is not one.
+
+    Lenient where VDA 5050 senders differ in practice: numbers may be strings, header fields
+    may be missing. Other action types are counted and ignored.
+    """
+    try:
+        doc = json.loads(payload)
+    except (ValueError, UnicodeDecodeError) as exc:
+        raise MalformedMessage(f"not JSON: {exc}") from None
+    if not isinstance(doc, dict):
+        raise MalformedMessage("not a JSON object")
+    actions = doc.get("actions")
+    # Some senders use the 1.x name.
+    if actions is None:
+        actions = doc.get("instantActions")
+    if not isinstance(actions, list):
+        raise MalformedMessage("no 'actions' list")
+    out = InstantActions()
+    hid = doc.get("headerId")
+    if isinstance(hid, int) and not isinstance(hid, bool):
+        out.header_id = hid
+    for a in actions:
+        if not isinstance(a, Mapping):
+            out.rejected.append(("", "action is not an object"))
+            continue
+        if a.get("actionType") != "initPosition":
+            out.ignored += 1
+            continue
+        try:
+            out.init_positions.append(_init_position(a))
+        except ValueError as exc:
+            out.rejected.append((str(a.get("actionId", "")), str(exc)))
+    return out
+
+
+__all__ = [
+    "DEVIATION_SIGMAS",
+    "STATUS_OFFLINE",
+    "STATUS_ONLINE",
+    "ActionState",
+    "InitPosition",
+    "InstantActions",
+    "MalformedMessage",
+    "SensorTopics",
+    "agv_position",
+    "deviation_range",
+    "dumps",
+    "header",
+    "iso_utc_ms",
+    "parse_instant_actions",
+    "pose_payload",
+    "sensor_topics",
+    "state_payload",
+    "vda5050_base",
+    "visualization_payload",
+    "wrap_pi",
+]

@@ -16,7 +16,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -195,10 +195,11 @@ async def wait_retained(port: int, topic: str, want: bytes, timeout: float = 10.
     raise AssertionError(f"retained {topic} is {got!r}, want {want!r}")
 
 
-def spawn_bridge(url: str, sensor: str, serial: str) -> subprocess.Popen[bytes]:
-    """Start ``bridge_main`` in a subprocess (publishes synthetic poses at 8 Hz)."""
+def spawn_bridge(url: str, sensors: dict[str, str]) -> subprocess.Popen[bytes]:
+    """Start ``bridge_main`` in a subprocess (sensor id → serial; synthetic poses at 8 Hz)."""
+    spec = ",".join(f"{s}:{n}" for s, n in sensors.items())
     return subprocess.Popen(
-        [sys.executable, __file__, url, sensor, serial],
+        [sys.executable, __file__, url, spec],
         stdin=subprocess.DEVNULL,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
@@ -211,7 +212,7 @@ def hard_kill(proc: subprocess.Popen[bytes]) -> None:
         proc.wait(timeout=5)
 
 
-async def bridge_main(url: str, sensor: str, serial: str) -> None:
+async def bridge_main(url: str, spec: str) -> None:
     """A bridge on a real PoseBus fed with synthetic tracking poses at 8 Hz."""
     from roompose.core.types import Pose2D, PoseEstimate
     from roompose.mqtt.bridge import MqttBridge
@@ -219,17 +220,19 @@ async def bridge_main(url: str, sensor: str, serial: str) -> None:
     from roompose.posemsg import pose_message
     from roompose.runtime.bus import PoseBus
 
+    sensors = dict(item.split(":", 1) for item in spec.split(","))
     bus = PoseBus()
     bridge = MqttBridge(
         MqttSettings(url=url, keepalive=5),
         bus,
-        {sensor: Vda5050Identity(manufacturer="Acme", serial_number=serial)},
+        {s: Vda5050Identity(manufacturer="Acme", serial_number=n) for s, n in sensors.items()},
     )
     task = asyncio.create_task(bridge.run())
     seq = 0
     while True:
         est = PoseEstimate(Pose2D(1.0, 2.0, 0.5), None, "tracking", quality=0.9, stamp_ms=seq)
-        bus.publish(pose_message(est, sensor=sensor, seq=seq, stamp=time.time(), room_id="r@1"))
+        for sensor in sensors:
+            bus.publish(pose_message(est, sensor=sensor, seq=seq, stamp=time.time(), room_id="r@1"))
         seq += 1
         await asyncio.sleep(0.125)
         if task.done():
@@ -237,4 +240,4 @@ async def bridge_main(url: str, sensor: str, serial: str) -> None:
 
 
 if __name__ == "__main__":
-    asyncio.run(bridge_main(*sys.argv[1:4]))
+    asyncio.run(bridge_main(sys.argv[1], sys.argv[2]))

@@ -155,6 +155,7 @@ class MqttBridge:
         self.published = 0
         self.publish_errors = 0
         self.connects = 0
+        self.connect_failures = 0
         self.reconnects = 0
         self.throttled = 0
         self.malformed = 0
@@ -180,6 +181,7 @@ class MqttBridge:
             "throttled": self.throttled,
             "publish_errors": self.publish_errors,
             "connects": self.connects,
+            "connect_failures": self.connect_failures,
             "reconnects": self.reconnects,
             "received": self.received,
             "malformed": self.malformed,
@@ -362,6 +364,8 @@ class MqttBridge:
                 self._note_error(where, exc, delay)
                 if primary:
                     self._connected = False
+                    if connected_at is None:
+                        self.connect_failures += 1
                 elif will_sensor is not None:
                     self._holders_connected[will_sensor] = False
                 # A connection that lived a while starts the backoff from the bottom again.

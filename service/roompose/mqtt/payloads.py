@@ -69,14 +69,21 @@ def iso_utc_ms(t: float) -> str:
 
 
 def _num(v: Any) -> float | None:
-    """A finite float or None (bools are not numbers here)."""
-    if isinstance(v, bool) or v is None:
+    """A finite float or None (bools and strings are not numbers here)."""
+    if isinstance(v, bool) or not isinstance(v, int | float):
         return None
-    try:
-        f = float(v)
-    except (TypeError, ValueError):
-        return None
+    f = float(v)
     return f if math.isfinite(f) else None
+
+
+def _lenient_num(v: Any) -> float | None:
+    """Like :func:`_num`, but numeric strings count: VDA 5050 senders differ there."""
+    if isinstance(v, str):
+        try:
+            v = float(v.strip())
+        except ValueError:
+            return None
+    return _num(v)
 
 
 def wrap_pi(a: float) -> float:
@@ -290,7 +297,7 @@ def _init_position(action: Mapping[str, Any]) -> InitPosition:
     for k in ("x", "y", "theta"):
         if k not in p:
             raise ValueError(f"missing parameter {k!r}")
-        v = _num(p[k].strip() if isinstance(p[k], str) else p[k])
+        v = _lenient_num(p[k])
         if v is None:
             raise ValueError(f"parameter {k!r} is not a finite number: {p[k]!r}")
         vals[k] = v

@@ -1,0 +1,354 @@
+"""Argument readers and writers for the two CoLa dialects.
+
+Message layouts are written once against the small :class:`ArgReader` / :class:`ArgWriter`
+interface; :class:`TokenReader`/:class:`TokenWriter` implement it for CoLa A (space-separated
+hex tokens) and :class:`BinReader`/:class:`BinWriter` for CoLa B (big-endian binary). Range
+arrays are converted with numpy in one pass, never token by token in Python.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from roompose.errors import DecodeError
+
+U32Array = NDArray[np.uint32]
+U16Array = NDArray[np.uint16]
+
+_WIDTH = {"u8": 1, "u16": 2, "u32": 4, "i8": 1, "i16": 2, "i32": 4}
+_MAX_HEX_DIGITS = {"u8": 2, "u16": 4, "u32": 8, "i8": 2, "i16": 4, "i32": 8}
+
+# Hex digit value of every byte; 0xFF = not a hex digit, 0xFE = the token separator.
+_HEX_LUT = np.full(256, 0xFF, dtype=np.uint8)
+for _i, _c in enumerate(b"0123456789ABCDEF"):
+    _HEX_LUT[_c] = _i
+for _i, _c in enumerate(b"abcdef"):
+    _HEX_LUT[_c] = 10 + _i
+_HEX_LUT[0x20] = 0xFE
+_SHIFTS = (np.arange(16, dtype=np.uint64) * np.uint64(4)).astype(np.uint64)
+
+
+class ArgReader(Protocol):
+    def uint(self, kind: str, field: str) -> int: ...
+    def sint(self, kind: str, field: str) -> int: ...
+    def f32(self, field: str) -> float: ...
+    def name5(self, field: str) -> str: ...
+    def string(self, field: str) -> str: ...
+    def array(self, kind: str, n: int, field: str) -> NDArray[np.uint32]: ...
+    def rest(self) -> bytes: ...
+    def done(self) -> bool: ...
+    def finish(self, what: str) -> None: ...
+
+
+class ArgWriter(Protocol):
+    def uint(self, kind: str, value: int) -> None: ...
+    def sint(self, kind: str, value: int) -> None: ...
+    def f32(self, value: float) -> None: ...
+    def name5(self, value: str) -> None: ...
+    def string(self, value: str) -> None: ...
+    def array(self, kind: str, values: NDArray[np.generic]) -> None: ...
+    def raw(self, data: bytes) -> None: ...
+    def getvalue(self) -> bytes: ...
+
+
+def _check_range(kind: str, value: int, signed: bool) -> None:
+    bits = _WIDTH[kind] * 8
+    lo, hi = (-(1 << (bits - 1)), (1 << (bits - 1)) - 1) if signed else (0, (1 << bits) - 1)
+    if not lo <= value <= hi:
+        raise ValueError(f"{value} does not fit {kind}")
+
+
+# ---------------------------------------------------------------------------- CoLa A
+def parse_hex_array(region: bytes, n: int, kind: str, field: str) -> U32Array:
+    """``n`` space-separated hex tokens → uint32 array, vectorised.
+
+    Each digit's weight is 16**(distance to its token's end); one ``reduceat`` sums per token.
+    """
+    if n == 0:
+        return np.zeros(0, dtype=np.uint32)
+    a = np.frombuffer(region, dtype=np.uint8)
+    d = _HEX_LUT[a]
+    sep = d == 0xFE
+    if int(np.count_nonzero(d == 0xFF)):
+        bad = region.split(b" ")[int(np.count_nonzero(sep[: int(np.argmax(d == 0xFF))]))]
+        raise DecodeError(f"bad hex token {bad.decode('latin-1')!r} in {field}")
+    sp = np.flatnonzero(sep)
+    if sp.size != n - 1:
+        raise DecodeError(f"{field}: expected {n} values, found {sp.size + 1}")
+    ends = np.empty(n, dtype=np.int64)
+    ends[:-1] = sp
+    ends[-1] = a.size
+    starts = np.empty(n, dtype=np.int64)
+    starts[0] = 0
+    starts[1:] = sp + 1
+    lengths = ends - starts
+    if int(lengths.min()) == 0:
+        raise DecodeError(f"empty token in {field}")
+    if int(lengths.max()) > _MAX_HEX_DIGITS[kind]:
+        raise DecodeError(f"hex token longer than {kind} in {field}")
+    tok = np.cumsum(sep)  # token index of every byte (separators count into the next)
+    exp = ends[tok] - 1 - np.arange(a.size)
+    digits = np.where(sep, 0, d).astype(np.uint64)
+    contrib = digits << _SHIFTS[np.clip(exp, 0, 15)]
+    return np.add.reduceat(contrib, starts).astype(np.uint32)
+
+
+def _parse_num(tok: bytes, kind: str, signed: bool, field: str) -> int:
+    if not tok:
+        raise DecodeError(f"empty token for {field}")
+    if tok[0] in b"+-":
+        try:
+            v = int(tok, 10)
+        except ValueError:
+            raise DecodeError(f"bad decimal token {tok.decode('latin-1')!r} for {field}") from None
+        try:
+            _check_range(kind, v, signed)
+        except ValueError:
+            raise DecodeError(f"{field} value {v} out of range for {kind}") from None
+        return v
+    if len(tok) > _MAX_HEX_DIGITS[kind]:
+        raise DecodeError(f"hex token {tok.decode('latin-1')!r} too long for {kind} {field}")
+    try:
+        v = int(tok, 16)
+    except ValueError:
+        raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}") from None
+    if signed:
+        bits = _WIDTH[kind] * 8
+        if v >= 1 << (bits - 1):
+            v -= 1 << bits
+    return v
+
+
+class TokenReader:
+    """CoLa A arguments: ``args`` is everything after the command name's separating space."""
+
+    def __init__(self, args: bytes) -> None:
+        self._data = args
+        self._pos = 0
+        self._spaces: NDArray[np.intp] | None = None
+
+    def _next(self, field: str) -> bytes:
+        if self._pos >= len(self._data):
+            raise DecodeError(f"missing token for {field}")
+        j = self._data.find(b" ", self._pos)
+        if j < 0:
+            j = len(self._data)
+        tok = self._data[self._pos : j]
+        self._pos = j + 1
+        return tok
+
+    def uint(self, kind: str, field: str) -> int:
+        return _parse_num(self._next(field), kind, False, field)
+
+    def sint(self, kind: str, field: str) -> int:
+        return _parse_num(self._next(field), kind, True, field)
+
+    def f32(self, field: str) -> float:
+        tok = self._next(field)
+        if len(tok) > 8:
+            raise DecodeError(f"hex token {tok.decode('latin-1')!r} too long for float {field}")
+        try:
+            raw = bytes.fromhex(tok.decode("ascii").zfill(8))
+        except (ValueError, UnicodeDecodeError):
+            raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}") from None
+        return float(struct.unpack(">f", raw)[0])
+
+    def name5(self, field: str) -> str:
+        return self._next(field).decode("latin-1")
+
+    def string(self, field: str) -> str:
+        n = self.uint("u16", f"{field} length")
+        # A string may contain spaces: take exactly n bytes after the length token.
+        end = self._pos + n
+        if end > len(self._data):
+            raise DecodeError(f"{field} length {n} exceeds the telegram")
+        s = self._data[self._pos : end]
+        self._pos = end + 1
+        return s.decode("latin-1")
+
+    def array(self, kind: str, n: int, field: str) -> U32Array:
+        if n == 0:
+            return np.zeros(0, dtype=np.uint32)
+        data = self._data
+        start = self._pos
+        if self._spaces is None:
+            # Every separator position, found once per telegram in C.
+            self._spaces = np.flatnonzero(np.frombuffer(data, dtype=np.uint8) == 0x20)
+        sp = self._spaces
+        k = int(np.searchsorted(sp, start))  # first separator at or after start
+        left = sp.size - k + 1 if start < len(data) else 0
+        if n > left:
+            raise DecodeError(f"count {n} of {field} exceeds the telegram ({left} tokens left)")
+        end = int(sp[k + n - 1]) if k + n - 1 < sp.size else len(data)
+        self._pos = end + 1
+        return parse_hex_array(data[start:end], n, kind, field)
+
+    def rest(self) -> bytes:
+        r = self._data[self._pos :]
+        self._pos = len(self._data) + 1
+        return r
+
+    def done(self) -> bool:
+        return self._pos >= len(self._data)
+
+    def finish(self, what: str) -> None:
+        if self._pos < len(self._data):
+            left = self._data[self._pos :].count(b" ") + 1
+            raise DecodeError(f"{left} unexpected trailing tokens after {what}")
+
+
+def _hex_u(v: int) -> bytes:
+    return b"%X" % v
+
+
+class TokenWriter:
+    """CoLa A arguments. ``decimal_signed`` writes signed values as ``+n``/``-n`` (the
+    host → device form); otherwise two's complement hex (the device → host form)."""
+
+    def __init__(self, *, decimal_signed: bool = False) -> None:
+        self._toks: list[bytes] = []
+        self._decimal_signed = decimal_signed
+
+    def uint(self, kind: str, value: int) -> None:
+        _check_range(kind, value, False)
+        self._toks.append(_hex_u(value))
+
+    def sint(self, kind: str, value: int) -> None:
+        _check_range(kind, value, True)
+        if self._decimal_signed:
+            self._toks.append(b"%+d" % value)
+        else:
+            self._toks.append(_hex_u(value & ((1 << (_WIDTH[kind] * 8)) - 1)))
+
+    def f32(self, value: float) -> None:
+        self._toks.append(struct.pack(">f", value).hex().upper().encode())
+
+    def name5(self, value: str) -> None:
+        self._toks.append(value.encode("latin-1"))
+
+    def string(self, value: str) -> None:
+        b = value.encode("latin-1")
+        self._toks.append(_hex_u(len(b)))
+        self._toks.append(b)
+
+    def array(self, kind: str, values: NDArray[np.generic]) -> None:
+        if values.size == 0:
+            return
+        # '%X' over a joined format string runs in C; far faster than per-value f-strings.
+        v = values.astype(np.int64)
+        if int(v.min()) < 0 or int(v.max()) >= 1 << (_WIDTH[kind] * 8):
+            raise ValueError(f"array values do not fit {kind}")
+        fmt = " ".join(["%X"] * v.size)
+        self._toks.append((fmt % tuple(v.tolist())).encode("ascii"))
+
+    def raw(self, data: bytes) -> None:
+        if data:
+            self._toks.append(data)
+
+    def getvalue(self) -> bytes:
+        return b" ".join(self._toks)
+
+
+# ---------------------------------------------------------------------------- CoLa B
+_FMT = {"u8": ">B", "u16": ">H", "u32": ">I", "i8": ">b", "i16": ">h", "i32": ">i"}
+_NP = {"u8": ">u1", "u16": ">u2", "u32": ">u4"}
+
+
+class BinReader:
+    def __init__(self, args: bytes) -> None:
+        self._data = args
+        self._pos = 0
+
+    def _take(self, n: int, field: str) -> int:
+        p = self._pos
+        if p + n > len(self._data):
+            raise DecodeError(
+                f"telegram too short for {field}: need {n} bytes at offset {p}, "
+                f"{max(len(self._data) - p, 0)} left"
+            )
+        self._pos = p + n
+        return p
+
+    def uint(self, kind: str, field: str) -> int:
+        p = self._take(_WIDTH[kind], field)
+        return int(struct.unpack_from(_FMT[kind], self._data, p)[0])
+
+    def sint(self, kind: str, field: str) -> int:
+        p = self._take(_WIDTH[kind], field)
+        return int(struct.unpack_from(_FMT["i" + kind[1:]], self._data, p)[0])
+
+    def f32(self, field: str) -> float:
+        p = self._take(4, field)
+        return float(struct.unpack_from(">f", self._data, p)[0])
+
+    def name5(self, field: str) -> str:
+        p = self._take(5, field)
+        return self._data[p : p + 5].decode("latin-1")
+
+    def string(self, field: str) -> str:
+        n = self.uint("u16", f"{field} length")
+        p = self._take(n, field)
+        return self._data[p : p + n].decode("latin-1")
+
+    def array(self, kind: str, n: int, field: str) -> U32Array:
+        w = _WIDTH[kind]
+        left = len(self._data) - self._pos
+        if n * w > left:
+            raise DecodeError(f"count {n} of {field} exceeds the telegram ({left} bytes left)")
+        p = self._take(n * w, field)
+        return np.frombuffer(self._data, dtype=_NP[kind], count=n, offset=p).astype(np.uint32)
+
+    def rest(self) -> bytes:
+        r = self._data[self._pos :]
+        self._pos = len(self._data)
+        return r
+
+    def done(self) -> bool:
+        return self._pos >= len(self._data)
+
+    def finish(self, what: str) -> None:
+        left = len(self._data) - self._pos
+        if left > 0:
+            raise DecodeError(f"{left} unexpected trailing bytes after {what}")
+
+
+class BinWriter:
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+
+    def uint(self, kind: str, value: int) -> None:
+        _check_range(kind, value, False)
+        self._parts.append(struct.pack(_FMT[kind], value))
+
+    def sint(self, kind: str, value: int) -> None:
+        _check_range(kind, value, True)
+        self._parts.append(struct.pack(_FMT["i" + kind[1:]], value))
+
+    def f32(self, value: float) -> None:
+        self._parts.append(struct.pack(">f", value))
+
+    def name5(self, value: str) -> None:
+        b = value.encode("latin-1")
+        if len(b) != 5:
+            raise ValueError(f"channel name {value!r} is not 5 bytes")
+        self._parts.append(b)
+
+    def string(self, value: str) -> None:
+        b = value.encode("latin-1")
+        self._parts.append(struct.pack(">H", len(b)) + b)
+
+    def array(self, kind: str, values: NDArray[np.generic]) -> None:
+        v = values.astype(np.int64)
+        if v.size and (int(v.min()) < 0 or int(v.max()) >= 1 << (_WIDTH[kind] * 8)):
+            raise ValueError(f"array values do not fit {kind}")
+        self._parts.append(v.astype(_NP[kind]).tobytes())
+
+    def raw(self, data: bytes) -> None:
+        self._parts.append(data)
+
+    def getvalue(self) -> bytes:
+        return b"".join(self._parts)

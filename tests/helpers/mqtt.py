@@ -52,6 +52,10 @@ class Broker:
         self.proc: subprocess.Popen[bytes] | None = None
         self.conf = workdir / "mosquitto.conf"
         lines = [f"listener {self.port} 127.0.0.1", "persistence false", "log_dest stderr"]
+        if os.geteuid() == 0:
+            # Started as root, mosquitto would switch to its own user, which cannot read
+            # files in pytest's private temp dir.
+            lines.append("user root")
         if users:
             pwfile = workdir / "passwd"
             pwfile.write_text("")

@@ -100,3 +100,34 @@ async def wait_for(pred: Any, timeout: float = 20.0, interval: float = 0.05) -> 
         if loop.time() > deadline:
             pytest.fail(f"condition not met within {timeout} s")
         await asyncio.sleep(interval)
+
+
+@contextlib.asynccontextmanager
+async def running_server(settings: Any, **app_kwargs: Any) -> AsyncIterator[tuple[str, Any]]:
+    """The app under a real uvicorn server on a loopback port, in this event loop.
+
+    Yields (base_url, app); the lifespan (service start/stop) runs exactly as in production.
+    """
+    import uvicorn
+
+    from roompose.api.app import create_app
+
+    app = create_app(settings, **app_kwargs)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    port = sock.getsockname()[1]
+    config = uvicorn.Config(app, log_level="warning", lifespan="on", ws="websockets-sansio")
+    server = uvicorn.Server(config)
+    task = asyncio.create_task(server.serve(sockets=[sock]))
+    try:
+        await wait_for(lambda: server.started or task.done(), timeout=60)
+        if task.done():
+            task.result()  # re-raise the startup failure
+            pytest.fail("the server stopped during startup")
+        yield f"http://127.0.0.1:{port}", app
+    finally:
+        server.should_exit = True
+        try:
+            await asyncio.wait_for(task, timeout=30)
+        finally:
+            sock.close()

@@ -252,6 +252,19 @@ class RoomStore:
         self.cache.put(checksum, room)
         return StoredRoom(rid, room.name, version, checksum, when, source)
 
+    async def ensure_room(self, doc: Any, *, room_id: str, source: str) -> StoredRoom:
+        """The stored version of ``room_id`` with exactly this document, storing it if new."""
+        norm = room_to_doc(parse_room(doc))
+        checksum = canonical_checksum(norm)
+        try:
+            versions = await self.room_versions(room_id)
+        except NotFound:
+            versions = []
+        for v in reversed(versions):
+            if v.checksum == checksum:
+                return v
+        return await self.put_room(norm, room_id=room_id, source=source)
+
     async def list_rooms(self) -> list[StoredRoom]:
         q = (
             select(

@@ -1,0 +1,214 @@
+"""FastAPI app factory: lifespan (one TaskGroup for every task), errors as JSON, limits, CORS.
+
+``create_app(settings)`` builds the app without starting anything; the lifespan starts the
+:class:`roompose.runtime.service.Service` and stops it on shutdown.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.middleware.cors import CORSMiddleware
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
+
+from roompose import __version__
+from roompose.errors import (
+    Conflict,
+    InputError,
+    NotFound,
+    RoomposeError,
+    RoomValidationError,
+)
+from roompose.runtime.service import Service, SourceFactory, sensor_client_factory
+from roompose.settings import Settings
+
+log = logging.getLogger("roompose.api")
+STATIC = Path(__file__).parent / "static"
+PREFIX = "/api/v1"
+
+_HTTP_CODES = {
+    400: "bad_request",
+    401: "unauthorized",
+    403: "forbidden",
+    404: "not_found",
+    405: "method_not_allowed",
+    406: "not_acceptable",
+    409: "conflict",
+    413: "payload_too_large",
+    415: "unsupported_media_type",
+    422: "invalid_input",
+    500: "internal_error",
+    503: "unavailable",
+}
+
+
+def error_response(status: int, code: str, detail: str, **extra: Any) -> JSONResponse:
+    body: dict[str, Any] = {"error": code, "detail": detail}
+    body.update({k: v for k, v in extra.items() if v is not None})
+    headers = {"WWW-Authenticate": "Bearer"} if status == 401 else None
+    return JSONResponse(body, status_code=status, headers=headers)
+
+
+class BodyLimit:
+    """Reject request bodies over ``limit`` bytes with 413, by header or while streaming."""
+
+    def __init__(self, app: ASGIApp, limit: int) -> None:
+        self.app = app
+        self.limit = limit
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        for k, v in scope.get("headers", []):
+            if k == b"content-length":
+                try:
+                    too_big = int(v) > self.limit
+                except ValueError:
+                    too_big = False
+                if too_big:
+                    await self._reject(scope, receive, send)
+                    return
+        seen = 0
+        started = False
+
+        async def limited() -> Message:
+            nonlocal seen
+            msg = await receive()
+            if msg["type"] == "http.request":
+                seen += len(msg.get("body", b""))
+                if seen > self.limit:
+                    raise _TooLarge
+            return msg
+
+        async def tracking_send(msg: Message) -> None:
+            nonlocal started
+            if msg["type"] == "http.response.start":
+                started = True
+            await send(msg)
+
+        try:
+            await self.app(scope, limited, tracking_send)
+        except _TooLarge:
+            if not started:
+                await self._reject(scope, receive, send)
+
+    async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
+        resp = error_response(413, "payload_too_large", f"request body exceeds {self.limit} bytes")
+        await resp(scope, receive, send)
+
+
+class _TooLarge(Exception):
+    pass
+
+
+def create_app(
+    settings: Settings | None = None,
+    *,
+    source_factory: SourceFactory | None = sensor_client_factory,
+) -> FastAPI:
+    settings = settings or Settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        svc = Service(settings, source_factory=source_factory)
+        app.state.service = svc
+        async with asyncio.TaskGroup() as tg:
+            await svc.start(tg)
+            try:
+                yield
+            finally:
+                await svc.stop()
+
+    app = FastAPI(
+        title="roompose",
+        version=__version__,
+        description="Room localization for NAV-350 vehicles: poses, rooms, surveys.",
+        lifespan=lifespan,
+        responses={
+            401: {"model": _error_model(), "description": "Missing or unknown bearer token"},
+            403: {"model": _error_model(), "description": "The token's role may not do this"},
+        },
+    )
+    app.state.settings = settings
+    app.state.service = None
+
+    @app.exception_handler(RoomValidationError)
+    async def _room_invalid(_: Request, exc: RoomValidationError) -> JSONResponse:
+        return error_response(422, "invalid_room", str(exc), path=exc.path)
+
+    @app.exception_handler(NotFound)
+    async def _not_found(_: Request, exc: NotFound) -> JSONResponse:
+        return error_response(404, "not_found", str(exc))
+
+    @app.exception_handler(Conflict)
+    async def _conflict(_: Request, exc: Conflict) -> JSONResponse:
+        return error_response(409, "conflict", str(exc))
+
+    @app.exception_handler(InputError)
+    async def _bad_input(_: Request, exc: InputError) -> JSONResponse:
+        return error_response(422, "invalid_input", str(exc))
+
+    @app.exception_handler(RoomposeError)
+    async def _roompose(_: Request, exc: RoomposeError) -> JSONResponse:
+        log.error("request failed: %s", exc)
+        return error_response(503, "unavailable", str(exc))
+
+    @app.exception_handler(StarletteHTTPException)
+    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+        code = _HTTP_CODES.get(exc.status_code, "error")
+        detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
+        return error_response(exc.status_code, code, detail)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
+        errs = exc.errors()
+        first = errs[0] if errs else {"loc": (), "msg": "invalid request"}
+        loc = ".".join(str(p) for p in first.get("loc", ()))
+        return error_response(422, "invalid_request", f"{loc}: {first.get('msg')}", path=loc or None)
+
+    @app.exception_handler(Exception)
+    async def _internal(_: Request, exc: Exception) -> JSONResponse:
+        log.exception("unhandled error", exc_info=exc)
+        return error_response(500, "internal_error", "internal error; see the service log")
+
+    from roompose.api import health, rooms, sensors, surveys, ws
+
+    app.include_router(health.router)
+    app.include_router(sensors.router, prefix=PREFIX)
+    app.include_router(rooms.router, prefix=PREFIX)
+    app.include_router(surveys.router, prefix=PREFIX)
+    app.include_router(ws.router, prefix=PREFIX)
+
+    @app.get("/", include_in_schema=False)
+    async def index() -> Response:
+        return FileResponse(STATIC / "index.html", media_type="text/html")
+
+    app.mount("/static", StaticFiles(directory=STATIC), name="static")
+
+    if settings.http.cors_origins:
+        app.add_middleware(
+            CORSMiddleware,
+            allow_origins=settings.http.cors_origins,
+            allow_methods=["GET", "POST", "PUT", "DELETE"],
+            allow_headers=["Authorization", "Content-Type"],
+        )
+    app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
+    return app
+
+
+def _error_model() -> Any:
+    from roompose.api.schemas import ErrorOut
+
+    return ErrorOut

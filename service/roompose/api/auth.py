@@ -1,0 +1,61 @@
+"""Bearer tokens with roles: ``viewer`` reads, ``operator`` also mutates.
+
+With no tokens configured every call is allowed (the default bind is loopback).
+"""
+
+from __future__ import annotations
+
+import hmac
+from typing import Annotated, Literal
+
+from fastapi import Depends, HTTPException, Request, WebSocket
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+_bearer = HTTPBearer(auto_error=False, description="A token from `auth.tokens`.")
+Role = Literal["viewer", "operator"]
+_RANK = {"viewer": 0, "operator": 1}
+
+
+def role_of(tokens: dict[str, str], token: str | None) -> str | None:
+    if token is None:
+        return None
+    for secret, role in tokens.items():
+        # Constant-time compare: the token is a secret.
+        if hmac.compare_digest(secret.encode(), token.encode()):
+            return role
+    return None
+
+
+def _check(tokens: dict[str, str], token: str | None, need: Role) -> None:
+    if not tokens:
+        return
+    role = role_of(tokens, token)
+    if role is None:
+        raise HTTPException(401, "a valid bearer token is required")
+    if _RANK[role] < _RANK[need]:
+        raise HTTPException(403, f"the {role} role may not do this; an {need} token is needed")
+
+
+def requires(need: Role) -> object:
+    async def dep(
+        request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
+    ) -> None:
+        _check(request.app.state.settings.auth.tokens, cred.credentials if cred else None, need)
+
+    return Depends(dep)
+
+
+def ws_allowed(ws: WebSocket) -> bool:
+    """WebSockets from browsers cannot set headers: accept ``?token=`` as well."""
+    tokens = ws.app.state.settings.auth.tokens
+    if not tokens:
+        return True
+    token = ws.query_params.get("token")
+    auth = ws.headers.get("authorization", "")
+    if auth.lower().startswith("bearer "):
+        token = auth[7:].strip()
+    return role_of(tokens, token) is not None
+
+
+viewer = requires("viewer")
+operator = requires("operator")

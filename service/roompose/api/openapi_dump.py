@@ -1,0 +1,35 @@
+"""Write the app's OpenAPI document: ``python -m roompose.api.openapi_dump openapi/openapi.json``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+
+def openapi_document() -> dict[str, Any]:
+    from roompose.api.app import create_app
+    from roompose.settings import Settings
+
+    doc: dict[str, Any] = create_app(Settings()).openapi()
+    return doc
+
+
+def render() -> str:
+    return json.dumps(openapi_document(), indent=2, sort_keys=True) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = sys.argv[1:] if argv is None else argv
+    if len(args) != 1:
+        print("usage: python -m roompose.api.openapi_dump OUTPUT.json", file=sys.stderr)
+        return 2
+    out = Path(args[0])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(render())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

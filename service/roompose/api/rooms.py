@@ -1,0 +1,116 @@
+"""Rooms: upload (validated ``roompose.room/1`` JSON), list, get, delete (409 while active)."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, Path, Query, Request
+from fastapi.responses import JSONResponse
+
+from roompose.api import auth
+from roompose.api.deps import service
+from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
+from roompose.errors import RoomValidationError
+from roompose.runtime.service import Service
+from roompose.store import StoredRoom
+
+router = APIRouter(tags=["rooms"], dependencies=[auth.viewer])
+Svc = Annotated[Service, Depends(service)]
+RoomId = Annotated[str, Path(min_length=1, max_length=128, description="Room id")]
+
+ROOM_DOC_SCHEMA: dict[str, Any] = {
+    "type": "object",
+    "description": "A `roompose.room/1` document (design.md); validated by the service, "
+    "errors name the JSON path.",
+    "required": ["format", "name"],
+    "properties": {
+        "format": {"type": "string", "enum": ["roompose.room/1"]},
+        "name": {"type": "string", "minLength": 1, "maxLength": 200},
+        "walls": {"type": "array", "items": {}},
+        "landmarks": {"type": "array", "items": {"type": "object"}},
+        "points": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
+        "corner_model": {"type": "object"},
+        "meta": {"type": "object"},
+    },
+    "additionalProperties": False,
+}
+
+
+def _active_for(svc: Service, room_id: str) -> list[str]:
+    return sorted(
+        p.id for p in svc.pipelines.values() if p.room is not None and p.room.room_id == room_id
+    )
+
+
+def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
+    return {
+        "id": r.id,
+        "name": r.name,
+        "version": r.version,
+        "checksum": r.checksum,
+        "created": r.created.isoformat().replace("+00:00", "Z"),
+        "source": r.source,
+        "active_for": _active_for(svc, r.id),
+    }
+
+
+@router.post(
+    "/rooms",
+    status_code=201,
+    response_model=RoomInfo,
+    summary="Upload a room document (stored as the next version of the room named by it)",
+    dependencies=[auth.operator],
+    openapi_extra={
+        "requestBody": {
+            "required": True,
+            "content": {"application/json": {"schema": ROOM_DOC_SCHEMA}},
+        }
+    },
+    responses={
+        413: {"model": ErrorOut, "description": "Larger than `http.max_upload_bytes`"},
+        422: {"model": ErrorOut, "description": "Invalid document; `path` names the value"},
+    },
+)
+async def upload_room(request: Request, svc: Svc) -> JSONResponse:
+    raw = await request.body()
+    try:
+        doc = json.loads(raw)
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+    stored = await svc.store.put_room(doc, source="upload")
+    return JSONResponse(_info(svc, stored), status_code=201)
+
+
+@router.get("/rooms", response_model=list[RoomInfo], summary="Stored rooms (latest versions)")
+async def list_rooms(svc: Svc) -> list[dict[str, Any]]:
+    return [_info(svc, r) for r in await svc.store.list_rooms()]
+
+
+@router.get(
+    "/rooms/{room_id}",
+    response_model=RoomOut,
+    summary="A stored room with its document",
+    responses={404: {"model": ErrorOut, "description": "Unknown room or version"}},
+)
+async def get_room(
+    room_id: RoomId,
+    svc: Svc,
+    version: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Default: latest")] = None,
+) -> dict[str, Any]:
+    info, doc = await svc.store.get_room(room_id, version)
+    return {**_info(svc, info), "document": doc}
+
+
+@router.delete(
+    "/rooms/{room_id}",
+    status_code=204,
+    summary="Delete a room and all its versions",
+    dependencies=[auth.operator],
+    responses={
+        404: {"model": ErrorOut, "description": "Unknown room"},
+        409: {"model": ErrorOut, "description": "The room is active for a sensor"},
+    },
+)
+async def delete_room(room_id: RoomId, svc: Svc) -> None:
+    await svc.store.delete_room(room_id)

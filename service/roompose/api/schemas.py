@@ -1,0 +1,151 @@
+"""Pydantic models of the HTTP API (requests, responses, errors); they make the OpenAPI file."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+PoseStatusName = Literal["initializing", "tracking", "relocalizing", "lost", "stale"]
+SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
+
+
+class ErrorOut(BaseModel):
+    error: str = Field(description="Machine-readable error code, e.g. `not_found`.")
+    detail: str = Field(description="Human-readable reason.")
+    path: str | None = Field(
+        default=None, description="JSON path of the offending value (room validation)."
+    )
+
+
+class DeviceOut(BaseModel):
+    x: float | None
+    y: float | None
+    theta: float | None
+    reflectors_used: int | None = None
+
+
+class PoseMessage(BaseModel):
+    """The pose message of design.md (also on the WebSocket and MQTT)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    sensor: str
+    seq: int
+    stamp: str = Field(description="UTC ISO 8601 with `Z`: the instant of the scan's start.")
+    sensor_ts_ms: int = Field(description="Device clock (ms) of the scan's first beam.")
+    x: float | None = Field(description="Vehicle x in the room frame (m).")
+    y: float | None = Field(description="Vehicle y in the room frame (m).")
+    theta: float | None = Field(description="Vehicle heading (rad, (-pi, pi]).")
+    covariance: list[list[float | None]] | None = Field(
+        description="3x3 covariance over (x, y, theta), SI units."
+    )
+    quality: float
+    status: PoseStatusName
+    room_id: str | None = Field(description="Active room as `ID@VERSION`.")
+    matched_ratio: float
+    latency_ms: float | None = Field(description="Telegram received to pose on the bus (ms).")
+    device: DeviceOut | None = None
+
+
+class SensorOut(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+    id: str
+    host: str
+    port: int
+    dialect: str
+    connected: bool
+    connection: dict[str, Any] = Field(description="Sensor session state and counters.")
+    mode: Any = Field(default=None, description="Device operating mode when known.")
+    frames: int
+    localized: int
+    drops: int
+    errors: int
+    reconnects: int
+    active_room: str | None
+    status: str | None = Field(description="Status of the latest pose.")
+    poses_by_status: dict[str, int]
+    last_pose_age_s: float | None
+
+
+def _finite(v: float) -> float:
+    if not math.isfinite(v):
+        raise ValueError("must be finite")
+    return v
+
+
+class InitialPoseIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    x: float = Field(ge=-1000, le=1000, description="Vehicle x in the room frame (m).")
+    y: float = Field(ge=-1000, le=1000, description="Vehicle y in the room frame (m).")
+    theta: float = Field(ge=-100, le=100, description="Vehicle heading (rad).")
+    sigma_xy: float = Field(default=0.25, gt=0, le=100, description="Position uncertainty (m).")
+    sigma_theta: float = Field(default=0.1, gt=0, le=10, description="Heading uncertainty (rad).")
+
+    _fin = field_validator("x", "y", "theta", "sigma_xy", "sigma_theta")(_finite)
+
+
+class RoomActivateIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    room_id: str = Field(
+        min_length=1, max_length=200, description="Stored room `ID` (latest) or `ID@VERSION`."
+    )
+
+
+class ActiveRoomOut(BaseModel):
+    sensor: str
+    room_id: str = Field(description="The activated room as `ID@VERSION`.")
+
+
+class InitialPoseOut(BaseModel):
+    sensor: str
+    accepted: bool
+
+
+class RoomInfo(BaseModel):
+    id: str
+    name: str
+    version: int
+    checksum: str = Field(description="SHA-256 of the canonical document.")
+    created: str
+    source: str = Field(description="`upload`, `survey` or `builtin`.")
+    active_for: list[str] = Field(default_factory=list, description="Sensors with it active.")
+
+
+class RoomOut(RoomInfo):
+    document: dict[str, Any] = Field(description="The `roompose.room/1` document.")
+
+
+class SurveyIn(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    sensor: str = Field(min_length=1, max_length=64, description="Sensor whose frames to record.")
+    name: str = Field(min_length=1, max_length=200, description="Name of the room to build.")
+
+
+class SurveyOut(BaseModel):
+    id: str
+    sensor: str
+    name: str
+    state: SurveyState
+    frames: int = Field(description="Frames recorded so far.")
+    coverage: float = Field(
+        description="Recorded share (0..1) of a recommended 640-frame (80 s) exploratory drive."
+    )
+    progress: float = Field(description="Room build progress (0..1).")
+    room_id: str | None = Field(description="The built room (`ID@VERSION`) once done.")
+    error: str | None
+
+
+class Health(BaseModel):
+    status: str
+
+
+class Readiness(BaseModel):
+    ready: bool
+    sensors: dict[str, dict[str, Any]]
+    mqtt: dict[str, Any] | None

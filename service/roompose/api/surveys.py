@@ -1,0 +1,66 @@
+"""Surveys: record a sensor's frames, build the reference room, store it."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Depends, HTTPException, Path
+from fastapi.responses import JSONResponse
+
+from roompose.api import auth
+from roompose.api.deps import service
+from roompose.api.schemas import ErrorOut, SurveyIn, SurveyOut
+from roompose.runtime.service import Service
+from roompose.runtime.surveys import SurveyManager
+
+router = APIRouter(tags=["surveys"], dependencies=[auth.viewer])
+Svc = Annotated[Service, Depends(service)]
+SurveyId = Annotated[str, Path(min_length=1, max_length=64, description="Survey id")]
+_409 = {409: {"model": ErrorOut, "description": "Not allowed in the survey's state"}}
+_404 = {404: {"model": ErrorOut, "description": "Unknown survey"}}
+
+
+def _mgr(svc: Service) -> SurveyManager:
+    if svc.surveys is None:
+        raise HTTPException(503, "the service is starting")
+    return svc.surveys
+
+
+@router.post(
+    "/surveys",
+    status_code=201,
+    response_model=SurveyOut,
+    summary="Start recording a sensor's frames for a new reference room",
+    dependencies=[auth.operator],
+    responses={404: {"model": ErrorOut, "description": "Unknown sensor"}, **_409},
+)
+async def start_survey(body: SurveyIn, svc: Svc) -> JSONResponse:
+    return JSONResponse(await _mgr(svc).start(body.sensor, body.name), status_code=201)
+
+
+@router.get("/surveys/{survey_id}", response_model=SurveyOut, responses=_404)
+async def get_survey(survey_id: SurveyId, svc: Svc) -> dict[str, Any]:
+    return await _mgr(svc).get(survey_id)
+
+
+@router.post(
+    "/surveys/{survey_id}/finish",
+    status_code=202,
+    response_model=SurveyOut,
+    summary="Stop recording and build the room (state `building`, then `done` with `room_id`)",
+    dependencies=[auth.operator],
+    responses={**_404, **_409},
+)
+async def finish_survey(survey_id: SurveyId, svc: Svc) -> JSONResponse:
+    return JSONResponse(await _mgr(svc).finish(survey_id), status_code=202)
+
+
+@router.post(
+    "/surveys/{survey_id}/cancel",
+    response_model=SurveyOut,
+    summary="Cancel a recording or building survey; nothing is stored",
+    dependencies=[auth.operator],
+    responses={**_404, **_409},
+)
+async def cancel_survey(survey_id: SurveyId, svc: Svc) -> dict[str, Any]:
+    return await _mgr(svc).cancel(survey_id)

@@ -1,0 +1,91 @@
+"""Prometheus metrics of one service instance (its own registry, so apps in tests don't clash).
+
+Histograms are observed as poses are produced; counters that other objects already keep
+(sensor reconnects, ring drops, MQTT) are read at scrape time by a collector, so there is one
+source of truth for each number.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable
+from typing import Any
+
+from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
+from prometheus_client.registry import Collector
+
+LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
+
+
+class _LiveCollector(Collector):
+    def __init__(self, snapshot: Callable[[], dict[str, Any]]) -> None:
+        self._snapshot = snapshot
+
+    def collect(self) -> Iterable[Any]:
+        snap = self._snapshot()
+        sensors: dict[str, dict[str, Any]] = snap.get("sensors", {})
+        frames = CounterMetricFamily(
+            "roompose_frames", "Frames received from the sensor", labels=["sensor"]
+        )
+        drops = CounterMetricFamily(
+            "roompose_frames_dropped", "Frames dropped by the ring buffer (localizer behind)",
+            labels=["sensor"],
+        )
+        reconnects = CounterMetricFamily(
+            "roompose_sensor_reconnects", "Sensor reconnections", labels=["sensor"]
+        )
+        connected = GaugeMetricFamily(
+            "roompose_sensor_connected", "1 while the sensor session is up", labels=["sensor"]
+        )
+        for sid, s in sensors.items():
+            frames.add_metric([sid], float(s.get("frames", 0)))
+            drops.add_metric([sid], float(s.get("drops", 0)))
+            reconnects.add_metric([sid], float(s.get("reconnects", 0)))
+            connected.add_metric([sid], 1.0 if s.get("connected") else 0.0)
+        yield from (frames, drops, reconnects, connected)
+        ws = GaugeMetricFamily("roompose_ws_clients", "Open WebSocket pose streams")
+        ws.add_metric([], float(snap.get("ws_clients", 0)))
+        yield ws
+        restarts = CounterMetricFamily("roompose_worker_restarts", "Worker processes restarted")
+        restarts.add_metric([], float(snap.get("worker_restarts", 0)))
+        yield restarts
+        mqtt = snap.get("mqtt")
+        if mqtt:
+            up = GaugeMetricFamily("roompose_mqtt_connected", "1 while connected to the broker")
+            up.add_metric([], 1.0 if mqtt.get("connected") else 0.0)
+            yield up
+            for key in ("published", "dropped", "reconnects", "publish_errors"):
+                c = CounterMetricFamily(f"roompose_mqtt_{key}", f"MQTT bridge: {key}")
+                c.add_metric([], float(mqtt.get(key, 0) or 0))
+                yield c
+
+
+class Metrics:
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry()
+        self.latency = Histogram(
+            "roompose_pose_latency_seconds",
+            "Telegram received to pose on the bus",
+            ["sensor"],
+            buckets=LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.compute = Histogram(
+            "roompose_localize_seconds",
+            "Localizer time per frame inside the worker",
+            ["sensor"],
+            buckets=LATENCY_BUCKETS,
+            registry=self.registry,
+        )
+        self.poses = Counter(
+            "roompose_poses", "Poses produced, by status", ["sensor", "status"], registry=self.registry
+        )
+        self.http_errors = Counter(
+            "roompose_http_errors", "HTTP error responses", ["code"], registry=self.registry
+        )
+
+    def attach(self, snapshot: Callable[[], dict[str, Any]]) -> None:
+        self.registry.register(_LiveCollector(snapshot))
+
+    def render(self) -> bytes:
+        return generate_latest(self.registry)

@@ -1,0 +1,348 @@
+"""One sensor's pipeline: sensor task → ring → pinned worker → pose bus (+ REST state, history).
+
+The sensor callback only pushes into the ring (never waits). The processing task takes one
+frame at a time, so frames of a sensor are localized in order; a room switch or an initial
+pose takes the same lock, so it lands *between* two frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any, Protocol
+
+import numpy as np
+
+from roompose.core import se2
+from roompose.core.types import Pose2D, PoseEstimate, Scan
+from roompose.posemsg import pose_message
+from roompose.runtime import workers as W
+from roompose.runtime.bus import PoseBus
+from roompose.runtime.metrics import Metrics
+from roompose.runtime.ring import Ring, RingClosed
+from roompose.settings import PipelineSettings, SensorSettings
+
+log = logging.getLogger("roompose.pipeline")
+
+#: A resumed pose is trusted this much (the vehicle may have been pushed while we were down).
+RESUME_SIGMA_XY = 0.5
+RESUME_SIGMA_THETA = 0.35
+
+
+class FrameSource(Protocol):
+    """What the pipeline needs of :class:`roompose.runtime.sensor.SensorClient`."""
+
+    async def run(self) -> None: ...
+
+    def status(self) -> dict[str, Any]: ...
+
+
+@dataclass(slots=True)
+class Frame:
+    """A received frame as the pipeline sees it (mirrors ``ReceivedFrame``)."""
+
+    scan: Scan
+    received_at: float
+    received_mono: float
+    nbytes: int = 0
+
+
+@dataclass(slots=True)
+class ActiveRoom:
+    room_id: str
+    version: int
+    checksum: str
+    doc: dict[str, Any]
+
+    @property
+    def ref(self) -> str:
+        return f"{self.room_id}@{self.version}"
+
+
+@dataclass
+class PipelineCounters:
+    frames: int = 0
+    localized: int = 0
+    no_room: int = 0
+    errors: int = 0
+    by_status: dict[str, int] = field(default_factory=dict)
+
+
+class _ClockMap:
+    """Device clock (ms) → wall clock: the smallest recent (received − device) offset.
+
+    The minimum over a window is the least-delayed telegram, i.e. the best estimate of the
+    fixed offset; a scan's start is that offset plus its device stamp.
+    """
+
+    def __init__(self, window: int = 64) -> None:
+        self._offs: deque[float] = deque(maxlen=window)
+
+    def wall(self, stamp_ms: int, received_at: float, duration_s: float) -> float:
+        self._offs.append(received_at - duration_s - stamp_ms / 1000.0)
+        return stamp_ms / 1000.0 + min(self._offs)
+
+    def reset(self) -> None:
+        self._offs.clear()
+
+
+class SensorPipeline:
+    def __init__(
+        self,
+        cfg: SensorSettings,
+        *,
+        pool: W.WorkerPool,
+        bus: PoseBus,
+        metrics: Metrics,
+        opts: PipelineSettings,
+        source_factory: Callable[[SensorSettings, Callable[[Any], None]], FrameSource] | None,
+    ) -> None:
+        self.cfg = cfg
+        self.id = cfg.id
+        self.pool = pool
+        self.bus = bus
+        self.metrics = metrics
+        self.opts = opts
+        self.ring: Ring[Frame] = Ring(opts.ring_size)
+        self.history: deque[dict[str, Any]] = deque(maxlen=opts.history)
+        self.latest: dict[str, Any] | None = None
+        self.latest_mono = 0.0
+        self.last_good: dict[str, Any] | None = None
+        self.room: ActiveRoom | None = None
+        self.counters = PipelineCounters()
+        self.seq = 0
+        self.frame_taps: list[Callable[[str, Frame], None]] = []
+        self._lock = asyncio.Lock()
+        self._clock = _ClockMap()
+        self._generation = -1
+        self._mount = np.array([cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta])
+        self._mount_inv = se2.inverse(self._mount)
+        self._identity_mount = not np.any(self._mount)
+        self._lat_obs = metrics.latency.labels(cfg.id)
+        self._compute_obs = metrics.compute.labels(cfg.id)
+        self.source: FrameSource | None = (
+            source_factory(cfg, self.on_frame) if source_factory is not None else None
+        )
+
+    # --- input ------------------------------------------------------------------------
+
+    def on_frame(self, frame: Any) -> None:
+        """Sensor callback (event-loop thread). Never blocks."""
+        f = frame if isinstance(frame, Frame) else Frame(
+            frame.scan, float(frame.received_at), float(frame.received_mono),
+            int(getattr(frame, "nbytes", 0)),
+        )
+        self.counters.frames += 1
+        for tap in self.frame_taps:
+            try:
+                tap(self.id, f)
+            except Exception:  # a broken tap (survey recorder) must not stop tracking
+                log.exception("frame tap failed for %s", self.id)
+        self.ring.put(f)
+
+    # --- control ------------------------------------------------------------------------
+
+    async def _ensure_loaded(self) -> bool:
+        room = self.room
+        if room is None:
+            return False
+        gen = self.pool.generation[self.pool.pin(self.id)]
+        if gen != self._generation:
+            await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc)
+            self._generation = gen
+        return True
+
+    async def set_room(self, room: ActiveRoom | None, *, initial: tuple[float, ...] | None = None) -> None:
+        """Switch room between two frames; the track restarts (or from ``initial``)."""
+        async with self._lock:
+            if room is None:
+                await self.pool.call(self.id, W.w_unload)
+            else:
+                await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc)
+                self._generation = self.pool.generation[self.pool.pin(self.id)]
+            self.room = room
+            self.last_good = None
+            if room is not None and initial is not None:
+                await self._initial_locked(*initial)
+
+    async def set_initial_pose(
+        self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
+    ) -> bool:
+        async with self._lock:
+            if self.room is None:
+                return False
+            return await self._initial_locked(x, y, theta, sigma_xy, sigma_theta)
+
+    async def _initial_locked(
+        self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
+    ) -> bool:
+        await self._ensure_loaded()
+        sx, sy, sth = x, y, theta
+        if not self._identity_mount:
+            # The operator gives the vehicle pose; the localizer tracks the sensor.
+            sx, sy, sth = (float(v) for v in se2.compose(np.array([x, y, theta]), self._mount))
+        return bool(
+            await self.pool.call(self.id, W.w_initial_pose, sx, sy, sth, sigma_xy, sigma_theta)
+        )
+
+    # --- processing ----------------------------------------------------------------------
+
+    async def process_forever(self) -> None:
+        while True:
+            try:
+                frame = await self.ring.get()
+            except RingClosed:
+                return
+            try:
+                async with self._lock:
+                    await self._process(frame)
+            except W.WorkerGone:
+                self.counters.errors += 1  # reloaded on the next frame (generation bumped)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                self.counters.errors += 1
+                log.exception("sensor %s: frame failed", self.id)
+
+    async def _process(self, frame: Frame) -> None:
+        if not await self._ensure_loaded():
+            self.counters.no_room += 1
+            return
+        res = await self.pool.call(self.id, W.w_localize, W.pack_scan(frame.scan))
+        if res is None:  # the worker lost the room (restart); reload on the next frame
+            self._generation = -1
+            return
+        est, compute_s = W.unpack_estimate(res)
+        self._publish(frame, est, compute_s)
+
+    def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> None:
+        if est.pose is not None and not self._identity_mount:
+            veh = se2.compose(est.pose.as_array(), self._mount_inv)
+            est.pose = Pose2D.from_array(veh)
+        self.seq += 1
+        stamp = self._clock.wall(frame.scan.stamp_ms, frame.received_at, frame.scan.duration())
+        latency_s = time.monotonic() - frame.received_mono
+        assert self.room is not None
+        msg = pose_message(
+            est,
+            sensor=self.id,
+            seq=self.seq,
+            stamp=stamp,
+            room_id=self.room.ref,
+            latency_ms=latency_s * 1000.0,
+            device=frame.scan.device_pose if self.cfg.use_device_pose else None,
+        )
+        self.latest = msg
+        self.latest_mono = time.monotonic()
+        self.history.append(msg)
+        if est.status == "tracking" and est.pose is not None:
+            self.last_good = msg
+        self.counters.localized += 1
+        self.counters.by_status[est.status] = self.counters.by_status.get(est.status, 0) + 1
+        self._lat_obs.observe(latency_s)
+        self._compute_obs.observe(compute_s)
+        self.metrics.poses.labels(self.id, est.status).inc()
+        self.bus.publish(msg)
+
+    # --- views ---------------------------------------------------------------------------
+
+    def current_pose(self) -> dict[str, Any] | None:
+        """The latest pose; marked ``stale`` once it is older than ``stale_after_s``."""
+        if self.latest is None:
+            return None
+        if time.monotonic() - self.latest_mono > self.opts.stale_after_s:
+            return {**self.latest, "status": "stale"}
+        return self.latest
+
+    def poses_since(self, since: datetime | None, limit: int) -> list[dict[str, Any]]:
+        items = list(self.history)
+        if since is not None:
+            iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+            items = [m for m in items if m["stamp"] > iso]
+        return items[-limit:] if limit > 0 else []
+
+    def source_status(self) -> dict[str, Any]:
+        if self.source is None:
+            return {"state": "none", "connected": False}
+        try:
+            st = dict(self.source.status())
+        except Exception as exc:
+            return {"state": "error", "connected": False, "error": str(exc)}
+        return st
+
+    def connected(self) -> bool:
+        st = self.source_status()
+        if "connected" in st:
+            return bool(st["connected"])
+        return str(st.get("state", "")).lower() in ("connected", "streaming", "measuring", "polling")
+
+    def status(self) -> dict[str, Any]:
+        src = self.source_status()
+        latest = self.current_pose()
+        return {
+            "id": self.id,
+            "host": self.cfg.host,
+            "port": self.cfg.port,
+            "dialect": self.cfg.dialect,
+            "connected": self.connected(),
+            "connection": src,
+            "mode": src.get("mode"),
+            "frames": self.counters.frames,
+            "localized": self.counters.localized,
+            "drops": self.ring.dropped,
+            "errors": self.counters.errors,
+            "reconnects": int(src.get("reconnects", 0) or 0),
+            "active_room": self.room.ref if self.room else None,
+            "status": latest["status"] if latest else None,
+            "poses_by_status": dict(self.counters.by_status),
+            "last_pose_age_s": (
+                None if latest is None else round(time.monotonic() - self.latest_mono, 3)
+            ),
+        }
+
+    def ready(self) -> tuple[bool, str]:
+        if not self.connected():
+            return False, "sensor not connected"
+        if self.room is None:
+            return False, "no room active"
+        if self.latest is None or time.monotonic() - self.latest_mono > self.opts.stale_after_s:
+            return False, "no recent pose"
+        return True, "ok"
+
+    # --- lifecycle -----------------------------------------------------------------------
+
+    async def run_source(self) -> None:
+        """Run the sensor session until cancelled; a crash is logged and retried."""
+        if self.source is None:
+            await asyncio.Event().wait()
+            return
+        backoff = 0.5
+        while True:
+            try:
+                await self.source.run()
+                return
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                log.exception("sensor %s: session task failed; restarting", self.id)
+                await asyncio.sleep(backoff)
+                backoff = min(backoff * 2, 10.0)
+
+    def close(self) -> None:
+        self.ring.close()
+
+
+def finite_pose(msg: dict[str, Any] | None) -> tuple[float, float, float] | None:
+    if msg is None:
+        return None
+    vals = (msg.get("x"), msg.get("y"), msg.get("theta"))
+    if any(v is None or not math.isfinite(v) for v in vals):
+        return None
+    return (float(vals[0]), float(vals[1]), float(vals[2]))  # type: ignore[arg-type]
+

@@ -1,0 +1,250 @@
+"""Surveys over HTTP: record a sensor's frames, then build the reference room off the loop.
+
+States: ``recording`` → (finish) ``building`` → ``done`` (room stored, ``room_id`` set) or
+``failed``; ``cancelled`` from recording or building. A sensor that disconnects while recording
+fails the survey: a reference room must come from one continuous drive. The build runs in its
+own spawned process, so tracking of every sensor goes on while it works; the built room and
+the survey's ``done`` are written in one transaction.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing as mp
+from dataclasses import dataclass, field
+from multiprocessing.connection import Connection
+from typing import Any
+
+from roompose.core.types import Scan
+from roompose.errors import Conflict, InputError, NotFound
+from roompose.runtime import workers as W
+from roompose.runtime.pipeline import Frame, SensorPipeline
+from roompose.store import RoomStore
+
+log = logging.getLogger("roompose.surveys")
+
+#: Frames of a good exploratory drive (80 s at 8 Hz, like the paper's survey); coverage is
+#: the recorded share of it.
+RECOMMENDED_FRAMES = 640
+MIN_FRAMES = 8
+
+
+def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> None:
+    """Survey-builder process: scans in, progress messages and a room document out."""
+    try:
+        from roompose.core.room import room_to_doc
+        from roompose.core.survey import build_reference_room
+
+        scans = [W.unpack_scan(p) for p in packed]
+
+        def progress(frac: float, *_: Any) -> None:
+            with contextlib.suppress(Exception):
+                conn.send(("progress", float(frac)))
+
+        room = build_reference_room(scans, name, progress=progress)
+        conn.send(("done", room_to_doc(room)))
+    except BaseException as exc:
+        with contextlib.suppress(Exception):
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+    finally:
+        conn.close()
+
+
+@dataclass
+class _Survey:
+    id: str
+    sensor: str
+    name: str
+    state: str = "recording"
+    frames: list[Scan] = field(default_factory=list)
+    progress: float = 0.0
+    room_id: str | None = None
+    error: str | None = None
+    process: Any = None
+    task: asyncio.Task[None] | None = None
+    was_connected: bool = False
+
+
+class SurveyManager:
+    def __init__(self, store: RoomStore, pipelines: dict[str, SensorPipeline], max_frames: int) -> None:
+        self.store = store
+        self.pipelines = pipelines
+        self.max_frames = max_frames
+        self._active: dict[str, _Survey] = {}  # survey id -> live survey
+        self._by_sensor: dict[str, str] = {}
+        self._ctx = mp.get_context("spawn")
+        for p in pipelines.values():
+            p.frame_taps.append(self._tap)
+
+    # --- recording ------------------------------------------------------------------------
+
+    def _tap(self, sensor: str, frame: Frame) -> None:
+        sid = self._by_sensor.get(sensor)
+        if sid is None:
+            return
+        s = self._active[sid]
+        if s.state == "recording" and len(s.frames) < self.max_frames:
+            s.frames.append(frame.scan)
+            s.was_connected = True
+
+    def watch(self) -> None:
+        """Called periodically: fail recording surveys whose sensor dropped its session."""
+        for s in list(self._active.values()):
+            if s.state != "recording":
+                continue
+            connected = self.pipelines[s.sensor].connected()
+            if connected:
+                s.was_connected = True
+            elif s.was_connected:
+                s.state = "failed"
+                s.error = f"sensor {s.sensor} disconnected during the survey"
+                s.frames.clear()
+                self._by_sensor.pop(s.sensor, None)
+                asyncio.get_running_loop().create_task(self._persist(s))
+
+    async def _persist(self, s: _Survey) -> None:
+        try:
+            await self.store.update_survey(
+                s.id, state=s.state, frames=len(s.frames), coverage=self._coverage(s),
+                progress=s.progress, error=s.error,
+            )
+        except Exception:
+            log.exception("survey %s: could not persist its state", s.id)
+
+    @staticmethod
+    def _coverage(s: _Survey) -> float:
+        return round(min(1.0, len(s.frames) / RECOMMENDED_FRAMES), 4)
+
+    # --- API ------------------------------------------------------------------------------
+
+    async def start(self, sensor: str, name: str) -> dict[str, Any]:
+        if sensor not in self.pipelines:
+            raise NotFound(f"sensor {sensor!r} not found")
+        if not name.strip():
+            raise InputError("the survey needs a non-empty room name")
+        if sensor in self._by_sensor:
+            raise Conflict(f"sensor {sensor!r} is already recording survey {self._by_sensor[sensor]}")
+        rec = await self.store.create_survey(sensor, name)
+        s = _Survey(rec.id, sensor, name, was_connected=self.pipelines[sensor].connected())
+        self._active[rec.id] = s
+        self._by_sensor[sensor] = rec.id
+        return self.view(s)
+
+    def _live(self, survey_id: str) -> _Survey | None:
+        return self._active.get(survey_id)
+
+    async def get(self, survey_id: str) -> dict[str, Any]:
+        s = self._live(survey_id)
+        if s is not None:
+            return self.view(s)
+        rec = await self.store.get_survey(survey_id)
+        return {
+            "id": rec.id, "sensor": rec.sensor, "name": rec.name, "state": rec.state,
+            "frames": rec.frames, "coverage": rec.coverage, "progress": rec.progress,
+            "room_id": rec.room_id, "error": rec.error,
+        }
+
+    def view(self, s: _Survey) -> dict[str, Any]:
+        return {
+            "id": s.id, "sensor": s.sensor, "name": s.name, "state": s.state,
+            "frames": len(s.frames), "coverage": self._coverage(s),
+            "progress": round(s.progress, 4), "room_id": s.room_id, "error": s.error,
+        }
+
+    async def finish(self, survey_id: str) -> dict[str, Any]:
+        s = self._live(survey_id)
+        if s is None:
+            rec = await self.store.get_survey(survey_id)
+            raise Conflict(f"survey {survey_id} is {rec.state}; only a recording survey can finish")
+        if s.state != "recording":
+            raise Conflict(f"survey {survey_id} is {s.state}; only a recording survey can finish")
+        if len(s.frames) < MIN_FRAMES:
+            raise Conflict(
+                f"survey {survey_id} has {len(s.frames)} frames; at least {MIN_FRAMES} are needed"
+            )
+        s.state = "building"
+        self._by_sensor.pop(s.sensor, None)
+        await self._persist(s)
+        s.task = asyncio.get_running_loop().create_task(self._build(s))
+        return self.view(s)
+
+    async def cancel(self, survey_id: str) -> dict[str, Any]:
+        s = self._live(survey_id)
+        if s is None:
+            rec = await self.store.get_survey(survey_id)
+            raise Conflict(f"survey {survey_id} is {rec.state}; it can no longer be cancelled")
+        if s.state not in ("recording", "building"):
+            raise Conflict(f"survey {survey_id} is {s.state}; it can no longer be cancelled")
+        s.state = "cancelled"
+        self._by_sensor.pop(s.sensor, None)
+        if s.process is not None and s.process.is_alive():
+            s.process.kill()
+        if s.task is not None:
+            s.task.cancel()
+        s.frames.clear()
+        await self._persist(s)
+        return self.view(s)
+
+    async def _build(self, s: _Survey) -> None:
+        packed = [W.pack_scan(sc) for sc in s.frames]
+        n_frames = len(packed)
+        recv, send = self._ctx.Pipe(duplex=False)
+        proc = self._ctx.Process(target=_build_main, args=(send, packed, s.name), daemon=True)
+        s.process = proc
+        proc.start()
+        send.close()
+        doc: dict[str, Any] | None = None
+        try:
+            while True:
+                try:
+                    kind, value = await asyncio.to_thread(_recv, recv)
+                except EOFError:
+                    kind, value = "error", "the survey builder exited without a result"
+                if kind == "progress":
+                    s.progress = max(0.0, min(0.99, value))
+                    continue
+                if kind == "done":
+                    doc = value
+                else:
+                    s.error = str(value)
+                break
+        finally:
+            recv.close()
+            await asyncio.to_thread(proc.join, 10)
+            if proc.is_alive():
+                proc.kill()
+        if s.state == "cancelled":
+            return
+        if doc is not None:
+            doc.setdefault("meta", {})
+            doc["meta"] = {**doc["meta"], "source": "survey", "frames": n_frames, "survey": s.id}
+            try:
+                stored = await self.store.finish_survey_with_room(s.id, doc)
+                s.room_id = stored.ref
+                s.state = "done"
+                s.progress = 1.0
+            except Exception as exc:
+                s.error = f"the built room could not be stored: {exc}"
+                doc = None
+        if doc is None:
+            s.state = "failed"
+            await self._persist(s)
+        s.frames.clear()
+
+    async def close(self) -> None:
+        for s in self._active.values():
+            if s.process is not None and s.process.is_alive():
+                s.process.kill()
+            if s.task is not None:
+                s.task.cancel()
+        tasks = [s.task for s in self._active.values() if s.task is not None]
+        for t in tasks:
+            with contextlib.suppress(BaseException):
+                await t
+
+
+def _recv(conn: Connection) -> tuple[str, Any]:
+    msg: tuple[str, Any] = conn.recv()
+    return msg

@@ -1,0 +1,282 @@
+"""The localizer worker pool: one single-process executor per core, sensors pinned to one.
+
+Pinning keeps a sensor's localizer state (its track) inside one process and its frames in
+order; the event loop only ships compact arrays (float32 ranges, a few scalars) across the
+boundary and gets a compact tuple back. The functions prefixed ``w_`` run in the workers.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation, Scan
+
+log = logging.getLogger("roompose.workers")
+
+# ----------------------------------------------------------------------------------------
+# Wire format between the event loop and the workers
+
+
+def pack_scan(scan: Scan) -> tuple[Any, ...]:
+    """A Scan as plain values; ranges as float32 (sub-0.1 mm at 250 m), half the bytes."""
+    rssi = None if scan.rssi is None else np.asarray(scan.rssi, dtype=np.float32)
+    dev = None
+    if scan.device_pose is not None:
+        d = scan.device_pose
+        dev = (d.x, d.y, d.theta, d.reflectors_used, d.mean_deviation, d.nav_mode, d.timestamp_ms)
+    refl = tuple(
+        (r.x, r.y, r.distance, r.bearing, r.global_id, r.local_id, r.quality, r.size)
+        for r in scan.reflectors
+    )
+    return (
+        np.asarray(scan.ranges, dtype=np.float32),
+        scan.angle_start,
+        scan.angle_step,
+        scan.stamp_ms,
+        scan.time_increment,
+        scan.range_min,
+        scan.range_max,
+        rssi,
+        dev,
+        refl,
+    )
+
+
+def unpack_scan(p: tuple[Any, ...]) -> Scan:
+    ranges, a0, da, stamp, dt, rmin, rmax, rssi, dev, refl = p
+    return Scan(
+        ranges=np.asarray(ranges, dtype=np.float64),
+        angle_start=float(a0),
+        angle_step=float(da),
+        stamp_ms=int(stamp),
+        time_increment=float(dt),
+        range_min=float(rmin),
+        range_max=float(rmax),
+        rssi=None if rssi is None else np.asarray(rssi, dtype=np.float64),
+        device_pose=None if dev is None else DevicePose(*dev),
+        reflectors=tuple(ReflectorObservation(*r) for r in refl),
+    )
+
+
+def pack_estimate(est: PoseEstimate, compute_s: float) -> tuple[Any, ...]:
+    pose = None if est.pose is None else (est.pose.x, est.pose.y, est.pose.theta)
+    cov = None if est.covariance is None else np.asarray(est.covariance, dtype=np.float64).tolist()
+    return (
+        pose,
+        cov,
+        est.status,
+        float(est.quality),
+        float(est.matched_ratio),
+        int(est.stamp_ms),
+        est.reason,
+        bool(est.degenerate),
+        bool(est.ambiguous),
+        est.method,
+        int(est.iterations),
+        compute_s,
+    )
+
+
+def unpack_estimate(p: tuple[Any, ...]) -> tuple[PoseEstimate, float]:
+    pose, cov, status, q, mr, stamp, reason, degen, amb, method, iters, compute_s = p
+    est = PoseEstimate(
+        pose=None if pose is None else Pose2D(*pose),
+        covariance=None if cov is None else np.asarray(cov, dtype=np.float64),
+        status=status,
+        quality=q,
+        matched_ratio=mr,
+        stamp_ms=stamp,
+        reason=reason,
+        degenerate=degen,
+        ambiguous=amb,
+        method=method,
+        iterations=iters,
+    )
+    return est, float(compute_s)
+
+
+# ----------------------------------------------------------------------------------------
+# Worker-process side: per-process state of the sensors pinned here
+
+
+@dataclass
+class _SensorSlot:
+    localizer: Any
+    checksum: str
+
+
+_SLOTS: dict[str, _SensorSlot] = {}
+_ROOMS: dict[str, Any] = {}  # checksum -> parsed Room (a sensor switching back is cheap)
+_METHOD = {"name": "default"}
+
+
+def w_init(method: str) -> None:
+    _METHOD["name"] = method
+    # Import the numeric core now so the first frame does not pay for it.
+    import roompose.core.methods  # noqa: F401
+
+
+def w_ping() -> int:
+    return os.getpid()
+
+
+def w_load_room(sensor: str, checksum: str, doc: dict[str, Any] | None) -> bool:
+    """Give ``sensor`` a fresh localizer for the room ``checksum``; doc needed on a cache miss.
+
+    Returns False when the worker does not know the room and no document was sent.
+    """
+    from roompose.core.methods import make_localizer
+    from roompose.core.room import parse_room
+
+    room = _ROOMS.get(checksum)
+    if room is None:
+        if doc is None:
+            return False
+        room = parse_room(doc)
+        _ROOMS[checksum] = room
+        while len(_ROOMS) > 8:
+            _ROOMS.pop(next(iter(_ROOMS)))
+    _SLOTS[sensor] = _SensorSlot(make_localizer(room, _METHOD["name"]), checksum)
+    return True
+
+
+def w_unload(sensor: str) -> None:
+    _SLOTS.pop(sensor, None)
+
+
+def w_initial_pose(
+    sensor: str, x: float, y: float, theta: float, sigma_xy: float, sigma_theta: float
+) -> bool:
+    slot = _SLOTS.get(sensor)
+    if slot is None:
+        return False
+    slot.localizer.set_initial_pose(x, y, theta, sigma_xy, sigma_theta)
+    return True
+
+
+def w_reset(sensor: str) -> bool:
+    slot = _SLOTS.get(sensor)
+    if slot is None:
+        return False
+    slot.localizer.reset()
+    return True
+
+
+def w_localize(sensor: str, packed: tuple[Any, ...]) -> tuple[Any, ...] | None:
+    """One frame through the sensor's localizer; None when the sensor has no room here."""
+    slot = _SLOTS.get(sensor)
+    if slot is None:
+        return None
+    t0 = time.perf_counter()
+    scan = unpack_scan(packed)
+    est = slot.localizer.update(scan)
+    return pack_estimate(est, time.perf_counter() - t0)
+
+
+def w_localize_timed(sensor: str, packed: tuple[Any, ...], queued_wall: float) -> tuple[Any, ...]:
+    """Benchmark helper: time spent waiting in the executor queue plus the result."""
+    start = time.time()
+    return (start - queued_wall, w_localize(sensor, packed))
+
+
+# ----------------------------------------------------------------------------------------
+# Event-loop side
+
+
+class WorkerGone(Exception):
+    """The worker process died; its sensors must reload their rooms."""
+
+
+class WorkerPool:
+    """``n`` single-process executors; :meth:`pin` assigns a sensor to the least-loaded one."""
+
+    def __init__(self, n: int, *, method: str = "default") -> None:
+        self.n = max(1, n)
+        self.method = method
+        self._ctx = mp.get_context("spawn")  # never fork a process that runs an event loop
+        self._execs: list[ProcessPoolExecutor | None] = [None] * self.n
+        self._pins: dict[str, int] = {}
+        self.generation = [0] * self.n
+        self.restarts = 0
+        self.closed = False
+
+    def _make(self, i: int) -> ProcessPoolExecutor:
+        ex = ProcessPoolExecutor(
+            max_workers=1, mp_context=self._ctx, initializer=w_init, initargs=(self.method,)
+        )
+        self._execs[i] = ex
+        return ex
+
+    async def start(self) -> list[int]:
+        """Spawn every worker and wait until each has imported the numeric core."""
+        for i in range(self.n):
+            self._make(i)
+        return list(await asyncio.gather(*(self.call_worker(i, w_ping) for i in range(self.n))))
+
+    def pin(self, sensor: str) -> int:
+        if sensor not in self._pins:
+            load = [0] * self.n
+            for w in self._pins.values():
+                load[w] += 1
+            self._pins[sensor] = int(np.argmin(load))
+        return self._pins[sensor]
+
+    def worker_of(self, sensor: str) -> int:
+        return self.pin(sensor)
+
+    async def call_worker(self, i: int, fn: Callable[..., Any], *args: Any) -> Any:
+        if self.closed:
+            raise WorkerGone("the worker pool is shut down")
+        ex = self._execs[i] or self._make(i)
+        loop = asyncio.get_running_loop()
+        try:
+            return await asyncio.wrap_future(ex.submit(fn, *args), loop=loop)
+        except BrokenProcessPool:
+            # Replace the dead process once; the callers reload their rooms (generation bump).
+            if self._execs[i] is ex:
+                log.error("worker %d died; restarting it", i)
+                self.restarts += 1
+                self.generation[i] += 1
+                ex.shutdown(wait=False, cancel_futures=True)
+                self._make(i)
+            raise WorkerGone(f"worker {i} died") from None
+
+    async def call(self, sensor: str, fn: Callable[..., Any], *args: Any) -> Any:
+        return await self.call_worker(self.pin(sensor), fn, sensor, *args)
+
+    def pids(self) -> list[int]:
+        out = []
+        for ex in self._execs:
+            procs = getattr(ex, "_processes", None) or {}
+            out.extend(int(p) for p in procs)
+        return out
+
+    async def close(self) -> None:
+        self.closed = True
+        execs = [ex for ex in self._execs if ex is not None]
+        self._execs = [None] * self.n
+        procs = [p for ex in execs for p in list((getattr(ex, "_processes", None) or {}).values())]
+        for ex in execs:
+            ex.shutdown(wait=False, cancel_futures=True)
+
+        # Join in a thread: an in-flight frame finishes (milliseconds) or the process is killed.
+        def _join() -> None:
+            for p in procs:
+                p.join(timeout=5)
+                if p.is_alive():
+                    p.kill()
+
+        with contextlib.suppress(Exception):
+            await asyncio.to_thread(_join)

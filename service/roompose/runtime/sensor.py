@@ -1,0 +1,449 @@
+"""The async NAV-350 session: connect, probe, log in, configure, poll forever, reconnect.
+
+One :class:`SensorClient` owns one TCP connection at a time. ``run()`` never returns and
+never raises except :class:`asyncio.CancelledError`: timeouts, EOF, resets, ``sFA`` answers
+and broken frames all end the current session, and the next one starts after a jittered,
+capped exponential backoff. Frames go to the ``on_frame`` callback as :class:`ReceivedFrame`.
+
+Session (PROTOCOL.md)::
+
+    sRN SCdevicestate               (probe; the other dialect is tried when no answer comes)
+    sMN SetAccessMode 3 F4724744
+    sMN mNEVAChangeState 1          (standby)
+    sWN NEVACurrLayer 0
+    sWN NLMDLandmarkDataFormat 0 1 1
+    sWN NAVScanDataFormat 1 1
+    sWN NPOSPoseDataFormat 1 1
+    sMN mNEVAChangeState 4          (or 3 = landmark detection when use_device_pose=False)
+    sMN mNPOSGetData 1 2            (or mNLMDGetData 1 2), again after every answer
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import random
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from roompose.core.types import Scan
+from roompose.errors import DecodeError, DeviceError, ProtocolError, SensorTimeout
+from roompose.nav350 import (
+    MODE_LANDMARK,
+    MODE_NAVIGATION,
+    MODE_STANDBY,
+    PASSWORD_AUTHORIZED_CLIENT,
+    ChangeStateAnswer,
+    ChangeStateRequest,
+    Dialect,
+    ErrorAnswer,
+    Framer,
+    GetLandmarkDataRequest,
+    GetPoseDataRequest,
+    Message,
+    MethodAck,
+    PoseDataAnswer,
+    ReadVariableRequest,
+    SetAccessModeAnswer,
+    SetAccessModeRequest,
+    Telegram,
+    WriteVariableRequest,
+    decode,
+    encode,
+    msg_cmd,
+    msg_name,
+    split_header,
+    to_scan,
+)
+
+log = logging.getLogger(__name__)
+
+SensorState = Literal["connecting", "configuring", "streaming", "backoff", "stopped"]
+DialectSetting = Literal["auto", "A", "B"]
+
+
+@dataclass(frozen=True, slots=True)
+class SensorConfig:
+    """Connection and session settings of one NAV-350."""
+
+    host: str
+    port: int = 2111
+    dialect: DialectSetting = "auto"
+    #: True: navigation mode 4 + ``mNPOSGetData`` (device pose included);
+    #: False: landmark-detection mode 3 + ``mNLMDGetData`` (scans without the device pose).
+    use_device_pose: bool = True
+    request_timeout: float = 2.0
+    #: Mode changes take seconds on a real device (erase/load layout, start the motor).
+    mode_change_timeout: float = 10.0
+    connect_timeout: float = 3.0
+    probe_timeout: float = 1.0
+    backoff_base: float = 0.5
+    backoff_cap: float = 10.0
+    access_level: int = 3
+    password: int = PASSWORD_AUTHORIZED_CLIENT
+    layer: int = 0
+    poll_wait: int = 1
+    poll_mask: int = 2
+    standby_timeout: float = 1.0
+
+
+@dataclass(frozen=True, slots=True)
+class ReceivedFrame:
+    """One scan as received: SI :class:`Scan`, wall and monotonic receive time, wire size."""
+
+    scan: Scan
+    received_at: float
+    received_mono: float
+    nbytes: int
+    error_code: int = 0
+
+
+class _Closed(ConnectionError):
+    """The device closed the connection (EOF)."""
+
+
+class _MalformedAnswer(ProtocolError):
+    """The expected answer arrived but could not be decoded."""
+
+
+@dataclass
+class _Conn:
+    reader: asyncio.StreamReader
+    writer: asyncio.StreamWriter
+    framer: Framer
+    dialect: Dialect
+    pending: list[Telegram] = field(default_factory=list)
+    resyncs_seen: int = 0
+
+
+def _new_counters() -> dict[str, Any]:
+    return {
+        "frames": 0,
+        "bytes": 0,
+        "resyncs": 0,
+        "malformed": 0,
+        "timeouts": 0,
+        "reconnects": 0,
+        "unexpected": 0,
+        "callback_errors": 0,
+        "sfa": {},
+        "error_codes": {},
+    }
+
+
+class SensorClient:
+    """The NAV-350 session task. Run ``await client.run()`` inside a TaskGroup; cancel it to stop.
+
+    ``on_telegram`` (optional) sees every framed telegram received, raw bytes included —
+    the recorder uses it to write a ``.cola`` file exactly as on the wire.
+    """
+
+    def __init__(
+        self,
+        config: SensorConfig,
+        on_frame: Callable[[ReceivedFrame], None],
+        *,
+        on_telegram: Callable[[Telegram], None] | None = None,
+        rng: random.Random | None = None,
+    ) -> None:
+        self.config = config
+        self.on_frame = on_frame
+        self.on_telegram = on_telegram
+        self.state: SensorState = "stopped"
+        self.counters: dict[str, Any] = _new_counters()
+        self.dialect: Dialect | None = None if config.dialect == "auto" else config.dialect
+        self.last_error: str | None = None
+        self.last_frame_at: float | None = None
+        self.connected_since: float | None = None
+        self._rng = rng or random.Random()
+        self._conn: _Conn | None = None
+        self._configured = False
+
+    # ------------------------------------------------------------------ public
+    def status(self) -> dict[str, Any]:
+        c = dict(self.counters)
+        c["sfa"] = dict(self.counters["sfa"])
+        c["error_codes"] = dict(self.counters["error_codes"])
+        return {
+            "host": self.config.host,
+            "port": self.config.port,
+            "state": self.state,
+            "dialect": self.dialect,
+            "mode": MODE_NAVIGATION if self.config.use_device_pose else MODE_LANDMARK,
+            "connected": self._conn is not None,
+            "connected_since": self.connected_since,
+            "last_frame_at": self.last_frame_at,
+            "last_error": self.last_error,
+            "counters": c,
+        }
+
+    async def run(self) -> None:
+        """Stream forever; returns only by cancellation (after trying to go to standby)."""
+        attempt = 0
+        try:
+            while True:
+                self.state = "connecting"
+                frames_before = self.counters["frames"]
+                try:
+                    await self._session()
+                except asyncio.CancelledError:
+                    raise
+                except TimeoutError as exc:
+                    self._fail(f"timeout: {exc}" if str(exc) else "timeout")
+                except SensorTimeout as exc:
+                    self._fail(str(exc))
+                except (OSError, ProtocolError, DeviceError) as exc:
+                    self._fail(f"{type(exc).__name__}: {exc}")
+                except Exception as exc:  # a bug must not kill the sensor task
+                    log.exception("sensor %s: unexpected error", self.config.host)
+                    self._fail(f"{type(exc).__name__}: {exc}")
+                # Not in a finally: on cancellation the open link is still needed for standby.
+                self._close()
+                if self.counters["frames"] > frames_before:
+                    attempt = 0  # the link worked: start the backoff ladder again
+                self.counters["reconnects"] += 1
+                self.state = "backoff"
+                await asyncio.sleep(self._backoff(attempt))
+                attempt += 1
+        except asyncio.CancelledError:
+            await self._standby_on_cancel()
+            self.state = "stopped"
+            raise
+
+    # ----------------------------------------------------------------- session
+    def _backoff(self, attempt: int) -> float:
+        c = self.config
+        ceiling = min(c.backoff_cap, c.backoff_base * (2.0 ** min(attempt, 30)))
+        # Jitter in [ceiling/2, ceiling]: spread reconnect storms, keep a minimum pause.
+        return ceiling * (0.5 + 0.5 * self._rng.random())
+
+    def _fail(self, reason: str) -> None:
+        self.last_error = reason
+        log.warning("sensor %s:%d: %s", self.config.host, self.config.port, reason)
+
+    def _close(self) -> None:
+        conn, self._conn = self._conn, None
+        self._configured = False
+        self.connected_since = None
+        if conn is not None:
+            conn.writer.close()
+
+    async def _session(self) -> None:
+        c = self.config
+        reader, writer = await asyncio.wait_for(
+            asyncio.open_connection(c.host, c.port), c.connect_timeout
+        )
+        self.connected_since = time.time()
+        self.state = "configuring"
+        self._conn = conn = _Conn(reader, writer, Framer(self.dialect), self.dialect or "A")
+        await self._probe(conn)
+        await self._configure(conn)
+        await self._stream(conn)
+
+    async def _probe(self, conn: _Conn) -> None:
+        c = self.config
+        order: list[Dialect] = [self.dialect] if c.dialect != "auto" and self.dialect else []
+        if not order:
+            first: Dialect = self.dialect or "A"
+            order = [first, "B" if first == "A" else "A"]
+        for d in order:
+            conn.dialect = d
+            conn.framer = Framer(None if c.dialect == "auto" else d)
+            conn.pending.clear()
+            try:
+                await self._request(
+                    conn, ReadVariableRequest("SCdevicestate"), c.probe_timeout, probe=True
+                )
+            except SensorTimeout:
+                continue
+            except DeviceError:
+                pass  # an sFA still proves the device reads this dialect
+            detected = conn.framer.dialect or d
+            conn.dialect = detected
+            self.dialect = detected
+            return
+        raise SensorTimeout(f"no answer to sRN SCdevicestate in CoLa {' or '.join(order)}")
+
+    async def _configure(self, conn: _Conn) -> None:
+        c = self.config
+        self.state = "configuring"
+        ans = await self._request(
+            conn, SetAccessModeRequest(c.access_level, c.password), c.request_timeout
+        )
+        if not (isinstance(ans, SetAccessModeAnswer) and ans.success == 1):
+            raise DeviceError(f"login to access level {c.access_level} refused")
+        await self._change_state(conn, MODE_STANDBY)
+        writes = [
+            WriteVariableRequest("NEVACurrLayer", (c.layer,)),
+            WriteVariableRequest("NLMDLandmarkDataFormat", (0, 1, 1)),
+            WriteVariableRequest("NAVScanDataFormat", (1, 1)),
+            WriteVariableRequest("NPOSPoseDataFormat", (1, 1)),
+        ]
+        for w in writes:
+            try:
+                await self._request(conn, w, c.request_timeout)
+            except DeviceError as exc:
+                # Older firmware lacks some format variables; the defaults still stream.
+                log.warning("sensor %s: %s rejected (%s)", c.host, w.name, exc)
+        await self._enter_mode(conn)
+
+    async def _enter_mode(self, conn: _Conn) -> None:
+        mode = MODE_NAVIGATION if self.config.use_device_pose else MODE_LANDMARK
+        await self._change_state(conn, mode)
+        self._configured = True
+
+    async def _change_state(self, conn: _Conn, mode: int) -> None:
+        ans = await self._request(conn, ChangeStateRequest(mode), self.config.mode_change_timeout)
+        if not isinstance(ans, ChangeStateAnswer) or ans.error_code != 0:
+            code = ans.error_code if isinstance(ans, ChangeStateAnswer) else None
+            raise DeviceError(f"mNEVAChangeState {mode} failed (errorCode {code})", code)
+
+    async def _stream(self, conn: _Conn) -> None:
+        c = self.config
+        req: Message = (
+            GetPoseDataRequest(c.poll_wait, c.poll_mask)
+            if c.use_device_pose
+            else GetLandmarkDataRequest(c.poll_wait, c.poll_mask)
+        )
+        wrong_mode = 0
+        while True:
+            try:
+                ans, tel = await self._request_t(conn, req, c.request_timeout)
+            except _MalformedAnswer:
+                continue  # counted; the device waits for the next poll
+            if not isinstance(ans, PoseDataAnswer):
+                raise ProtocolError(f"unexpected answer {type(ans).__name__} to a poll")
+            ec = ans.error_code
+            if ec:
+                codes = self.counters["error_codes"]
+                codes[ec] = codes.get(ec, 0) + 1
+            if ec == 1:
+                # Wrong operating mode (the device was switched or restarted its mode):
+                # enter the mode again on this connection; give up after a few tries.
+                wrong_mode += 1
+                if wrong_mode > 3:
+                    raise DeviceError("device keeps answering errorCode 1 (wrong mode)", 1)
+                self.state = "configuring"
+                await self._enter_mode(conn)
+                continue
+            wrong_mode = 0
+            if ans.dist is None:
+                # No scan (e.g. errorCode 4 without channels): do not spin on a fast device.
+                await asyncio.sleep(0.02)
+                continue
+            try:
+                scan = to_scan(ans)
+            except DecodeError:
+                self.counters["malformed"] += 1
+                continue
+            self.state = "streaming"
+            frame = ReceivedFrame(scan, time.time(), time.monotonic(), tel.size, ec)
+            self.counters["frames"] += 1
+            self.last_frame_at = frame.received_at
+            try:
+                self.on_frame(frame)
+            except Exception:
+                self.counters["callback_errors"] += 1
+                log.exception("sensor %s: frame consumer failed", c.host)
+
+    # ------------------------------------------------------------------- I/O
+    async def _send(self, conn: _Conn, msg: Message) -> None:
+        conn.writer.write(encode(msg, conn.dialect))
+        await conn.writer.drain()
+
+    async def _next_telegram(self, conn: _Conn) -> Telegram:
+        while not conn.pending:
+            data = await conn.reader.read(65536)
+            if not data:
+                raise _Closed("device closed the connection")
+            self.counters["bytes"] += len(data)
+            conn.pending.extend(conn.framer.feed(data))
+            r = conn.framer.resyncs
+            if r != conn.resyncs_seen:
+                self.counters["resyncs"] += r - conn.resyncs_seen
+                conn.resyncs_seen = r
+        t = conn.pending.pop(0)
+        if self.on_telegram is not None:
+            self.on_telegram(t)
+        return t
+
+    async def _request(
+        self, conn: _Conn, msg: Message, timeout: float, *, probe: bool = False
+    ) -> Message:
+        return (await self._request_t(conn, msg, timeout, probe=probe))[0]
+
+    async def _request_t(
+        self, conn: _Conn, msg: Message, timeout: float, *, probe: bool = False
+    ) -> tuple[Message, Telegram]:
+        """Send ``msg`` and wait for its answer, skipping ``sMA`` acks and stray telegrams."""
+        name = msg_name(msg)
+        want_cmd = {"sMN": "sAN", "sWN": "sWA", "sRN": "sRA", "sEN": "sEA"}[msg_cmd(msg)]
+        await self._send(conn, msg)
+        try:
+            async with asyncio.timeout(timeout):
+                while True:
+                    tel = await self._next_telegram(conn)
+                    try:
+                        ans = decode(tel)
+                    except DecodeError as exc:
+                        self.counters["malformed"] += 1
+                        log.debug("sensor %s: malformed telegram: %s", self.config.host, exc)
+                        if self._is_answer_to(tel, want_cmd, name):
+                            raise _MalformedAnswer(str(exc)) from exc
+                        continue
+                    if isinstance(ans, ErrorAnswer):
+                        sfa = self.counters["sfa"]
+                        sfa[ans.code] = sfa.get(ans.code, 0) + 1
+                        raise DeviceError(
+                            f"sFA {ans.code:#x} ({ans.meaning}) to {msg_cmd(msg)} {name}",
+                            ans.code,
+                        )
+                    if msg_cmd(ans) == want_cmd and msg_name(ans) == name:
+                        return ans, tel
+                    if isinstance(ans, MethodAck) and ans.name == name:
+                        continue
+                    self.counters["unexpected"] += 1
+        except TimeoutError:
+            if not probe:  # a silent probe in the wrong dialect is expected, not a fault
+                self.counters["timeouts"] += 1
+            raise SensorTimeout(
+                f"no answer to {msg_cmd(msg)} {name} within {timeout:g} s"
+            ) from None
+
+    @staticmethod
+    def _is_answer_to(tel: Telegram, cmd: str, name: str) -> bool:
+        try:
+            c, n, _ = split_header(tel.payload, tel.dialect)
+        except DecodeError:
+            return False
+        return c == cmd and n == name
+
+    async def _standby_on_cancel(self) -> None:
+        conn = self._conn
+        if conn is None or not self._configured:
+            self._close()
+            return
+        try:
+            async with asyncio.timeout(self.config.standby_timeout):
+                await self._request(conn, ChangeStateRequest(MODE_STANDBY), 1e9)
+        except (Exception, asyncio.CancelledError):  # best effort on the way out
+            pass
+        finally:
+            self._close()
+
+
+async def run_until(client: SensorClient, seconds: float | None) -> None:
+    """Run ``client`` for ``seconds`` (forever when None), then cancel it cleanly."""
+    task = asyncio.create_task(client.run())
+    try:
+        if seconds is None:
+            await task
+        else:
+            await asyncio.sleep(seconds)
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task

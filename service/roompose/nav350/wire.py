@@ -29,7 +29,10 @@ for _i, _c in enumerate(b"0123456789ABCDEF"):
 for _i, _c in enumerate(b"abcdef"):
     _HEX_LUT[_c] = 10 + _i
 _HEX_LUT[0x20] = 0xFE
-_SHIFTS = (np.arange(16, dtype=np.uint64) * np.uint64(4)).astype(np.uint64)
+_HEX_BAD = _HEX_LUT == 0xFF
+_HEX_VAL = np.where(_HEX_LUT < 16, _HEX_LUT, 0).astype(np.uint64)
+# Index vector reused by every array parse (a CoLa A telegram is at most 35 kB).
+_ARANGE = np.arange(1 << 16, dtype=np.intp)
 
 
 class ArgReader(Protocol):
@@ -66,35 +69,39 @@ def _check_range(kind: str, value: int, signed: bool) -> None:
 def parse_hex_array(region: bytes, n: int, kind: str, field: str) -> U32Array:
     """``n`` space-separated hex tokens → uint32 array, vectorised.
 
-    Each digit's weight is 16**(distance to its token's end); one ``reduceat`` sums per token.
+    Each digit is shifted by 4 × (its distance to its token's end); one ``reduceat`` sums the
+    digits of every token. No Python loop over the values.
     """
     if n == 0:
         return np.zeros(0, dtype=np.uint32)
     a = np.frombuffer(region, dtype=np.uint8)
-    d = _HEX_LUT[a]
-    sep = d == 0xFE
-    if int(np.count_nonzero(d == 0xFF)):
-        bad = region.split(b" ")[int(np.count_nonzero(sep[: int(np.argmax(d == 0xFF))]))]
+    size = a.size
+    if _HEX_BAD[a].any():
+        d = _HEX_LUT[a]
+        first = int(np.argmax(d == 0xFF))
+        bad = region.split(b" ")[int(np.count_nonzero(d[:first] == 0xFE))]
         raise DecodeError(f"bad hex token {bad.decode('latin-1')!r} in {field}")
-    sp = np.flatnonzero(sep)
+    sp = np.flatnonzero(a == 0x20)
     if sp.size != n - 1:
         raise DecodeError(f"{field}: expected {n} values, found {sp.size + 1}")
-    ends = np.empty(n, dtype=np.int64)
-    ends[:-1] = sp
-    ends[-1] = a.size
-    starts = np.empty(n, dtype=np.int64)
+    starts = np.empty(n, dtype=np.intp)
     starts[0] = 0
     starts[1:] = sp + 1
+    ends = np.empty(n, dtype=np.intp)
+    ends[:-1] = sp
+    ends[-1] = size
     lengths = ends - starts
-    if int(lengths.min()) == 0:
+    if lengths.min() == 0:
         raise DecodeError(f"empty token in {field}")
-    if int(lengths.max()) > _MAX_HEX_DIGITS[kind]:
+    if lengths.max() > _MAX_HEX_DIGITS[kind]:
         raise DecodeError(f"hex token longer than {kind} in {field}")
-    tok = np.cumsum(sep)  # token index of every byte (separators count into the next)
-    exp = ends[tok] - 1 - np.arange(a.size)
-    digits = np.where(sep, 0, d).astype(np.uint64)
-    contrib = digits << _SHIFTS[np.clip(exp, 0, 15)]
-    return np.add.reduceat(contrib, starts).astype(np.uint32)
+    span = np.empty(n, dtype=np.intp)  # bytes of each token plus its separator
+    span[:-1] = lengths[:-1] + 1
+    span[-1] = lengths[-1]
+    idx = _ARANGE[:size] if size <= _ARANGE.size else np.arange(size, dtype=np.intp)
+    dist = np.repeat(ends, span) - idx - 1  # separators get -1: digit value 0
+    shifts = (dist & 15).astype(np.uint64) << np.uint64(2)
+    return np.add.reduceat(_HEX_VAL[a] << shifts, starts).astype(np.uint32)
 
 
 def _parse_num(tok: bytes, kind: str, signed: bool, field: str) -> int:

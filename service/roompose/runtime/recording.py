@@ -1,0 +1,181 @@
+"""``.cola`` recordings: the raw telegrams received from a sensor, exactly as on the wire.
+
+A recording is the concatenation of the frames the device sent (CoLa A or CoLa B, detected
+from the first bytes). :class:`RecordingWriter` writes one, :class:`RecordingSource` replays
+it as the same :class:`~roompose.runtime.sensor.ReceivedFrame` objects the live client makes
+(as fast as possible, or paced by the device timestamps), :func:`read_scans` is the
+synchronous form for the CLI. Telegrams without a scan (acks, login answers) are skipped;
+malformed ones are counted and skipped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import time
+from collections.abc import AsyncIterator, Iterator
+from pathlib import Path
+from types import TracebackType
+from typing import BinaryIO
+
+from roompose.core.types import Scan
+from roompose.errors import DecodeError, RecordingError
+from roompose.nav350 import Framer, PoseDataAnswer, ScanDataTelegram, Telegram, decode, to_scan
+from roompose.runtime.sensor import ReceivedFrame
+
+CHUNK = 1 << 16
+#: Longest pause replayed in paced mode: a recording that spans a reconnect should not hang.
+MAX_PACED_GAP_S = 1.0
+
+
+class RecordingWriter:
+    """Append received telegrams (or raw bytes) to a ``.cola`` file."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self._f: BinaryIO | None = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        except OSError as exc:
+            raise RecordingError(f"cannot write {self.path}: {exc.strerror}") from exc
+        self.telegrams = 0
+        self.bytes = 0
+
+    def write(self, data: bytes) -> None:
+        if self._f is None:
+            raise RecordingError(f"{self.path} is closed")
+        self._f.write(data)
+        self.bytes += len(data)
+
+    def write_telegram(self, tel: Telegram) -> None:
+        self.write(tel.raw)
+        self.telegrams += 1
+
+    def flush(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+            self._f = None
+
+    def __enter__(self) -> RecordingWriter:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+
+def _open(path: str | os.PathLike[str]) -> BinaryIO:
+    p = Path(path)
+    try:
+        return open(p, "rb")
+    except FileNotFoundError:
+        raise RecordingError(f"recording {p} does not exist") from None
+    except IsADirectoryError:
+        raise RecordingError(f"recording {p} is a directory") from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read recording {p}: {exc.strerror}") from exc
+
+
+class _Decoder:
+    """Framer + decoder + SI conversion shared by the sync and async readers."""
+
+    def __init__(self) -> None:
+        self.framer = Framer()
+        self.malformed = 0
+        self.frames = 0
+
+    def scans(self, chunk: bytes) -> list[tuple[Scan, int, int]]:
+        """(scan, wire size, errorCode) of every scan telegram completed by ``chunk``."""
+        out: list[tuple[Scan, int, int]] = []
+        for tel in self.framer.feed(chunk):
+            try:
+                msg = decode(tel)
+                if not isinstance(msg, PoseDataAnswer | ScanDataTelegram):
+                    continue
+                if isinstance(msg, PoseDataAnswer) and msg.dist is None:
+                    continue  # an answer without a scan (mask 0, errorCode without data)
+                scan = to_scan(msg)
+            except DecodeError:
+                self.malformed += 1
+                continue
+            ec = msg.error_code if isinstance(msg, PoseDataAnswer) else 0
+            self.frames += 1
+            out.append((scan, tel.size, ec))
+        return out
+
+
+def read_scans(path: str | os.PathLike[str]) -> Iterator[Scan]:
+    """Every scan of a recording, in order. Raises :class:`RecordingError` when it holds none."""
+    dec = _Decoder()
+    with _open(path) as f:
+        while chunk := f.read(CHUNK):
+            for scan, _, _ in dec.scans(chunk):
+                yield scan
+    if dec.frames == 0:
+        raise RecordingError(f"recording {Path(path)} holds no scan frames")
+
+
+class RecordingSource:
+    """Async iterator of :class:`ReceivedFrame` from a ``.cola`` file.
+
+    ``paced=True`` sleeps between frames by the difference of their device timestamps
+    (uint32 ms clock, wrap-around handled; gaps capped at :data:`MAX_PACED_GAP_S`).
+    ``received_at``/``received_mono`` are the replay's own clock readings.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], paced: bool = False) -> None:
+        self.path = Path(path)
+        self.paced = paced
+        self._dec = _Decoder()
+        self._f = _open(self.path)  # fail early on a missing file
+
+    @property
+    def frames(self) -> int:
+        return self._dec.frames
+
+    @property
+    def malformed(self) -> int:
+        return self._dec.malformed
+
+    def counters(self) -> dict[str, int]:
+        return {"frames": self.frames, "malformed": self.malformed, **self._dec.framer.counters()}
+
+    def __aiter__(self) -> AsyncIterator[ReceivedFrame]:
+        return self._iterate()
+
+    async def _iterate(self) -> AsyncIterator[ReceivedFrame]:
+        last_ts: int | None = None
+        next_mono = time.monotonic()
+        try:
+            while True:
+                chunk = await asyncio.to_thread(self._f.read, CHUNK)
+                if not chunk:
+                    break
+                for scan, size, ec in self._dec.scans(chunk):
+                    if self.paced:
+                        if last_ts is not None:
+                            dt = ((scan.stamp_ms - last_ts) & 0xFFFFFFFF) / 1000.0
+                            next_mono += min(dt, MAX_PACED_GAP_S)
+                            delay = next_mono - time.monotonic()
+                            if delay > 0:
+                                await asyncio.sleep(delay)
+                        else:
+                            next_mono = time.monotonic()
+                        last_ts = scan.stamp_ms
+                    else:
+                        await asyncio.sleep(0)  # let other tasks run during a fast replay
+                    yield ReceivedFrame(scan, time.time(), time.monotonic(), size, ec)
+        finally:
+            self._f.close()
+        if self._dec.frames == 0:
+            raise RecordingError(f"recording {self.path} holds no scan frames")
+
+    def close(self) -> None:
+        self._f.close()

@@ -24,6 +24,8 @@ import numpy as np
 
 SENSORS = 32
 RATE_HZ = 8.0
+#: ticks before measuring starts (connection warm-up, first allocations)
+WARMUP_TICKS = 4
 
 
 def _mosquitto() -> str | None:
@@ -87,7 +89,6 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
     sent_at: dict[tuple[str, str], float] = {}  # (sensor, stamp) -> monotonic publish time
     latencies: list[float] = []
     received = {"visualization": 0, "pose": 0}
-    measuring = False
     ready = asyncio.Event()
 
     async def subscriber() -> None:
@@ -97,17 +98,15 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
             ready.set()
             async for m in c.messages:
                 now = time.monotonic()
-                if not measuring:
-                    continue
                 body = json.loads(bytes(m.payload))
-                if str(m.topic).endswith("/visualization"):
-                    received["visualization"] += 1
+                vis = str(m.topic).endswith("/visualization")
+                if vis:
                     key = (sensor_of.get(body.get("serialNumber"), ""), body.get("timestamp"))
                 else:
-                    received["pose"] += 1
                     key = (body.get("sensor"), body.get("stamp"))
                 t0 = sent_at.get(key)
-                if t0 is not None:
+                if t0 is not None:  # only messages of the measured ticks count
+                    received["visualization" if vis else "pose"] += 1
                     latencies.append(now - t0)
 
     bridge_task = asyncio.create_task(bridge.run())
@@ -117,13 +116,15 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
         await asyncio.sleep(0.01)
     rng = np.random.default_rng(5)
     period = 1.0 / RATE_HZ
-    n_ticks = int(seconds * RATE_HZ)
+    n_ticks = int(seconds * RATE_HZ) + WARMUP_TICKS
     offered = 0
     start = time.monotonic()
     base_wall = time.time()
-    published0 = bridge.status()["published"]
-    measuring = True
     for k in range(n_ticks):
+        if k == WARMUP_TICKS:
+            measured_from = time.monotonic()
+            published0 = bridge.status()["published"]
+            dropped0 = bridge.status()["dropped"]
         for i, s in enumerate(sensors):
             # stagger sensors over the period, as real sensors are not phase-locked
             target = start + k * period + i * period / SENSORS
@@ -141,12 +142,12 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
             msg = pose_message(
                 est, sensor=s, seq=k, stamp=base_wall + k * period + i * 1e-3, room_id="bench@1"
             )
-            sent_at[(s, msg["stamp"])] = time.monotonic()
+            if k >= WARMUP_TICKS:
+                sent_at[(s, msg["stamp"])] = time.monotonic()
+                offered += 2
             bus.publish(msg)
-            offered += 2
-    elapsed_offer = time.monotonic() - start
+    elapsed_offer = time.monotonic() - measured_from
     await asyncio.sleep(0.5)  # let the tail arrive
-    measuring = False
     st = bridge.status()
     for t in (bridge_task, sub_task):
         t.cancel()
@@ -163,7 +164,7 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
         "delivered_msgs_per_s": round(delivered / elapsed_offer, 1),
         "delivered_ratio": round(delivered / offered, 4) if offered else 0.0,
         "published_by_bridge": st["published"] - published0,
-        "dropped": st["dropped"],
+        "dropped": st["dropped"] - dropped0,
         "latency_ms_p50": round(float(np.percentile(lat, 50)), 3) if lat.size else None,
         "latency_ms_p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
         "latency_ms_max": round(float(lat.max()), 3) if lat.size else None,

@@ -1,0 +1,241 @@
+"""Phase 2, step 5: the corner-based first pose (the paper's geometric alignment).
+
+The paper: the centre of the room is the mean of the corner vectors (true for any rectangle)
+and the heading is the mean angle of the walls to the standard frame, with a landmark (the
+marker) to tell the walls apart. Generalised here so it works on rooms it has not seen:
+
+1. heading: the walls' mean direction modulo the room's symmetry (π/2 for rectilinear rooms,
+   a doubled-angle ... 4φ circular mean of the fitted arm lines), giving 4 candidate headings;
+   non-rectilinear rooms get their heading hypotheses from pairs of corners instead;
+2. translation per heading: corners matched to the reference corners (exhaustive over the few
+   pairs); the translation is then the paper's formula, mean(reference corners) −
+   R·mean(frame corners) over the matched corners — for a rectangle seen whole that is exactly
+   "centre = mean of the corner vectors";
+3. the candidates are told apart by the marker when one was classified, and generically by
+   their alignment score against the reference room (a callable), so a recess, a pillar or a
+   reflector post breaks the rectangle's symmetry without being named.
+
+Failure reasons are explicit: fewer than 3 corners, inconsistent walls, corners that match
+nothing, no marker (symmetric candidates that nothing separates).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from roompose.core.room import Room
+from roompose.core.se2 import fit_se2, rot
+from roompose.core.types import FloatArray, wrap_angle
+
+#: Scores ``(P, 3)`` candidate poses → ``(P,)`` errors (lower is better).
+Scorer = Callable[[FloatArray], FloatArray]
+
+
+@dataclass(frozen=True)
+class RoomGeometry:
+    """What the geometric step needs from a reference room."""
+
+    corners: FloatArray  # (m, 2)
+    markers: FloatArray  # (q, 2)
+    direction: float  # dominant wall direction (rad, modulo pi/2 when rectilinear)
+    rectilinear: bool
+
+
+def dominant_direction(angles: FloatArray, weights: FloatArray | None = None, order: int = 4) -> tuple[float, float]:
+    """Circular mean of line angles modulo 2π/order and the share of lines agreeing with it
+    to within 10° (1 = all walls consistent)."""
+    a = np.asarray(angles, dtype=np.float64).ravel()
+    w = np.ones_like(a) if weights is None else np.asarray(weights, dtype=np.float64).ravel()
+    ok = np.isfinite(a) & np.isfinite(w)
+    a, w = a[ok], w[ok]
+    if len(a) == 0 or w.sum() <= 0:
+        return 0.0, 0.0
+    z = (w * np.exp(1j * order * a)).sum()
+    mean = float(np.angle(z)) / order
+    # Refine on the agreeing lines only, so a few diagonal walls do not tilt the mean.
+    dev = np.abs(np.angle(np.exp(1j * order * (a - mean)))) / order
+    agree = dev < math.radians(10.0)
+    if agree.any():
+        z2 = (w[agree] * np.exp(1j * order * (a[agree] - mean))).sum()
+        mean += float(np.angle(z2)) / order
+    share = float(w[agree].sum() / w.sum())
+    return mean, share
+
+
+def room_geometry(room: Room) -> RoomGeometry:
+    """Reference corners (polygon vertices and corner landmarks), markers and wall direction."""
+    parts: list[FloatArray] = [p for p in room.polygons]
+    lm_c = [(lm.x, lm.y) for lm in room.landmarks if lm.kind == "corner"]
+    if lm_c:
+        parts.append(np.asarray(lm_c, dtype=np.float64))
+    corners = np.vstack(parts) if parts else np.zeros((0, 2))
+    if len(corners):
+        corners = np.unique(np.round(corners, 4), axis=0)
+    markers = np.asarray([(lm.x, lm.y) for lm in room.landmarks if lm.kind == "marker"],
+                         dtype=np.float64).reshape(-1, 2)
+    seg = room.segments()
+    if len(seg):
+        d = seg[:, 2:] - seg[:, :2]
+        ang = np.arctan2(d[:, 1], d[:, 0])
+        w = np.hypot(d[:, 0], d[:, 1])
+    elif room.points is not None and len(room.points) > 10:
+        from roompose.core.align.paper import build_field
+
+        f = build_field(room.points[:, :2], res=0.05)
+        ang = np.arctan2(f.normals[:, 1], f.normals[:, 0])
+        w = np.ones(len(ang))
+    else:
+        ang, w = np.zeros(0), np.zeros(0)
+    direction, share = dominant_direction(ang, w)
+    return RoomGeometry(corners, markers, direction, share >= 0.8)
+
+
+@dataclass(frozen=True)
+class GeometricPose:
+    """The first pose, or why there is none. ``candidates`` is (k, 5): x, y, θ, inliers, score."""
+
+    pose: FloatArray | None
+    reason: str | None
+    corners: int
+    matched: int
+    ambiguous: bool
+    marker_seen: bool
+    score: float
+    candidates: FloatArray
+
+
+def _fail(reason: str, corners: int, cands: FloatArray | None = None) -> GeometricPose:
+    c = np.zeros((0, 5)) if cands is None else cands
+    return GeometricPose(None, reason, corners, 0, False, False, math.nan, c)
+
+
+def _best_translation(rc: FloatArray, ref: FloatArray, tol: float) -> tuple[FloatArray, int, float] | None:
+    """Translation aligning rotated frame corners ``rc`` (k, 2) with reference corners (m, 2):
+    every frame-corner/reference-corner pairing is a hypothesis; the one matching most corners
+    wins, then the mean of the matched corner vectors gives the translation."""
+    k, m = len(rc), len(ref)
+    if k == 0 or m == 0:
+        return None
+    t = (ref[None, :, :] - rc[:, None, :]).reshape(-1, 2)  # (k·m, 2)
+    moved = rc[None, :, :] + t[:, None, :]  # (H, k, 2)
+    d = np.hypot(moved[..., None, 0] - ref[None, None, :, 0], moved[..., None, 1] - ref[None, None, :, 1])
+    dmin = d.min(axis=2)  # (H, k)
+    inl = dmin < tol
+    cnt = inl.sum(axis=1)
+    cost = np.where(inl, dmin, tol).sum(axis=1)
+    h = int(np.lexsort((cost, -cnt))[0])
+    if cnt[h] < 2:
+        return None
+    use = inl[h]
+    j = d[h].argmin(axis=1)[use]
+    # Each reference corner may be used once.
+    if len(np.unique(j)) < len(j):
+        keep = np.zeros(len(j), dtype=bool)
+        seen: set[int] = set()
+        order = np.argsort(dmin[h][use])
+        for q in order:
+            if int(j[q]) not in seen:
+                seen.add(int(j[q]))
+                keep[q] = True
+        idx = np.flatnonzero(use)[keep]
+        j = j[keep]
+    else:
+        idx = np.flatnonzero(use)
+    if len(idx) < 2:
+        return None
+    tr = ref[j].mean(axis=0) - rc[idx].mean(axis=0)
+    res = float(np.hypot(*(rc[idx] + tr - ref[j]).T).mean())
+    return tr, len(idx), res
+
+
+def geometric_pose(
+    corners: FloatArray,
+    arm_dirs: FloatArray,
+    geometry: RoomGeometry,
+    *,
+    score: Scorer | None = None,
+    markers: FloatArray | None = None,
+    tol: float = 0.25,
+    min_corners: int = 3,
+    consistency: float = 0.6,
+) -> GeometricPose:
+    """The corner-based pose of a frame. ``corners`` (k, 2) and ``arm_dirs`` (k, 2) are in the
+    sensor frame (refined corner positions and the directions of their two wall lines)."""
+    c = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    k = len(c)
+    if k < min_corners:
+        return _fail(f"fewer than {min_corners} corners visible ({k} found)", k)
+    ref = geometry.corners
+    if len(ref) < 2:
+        return _fail("the room has fewer than 2 reference corners", k)
+    mk = np.zeros((0, 2)) if markers is None else np.asarray(markers, dtype=np.float64).reshape(-1, 2)
+
+    hyps: list[tuple[FloatArray, int, float]] = []
+    if geometry.rectilinear:
+        fdir, share = dominant_direction(np.asarray(arm_dirs))
+        if share < consistency:
+            return _fail(f"inconsistent walls: only {share:.0%} of the wall lines are "
+                         "parallel or perpendicular", k)
+        base = geometry.direction - fdir
+        for q in range(4):
+            th = wrap_angle(base + q * math.pi / 2)
+            rc = c @ rot(th).T
+            bt = _best_translation(rc, ref, tol)
+            if bt is not None:
+                hyps.append((np.array([bt[0][0], bt[0][1], th]), bt[1], bt[2]))
+    else:
+        # Heading hypotheses from pairs of corners with matching separations.
+        for i1 in range(k):
+            for i2 in range(i1 + 1, k):
+                dc = float(np.hypot(*(c[i2] - c[i1])))
+                dr = np.hypot(ref[:, None, 0] - ref[None, :, 0], ref[:, None, 1] - ref[None, :, 1])
+                for j1, j2 in np.argwhere(np.abs(dr - dc) < tol / 2):
+                    if j1 == j2:
+                        continue
+                    p = fit_se2(c[[i1, i2]], ref[[j1, j2]])
+                    rc = c @ rot(float(p[2])).T
+                    bt = _best_translation(rc, ref, tol)
+                    if bt is not None and bt[1] >= 3:
+                        hyps.append((np.array([bt[0][0], bt[0][1], float(p[2])]), bt[1], bt[2]))
+                if len(hyps) > 200:
+                    break
+    if not hyps:
+        return _fail("the corners match no placement in the room", k)
+
+    poses = np.array([h[0] for h in hyps])
+    inl = np.array([h[1] for h in hyps], dtype=np.float64)
+    res = np.array([h[2] for h in hyps])
+    # Candidates matching clearly fewer corners than the best are dropped before scoring.
+    keep = inl >= inl.max() - 1
+    poses, inl, res = poses[keep], inl[keep], res[keep]
+    sc = np.asarray(score(poses), dtype=np.float64) if score is not None else res
+    marker_hit = np.zeros(len(poses), dtype=bool)
+    if len(mk) and len(geometry.markers):
+        for q, p in enumerate(poses):
+            w = mk @ rot(float(p[2])).T + p[:2]
+            d = np.hypot(w[:, None, 0] - geometry.markers[None, :, 0], w[:, None, 1] - geometry.markers[None, :, 1])
+            marker_hit[q] = bool((d < 0.4).any())
+    order = np.lexsort((sc, -inl)) if score is None else np.argsort(sc)
+    if marker_hit.any() and not marker_hit[order[0]]:
+        # A marker seen and placed consistently by one candidate overrides a close score.
+        alt = order[marker_hit[order]][0]
+        if score is None or sc[alt] < 1.25 * sc[order[0]] + 0.002:
+            order = np.concatenate([[alt], order[order != alt]])
+    best = int(order[0])
+    cands = np.column_stack([poses, inl, sc])
+    ambiguous = False
+    if len(order) > 1:
+        second = int(order[1])
+        dp = poses[second] - poses[best]
+        far = math.hypot(dp[0], dp[1]) > 0.3 or abs(wrap_angle(float(dp[2]))) > 0.2
+        close = sc[second] <= 1.05 * sc[best] + 1e-4
+        ambiguous = bool(far and close and not marker_hit[best])
+    if ambiguous and len(geometry.markers) and not marker_hit.any():
+        return GeometricPose(None, "no marker: symmetric placements cannot be told apart", k,
+                             int(inl[best]), True, False, float(sc[best]), cands)
+    return GeometricPose(poses[best].copy(), None, k, int(inl[best]), ambiguous,
+                         bool(marker_hit[best]), float(sc[best]), cands)

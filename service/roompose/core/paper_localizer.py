@@ -1,0 +1,188 @@
+"""The paper's phase 2 as a :class:`~roompose.core.methods.FrameLocalizer`.
+
+Every frame: filter → curvature → peaks → classify → refine → geometric pose → optimiser
+(brute force, Monte Carlo or SGD) → :class:`PoseEstimate` with the covariance read from the
+error surface. The paper localizes every frame on its own; a previous good pose (or one set
+with :meth:`PaperLocalizer.set_initial_pose`) is only used as an extra candidate when the
+corners cannot give one, so a frame full of people does not lose the track.
+
+For a drawn room (walls only) the reference points are sampled from the walls with their exact
+normals and the reference corners are the polygon vertices; without a trained corner model the
+classifier is replaced by the rule test of :func:`roompose.core.corners.rule_labels`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from roompose.core import corners as corner_mod
+from roompose.core.align import paper as align
+from roompose.core.filters import RoomStats, filter_points, room_stats
+from roompose.core.geometric import RoomGeometry, Scorer, geometric_pose, room_geometry
+from roompose.core.room import Room
+from roompose.core.scanpoints import scan_to_points
+from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
+from roompose.errors import InputError
+
+METHODS = ("bruteforce", "montecarlo", "sgd")
+#: A frame needs this many usable points to be aligned at all.
+MIN_POINTS = 60
+#: Alignment accepted as tracking: this share of points on the room, error below this (m).
+MIN_INLIERS = 0.5
+MAX_ERROR = 0.04
+
+
+def reference_field(room: Room, res: float = 0.02) -> align.ReferenceField:
+    """The alignment field of a room: survey points when it has them, else sampled walls."""
+    if room.points is not None and len(room.points) >= 10:
+        pts = room.points[:, :2]
+        return align.build_field(pts, None, room.points[:, 2], res=res)
+    pts, nrm = align.sample_segments(room.segments(), spacing=0.01)
+    if len(pts) == 0:
+        raise InputError("the room has neither walls nor points to align against")
+    return align.build_field(pts, nrm, None, res=res)
+
+
+class PaperLocalizer:
+    """``PaperLocalizer(room, method="bruteforce"|"montecarlo"|"sgd", **options)``.
+
+    Options: ``steps`` and ``span`` of the brute-force grid (default 64³ over ±16 cm, ±3.2°),
+    ``samples`` (Monte Carlo), ``cap`` (truncation, m), ``max_points`` (points per grid pose),
+    ``seed``, ``res`` (field resolution, m), ``sensor_id`` (ignored; for symmetry with the
+    default localizer).
+    """
+
+    def __init__(self, room: Room, method: str = "bruteforce", **options: Any) -> None:
+        if method not in METHODS:
+            raise ValueError(f"unknown paper method {method!r}; choose one of {', '.join(METHODS)}")
+        self.room = room
+        self.method = method
+        self.cap = float(options.pop("cap", 0.05))
+        self.seed = int(options.pop("seed", 0))
+        res = float(options.pop("res", 0.02))
+        self.steps = tuple(options.pop("steps", align.DEFAULT_STEPS))
+        self.span = tuple(options.pop("span", align.DEFAULT_SPAN))
+        self.samples = int(options.pop("samples", 4096))
+        self.max_points = int(options.pop("max_points", 192))
+        options.pop("sensor_id", None)
+        options.pop("mount", None)
+        if options:
+            raise ValueError(f"unknown PaperLocalizer options: {', '.join(sorted(options))}")
+        self.field = reference_field(room, res)
+        self.geometry: RoomGeometry = room_geometry(room)
+        self.stats: RoomStats = room_stats(room)
+        self.model: corner_mod.CornerClassifier | None = None
+        if room.corner_model is not None:
+            self.model = corner_mod.CornerClassifier.from_arrays(room.corner_model)
+        self._prior: FloatArray | None = None
+        self._frames = 0
+
+    # FrameLocalizer -------------------------------------------------------------------------
+
+    def set_initial_pose(
+        self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
+    ) -> None:
+        self._prior = np.array([x, y, theta], dtype=np.float64)
+
+    def reset(self) -> None:
+        self._prior = None
+
+    def update(self, scan: Scan) -> PoseEstimate:
+        try:
+            return self._update(scan)
+        except Exception as exc:  # a localizer never raises for a bad frame
+            return PoseEstimate(None, None, "lost", stamp_ms=int(scan.stamp_ms), method=self.method,
+                                reason=f"internal error: {type(exc).__name__}: {exc}")
+
+    # ----------------------------------------------------------------------------------------
+
+    def _score(self, pts: FloatArray) -> Scorer:
+        sub = align.subsample(pts, 256)
+
+        def score(poses: FloatArray) -> FloatArray:
+            # Each candidate is polished briefly first: a few centimetres of geometric error
+            # would otherwise swamp the small asymmetries that tell the candidates apart.
+            out = np.empty(len(poses))
+            for q, p in enumerate(poses):
+                pp, _, _ = align.gauss_newton(self.field, sub, p, iters=5, caps=(0.3, 0.15, 0.08))
+                out[q] = math.sqrt(float(align.pose_errors(self.field, sub, pp[None, :], 0.1)[0]))
+            return out
+
+        return score
+
+    def _update(self, scan: Scan) -> PoseEstimate:
+        self._frames += 1
+        stamp = int(scan.stamp_ms)
+        sp = scan_to_points(scan)
+        circular = scan.n * abs(scan.angle_step) >= 2 * math.pi - 1.5 * abs(scan.angle_step)
+        filt = filter_points(sp, self.stats, circular=circular)
+        pts = sp.xy[filt.keep]
+        extras: dict[str, float] = {"points": float(len(pts))}
+        if len(pts) < MIN_POINTS:
+            return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
+                                reason=f"no usable frame: {len(pts)} valid points", extras=extras)
+        cpts = sp.xy[filt.corner_mask]
+        cands = corner_mod.detect(cpts, circular=circular and len(cpts) == len(sp.xy))
+        labels = corner_mod.classify(cands, self.model)
+        is_c = labels == corner_mod.CORNER
+        is_m = labels == corner_mod.MARKER
+        # Marker corners are corners of the room too; the marker class also tells the walls apart.
+        use = is_c | is_m
+        score = self._score(pts)
+        geo = geometric_pose(cands.refined[use], cands.arm_dir[use], self.geometry, score=score,
+                             markers=cands.refined[is_m])
+        extras.update(corners=float(use.sum()), peaks=float(cands.n),
+                      marker_seen=float(geo.marker_seen), people_points=float(filt.removed.get("foreground", 0)))
+        start = geo.pose
+        reason = geo.reason
+        if start is None and self._prior is not None:
+            start = self._prior.copy()
+        elif start is not None and self._prior is not None:
+            s = score(np.vstack([start, self._prior]))
+            if s[1] < s[0] * 0.9:
+                start = self._prior.copy()
+        if start is None:
+            return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
+                                reason=f"no geometric pose: {reason}", extras=extras)
+        res = self._optimise(pts, start)
+        geo_err = math.sqrt(float(align.pose_errors(self.field, pts, start[None, :], self.cap)[0]))
+        extras.update(error=res.error, geometric_error=geo_err, evaluations=float(res.evaluations))
+        good = res.inlier_ratio >= MIN_INLIERS and res.error <= MAX_ERROR and not res.at_edge
+        if good and res.error <= 1.02 * geo_err + 2e-4:
+            self._prior = res.pose.copy()
+            quality = float(np.clip(res.inlier_ratio * min(1.0, 0.02 / max(res.error, 1e-9)), 0.0, 1.0))
+            return PoseEstimate(
+                Pose2D.from_array(res.pose), res.covariance, "tracking", quality=quality,
+                matched_ratio=res.inlier_ratio, stamp_ms=stamp, method=self.method,
+                iterations=res.evaluations, ambiguous=geo.ambiguous, extras=extras,
+            )
+        # The optimiser has nothing better: fall back to the geometric pose if it holds up.
+        g_in = float((align.residuals(self.field, pts, start) < self.cap).mean())
+        if geo.pose is not None and g_in >= MIN_INLIERS * 0.8:
+            cov = np.diag([0.05**2, 0.05**2, math.radians(2.0) ** 2])
+            return PoseEstimate(
+                Pose2D.from_array(start), cov, "relocalizing", quality=0.3 * g_in, matched_ratio=g_in,
+                stamp_ms=stamp, method=self.method, reason="optimiser found nothing better than the "
+                "geometric pose", ambiguous=geo.ambiguous, extras=extras,
+            )
+        return PoseEstimate(
+            None, None, "lost", stamp_ms=stamp, method=self.method, matched_ratio=res.inlier_ratio,
+            reason=(f"alignment failed: {res.inlier_ratio:.0%} of points on the room, error "
+                    f"{100 * res.error:.1f} cm" + (f"; {reason}" if reason else "")),
+            extras=extras,
+        )
+
+    def _optimise(self, pts: FloatArray, start: FloatArray) -> align.AlignResult:
+        steps = (int(self.steps[0]), int(self.steps[1]), int(self.steps[2]))
+        span = (float(self.span[0]), float(self.span[1]), float(self.span[2]))
+        if self.method == "bruteforce":
+            return align.bruteforce(self.field, pts, start, steps=steps, span=span, cap=self.cap,
+                                    max_points=self.max_points, keep_surface=False)
+        if self.method == "montecarlo":
+            return align.montecarlo(self.field, pts, start, samples=self.samples, steps=steps,
+                                    span=span, cap=self.cap, max_points=self.max_points,
+                                    seed=self.seed + self._frames)
+        return align.sgd(self.field, pts, start, seed=self.seed + self._frames)

@@ -94,8 +94,9 @@ class SensorSettings(_Strict):
         description="Sensor pose in the vehicle frame; poses are reported for the vehicle.",
     )
     use_device_pose: bool = Field(
-        default=False,
-        description="Also request the NAV-350's own reflector pose and report it as `device`.",
+        default=True,
+        description="Run the NAV-350 in navigation mode (4) and poll mNPOSGetData, so its own "
+        "reflector pose is reported as `device`; false = landmark-detection mode (3), scans only.",
     )
 
     @field_validator("id")

@@ -6,7 +6,7 @@ With no tokens configured every call is allowed (the default bind is loopback).
 from __future__ import annotations
 
 import hmac
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import Depends, HTTPException, Request, WebSocket
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -36,7 +36,7 @@ def _check(tokens: dict[str, str], token: str | None, need: Role) -> None:
         raise HTTPException(403, f"the {role} role may not do this; an {need} token is needed")
 
 
-def requires(need: Role) -> object:
+def requires(need: Role) -> Any:
     async def dep(
         request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
     ) -> None:

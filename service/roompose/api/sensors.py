@@ -25,7 +25,7 @@ from roompose.runtime.service import Service
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
 Svc = Annotated[Service, Depends(service)]
 SensorId = Annotated[str, Path(min_length=1, max_length=64, description="Sensor id")]
-_404 = {404: {"model": ErrorOut, "description": "Unknown sensor"}}
+_404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut, "description": "Unknown sensor"}}
 
 
 def _json(body: Any) -> Response:

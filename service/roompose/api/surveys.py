@@ -16,8 +16,8 @@ from roompose.runtime.surveys import SurveyManager
 router = APIRouter(tags=["surveys"], dependencies=[auth.viewer])
 Svc = Annotated[Service, Depends(service)]
 SurveyId = Annotated[str, Path(min_length=1, max_length=64, description="Survey id")]
-_409 = {409: {"model": ErrorOut, "description": "Not allowed in the survey's state"}}
-_404 = {404: {"model": ErrorOut, "description": "Unknown survey"}}
+_409: dict[int | str, dict[str, Any]] = {409: {"model": ErrorOut, "description": "Not allowed in the survey's state"}}
+_404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut, "description": "Unknown survey"}}
 
 
 def _mgr(svc: Service) -> SurveyManager:

@@ -17,10 +17,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any, Protocol
 
-import numpy as np
-
-from roompose.core import se2
-from roompose.core.types import Pose2D, PoseEstimate, Scan
+from roompose.core.types import PoseEstimate, Scan
 from roompose.posemsg import pose_message
 from roompose.runtime import workers as W
 from roompose.runtime.bus import PoseBus
@@ -121,9 +118,7 @@ class SensorPipeline:
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
         self._generation = -1
-        self._mount = np.array([cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta])
-        self._mount_inv = se2.inverse(self._mount)
-        self._identity_mount = not np.any(self._mount)
+        self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
         self._compute_obs = metrics.compute.labels(cfg.id)
         self.source: FrameSource | None = (
@@ -154,7 +149,7 @@ class SensorPipeline:
             return False
         gen = self.pool.generation[self.pool.pin(self.id)]
         if gen != self._generation:
-            await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc)
+            await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc, self.mount)
             self._generation = gen
         return True
 
@@ -164,7 +159,7 @@ class SensorPipeline:
             if room is None:
                 await self.pool.call(self.id, W.w_unload)
             else:
-                await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc)
+                await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc, self.mount)
                 self._generation = self.pool.generation[self.pool.pin(self.id)]
             self.room = room
             self.last_good = None
@@ -183,12 +178,9 @@ class SensorPipeline:
         self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
     ) -> bool:
         await self._ensure_loaded()
-        sx, sy, sth = x, y, theta
-        if not self._identity_mount:
-            # The operator gives the vehicle pose; the localizer tracks the sensor.
-            sx, sy, sth = (float(v) for v in se2.compose(np.array([x, y, theta]), self._mount))
+        # A vehicle pose: the localizer applies the mounting transform itself.
         return bool(
-            await self.pool.call(self.id, W.w_initial_pose, sx, sy, sth, sigma_xy, sigma_theta)
+            await self.pool.call(self.id, W.w_initial_pose, x, y, theta, sigma_xy, sigma_theta)
         )
 
     # --- processing ----------------------------------------------------------------------
@@ -222,9 +214,6 @@ class SensorPipeline:
         self._publish(frame, est, compute_s)
 
     def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> None:
-        if est.pose is not None and not self._identity_mount:
-            veh = se2.compose(est.pose.as_array(), self._mount_inv)
-            est.pose = Pose2D.from_array(veh)
         self.seq += 1
         stamp = self._clock.wall(frame.scan.stamp_ms, frame.received_at, frame.scan.duration())
         latency_s = time.monotonic() - frame.received_mono
@@ -236,7 +225,7 @@ class SensorPipeline:
             stamp=stamp,
             room_id=self.room.ref,
             latency_ms=latency_s * 1000.0,
-            device=frame.scan.device_pose if self.cfg.use_device_pose else None,
+            device=frame.scan.device_pose,
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
@@ -297,7 +286,7 @@ class SensorPipeline:
             "localized": self.counters.localized,
             "drops": self.ring.dropped,
             "errors": self.counters.errors,
-            "reconnects": int(src.get("reconnects", 0) or 0),
+            "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
             "active_room": self.room.ref if self.room else None,
             "status": latest["status"] if latest else None,
             "poses_by_status": dict(self.counters.by_status),

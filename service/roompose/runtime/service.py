@@ -212,13 +212,13 @@ class Service:
             self.bus,
             {p.id: p.cfg.vda5050 for p in self.pipelines.values()},
             on_init_position=self._mqtt_init_position,
-            room_id_for=lambda s: (
-                self.pipelines[s].room.ref
-                if s in self.pipelines and self.pipelines[s].room
-                else None
-            ),
+            room_id_for=self._room_ref,
         )
         await self.mqtt.run()
+
+    def _room_ref(self, sensor: str) -> str | None:
+        p = self.pipelines.get(sensor)
+        return p.room.ref if p is not None and p.room is not None else None
 
     async def _mqtt_init_position(self, sensor: str, init: Any) -> None:
         map_id = getattr(init, "map_id", None) or getattr(init, "mapId", None)
@@ -264,7 +264,7 @@ class Service:
 
     def readiness(self) -> dict[str, Any]:
         checks: dict[str, Any] = {}
-        ok = self.ready_event.is_set()
+        ok: bool = self.ready_event.is_set()
         for sid, p in self.pipelines.items():
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
@@ -273,5 +273,5 @@ class Service:
         if self.settings.mqtt is not None:
             st = self.mqtt.status() if self.mqtt is not None else {"connected": False}
             mqtt = {"connected": bool(st.get("connected")), "last_error": st.get("last_error")}
-            ok = ok and mqtt["connected"]
+            ok = ok and bool(mqtt["connected"])
         return {"ready": ok, "sensors": checks, "mqtt": mqtt}

@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import copy
 import logging
 import multiprocessing as mp
 import os
 import time
+from collections import OrderedDict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -118,7 +120,11 @@ class _SensorSlot:
 
 
 _SLOTS: dict[str, _SensorSlot] = {}
-_ROOMS: dict[str, Any] = {}  # checksum -> parsed Room (a sensor switching back is cheap)
+#: Localizers with their room's precomputed fields, by (room checksum, mounting). A sensor gets
+#: a shallow copy with its own track (``reset``): the fields are read-only and shared, so 32
+#: sensors in one hall cost one set of fields, and switching back to a room costs nothing.
+_PROTOTYPES: OrderedDict[tuple[str, tuple[float, float, float]], Any] = OrderedDict()
+_MAX_PROTOTYPES = 8
 _METHOD = {"name": "default"}
 
 
@@ -132,7 +138,12 @@ def w_ping() -> int:
     return os.getpid()
 
 
-def w_load_room(sensor: str, checksum: str, doc: dict[str, Any] | None) -> bool:
+def w_load_room(
+    sensor: str,
+    checksum: str,
+    doc: dict[str, Any] | None,
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> bool:
     """Give ``sensor`` a fresh localizer for the room ``checksum``; doc needed on a cache miss.
 
     Returns False when the worker does not know the room and no document was sent.
@@ -140,15 +151,24 @@ def w_load_room(sensor: str, checksum: str, doc: dict[str, Any] | None) -> bool:
     from roompose.core.methods import make_localizer
     from roompose.core.room import parse_room
 
-    room = _ROOMS.get(checksum)
-    if room is None:
+    m = (float(mount[0]), float(mount[1]), float(mount[2]))
+    key = (checksum, m)
+    proto = _PROTOTYPES.get(key)
+    if proto is None:
         if doc is None:
             return False
-        room = parse_room(doc)
-        _ROOMS[checksum] = room
-        while len(_ROOMS) > 8:
-            _ROOMS.pop(next(iter(_ROOMS)))
-    _SLOTS[sensor] = _SensorSlot(make_localizer(room, _METHOD["name"]), checksum)
+        opts: dict[str, Any] = {}
+        if any(key[1]):
+            opts["mount"] = key[1]
+        proto = make_localizer(parse_room(doc), _METHOD["name"], **opts)
+        _PROTOTYPES[key] = proto
+        while len(_PROTOTYPES) > _MAX_PROTOTYPES:
+            _PROTOTYPES.popitem(last=False)
+    else:
+        _PROTOTYPES.move_to_end(key)
+    loc = copy.copy(proto)
+    loc.reset()
+    _SLOTS[sensor] = _SensorSlot(loc, checksum)
     return True
 
 
@@ -257,7 +277,7 @@ class WorkerPool:
         return await self.call_worker(self.pin(sensor), fn, sensor, *args)
 
     def pids(self) -> list[int]:
-        out = []
+        out: list[int] = []
         for ex in self._execs:
             procs = getattr(ex, "_processes", None) or {}
             out.extend(int(p) for p in procs)

@@ -33,6 +33,17 @@ LMD_RANGE_MIN_M = 0.05
 LMD_RANGE_MAX_M = 80.0
 
 
+def mdeg_to_rad(phi: int) -> float:
+    """Device angle in mdeg (any integer, usually 0…360000) → rad wrapped to (−π, π].
+
+    Wrapped in integers first so that 180000 mdeg is exactly π, never −π by rounding.
+    """
+    w = phi % 360_000
+    if w > 180_000:
+        w -= 360_000
+    return min(math.radians(w / 1000.0), math.pi)
+
+
 def _ranges_m(ch: Channel) -> FloatArray:
     r = ch.data.astype(np.float64)
     if ch.scale_factor != 1.0 or ch.scale_offset != 0.0:
@@ -46,7 +57,7 @@ def _reflector(refl: Reflector) -> ReflectorObservation:
     x = y = dist = bearing = None
     if refl.polar is not None:
         dist = refl.polar[0] * 1e-3
-        bearing = wrap_angle(refl.polar[1] * MDEG)
+        bearing = mdeg_to_rad(refl.polar[1])
         x, y = dist * math.cos(bearing), dist * math.sin(bearing)
     elif refl.cartesian is not None:
         x, y = refl.cartesian[0] * 1e-3, refl.cartesian[1] * 1e-3
@@ -72,7 +83,7 @@ def device_pose(answer: PoseDataAnswer) -> DevicePose | None:
     return DevicePose(
         x=p.x * 1e-3,
         y=p.y * 1e-3,
-        theta=wrap_angle(p.phi * MDEG),
+        theta=mdeg_to_rad(p.phi),
         reflectors_used=o.quant_used_reflectors if o else None,
         mean_deviation=o.mean_dev * 1e-3 if o else None,
         nav_mode=o.nav_mode if o else None,
@@ -93,7 +104,7 @@ def _nav_scan(a: PoseDataAnswer) -> Scan:
     refl = tuple(_reflector(r) for r in a.landmarks.reflectors) if a.landmarks else ()
     return Scan(
         ranges=_ranges_m(d),
-        angle_start=wrap_angle(d.start_angle * MDEG),
+        angle_start=mdeg_to_rad(d.start_angle),
         angle_step=d.angle_res * MDEG,
         stamp_ms=int(d.timestamp_start),
         # One revolution per scan, whatever the angular step.

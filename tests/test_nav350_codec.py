@@ -1,0 +1,279 @@
+"""NAV-350 codec: round trips, real-device bytes, the malformed-input table, SI conversion."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from helpers.nav350_strategies import messages, pose_answer
+from roompose import nav350
+from roompose.errors import DecodeError, FramingError
+
+DIALECTS = ("A", "B")
+
+
+# ------------------------------------------------------------------ round trips
+@pytest.mark.parametrize("dialect", DIALECTS)
+@pytest.mark.parametrize("kind", sorted(messages))
+@settings(max_examples=40, deadline=None)
+@given(data=st.data())
+def test_round_trip_every_message_type(kind: str, dialect: str, data: st.DataObject) -> None:
+    msg = data.draw(messages[kind])
+    raw = nav350.encode(msg, dialect)
+    tel = nav350.frame_one(raw)
+    assert tel.dialect == dialect
+    back = nav350.decode(tel)
+    assert type(back) is type(msg)
+    assert back == msg
+    assert nav350.encode(back, dialect) == raw
+
+
+@settings(max_examples=30, deadline=None)
+@given(pose_answer())
+def test_pose_answer_cross_dialect(ans: nav350.PoseDataAnswer) -> None:
+    # Same fields in the same order: A → message → B → message is the identity.
+    a = nav350.decode(nav350.frame_one(nav350.encode(ans, "A")))
+    b = nav350.decode(nav350.frame_one(nav350.encode(a, "B")))
+    assert b == ans
+
+
+# ------------------------------------------------------------- real device bytes
+REAL_LOG_PAIRS = [
+    (nav350.WriteVariableRequest("NEVACurrLayer", (0,)), 20, 0x03),
+    (nav350.WriteVariableRequest("NLMDLandmarkDataFormat", (0, 1, 1)), 30, 0x40),
+    (nav350.WriteVariableRequest("NAVScanDataFormat", (1, 1)), 24, 0x1F),
+    (nav350.WriteVariableRequest("NPOSPoseDataFormat", (1, 1)), 25, 0x52),
+    (nav350.SetAccessModeRequest(3, 0xF4724744), 23, 0xB3),
+    (nav350.WriteVariableRequest("EIHstCola", (1,)), 15, 0x09),
+]
+
+
+def _log_pairs(shared_dir: Path) -> dict[str, tuple[int, int]]:
+    text = (shared_dir / "nav350" / "real-device-log-excerpts.txt").read_text()
+    pairs = {}
+    for m in re.finditer(r"<Len=(\d+)>(s[A-Z]{2} \w+)[^\n]*?CRC:<0x([0-9a-fA-F]{2})>", text):
+        pairs[m.group(2)] = (int(m.group(1)), int(m.group(3), 16))
+    return pairs
+
+
+@pytest.mark.parametrize(("msg", "length", "crc"), REAL_LOG_PAIRS)
+def test_real_device_len_crc(shared_dir: Path, msg: nav350.Message, length: int, crc: int) -> None:
+    pairs = _log_pairs(shared_dir)
+    key = f"{nav350.msg_cmd(msg)} {nav350.msg_name(msg)}"
+    assert pairs[key] == (length, crc)  # the table above is what the log says
+    raw = nav350.encode(msg, "B")
+    assert raw[:4] == b"\x02\x02\x02\x02"
+    assert int.from_bytes(raw[4:8], "big") == length
+    assert raw[-1] == crc
+
+
+def test_real_device_answers_decode() -> None:
+    # Verbatim answers from the real-device log (issues #20/#131/#229).
+    assert nav350.decode_payload(b"sAN SetAccessMode \x01", "B") == nav350.SetAccessModeAnswer(1)
+    assert nav350.decode_payload(b"sFA\x00\x01", "B") == nav350.ErrorAnswer(1)
+    assert nav350.decode_payload(b"sFA 1", "A") == nav350.ErrorAnswer(1)
+    assert nav350.decode_payload(b"sWA NEVACurrLayer ", "B") == nav350.WriteAck("NEVACurrLayer")
+
+
+def _lms_payloads(shared_dir: Path) -> list[bytes]:
+    doc = json.loads((shared_dir / "data/sick/20210302_lms111.pcapng.json").read_text())
+    return [
+        bytes.fromhex(p["_source"]["layers"]["tcp"]["tcp.payload"].replace(":", ""))
+        for p in doc
+    ]
+
+
+def test_lms111_capture_decodes(shared_dir: Path) -> None:
+    framer = nav350.Framer()
+    scans = []
+    kinds: dict[str, int] = {}
+    for payload in _lms_payloads(shared_dir):
+        for tel in framer.feed(payload):
+            msg = nav350.decode(tel)
+            kinds[type(msg).__name__] = kinds.get(type(msg).__name__, 0) + 1
+            if isinstance(msg, nav350.ScanDataTelegram):
+                # Every telegram re-encodes byte for byte.
+                assert nav350.encode(msg, "B") == tel.raw
+                scans.append(nav350.to_scan(msg))
+    assert framer.dialect == "B"
+    assert framer.skipped_bytes == 0 and framer.bad_checksum == 0
+    assert framer.buffered == 0
+    assert len(scans) == kinds["ScanDataTelegram"] >= 170
+    assert all(s.n == 541 for s in scans)
+    s = scans[0]
+    assert s.angle_start == pytest.approx(math.radians(-45.0))
+    assert s.angle_step == pytest.approx(math.radians(0.5))
+    # 50 Hz, 0.5°: one beam every 1/50 s × 0.5/360
+    assert s.time_increment == pytest.approx(0.02 * 0.5 / 360)
+    finite = s.ranges[np.isfinite(s.ranges)]
+    assert finite.size > 400 and finite.min() > 0.0 and finite.max() < 30.0
+    stamps = [x.stamp_ms for x in scans]
+    # (the capture holds a few TCP retransmissions: equal stamps, never backwards)
+    assert all(b >= a for a, b in itertools.pairwise(stamps))
+
+
+def test_lms111_capture_split_into_bytes_matches(shared_dir: Path) -> None:
+    stream = b"".join(_lms_payloads(shared_dir))
+    whole = nav350.Framer().feed(stream)
+    rng = np.random.default_rng(3)
+    cuts = np.sort(rng.choice(len(stream), 400, replace=False))
+    f = nav350.Framer()
+    parts: list[nav350.Telegram] = []
+    for chunk in np.split(np.frombuffer(stream, np.uint8), cuts):
+        parts.extend(f.feed(chunk.tobytes()))
+    assert [t.raw for t in parts] == [t.raw for t in whole]
+
+
+# ----------------------------------------------------------- PROTOCOL.md example
+EXAMPLE_A = (
+    b"sAN mNPOSGetData 1 0 1 2 1 3039 FFFFE57B AFC8 1 1 12D687 C 1 0 3 1 1 1"
+    b" 1 10EA 9C4 1 1388 7530 1 0 B 1 2 64 12D64E 50 5 3E8 76 7A"
+    b" 1 DIST1 3F800000 00000000 0 FA 12D644 3 1388 1388 0"
+    b" 1 RSSI1 3F800000 00000000 0 FA 12D644 3 C8 C8 0"
+)
+
+
+def test_protocol_example_and_si_conversion() -> None:
+    ans = nav350.decode_payload(EXAMPLE_A, "A")
+    assert isinstance(ans, nav350.PoseDataAnswer)
+    assert ans.pose == nav350.PoseData(12345, -6789, 45000)
+    assert ans.pose_opt == nav350.PoseOptData(1, 0x12D687, 12, 1, 0, 3)
+    assert ans.landmarks is not None and len(ans.landmarks.reflectors) == 1
+    r = ans.landmarks.reflectors[0]
+    assert r.cartesian == (4330, 2500) and r.polar == (5000, 30000)
+    assert r.opt is not None and r.opt.global_id == 11 and r.opt.size == 80
+    scan = nav350.to_scan(ans)
+    assert scan.stamp_ms == 0x12D644
+    np.testing.assert_array_equal(scan.ranges[:2], [5.0, 5.0])
+    assert math.isnan(scan.ranges[2])  # 0 = no return
+    assert scan.angle_step == pytest.approx(math.radians(0.25))
+    assert scan.time_increment == pytest.approx(0.125 / 1440)
+    dp = scan.device_pose
+    assert dp is not None
+    assert (dp.x, dp.y) == pytest.approx((12.345, -6.789))
+    assert dp.theta == pytest.approx(math.pi / 4)
+    assert dp.reflectors_used == 3 and dp.timestamp_ms == 0x12D687
+    assert dp.mean_deviation == pytest.approx(0.012)
+    (obs,) = scan.reflectors
+    assert obs.distance == pytest.approx(5.0) and obs.bearing == pytest.approx(math.pi / 6)
+    assert (obs.x, obs.y) == pytest.approx((4.330127, 2.5))
+    assert obs.global_id == 11 and obs.size == pytest.approx(0.08)
+    np.testing.assert_array_equal(scan.rssi, [200.0, 200.0, 0.0])
+
+
+@pytest.mark.parametrize(
+    ("phi_mdeg", "theta"),
+    [(0, 0.0), (90_000, math.pi / 2), (180_000, math.pi), (270_000, -math.pi / 2),
+     (359_999, -math.radians(0.001))],
+)
+def test_device_heading_wraps(phi_mdeg: int, theta: float) -> None:
+    ans = nav350.PoseDataAnswer(
+        pose=nav350.PoseData(0, 0, phi_mdeg),
+        dist=nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 7, np.full(1440, 1000, np.uint32)),
+    )
+    dp = nav350.to_scan(ans).device_pose
+    assert dp is not None and dp.theta == pytest.approx(theta, abs=1e-12)
+    assert -math.pi < dp.theta <= math.pi
+
+
+def test_decimal_host_tokens_accepted() -> None:
+    # Host → device numbers may be decimal with a sign; both forms decode alike.
+    assert nav350.decode_payload(b"sMN mNPOSSetPose +1000 -2000 +45000", "A") == (
+        nav350.SetPoseRequest(1000, -2000, 45000)
+    )
+    assert nav350.decode_payload(b"sMN mNPOSSetPose 3E8 FFFFF830 AFC8", "A") == (
+        nav350.SetPoseRequest(1000, -2000, 45000)
+    )
+    assert nav350.encode_payload(nav350.SetPoseRequest(1000, -2000, 45000), "A") == (
+        b"sMN mNPOSSetPose +1000 -2000 +45000"
+    )
+
+
+def test_error_code_4_answer_still_yields_scan() -> None:
+    ans = nav350.PoseDataAnswer(
+        error_code=4,
+        dist=nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 99, np.full(1440, 2000, np.uint32)),
+    )
+    for d in DIALECTS:
+        back = nav350.decode(nav350.frame_one(nav350.encode(ans, d)))
+        scan = nav350.to_scan(back)  # type: ignore[arg-type]
+        assert scan.device_pose is None and scan.n == 1440 and scan.stamp_ms == 99
+
+
+def test_to_scan_without_dist_is_an_error() -> None:
+    with pytest.raises(DecodeError, match=r"^sAN mNPOSGetData has no DIST1 channel \(mask 0\)$"):
+        nav350.to_scan(nav350.PoseDataAnswer(mask=0))
+
+
+# --------------------------------------------------------- malformed input table
+_DIST_HDR = b"DIST1 3F800000 00000000 0 FA 12D644"
+MALFORMED_DECODE = [
+    ("A", b"", "empty telegram"),
+    ("A", b"sA", "telegram too short for a command type (2 bytes)"),
+    ("A", b"xAN foo", "bad command type 'xAN'"),
+    ("A", b"sANfoo", "missing space after command type 'sAN'"),
+    ("A", b"sAN SetAccessMode", "missing token for success"),
+    ("A", b"sAN SetAccessMode 1 2", "1 unexpected trailing tokens after sAN SetAccessMode"),
+    ("A", b"sAN SetAccessMode G", "bad hex token 'G' for success"),
+    ("A", b"sAN SetAccessMode 100", "hex token '100' too long for u8 success"),
+    ("A", b"sAN mNEVAChangeState 0", "missing token for mode"),
+    ("A", b"sAN mNPOSGetData 1 0 1 2 0 0 1 " + _DIST_HDR + b" 3 1 2 Q 0",
+     "bad hex token 'Q' in DIST1 data"),
+    ("A", b"sAN mNPOSGetData 1 0 1 2 0 0 1 " + _DIST_HDR + b" 5A0 1 2 3",
+     "count 1440 of DIST1 data exceeds the telegram (3 tokens left)"),
+    ("A", b"sAN mNPOSGetData 1 0 1 2 0 0 3", "scanDataValid 3: at most 2 channels (DIST1, ANGL1)"),
+    ("A", b"sAN mNPOSGetData 1 0 1 2 0 0 1 XYZW1 3F800000 0 0 FA 0 0 0",
+     "unexpected scan channel 'XYZW1'"),
+    ("A", b"sAN mNPOSGetData 1 0 1 2 0 1 1 2 1", "missing token for reflector 0 x"),
+    ("A", b"sFA", "missing token for sFA code"),
+    ("B", b"sAN SetAccessMode ", "telegram too short for success: need 1 bytes at offset 0, 0 left"),
+    ("B", b"sAN mNEVAChangeState \x00", "telegram too short for mode: need 1 bytes at offset 1, 0 left"),
+    ("B", b"sAN SetAccessMode \x01\x00", "1 unexpected trailing bytes after sAN SetAccessMode"),
+    ("B", b"sAN mNPOSGetData \x00\x01\x00\x01\x02\x00\x00\x00\x00\x00\x01DIST1"
+     b"\x3f\x80\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\x00\xfa\x00\x00\x00\x00\x05\xa0\x00\x00",
+     "count 1440 of DIST1 data exceeds the telegram (2 bytes left)"),
+    ("B", b"sFA\x00", "telegram too short for sFA code: need 2 bytes at offset 0, 1 left"),
+]
+
+
+@pytest.mark.parametrize(("dialect", "payload", "error"), MALFORMED_DECODE)
+def test_malformed_decode_table(dialect: str, payload: bytes, error: str) -> None:
+    with pytest.raises(DecodeError) as ei:
+        nav350.decode_payload(payload, dialect)  # type: ignore[arg-type]
+    assert str(ei.value) == error
+
+
+MALFORMED_FRAMES = [
+    ("B", b"\x02\x02\x02\x02\x00\x00\x00\x03sFA\x00",
+     "CoLa B checksum mismatch: computed 0x74, received 0x00"),
+    ("B", b"\x02\x02\x02\x02\x00\x00\x00\x00\x00", "CoLa B frame with zero payload length"),
+    ("B", b"\x02\x02\x02\x02\x00\x20\x00\x00", "CoLa B payload length 2097152 exceeds limit 1048576"),
+    ("A", b"\x02sAN Set\x02sFA 1\x03", "CoLa A frame interrupted by STX after 7 bytes"),
+    ("A", b"\x02" + b"1 " * 20_000 + b"\x03", "CoLa A frame exceeds 35000 bytes without ETX"),
+    ("A", b"\x02sFA 1", "incomplete telegram (6 bytes buffered)"),
+    ("A", b"xx\x02sFA 1\x03", "2 bytes outside any frame"),
+]
+
+
+@pytest.mark.parametrize(("dialect", "data", "error"), MALFORMED_FRAMES)
+def test_malformed_frame_table(dialect: str, data: bytes, error: str) -> None:
+    with pytest.raises(FramingError) as ei:
+        nav350.frame_one(data, dialect)  # type: ignore[arg-type]
+    assert str(ei.value) == error
+
+
+def test_checksum_is_xor_of_payload() -> None:
+    payload = bytes(range(1, 200))
+    want = 0
+    for b in payload:
+        want ^= b
+    assert nav350.xor_checksum(payload) == want
+    assert nav350.encode_payload(nav350.ErrorAnswer(1), "B") == b"sFA\x00\x01"

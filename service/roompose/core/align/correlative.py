@@ -1,0 +1,231 @@
+"""Global search: multi-resolution correlative matching with branch and bound.
+
+Olson (2009) and Hess et al. (2016): a score grid (how close each cell is to a wall) and a stack
+of max-pooled copies where level h holds the maximum over the 2^h x 2^h window starting at each
+cell. Summing a rotated scan's points over level h bounds from above the score of every
+translation inside that window, so whole blocks of (x, y) are discarded without visiting them.
+Rotations are enumerated at a step where the farthest used point moves about one cell.
+
+The search is level-wise and vectorised: all surviving blocks of one level are scored in one
+gather, a greedy descent provides the first lower bound, and blocks whose bound falls below
+``keep`` x the best exact score are pruned. Near-best distinct leaves are kept on purpose, so
+the caller can see a symmetric room's twin solutions and report ambiguity instead of guessing.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from roompose.core.fields import RoomField
+from roompose.core.types import FloatArray
+
+
+@dataclass(frozen=True)
+class ScoreGrids:
+    """uint8 score grids per level (level 0 = exact), all of one shape, flat-indexable."""
+
+    levels: tuple[NDArray[np.uint8], ...]
+    origin: tuple[float, float]
+    res: float
+    pad: int  # cells of padding around the room's translation box
+    box: tuple[int, int, int, int]  # room translation box in cells: ix0, iy0, ix1, iy1
+    max_range: float
+
+    @property
+    def width(self) -> int:
+        return int(self.levels[0].shape[1])
+
+    def nbytes(self) -> int:
+        return sum(int(lv.nbytes) for lv in self.levels)
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    pose: FloatArray  # sensor pose (x, y, theta)
+    score: float  # share of the maximum score, [0, 1]
+
+
+def _block_min(a: NDArray[np.float32], k: int) -> NDArray[np.float32]:
+    if k <= 1:
+        return a
+    h, w = a.shape
+    hh, ww = -(-h // k) * k, -(-w // k) * k
+    p = np.full((hh, ww), np.inf, dtype=np.float32)
+    p[:h, :w] = a
+    out: NDArray[np.float32] = p.reshape(hh // k, k, ww // k, k).min(axis=(1, 3))
+    return out
+
+
+def build_score_grids(
+    field: RoomField, res: float | None = None, max_range: float = 30.0, depth: int | None = None
+) -> ScoreGrids:
+    """Score grids from the room field's distance transform (built once per room)."""
+    area = field.shape[0] * field.shape[1] * field.res**2
+    if res is None:
+        res = 0.1 if area < 4000.0 else 0.2
+    k = max(1, round(res / field.res))
+    res = field.res * k
+    dist = _block_min(field.dist, k)
+    # Score: a Gaussian of the distance with sigma = one cell, so a point within a cell of a
+    # wall scores high and one beyond ~3 cells scores nothing.
+    sc = np.exp(-0.5 * (dist.astype(np.float64) / res) ** 2)
+    core = np.round(255.0 * sc).astype(np.uint8)
+    h0, w0 = core.shape
+    if depth is None:
+        depth = max(1, min(7, math.ceil(math.log2(max(2, max(h0, w0) / 3.0)))))
+    pad = math.ceil(max_range / res) + (1 << depth) + 2
+    h, w = h0 + 2 * pad, w0 + 2 * pad
+    base = np.zeros((h, w), dtype=np.uint8)
+    base[pad : pad + h0, pad : pad + w0] = core
+    levels = [base]
+    cur = base
+    for lv in range(1, depth + 1):
+        s = 1 << (lv - 1)
+        nxt = cur.copy()
+        # max over [i, i + 2^lv) from two windows of 2^(lv-1), per axis.
+        np.maximum(nxt[:, :-s], cur[:, s:], out=nxt[:, :-s])
+        tmp = nxt.copy()
+        np.maximum(tmp[:-s, :], nxt[s:, :], out=tmp[:-s, :])
+        levels.append(tmp)
+        cur = tmp
+    ox = field.origin[0] - pad * res
+    oy = field.origin[1] - pad * res
+    box = (pad, pad, pad + w0, pad + h0)
+    return ScoreGrids(tuple(levels), (ox, oy), res, pad, box, max_range)
+
+
+def _select_points(pts: FloatArray, max_range: float, n_points: int) -> FloatArray:
+    r = np.hypot(pts[:, 0], pts[:, 1])
+    keep = pts[r <= max_range]
+    if keep.shape[0] > n_points:
+        keep = keep[np.linspace(0, keep.shape[0] - 1, n_points).astype(np.intp)]
+    return keep
+
+
+def search(
+    grids: ScoreGrids,
+    pts: FloatArray,
+    region: tuple[float, float, float, float] | None = None,
+    theta_center: float = 0.0,
+    theta_halfwidth: float = math.pi,
+    n_points: int = 120,
+    keep: float = 0.92,
+    max_candidates: int = 6,
+    max_blocks: int = 8_000,
+    theta_step: float | None = None,
+) -> list[Candidate]:
+    """Best sensor poses for the sensor-frame points ``pts`` (n, 2), best first.
+
+    ``region`` = (xmin, ymin, xmax, ymax) limits the translation (default: the room's box);
+    ``theta_center ± theta_halfwidth`` limits the heading. Returns up to ``max_candidates``
+    distinct local maxima with score ≥ ``keep`` x the best.
+    """
+    sel = _select_points(pts, grids.max_range, n_points)
+    n = sel.shape[0]
+    if n < 5:
+        return []
+    res, W = grids.res, grids.width
+    ix0, iy0, ix1, iy1 = grids.box
+    if region is not None:
+        ix0 = max(ix0, math.floor((region[0] - grids.origin[0]) / res))
+        iy0 = max(iy0, math.floor((region[1] - grids.origin[1]) / res))
+        ix1 = min(ix1, math.ceil((region[2] - grids.origin[0]) / res) + 1)
+        iy1 = min(iy1, math.ceil((region[3] - grids.origin[1]) / res) + 1)
+    if ix1 <= ix0 or iy1 <= iy0:
+        return []
+    # Rotation step: the 90th-percentile point moves by about one cell per step.
+    r = np.hypot(sel[:, 0], sel[:, 1])
+    r90 = float(np.percentile(r, 90)) if n else 1.0
+    step = theta_step or float(np.clip(res / max(r90, 0.5), math.radians(0.25), math.radians(3.0)))
+    if theta_halfwidth >= math.pi - 1e-9:
+        thetas = np.arange(-math.pi, math.pi, step)
+    else:
+        m = max(1, math.ceil(theta_halfwidth / step))
+        thetas = theta_center + step * np.arange(-m, m + 1)
+    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
+    # Point offsets in cells for every rotation, as flat offsets into the padded grids. The
+    # +0.5 centres the translation in its cell.
+    ox = np.floor((c * sel[:, 0] - s * sel[:, 1]) / res + 0.5).astype(np.int64)
+    oy = np.floor((s * sel[:, 0] + c * sel[:, 1]) / res + 0.5).astype(np.int64)
+    offs = (oy * W + ox).astype(np.int32)  # (n_theta, n); int32 halves the gather traffic
+    depth = len(grids.levels) - 1
+    # The coarsest level actually useful for this box.
+    span = max(ix1 - ix0, iy1 - iy0)
+    top = min(depth, max(0, math.ceil(math.log2(max(span, 1)))))
+    sz = 1 << top
+    bx = np.arange(ix0, ix1, sz, dtype=np.int64)
+    by = np.arange(iy0, iy1, sz, dtype=np.int64)
+    ti = np.repeat(np.arange(len(thetas)), len(bx) * len(by))
+    cx = np.tile(np.repeat(bx, len(by)), len(thetas))
+    cy = np.tile(np.tile(by, len(bx)), len(thetas))
+
+    def score(level: int, t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64]) -> NDArray[np.int64]:
+        grid = grids.levels[level].reshape(-1)
+        out = np.empty(t.shape[0], dtype=np.int64)
+        chunk = max(1, 1_500_000 // n)
+        for a in range(0, t.shape[0], chunk):
+            b = a + chunk
+            idx = offs[t[a:b]] + (y[a:b] * W + x[a:b]).astype(np.int32)[:, None]
+            out[a:b] = grid.take(idx).sum(axis=1, dtype=np.int64)
+        return out
+
+    def children(
+        t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], half: int
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        t4 = np.repeat(t, 4)
+        x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), t.shape[0])
+        y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), t.shape[0])
+        ok = (x4 < ix1) & (y4 < iy1)
+        return t4[ok], x4[ok], y4[ok]
+
+    sc = score(top, ti, cx, cy)
+    # Greedy descent from the best few top blocks gives the first lower bound.
+    order = np.argsort(-sc)[:4]
+    best_lb = 0
+    for k in order:
+        t1, x1, y1 = ti[k : k + 1], cx[k : k + 1], cy[k : k + 1]
+        for lv in range(top, 0, -1):
+            t1, x1, y1 = children(t1, x1, y1, 1 << (lv - 1))
+            s1 = score(lv - 1, t1, x1, y1)
+            j = int(np.argmax(s1))
+            t1, x1, y1 = t1[j : j + 1], x1[j : j + 1], y1[j : j + 1]
+            if lv == 1:
+                best_lb = max(best_lb, int(s1[j]))
+    for lv in range(top, 0, -1):
+        alive = sc >= keep * best_lb
+        ti, cx, cy, sc = ti[alive], cx[alive], cy[alive], sc[alive]
+        if ti.shape[0] > max_blocks:
+            # Bounded work: keep the most promising blocks (the search becomes approximate).
+            part = np.argpartition(-sc, max_blocks)[:max_blocks]
+            ti, cx, cy, sc = ti[part], cx[part], cy[part], sc[part]
+        ti, cx, cy = children(ti, cx, cy, 1 << (lv - 1))
+        sc = score(lv - 1, ti, cx, cy)
+        if lv == 1 and sc.shape[0]:
+            best_lb = max(best_lb, int(sc.max()))
+    if sc.shape[0] == 0:
+        return []
+    alive = sc >= keep * best_lb
+    ti, cx, cy, sc = ti[alive], cx[alive], cy[alive], sc[alive]
+    order = np.argsort(-sc)
+    ti, cx, cy, sc = ti[order], cx[order], cy[order], sc[order]
+    px = grids.origin[0] + (cx + 0.5) * res
+    py = grids.origin[1] + (cy + 0.5) * res
+    th = thetas[ti]
+    out: list[Candidate] = []
+    taken = np.zeros(sc.shape[0], dtype=bool)
+    # Non-maximum suppression: distinct solutions are > 0.5 m or > 10° apart.
+    for i in range(min(sc.shape[0], 2000)):
+        if taken[i]:
+            continue
+        pose = np.array([px[i], py[i], float(thetas[ti[i]])])
+        out.append(Candidate(pose, float(sc[i]) / (255.0 * n)))
+        if len(out) >= max_candidates:
+            break
+        dth = np.abs(np.remainder(th - th[i] + math.pi, 2 * math.pi) - math.pi)
+        near = (np.hypot(px - px[i], py - py[i]) < 0.5) & (dth < math.radians(10.0))
+        taken |= near
+    return out

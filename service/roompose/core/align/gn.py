@@ -1,0 +1,330 @@
+"""The fast fit: robust Gauss–Newton of scan points to the room's features.
+
+Each point's residual is its exact signed distance to the supporting line of its nearest feature
+(``fields``). The loss is Tukey's biweight with a scale that shrinks over the iterations (wide
+enough to pull in from a rough prior, then tight enough to ignore people, doors and clutter).
+The robust reweighting, the 3x3 normal equations and the residual statistics are one vectorised
+pass per iteration; the first iterations run on a subsample, the last ones on every point.
+Per-call numpy overhead dominates at 1440 points, so the pass is written to use few array
+operations (grid scale folded into scalars, one ``take`` per lookup, one 3x4 product for H, g).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from roompose.core.fields import RoomField
+from roompose.core.types import FloatArray
+
+#: Smallest |cos(incidence)| used in the noise model: grazing beams are not trusted beyond it.
+MIN_COS_INCIDENCE = 0.25
+
+
+@dataclass(frozen=True, slots=True)
+class FitOptions:
+    sigma_range: float = 0.012  # sensor range noise (m, 1 sigma)
+    scale_start: float = 0.5  # Tukey scale of the first iteration (m)
+    scale_final: float = 0.06  # Tukey scale once converged (m)
+    inlier: float = 0.05  # |residual| below which a point counts as matched (m)
+    max_iterations: int = 14
+    coarse_points: int = 240  # points used while the scale is still shrinking
+    tol_xy: float = 2e-5
+    tol_theta: float = 3e-6
+
+
+@dataclass(frozen=True, slots=True)
+class FitResult:
+    pose: FloatArray  # sensor pose in the room frame (x, y, theta)
+    covariance: FloatArray  # 3x3 sandwich covariance of the estimate (m², rad²)
+    information: FloatArray  # 3x3 Σ w JᵀJ (unit weights; 1/m² scale is the caller's)
+    crlb_information: FloatArray  # 3x3 Censi information of the matched geometry
+    matched_ratio: float
+    n_points: int
+    n_matched: int
+    rms: float  # RMS of the matched residuals (m)
+    iterations: int
+    converged: bool
+    matched: np.ndarray  # bool per input point
+
+
+def _solve3(m: FloatArray) -> tuple[float, float, float] | None:
+    """Solve H d = -g for the 3x4 block [H | g] with Cramer's rule (np.linalg is ~20 µs here)."""
+    a, b, c, g0 = m[0]
+    _, d, e, g1 = m[1]
+    _, _, f, g2 = m[2]
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    if not det > 1e-300 * max(1.0, abs(a * d * f)):
+        return None
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    inv = -1.0 / det
+    return (
+        inv * (A * g0 + B * g1 + C * g2),
+        inv * (B * g0 + D * g1 + E * g2),
+        inv * (C * g0 + E * g1 + F * g2),
+    )
+
+
+def inv3(h: FloatArray) -> FloatArray | None:
+    """Inverse of a symmetric positive-definite 3x3 matrix by its adjugate (None if singular)."""
+    a, b, c = float(h[0, 0]), float(h[0, 1]), float(h[0, 2])
+    d, e, f = float(h[1, 1]), float(h[1, 2]), float(h[2, 2])
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    if not (det > 0.0 and math.isfinite(det)) or det < 1e-12 * abs(a * d * f):
+        return None
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    k = 1.0 / det
+    return np.array([[A * k, B * k, C * k], [B * k, D * k, E * k], [C * k, E * k, F * k]])
+
+
+def _linearise(
+    field: RoomField, px: FloatArray, py: FloatArray, pose: FloatArray, inv_scale: float
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), robust weights, rx, ry."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    rx = c * px - s * py
+    ry = s * px + c * py
+    inv = 1.0 / field.res
+    w = field.shape[1]
+    # Grid coordinates with the cell scale folded into the scalars; the caller keeps points
+    # inside the grid, so one clipped take on the flat index suffices.
+    gi = (ry * inv + (pose[1] - field.origin[1]) * inv).astype(np.intp)
+    gj = (rx * inv + (pose[0] - field.origin[0]) * inv).astype(np.intp)
+    gi *= w
+    gi += gj
+    f = field.features_t.take(field.nearest_flat.take(gi, mode="clip"), axis=1)
+    G = np.empty((4, px.shape[0]))
+    G[0:2] = f[0:2]
+    nx, ny = G[0], G[1]
+    np.multiply(ny, rx, out=G[2])
+    G[2] -= nx * ry
+    # e = n·(R p + t) - d, with n·t - d folded per point into one fused expression.
+    np.multiply(nx, rx + pose[0], out=G[3])
+    G[3] += ny * (ry + pose[1])
+    G[3] -= f[2]
+    u = G[3] * inv_scale
+    u *= u
+    np.subtract(1.0, u, out=u)
+    np.maximum(u, 0.0, out=u)
+    u *= u
+    m = (G[0:3] * u) @ G.T
+    return m, G, u, rx, ry
+
+
+def fit(
+    field: RoomField,
+    pts: FloatArray,
+    init: FloatArray,
+    options: FitOptions | None = None,
+    scale_start: float | None = None,
+    ranges: FloatArray | None = None,
+    prior: tuple[FloatArray, FloatArray] | None = None,
+) -> FitResult:
+    """Fit sensor-frame points ``pts`` (n, 2) to the room from the initial sensor pose ``init``.
+
+    ``ranges`` (n,) are the points' ranges when the caller has them (saves a hypot).
+    ``prior`` = (pose, information 3x3) fuses a predicted pose, which keeps directions the room
+    does not constrain (a long aisle) at the prediction instead of drifting.
+    """
+    opt = options or FitOptions()
+    pose = np.asarray(init, dtype=np.float64).copy()
+    n = int(pts.shape[0])
+    z = np.zeros((3, 3))
+    if n < 3 or field.empty:
+        return FitResult(pose, z + np.inf * np.eye(3), z, z, 0.0, n, 0, math.inf, 0, False,
+                         np.zeros(n, dtype=bool))
+    # Keep the points that fall inside the field's grid at the initial pose (with half the
+    # margin to spare for the motion of the fit), so the lookups need no per-axis clipping.
+    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
+    gx = c0 * pts[:, 0] - s0 * pts[:, 1] + (pose[0] - field.origin[0])
+    gy = s0 * pts[:, 0] + c0 * pts[:, 1] + (pose[1] - field.origin[1])
+    hh, ww = field.shape
+    lim = 1.0
+    inside = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
+    if ranges is None:
+        ranges = np.hypot(pts[:, 0], pts[:, 1])
+    if not inside.all():
+        pts = pts[inside]
+        ranges = ranges[inside]
+        n = int(pts.shape[0])
+        if n < 3:
+            return FitResult(pose, z + np.inf * np.eye(3), z, z, 0.0, n, 0, math.inf, 0, False,
+                             np.zeros(n, dtype=bool))
+    px_all = np.ascontiguousarray(pts[:, 0])
+    py_all = np.ascontiguousarray(pts[:, 1])
+    if n > 2 * opt.coarse_points:
+        step = n // opt.coarse_points
+        px_c, py_c = px_all[::step], py_all[::step]
+    else:
+        px_c, py_c = px_all, py_all
+    scale = max(scale_start if scale_start is not None else opt.scale_start, opt.scale_final)
+    converged = False
+    # A good prior (tracking) starts straight on every point at the final scale.
+    fine = px_c is px_all or scale <= 1.5 * opt.scale_final
+    if fine:
+        scale = opt.scale_final
+    it = 0
+    m = G = np.zeros((4, 0))
+    u = rx = ry = np.zeros(0)
+    while it < opt.max_iterations:
+        it += 1
+        px, py = (px_all, py_all) if fine else (px_c, py_c)
+        m, G, u, rx, ry = _linearise(field, px, py, pose, 1.0 / scale)
+        if prior is not None:
+            m = _with_prior(m, pose, prior, opt.sigma_range**2 * (px.shape[0] / n))
+        d = _solve3(m)
+        if d is None:
+            break
+        pose[0] += d[0]
+        pose[1] += d[1]
+        pose[2] += d[2]
+        small = abs(d[0]) + abs(d[1]) < opt.tol_xy and abs(d[2]) < opt.tol_theta
+        at_final = scale <= opt.scale_final * 1.0001
+        if fine and at_final and (small or (abs(d[0]) + abs(d[1]) < 10 * opt.tol_xy
+                                             and abs(d[2]) < 10 * opt.tol_theta)):
+            # Gauss–Newton converges quadratically here: the remaining step is far below noise.
+            converged = True
+            break
+        if not fine and at_final and abs(d[0]) + abs(d[1]) < 2e-3 and abs(d[2]) < 2e-4:
+            fine = True
+        scale = max(opt.scale_final, scale * 0.5)
+    pose[2] = math.remainder(pose[2], 2.0 * math.pi)
+    if not converged or int(G.shape[1]) != n:
+        m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final)
+        if prior is not None:
+            m = _with_prior(m, pose, prior, opt.sigma_range**2)
+    return _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior)
+
+
+def _with_prior(
+    m: FloatArray, pose: FloatArray, prior: tuple[FloatArray, FloatArray], var: float
+) -> FloatArray:
+    """Add the prior's information (scaled to the unit-weight normal equations) to [H | g]."""
+    p_pose, p_info = prior
+    diff = pose - p_pose
+    diff[2] = math.remainder(float(diff[2]), 2.0 * math.pi)
+    out = m.copy()
+    pi = p_info * var
+    out[:, 0:3] += pi
+    out[:, 3] += pi @ diff
+    return out
+
+
+def _statistics(
+    m: FloatArray,
+    G: FloatArray,
+    u: FloatArray,
+    rx: FloatArray,
+    ry: FloatArray,
+    ranges: FloatArray,
+    pose: FloatArray,
+    opt: FitOptions,
+    it: int,
+    converged: bool,
+    prior: tuple[FloatArray, FloatArray] | None = None,
+) -> FitResult:
+    n = G.shape[1]
+    e = G[3]
+    J = G[0:3]
+    matched = np.abs(e) < opt.inlier
+    n_m = int(np.count_nonzero(matched))
+    H = m[:, 0:3].copy()  # includes the prior's information when there is one
+    # Sandwich (HC) covariance: the weighted least-squares estimate's spread from its own
+    # residuals, so heteroscedastic noise (incidence, footprint) is accounted for without a model.
+    ue = J * (u * e)
+    S = ue @ ue.T
+    if prior is not None:
+        S = S + prior[1] * opt.sigma_range**4
+    neff = float(u.sum())
+    Hi = inv3(H) if neff > 3 else None
+    if Hi is not None:
+        # The first-order term ignores the 3 fitted parameters; correct its small bias.
+        cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0))
+    else:
+        cov = np.full((3, 3), np.inf)
+    cosb = np.abs(J[0] * rx + J[1] * ry) / np.maximum(ranges, 1e-3)
+    np.maximum(cosb, MIN_COS_INCIDENCE, out=cosb)
+    wj = J * (matched / (opt.sigma_range * cosb) ** 2)
+    crlb_info = wj @ J.T
+    rms = float(math.sqrt(float(np.dot(e[matched], e[matched])) / n_m)) if n_m else math.inf
+    return FitResult(
+        pose=pose,
+        covariance=0.5 * (cov + cov.T),
+        information=H,
+        crlb_information=crlb_info,
+        matched_ratio=n_m / n,
+        n_points=n,
+        n_matched=n_m,
+        rms=rms,
+        iterations=it,
+        converged=converged,
+        matched=matched,
+    )
+
+
+def fit_with_twist(
+    field: RoomField,
+    pts: FloatArray,
+    times: FloatArray,
+    init: FloatArray,
+    twist: FloatArray | None = None,
+    options: FitOptions | None = None,
+    scale_start: float = 0.3,
+    twist_sigma: tuple[float, float] = (2.0, 2.0),
+    iterations: int = 12,
+) -> tuple[FitResult, FloatArray]:
+    """Joint fit of the pose at the stamp and the body twist during the scan (6 parameters).
+
+    Used when the motion is unknown (first frame, relocalization): each point is de-skewed
+    with the current twist, and the twist is refined with the first-order sensitivity of a
+    point measured t seconds after the stamp (t·v and t·ω·p⊥). ``twist_sigma`` (m/s, rad/s) is
+    a weak prior towards standing still, which keeps a 180° scan's poorly observed motion sane.
+    Returns the final pose fit (on the de-skewed points) and the twist.
+    """
+    from roompose.core.deskew import deskew
+
+    opt = options or FitOptions()
+    pose = np.asarray(init, dtype=np.float64).copy()
+    xi = np.zeros(3) if twist is None else np.asarray(twist, dtype=np.float64).copy()
+    scale = max(scale_start, opt.scale_final)
+    reg = np.array([1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[1] ** 2])
+    reg *= opt.sigma_range**2
+    for _ in range(iterations):
+        q = deskew(pts, times, xi)
+        px = np.ascontiguousarray(q[:, 0])
+        py = np.ascontiguousarray(q[:, 1])
+        _, G, u, _, _ = _linearise(field, px, py, pose, 1.0 / scale)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        # Normal in the sensor frame: Rᵀ n.
+        snx = c * G[0] + s * G[1]
+        sny = -s * G[0] + c * G[1]
+        J = np.vstack([G[0], G[1], G[2], times * snx, times * sny, times * G[2]])
+        Jw = J * u
+        H = Jw @ J.T
+        g = Jw @ G[3]
+        H[3:, 3:] += np.diag(reg)
+        g[3:] += reg * xi
+        try:
+            d = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
+        except np.linalg.LinAlgError:
+            break
+        pose += d[0:3]
+        xi += d[3:6]
+        if scale <= opt.scale_final * 1.0001 and abs(d[0]) + abs(d[1]) < 1e-4 and abs(d[2]) < 1e-5:
+            break
+        scale = max(opt.scale_final, scale * 0.5)
+    q = deskew(pts, times, xi)
+    res = fit(field, q, pose, opt, scale_start=opt.scale_final)
+    return res, xi

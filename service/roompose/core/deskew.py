@@ -1,0 +1,67 @@
+"""Motion de-skew of one revolution.
+
+A NAV-350 measures beam i at ``i × 125 ms / 1440`` after the scan's stamp; a vehicle doing
+1.5 m/s and 60°/s moves 19 cm and turns 7.5° within one scan. With a constant body twist
+(vx, vy, ω) of the sensor, the sensor pose at time t relative to its pose at the stamp is the
+SE(2) exponential exp(t·ξ), so a point measured at t maps into the stamp's frame as
+exp(t·ξ) ⊕ p. The localizer estimates ξ from its previous poses and refines it from each
+fitted pose (iterating de-skew ↔ fit), so the pose refers to the stamp (beam 0).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from roompose.core.se2 import between
+from roompose.core.types import FloatArray
+
+
+def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """exp(t·ξ) for each time t (n,): returns (x, y, theta) arrays (vectorised)."""
+    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    th = w * t
+    # V(θ)·v with the series form near θ = 0 to stay exact and finite.
+    small = abs(w) * float(np.max(np.abs(t), initial=0.0)) < 1e-6
+    if small:
+        a = t
+        b = 0.5 * w * t * t
+    else:
+        a = np.sin(th) / w
+        b = (1.0 - np.cos(th)) / w
+    x = a * vx - b * vy
+    y = b * vx + a * vy
+    return x, y, th
+
+
+def log_se2(rel: FloatArray) -> FloatArray:
+    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
+    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
+    if abs(th) < 1e-9:
+        return np.array([x, y, th])
+    a = math.sin(th) / th
+    b = (1.0 - math.cos(th)) / th
+    det = a * a + b * b
+    vx = (a * x + b * y) / det
+    vy = (-b * x + a * y) / det
+    return np.array([vx, vy, th])
+
+
+def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
+    """Constant body twist that moves pose a to pose b in dt seconds."""
+    if dt <= 0:
+        return np.zeros(3)
+    return log_se2(between(a, b)) / dt
+
+
+def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
+    """Map sensor-frame points measured at ``times`` (s after the stamp) into the stamp's frame."""
+    if not np.any(twist):
+        return pts
+    dx, dy, th = exp_se2(twist, times)
+    c, s = np.cos(th), np.sin(th)
+    out = np.empty_like(pts)
+    out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + dx
+    out[:, 1] = s * pts[:, 0] + c * pts[:, 1] + dy
+    return out

@@ -1,0 +1,193 @@
+"""Precomputed room fields: what every frame's fit and global search look up.
+
+A room is turned once into *features* — each an oriented line ``n·p = d`` with a model sigma —
+and a grid over the room that stores, per cell, the index of the nearest feature. The grid only
+*picks* the feature; the residual of a point is then the exact point-to-line distance to that
+feature, so accuracy does not depend on the grid resolution.
+
+- Drawn walls (polygons, polylines): one feature per segment (its supporting line).
+- Survey points ``[x, y, sigma]``: one feature per point, its normal estimated from the local
+  neighbourhood (PCA), i.e. point-to-plane to the nearest survey point.
+
+The same Euclidean distance transform gives a distance field, from which the global search
+builds its coarse score grids (``correlative``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+from scipy.spatial import cKDTree
+
+from roompose.core.room import Room
+from roompose.core.types import FloatArray
+
+#: Cells per field are capped so a 150 m x 80 m warehouse stays well inside the memory budget.
+MAX_CELLS = 6_000_000
+
+
+@dataclass(frozen=True)
+class RoomField:
+    """Features and the nearest-feature grid of one room.
+
+    ``features`` is (m, 4) float64: nx, ny, d, sigma (line ``nx·x + ny·y = d``; sigma is the
+    feature's own position uncertainty, 0 for drawn walls). ``nearest`` is (h, w) int32 with the
+    feature index nearest to each cell centre; ``dist`` is (h, w) float32, the distance from the
+    cell centre to the nearest wall sample (metres).
+    """
+
+    features: FloatArray
+    nearest: NDArray[np.int32]
+    dist: NDArray[np.float32]
+    origin: tuple[float, float]
+    res: float
+    from_points: bool
+    anchors: FloatArray  # (m, 2) a point on each feature (segment midpoint / survey point)
+    segments: FloatArray  # (k, 4) drawn segments (may be empty)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return (int(self.nearest.shape[0]), int(self.nearest.shape[1]))
+
+    @property
+    def nearest_flat(self) -> NDArray[np.int32]:
+        flat: NDArray[np.int32] = self.nearest.reshape(-1)
+        return flat
+
+    @cached_property
+    def features_t(self) -> FloatArray:
+        """(3, m) nx, ny, d rows: contiguous rows make the per-frame lookups cheap."""
+        return np.ascontiguousarray(self.features[:, 0:3].T)
+
+    @property
+    def empty(self) -> bool:
+        return bool(self.features.shape[0] == 0)
+
+    def cell_of(self, xy: FloatArray) -> NDArray[np.intp]:
+        """Flat cell index of room-frame points (n, 2), clipped to the grid."""
+        h, w = self.shape
+        ix = ((xy[:, 0] - self.origin[0]) * (1.0 / self.res)).astype(np.intp)
+        iy = ((xy[:, 1] - self.origin[1]) * (1.0 / self.res)).astype(np.intp)
+        np.clip(ix, 0, w - 1, out=ix)
+        np.clip(iy, 0, h - 1, out=iy)
+        return iy * w + ix
+
+    def lookup(self, xy: FloatArray) -> NDArray[np.int32]:
+        """Nearest feature index of each room-frame point."""
+        idx: NDArray[np.int32] = self.nearest.ravel()[self.cell_of(xy)]
+        return idx
+
+    def residuals(self, xy: FloatArray) -> FloatArray:
+        """Signed point-to-line distance of each room-frame point to its nearest feature."""
+        f = self.features[self.lookup(xy)]
+        r: FloatArray = f[:, 0] * xy[:, 0] + f[:, 1] * xy[:, 1] - f[:, 2]
+        return r
+
+    def nbytes(self) -> int:
+        return int(self.features.nbytes + self.nearest.nbytes + self.dist.nbytes + self.anchors.nbytes)
+
+
+def _segment_features(seg: FloatArray) -> tuple[FloatArray, FloatArray]:
+    d = seg[:, 2:4] - seg[:, 0:2]
+    length = np.hypot(d[:, 0], d[:, 1])
+    keep = length > 1e-9
+    seg, d, length = seg[keep], d[keep], length[keep]
+    n = np.column_stack([-d[:, 1] / length, d[:, 0] / length])
+    off = n[:, 0] * seg[:, 0] + n[:, 1] * seg[:, 1]
+    feats = np.column_stack([n, off, np.zeros(len(seg))])
+    mids = 0.5 * (seg[:, 0:2] + seg[:, 2:4])
+    return feats, mids
+
+
+def point_normals(xy: FloatArray, k: int = 8) -> FloatArray:
+    """Unit normals of survey points from the PCA of their k nearest neighbours (vectorised)."""
+    m = xy.shape[0]
+    if m < 3:
+        return np.tile(np.array([1.0, 0.0]), (m, 1))
+    k = min(k, m)
+    _, nb = cKDTree(xy).query(xy, k=k)
+    nbp = xy[nb]  # (m, k, 2)
+    c = nbp - nbp.mean(axis=1, keepdims=True)
+    sxx = np.einsum("mk,mk->m", c[:, :, 0], c[:, :, 0])
+    syy = np.einsum("mk,mk->m", c[:, :, 1], c[:, :, 1])
+    sxy = np.einsum("mk,mk->m", c[:, :, 0], c[:, :, 1])
+    # Direction of the largest spread of a 2x2 symmetric matrix in closed form; normal ⟂ it.
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return np.column_stack([-np.sin(phi), np.cos(phi)])
+
+
+def _choose_res(bounds: tuple[float, float, float, float], margin: float, res: float) -> float:
+    w = bounds[2] - bounds[0] + 2 * margin
+    h = bounds[3] - bounds[1] + 2 * margin
+    return max(res, math.sqrt(w * h / MAX_CELLS))
+
+
+def build_field(
+    room: Room, res: float = 0.05, margin: float = 2.0, use_points: bool | None = None
+) -> RoomField:
+    """Precompute the features and grids of ``room`` (done once per room)."""
+    seg = room.segments()
+    has_points = room.points is not None and len(room.points) >= 3
+    from_points = has_points if use_points is None else (use_points and has_points)
+    if from_points:
+        assert room.points is not None
+        pts = room.points[:, :2].astype(np.float64)
+        n = point_normals(pts)
+        feats = np.column_stack([n, (n * pts).sum(axis=1), room.points[:, 2]])
+        anchors = pts
+        samples = pts
+        labels = np.arange(len(pts), dtype=np.int32)
+    else:
+        feats, anchors = _segment_features(seg) if len(seg) else (np.zeros((0, 4)), np.zeros((0, 2)))
+        samples = np.zeros((0, 2))
+        labels = np.zeros(0, dtype=np.int32)
+    bounds = room.bounds()
+    res = _choose_res(bounds, margin, res)
+    x0, y0 = bounds[0] - margin, bounds[1] - margin
+    w = max(1, math.ceil((bounds[2] - bounds[0] + 2 * margin) / res))
+    h = max(1, math.ceil((bounds[3] - bounds[1] + 2 * margin) / res))
+    if feats.shape[0] == 0:
+        return RoomField(
+            features=np.zeros((0, 4)),
+            nearest=np.zeros((1, 1), dtype=np.int32),
+            dist=np.full((1, 1), np.inf, dtype=np.float32),
+            origin=(x0, y0),
+            res=res,
+            from_points=from_points,
+            anchors=np.zeros((0, 2)),
+            segments=seg,
+        )
+    if not from_points:
+        # Sample every segment at half a cell so no wall cell is skipped.
+        keep = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) > 1e-9
+        s = seg[keep]
+        length = np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])
+        counts = np.maximum(2, np.ceil(length / (0.5 * res)).astype(np.int64) + 1)
+        sid = np.repeat(np.arange(len(s)), counts)
+        starts = np.cumsum(counts) - counts
+        u = (np.arange(counts.sum()) - np.repeat(starts, counts)) / np.repeat(counts - 1, counts)
+        samples = s[sid, 0:2] + u[:, None] * (s[sid, 2:4] - s[sid, 0:2])
+        labels = sid.astype(np.int32)
+    label_img = np.full((h, w), -1, dtype=np.int32)
+    ix = np.clip(((samples[:, 0] - x0) / res).astype(np.intp), 0, w - 1)
+    iy = np.clip(((samples[:, 1] - y0) / res).astype(np.intp), 0, h - 1)
+    label_img[iy, ix] = labels
+    dist, (ny_, nx_) = ndimage.distance_transform_edt(
+        label_img < 0, return_distances=True, return_indices=True
+    )
+    nearest = label_img[ny_, nx_].astype(np.int32)
+    return RoomField(
+        features=np.ascontiguousarray(feats, dtype=np.float64),
+        nearest=nearest,
+        dist=(dist * res).astype(np.float32),
+        origin=(x0, y0),
+        res=res,
+        from_points=from_points,
+        anchors=anchors,
+        segments=seg,
+    )

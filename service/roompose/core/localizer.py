@@ -1,0 +1,378 @@
+"""The default localizer: a stateful per-sensor tracker with global relocalization.
+
+Per frame: prefilter → predict (constant velocity from the previous poses) → de-skew with the
+predicted twist → robust Gauss–Newton on the room field → refine the twist from the fitted pose
+and fit again → validate (matched share, jump from the prediction) → covariance, Cramér–Rao
+bound, degeneracy, quality.
+
+Statuses, with hysteresis so one bad frame neither jumps the pose nor drops the track:
+``initializing`` (no pose yet) → ``tracking`` ⇄ ``relocalizing`` (after ``bad_frames`` failed
+fits in a row; global search each frame, hinted around the last pose first) → ``lost`` (after
+``lost_after`` failed relocalizations; global search continues). A relocalized pose is only
+reported as ``tracking`` once the next frame tracks from it. In a room whose symmetry the scan
+cannot break (no marker, corners or reflectors that tell the twins apart) the estimate is
+flagged ``ambiguous`` instead of guessing.
+
+Poses are the vehicle's at the scan's ``stamp_ms`` (beam 0); internally everything is the
+sensor's pose, converted with the mounting transform ``mount`` (default identity).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from roompose.core.align import correlative, gn
+from roompose.core.align.gn import inv3
+from roompose.core.deskew import deskew, exp_se2, twist_between
+from roompose.core.fields import RoomField, build_field
+from roompose.core.prefilter import FilteredPoints, prefilter
+from roompose.core.room import Room
+from roompose.core.se2 import compose, inverse
+from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan
+from roompose.core.uncertainty import crlb, degeneracy, quality, safe_inverse
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizerOptions:
+    sigma_range: float = 0.012
+    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sensor pose in the vehicle frame
+    field_res: float = 0.05
+    deskew: bool = True
+    deskew_iterations: int = 2
+    min_matched: float = 0.45  # share of points on walls for a tracked frame
+    reloc_min_matched: float = 0.55  # ... and for accepting a global solution
+    max_jump_xy: float = 0.5  # m a fit may move away from the prediction
+    max_jump_theta: float = math.radians(15.0)
+    bad_frames: int = 2  # failed fits in a row before relocalizing
+    lost_after: int = 4  # failed relocalizations in a row before reporting lost
+    hint_radius: float = 10.0  # m searched around the last pose / a device hint first
+    ambiguity_margin: float = 0.01  # matched-share gap below which twin solutions are ambiguous
+    track_scale: float = 0.08  # Tukey start scale when tracking (m)
+    accel_sigma: float = 2.0  # m/s² of unmodelled acceleration (prediction noise)
+    alpha_sigma: float = 6.0  # rad/s² (prediction noise)
+    model_sigma_xy: float = 0.0003  # m: floor for room-drawing / footprint error per frame
+    model_sigma_theta: float = 0.00005  # rad
+    reloc_points: int = 100
+    max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
+
+
+@dataclass
+class _Track:
+    pose: FloatArray  # sensor pose at stamp
+    cov: FloatArray
+    stamp_ms: int
+    twist: FloatArray = field(default_factory=lambda: np.zeros(3))
+    confirmed: bool = False
+
+
+class Localizer:
+    """``roompose.core.methods.FrameLocalizer`` for the default method."""
+
+    def __init__(self, room: Room, **options: object) -> None:
+        self.room = room
+        self.options = LocalizerOptions(**options)  # type: ignore[arg-type]
+        self.field: RoomField = build_field(room, res=self.options.field_res)
+        self.grids = correlative.build_score_grids(self.field) if not self.field.empty else None
+        self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
+        self._mount = np.asarray(self.options.mount, dtype=np.float64)
+        self._mount_inv = inverse(self._mount)
+        self.reset()
+
+    # -- FrameLocalizer -------------------------------------------------------------------
+    def reset(self) -> None:
+        self._track: _Track | None = None
+        self._prior: tuple[FloatArray, float, float] | None = None
+        self._bad = 0
+        self._fails = 0
+        self._ever = False
+        self._last_known: FloatArray | None = None  # hint for relocalization after a loss
+        self._last_stamp: int | None = None
+
+    def set_initial_pose(
+        self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
+    ) -> None:
+        sensor = compose(np.array([x, y, theta], dtype=np.float64), self._mount)
+        self._prior = (sensor, float(sigma_xy), float(sigma_theta))
+        self._track = None
+        self._bad = 0
+        self._fails = 0
+
+    def update(self, scan: Scan) -> PoseEstimate:
+        t0 = time.perf_counter()
+        try:
+            est = self._update(scan)
+        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+            # Localizers never raise on bad frames (architecture.md); report instead.
+            est = PoseEstimate(None, None, "lost", stamp_ms=scan.stamp_ms, reason=f"error: {exc}")
+        est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
+        self._last_stamp = scan.stamp_ms
+        return est
+
+    # -- internals ------------------------------------------------------------------------
+    def _vehicle(self, sensor_pose: FloatArray) -> Pose2D:
+        return Pose2D.from_array(compose(sensor_pose, self._mount_inv))
+
+    def _status_without_pose(self) -> PoseStatus:
+        if self._fails >= self.options.lost_after:
+            return "lost"
+        return "relocalizing" if self._ever else "initializing"
+
+    def _update(self, scan: Scan) -> PoseEstimate:
+        stamp = scan.stamp_ms
+        if self.field.empty:
+            self._fails += 1
+            return PoseEstimate(None, None, "lost", stamp_ms=stamp, reason="room has no walls or points")
+        fp = prefilter(scan)
+        if fp.xy.shape[0] < 20:
+            return self._no_fit(stamp, f"too few valid returns ({fp.xy.shape[0]})")
+        if self._track is not None:
+            est = self._track_frame(scan, fp)
+            if est is not None:
+                return est
+            if self._bad < self.options.bad_frames:
+                return self._coast(stamp, "frame rejected: the scan does not fit the prediction")
+        return self._relocalize(scan, fp)
+
+    def _no_fit(self, stamp: int, reason: str) -> PoseEstimate:
+        if self._track is not None:
+            self._bad += 1
+            if self._bad < self.options.bad_frames:
+                return self._coast(stamp, reason)
+            self._track = None
+        self._fails += 1
+        return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp, reason=reason)
+
+    def _predict(self, stamp: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        tr = self._track
+        assert tr is not None
+        dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
+        twist = np.zeros(3) if dt > 1.0 else tr.twist
+        dx, dy, dth = exp_se2(twist, np.array([dt]))
+        pred = compose(tr.pose, np.array([dx[0], dy[0], dth[0]]))
+        # Unmodelled acceleration over dt grows the prediction's covariance.
+        q = np.diag([
+            (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8,
+            (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8,
+            (0.5 * self.options.alpha_sigma * dt * dt) ** 2 + 1e-10,
+        ])
+        return pred, tr.cov + q, twist, dt
+
+    def _fit_deskewed(
+        self,
+        fp: FilteredPoints,
+        init: FloatArray,
+        twist: FloatArray,
+        scale: float,
+        prior: tuple[FloatArray, FloatArray] | None,
+    ) -> gn.FitResult:
+        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew else fp.xy
+        return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges, prior=prior)
+
+    def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
+        tr = self._track
+        assert tr is not None
+        pred, pcov, twist, dt = self._predict(scan.stamp_ms)
+        pinv = inv3(pcov)
+        prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
+        res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
+        if self.options.deskew and 0.0 < dt <= 0.5:
+            for _ in range(self.options.deskew_iterations):
+                new_twist = twist_between(tr.pose, res.pose, dt)
+                # Effect of the twist change on the last beam's point (~5 m away), in metres.
+                dur = scan.duration()
+                change = (np.hypot(*(new_twist[:2] - twist[:2])) + 5.0 * abs(new_twist[2] - twist[2])) * dur
+                # Below ~1 mm the change is the poses' own noise, not acceleration.
+                if change < 3e-3:
+                    break
+                twist = new_twist
+                res = self._fit_deskewed(fp, res.pose, twist, self._fit_opt.scale_final, prior)
+        jump = res.pose - pred
+        jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
+        ok = (
+            res.matched_ratio >= self.options.min_matched
+            and math.hypot(jump[0], jump[1]) <= self.options.max_jump_xy
+            and abs(jump[2]) <= self.options.max_jump_theta
+            and np.all(np.isfinite(res.covariance))
+        )
+        if not ok:
+            self._bad += 1
+            return None
+        self._bad = 0
+        self._fails = 0
+        if dt > 0 and dt <= 0.5:
+            tw = twist_between(tr.pose, res.pose, dt)
+            if math.hypot(tw[0], tw[1]) > self.options.max_velocity:
+                tw = np.zeros(3)
+        else:
+            tw = np.zeros(3)
+        status: PoseStatus = "tracking"
+        confirmed = True
+        est = self._estimate(res, scan.stamp_ms, status)
+        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, confirmed)
+        self._last_known = res.pose.copy()
+        self._ever = True
+        return est
+
+    def _coast(self, stamp: int, reason: str) -> PoseEstimate:
+        pred, pcov, twist, _ = self._predict(stamp)
+        tr = self._track
+        assert tr is not None
+        self._track = _Track(pred, pcov, stamp, twist, tr.confirmed)
+        return PoseEstimate(
+            self._vehicle(pred), pcov, "tracking", quality=0.0, stamp_ms=stamp, reason=reason
+        )
+
+    def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
+        o = self.options
+        floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
+        cov: FloatArray = res.covariance + floor
+        return cov
+
+    def _estimate(
+        self, res: gn.FitResult, stamp: int, status: PoseStatus, ambiguous: bool = False,
+        reason: str | None = None,
+    ) -> PoseEstimate:
+        bound = crlb(res.crlb_information)
+        deg = degeneracy(bound)
+        cov = self._sensor_cov(res)
+        est = PoseEstimate(
+            pose=self._vehicle(res.pose),
+            covariance=cov,
+            status=status,
+            quality=quality(res.matched_ratio, res.rms, deg.degenerate, ambiguous),
+            matched_ratio=res.matched_ratio,
+            stamp_ms=stamp,
+            reason=reason,
+            degenerate=deg.degenerate,
+            crlb=bound,
+            method="default",
+            iterations=res.iterations,
+            ambiguous=ambiguous,
+        )
+        est.extras["rms_m"] = res.rms
+        if deg.degenerate:
+            est.extras["degenerate_axis_rad"] = deg.axis
+            est.extras["weakest_std_m"] = deg.weakest_std
+        return est
+
+    # -- global relocalization ------------------------------------------------------------
+    def _reflector_matches(self, scan: Scan, pose: FloatArray) -> int:
+        lms = self.room.reflectors()
+        if not scan.reflectors or not lms:
+            return 0
+        obs = []
+        for r in scan.reflectors:
+            if r.x is not None and r.y is not None:
+                obs.append((r.x, r.y))
+            elif r.distance is not None and r.bearing is not None:
+                obs.append((r.distance * math.cos(r.bearing), r.distance * math.sin(r.bearing)))
+        if not obs:
+            return 0
+        o = np.asarray(obs)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        wx = c * o[:, 0] - s * o[:, 1] + pose[0]
+        wy = s * o[:, 0] + c * o[:, 1] + pose[1]
+        L = np.array([[lm.x, lm.y] for lm in lms])
+        d = np.hypot(wx[:, None] - L[None, :, 0], wy[:, None] - L[None, :, 1]).min(axis=1)
+        return int((d < 0.25).sum())
+
+    def _relocalize(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate:
+        stamp = scan.stamp_ms
+        assert self.grids is not None
+        pts = fp.xy
+        fits: list[tuple[gn.FitResult, FloatArray]] = []
+
+        def refine(init: FloatArray, scale: float) -> tuple[gn.FitResult, FloatArray]:
+            # The motion is unknown here: fit the pose and the twist during the scan jointly.
+            return gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt, scale)
+
+        near_prior: FloatArray | None = None
+        searches: list[dict[str, object]] = []
+        if self._prior is not None:
+            p, sxy, sth = self._prior
+            near_prior = p
+            if sxy <= 0.05 and sth <= math.radians(3):
+                fits.append(refine(p, max(0.08, 3 * sxy)))
+            r = min(max(3 * sxy, 0.3), self.options.hint_radius)
+            searches.append(dict(region=(p[0] - r, p[1] - r, p[0] + r, p[1] + r),
+                                 theta_center=float(p[2]), theta_halfwidth=min(math.pi, max(3 * sth, 0.1))))
+        hints: list[FloatArray] = []
+        if scan.device_pose is not None:
+            dp = scan.device_pose
+            hints.append(compose(np.array([dp.x, dp.y, dp.theta]), self._mount))
+        if self._track is not None:
+            hints.append(self._track.pose)
+        elif self._last_known is not None:
+            hints.append(self._last_known)
+        for h in hints:
+            fits.append(refine(h, 0.3))
+            r = self.options.hint_radius
+            searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r)))
+        searches.append({})
+        best = self._pick(fits, pts, scan, near_prior)
+        for kw in searches:
+            if best is not None and not best[1]:
+                break
+            cands = correlative.search(self.grids, pts, n_points=self.options.reloc_points, **kw)  # type: ignore[arg-type]
+            for c in cands[:4]:
+                fits.append(refine(c.pose, 0.3))
+            best = self._pick(fits, pts, scan, near_prior)
+        if best is None:
+            self._track = None
+            self._fails += 1
+            return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
+                                reason="no pose in the room explains the scan")
+        (res, twist), ambiguous = best
+        if ambiguous:
+            status: PoseStatus = "relocalizing" if self._ever else "initializing"
+            return self._estimate(res, stamp, status, ambiguous=True,
+                                  reason="ambiguous: the room's symmetry is not broken by the scan")
+        was_ever = self._ever
+        self._fails = 0
+        self._bad = 0
+        self._prior = None
+        self._track = _Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False)
+        self._ever = True
+        status = "relocalizing" if was_ever else "initializing"
+        self._last_known = res.pose.copy()
+        return self._estimate(res, stamp, status, reason="global relocalization")
+
+    def _pick(
+        self,
+        fits: list[tuple[gn.FitResult, FloatArray]],
+        pts: FloatArray,
+        scan: Scan,
+        near: FloatArray | None,
+    ) -> tuple[tuple[gn.FitResult, FloatArray], bool] | None:
+        pairs = [ft for ft in fits if ft[0].matched_ratio >= self.options.reloc_min_matched
+                 and np.all(np.isfinite(ft[0].covariance))]
+        if not pairs:
+            return None
+        pairs.sort(key=lambda ft: -ft[0].matched_ratio)
+        good = [ft[0] for ft in pairs]
+        best = good[0]
+        twins = [
+            f for f in good[1:]
+            if best.matched_ratio - f.matched_ratio < self.options.ambiguity_margin
+            and (math.hypot(*(f.pose[:2] - best.pose[:2])) > 0.3
+                 or abs(math.remainder(float(f.pose[2] - best.pose[2]), 2 * math.pi)) > math.radians(5))
+        ]
+        if not twins:
+            return pairs[0], False
+        group = [best, *twins]
+        # Symmetry breakers: the device's reflectors, then the prior.
+        refl = [self._reflector_matches(scan, f.pose) for f in group]
+        pgroup = [pairs[0], *[pairs[good.index(f)] for f in twins]]
+        if max(refl) > 0 and refl.count(max(refl)) == 1:
+            return pgroup[int(np.argmax(refl))], False
+        if near is not None:
+            d = [math.hypot(*(f.pose[:2] - near[:2])) + 2.0 * abs(math.remainder(float(f.pose[2] - near[2]), 2 * math.pi))
+                 for f in group]
+            order = np.argsort(d)
+            if d[order[0]] < 0.5 * d[order[1]]:
+                return pgroup[int(order[0])], False
+        return pairs[0], True

@@ -1,0 +1,165 @@
+"""Small, independent scan generator for the localizer tests.
+
+An exact vectorised ray cast against a room's segments with Gaussian range noise, optional
+motion during the scan (constant body twist) and optional round "people". It is deliberately
+separate from ``roompose.sim`` so the localizer is not tested against the simulator it may be
+tuned on.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from roompose.core.room import Room, parse_room
+from roompose.core.types import FloatArray, Scan
+
+BEAMS = 1440
+PERIOD = 0.125
+
+
+def paper_hall(marker: bool = True) -> Room:
+    """A 10.7 m x 8.9 m hall (the paper's), with a marker box on the bottom wall."""
+    hx, hy = 5.35, 4.45
+    if marker:
+        outer = [[-hx, -hy], [-0.3, -hy], [-0.3, -hy + 0.25], [0.3, -hy + 0.25], [0.3, -hy],
+                 [hx, -hy], [hx, hy], [-hx, hy]]
+    else:
+        outer = [[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]
+    return parse_room({"format": "roompose.room/1", "name": "hall", "walls": [outer]})
+
+
+def corridor() -> Room:
+    """A long featureless corridor along x: 40 m x 2.4 m."""
+    return parse_room({
+        "format": "roompose.room/1", "name": "corridor",
+        "walls": [[[-20, -1.2], [20, -1.2], [20, 1.2], [-20, 1.2]]],
+    })
+
+
+def lshape() -> Room:
+    """An asymmetric L-shaped room with a pillar."""
+    return parse_room({
+        "format": "roompose.room/1", "name": "lroom",
+        "walls": [
+            [[0, 0], [12, 0], [12, 5], [6, 5], [6, 9], [0, 9]],
+            [[2.0, 2.0], [2.6, 2.0], [2.6, 2.6], [2.0, 2.6]],
+        ],
+    })
+
+
+def raycast(segments: FloatArray, origin: FloatArray, angles: FloatArray) -> FloatArray:
+    """Range along each ray (n,) to the nearest segment; inf when nothing is hit."""
+    dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    x0, y0, x1, y1 = (segments[:, k][None, :] for k in range(4))
+    ex, ey = x1 - x0, y1 - y0
+    ox, oy = x0 - origin[0], y0 - origin[1]
+    den = dx * ey - dy * ex
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (ox * ey - oy * ex) / den
+        u = (ox * dy - oy * dx) / den
+    ok = (np.abs(den) > 1e-12) & (t > 1e-9) & (u >= 0) & (u <= 1)
+    t = np.where(ok, t, np.inf)
+    out: FloatArray = t.min(axis=1)
+    return out
+
+
+def people_segments(centres: FloatArray, radius: float = 0.25, sides: int = 8) -> FloatArray:
+    a = np.linspace(0, 2 * math.pi, sides + 1)
+    parts = []
+    for c in centres:
+        px = c[0] + radius * np.cos(a)
+        py = c[1] + radius * np.sin(a)
+        parts.append(np.column_stack([px[:-1], py[:-1], px[1:], py[1:]]))
+    return np.vstack(parts) if parts else np.zeros((0, 4))
+
+
+def make_scan(
+    room: Room,
+    pose: FloatArray,
+    rng: np.random.Generator,
+    sigma: float = 0.012,
+    twist: FloatArray | None = None,
+    stamp_ms: int = 0,
+    extra_segments: FloatArray | None = None,
+    beams: int = BEAMS,
+    fov: float = 2 * math.pi,
+) -> Scan:
+    """Scan from sensor ``pose`` at beam 0; with ``twist`` (vx, vy, w in the body frame) the
+    sensor moves during the revolution."""
+    seg = room.segments()
+    if extra_segments is not None and len(extra_segments):
+        seg = np.vstack([seg, extra_segments])
+    step = fov / beams
+    start = -math.pi if fov >= 2 * math.pi - 1e-9 else -fov / 2
+    idx = np.arange(beams)
+    dt = PERIOD / beams
+    t = idx * dt
+    if twist is None:
+        px = np.full(beams, pose[0])
+        py = np.full(beams, pose[1])
+        th = np.full(beams, pose[2])
+    else:
+        vx, vy, w = twist
+        th = pose[2] + w * t
+        # Body-frame constant velocity: integrate exactly.
+        if abs(w) > 1e-9:
+            s0, c0 = math.sin(pose[2]), math.cos(pose[2])
+            st, ct = np.sin(th), np.cos(th)
+            ix = (vx * (st - s0) + vy * (ct - c0)) / w
+            iy = (-vx * (ct - c0) + vy * (st - s0)) / w
+        else:
+            c0, s0 = math.cos(pose[2]), math.sin(pose[2])
+            ix = (c0 * vx - s0 * vy) * t
+            iy = (s0 * vx + c0 * vy) * t
+        px, py = pose[0] + ix, pose[1] + iy
+    angles = start + idx * step
+    ranges = np.empty(beams)
+    # Cast per beam origin in chunks (origins differ while moving).
+    world = th + angles
+    chunk = 180
+    for k in range(0, beams, chunk):
+        sl = slice(k, k + chunk)
+        dxy = np.column_stack([px[sl], py[sl]])
+        if twist is None:
+            ranges[sl] = raycast(seg, dxy[0], world[sl])
+        else:
+            for j in range(dxy.shape[0]):
+                ranges[k + j] = raycast(seg, dxy[j], world[k + j : k + j + 1])[0]
+    ranges = ranges + rng.normal(0.0, sigma, beams)
+    ranges[~np.isfinite(ranges)] = np.nan
+    return Scan(ranges=ranges, angle_start=start, angle_step=step, stamp_ms=stamp_ms,
+                time_increment=dt)
+
+
+def inside_poses(
+    room: Room, n: int, rng: np.random.Generator, clearance: float = 1.0
+) -> FloatArray:
+    seg = room.segments()
+    outer = room.outer
+    assert outer is not None
+    lo, hi = outer.min(axis=0), outer.max(axis=0)
+    out: list[list[float]] = []
+    while len(out) < n:
+        p = rng.uniform(lo, hi)
+        # Point-in-polygon by crossing count against the outer polygon.
+        x, y = p
+        xs, ys = outer[:, 0], outer[:, 1]
+        xs2, ys2 = np.roll(xs, -1), np.roll(ys, -1)
+        cross = ((ys > y) != (ys2 > y)) & (x < (xs2 - xs) * (y - ys) / (ys2 - ys + 1e-300) + xs)
+        if not cross.sum() % 2:
+            continue
+        a, b = seg[:, 0:2], seg[:, 2:4]
+        ab = b - a
+        tt = np.clip(((p - a) * ab).sum(1) / (ab * ab).sum(1), 0, 1)
+        d = np.hypot(*(a + tt[:, None] * ab - p).T).min()
+        inside_obstacle = False
+        for poly in room.polygons[1:]:
+            xs, ys = poly[:, 0], poly[:, 1]
+            xs2, ys2 = np.roll(xs, -1), np.roll(ys, -1)
+            c2 = ((ys > y) != (ys2 > y)) & (x < (xs2 - xs) * (y - ys) / (ys2 - ys + 1e-300) + xs)
+            inside_obstacle |= bool(c2.sum() % 2)
+        if d >= clearance and not inside_obstacle:
+            out.append([float(x), float(y), float(rng.uniform(-math.pi, math.pi))])
+    return np.array(out)

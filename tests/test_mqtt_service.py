@@ -161,3 +161,37 @@ async def test_service_visualization_and_init_position(
             assert {room_ref, other_ref} <= maps
     # clean shutdown
     await wait_retained(broker.port, f"roompose/{SENSOR}/status", b"offline", timeout=5)
+
+
+async def test_service_with_unreachable_broker_keeps_serving(tmp_path, caplog) -> None:
+    from tests.conftest import free_port
+
+    caplog.set_level("WARNING", logger="roompose.mqtt")
+    url = f"mqtt://127.0.0.1:{free_port()}"
+    settings = Settings(
+        database={"url": sqlite_url(tmp_path)},
+        pipeline={"workers": 1},
+        emulate=True,
+        mqtt={"url": url, "reconnect_max_s": 0.5},
+    )
+    async with (
+        running_server(settings) as (base, app),
+        httpx.AsyncClient(base_url=base, timeout=30) as http,
+    ):
+        svc = app.state.service
+        await wait_for(
+            lambda: svc.mqtt is not None and svc.mqtt.status()["connect_failures"] >= 2, 30
+        )
+
+        async def posing() -> bool:
+            r = await http.get(f"/api/v1/sensors/{SENSOR}/pose")
+            return r.status_code == 200 and r.json()["status"] == "tracking"
+
+        await wait_for(posing, 60)  # the pipeline is not held up by the missing broker
+        r = await http.get("/readyz")
+        body = r.json()
+        assert r.status_code != 200 and body["ready"] is False
+        assert body["mqtt"]["connected"] is False and "unreachable" in body["mqtt"]["last_error"]
+        assert any(url in m.getMessage() for m in caplog.records if m.name == "roompose.mqtt")
+        metrics = (await http.get("/metrics")).text
+        assert "roompose_mqtt_connected 0.0" in metrics

@@ -1,0 +1,84 @@
+"""``roompose localize``: localize every frame of a recording (or CARMEN log) against a room.
+
+Prints one pose message (design.md) per frame, in order, to stdout or ``--output``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+from roompose.core.methods import METHODS, make_localizer
+from roompose.core.room import Room, parse_room
+from roompose.errors import InputError
+from roompose.posemsg import pose_message
+
+HELP = "localize every frame of a recording against a room"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--room", required=True, help="room document (roompose.room/1 JSON)")
+    parser.add_argument("--input", required=True, help="recording (.cola) or CARMEN log (.log[.gz])")
+    parser.add_argument("--output", help="write pose messages (JSON lines) here instead of stdout")
+    parser.add_argument("--method", default="default", choices=METHODS, help="localizer (default: default)")
+    parser.add_argument("--initial", help="initial pose x,y,theta (m, m, rad); otherwise found globally")
+    parser.add_argument("--sensor", default="offline", help="sensor name in the messages")
+
+
+def load_room(path: str | Path) -> Room:
+    p = Path(path)
+    try:
+        doc = json.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputError(f"room file {p} does not exist") from None
+    except (OSError, UnicodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"room file {p} is not readable JSON ({exc})") from None
+    return parse_room(doc)
+
+
+def parse_initial(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        vals = [float(v) for v in parts]
+    except ValueError:
+        vals = []
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise InputError(f"--initial must be x,y,theta (three numbers), got {text!r}")
+    return vals[0], vals[1], vals[2]
+
+
+def run(args: argparse.Namespace) -> int:
+    from roompose.runtime.sources import open_scans
+
+    room = load_room(args.room)
+    initial = parse_initial(args.initial) if args.initial else None
+    scans = open_scans(args.input)
+    loc = make_localizer(room, args.method)
+    if initial is not None:
+        loc.set_initial_pose(*initial, sigma_xy=0.1, sigma_theta=0.05)
+    out: TextIO = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout  # noqa: SIM115
+    try:
+        n = 0
+        for seq, scan in enumerate(scans):
+            t0 = time.perf_counter()
+            est = loc.update(scan)
+            latency = 1000.0 * (time.perf_counter() - t0)
+            msg: dict[str, Any] = pose_message(
+                est, sensor=args.sensor, seq=seq, stamp=scan.stamp_ms / 1000.0,
+                room_id=room.name, latency_ms=latency, device=scan.device_pose,
+            )
+            out.write(json.dumps(msg, separators=(",", ":")) + "\n")
+            n += 1
+        if n == 0:
+            raise InputError(f"{args.input} holds no frames")
+    finally:
+        if out is not sys.stdout:
+            out.close()
+        else:
+            out.flush()
+    return 0

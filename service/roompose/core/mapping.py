@@ -1,0 +1,72 @@
+"""A reference room from scans with known poses (``survey --use-logged-poses``, CARMEN bench).
+
+Every valid return is mapped into the room frame with its scan's pose; the points are then
+aggregated per grid cell (robust centre = mean of the cell's points, sigma = their spread,
+floored), keeping cells seen by enough returns. The result is a ``roompose.room/1`` room with
+``points`` only; the localizer estimates the local normals from them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from roompose.core.prefilter import prefilter
+from roompose.core.room import MAX_POINTS, Room
+from roompose.core.types import FloatArray, Pose2D, Scan
+
+
+def map_from_poses(
+    scans: Sequence[Scan],
+    poses: Sequence[Pose2D],
+    name: str,
+    cell: float = 0.05,
+    min_hits: int = 2,
+    sigma_floor: float = 0.005,
+    max_range: float = 30.0,
+) -> Room:
+    """Aggregate the scans' points at their poses into a points-only room."""
+    if len(scans) != len(poses):
+        raise ValueError("one pose per scan is needed")
+    parts: list[FloatArray] = []
+    for scan, pose in zip(scans, poses, strict=True):
+        fp = prefilter(scan)
+        keep = fp.ranges <= max_range
+        xy = fp.xy[keep]
+        c, s = np.cos(pose.theta), np.sin(pose.theta)
+        w = np.empty_like(xy)
+        w[:, 0] = c * xy[:, 0] - s * xy[:, 1] + pose.x
+        w[:, 1] = s * xy[:, 0] + c * xy[:, 1] + pose.y
+        parts.append(w)
+    allp = np.vstack(parts) if parts else np.zeros((0, 2))
+    if allp.shape[0] == 0:
+        return Room(name=name, points=np.zeros((0, 3)), meta={"source": "logged-poses", "frames": len(scans)})
+    ij = np.floor(allp / cell).astype(np.int64)
+    ij -= ij.min(axis=0)
+    key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    _, inv, counts = np.unique(key, return_inverse=True, return_counts=True)
+    sx = np.bincount(inv, allp[:, 0])
+    sy = np.bincount(inv, allp[:, 1])
+    sxx = np.bincount(inv, allp[:, 0] ** 2)
+    syy = np.bincount(inv, allp[:, 1] ** 2)
+    sxy = np.bincount(inv, allp[:, 0] * allp[:, 1])
+    mx, my = sx / counts, sy / counts
+    a = sxx / counts - mx**2
+    d = syy / counts - my**2
+    b = sxy / counts - mx * my
+    # Spread across the wall: the smaller eigenvalue of the cell's 2x2 covariance (the larger
+    # one is just the cell's extent along the wall).
+    lam = 0.5 * (a + d) - np.sqrt(np.maximum(0.25 * (a - d) ** 2 + b * b, 0.0))
+    sigma = np.maximum(np.sqrt(np.maximum(lam, 0.0)), sigma_floor)
+    ok = counts >= min_hits
+    pts = np.column_stack([mx[ok], my[ok], sigma[ok]])
+    if pts.shape[0] > MAX_POINTS:
+        # Keep the best-supported cells within the document's limit.
+        order = np.argsort(-counts[ok])[:MAX_POINTS]
+        pts = pts[np.sort(order)]
+    return Room(
+        name=name,
+        points=pts,
+        meta={"source": "logged-poses", "frames": len(scans), "cell_m": cell},
+    )

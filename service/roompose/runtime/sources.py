@@ -1,0 +1,38 @@
+"""Scan sources for offline commands: ``.cola`` recordings or CARMEN logs, picked by content."""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from pathlib import Path
+
+from roompose.core.types import Pose2D, Scan
+from roompose.errors import InputError
+from roompose.runtime.carmen import is_carmen, read_carmen
+
+
+def _check(path: str | os.PathLike[str]) -> Path:
+    p = Path(path)
+    if not p.exists():
+        raise InputError(f"input {p} does not exist")
+    if p.is_dir():
+        raise InputError(f"input {p} is a directory")
+    return p
+
+
+def open_scans(path: str | os.PathLike[str]) -> Iterator[Scan]:
+    """Every scan of a ``.cola`` recording or a CARMEN log (plain or .gz), in order."""
+    p = _check(path)
+    if is_carmen(p):
+        return (scan for scan, _ in read_carmen(p))
+    from roompose.runtime.recording import read_scans
+
+    return read_scans(p)
+
+
+def open_scans_with_poses(path: str | os.PathLike[str]) -> Iterator[tuple[Scan, Pose2D]]:
+    """Scans with their logged poses; only CARMEN logs carry poses."""
+    p = _check(path)
+    if not is_carmen(p):
+        raise InputError(f"{p.name} carries no logged poses (only CARMEN logs do)")
+    return read_carmen(p)

@@ -26,6 +26,7 @@ from roompose.runtime.bus import PoseBus
 
 broker = mqtt_helpers.broker
 auth_broker = mqtt_helpers.auth_broker
+tls_broker = mqtt_helpers.tls_broker
 
 VIS = "uagv/v2/Acme/FL-07/visualization"
 ACTIONS = "uagv/v2/Acme/FL-07/instantActions"
@@ -330,3 +331,45 @@ async def test_unreachable_broker_retries(caplog: pytest.LogCaptureFixture) -> N
         assert st["queued"] <= 2 and st["dropped"] > 0
     finally:
         await _stop(task)
+
+
+async def test_mqtts_with_client_certificate(tls_broker: Broker) -> None:
+    f = tls_broker.tls_files
+    bus = PoseBus()
+    good = MqttSettings(
+        url=tls_broker.url, ca_file=f["ca.pem"], cert_file=f["client.pem"], key_file=f["client.key"]
+    )
+    bridge, task = await _bridge(good, bus)
+    got: list[dict] = []
+    try:
+        tls = aiomqtt.TLSParameters(
+            ca_certs=str(f["ca.pem"]), certfile=str(f["client.pem"]), keyfile=str(f["client.key"])
+        )
+        async with aiomqtt.Client("127.0.0.1", tls_broker.port, tls_params=tls) as sub:
+            await sub.subscribe(VIS)
+            feeding = asyncio.create_task(Producer(bus, ["fl-07"]).run(80))
+            async with asyncio.timeout(10):
+                async for m in sub.messages:
+                    got.append(json.loads(bytes(m.payload)))  # type: ignore[arg-type]
+                    if len(got) >= 3:
+                        break
+            feeding.cancel()
+    finally:
+        await _stop(task)
+    assert got and got[0]["agvPosition"]["x"] is not None
+    # an unknown CA, or no client certificate: clear error, retries, no crash
+    for bad in (
+        good.model_copy(update={"ca_file": f["other_ca.pem"]}),
+        good.model_copy(update={"cert_file": None, "key_file": None}),
+    ):
+        fast = bad.model_copy(update={"reconnect_max_s": 0.3, "timeout_s": 1.0})
+        bridge = MqttBridge(fast, bus, IDENT)
+        task = asyncio.create_task(bridge.run())
+        try:
+            deadline = time.monotonic() + 10
+            while bridge.status()["connect_failures"] < 2:
+                assert time.monotonic() < deadline, bridge.status()
+                await asyncio.sleep(0.05)
+            assert bridge.status()["last_error"] and not task.done()
+        finally:
+            await _stop(task)

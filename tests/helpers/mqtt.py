@@ -42,10 +42,97 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
+# Throwaway TLS material for the mqtts tests only (a private test CA valid for 100 years,
+# a server certificate for 127.0.0.1 / localhost, a client certificate, and an unrelated CA).
+# Embedded so the tests need no openssl; never use these anywhere else.
+TLS_FILES: dict[str, str] = {
+    "ca.pem": """\
+-----BEGIN CERTIFICATE-----
+MIIBjjCCATOgAwIBAgIUIh+YVvUI7WgmD7/fYOZJiqvMpTEwCgYIKoZIzj0EAwIw
+GzEZMBcGA1UEAwwQcm9vbXBvc2UgdGVzdCBDQTAgFw0yNjEyMTMwNzQxMDlaGA8y
+MTI2MTExOTA3NDEwOVowGzEZMBcGA1UEAwwQcm9vbXBvc2UgdGVzdCBDQTBZMBMG
+ByqGSM49AgEGCCqGSM49AwEHA0IABEPV0roA6t9b9hgkaIcf1rieUyAF8E1FoE7W
+XpGHUkI2UhciPG3RtakvZ5PHYyIFwHv5IXcyKOjfTTvpmNumNWqjUzBRMB0GA1Ud
+DgQWBBQ1GulCeY1BrflzSDVINeYXv/s5cDAfBgNVHSMEGDAWgBQ1GulCeY1Brflz
+SDVINeYXv/s5cDAPBgNVHRMBAf8EBTADAQH/MAoGCCqGSM49BAMCA0kAMEYCIQCU
+jQdLr6yb8tNUifXA1EGfcqPdEUcK0eGm15mhMuXl4wIhAPp8AiltMKMbJqnMcXUZ
+pUMHUAwhnTM+Ap3CaNYv86vo
+-----END CERTIFICATE-----
+""",
+    "server.pem": """\
+-----BEGIN CERTIFICATE-----
+MIIBwTCCAWagAwIBAgIUSpg8+T/WXeAjW7Y8zBJc0Oxm/L8wCgYIKoZIzj0EAwIw
+GzEZMBcGA1UEAwwQcm9vbXBvc2UgdGVzdCBDQTAgFw0yNjEyMTMwNzQxMDlaGA8y
+MTI2MTExOTA3NDEwOVowFDESMBAGA1UEAwwJbG9jYWxob3N0MFkwEwYHKoZIzj0C
+AQYIKoZIzj0DAQcDQgAE82wJKfY2hWdjAjX/BWilC4QmKV1WBdFzLjY7B+cR4efk
+/1Lyo2RHAUZvRA7hfAh49Q/Jb827vrVXbmnMwAATS6OBjDCBiTAaBgNVHREEEzAR
+hwR/AAABgglsb2NhbGhvc3QwCQYDVR0TBAIwADALBgNVHQ8EBAMCB4AwEwYDVR0l
+BAwwCgYIKwYBBQUHAwEwHQYDVR0OBBYEFBZwNuAV08G8S9eeJybsjuXPDRXeMB8G
+A1UdIwQYMBaAFDUa6UJ5jUGt+XNINUg15he/+zlwMAoGCCqGSM49BAMCA0kAMEYC
+IQD4LtcitLa/ExbmoB1cUVHZC4Dgu6LkEpevgKVTG6460wIhAO0w1/xMif1st4lg
+qfr08Nr0+UcfiNdcvAEJ26UKn7QU
+-----END CERTIFICATE-----
+""",
+    "server.key": """\
+-----BEGIN PRIVATE KEY-----
+MIGHAgEAMBMGByqGSM49AgEGCCqGSM49AwEHBG0wawIBAQQg6Gj9Chn5jZ3LObab
+bf7rwRKvTrJAfADmlfBCVw7PDaGhRANCAATzbAkp9jaFZ2MCNf8FaKULhCYpXVYF
+0XMuNjsH5xHh5+T/UvKjZEcBRm9EDuF8CHj1D8lvzbu+tVduaczAABNL
+-----END PRIVATE KEY-----
+""",
+    "client.pem": """\
+-----BEGIN CERTIFICATE-----
+MIIBrTCCAVOgAwIBAgIUSpg8+T/WXeAjW7Y8zBJc0Oxm/MAwCgYIKoZIzj0EAwIw
+GzEZMBcGA1UEAwwQcm9vbXBvc2UgdGVzdCBDQTAgFw0yNjEyMTMwNzQxMDlaGA8y
+MTI2MTExOTA3NDEwOVowHzEdMBsGA1UEAwwUcm9vbXBvc2UtdGVzdC1jbGllbnQw
+WTATBgcqhkjOPQIBBggqhkjOPQMBBwNCAAT+UC1pM8MBPPZ1Yr8/WCOVlVCOTnO3
+/wG4Ti5Bbp5kxj9w/g/1eO4vfmbGZb37zSLpYr1NA7HHdoAYQkCHGC97o28wbTAJ
+BgNVHRMEAjAAMAsGA1UdDwQEAwIHgDATBgNVHSUEDDAKBggrBgEFBQcDAjAdBgNV
+HQ4EFgQUlP6Q31IAcHYIIWz/VDjPZl7cuzkwHwYDVR0jBBgwFoAUNRrpQnmNQa35
+c0g1SDXmF7/7OXAwCgYIKoZIzj0EAwIDSAAwRQIgBSfjT9O7nNvhxTxeoHxKyYY4
+ebO1kJ4M60WhhrbL0hsCIQDwkYFfdplLuR7bEv/NDj0bGl3KCha352wFOBdutq9C
+Ig==
+-----END CERTIFICATE-----
+""",
+    "client.key": """\
+-----BEGIN PRIVATE KEY-----
+MIGHAgEAMBMGByqGSM49AgEGCCqGSM49AwEHBG0wawIBAQQgv2hKuh00HO4ABYkn
+KzZOaIm59L1tx80QQNWY+xafH6ChRANCAAT+UC1pM8MBPPZ1Yr8/WCOVlVCOTnO3
+/wG4Ti5Bbp5kxj9w/g/1eO4vfmbGZb37zSLpYr1NA7HHdoAYQkCHGC97
+-----END PRIVATE KEY-----
+""",
+    "other_ca.pem": """\
+-----BEGIN CERTIFICATE-----
+MIIBgTCCASegAwIBAgIUJ5/gPANT611c18wez5KIyt634vgwCgYIKoZIzj0EAwIw
+FTETMBEGA1UEAwwKYW5vdGhlciBDQTAgFw0yNjEyMTMwNzQxMDlaGA8yMTI2MTEx
+OTA3NDEwOVowFTETMBEGA1UEAwwKYW5vdGhlciBDQTBZMBMGByqGSM49AgEGCCqG
+SM49AwEHA0IABPD79afxpLqiNOPNytRz4VsbT2k8S1skwl+u7TCBMSP4s61jmKFf
+xzqOx4MJY4grxSCeoWUf/WN1yT22ea57d7qjUzBRMB0GA1UdDgQWBBRl+ybQKHRp
+5oMbazix/REp17iGODAfBgNVHSMEGDAWgBRl+ybQKHRp5oMbazix/REp17iGODAP
+BgNVHRMBAf8EBTADAQH/MAoGCCqGSM49BAMCA0gAMEUCIQCM4kKGuMyGcN7frL58
+t4/daHZV633jk5G6pha1TtvVeAIgRDa3B4ZuQ6WEmAF6bwgAqx+P5Ijcc4aKS/nA
+fS2s16M=
+-----END CERTIFICATE-----
+""",
+}
+
+
+def write_tls_files(workdir: Path) -> dict[str, Path]:
+    out = {}
+    for name, text in TLS_FILES.items():
+        p = workdir / name
+        p.write_text(text)
+        p.chmod(0o600)
+        out[name] = p
+    return out
+
+
 class Broker:
     """A mosquitto process on ``127.0.0.1:port``; ``users`` turns on a password file."""
 
-    def __init__(self, workdir: Path, users: dict[str, str] | None = None) -> None:
+    def __init__(
+        self, workdir: Path, users: dict[str, str] | None = None, tls: bool = False
+    ) -> None:
         self.workdir = workdir
         self.port = _free_port()
         self.binary = mosquitto_binary()
@@ -56,6 +143,17 @@ class Broker:
             # Started as root, mosquitto would switch to its own user, which cannot read
             # files in pytest's private temp dir.
             lines.append("user root")
+        self.tls_files: dict[str, Path] = {}
+        if tls:
+            # mutual TLS: the broker verifies the client certificate against the test CA
+            self.tls_files = write_tls_files(workdir)
+            lines += [
+                f"cafile {self.tls_files['ca.pem']}",
+                f"certfile {self.tls_files['server.pem']}",
+                f"keyfile {self.tls_files['server.key']}",
+                "require_certificate true",
+            ]
+        self.tls = tls
         if users:
             pwfile = workdir / "passwd"
             pwfile.write_text("")
@@ -70,7 +168,7 @@ class Broker:
 
     @property
     def url(self) -> str:
-        return f"mqtt://127.0.0.1:{self.port}"
+        return f"{'mqtts' if self.tls else 'mqtt'}://127.0.0.1:{self.port}"
 
     def start(self, timeout: float = 5.0) -> None:
         assert self.proc is None or self.proc.poll() is not None
@@ -102,6 +200,16 @@ class Broker:
 @pytest.fixture
 def broker(tmp_path: Path) -> Iterator[Broker]:
     b = Broker(tmp_path)
+    b.start()
+    try:
+        yield b
+    finally:
+        b.kill()
+
+
+@pytest.fixture
+def tls_broker(tmp_path: Path) -> Iterator[Broker]:
+    b = Broker(tmp_path, tls=True)
     b.start()
     try:
         yield b

@@ -36,8 +36,6 @@ log = logging.getLogger("roompose.mqtt")
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
 
-#: Timeout of one publish / subscribe call while connected (seconds).
-CALL_TIMEOUT_S = 5.0
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
 #: actionStates kept per sensor for the optional ``state``.
@@ -304,7 +302,7 @@ class MqttBridge:
             keepalive=s.keepalive,
             will=will,
             clean_session=True,
-            timeout=CALL_TIMEOUT_S,
+            timeout=s.timeout_s,
             tls_params=tls_params,
             tls_insecure=s.tls_insecure if s.tls else None,
             logger=logging.getLogger("roompose.mqtt.paho"),

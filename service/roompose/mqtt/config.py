@@ -113,6 +113,13 @@ class MqttSettings(BaseModel):
         description="MQTT client id; unique per service instance by default.",
     )
     keepalive: int = Field(default=30, ge=5, le=3600, description="MQTT keepalive in seconds.")
+    timeout_s: float = Field(
+        default=5.0,
+        gt=0,
+        le=120,
+        description="Timeout of connecting and of each publish / subscribe (seconds); a "
+        "connection that stalls longer is dropped and re-established.",
+    )
     reconnect_min_s: float = Field(
         default=0.25,
         gt=0,

@@ -9,13 +9,17 @@ room, and the visualization's ``mapId`` / ``positionInitialized`` follow.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import math
+import os
+import signal
 import time
 
 import aiomqtt
 import httpx
 import jsonschema
+import yaml
 from tests.helpers import mqtt as mqtt_helpers
 from tests.helpers.mqtt import Broker, Collector, wait_retained
 from tests.helpers.service import box_room, running_server, sqlite_url, wait_for
@@ -195,3 +199,51 @@ async def test_service_with_unreachable_broker_keeps_serving(tmp_path, caplog) -
         assert any(url in m.getMessage() for m in caplog.records if m.name == "roompose.mqtt")
         metrics = (await http.get("/metrics")).text
         assert "roompose_mqtt_connected 0.0" in metrics
+
+
+async def test_hard_killed_service_leaves_offline_via_will(broker: Broker, tmp_path) -> None:
+    import subprocess
+    import sys
+
+    from tests.conftest import free_port
+
+    cfg = tmp_path / "roompose.yaml"
+    cfg.write_text(
+        yaml.safe_dump(
+            {
+                "http": {"host": "127.0.0.1", "port": free_port()},
+                "database": {"url": sqlite_url(tmp_path)},
+                "mqtt": {"url": broker.url, "keepalive": 5},
+                "pipeline": {"workers": 1},
+                "emulate": True,
+            }
+        )
+    )
+    topic = f"roompose/{SENSOR}/status"
+
+    def serve() -> subprocess.Popen[bytes]:
+        return subprocess.Popen(
+            [sys.executable, "-m", "roompose.cli", "serve", "--config", str(cfg)],
+            cwd=tmp_path,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its own process group: the kill takes its workers too
+        )
+
+    def kill_hard(p: subprocess.Popen[bytes]) -> None:
+        # SIGKILL to the whole group, as a container or cgroup kill would: no clean shutdown,
+        # only the broker-held will speaks
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(p.pid, signal.SIGKILL)
+        p.wait(timeout=10)
+
+    proc = serve()
+    try:
+        await wait_retained(broker.port, topic, b"online", timeout=60)
+        kill_hard(proc)
+        await wait_retained(broker.port, topic, b"offline", timeout=10)
+        proc = serve()
+        await wait_retained(broker.port, topic, b"online", timeout=60)
+    finally:
+        kill_hard(proc)

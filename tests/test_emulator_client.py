@@ -1,0 +1,115 @@
+"""The sensor client streams from the emulator on loopback and recovers from every fault."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from roompose.runtime.emulator import Faults, NavEmulator
+from roompose.runtime.sensor import ReceivedFrame, SensorClient, SensorConfig
+from roompose.sim import DriveTrajectory, builtin_room
+
+
+def _emulator(faults: Faults | None = None, seed: int = 3) -> NavEmulator:
+    room = builtin_room("paper")
+    return NavEmulator(room, DriveTrajectory.through_room(room, seed=seed), seed=seed,
+                       faults=faults)
+
+
+def _config(e: NavEmulator, dialect: str) -> SensorConfig:
+    assert e.address is not None
+    host, port = e.address
+    return SensorConfig(host=host, port=port, dialect=dialect,  # type: ignore[arg-type]
+                        request_timeout=0.6, probe_timeout=0.4, connect_timeout=1.0,
+                        backoff_base=0.1, backoff_cap=0.4, mode_change_timeout=2.0)
+
+
+async def _stream_until(client: SensorClient, done: Callable[[], bool], limit: float) -> None:
+    task = asyncio.create_task(client.run())
+    try:
+        async with asyncio.timeout(limit):
+            while not done():
+                await asyncio.sleep(0.05)
+    finally:
+        task.cancel()
+        with contextlib.suppress(asyncio.CancelledError):
+            await task
+
+
+async def test_streams_5_seconds_at_8hz_in_both_dialects_with_true_device_poses() -> None:
+    e = _emulator()
+    await e.start("127.0.0.1", 0)
+    frames: dict[str, list[ReceivedFrame]] = {"A": [], "B": [], "auto": []}
+    clients = {d: SensorClient(_config(e, d), frames[d].append) for d in frames}
+
+    def spans_5s(d: str) -> bool:
+        f = frames[d]
+        return len(f) >= 2 and f[-1].scan.stamp_ms - f[0].scan.stamp_ms >= 5000
+
+    try:
+        await asyncio.gather(*(
+            _stream_until(c, lambda d=d: spans_5s(d), 20.0) for d, c in clients.items()
+        ))
+    finally:
+        await e.stop()
+    for d, got in frames.items():
+        st = clients[d].status()
+        assert st["dialect"] == ("A" if d == "auto" else d)  # auto probes CoLa A first
+        assert st["counters"]["malformed"] == 0 and st["counters"]["reconnects"] == 0
+        stamps = np.array([f.scan.stamp_ms for f in got])
+        steps = np.diff(stamps)
+        assert np.all(steps > 0) and np.all(steps % 125 == 0)
+        assert np.mean(steps == 125) > 0.9  # 8 Hz: hardly a scan missed
+        assert len(got) >= 41
+        for f in got:
+            truth = e.truth_for_stamp(f.scan.stamp_ms)
+            dp = f.scan.device_pose
+            assert truth is not None and dp is not None
+            assert math.hypot(dp.x - truth.x, dp.y - truth.y) < 0.05
+            assert abs(math.remainder(dp.theta - truth.theta, 2 * math.pi)) < 0.01
+            assert f.scan.n == 1440 and np.isfinite(f.scan.ranges).mean() > 0.95
+
+
+async def test_client_recovers_from_every_fault_switch() -> None:
+    cases = {
+        "drop-A": (Faults(drop_after=4), "A"),
+        "drop-B": (Faults(drop_after=4), "B"),
+        "stall": (Faults(stall_after=4), "B"),
+        "corrupt-A": (Faults(corrupt_at=4), "A"),
+        "corrupt-B": (Faults(corrupt_at=4), "B"),
+        "slow": (Faults(answer_delay=0.15), "auto"),
+    }
+    emus = {k: _emulator(f, seed=i) for i, (k, (f, _)) in enumerate(cases.items())}
+    for em in emus.values():
+        await em.start("127.0.0.1", 0)
+    frames: dict[str, list[ReceivedFrame]] = {k: [] for k in cases}
+    clients = {k: SensorClient(_config(emus[k], d), frames[k].append) for k, (_, d) in cases.items()}
+    try:
+        await asyncio.gather(*(
+            _stream_until(c, lambda k=k: len(frames[k]) >= 12, 25.0) for k, c in clients.items()
+        ))
+    finally:
+        for em in emus.values():
+            await em.stop()
+    for k, got in frames.items():
+        c = clients[k].status()["counters"]
+        assert len(got) >= 12, k
+        stamps = [f.scan.stamp_ms for f in got]
+        assert stamps == sorted(set(stamps)), k  # in order, no duplicates
+        for f in got:
+            truth = emus[k].truth_for_stamp(f.scan.stamp_ms)
+            assert truth is not None and f.scan.device_pose is not None
+            assert math.hypot(f.scan.device_pose.x - truth.x, f.scan.device_pose.y - truth.y) < 0.05
+        if k.startswith(("drop", "stall", "corrupt-B")):
+            assert c["reconnects"] >= 1, (k, c)  # EOF, or a poll that never got its answer
+            assert emus[k].connections_seen >= 2
+        if k == "corrupt-A":
+            assert c["malformed"] >= 1, c  # the cut frame is counted and skipped
+        if k == "corrupt-B":
+            assert c["resyncs"] >= 1 or clients[k].status()["counters"]["timeouts"] >= 1
+        if k == "slow":
+            assert c["reconnects"] == 0

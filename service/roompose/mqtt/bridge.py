@@ -111,8 +111,8 @@ class MqttBridge:
 
     ``sensors`` maps sensor id → VDA 5050 identity (None = defaults: serial number = sensor id).
     ``on_init_position(sensor, init)`` is awaited for each ``initPosition`` action; raising
-    (anything) marks the action FAILED. ``room_id_for(sensor)`` gives the VDA 5050 ``mapId``
-    (the active room id); without it the pose message's ``room_id`` is used.
+    (anything) marks the action FAILED. ``mapId`` is the pose message's ``room_id``;
+    ``room_id_for(sensor)`` (the active room reference) fills in when a message has none.
     """
 
     def __init__(
@@ -161,6 +161,7 @@ class MqttBridge:
         self.init_failures = 0
         self.received = 0
         self._logged: dict[str, tuple[str, float]] = {}
+        self._sub: Any = None
 
     # --- public ------------------------------------------------------------------------
 
@@ -175,6 +176,8 @@ class MqttBridge:
             "last_error_at": self.last_error_at,
             "published": self.published,
             "dropped": self._outbox.dropped,
+            # poses superseded on the bus before the bridge read them (it fell behind)
+            "bus_skipped": self._sub.replaced if self._sub is not None else 0,
             "queued": len(self._outbox),
             "throttled": self.throttled,
             "publish_errors": self.publish_errors,
@@ -191,6 +194,7 @@ class MqttBridge:
     async def run(self) -> None:
         """Run until cancelled. Never raises otherwise (errors are logged and in status())."""
         sub = self.bus.subscribe()
+        self._sub = sub
         sensors = list(self.topics)
         try:
             async with asyncio.TaskGroup() as tg:
@@ -252,7 +256,9 @@ class MqttBridge:
                     settings=self.settings,
                     ident=ident,
                     now=self._clock(),
-                    map_id=self._map_id(sensor),
+                    # the pose is in the frame of the room it was computed in; the active
+                    # room may already have changed under it
+                    map_id=None if msg.get("room_id") else self._map_id(sensor),
                 )
                 self._outbox.put(topics.visualization, _Out(vis, vda=True))
         if pub.state:
@@ -271,7 +277,9 @@ class MqttBridge:
             now=self._clock(),
             action_states=list(self._action_states.get(sensor, ())),
             last_node_id=self._last_node.get(sensor, ""),
-            map_id=self._map_id(sensor),
+            map_id=None
+            if (self._last_pose.get(sensor) or {}).get("room_id")
+            else self._map_id(sensor),
         )
         self._outbox.put(topics.state, _Out(st, vda=True))
 

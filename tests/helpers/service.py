@@ -131,3 +131,32 @@ async def running_server(settings: Any, **app_kwargs: Any) -> AsyncIterator[tupl
             await asyncio.wait_for(task, timeout=30)
         finally:
             sock.close()
+
+
+@contextlib.asynccontextmanager
+async def emulated_sensor(
+    scene: str = "paper", *, seed: int = 0, dialect: str | None = None, speed: float = 1.0,
+    yaw_rate: float = 1.047, people: int = 0,
+) -> AsyncIterator[Any]:
+    """A NavEmulator driving through a built-in scene on a loopback port (real TCP)."""
+    from roompose.runtime.emulator import NavEmulator
+    from roompose.sim import DriveTrajectory, builtin_room
+
+    room = builtin_room(scene)
+    traj = DriveTrajectory.through_room(room, speed=speed, yaw_rate=yaw_rate, seed=seed)
+    emu = NavEmulator(room, traj, seed=seed, dialect=dialect, people=people)  # type: ignore[arg-type]
+    await emu.start("127.0.0.1", 0)
+    try:
+        yield emu
+    finally:
+        await emu.stop()
+
+
+def pose_error(msg: dict[str, Any], emu: Any) -> tuple[float, float]:
+    """(position error m, |heading error| rad) of a pose message against the emulator's truth."""
+    import math
+
+    truth = emu.truth_for_stamp(int(msg["sensor_ts_ms"]))
+    d = math.hypot(msg["x"] - truth.x, msg["y"] - truth.y)
+    dth = abs(math.remainder(msg["theta"] - truth.theta, 2 * math.pi))
+    return d, dth

@@ -65,6 +65,9 @@ class SensorOut(BaseModel):
     errors: int
     reconnects: int
     active_room: str | None
+    resumed_from: list[float] | None = Field(
+        default=None, description="The stored last good pose tracking resumed from at start."
+    )
     status: str | None = Field(description="Status of the latest pose.")
     poses_by_status: dict[str, int]
     last_pose_age_s: float | None

@@ -114,6 +114,7 @@ class SensorPipeline:
         self.room: ActiveRoom | None = None
         self.counters = PipelineCounters()
         self.seq = 0
+        self.resumed_from: tuple[float, float, float] | None = None
         self.frame_taps: list[Callable[[str, Frame], None]] = []
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
@@ -288,6 +289,7 @@ class SensorPipeline:
             "errors": self.counters.errors,
             "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
             "active_room": self.room.ref if self.room else None,
+            "resumed_from": list(self.resumed_from) if self.resumed_from else None,
             "status": latest["status"] if latest else None,
             "poses_by_status": dict(self.counters.by_status),
             "last_pose_age_s": (

@@ -148,9 +148,10 @@ class Service:
             initial = (*rec.pose, RESUME_SIGMA_XY, RESUME_SIGMA_THETA)
             log.info("sensor %s: resuming from the stored pose %s", cfg.id, rec.pose)
         await self.store.set_active_room(cfg.id, info.id, info.version)
-        await self.pipelines[cfg.id].set_room(
-            ActiveRoom(info.id, info.version, info.checksum, doc), initial=initial
-        )
+        pipe = self.pipelines[cfg.id]
+        await pipe.set_room(ActiveRoom(info.id, info.version, info.checksum, doc), initial=initial)
+        if initial is not None:
+            pipe.resumed_from = (initial[0], initial[1], initial[2])
 
     async def stop(self) -> None:
         """Cancel every task (sensors go to standby in their own cleanup), then close."""

@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing as mp
+import signal
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
@@ -33,6 +34,7 @@ MIN_FRAMES = 8
 
 def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> None:
     """Survey-builder process: scans in, progress messages and a room document out."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops (kills) the builder
     try:
         from roompose.core.room import room_to_doc
         from roompose.core.survey import build_reference_room

@@ -13,6 +13,7 @@ import copy
 import logging
 import multiprocessing as mp
 import os
+import signal
 import time
 from collections import OrderedDict
 from collections.abc import Callable
@@ -130,6 +131,9 @@ _METHOD = {"name": "default"}
 
 def w_init(method: str) -> None:
     _METHOD["name"] = method
+    # Ctrl-C / SIGTERM reach the whole process group; the parent decides when workers stop.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Import the numeric core now so the first frame does not pay for it.
     import roompose.core.methods  # noqa: F401
 
@@ -265,7 +269,7 @@ class WorkerPool:
             return await asyncio.wrap_future(ex.submit(fn, *args), loop=loop)
         except BrokenProcessPool:
             # Replace the dead process once; the callers reload their rooms (generation bump).
-            if self._execs[i] is ex:
+            if self._execs[i] is ex and not self.closed:
                 log.error("worker %d died; restarting it", i)
                 self.restarts += 1
                 self.generation[i] += 1

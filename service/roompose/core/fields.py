@@ -27,8 +27,9 @@ from scipy.spatial import cKDTree
 from roompose.core.room import Room
 from roompose.core.types import FloatArray
 
-#: Cells per field are capped so a 150 m x 80 m warehouse stays well inside the memory budget.
-MAX_CELLS = 6_000_000
+#: Cells per field are capped so a 150 m x 80 m warehouse stays well inside the memory budget
+#: (the resolution coarsens for big rooms; the residuals stay exact either way).
+MAX_CELLS = 3_000_000
 
 
 @dataclass(frozen=True)
@@ -36,7 +37,9 @@ class RoomField:
     """Features and the nearest-feature grid of one room.
 
     ``features`` is (m, 4) float64: nx, ny, d, sigma (line ``nx·x + ny·y = d``; sigma is the
-    feature's own position uncertainty, 0 for drawn walls). ``nearest`` is (h, w) int32 with the
+    feature's own position uncertainty, 0 for drawn walls). Features from ``n_lines`` on are
+    reflector posts (circles): their rows hold cx, cy, radius, sigma and the fit computes
+    their exact point-to-circle residual. ``nearest`` is (h, w) int32 with the
     feature index nearest to each cell centre; ``dist`` is (h, w) float32, the distance from the
     cell centre to the nearest wall sample (metres).
     """
@@ -49,6 +52,11 @@ class RoomField:
     from_points: bool
     anchors: FloatArray  # (m, 2) a point on each feature (segment midpoint / survey point)
     segments: FloatArray  # (k, 4) drawn segments (may be empty)
+    n_lines: int = -1  # features[n_lines:] are circles; -1 = all lines
+
+    @property
+    def n_circles(self) -> int:
+        return 0 if self.n_lines < 0 else int(self.features.shape[0]) - self.n_lines
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -84,8 +92,12 @@ class RoomField:
 
     def residuals(self, xy: FloatArray) -> FloatArray:
         """Signed point-to-line distance of each room-frame point to its nearest feature."""
-        f = self.features[self.lookup(xy)]
+        fid = self.lookup(xy)
+        f = self.features[fid]
         r: FloatArray = f[:, 0] * xy[:, 0] + f[:, 1] * xy[:, 1] - f[:, 2]
+        if self.n_circles:
+            c = fid >= self.n_lines
+            r[c] = np.hypot(xy[c, 0] - f[c, 0], xy[c, 1] - f[c, 1]) - f[c, 2]
         return r
 
     def nbytes(self) -> int:
@@ -128,9 +140,17 @@ def _choose_res(bounds: tuple[float, float, float, float], margin: float, res: f
 
 
 def build_field(
-    room: Room, res: float = 0.05, margin: float = 2.0, use_points: bool | None = None
+    room: Room,
+    res: float = 0.05,
+    margin: float = 2.0,
+    use_points: bool | None = None,
+    reflector_radius: float = 0.04,
 ) -> RoomField:
-    """Precompute the features and grids of ``room`` (done once per room)."""
+    """Precompute the features and grids of ``room`` (done once per room).
+
+    Reflector landmarks become posts of ``reflector_radius`` (0 = ignore them): their returns
+    sit centimetres in front of the wall and would otherwise bias the fit.
+    """
     seg = room.segments()
     has_points = room.points is not None and len(room.points) >= 3
     from_points = has_points if use_points is None else (use_points and has_points)
@@ -173,6 +193,18 @@ def build_field(
         u = (np.arange(counts.sum()) - np.repeat(starts, counts)) / np.repeat(counts - 1, counts)
         samples = s[sid, 0:2] + u[:, None] * (s[sid, 2:4] - s[sid, 0:2])
         labels = sid.astype(np.int32)
+    n_lines = -1
+    refl = room.reflectors() if reflector_radius > 0 else ()
+    if refl:
+        n_lines = int(feats.shape[0])
+        cxy = np.array([[lm.x, lm.y] for lm in refl])
+        circ = np.column_stack([cxy, np.full(len(refl), reflector_radius), np.zeros(len(refl))])
+        feats = np.vstack([feats, circ])
+        anchors = np.vstack([anchors, cxy])
+        a = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
+        ring = (cxy[:, None, :] + reflector_radius * np.stack([np.cos(a), np.sin(a)], axis=1)[None])
+        samples = np.vstack([samples, ring.reshape(-1, 2)])
+        labels = np.concatenate([labels, n_lines + np.repeat(np.arange(len(refl)), len(a))]).astype(np.int32)
     label_img = np.full((h, w), -1, dtype=np.int32)
     ix = np.clip(((samples[:, 0] - x0) / res).astype(np.intp), 0, w - 1)
     iy = np.clip(((samples[:, 1] - y0) / res).astype(np.intp), 0, h - 1)
@@ -190,4 +222,5 @@ def build_field(
         from_points=from_points,
         anchors=anchors,
         segments=seg,
+        n_lines=n_lines,
     )

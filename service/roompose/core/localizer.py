@@ -40,7 +40,8 @@ from roompose.core.uncertainty import crlb, degeneracy, quality, safe_inverse
 class LocalizerOptions:
     sigma_range: float = 0.012
     mount: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sensor pose in the vehicle frame
-    field_res: float = 0.05
+    field_res: float = 0.01  # finest nearest-feature grid (coarsened for big rooms)
+    reflector_radius: float = 0.0  # > 0: reflector landmarks are posts of this radius
     deskew: bool = True
     deskew_iterations: int = 2
     min_matched: float = 0.45  # share of points on walls for a tracked frame
@@ -58,6 +59,10 @@ class LocalizerOptions:
     model_sigma_theta: float = 0.00005  # rad
     reloc_points: int = 100
     max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
+    surprise_xy: float = 0.01  # m: a fit this far from the prediction re-estimates the twist
+    surprise_theta: float = math.radians(0.3)
+    surprise_radius: float = 0.3  # m searched around the prediction after a surprise
+    surprise_halfwidth: float = math.radians(15.0)
 
 
 @dataclass
@@ -75,7 +80,9 @@ class Localizer:
     def __init__(self, room: Room, **options: object) -> None:
         self.room = room
         self.options = LocalizerOptions(**options)  # type: ignore[arg-type]
-        self.field: RoomField = build_field(room, res=self.options.field_res)
+        self.field: RoomField = build_field(
+            room, res=self.options.field_res, reflector_radius=self.options.reflector_radius
+        )
         self.grids = correlative.build_score_grids(self.field) if not self.field.empty else None
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
@@ -192,27 +199,72 @@ class Localizer:
                 res = self._fit_deskewed(fp, res.pose, twist, self._fit_opt.scale_final, prior)
         jump = res.pose - pred
         jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
+        joint_twist: FloatArray | None = None
+        if self.options.deskew and scan.duration() > 0 and (
+            not res.converged
+            or math.hypot(jump[0], jump[1]) > self.options.surprise_xy
+            or abs(jump[2]) > self.options.surprise_theta
+        ):
+            # The motion changed within the scan (start of a turn, braking): the predicted
+            # twist is wrong, so fit the pose and the twist jointly from here.
+            hyps = [(pred, twist)]
+            if abs(twist[2]) > 0.1 or math.hypot(twist[0], twist[1]) > 0.3:
+                # ... or the turn / drive has just ended: also try the motion without it.
+                still = np.array([twist[0], twist[1], 0.0])
+                dx, dy, dth = exp_se2(still, np.array([dt]))
+                hyps.append((compose(tr.pose, np.array([dx[0], dy[0], dth[0]])), still))
+            if self.grids is not None:
+                # A heading error of a few degrees is outside the fit's basin: a small
+                # correlative search around the prediction finds the basin again.
+                r = self.options.surprise_radius
+                pts = deskew(fp.xy, fp.times, twist)
+                for c in correlative.search(
+                    self.grids, pts, region=(pred[0] - r, pred[1] - r, pred[0] + r, pred[1] + r),
+                    theta_center=float(pred[2]), theta_halfwidth=self.options.surprise_halfwidth,
+                    n_points=self.options.reloc_points, max_candidates=2,
+                ):
+                    hyps.append((c.pose, twist))
+            best: tuple[gn.FitResult, FloatArray] | None = None
+            for init, tw0 in hyps:
+                jres, jtw, _ = gn.fit_with_twist(
+                    self.field, fp.xy, fp.times, init, tw0, self._fit_opt, 0.3,
+                    twist_sigma=(2.0, 2.0), twist_prior=tw0, iterations=24,
+                )
+                if best is None or jres.matched_ratio > best[0].matched_ratio + 0.002:
+                    best = (jres, jtw)
+            if best is not None and best[0].matched_ratio >= res.matched_ratio - 0.01:
+                res, joint_twist = best
+                jump = res.pose - pred
+                jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
         ok = (
             res.matched_ratio >= self.options.min_matched
             and math.hypot(jump[0], jump[1]) <= self.options.max_jump_xy
             and abs(jump[2]) <= self.options.max_jump_theta
-            and np.all(np.isfinite(res.covariance))
+            and bool(np.all(np.isfinite(res.covariance)))
         )
         if not ok:
             self._bad += 1
             return None
         self._bad = 0
         self._fails = 0
-        if dt > 0 and dt <= 0.5:
+        tw = np.zeros(3)
+        if joint_twist is not None:
+            tw = joint_twist
+        elif 0 < dt <= 0.5:
             tw = twist_between(tr.pose, res.pose, dt)
             if math.hypot(tw[0], tw[1]) > self.options.max_velocity:
                 tw = np.zeros(3)
-        else:
-            tw = np.zeros(3)
-        status: PoseStatus = "tracking"
-        confirmed = True
-        est = self._estimate(res, scan.stamp_ms, status)
-        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, confirmed)
+            # Shrink the finite-difference twist by its own noise (Wiener): poses a few tenths
+            # of a millimetre apart would otherwise feed their noise back through the de-skew.
+            var_v = 2.0 * (res.covariance[0, 0] + res.covariance[1, 1]) / (dt * dt)
+            var_w = 2.0 * res.covariance[2, 2] / (dt * dt)
+            v2 = tw[0] ** 2 + tw[1] ** 2
+            w2 = tw[2] ** 2
+            if np.isfinite(var_v) and np.isfinite(var_w):
+                tw[0:2] *= v2 / (v2 + var_v) if v2 > 0 else 0.0
+                tw[2] *= w2 / (w2 + var_w) if w2 > 0 else 0.0
+        est = self._estimate(res, scan.stamp_ms, "tracking")
+        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, True)
         self._last_known = res.pose.copy()
         self._ever = True
         return est
@@ -287,8 +339,19 @@ class Localizer:
         fits: list[tuple[gn.FitResult, FloatArray]] = []
 
         def refine(init: FloatArray, scale: float) -> tuple[gn.FitResult, FloatArray]:
-            # The motion is unknown here: fit the pose and the twist during the scan jointly.
-            return gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt, scale)
+            # The motion is unknown here: fit the pose and the twist during the scan jointly,
+            # and keep the twist only when the scan shows it (a standing vehicle's twist is noise).
+            res, tw, tcov = gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt, scale)
+            # A single scan pins the twist to a few cm/s only: keep it when it is significant.
+            try:
+                chi2 = float(tw @ np.linalg.solve(tcov, tw))
+            except np.linalg.LinAlgError:
+                chi2 = 0.0
+            if not chi2 > 25.0:
+                res = gn.fit(self.field, pts, res.pose, self._fit_opt,
+                             scale_start=self._fit_opt.scale_final, ranges=fp.ranges)
+                tw = np.zeros(3)
+            return res, tw
 
         near_prior: FloatArray | None = None
         searches: list[dict[str, object]] = []

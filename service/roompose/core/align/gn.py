@@ -33,6 +33,7 @@ class FitOptions:
     coarse_points: int = 240  # points used while the scale is still shrinking
     tol_xy: float = 2e-5
     tol_theta: float = 3e-6
+    incidence_weights: bool = True  # weight residuals by their incidence-dependent noise
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,9 +91,19 @@ def inv3(h: FloatArray) -> FloatArray | None:
 
 
 def _linearise(
-    field: RoomField, px: FloatArray, py: FloatArray, pose: FloatArray, inv_scale: float
+    field: RoomField,
+    px: FloatArray,
+    py: FloatArray,
+    pose: FloatArray,
+    inv_scale: float,
+    inv_r2: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), robust weights, rx, ry."""
+    """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), weights, rx, ry.
+
+    With ``inv_r2`` (1/range² per point) each residual is weighted by its noise: a range error
+    moves a point along its beam, so its distance to the wall varies with σ·cos(incidence);
+    grazing beams are precise across the wall (capped at ``MIN_COS_INCIDENCE``).
+    """
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rx = c * px - s * py
     ry = s * px + c * py
@@ -104,7 +115,8 @@ def _linearise(
     gj = (rx * inv + (pose[0] - field.origin[0]) * inv).astype(np.intp)
     gi *= w
     gi += gj
-    f = field.features_t.take(field.nearest_flat.take(gi, mode="clip"), axis=1)
+    fid = field.nearest_flat.take(gi, mode="clip")
+    f = field.features_t.take(fid, axis=1)
     G = np.empty((4, px.shape[0]))
     G[0:2] = f[0:2]
     nx, ny = G[0], G[1]
@@ -114,11 +126,31 @@ def _linearise(
     np.multiply(nx, rx + pose[0], out=G[3])
     G[3] += ny * (ry + pose[1])
     G[3] -= f[2]
+    if field.n_lines >= 0:
+        ci = np.flatnonzero(fid >= field.n_lines)
+        if ci.size:
+            # Reflector posts: exact point-to-circle residual, normal from the centre.
+            crx, cry = rx[ci], ry[ci]
+            dx = crx + (pose[0] - f[0, ci])
+            dy = cry + (pose[1] - f[1, ci])
+            dist = np.maximum(np.hypot(dx, dy), 1e-9)
+            cnx, cny = dx / dist, dy / dist
+            G[0, ci] = cnx
+            G[1, ci] = cny
+            G[2, ci] = cny * crx - cnx * cry
+            G[3, ci] = dist - f[2, ci]
     u = G[3] * inv_scale
     u *= u
     np.subtract(1.0, u, out=u)
     np.maximum(u, 0.0, out=u)
     u *= u
+    if inv_r2 is not None:
+        cb = nx * rx
+        cb += ny * ry
+        cb *= cb
+        cb *= inv_r2
+        cb += MIN_COS_INCIDENCE**2
+        u /= cb
     m = (G[0:3] * u) @ G.T
     return m, G, u, rx, ry
 
@@ -164,11 +196,13 @@ def fit(
                              np.zeros(n, dtype=bool))
     px_all = np.ascontiguousarray(pts[:, 0])
     py_all = np.ascontiguousarray(pts[:, 1])
+    ir2_all = 1.0 / np.maximum(ranges, 1e-3) ** 2 if opt.incidence_weights else None
     if n > 2 * opt.coarse_points:
         step = n // opt.coarse_points
         px_c, py_c = px_all[::step], py_all[::step]
+        ir2_c = ir2_all[::step] if ir2_all is not None else None
     else:
-        px_c, py_c = px_all, py_all
+        px_c, py_c, ir2_c = px_all, py_all, ir2_all
     scale = max(scale_start if scale_start is not None else opt.scale_start, opt.scale_final)
     converged = False
     # A good prior (tracking) starts straight on every point at the final scale.
@@ -180,8 +214,8 @@ def fit(
     u = rx = ry = np.zeros(0)
     while it < opt.max_iterations:
         it += 1
-        px, py = (px_all, py_all) if fine else (px_c, py_c)
-        m, G, u, rx, ry = _linearise(field, px, py, pose, 1.0 / scale)
+        px, py, ir2 = (px_all, py_all, ir2_all) if fine else (px_c, py_c, ir2_c)
+        m, G, u, rx, ry = _linearise(field, px, py, pose, 1.0 / scale, ir2)
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2 * (px.shape[0] / n))
         d = _solve3(m)
@@ -202,7 +236,7 @@ def fit(
         scale = max(opt.scale_final, scale * 0.5)
     pose[2] = math.remainder(pose[2], 2.0 * math.pi)
     if not converged or int(G.shape[1]) != n:
-        m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final)
+        m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final, ir2_all)
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2)
     return _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior)
@@ -284,28 +318,33 @@ def fit_with_twist(
     scale_start: float = 0.3,
     twist_sigma: tuple[float, float] = (2.0, 2.0),
     iterations: int = 12,
-) -> tuple[FitResult, FloatArray]:
+    twist_prior: FloatArray | None = None,
+) -> tuple[FitResult, FloatArray, FloatArray]:
     """Joint fit of the pose at the stamp and the body twist during the scan (6 parameters).
 
     Used when the motion is unknown (first frame, relocalization): each point is de-skewed
     with the current twist, and the twist is refined with the first-order sensitivity of a
     point measured t seconds after the stamp (t·v and t·ω·p⊥). ``twist_sigma`` (m/s, rad/s) is
     a weak prior towards standing still, which keeps a 180° scan's poorly observed motion sane.
-    Returns the final pose fit (on the de-skewed points) and the twist.
+    Returns the final pose fit (on the de-skewed points), the twist and its covariance (3x3),
+    so the caller can test whether the scan shows motion at all.
     """
     from roompose.core.deskew import deskew
 
     opt = options or FitOptions()
     pose = np.asarray(init, dtype=np.float64).copy()
     xi = np.zeros(3) if twist is None else np.asarray(twist, dtype=np.float64).copy()
+    xi0 = np.zeros(3) if twist_prior is None else np.asarray(twist_prior, dtype=np.float64)
     scale = max(scale_start, opt.scale_final)
+    H = np.eye(6)
     reg = np.array([1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[1] ** 2])
     reg *= opt.sigma_range**2
     for _ in range(iterations):
         q = deskew(pts, times, xi)
         px = np.ascontiguousarray(q[:, 0])
         py = np.ascontiguousarray(q[:, 1])
-        _, G, u, _, _ = _linearise(field, px, py, pose, 1.0 / scale)
+        ir2 = 1.0 / np.maximum(px * px + py * py, 1e-6) if opt.incidence_weights else None
+        _, G, u, _, _ = _linearise(field, px, py, pose, 1.0 / scale, ir2)
         c, s = math.cos(pose[2]), math.sin(pose[2])
         # Normal in the sensor frame: Rᵀ n.
         snx = c * G[0] + s * G[1]
@@ -315,7 +354,7 @@ def fit_with_twist(
         H = Jw @ J.T
         g = Jw @ G[3]
         H[3:, 3:] += np.diag(reg)
-        g[3:] += reg * xi
+        g[3:] += reg * (xi - xi0)
         try:
             d = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
         except np.linalg.LinAlgError:
@@ -324,7 +363,12 @@ def fit_with_twist(
         xi += d[3:6]
         if scale <= opt.scale_final * 1.0001 and abs(d[0]) + abs(d[1]) < 1e-4 and abs(d[2]) < 1e-5:
             break
-        scale = max(opt.scale_final, scale * 0.5)
+        # Anneal slowly: six parameters need a few steps per scale to settle.
+        scale = max(opt.scale_final, scale * 0.7)
     q = deskew(pts, times, xi)
     res = fit(field, q, pose, opt, scale_start=opt.scale_final)
-    return res, xi
+    try:
+        tcov = np.linalg.inv(H)[3:, 3:] * opt.sigma_range**2
+    except np.linalg.LinAlgError:
+        tcov = np.full((3, 3), np.inf)
+    return res, xi, tcov

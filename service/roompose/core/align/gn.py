@@ -283,11 +283,8 @@ def _statistics(
         S = S + prior[1] * opt.sigma_range**4
     neff = float(u.sum())
     Hi = inv3(H) if neff > 3 else None
-    if Hi is not None:
-        # The first-order term ignores the 3 fitted parameters; correct its small bias.
-        cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0))
-    else:
-        cov = np.full((3, 3), np.inf)
+    # The first-order term ignores the 3 fitted parameters; correct its small bias.
+    cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0)) if Hi is not None else np.full((3, 3), np.inf)
     cosb = np.abs(J[0] * rx + J[1] * ry) / np.maximum(ranges, 1e-3)
     np.maximum(cosb, MIN_COS_INCIDENCE, out=cosb)
     wj = J * (matched / (opt.sigma_range * cosb) ** 2)
@@ -368,7 +365,7 @@ def fit_with_twist(
     q = deskew(pts, times, xi)
     res = fit(field, q, pose, opt, scale_start=opt.scale_final)
     try:
-        tcov = np.linalg.inv(H)[3:, 3:] * opt.sigma_range**2
+        tcov: FloatArray = np.asarray(np.linalg.inv(H)[3:, 3:] * opt.sigma_range**2, dtype=np.float64)
     except np.linalg.LinAlgError:
         tcov = np.full((3, 3), np.inf)
     return res, xi, tcov

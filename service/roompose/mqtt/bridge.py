@@ -346,7 +346,6 @@ class MqttBridge:
             try:
                 async with self._client(will_sensor, suffix) as client:
                     connected_at = time.monotonic()
-                    attempt = 0
                     if primary:
                         self.connects += 1
                         if ever:
@@ -364,6 +363,10 @@ class MqttBridge:
             except asyncio.CancelledError:
                 raise
             except Exception as exc:
+                # Only a connection that lived a while restarts the backoff from the bottom: a
+                # broker that accepts and drops us at once must not be hammered.
+                if connected_at is not None and time.monotonic() - connected_at > s.reconnect_max_s:
+                    attempt = 0
                 delay = min(s.reconnect_max_s, s.reconnect_min_s * (2.0 ** min(attempt, 16)))
                 delay *= random.uniform(0.5, 1.0)
                 attempt += 1
@@ -374,9 +377,6 @@ class MqttBridge:
                         self.connect_failures += 1
                 elif will_sensor is not None:
                     self._holders_connected[will_sensor] = False
-                # A connection that lived a while starts the backoff from the bottom again.
-                if connected_at is not None and time.monotonic() - connected_at > s.reconnect_max_s:
-                    attempt = 0
                 await asyncio.sleep(delay)
             finally:
                 if primary:

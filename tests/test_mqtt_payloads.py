@@ -10,6 +10,8 @@ from datetime import UTC, datetime
 import jsonschema
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from roompose.core.types import Pose2D, PoseEstimate
@@ -248,3 +250,42 @@ def test_settings() -> None:
     for model in (MqttSettings, Vda5050Identity):
         for name, f in model.model_fields.items():
             assert f.description, name
+
+
+_any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
+
+
+@settings(max_examples=150, deadline=None, derandomize=True)
+@given(
+    x=st.one_of(st.none(), _any_float),
+    y=_any_float,
+    theta=_any_float,
+    quality=st.one_of(st.none(), _any_float),
+    cov=st.one_of(st.none(), st.lists(_any_float, min_size=9, max_size=9)),
+    status=st.sampled_from(["initializing", "tracking", "relocalizing", "lost", "stale"]),
+)
+def test_any_numbers_give_valid_finite_messages(
+    shared_dir, x, y, theta, quality, cov, status
+) -> None:
+    validator = _schema(shared_dir, "visualization")
+    msg = {
+        "sensor": "fl-07",
+        "stamp": "2026-12-13T08:00:00.125Z",
+        "x": x,
+        "y": y,
+        "theta": theta,
+        "quality": quality,
+        "covariance": None if cov is None else [cov[0:3], cov[3:6], cov[6:9]],
+        "status": status,
+        "room_id": "a@1",
+    }
+    vis = P.visualization_payload(msg, header_id=0, settings=SETTINGS, ident=IDENT, now=0.0)
+    json.loads(P.dumps(vis))  # raises on NaN / inf
+    validator.validate(vis)
+    pos = vis.get("agvPosition")
+    finite = all(v is not None and math.isfinite(v) for v in (x, y, theta))
+    assert (pos is not None) is finite
+    if pos is not None:
+        assert -math.pi <= pos["theta"] <= math.pi
+        assert 0.0 <= pos.get("localizationScore", 0.0) <= 1.0
+        assert pos.get("deviationRange", 0.0) >= 0.0

@@ -12,6 +12,7 @@ import contextlib
 import sys
 
 from roompose.errors import InputError, RoomposeError
+from roompose.nav350 import Telegram, is_pose_answer_payload
 from roompose.runtime.recording import RecordingWriter
 from roompose.runtime.sensor import ReceivedFrame, SensorClient, SensorConfig, run_until
 
@@ -46,6 +47,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
 
 
+def _ignore(_: ReceivedFrame) -> None:
+    pass
+
+
 def run(args: argparse.Namespace) -> int:
     host, port = parse_hostport(args.sensor)
     if args.seconds is not None and args.seconds <= 0:
@@ -56,11 +61,15 @@ def run(args: argparse.Namespace) -> int:
     with RecordingWriter(args.output) as writer:
         frames = 0
 
-        def on_frame(_: ReceivedFrame) -> None:
+        def on_telegram(tel: Telegram) -> None:
+            # Count what the file holds: an answer arriving during the final standby request
+            # is recorded too, though the client no longer hands it out as a frame.
             nonlocal frames
-            frames += 1
+            writer.write_telegram(tel)
+            if is_pose_answer_payload(tel.payload):
+                frames += 1
 
-        client = SensorClient(cfg, on_frame, on_telegram=writer.write_telegram)
+        client = SensorClient(cfg, _ignore, on_telegram=on_telegram)
         with contextlib.suppress(KeyboardInterrupt):
             asyncio.run(run_until(client, args.seconds))
         writer.flush()

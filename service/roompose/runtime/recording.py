@@ -13,7 +13,7 @@ from __future__ import annotations
 import asyncio
 import os
 import time
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
@@ -130,9 +130,19 @@ class RecordingSource:
     ``received_at``/``received_mono`` are the replay's own clock readings.
     """
 
-    def __init__(self, path: str | os.PathLike[str], paced: bool = False) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        paced: bool = False,
+        *,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
         self.path = Path(path)
         self.paced = paced
+        # Injectable clock: paced replay is tested without wall-clock timing.
+        self._sleep = sleep
+        self._monotonic = monotonic
         self._dec = _Decoder()
         self._f = _open(self.path)  # fail early on a missing file
 
@@ -152,7 +162,7 @@ class RecordingSource:
 
     async def _iterate(self) -> AsyncIterator[ReceivedFrame]:
         last_ts: int | None = None
-        next_mono = time.monotonic()
+        next_mono = self._monotonic()
         try:
             while True:
                 chunk = await asyncio.to_thread(self._f.read, CHUNK)
@@ -163,15 +173,15 @@ class RecordingSource:
                         if last_ts is not None:
                             dt = ((scan.stamp_ms - last_ts) & 0xFFFFFFFF) / 1000.0
                             next_mono += min(dt, MAX_PACED_GAP_S)
-                            delay = next_mono - time.monotonic()
+                            delay = next_mono - self._monotonic()
                             if delay > 0:
-                                await asyncio.sleep(delay)
+                                await self._sleep(delay)
                         else:
-                            next_mono = time.monotonic()
+                            next_mono = self._monotonic()
                         last_ts = scan.stamp_ms
                     else:
                         await asyncio.sleep(0)  # let other tasks run during a fast replay
-                    yield ReceivedFrame(scan, time.time(), time.monotonic(), size, ec)
+                    yield ReceivedFrame(scan, time.time(), self._monotonic(), size, ec)
         finally:
             self._f.close()
         if self._dec.frames == 0:

@@ -50,11 +50,15 @@ def lshape() -> Room:
 
 
 def raycast(segments: FloatArray, origin: FloatArray, angles: FloatArray) -> FloatArray:
-    """Range along each ray (n,) to the nearest segment; inf when nothing is hit."""
+    """Range along each ray (n,) to the nearest segment; inf when nothing is hit.
+
+    ``origin`` is one (2,) point or one origin per ray (n, 2).
+    """
+    o = np.broadcast_to(np.asarray(origin, dtype=np.float64), (angles.shape[0], 2))
     dx, dy = np.cos(angles)[:, None], np.sin(angles)[:, None]
     x0, y0, x1, y1 = (segments[:, k][None, :] for k in range(4))
     ex, ey = x1 - x0, y1 - y0
-    ox, oy = x0 - origin[0], y0 - origin[1]
+    ox, oy = x0 - o[:, 0:1], y0 - o[:, 1:2]
     den = dx * ey - dy * ex
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (ox * ey - oy * ex) / den
@@ -121,12 +125,7 @@ def make_scan(
     chunk = 180
     for k in range(0, beams, chunk):
         sl = slice(k, k + chunk)
-        dxy = np.column_stack([px[sl], py[sl]])
-        if twist is None:
-            ranges[sl] = raycast(seg, dxy[0], world[sl])
-        else:
-            for j in range(dxy.shape[0]):
-                ranges[k + j] = raycast(seg, dxy[j], world[k + j : k + j + 1])[0]
+        ranges[sl] = raycast(seg, np.column_stack([px[sl], py[sl]]), world[sl])
     ranges = ranges + rng.normal(0.0, sigma, beams)
     ranges[~np.isfinite(ranges)] = np.nan
     return Scan(ranges=ranges, angle_start=start, angle_step=step, stamp_ms=stamp_ms,

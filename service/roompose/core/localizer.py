@@ -55,8 +55,8 @@ class LocalizerOptions:
     track_scale: float = 0.08  # Tukey start scale when tracking (m)
     accel_sigma: float = 2.0  # m/s² of unmodelled acceleration (prediction noise)
     alpha_sigma: float = 6.0  # rad/s² (prediction noise)
-    model_sigma_xy: float = 0.0003  # m: floor for room-drawing / footprint error per frame
-    model_sigma_theta: float = 0.00005  # rad
+    model_sigma_xy: float = 0.00015  # m: floor for unmodelled error per frame (room, footprint)
+    model_sigma_theta: float = 0.000025  # rad
     reloc_points: int = 100
     max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
     surprise_xy: float = 0.01  # m: a fit this far from the prediction re-estimates the twist
@@ -338,10 +338,17 @@ class Localizer:
         pts = fp.xy
         fits: list[tuple[gn.FitResult, FloatArray]] = []
 
+        prior_fit: tuple[FloatArray, FloatArray] | None = None
+        if self._prior is not None:
+            # The operator's pose also constrains what the room cannot (a long aisle).
+            pp, psxy, psth = self._prior
+            prior_fit = (pp, np.diag([psxy**-2, psxy**-2, psth**-2]))
+
         def refine(init: FloatArray, scale: float) -> tuple[gn.FitResult, FloatArray]:
             # The motion is unknown here: fit the pose and the twist during the scan jointly,
             # and keep the twist only when the scan shows it (a standing vehicle's twist is noise).
-            res, tw, tcov = gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt, scale)
+            res, tw, tcov = gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt,
+                                              scale, prior=prior_fit)
             # A single scan pins the twist to a few cm/s only: keep it when it is significant.
             try:
                 chi2 = float(tw @ np.linalg.solve(tcov, tw))
@@ -349,7 +356,7 @@ class Localizer:
                 chi2 = 0.0
             if not chi2 > 25.0:
                 res = gn.fit(self.field, pts, res.pose, self._fit_opt,
-                             scale_start=self._fit_opt.scale_final, ranges=fp.ranges)
+                             scale_start=self._fit_opt.scale_final, ranges=fp.ranges, prior=prior_fit)
                 tw = np.zeros(3)
             return res, tw
 
@@ -412,30 +419,32 @@ class Localizer:
         near: FloatArray | None,
     ) -> tuple[tuple[gn.FitResult, FloatArray], bool] | None:
         pairs = [ft for ft in fits if ft[0].matched_ratio >= self.options.reloc_min_matched
-                 and np.all(np.isfinite(ft[0].covariance))]
+                 and bool(np.all(np.isfinite(ft[0].covariance)))]
         if not pairs:
             return None
         pairs.sort(key=lambda ft: -ft[0].matched_ratio)
-        good = [ft[0] for ft in pairs]
-        best = good[0]
-        twins = [
-            f for f in good[1:]
-            if best.matched_ratio - f.matched_ratio < self.options.ambiguity_margin
-            and (math.hypot(*(f.pose[:2] - best.pose[:2])) > 0.3
-                 or abs(math.remainder(float(f.pose[2] - best.pose[2]), 2 * math.pi)) > math.radians(5))
+        best = pairs[0][0]
+
+        def distinct(f: gn.FitResult) -> bool:
+            dth = abs(math.remainder(float(f.pose[2] - best.pose[2]), 2 * math.pi))
+            return math.hypot(*(f.pose[:2] - best.pose[:2])) > 0.3 or dth > math.radians(5)
+
+        group = [pairs[0]] + [
+            ft for ft in pairs[1:]
+            if best.matched_ratio - ft[0].matched_ratio < self.options.ambiguity_margin
+            and distinct(ft[0])
         ]
-        if not twins:
+        if len(group) == 1:
             return pairs[0], False
-        group = [best, *twins]
         # Symmetry breakers: the device's reflectors, then the prior.
-        refl = [self._reflector_matches(scan, f.pose) for f in group]
-        pgroup = [pairs[0], *[pairs[good.index(f)] for f in twins]]
+        refl = [self._reflector_matches(scan, ft[0].pose) for ft in group]
         if max(refl) > 0 and refl.count(max(refl)) == 1:
-            return pgroup[int(np.argmax(refl))], False
+            return group[int(np.argmax(refl))], False
         if near is not None:
-            d = [math.hypot(*(f.pose[:2] - near[:2])) + 2.0 * abs(math.remainder(float(f.pose[2] - near[2]), 2 * math.pi))
-                 for f in group]
+            d = [math.hypot(*(ft[0].pose[:2] - near[:2]))
+                 + 2.0 * abs(math.remainder(float(ft[0].pose[2] - near[2]), 2 * math.pi))
+                 for ft in group]
             order = np.argsort(d)
             if d[order[0]] < 0.5 * d[order[1]]:
-                return pgroup[int(order[0])], False
+                return group[int(order[0])], False
         return pairs[0], True

@@ -175,7 +175,7 @@ def fit(
     n = int(pts.shape[0])
     z = np.zeros((3, 3))
     if n < 3 or field.empty:
-        return FitResult(pose, z + np.inf * np.eye(3), z, z, 0.0, n, 0, math.inf, 0, False,
+        return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
                          np.zeros(n, dtype=bool))
     # Keep the points that fall inside the field's grid at the initial pose (with half the
     # margin to spare for the motion of the fit), so the lookups need no per-axis clipping.
@@ -187,12 +187,13 @@ def fit(
     inside = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
     if ranges is None:
         ranges = np.hypot(pts[:, 0], pts[:, 1])
+    n_total = n  # points beyond the field's grid count as unmatched
     if not inside.all():
         pts = pts[inside]
         ranges = ranges[inside]
         n = int(pts.shape[0])
         if n < 3:
-            return FitResult(pose, z + np.inf * np.eye(3), z, z, 0.0, n, 0, math.inf, 0, False,
+            return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
                              np.zeros(n, dtype=bool))
     px_all = np.ascontiguousarray(pts[:, 0])
     py_all = np.ascontiguousarray(pts[:, 1])
@@ -239,7 +240,7 @@ def fit(
         m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final, ir2_all)
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2)
-    return _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior)
+    return _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
 
 
 def _with_prior(
@@ -268,6 +269,7 @@ def _statistics(
     it: int,
     converged: bool,
     prior: tuple[FloatArray, FloatArray] | None = None,
+    n_total: int | None = None,
 ) -> FitResult:
     n = G.shape[1]
     e = G[3]
@@ -295,8 +297,8 @@ def _statistics(
         covariance=0.5 * (cov + cov.T),
         information=H,
         crlb_information=crlb_info,
-        matched_ratio=n_m / n,
-        n_points=n,
+        matched_ratio=n_m / max(n_total or n, 1),
+        n_points=n_total or n,
         n_matched=n_m,
         rms=rms,
         iterations=it,
@@ -316,6 +318,7 @@ def fit_with_twist(
     twist_sigma: tuple[float, float] = (2.0, 2.0),
     iterations: int = 12,
     twist_prior: FloatArray | None = None,
+    prior: tuple[FloatArray, FloatArray] | None = None,
 ) -> tuple[FitResult, FloatArray, FloatArray]:
     """Joint fit of the pose at the stamp and the body twist during the scan (6 parameters).
 
@@ -352,6 +355,10 @@ def fit_with_twist(
         g = Jw @ G[3]
         H[3:, 3:] += np.diag(reg)
         g[3:] += reg * (xi - xi0)
+        if prior is not None:
+            pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2)
+            H[0:3, 0:3] += pm[:, 0:3]
+            g[0:3] += pm[:, 3]
         try:
             d = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
         except np.linalg.LinAlgError:
@@ -363,7 +370,7 @@ def fit_with_twist(
         # Anneal slowly: six parameters need a few steps per scale to settle.
         scale = max(opt.scale_final, scale * 0.7)
     q = deskew(pts, times, xi)
-    res = fit(field, q, pose, opt, scale_start=opt.scale_final)
+    res = fit(field, q, pose, opt, scale_start=opt.scale_final, prior=prior)
     try:
         tcov: FloatArray = np.asarray(np.linalg.inv(H)[3:, 3:] * opt.sigma_range**2, dtype=np.float64)
     except np.linalg.LinAlgError:

@@ -1,0 +1,67 @@
+"""Room fields: the grid picks a feature, the residual is the exact point-to-line distance."""
+
+from __future__ import annotations
+
+import numpy as np
+from tests.helpers.localize import lshape
+
+from roompose.core.fields import build_field, point_normals
+from roompose.core.room import Room, parse_room
+
+
+def _point_segment_distance(p: np.ndarray, seg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Distance of each point to each segment (n, m) and whether the foot is inside (n, m)."""
+    a, b = seg[None, :, 0:2], seg[None, :, 2:4]
+    ab = b - a
+    t = ((p[:, None, :] - a) * ab).sum(-1) / (ab * ab).sum(-1)
+    foot = a + np.clip(t, 0, 1)[..., None] * ab
+    return np.hypot(*(p[:, None, :] - foot).transpose(2, 0, 1)), (t > 0.05) & (t < 0.95)
+
+
+def test_residual_is_exact_distance_to_the_nearest_wall() -> None:
+    room = lshape()
+    field = build_field(room, res=0.05)
+    rng = np.random.default_rng(0)
+    seg = room.segments()
+    # Points scattered within 20 cm of the walls, away from the corners.
+    k = rng.integers(0, len(seg), 4000)
+    t = rng.uniform(0.1, 0.9, k.shape[0])
+    base = seg[k, 0:2] + t[:, None] * (seg[k, 2:4] - seg[k, 0:2])
+    pts = base + rng.normal(0.0, 0.08, base.shape)
+    d, inside = _point_segment_distance(pts, seg)
+    order = np.sort(d, axis=1)
+    nearest = np.argmin(d, axis=1)
+    # Unambiguous points: the nearest wall is clearly nearer than the second one.
+    clear = (order[:, 1] - order[:, 0] > 0.1) & inside[np.arange(len(pts)), nearest]
+    assert clear.sum() > 1000
+    r = field.residuals(pts[clear])
+    np.testing.assert_allclose(np.abs(r), order[clear, 0], atol=1e-9)
+
+
+def test_survey_points_get_normals_across_their_wall() -> None:
+    x = np.linspace(-3, 3, 300)
+    pts = np.column_stack([x, 0.002 * np.sin(7 * x)])
+    n = point_normals(pts)
+    assert np.all(np.abs(n[:, 1]) > 0.99)
+    room = Room(name="pts", points=np.column_stack([pts, np.full(len(pts), 0.005)]))
+    field = build_field(room)
+    assert field.from_points
+    probe = np.array([[0.5, 0.3], [-1.0, -0.2]])
+    np.testing.assert_allclose(np.abs(field.residuals(probe)), [0.3, 0.2], atol=0.01)
+
+
+def test_room_without_features_gives_an_empty_field() -> None:
+    field = build_field(Room(name="void"))
+    assert field.empty
+
+
+def test_reflector_posts_are_circles() -> None:
+    room = parse_room({
+        "format": "roompose.room/1", "name": "r",
+        "walls": [[[0, 0], [10, 0], [10, 8], [0, 8]]],
+        "landmarks": [{"id": "R1", "kind": "reflector", "x": 5.0, "y": 4.0}],
+    })
+    field = build_field(room, res=0.02, reflector_radius=0.04)
+    a = np.linspace(0, 2 * np.pi, 50)
+    probe = np.column_stack([5.0 + 0.07 * np.cos(a), 4.0 + 0.07 * np.sin(a)])
+    np.testing.assert_allclose(field.residuals(probe), 0.03, atol=1e-9)

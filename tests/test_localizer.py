@@ -1,0 +1,172 @@
+"""The default localizer: convergence, consistency, kidnapping, lost, degeneracy, ambiguity."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+from tests.helpers.localize import inside_poses, lshape, make_scan, paper_hall
+
+from roompose.core.localizer import Localizer
+from roompose.core.methods import make_localizer
+from roompose.core.room import Room, parse_room
+from roompose.core.types import Scan
+from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
+
+
+@pytest.fixture(scope="module")
+def paper() -> Room:
+    return builtin_room("paper")
+
+
+@pytest.fixture(scope="module")
+def paper_loc(paper: Room) -> Localizer:
+    return Localizer(paper)
+
+
+def _err(est_pose: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    return (float(np.hypot(*(est_pose[:2] - truth[:2]))),
+            abs(math.remainder(float(est_pose[2] - truth[2]), 2 * math.pi)))
+
+
+def test_default_method_is_this_localizer(paper: Room) -> None:
+    assert isinstance(make_localizer(paper, "default", field_res=0.05), Localizer)
+
+
+@pytest.mark.parametrize("offset", [(0.5, -0.5, 20.0), (-0.5, 0.5, -20.0), (0.5, 0.5, 20.0)])
+def test_converges_from_half_a_metre_and_twenty_degrees(
+    paper: Room, paper_loc: Localizer, offset: tuple[float, float, float]
+) -> None:
+    poses = random_static_poses(paper, 3, clearance=1.0, seed=31)
+    frames = simulate_frames(paper, StaticTrajectory(poses, frames_per_pose=2), seed=3)
+    for k in range(0, len(frames), 2):
+        t = frames[k].truth_start
+        paper_loc.reset()
+        paper_loc.set_initial_pose(t.x + offset[0], t.y + offset[1], t.theta + math.radians(offset[2]),
+                                   sigma_xy=0.5, sigma_theta=math.radians(20))
+        for fr in frames[k : k + 2]:
+            est = paper_loc.update(fr.scan)
+            assert est.pose is not None, est.reason
+            dxy, dth = _err(est.pose.as_array(), fr.truth_start.as_array())
+            assert dxy < 0.003 and dth < math.radians(0.05)
+        assert est.status == "tracking"
+
+
+def test_covariance_is_consistent_over_200_frames(paper: Room, paper_loc: Localizer) -> None:
+    # 200 independent poses, two frames each; the second (tracked) frame is scored.
+    poses = random_static_poses(paper, 200, clearance=1.0, seed=41)
+    frames = simulate_frames(paper, StaticTrajectory(poses, frames_per_pose=2), seed=9)
+    nees = []
+    for fr in frames:
+        t = fr.truth_start
+        if fr.index % 2 == 0:
+            paper_loc.reset()
+            paper_loc.set_initial_pose(t.x + 0.02, t.y - 0.02, t.theta + 0.01, 0.05, 0.02)
+        est = paper_loc.update(fr.scan)
+        if fr.index % 2 == 1:
+            assert est.status == "tracking" and est.pose is not None and est.covariance is not None
+            d = est.pose.as_array() - t.as_array()
+            d[2] = math.remainder(d[2], 2 * math.pi)
+            nees.append(float(d @ np.linalg.solve(est.covariance, d)))
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * len(nees)) / len(nees)
+    assert lo <= np.mean(nees) <= hi, (np.mean(nees), lo, hi)
+
+
+def test_kidnapped_vehicle_is_detected_and_recovered(paper: Room, paper_loc: Localizer) -> None:
+    a = np.array([-2.0, 1.0, 0.3])
+    b = np.array([3.0, -2.0, 2.5])
+    frames = simulate_frames(paper, StaticTrajectory(np.array([a, b]), frames_per_pose=6), seed=4)
+    paper_loc.reset()
+    statuses, errors = [], []
+    for fr in frames:
+        est = paper_loc.update(fr.scan)
+        statuses.append(est.status)
+        errors.append(_err(est.pose.as_array(), fr.truth_start.as_array())[0] if est.pose else np.inf)
+    assert statuses[1:6] == ["tracking"] * 5 and max(errors[:6]) < 0.003
+    # The jump is not silently tracked: the first frame at b is rejected (pose held, not jumped)
+    # and a relocalization follows.
+    assert errors[6] > 1.0
+    assert "relocalizing" in statuses[6:9]
+    assert statuses[-1] == "tracking" and max(errors[-2:]) < 0.003
+
+
+def test_lost_when_the_scan_matches_nothing_in_the_room(paper: Room) -> None:
+    small = parse_room({"format": "roompose.room/1", "name": "closet",
+                        "walls": [[[0, 0], [1.5, 0], [1.5, 1.0], [0, 1.0]]]})
+    loc = Localizer(small)
+    frames = simulate_frames(paper, StaticTrajectory(np.array([[0.5, 0.5, 0.0]]), frames_per_pose=6),
+                             seed=2)
+    statuses = [loc.update(fr.scan).status for fr in frames]
+    assert statuses[0] == "initializing"
+    assert statuses[-1] == "lost"
+    est = Localizer(Room(name="empty")).update(frames[0].scan)
+    assert est.status == "lost" and est.pose is None and est.reason
+
+
+def test_bad_frames_never_raise(paper_loc: Localizer) -> None:
+    paper_loc.reset()
+    empty = Scan(ranges=np.full(1440, np.nan), angle_start=0.0, angle_step=2 * math.pi / 1440,
+                 stamp_ms=0)
+    est = paper_loc.update(empty)
+    assert est.pose is None and est.status in ("initializing", "lost") and est.reason
+
+
+def test_corridor_flags_degeneracy_along_its_axis() -> None:
+    # Two long parallel walls and nothing at the ends within reach.
+    room = parse_room({"format": "roompose.room/1", "name": "aisle",
+                       "walls": [{"polyline": [[-60, -1.5], [60, -1.5]]},
+                                 {"polyline": [[-60, 1.5], [60, 1.5]]}]})
+    loc = Localizer(room, field_res=0.05)
+    rng = np.random.default_rng(8)
+    loc.set_initial_pose(0.0, 0.2, 0.1, 0.05, 0.02)
+    pose = np.array([0.0, 0.2, 0.1])
+    for k in range(3):
+        scan = make_scan(room, pose, rng, stamp_ms=125 * k)
+        r = scan.ranges.copy()
+        r[r > 25.0] = np.nan
+        est = loc.update(Scan(r, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment))
+        assert est.pose is not None and est.degenerate
+        axis = est.extras["degenerate_axis_rad"]
+        assert abs(math.sin(axis)) < 0.05  # along x
+        assert abs(est.pose.y - pose[1]) < 0.005
+
+
+def test_symmetric_room_is_ambiguous_and_marker_breaks_it() -> None:
+    rng = np.random.default_rng(12)
+    for marker, expect in [(False, True), (True, False)]:
+        room = paper_hall(marker=marker)
+        loc = Localizer(room, field_res=0.02)
+        amb = []
+        for pose in inside_poses(room, 4, rng, clearance=1.5):
+            loc.reset()
+            est = loc.update(make_scan(room, pose, rng))
+            amb.append(est.ambiguous)
+            if not expect:
+                assert est.pose is not None and _err(est.pose.as_array(), pose)[0] < 0.003
+        assert all(a == expect for a in amb)
+
+
+def test_deskew_removes_the_motion_error() -> None:
+    room = lshape()
+    rng = np.random.default_rng(13)
+    twist = np.array([1.5, 0.0, math.radians(60.0)])
+    errs: dict[bool, list[float]] = {True: [], False: []}
+    for deskew in (True, False):
+        loc = Localizer(room, field_res=0.02, deskew=deskew)
+        pose = np.array([3.0, 2.5, 0.0])
+        loc.set_initial_pose(*pose, 0.02, 0.01)
+        for k in range(12):
+            est = loc.update(make_scan(room, pose, rng, twist=twist, stamp_ms=125 * k))
+            if k >= 3:
+                assert est.pose is not None
+                errs[deskew].append(_err(est.pose.as_array(), pose)[0])
+            # Constant body twist: integrate exactly over one period.
+            th = twist[2] * 0.125
+            a, b = math.sin(th) / twist[2], (1 - math.cos(th)) / twist[2]
+            c, s = math.cos(pose[2]), math.sin(pose[2])
+            dx, dy = a * twist[0], b * twist[0]
+            pose = np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, pose[2] + th])
+    assert np.mean(errs[True]) < 0.003
+    assert np.mean(errs[False]) > 5 * np.mean(errs[True])

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests.helpers.nav350_strategies import messages, pose_answer
 
-from helpers.nav350_strategies import messages, pose_answer
 from roompose import nav350
 from roompose.errors import DecodeError, FramingError
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from tests.helpers.nav350_strategies import any_message
 
-from helpers.nav350_strategies import any_message
 from roompose import nav350
 
 dialects = st.sampled_from(["A", "B"])

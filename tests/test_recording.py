@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tests.helpers.nav350 import FakeNav350, Script, pose_answer, ranges_mm
 
-from helpers.nav350 import FakeNav350, Script, pose_answer, ranges_mm
 from roompose import nav350
 from roompose.errors import RecordingError
 from roompose.runtime.recording import RecordingSource, RecordingWriter, read_scans

@@ -5,12 +5,13 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import random
+import time
 from collections.abc import AsyncIterator, Callable
 
 import numpy as np
 import pytest
+from tests.helpers.nav350 import FakeNav350, Script, ranges_mm
 
-from helpers.nav350 import FakeNav350, Script, ranges_mm
 from roompose.runtime.sensor import ReceivedFrame, SensorClient, SensorConfig
 
 SESSION = [
@@ -71,6 +72,7 @@ async def running(port: int, **kw: object) -> AsyncIterator[Running]:
 
 @pytest.mark.parametrize("dialect", ["A", "B"])
 async def test_full_session_order_and_frames(dialect: str) -> None:
+    t0 = time.monotonic()
     async with FakeNav350(dialect) as dev, running(dev.port) as r:  # type: ignore[arg-type]
         await until(lambda: len(r.frames) >= 5, "5 frames")
         assert r.client.state == "streaming"
@@ -88,6 +90,9 @@ async def test_full_session_order_and_frames(dialect: str) -> None:
         assert s.device_pose is not None and s.device_pose.x == pytest.approx(1.0)
         assert len(s.reflectors) == 3
         assert [fr.scan.stamp_ms for fr in r.frames[:5]] == [1_000_000 + 125 * k for k in range(5)]
+        monos = [fr.received_mono for fr in r.frames[:5]]
+        assert monos == sorted(monos) and monos[0] >= t0
+        assert all(abs(fr.received_at - time.time()) < 60 for fr in r.frames[:5])
         st = r.client.status()
         assert st["counters"]["frames"] >= 5 and st["counters"]["bytes"] > 5 * 8000
         assert st["counters"]["timeouts"] == 0 and st["counters"]["reconnects"] == 0

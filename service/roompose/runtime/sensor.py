@@ -25,6 +25,7 @@ import contextlib
 import logging
 import random
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -115,8 +116,11 @@ class _Conn:
     writer: asyncio.StreamWriter
     framer: Framer
     dialect: Dialect
-    pending: list[Telegram] = field(default_factory=list)
+    #: framed telegrams not yet consumed, with the wall/monotonic time their last byte arrived
+    pending: deque[tuple[Telegram, float, float]] = field(default_factory=deque)
     resyncs_seen: int = 0
+    rx_wall: float = 0.0
+    rx_mono: float = 0.0
 
 
 def _new_counters() -> dict[str, Any]:
@@ -340,7 +344,7 @@ class SensorClient:
                 self.counters["malformed"] += 1
                 continue
             self.state = "streaming"
-            frame = ReceivedFrame(scan, time.time(), time.monotonic(), tel.size, ec)
+            frame = ReceivedFrame(scan, conn.rx_wall, conn.rx_mono, tel.size, ec)
             self.counters["frames"] += 1
             self.last_frame_at = frame.received_at
             try:
@@ -359,13 +363,14 @@ class SensorClient:
             data = await conn.reader.read(65536)
             if not data:
                 raise _Closed("device closed the connection")
+            wall, mono = time.time(), time.monotonic()
             self.counters["bytes"] += len(data)
-            conn.pending.extend(conn.framer.feed(data))
+            conn.pending.extend((t, wall, mono) for t in conn.framer.feed(data))
             r = conn.framer.resyncs
             if r != conn.resyncs_seen:
                 self.counters["resyncs"] += r - conn.resyncs_seen
                 conn.resyncs_seen = r
-        t = conn.pending.pop(0)
+        t, conn.rx_wall, conn.rx_mono = conn.pending.popleft()
         if self.on_telegram is not None:
             self.on_telegram(t)
         return t

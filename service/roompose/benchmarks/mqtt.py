@@ -168,6 +168,8 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
         "latency_ms_p50": round(float(np.percentile(lat, 50)), 3) if lat.size else None,
         "latency_ms_p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
         "latency_ms_max": round(float(lat.max()), 3) if lat.size else None,
+        # other load on the machine inflates the latency tail; keep it next to the figures
+        "loadavg_1m": round(os.getloadavg()[0], 2),
     }
 
 
@@ -197,6 +199,7 @@ def table(result: dict[str, Any]) -> str:
         ("bus -> subscriber p50", f"{r['latency_ms_p50']} ms"),
         ("bus -> subscriber p99", f"{r['latency_ms_p99']} ms"),
         ("bus -> subscriber max", f"{r['latency_ms_max']} ms"),
+        ("load average (1 min)", str(r.get("loadavg_1m"))),
     ]
     w = max(len(k) for k, _ in rows)
     return "\n".join(["mqtt (private mosquitto, loopback)"] + [f"  {k:<{w}}  {v}" for k, v in rows])

@@ -373,3 +373,28 @@ async def test_mqtts_with_client_certificate(tls_broker: Broker) -> None:
             assert bridge.status()["last_error"] and not task.done()
         finally:
             await _stop(task)
+
+
+async def test_publishers_and_prefixes_follow_the_settings(broker: Broker) -> None:
+    settings = MqttSettings(
+        url=broker.url,
+        roompose_prefix="site7/rp",
+        vda5050_interface="fleet",
+        publish={"visualization": False, "status": False, "instant_actions": False},
+    )
+    bus = PoseBus()
+    bridge, task = await _bridge(settings, bus)
+    try:
+        async with Collector(broker.port, ["#"]) as col:
+            prod = Producer(bus, ["fl-07"])
+            await prod.run(8)
+            await col.wait_for(lambda: len(col.on("site7/rp/fl-07/pose")) >= 8)
+            async with aiomqtt.Client("127.0.0.1", broker.port) as ctl:
+                await ctl.publish("fleet/v2/Acme/FL-07/instantActions", b'{"actions": []}', qos=1)
+            await asyncio.sleep(0.3)
+    finally:
+        await _stop(task)
+    topics = {tp for _, tp, _, _ in col.messages}
+    # only the pose topic (and the controller's own instantActions message) went out
+    assert topics == {"site7/rp/fl-07/pose", "fleet/v2/Acme/FL-07/instantActions"}
+    assert bridge.status()["received"] == 0  # not subscribed

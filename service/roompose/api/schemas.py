@@ -137,11 +137,13 @@ class SurveyOut(BaseModel):
     state: SurveyState
     frames: int = Field(description="Frames recorded so far.")
     coverage: float = Field(
-        description="Recorded share (0..1) of a recommended 640-frame (80 s) exploratory drive."
+        description="While recording: the recorded share (0..1) of a recommended 640-frame "
+        "(80 s) drive; while building and after: the share of the room boundary seen."
     )
     progress: float = Field(description="Room build progress (0..1).")
     room_id: str | None = Field(description="The built room (`ID@VERSION`) once done.")
     error: str | None
+    stage: str | None = Field(default=None, description="Builder stage while building.")
 
 
 class Health(BaseModel):

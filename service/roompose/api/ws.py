@@ -23,13 +23,15 @@ async def pose_stream(
     sensor: str | None = Query(default=None, description="Only this sensor's poses"),
 ) -> None:
     svc = ws.app.state.service
+    # Accept first, then close with an application code: a browser sees the code and reason
+    # (a refused handshake only shows as a generic failure).
+    await ws.accept()
     if not ws_allowed(ws):
         await ws.close(code=4401, reason="a valid bearer token is required")
         return
     if svc is None or (sensor is not None and sensor not in svc.pipelines):
         await ws.close(code=4404, reason=f"unknown sensor {sensor!r}")
         return
-    await ws.accept()
     sub = svc.bus.subscribe(sensor)
     svc.ws_clients += 1
 

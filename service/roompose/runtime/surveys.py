@@ -41,9 +41,15 @@ def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> N
 
         scans = [W.unpack_scan(p) for p in packed]
 
-        def progress(frac: float, *_: Any) -> None:
+        stages = ("aligning", "realigning", "aggregating", "labelling", "training", "done")
+
+        def progress(p: Any) -> None:
+            # Stage share plus the share of frames done in it: a monotone 0..1 for the operator.
+            k = stages.index(p.stage) if p.stage in stages else 0
+            within = p.frames_aligned / p.frames_total if p.frames_total else 0.0
+            frac = (k + min(1.0, within)) / len(stages)
             with contextlib.suppress(Exception):
-                conn.send(("progress", float(frac)))
+                conn.send(("progress", (frac, float(p.coverage), str(p.stage))))
 
         room = build_reference_room(scans, name, progress=progress)
         conn.send(("done", room_to_doc(room)))
@@ -61,12 +67,15 @@ class _Survey:
     name: str
     state: str = "recording"
     frames: list[Scan] = field(default_factory=list)
+    n_frames: int = 0  # recorded; kept when the scans are released
     progress: float = 0.0
     room_id: str | None = None
     error: str | None = None
     process: Any = None
     task: asyncio.Task[None] | None = None
     was_connected: bool = False
+    built_coverage: float | None = None
+    stage: str | None = None
 
 
 class SurveyManager:
@@ -89,6 +98,7 @@ class SurveyManager:
         s = self._active[sid]
         if s.state == "recording" and len(s.frames) < self.max_frames:
             s.frames.append(frame.scan)
+            s.n_frames += 1
             s.was_connected = True
 
     def watch(self) -> None:
@@ -109,7 +119,7 @@ class SurveyManager:
     async def _persist(self, s: _Survey) -> None:
         try:
             await self.store.update_survey(
-                s.id, state=s.state, frames=len(s.frames), coverage=self._coverage(s),
+                s.id, state=s.state, frames=s.n_frames, coverage=self._coverage(s),
                 progress=s.progress, error=s.error,
             )
         except Exception:
@@ -117,7 +127,11 @@ class SurveyManager:
 
     @staticmethod
     def _coverage(s: _Survey) -> float:
-        return round(min(1.0, len(s.frames) / RECOMMENDED_FRAMES), 4)
+        # While recording: the share of a recommended drive; once the builder reports, the
+        # share of the room boundary it has seen.
+        if s.built_coverage is not None:
+            return round(s.built_coverage, 4)
+        return round(min(1.0, s.n_frames / RECOMMENDED_FRAMES), 4)
 
     # --- API ------------------------------------------------------------------------------
 
@@ -151,8 +165,9 @@ class SurveyManager:
     def view(self, s: _Survey) -> dict[str, Any]:
         return {
             "id": s.id, "sensor": s.sensor, "name": s.name, "state": s.state,
-            "frames": len(s.frames), "coverage": self._coverage(s),
+            "frames": s.n_frames, "coverage": self._coverage(s),
             "progress": round(s.progress, 4), "room_id": s.room_id, "error": s.error,
+            "stage": s.stage,
         }
 
     async def finish(self, survey_id: str) -> dict[str, Any]:
@@ -162,9 +177,9 @@ class SurveyManager:
             raise Conflict(f"survey {survey_id} is {rec.state}; only a recording survey can finish")
         if s.state != "recording":
             raise Conflict(f"survey {survey_id} is {s.state}; only a recording survey can finish")
-        if len(s.frames) < MIN_FRAMES:
+        if s.n_frames < MIN_FRAMES:
             raise Conflict(
-                f"survey {survey_id} has {len(s.frames)} frames; at least {MIN_FRAMES} are needed"
+                f"survey {survey_id} has {s.n_frames} frames; at least {MIN_FRAMES} are needed"
             )
         s.state = "building"
         self._by_sensor.pop(s.sensor, None)
@@ -205,7 +220,10 @@ class SurveyManager:
                 except EOFError:
                     kind, value = "error", "the survey builder exited without a result"
                 if kind == "progress":
-                    s.progress = max(0.0, min(0.99, value))
+                    frac, cov, stage = value
+                    s.progress = max(s.progress, min(0.99, float(frac)))
+                    s.built_coverage = float(cov)
+                    s.stage = stage
                     continue
                 if kind == "done":
                     doc = value

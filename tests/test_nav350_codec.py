@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import json
 import math
@@ -277,3 +278,47 @@ def test_checksum_is_xor_of_payload() -> None:
         want ^= b
     assert nav350.xor_checksum(payload) == want
     assert nav350.encode_payload(nav350.ErrorAnswer(1), "B") == b"sFA\x00\x01"
+
+
+# ------------------------------------------------------------------- fuzzing
+@settings(max_examples=300, deadline=None)
+@given(
+    msg=st.sampled_from(sorted(messages)).flatmap(lambda k: messages[k]),
+    dialect=st.sampled_from(DIALECTS),
+    data=st.data(),
+)
+def test_mutated_telegrams_raise_only_decode_error(
+    msg: nav350.Message, dialect: str, data: st.DataObject
+) -> None:
+    payload = bytearray(nav350.encode_payload(msg, dialect))  # type: ignore[arg-type]
+    op = data.draw(st.sampled_from(["truncate", "flip", "insert"]))
+    i = data.draw(st.integers(0, max(len(payload) - 1, 0)))
+    if op == "truncate":
+        del payload[i:]
+    elif op == "flip" and payload:
+        payload[i] ^= data.draw(st.integers(1, 255))
+    else:
+        payload[i:i] = data.draw(st.binary(min_size=1, max_size=8))
+    with contextlib.suppress(DecodeError):  # the only acceptable failure
+        m = nav350.decode_payload(bytes(payload), dialect)  # type: ignore[arg-type]
+        if isinstance(m, nav350.PoseDataAnswer | nav350.ScanDataTelegram):
+            nav350.to_scan(m)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    head=st.sampled_from([b"sAN mNPOSGetData ", b"sAN mNLMDGetData ", b"sSN LMDscandata ",
+                          b"sRA DeviceIdent ", b"sMN mNPOSSetSpeed ", b"sFA"]),
+    body=st.binary(max_size=200),
+    dialect=st.sampled_from(DIALECTS),
+)
+def test_random_bodies_raise_only_decode_error(head: bytes, body: bytes, dialect: str) -> None:
+    with contextlib.suppress(DecodeError):
+        nav350.decode_payload(head + body, dialect)  # type: ignore[arg-type]
+
+
+def test_trailing_space_before_etx_is_tolerated() -> None:
+    assert nav350.decode_payload(b"sAN mNEVAChangeState 0 4 ", "A") == (
+        nav350.ChangeStateAnswer(0, 4)
+    )
+    assert nav350.decode_payload(b"sWA NEVACurrLayer ", "A") == nav350.WriteAck("NEVACurrLayer")

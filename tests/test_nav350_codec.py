@@ -100,14 +100,17 @@ def test_lms111_capture_decodes(shared_dir: Path) -> None:
         for tel in framer.feed(payload):
             msg = nav350.decode(tel)
             kinds[type(msg).__name__] = kinds.get(type(msg).__name__, 0) + 1
+            # Every real telegram (requests, acks, answers, scans) re-encodes byte for byte.
+            assert nav350.encode(msg, "B") == tel.raw
             if isinstance(msg, nav350.ScanDataTelegram):
-                # Every telegram re-encodes byte for byte.
-                assert nav350.encode(msg, "B") == tel.raw
                 scans.append(nav350.to_scan(msg))
     assert framer.dialect == "B"
     assert framer.skipped_bytes == 0 and framer.bad_checksum == 0
     assert framer.buffered == 0
     assert len(scans) == kinds["ScanDataTelegram"] >= 170
+    for typed in ("SetAccessModeRequest", "SetAccessModeAnswer", "WriteAck", "EventAck",
+                  "DeviceStateAnswer", "ReadVariableRequest", "EventRequest"):
+        assert kinds.get(typed, 0) >= 1, typed
     assert all(s.n == 541 for s in scans)
     s = scans[0]
     assert s.angle_start == pytest.approx(math.radians(-45.0))

@@ -121,16 +121,17 @@ async def test_visualization_max_rate(broker: Broker) -> None:
     bridge, task = await _bridge(MqttSettings(url=broker.url, visualization_max_hz=2.0), bus)
     try:
         async with Collector(broker.port, [VIS, "roompose/fl-07/pose"]) as col:
-            prod = Producer(bus, ["fl-07"])
+            prod = Producer(bus, ["fl-07"], period=0.02)  # device stamps stay 125 ms apart
             await prod.run(16)
             await col.wait_for(lambda: len(col.on("roompose/fl-07/pose")) >= 16)
             await asyncio.sleep(0.2)
     finally:
         await _stop(task)
-    n_vis = len(col.on(VIS))
-    # 2 s of poses at 8 Hz, limited to 2 Hz: about a quarter pass
-    assert 3 <= n_vis <= 6, n_vis
-    assert bridge.status()["throttled"] == 16 - n_vis
+    vis = col.json_on(VIS)
+    # 2 s of poses at 8 Hz (device stamps 125 ms apart), limited to 2 Hz: every 4th passes
+    sent = prod.sent["fl-07"]
+    assert [v["timestamp"] for v in vis] == [sent[i]["stamp"] for i in (0, 4, 8, 12)]
+    assert bridge.status()["throttled"] == 12
 
 
 async def test_init_position_reaches_the_callback(broker: Broker, shared_dir) -> None:

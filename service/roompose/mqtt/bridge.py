@@ -244,12 +244,16 @@ class MqttBridge:
             self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
         if pub.visualization:
             hz = self.settings.visualization_max_hz
+            # Rate-limit on the device clock when there is one: its stamps are evenly spaced,
+            # arrival times are not. A clock that jumps back (device restart) resets it.
+            ts = msg.get("sensor_ts_ms")
+            t = ts / 1000.0 if isinstance(ts, int) and not isinstance(ts, bool) else now_mono
             last = self._last_vis.get(sensor)
             # 5 % slack so a sensor at exactly the configured rate is not halved by jitter
-            if hz is not None and last is not None and now_mono - last < 0.95 / hz:
+            if hz is not None and last is not None and 0.0 <= t - last < 0.95 / hz:
                 self.throttled += 1
             else:
-                self._last_vis[sensor] = now_mono
+                self._last_vis[sensor] = t
                 vis = P.visualization_payload(
                     msg,
                     header_id=0,

@@ -61,6 +61,10 @@ class LocalizerOptions:
     max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
     surprise_xy: float = 0.01  # m: a fit this far from the prediction re-estimates the twist
     surprise_theta: float = math.radians(0.3)
+    max_predict_dt: float = 0.6  # s: frames further apart are searched, not predicted
+    search_speed: float = 0.6  # m/s assumed when searching after a gap
+    search_turn_rate: float = 0.6  # rad/s assumed when searching after a gap
+    sparse_min_matched: float = 0.6  # matched share needed after a gap
     surprise_radius: float = 0.3  # m searched around the prediction after a surprise
     surprise_halfwidth: float = math.radians(15.0)
 
@@ -183,6 +187,8 @@ class Localizer:
         tr = self._track
         assert tr is not None
         pred, pcov, twist, dt = self._predict(scan.stamp_ms)
+        if dt > self.options.max_predict_dt:
+            return self._track_sparse(scan, fp, dt)
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
         res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
@@ -269,11 +275,55 @@ class Localizer:
         self._ever = True
         return est
 
+    def _track_sparse(self, scan: Scan, fp: FilteredPoints, dt: float) -> PoseEstimate | None:
+        """Frames far apart (sparse logs, dropped frames): search around the last pose.
+
+        A constant-velocity guess is meaningless after seconds, so the area the vehicle can
+        have reached (``search_speed`` x dt) is searched, and the candidate that fits best and
+        lies nearest to the last pose is taken.
+        """
+        tr = self._track
+        assert tr is not None and self.grids is not None
+        o = self.options
+        r = min(o.hint_radius, 0.3 + o.search_speed * dt)
+        hw = min(math.pi, 0.3 + o.search_turn_rate * dt)
+        p = tr.pose
+        cands = correlative.search(
+            self.grids, fp.xy, region=(p[0] - r, p[1] - r, p[0] + r, p[1] + r),
+            theta_center=float(p[2]), theta_halfwidth=hw, n_points=max(o.reloc_points, 250),
+            keep=0.85, max_candidates=10,
+        )
+        best: gn.FitResult | None = None
+        best_score = -math.inf
+        for c in cands:
+            res = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=0.3, ranges=fp.ranges)
+            d = math.hypot(*(res.pose[:2] - p[:2]))
+            dth = abs(math.remainder(float(res.pose[2] - p[2]), 2 * math.pi))
+            if d > r + 0.5 or not np.all(np.isfinite(res.covariance)):
+                continue
+            # Near-ties go to the candidate nearer the last pose.
+            score = res.matched_ratio - 0.005 * d - 0.01 * dth
+            if score > best_score:
+                best, best_score = res, score
+        # Without a motion prior a wrong place can fit a partly unmapped view: ask for more.
+        if best is None or best.matched_ratio < max(o.min_matched, o.sparse_min_matched):
+            self._bad += 1
+            return None
+        self._bad = 0
+        self._fails = 0
+        est = self._estimate(best, scan.stamp_ms, "tracking")
+        self._track = _Track(best.pose.copy(), self._sensor_cov(best), scan.stamp_ms, np.zeros(3), True)
+        self._last_known = best.pose.copy()
+        self._ever = True
+        return est
+
     def _coast(self, stamp: int, reason: str) -> PoseEstimate:
-        pred, pcov, twist, _ = self._predict(stamp)
+        pred, pcov, twist, dt = self._predict(stamp)
         tr = self._track
         assert tr is not None
-        self._track = _Track(pred, pcov, stamp, twist, tr.confirmed)
+        if dt <= self.options.max_predict_dt:
+            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed)
+        # After a gap the last fitted pose stays the anchor, so the next search widens.
         return PoseEstimate(
             self._vehicle(pred), pcov, "tracking", quality=0.0, stamp_ms=stamp, reason=reason
         )

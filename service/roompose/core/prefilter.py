@@ -21,6 +21,7 @@ from roompose.core.types import FloatArray, Scan
 class FilterOptions:
     jump_abs: float = 0.08  # m: a range step larger than this ...
     jump_rel: float = 0.03  # ... and than this share of the range is a discontinuity
+    oblique: float = 3.0  # allowed range change per beam, in units of r·Δφ
     drop_edges: bool = True
 
 
@@ -43,12 +44,17 @@ def prefilter(scan: Scan, options: FilterOptions | None = None) -> FilteredPoint
     # Neighbours in beam order; a missing beam between two valid ones also counts as a gap.
     gap = np.diff(sp.index) > 1
     step = np.abs(np.diff(r))
-    jump = (step > opt.jump_abs) & (step > opt.jump_rel * np.minimum(r[:-1], r[1:]))
+    # A smooth wall seen obliquely changes range by about r·Δφ·tan(incidence) per beam, so
+    # coarse scanners (1° steps) get a proportionally larger threshold (tan 72° ≈ 3).
+    near = np.minimum(r[:-1], r[1:])
+    thr = np.maximum(opt.jump_rel, opt.oblique * abs(scan.angle_step)) * near
+    jump = (step > opt.jump_abs) & (step > thr)
     jump |= gap
     if scan.angle_step * scan.n >= 2 * np.pi - 1e-6:
         # A full revolution wraps: the last beam neighbours the first.
         wstep = abs(float(r[-1] - r[0]))
-        wrap = bool(wstep > opt.jump_abs and wstep > opt.jump_rel * min(r[-1], r[0]))
+        wthr = max(opt.jump_rel, opt.oblique * abs(scan.angle_step)) * min(r[-1], r[0])
+        wrap = bool(wstep > opt.jump_abs and wstep > wthr)
         wrap |= bool(sp.index[0] != 0 or sp.index[-1] != scan.n - 1)
     else:
         wrap = True

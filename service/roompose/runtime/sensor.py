@@ -195,11 +195,11 @@ class SensorClient:
                     await self._session()
                 except asyncio.CancelledError:
                     raise
-                except TimeoutError as exc:
-                    self._fail(f"timeout: {exc}" if str(exc) else "timeout")
-                except SensorTimeout as exc:
+                except TimeoutError:
+                    self._fail(f"no connection within {self.config.connect_timeout:g} s")
+                except (SensorTimeout, DeviceError, _Closed) as exc:
                     self._fail(str(exc))
-                except (OSError, ProtocolError, DeviceError) as exc:
+                except (OSError, ProtocolError) as exc:
                     self._fail(f"{type(exc).__name__}: {exc}")
                 except Exception as exc:  # a bug must not kill the sensor task
                     log.exception("sensor %s: unexpected error", self.config.host)

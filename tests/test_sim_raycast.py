@@ -88,3 +88,24 @@ def test_circles_occlude_walls_and_moving_circles_per_ray() -> None:
     # A ray starting inside a circle hits its far side.
     inside = cast_circles(o[:1], d[:1], np.array([[0.1, 0.0, 0.25]]))
     assert inside.dist[0] == pytest.approx(0.35)
+
+
+@pytest.mark.parametrize("name", ["racks", "warehouse", "pillars"])
+def test_angular_broad_phase_equals_the_dense_caster(name: str) -> None:
+    from roompose.sim import builtin_room, random_static_poses
+    from roompose.sim.raycast import cast_segments_sparse
+
+    room = builtin_room(name)
+    segs = room.segments()
+    rng = np.random.default_rng(11)
+    for p in random_static_poses(room, 6, clearance=0.5, seed=3):
+        n = 1440
+        # Origins spread as over a fast, turning scan; directions a full revolution.
+        o = p[:2] + rng.normal(0.0, 0.1, (n, 2))
+        a = p[2] + np.arange(n) * 2 * np.pi / n + rng.normal(0.0, 0.01, n)
+        d = np.column_stack([np.cos(a), np.sin(a)])
+        dense, sparse = cast_segments(o, d, segs), cast_segments_sparse(o, d, segs)
+        np.testing.assert_array_equal(np.isfinite(dense.dist), np.isfinite(sparse.dist))
+        fin = np.isfinite(dense.dist)
+        np.testing.assert_allclose(sparse.dist[fin], dense.dist[fin], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(sparse.cos_inc, dense.cos_inc, atol=1e-9)

@@ -28,14 +28,18 @@ def _frame_times(scene: str, people: int, frames: int) -> dict[str, float]:
     room = builtin_room(scene)
     sim = FrameSimulator(room, DriveTrajectory.through_room(room, seed=0), seed=1, people=people)
     sim.frame(0)  # warm-up: first-call allocations
-    t = np.empty(frames)
+    wall = np.empty(frames)
+    cpu = np.empty(frames)
     for k in range(frames):
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         sim.frame(k + 1)
-        t[k] = time.perf_counter() - t0
-    t *= 1e3
-    return {"median_ms": float(np.median(t)), "p99_ms": float(np.percentile(t, 99)),
-            "mean_ms": float(t.mean())}
+        wall[k] = time.perf_counter() - t0
+        cpu[k] = time.thread_time() - c0
+    wall *= 1e3
+    cpu *= 1e3
+    # CPU time is reported beside wall time: on a shared machine it is the steadier figure.
+    return {"median_ms": float(np.median(wall)), "p99_ms": float(np.percentile(wall, 99)),
+            "cpu_median_ms": float(np.median(cpu))}
 
 
 async def _poller(host: str, port: int, dialect: nav350.Dialect, stop: asyncio.Event,
@@ -76,7 +80,7 @@ def _emulator_cpu(clients: int, seconds: float) -> dict[str, float]:
         async def main() -> None:
             addr.append(await emu.start("127.0.0.1", 0))
             ready.set()
-            await asyncio.sleep(0.5)  # let the clients log in before measuring
+            await asyncio.sleep(0.3)  # let the clients log in before measuring
             c0, w0 = time.thread_time(), time.perf_counter()
             await asyncio.get_running_loop().run_in_executor(None, done.wait)
             out["cpu_s"] = time.thread_time() - c0
@@ -95,7 +99,7 @@ def _emulator_cpu(clients: int, seconds: float) -> dict[str, float]:
         dialects: tuple[nav350.Dialect, ...] = ("A", "B")
         tasks = [asyncio.create_task(_poller(*addr[0], dialects[i % 2], stop, counts))
                  for i in range(clients)]
-        await asyncio.sleep(0.5 + seconds)
+        await asyncio.sleep(0.3 + seconds)
         done.set()
         stop.set()
         await asyncio.gather(*tasks, return_exceptions=True)
@@ -106,7 +110,7 @@ def _emulator_cpu(clients: int, seconds: float) -> dict[str, float]:
     load = out["cpu_s"] / out["wall_s"]
     return {"clients": clients, "seconds": round(out["wall_s"], 2), "answers": answers,
             "cpu_percent": 100.0 * load, "cpu_percent_per_client": 100.0 * load / clients,
-            "rate_hz_per_client": answers / (seconds + 0.5) / clients}
+            "rate_hz_per_client": answers / (seconds + 0.3) / clients}
 
 
 def run(quick: bool = False) -> dict[str, Any]:
@@ -116,15 +120,16 @@ def run(quick: bool = False) -> dict[str, Any]:
         res["scenes"][scene] = _frame_times(scene, 0, frames)
     res["scenes"]["paper+3 people"] = _frame_times("paper", 3, frames)
     res["frame_ok"] = res["scenes"]["paper"]["median_ms"] <= TARGET_FRAME_MS
-    res["emulator"] = [_emulator_cpu(n, 1.0 if quick else 10.0) for n in ((1, 2) if quick else (1, 4, 8))]
+    res["emulator"] = [_emulator_cpu(n, 0.75 if quick else 10.0) for n in ((1, 2) if quick else (1, 4, 8))]
     return res
 
 
 def table(result: dict[str, Any]) -> str:
     lines = [f"sim: one 1440-beam frame (target ≤ {result['target_frame_ms']:g} ms for paper)",
-             f"  {'scene':<18}{'median ms':>10}{'p99 ms':>10}"]
+             f"  {'scene':<18}{'median ms':>10}{'p99 ms':>10}{'CPU ms':>9}"]
     for name, r in result["scenes"].items():
-        lines.append(f"  {name:<18}{r['median_ms']:>10.2f}{r['p99_ms']:>10.2f}")
+        lines.append(f"  {name:<18}{r['median_ms']:>10.2f}{r['p99_ms']:>10.2f}"
+                     f"{r['cpu_median_ms']:>9.2f}")
     lines.append("emulator CPU at 8 Hz (paper hall, mNPOSGetData 1 2, CoLa A/B alternating)")
     lines.append(f"  {'clients':>7}{'CPU %':>8}{'CPU %/client':>14}{'Hz/client':>11}")
     for r in result["emulator"]:

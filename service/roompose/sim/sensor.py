@@ -36,7 +36,7 @@ from roompose.sim.geometry import (
     REFLECTIVITY_WALL,
     Scene,
 )
-from roompose.sim.raycast import RayHits, cast_circles, cast_segments
+from roompose.sim.raycast import RayHits, cast_circles, cast_segments_auto
 
 #: What a beam hit (``SimFrame.hit_kind``).
 HIT_NONE, HIT_WALL, HIT_REFLECTOR, HIT_PERSON = 0, 1, 2, 3
@@ -114,7 +114,7 @@ class _Caster:
 
     def cast(self, origins: FloatArray, dirs: FloatArray, beam: np.ndarray) -> tuple[RayHits, np.ndarray]:
         """Nearest hits and their kind; ``beam`` picks each ray's people positions."""
-        best = cast_segments(origins, dirs, self.segs)
+        best = cast_segments_auto(origins, dirs, self.segs)
         dist, prim, cos = best.dist, best.prim, best.cos_inc
         kind = np.where(prim >= 0, HIT_WALL, HIT_NONE)
         layers: list[tuple[FloatArray, int, int]] = []

@@ -204,3 +204,13 @@ def test_backoff_is_jittered_exponential_and_capped() -> None:
         d = [c._backoff(attempt) for _ in range(50)]
         assert all(ceiling / 2 <= x <= ceiling for x in d)
         assert len(set(d)) > 40  # jittered, not a fixed ladder
+
+
+async def test_sfa_to_a_poll_reconnects_and_resumes() -> None:
+    script = Script(sfa={"mNPOSGetData": 0x0D})  # server busy, once
+    async with FakeNav350("B", script=script) as dev, running(dev.port) as r:
+        await until(lambda: len(r.frames) >= 3, "frames after the sFA")
+        c = r.client.counters
+        assert c["sfa"] == {0x0D: 1} and c["reconnects"] == 1 and dev.connections == 2
+        assert r.client.last_error == "sFA 0xd (server busy) to sMN mNPOSGetData"
+        assert dev.requests(1)[-1] == ("sMN", "mNPOSGetData")

@@ -388,6 +388,8 @@ async def test_publishers_and_prefixes_follow_the_settings(broker: Broker) -> No
     try:
         async with Collector(broker.port, ["#"]) as col:
             prod = Producer(bus, ["fl-07"])
+            bus.publish({"sensor": "fl-07", "x": float("nan")})  # not from pose_message: skipped
+            await asyncio.sleep(0.05)  # let the bridge read it before a newer pose replaces it
             await prod.run(8)
             await col.wait_for(lambda: len(col.on("site7/rp/fl-07/pose")) >= 8)
             async with aiomqtt.Client("127.0.0.1", broker.port) as ctl:
@@ -399,3 +401,5 @@ async def test_publishers_and_prefixes_follow_the_settings(broker: Broker) -> No
     # only the pose topic (and the controller's own instantActions message) went out
     assert topics == {"site7/rp/fl-07/pose", "fleet/v2/Acme/FL-07/instantActions"}
     assert bridge.status()["received"] == 0  # not subscribed
+    assert bridge.status()["payload_errors"] == 1
+    assert all(b"NaN" not in p for _, _, p, _ in col.messages)

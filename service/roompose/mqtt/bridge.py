@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import random
 import ssl
 import time
@@ -162,6 +163,8 @@ class MqttBridge:
         self.received = 0
         self._logged: dict[str, tuple[str, float]] = {}
         self._sub: Any = None
+        self.payload_errors = 0
+        self._payload_error_logged = -math.inf
 
     # --- public ------------------------------------------------------------------------
 
@@ -181,6 +184,7 @@ class MqttBridge:
             "queued": len(self._outbox),
             "throttled": self.throttled,
             "publish_errors": self.publish_errors,
+            "payload_errors": self.payload_errors,
             "connects": self.connects,
             "connect_failures": self.connect_failures,
             "reconnects": self.reconnects,
@@ -215,8 +219,12 @@ class MqttBridge:
         async for msg in sub:
             try:
                 self._enqueue_pose(msg)
-            except Exception:  # a bad message must not stop the bridge
-                log.exception("MQTT: could not build payloads for a pose message")
+            except Exception:  # a bad message must not stop the bridge (nor flood the log)
+                self.payload_errors += 1
+                now = time.monotonic()
+                if now - self._payload_error_logged > LOG_REPEAT_S:
+                    self._payload_error_logged = now
+                    log.exception("MQTT: could not build payloads for a pose message (skipped)")
 
     def _identity(self, sensor: str) -> tuple[Vda5050Identity, P.SensorTopics]:
         if sensor not in self.identities:

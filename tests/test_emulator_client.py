@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 
@@ -113,3 +114,32 @@ async def test_client_recovers_from_every_fault_switch() -> None:
             assert c["resyncs"] >= 1 or clients[k].status()["counters"]["timeouts"] >= 1
         if k == "slow":
             assert c["reconnects"] == 0
+
+
+def test_roompose_emulate_and_roompose_record_make_a_valid_recording(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    from roompose.cli import main
+    from roompose.runtime.recording import read_scans
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "roompose.cli", "emulate", "--scene", "paper", "--port", "0",
+         "--seconds", "30", "--seed", "2"],
+        stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+    try:
+        assert proc.stdout is not None
+        line = proc.stdout.readline()
+        assert line.startswith("listening on "), line
+        hostport = line.split()[-1]
+        out = tmp_path / "rec.cola"
+        assert main(["record", "--sensor", hostport, "--output", str(out), "--seconds", "2"]) == 0
+    finally:
+        proc.terminate()
+        proc.wait(10)
+    scans = list(read_scans(out))
+    assert len(scans) >= 8
+    assert all(s.device_pose is not None and s.n == 1440 for s in scans)
+    stamps = [s.stamp_ms for s in scans]
+    assert stamps == sorted(set(stamps)) and all(x % 125 == 0 for x in stamps)

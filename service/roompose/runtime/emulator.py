@@ -327,6 +327,8 @@ class NavEmulator:
                         return
         except (ConnectionError, asyncio.IncompleteReadError):
             pass
+        except Exception:  # one broken session must not take the device down
+            log.exception("emulator: session with %s failed", peer)
         finally:
             writer.close()
             with contextlib.suppress(Exception):

@@ -91,6 +91,11 @@ def test_dialect_detected_from_first_bytes() -> None:
     assert b.feed(b"\x02\x02\x02") == [] and b.dialect is None
     b.feed(b"\x02\x00\x00\x00\x05sFA\x00\x01" + bytes([0x73 ^ 0x46 ^ 0x41 ^ 0x01]))
     assert b.dialect == "B" and b.frames == 1
+    # Stray STX bytes before a CoLa B stream do not make it look like CoLa A.
+    c = nav350.Framer()
+    (t,) = c.feed(b"\x02\xff\x02\x02x" + nav350.encode(nav350.ErrorAnswer(2), "B"))
+    assert c.dialect == "B" and nav350.decode(t) == nav350.ErrorAnswer(2)
+    assert c.skipped_bytes == 5
 
 
 def test_oversized_cola_a_is_not_buffered() -> None:

@@ -26,6 +26,7 @@ STX = 0x02
 ETX = 0x03
 B_MAGIC = b"\x02\x02\x02\x02"
 B_HEADER = 8  # magic + length
+_S = ord("s")
 
 DEFAULT_MAX_A = 35_000
 DEFAULT_MAX_B = 1 << 20
@@ -66,8 +67,9 @@ def frame(payload: bytes, dialect: Dialect) -> bytes:
 class Framer:
     """Incremental framer for one byte stream.
 
-    ``dialect=None`` detects the dialect from the first STX: four STX bytes mean CoLa B,
-    STX followed by anything else means CoLa A. Once detected the dialect stays fixed.
+    ``dialect=None`` detects the dialect from the first frame start: four STX bytes mean
+    CoLa B, STX + ``s`` (every command type starts with it) means CoLa A; any other STX is
+    noise and skipped. Once detected the dialect stays fixed.
 
     Counters: ``frames``, ``bytes_in``, ``skipped_bytes`` (garbage outside frames),
     ``resyncs`` (times the framer had to hunt for a new frame start after garbage or a bad
@@ -159,24 +161,25 @@ class Framer:
 
     def _detect(self) -> bool:
         buf = self._buf
-        i = buf.find(STX)
-        if i < 0:
-            self._skip(len(buf))
-            return False
-        self._skip(i)
-        if len(buf) < 2:
-            return False
-        if buf[1] != STX:
-            self.dialect = "A"
-            return True
-        if len(buf) < 4:
-            return False
-        if buf[:4] == B_MAGIC:
-            self.dialect = "B"
-            return True
-        # Two or three STX then something else: drop one byte and look again.
-        self._skip(1)
-        return self._detect()
+        while True:
+            i = buf.find(STX)
+            if i < 0:
+                self._skip(len(buf))
+                return False
+            self._skip(i)
+            if len(buf) < 2:
+                return False
+            if buf[1] == _S:  # every CoLa A telegram starts with its command type 's..'
+                self.dialect = "A"
+                return True
+            if buf[1] == STX:
+                if len(buf) < 4:
+                    return False
+                if buf[:4] == B_MAGIC:
+                    self.dialect = "B"
+                    return True
+            # A stray STX (noise before the first telegram): skip it and look again.
+            self._skip(1)
 
     def _next_a(self) -> Telegram | None:
         buf = self._buf

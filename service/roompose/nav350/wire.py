@@ -104,25 +104,29 @@ def parse_hex_array(region: bytes, n: int, kind: str, field: str) -> U32Array:
     return np.add.reduceat(_HEX_VAL[a] << shifts, starts).astype(np.uint32)
 
 
+_HEX_CHARS = b"0123456789ABCDEFabcdef"
+_DEC_CHARS = b"0123456789"
+
+
 def _parse_num(tok: bytes, kind: str, signed: bool, field: str) -> int:
+    # int() alone would also accept '0x1F', '1_0' or surrounding whitespace: check the
+    # characters first (bytes.translate runs in C).
     if not tok:
         raise DecodeError(f"empty token for {field}")
     if tok[0] in b"+-":
-        try:
-            v = int(tok, 10)
-        except ValueError:
-            raise DecodeError(f"bad decimal token {tok.decode('latin-1')!r} for {field}") from None
+        if len(tok) == 1 or tok[1:].translate(None, _DEC_CHARS):
+            raise DecodeError(f"bad decimal token {tok.decode('latin-1')!r} for {field}")
+        v = int(tok, 10)
         try:
             _check_range(kind, v, signed)
         except ValueError:
             raise DecodeError(f"{field} value {v} out of range for {kind}") from None
         return v
+    if tok.translate(None, _HEX_CHARS):
+        raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}")
     if len(tok) > _MAX_HEX_DIGITS[kind]:
         raise DecodeError(f"hex token {tok.decode('latin-1')!r} too long for {kind} {field}")
-    try:
-        v = int(tok, 16)
-    except ValueError:
-        raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}") from None
+    v = int(tok, 16)
     if signed:
         bits = _WIDTH[kind] * 8
         if v >= 1 << (bits - 1):
@@ -156,6 +160,8 @@ class TokenReader:
 
     def f32(self, field: str) -> float:
         tok = self._next(field)
+        if not tok or tok.translate(None, _HEX_CHARS):
+            raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}")
         if len(tok) > 8:
             raise DecodeError(f"hex token {tok.decode('latin-1')!r} too long for float {field}")
         try:

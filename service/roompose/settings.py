@@ -11,6 +11,7 @@ import re
 from pathlib import Path
 from typing import Any, Literal
 
+import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
@@ -233,7 +234,7 @@ def load_settings(config: str | Path | None = None, **overrides: Any) -> Setting
         return Settings(**overrides)
     except ValidationError as exc:
         raise ConfigError(f"invalid settings: {_format_error(exc)}") from None
-    except (ValueError, OSError) as exc:  # YAML / TOML syntax errors
+    except (ValueError, OSError, yaml.YAMLError) as exc:  # YAML / TOML syntax errors
         raise ConfigError(f"cannot read {path}: {exc}") from None
     finally:
         _CONFIG_FILE["path"] = None

@@ -1,0 +1,513 @@
+"""Benchmarks of the default localizer (issue 5 targets), side by side with its peers.
+
+Sections (fixed seeds; timings are wall-clock per call on one core and noisy on a shared box):
+- static: the paper's hall, 12 mm noise, beam footprint, poses ≥ 1 m from walls, several
+  frames per pose; errors vs the drawn room and RMS / Cramér–Rao bound; also vs a room surveyed
+  by roompose itself (``core.survey``) after an SE(2) fit of the estimated to the true poses.
+- driving: 1.5 m/s, 60°/s turns, 4 people; pose at the scan's stamp (de-skew).
+- speed: tracking update time, the bare fit, small-gicp point-to-plane ICP on the same frames
+  and initial guesses, and the paper's brute force on a few frames.
+- relocalization: success and time from random poses without a prior; symmetric rectangle.
+- scale: the 150 m x 80 m warehouse — load time, memory, hinted / unhinted relocalization.
+- carmen: real logs, map from every other scan at its logged pose, the rest localized in
+  sequence from the first pose only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import roompose
+from roompose.core.align import gn
+from roompose.core.localizer import Localizer
+from roompose.core.prefilter import prefilter
+from roompose.core.room import Room
+from roompose.core.se2 import fit_se2
+from roompose.core.types import FloatArray
+
+SEED = 20261213
+
+
+def _shared_dir() -> Path:
+    return Path(roompose.__file__).resolve().parents[2].parent / "shared"
+
+
+def _pct(a: list[float] | FloatArray, q: float) -> float:
+    return float(np.percentile(np.asarray(a, dtype=np.float64), q)) if len(a) else math.nan
+
+
+def _err(est: FloatArray, truth: FloatArray) -> FloatArray:
+    d = est - truth
+    d[2] = math.remainder(float(d[2]), 2 * math.pi)
+    return d
+
+
+# -------------------------------------------------------------------------------- static
+def _static(quick: bool) -> dict[str, Any]:
+    from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
+
+    room = builtin_room("paper")
+    n_poses, per = (12, 3) if quick else (100, 3)
+    poses = random_static_poses(room, n_poses, clearance=1.0, seed=SEED)
+    frames = simulate_frames(room, StaticTrajectory(poses, frames_per_pose=per), seed=SEED)
+    out: dict[str, Any] = {"poses": n_poses, "frames_per_pose": per}
+    loc = Localizer(room)
+    errs, crl, ts, reloc_ts, ests = [], [], [], [], []
+    for fr in frames:
+        if fr.index % per == 0:
+            loc.reset()  # every pose starts without a prior: the first frame is global
+        t0 = time.perf_counter()
+        est = loc.update(fr.scan)
+        dt = 1000.0 * (time.perf_counter() - t0)
+        (reloc_ts if fr.index % per == 0 else ts).append(dt)
+        if est.pose is None or est.crlb is None:
+            errs.append(np.full(3, np.nan))
+            continue
+        e = _err(est.pose.as_array(), fr.truth_start.as_array())
+        errs.append(e)
+        crl.append(np.diag(est.crlb))
+        ests.append((est.pose.as_array(), fr.truth_start.as_array()))
+    E = np.array(errs)
+    pe = np.hypot(E[:, 0], E[:, 1])
+    C = np.array(crl)
+    out["drawn"] = {
+        "mean_pos_mm": 1000 * float(np.nanmean(pe)),
+        "rms_pos_mm": 1000 * float(np.sqrt(np.nanmean(pe**2))),
+        "mean_heading_deg": float(np.degrees(np.nanmean(np.abs(E[:, 2])))),
+        "rms_over_crlb_xyz": [float(v) for v in np.sqrt(np.nanmean(E**2, axis=0) / C.mean(axis=0))],
+        "crlb_pos_mm": 1000 * float(np.sqrt(C[:, 0].mean() + C[:, 1].mean())),
+        "failed_frames": int(np.isnan(pe).sum()),
+        "track_ms_median": _pct(ts, 50),
+        "track_ms_p99": _pct(ts, 99),
+        "reloc_ms_median": _pct(reloc_ts, 50),
+    }
+    out["surveyed"] = _static_surveyed(room, frames, quick)
+    out["_frames"] = frames  # reused by the speed section, dropped before JSON
+    return out
+
+
+def _static_surveyed(room: Room, frames: list[Any], quick: bool) -> dict[str, Any]:
+    try:
+        from roompose.core.survey import survey
+    except ImportError:
+        return {"skipped": "roompose.core.survey is not available"}
+    from roompose.sim import DriveTrajectory, simulate_frames
+
+    n = 160 if quick else 480
+    drive = DriveTrajectory.through_room(room, speed=0.8, yaw_rate=0.6, duration=n * 0.125, seed=SEED)
+    expl = simulate_frames(room, drive, n, seed=SEED + 1)
+    t0 = time.perf_counter()
+    res = survey([f.scan for f in expl], "surveyed", train=False)
+    build_s = time.perf_counter() - t0
+    loc = Localizer(res.room)
+    est, truth = [], []
+    per = 3
+    for fr in frames:
+        if fr.index % per == 0:
+            loc.reset()
+        e = loc.update(fr.scan)
+        if e.pose is not None and e.status == "tracking":
+            est.append(e.pose.as_array())
+            truth.append(fr.truth_start.as_array())
+    if len(est) < 3:
+        return {"survey_s": build_s, "tracked": len(est), "note": "too few tracked frames"}
+    A, B = np.array(est), np.array(truth)
+    # The surveyed room has its own (standard) frame: fit it onto the truth frame first.
+    tr = fit_se2(A[:, :2], B[:, :2])
+    c, s = math.cos(tr[2]), math.sin(tr[2])
+    xy = np.column_stack([c * A[:, 0] - s * A[:, 1] + tr[0], s * A[:, 0] + c * A[:, 1] + tr[1]])
+    th = A[:, 2] + tr[2]
+    pe = np.hypot(xy[:, 0] - B[:, 0], xy[:, 1] - B[:, 1])
+    he = np.abs(np.remainder(th - B[:, 2] + math.pi, 2 * math.pi) - math.pi)
+    return {
+        "survey_frames": n,
+        "survey_s": build_s,
+        "tracked": len(est),
+        "mean_pos_mm": 1000 * float(pe.mean()),
+        "mean_heading_deg": float(np.degrees(he.mean())),
+    }
+
+
+# -------------------------------------------------------------------------------- driving
+def _driving(quick: bool) -> dict[str, Any]:
+    from roompose.sim import DriveTrajectory, builtin_room, simulate_frames
+
+    out: dict[str, Any] = {}
+    rooms = ["paper"] if quick else ["paper", "pillars"]
+    n = 40 if quick else 400
+    for name in rooms:
+        room = builtin_room(name)
+        traj = DriveTrajectory.through_room(room, speed=1.5, yaw_rate=math.radians(60.0),
+                                            duration=n * 0.125 + 1.0, seed=SEED)
+        frames = simulate_frames(room, traj, n, seed=SEED, people=4)
+        loc = Localizer(room)
+        pe, he, ts, st = [], [], [], []
+        for fr in frames:
+            t0 = time.perf_counter()
+            est = loc.update(fr.scan)
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            st.append(est.status)
+            if est.pose is None:
+                continue
+            e = _err(est.pose.as_array(), fr.truth_start.as_array())
+            pe.append(math.hypot(e[0], e[1]))
+            he.append(abs(e[2]))
+        p = np.array(pe[1:])
+        out[name] = {
+            "frames": n,
+            "mean_pos_mm": 1000 * float(p.mean()),
+            "p95_pos_mm": 1000 * _pct(p, 95),
+            "max_pos_mm": 1000 * float(p.max()),
+            "mean_heading_deg": float(np.degrees(np.mean(he[1:]))),
+            "tracking_share": st.count("tracking") / len(st),
+            "ms_median": _pct(ts[1:], 50),
+            "ms_p99": _pct(ts[1:], 99),
+        }
+    return out
+
+
+# -------------------------------------------------------------------------------- speed
+def _gicp_target(room: Room) -> Any:
+    import small_gicp
+
+    pts = []
+    for x0, y0, x1, y1 in room.segments():
+        length = math.hypot(x1 - x0, y1 - y0)
+        k = max(2, int(length / 0.01))
+        u = np.linspace(0.0, 1.0, k)
+        pts.append(np.column_stack([x0 + u * (x1 - x0), y0 + u * (y1 - y0), np.zeros(k)]))
+    P = np.vstack(pts)
+    # Walls are extruded a little so 3D normal estimation sees planes, not lines.
+    P = np.vstack([P + np.array([0.0, 0.0, z]) for z in (-0.1, -0.05, 0.0, 0.05, 0.1)])
+    tgt = small_gicp.PointCloud(P)
+    tree = small_gicp.KdTree(tgt)
+    small_gicp.estimate_normals(tgt, tree, num_neighbors=20)
+    return tgt, tree
+
+
+def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
+    from roompose.sim import builtin_room
+
+    room = builtin_room("paper")
+    frames = static["_frames"]
+    per = static["frames_per_pose"]
+    frames = [f for f in frames if f.index % per != 0][: (20 if quick else 200)]
+    rng = np.random.default_rng(SEED)
+    # The same initial guesses for every method: truth + 2 cm / 0.5° in a random direction.
+    inits = []
+    for f in frames:
+        a = rng.uniform(0, 2 * math.pi)
+        inits.append(f.truth_start.as_array() + np.array([0.02 * math.cos(a), 0.02 * math.sin(a),
+                                                          math.radians(0.5) * rng.choice([-1, 1])]))
+    loc = Localizer(room)
+    out: dict[str, Any] = {"frames": len(frames)}
+
+    def ours_fit() -> tuple[list[float], list[float]]:
+        ts, es = [], []
+        for f, init in zip(frames, inits, strict=True):
+            t0 = time.perf_counter()
+            fp = prefilter(f.scan)
+            res = gn.fit(loc.field, fp.xy, init, scale_start=0.08, ranges=fp.ranges)
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            e = _err(res.pose, f.truth_start.as_array())
+            es.append(math.hypot(e[0], e[1]))
+        return ts, es
+
+    def ours_update() -> tuple[list[float], list[float]]:
+        ts, es = [], []
+        for f, init in zip(frames, inits, strict=True):
+            loc.reset()
+            loc.set_initial_pose(*init, 0.05, 0.02)
+            loc.update(f.scan)  # seeds the track
+            t0 = time.perf_counter()
+            est = loc.update(f.scan)  # a tracking update on the same frame
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            assert est.pose is not None
+            e = _err(est.pose.as_array(), f.truth_start.as_array())
+            es.append(math.hypot(e[0], e[1]))
+        return ts, es
+
+    ours_fit()  # warm-up
+    ts, es = ours_fit()
+    out["default_fit"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
+                          "mean_pos_mm": 1000 * float(np.mean(es))}
+    ts, es = ours_update()
+    out["default_update"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
+                             "mean_pos_mm": 1000 * float(np.mean(es))}
+    try:
+        import small_gicp
+    except ImportError:
+        out["small_gicp"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
+    else:
+        tgt, tree = _gicp_target(room)
+        ts, es = [], []
+        for f, init in zip(frames, inits, strict=True):
+            t0 = time.perf_counter()
+            fp = prefilter(f.scan)
+            src = small_gicp.PointCloud(np.column_stack([fp.xy, np.zeros(len(fp.xy))]))
+            c, s = math.cos(init[2]), math.sin(init[2])
+            M = np.eye(4)
+            M[:2, :2] = [[c, -s], [s, c]]
+            M[:2, 3] = init[:2]
+            r = small_gicp.align(tgt, src, tree, M, registration_type="PLANE_ICP",
+                                 max_correspondence_distance=0.3, max_iterations=30)
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            T = r.T_target_source
+            e = _err(np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])]),
+                     f.truth_start.as_array())
+            es.append(math.hypot(e[0], e[1]))
+        out["small_gicp_plane_icp"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
+                                       "mean_pos_mm": 1000 * float(np.mean(es))}
+    out["paper_bruteforce"] = _bruteforce(room, frames[: (2 if quick else 10)])
+    return out
+
+
+def _bruteforce(room: Room, frames: list[Any]) -> dict[str, Any]:
+    try:
+        from roompose.core.methods import make_localizer
+
+        loc = make_localizer(room, "bruteforce")
+    except (ImportError, ValueError) as exc:
+        return {"skipped": f"bruteforce unavailable: {exc}"}
+    ts, es = [], []
+    for f in frames:
+        loc.reset()
+        t0 = time.perf_counter()
+        est = loc.update(f.scan)
+        ts.append(1000.0 * (time.perf_counter() - t0))
+        if est.pose is not None:
+            e = _err(est.pose.as_array(), f.truth_start.as_array())
+            es.append(math.hypot(e[0], e[1]))
+    return {"frames": len(frames), "ms_median": _pct(ts, 50),
+            "mean_pos_mm": 1000 * float(np.mean(es)) if es else math.nan, "posed": len(es)}
+
+
+# -------------------------------------------------------------------------------- relocalization
+def _reloc(quick: bool) -> dict[str, Any]:
+    from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
+
+    out: dict[str, Any] = {}
+    n = 10 if quick else 100
+    for name in ["paper", "pillars", "racks"]:
+        room = builtin_room(name)
+        poses = random_static_poses(room, n, clearance=1.0, seed=SEED + 7)
+        frames = simulate_frames(room, StaticTrajectory(poses, 1), seed=SEED + 7)
+        loc = Localizer(room)
+        ok, amb, ts = 0, 0, []
+        for fr in frames:
+            loc.reset()
+            t0 = time.perf_counter()
+            est = loc.update(fr.scan)
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            amb += est.ambiguous
+            if est.pose is not None and not est.ambiguous:
+                e = _err(est.pose.as_array(), fr.truth_start.as_array())
+                ok += math.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < math.radians(2)
+        out[name] = {"attempts": n, "correct_share": ok / n, "ambiguous": amb,
+                     "ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99), "ms_max": float(max(ts))}
+    # A symmetric rectangle (no marker, no reflectors): the answer should be "ambiguous".
+    paper = builtin_room("paper")
+    outer = paper.outer
+    assert outer is not None
+    lo, hi = outer.min(axis=0), outer.max(axis=0)
+    rect = Room(name="rect", polygons=(np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]],
+                                                 [lo[0], hi[1]]]),))
+    poses = random_static_poses(rect, n, clearance=1.0, seed=SEED + 8)
+    frames = simulate_frames(rect, StaticTrajectory(poses, 1), seed=SEED + 8)
+    loc = Localizer(rect)
+    amb = 0
+    for fr in frames:
+        loc.reset()
+        amb += loc.update(fr.scan).ambiguous
+    out["symmetric_rectangle"] = {"attempts": n, "ambiguous_share": amb / n}
+    return out
+
+
+# -------------------------------------------------------------------------------- scale
+def _scale(quick: bool) -> dict[str, Any]:
+    from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
+
+    room = builtin_room("warehouse")
+    tracemalloc.start()
+    t0 = time.perf_counter()
+    loc = Localizer(room)
+    load_s = time.perf_counter() - t0
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    n = 4 if quick else 20
+    poses = random_static_poses(room, n, clearance=1.0, seed=SEED + 9)
+    frames = simulate_frames(room, StaticTrajectory(poses, 2), seed=SEED + 9)
+    rng = np.random.default_rng(SEED)
+    hinted_ok, hinted_ts, free_ok, free_ts, track_ts = 0, [], 0, [], []
+    for k in range(0, len(frames), 2):
+        fr = frames[k]
+        t = fr.truth_start.as_array()
+        # Hinted: a hint up to 5 m off, searched within 20 m x 20 m (±10 m).
+        h = t[:2] + rng.uniform(-5.0, 5.0, 2)
+        loc.reset()
+        loc.set_initial_pose(float(h[0]), float(h[1]), float(t[2]) + rng.uniform(-0.3, 0.3),
+                             sigma_xy=10.0 / 3.0, sigma_theta=math.pi)
+        t0 = time.perf_counter()
+        est = loc.update(fr.scan)
+        hinted_ts.append(1000.0 * (time.perf_counter() - t0))
+        if est.pose is not None and not est.ambiguous:
+            e = _err(est.pose.as_array(), t)
+            hinted_ok += math.hypot(e[0], e[1]) < 0.05
+        t0 = time.perf_counter()
+        loc.update(frames[k + 1].scan)
+        track_ts.append(1000.0 * (time.perf_counter() - t0))
+        loc.reset()
+        t0 = time.perf_counter()
+        est = loc.update(fr.scan)
+        free_ts.append(1000.0 * (time.perf_counter() - t0))
+        if est.pose is not None and not est.ambiguous:
+            e = _err(est.pose.as_array(), t)
+            free_ok += math.hypot(e[0], e[1]) < 0.05
+    return {
+        "room": "150 m x 80 m, 40 rack rows",
+        "load_s": load_s,
+        "peak_mb": peak / 1e6,
+        "field_res_m": loc.field.res,
+        "attempts": n,
+        "hinted_correct": hinted_ok,
+        "hinted_ms_median": _pct(hinted_ts, 50),
+        "hinted_ms_max": float(max(hinted_ts)),
+        "unhinted_correct": free_ok,
+        "unhinted_ms_median": _pct(free_ts, 50),
+        "unhinted_ms_max": float(max(free_ts)),
+        "track_ms_median": _pct(track_ts, 50),
+    }
+
+
+# -------------------------------------------------------------------------------- carmen
+def _carmen(quick: bool, shared: Path) -> dict[str, Any]:
+    from roompose.core.mapping import map_from_poses
+    from roompose.runtime.carmen import read_carmen
+
+    out: dict[str, Any] = {}
+    logs = sorted((shared / "data" / "carmen").glob("*.log.gz"))
+    if not logs:
+        return {"skipped": f"no CARMEN logs under {shared.name}/data/carmen"}
+    for log in logs[:1] if quick else logs:
+        items = list(read_carmen(log))
+        if quick:
+            items = items[:60]
+        scans = [s for s, _ in items]
+        poses = [p for _, p in items]
+        room = map_from_poses(scans[0::2], poses[0::2], log.name)
+        loc = Localizer(room)
+        first = poses[1]
+        loc.set_initial_pose(first.x, first.y, first.theta, 0.05, 0.02)
+        errs, fitted, ts = [], 0, []
+        for scan, pose in zip(scans[1::2], poses[1::2], strict=True):
+            t0 = time.perf_counter()
+            est = loc.update(scan)
+            ts.append(1000.0 * (time.perf_counter() - t0))
+            fitted += est.status == "tracking" and est.reason is None
+            if est.pose is not None:
+                errs.append(math.hypot(est.pose.x - pose.x, est.pose.y - pose.y))
+        m = len(scans[1::2])
+        out[log.name.split(".")[0]] = {
+            "scans_localized": m,
+            "map_points": int(0 if room.points is None else len(room.points)),
+            "median_err_m": _pct(errs, 50),
+            "p95_err_m": _pct(errs, 95),
+            "tracked_share": fitted / m,
+            "ms_median": _pct(ts, 50),
+        }
+    return out
+
+
+# -------------------------------------------------------------------------------- entry points
+def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
+    shared = shared or _shared_dir()
+    res: dict[str, Any] = {}
+    static = _static(quick)
+    res["speed"] = _speed(static, quick)
+    static.pop("_frames", None)
+    res["static"] = static
+    res["driving"] = _driving(quick)
+    res["relocalization"] = _reloc(quick)
+    res["scale"] = _scale(quick)
+    res["carmen"] = _carmen(quick, shared)
+    return res
+
+
+def _f(v: Any, nd: int = 2) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.{nd}f}"
+    return str(v)
+
+
+def table(result: dict[str, Any]) -> str:
+    lines: list[str] = []
+    st = result.get("static", {})
+    d = st.get("drawn", {})
+    rc = "/".join(_f(v) for v in d.get("rms_over_crlb_xyz", []))
+    lines.append(f"static, paper hall vs drawn room: mean {_f(d.get('mean_pos_mm'), 3)} mm, "
+                 f"RMS {_f(d.get('rms_pos_mm'), 3)} mm, heading {_f(d.get('mean_heading_deg'), 4)} deg, "
+                 f"RMS/CRLB x,y,th {rc}, CRLB {_f(d.get('crlb_pos_mm'), 3)} mm, tracking "
+                 f"{_f(d.get('track_ms_median'), 3)} ms median")
+    sv = st.get("surveyed", {})
+    if "mean_pos_mm" in sv:
+        lines.append(f"static vs room surveyed by roompose (after SE(2) fit): mean "
+                     f"{_f(sv['mean_pos_mm'], 3)} mm, heading {_f(sv['mean_heading_deg'], 4)} deg "
+                     f"({sv['tracked']} frames tracked, survey {_f(sv['survey_s'], 1)} s)")
+    else:
+        lines.append(f"static vs surveyed room: {sv}")
+    lines.append("")
+    lines.append(f"{'driving 1.5 m/s, 60°/s, 4 people':36} {'mean mm':>8} {'p95 mm':>8} "
+                 f"{'max mm':>8} {'head °':>7} {'tracked':>8} {'ms med':>7} {'ms p99':>7}")
+    for name, r in result.get("driving", {}).items():
+        lines.append(f"{name:36} {_f(r['mean_pos_mm']):>8} {_f(r['p95_pos_mm']):>8} "
+                     f"{_f(r['max_pos_mm']):>8} {_f(r['mean_heading_deg'], 3):>7} "
+                     f"{_f(r['tracking_share']):>8} {_f(r['ms_median']):>7} {_f(r['ms_p99']):>7}")
+    lines.append("")
+    sp = result.get("speed", {})
+    lines.append(f"{'speed (same frames, same guesses)':36} {'ms med':>8} {'ms p99':>8} {'mean mm':>8}")
+    for k in ("default_fit", "default_update", "small_gicp_plane_icp", "paper_bruteforce"):
+        r = sp.get(k, {})
+        if "ms_median" in r:
+            lines.append(f"{k:36} {_f(r['ms_median'], 3):>8} {_f(r.get('ms_p99', math.nan), 3):>8} "
+                         f"{_f(r['mean_pos_mm'], 3):>8}")
+        elif r:
+            lines.append(f"{k:36} {r}")
+    lines.append("")
+    lines.append(f"{'relocalization (no prior)':36} {'correct':>8} {'ambig.':>7} {'ms med':>8} {'ms p99':>8}")
+    for name, r in result.get("relocalization", {}).items():
+        if name == "symmetric_rectangle":
+            lines.append(f"{'symmetric rectangle':36} ambiguous reported in {_f(r['ambiguous_share'])} "
+                         f"of {r['attempts']}")
+        else:
+            lines.append(f"{name:36} {_f(r['correct_share']):>8} {r['ambiguous']:>7} "
+                         f"{_f(r['ms_median'], 1):>8} {_f(r['ms_p99'], 1):>8}")
+    sc = result.get("scale", {})
+    if sc:
+        lines.append("")
+        lines.append(
+            f"warehouse {sc['room']}: load {_f(sc['load_s'])} s, peak {_f(sc['peak_mb'], 0)} MB; "
+            f"hinted (±10 m) {sc['hinted_correct']}/{sc['attempts']} in "
+            f"{_f(sc['hinted_ms_median'], 0)} ms median (max {_f(sc['hinted_ms_max'], 0)}); "
+            f"unhinted {sc['unhinted_correct']}/{sc['attempts']} in "
+            f"{_f(sc['unhinted_ms_median'], 0)} ms median (max {_f(sc['unhinted_ms_max'], 0)}); "
+            f"tracking {_f(sc['track_ms_median'])} ms")
+    lines.append("")
+    lines.append(f"{'CARMEN (map: even scans; odd localized)':40} {'scans':>6} {'median m':>9} "
+                 f"{'p95 m':>7} {'tracked':>8}")
+    for name, r in result.get("carmen", {}).items():
+        if isinstance(r, dict):
+            lines.append(f"{name:40} {r['scans_localized']:>6} {_f(r['median_err_m'], 3):>9} "
+                         f"{_f(r['p95_err_m'], 3):>7} {_f(r['tracked_share']):>8}")
+        else:
+            lines.append(f"{name:40} {r}")
+    return "\n".join(lines)
+
+
+__all__ = ["run", "table"]
+

@@ -310,7 +310,7 @@ def _find_loop(cand: FloatArray, vis: np.ndarray, scene: Scene, clearance: float
         # Arcs cut corners: check the rounded path itself, sampled every 0.2 m.
         traj = DriveTrajectory(wp, 1.0, 1.0 / radius, 1.0, "loop")
         pts = traj.pose_at(np.arange(0.0, total, 0.2))[:, :2]
-        if not scene.is_free(pts, 0.95 * clearance).all():
+        if not scene.is_free(pts, clearance).all():
             continue
         found += 1
         if total > best_len:

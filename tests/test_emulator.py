@@ -97,9 +97,10 @@ async def test_answers_follow_the_8hz_scan_clock_and_the_truth(emu: NavEmulator)
         assert math.hypot(s.device_pose.x - truth.x, s.device_pose.y - truth.y) < 0.05
         assert abs(math.remainder(s.device_pose.theta - truth.theta, 2 * math.pi)) < 0.01
         assert s.n == 1440 and s.rssi is not None and len(s.reflectors) >= 3
-        # The scan is the one the simulator made for that stamp, to the millimetre.
+        # The scan is exactly the one the simulator made for that stamp.
         k = emu.sim.index_for_stamp(s.stamp_ms)  # type: ignore[union-attr]
-        np.testing.assert_allclose(s.ranges, emu.frame(k).scan.ranges, atol=5e-4)
+        np.testing.assert_array_equal(s.ranges, emu.frame(k).scan.ranges)
+        np.testing.assert_array_equal(s.rssi, emu.frame(k).scan.rssi)
     await c.close()
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from roompose import nav350
 from roompose.core.room import Room
 from roompose.core.types import Pose2D
-from roompose.errors import RecordingError
+from roompose.errors import DecodeError, RecordingError
 from roompose.nav350 import Dialect
 from roompose.sim import FrameSimulator, People, SensorModel, SimFrame
 from roompose.sim.geometry import Scene
@@ -119,7 +119,7 @@ def answer_for_frame(frame: SimFrame, *, wait: int = 1, mask: int = 2,
                 )
     landmarks = None
     if mask in (0, 2):
-        fmt, show_opt, filt = st.landmark_format
+        _, show_opt, filt = st.landmark_format
         refl = []
         for r in scan.reflectors:
             x, y = r.x or 0.0, r.y or 0.0
@@ -139,7 +139,6 @@ def answer_for_frame(frame: SimFrame, *, wait: int = 1, mask: int = 2,
                 polar=(_mm(math.hypot(x, y)), _mdeg(math.atan2(y, x))),
                 opt=opt,
             ))
-        del fmt
         landmarks = nav350.LandmarkData(filt, tuple(refl))
     dist = angl = rssi = None
     if mask in (1, 2) and st.scan_format[0] > 0:
@@ -171,7 +170,7 @@ def load_replay(path: str | Path) -> list[nav350.PoseDataAnswer]:
     for tel in framer.feed(data):
         try:
             msg = nav350.decode(tel)
-        except Exception:  # a damaged telegram in a recording is skipped, as a client would
+        except DecodeError:  # a damaged telegram in a recording is skipped, as a client would
             continue
         if isinstance(msg, nav350.PoseDataAnswer):
             out.append(msg)
@@ -351,7 +350,7 @@ class NavEmulator:
 
         try:
             msg = nav350.decode(tel)
-        except Exception:
+        except DecodeError:
             await say(nav350.ErrorAnswer(5))  # invalid data
             return True
         st = self.state

@@ -195,7 +195,8 @@ def measure(scene: Scene, poses: FloatArray, model: SensorModel, rng: np.random.
     drop = rng.random(n) < model.dropout if model.dropout > 0 else np.zeros(n, dtype=bool)
     valid = np.isfinite(meas) & (meas >= model.min_range) & (meas <= model.max_range) & ~drop
     if model.quantize:
-        meas = np.round(meas * 1000.0) / 1000.0
+        # Whole millimetres, scaled exactly as a decoder scales them back (bit-identical).
+        meas = np.round(meas * 1000.0) * 1e-3
     ranges = np.where(valid, meas, np.nan)
     kind = np.where(valid, kind, HIT_NONE)
 

@@ -52,6 +52,7 @@ def test_static_ranges_match_the_analytic_box() -> None:
     np.testing.assert_allclose(f.scan.ranges, expect, atol=1e-3)
     np.testing.assert_allclose(f.true_ranges, expect, atol=1e-9)
     assert np.all(f.hit_kind == HIT_WALL)
+    assert not f.mixed.any()  # grazing walls and corners are no depth jumps
 
 
 def test_mixed_pixels_only_at_depth_jumps() -> None:

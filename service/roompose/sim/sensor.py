@@ -173,7 +173,12 @@ def measure(scene: Scene, poses: FloatArray, model: SensorModel, rng: np.random.
             dmax = np.where(fin, sd, -np.inf).max(axis=1)
             dmin = np.where(fin, sd, np.inf).min(axis=1)
             spread = np.where(any_hit, dmax - dmin, 0.0)
-            straddle = (~fin.all(axis=1) & any_hit) | (spread > 0.05 + 0.01 * np.where(any_hit, dmin, 0.0))
+            # A straddle needs two surfaces: one plane seen at grazing incidence spreads the
+            # sub-ray ranges too, but it is not a depth jump.
+            two = (np.where(fin, sprim, -1).max(axis=1)
+                   != np.where(fin, sprim, np.iinfo(np.int64).max).min(axis=1))
+            straddle = (~fin.all(axis=1) & any_hit) | (
+                two & (spread > 0.05 + 0.01 * np.where(any_hit, dmin, 0.0)))
             strongest = np.argmax(w, axis=1)
             rows = np.arange(len(cand))
             if model.mixed_pixels:
@@ -262,9 +267,14 @@ def _reflector_observations(scene: Scene, poses: FloatArray, prim: np.ndarray, t
     beams = np.flatnonzero(on)
     for local, j in enumerate(np.flatnonzero(seen)):
         hit_beams = beams[rid[beams] == j]
-        b = int(hit_beams[len(hit_beams) // 2]) if len(hit_beams) else 0
-        px, py, th = poses[b]
         cx, cy, cr = scene.circles[j]
+        if len(hit_beams):
+            b = int(hit_beams[len(hit_beams) // 2])
+        else:  # seen by sub-rays only: the beam pointing at it
+            p0 = poses[0]
+            rel = math.atan2(cy - p0[1], cx - p0[0]) - p0[2] - model.angle_start
+            b = round(rel / model.angle_step) % len(poses)
+        px, py, th = poses[b]
         dx, dy = cx - px, cy - py
         if math.hypot(dx, dy) > model.reflector_max_range:
             continue

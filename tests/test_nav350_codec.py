@@ -148,6 +148,9 @@ EXAMPLE_A = (
 def test_protocol_example_and_si_conversion() -> None:
     ans = nav350.decode_payload(EXAMPLE_A, "A")
     assert isinstance(ans, nav350.PoseDataAnswer)
+    # The encoder writes the device's own token format (upper-case hex, no leading zeros,
+    # two's complement, 8-digit floats): the documented answer comes back byte for byte.
+    assert nav350.encode_payload(ans, "A") == EXAMPLE_A
     assert ans.pose == nav350.PoseData(12345, -6789, 45000)
     assert ans.pose_opt == nav350.PoseOptData(1, 0x12D687, 12, 1, 0, 3)
     assert ans.landmarks is not None and len(ans.landmarks.reflectors) == 1

@@ -164,18 +164,27 @@ def curvature(b: Boundary, scale: float) -> FloatArray:
 
 
 def find_peak_indices(kappa: FloatArray, b: Boundary, params: CornerParams) -> IntArray:
-    """Local maxima of |κ| above the threshold, one per ``scale`` of arc (strongest wins)."""
+    """Local maxima of |κ| above the threshold that are also the maximum within ±scale of arc
+    in their segment (non-maximum suppression over a window, vectorised with reduceat)."""
     mag = np.nan_to_num(np.abs(kappa), nan=0.0)
     idx, _ = find_peaks(np.concatenate([[0.0], mag, [0.0]]), height=params.peak_height)
     idx = idx - 1
     if len(idx) == 0:
         return np.zeros(0, np.int64)
-    order = idx[np.argsort(-mag[idx], kind="stable")]
-    kept: list[int] = []
-    for i in order:  # few peaks per scan: a loop over peaks, not over points
-        if all(b.seg[i] != b.seg[q] or abs(b.arc[i] - b.arc[q]) > params.scale for q in kept):
-            kept.append(int(i))
-    return np.sort(np.asarray(kept, dtype=np.int64))
+    a = b.arc[idx]
+    j = np.maximum(np.searchsorted(b.arc, a - params.scale, side="left"), b.seg_start[idx])
+    k = np.minimum(np.searchsorted(b.arc, a + params.scale, side="right") - 1, b.seg_end[idx])
+    padded = np.concatenate([mag, [0.0]])
+    bounds = np.column_stack([j, k + 1]).ravel()
+    wmax = np.maximum.reduceat(padded, bounds)[::2]
+    keep = mag[idx] >= wmax
+    # Equal maxima in one window (a flat top): keep the first.
+    first = np.concatenate([[True], np.diff(idx[keep]) > 0])
+    out = idx[keep]
+    if len(out) > 1:
+        same = (np.diff(b.arc[out]) <= params.scale) & (np.diff(b.seg[out]) == 0)
+        first = np.concatenate([[True], ~same])
+    return np.asarray(out[first], dtype=np.int64)
 
 
 # --------------------------------------------------------------------------------------------
@@ -209,6 +218,27 @@ def _arm(b: Boundary, i: int, lo_arc: float, hi_arc: float) -> FloatArray:
     return np.asarray(b.xy[s : e + 1][m])
 
 
+def _grow(arm: FloatArray, params: CornerParams, seed_length: float = 0.2) -> FloatArray:
+    """The straight part of an arm (points ordered away from the corner): fit the points
+    nearest the corner, then keep extending while the points stay on that line. An arm that
+    ran past an undetected neighbouring corner would otherwise bend the fit."""
+    if len(arm) <= params.min_arm_points:
+        return arm
+    d0 = np.hypot(arm[:, 0] - arm[0, 0], arm[:, 1] - arm[0, 1])
+    m0 = max(params.min_arm_points, int(np.searchsorted(d0, seed_length)))
+    c, d, rms = fit_line(arm[: min(m0, len(arm))])
+    off = np.abs((arm[:, 0] - c[0]) * d[1] - (arm[:, 1] - c[1]) * d[0])
+    thr = max(3.0 * rms, 0.03)
+    bad = np.flatnonzero(off > thr)
+    # Tolerate a single stray point; stop at the first pair of consecutive outliers.
+    stop = len(arm)
+    if len(bad) > 1:
+        pairs = bad[:-1][np.diff(bad) == 1]
+        if len(pairs):
+            stop = int(pairs[0])
+    return arm[: max(stop, params.min_arm_points)]
+
+
 def _refine_at(
     b: Boundary, i: int, prev_arc: float, next_arc: float, params: CornerParams
 ) -> tuple[FloatArray | None, tuple[float, float], tuple[float, float], tuple[float, float], tuple[int, int], tuple[float, float]]:
@@ -224,10 +254,10 @@ def _refine_at(
         ll = float(np.hypot(*(left[-1] - left[0]))) if len(left) > 1 else 0.0
         lr = float(np.hypot(*(right[-1] - right[0]))) if len(right) > 1 else 0.0
         return None, (1.0, 1.0), (ll, lr), nan2, (len(left), len(right)), (0.0, 0.0)
+    left = _grow(left[::-1], params)[::-1]
+    right = _grow(right, params)
     c1, d1, r1 = fit_line(left)
     c2, d2, r2 = fit_line(right)
-    # Refit each arm on the points of its own line only: the first fit may have included
-    # a few points of the other wall near a blunt corner.
     p = intersect_lines(c1, d1, c2, d2)
     len1 = float(np.hypot(*(left[-1] - left[0])))
     len2 = float(np.hypot(*(right[-1] - right[0])))
@@ -262,6 +292,8 @@ def detect(
     # Neighbouring peaks bound each other's arms (a wall between two corners).
     all_pk = find_peak_indices(main, b, params)
     k = len(peaks)
+    k05 = np.abs(np.nan_to_num(kap[0.05], nan=0.0))
+    k20 = np.abs(np.nan_to_num(kap[0.20], nan=0.0))
     refined = np.full((k, 2), np.nan)
     arm_dir = np.full((k, 2), np.nan)
     feats = np.zeros((k, N_FEATURES))
@@ -292,7 +324,7 @@ def detect(
             dd = abs(dirs[0] - dirs[1]) % math.pi
             ang = min(dd, math.pi - dd)
         feats[q] = [
-            abs(np.nan_to_num(kap[0.05][i])), abs(main[i]), abs(np.nan_to_num(kap[0.20][i])),
+            k05[i], abs(main[i]), k20[i],
             math.copysign(1.0, main[i]), rng, min(rms), max(rms), min(lens), max(lens), ang,
             shift, to_break, float(at_break), min(inc), ok,
         ]
@@ -406,8 +438,8 @@ class CornerClassifier:
 
 
 def train_classifier(
-    features: FloatArray, labels: IntArray, *, seed: int = 0, hidden: tuple[int, ...] = (24, 12),
-    max_iter: int = 400,
+    features: FloatArray, labels: IntArray, *, seed: int = 0, hidden: tuple[int, ...] = (16, 8),
+    max_iter: int = 200,
 ) -> CornerClassifier:
     """Train the corner MLP (scikit-learn) and export it as arrays."""
     from sklearn.neural_network import MLPClassifier  # training only: inference is numpy
@@ -419,13 +451,18 @@ def train_classifier(
     mean = x.mean(axis=0)
     scale = x.std(axis=0)
     scale = np.where(scale > 1e-9, scale, 1.0)
+    # L-BFGS: full-batch and quick on the few thousand peaks of a survey.
     clf = MLPClassifier(
-        hidden_layer_sizes=hidden, activation="relu", alpha=1e-3, max_iter=max_iter,
-        random_state=seed, tol=1e-5, n_iter_no_change=20,
+        hidden_layer_sizes=hidden, activation="relu", solver="lbfgs", alpha=1e-3,
+        max_iter=max_iter, random_state=seed, tol=1e-6,
     )
     import warnings
 
-    with warnings.catch_warnings():
+    from threadpoolctl import threadpool_limits
+
+    # One BLAS thread: the matrices are tiny, and on a busy machine a threaded BLAS makes this
+    # a hundred times slower.
+    with warnings.catch_warnings(), threadpool_limits(1):
         warnings.simplefilter("ignore")  # convergence warnings: the iteration cap is deliberate
         clf.fit((x - mean) / scale, y)
     return CornerClassifier(

@@ -79,44 +79,46 @@ class ReferenceField:
         return rows[:, :2], rows[:, 2], has
 
 
-def _orientation_free_mean(nx: FloatArray, ny: FloatArray, weight: FloatArray) -> FloatArray:
-    """Average line normals ignoring their sign (doubled-angle mean)."""
-    c2 = weight * (nx * nx - ny * ny)
-    s2 = weight * (2.0 * nx * ny)
-    return np.column_stack([c2, s2])
+def _cell_moments(
+    points: FloatArray, res: float, origin: tuple[float, float], shape: tuple[int, int]
+) -> tuple[NDArray[np.int64], list[FloatArray]]:
+    """Flat cell index of every point and the per-cell sums n, x, y, xx, xy, yy (coordinates
+    relative to the grid centre; float64 keeps centimetre variances exact at room scale)."""
+    h, w = shape
+    ix = np.clip(((points[:, 0] - origin[0]) / res).astype(np.int64), 0, w - 1)
+    iy = np.clip(((points[:, 1] - origin[1]) / res).astype(np.int64), 0, h - 1)
+    flat = iy * w + ix
+    dx = points[:, 0] - (origin[0] + 0.5 * w * res)
+    dy = points[:, 1] - (origin[1] + 0.5 * h * res)
+    sums = [np.bincount(flat, minlength=h * w).astype(np.float64)]
+    for val in (dx, dy, dx * dx, dx * dy, dy * dy):
+        sums.append(np.asarray(np.bincount(flat, weights=val, minlength=h * w), dtype=np.float64))
+    return flat, sums
+
+
+def _normal_image(sums: list[FloatArray], shape: tuple[int, int], window: int) -> FloatArray:
+    """Unit normal (h·w, 2) of the point scatter in a (2·window+1)² cell neighbourhood."""
+    size = 2 * window + 1
+    m = [ndimage.uniform_filter(v.reshape(shape), size=size, mode="constant").ravel() for v in sums]
+    n = np.maximum(m[0], 1e-12)
+    mx, my = m[1] / n, m[2] / n
+    sxx = m[3] / n - mx * mx
+    sxy = m[4] / n - mx * my
+    syy = m[5] / n - my * my
+    # Principal direction of the 2x2 scatter; the normal is perpendicular to it.
+    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
+    return np.column_stack([-np.sin(phi), np.cos(phi)])
 
 
 def estimate_normals(
     points: FloatArray, res: float, origin: tuple[float, float], shape: tuple[int, int],
     window: int = 2,
 ) -> FloatArray:
-    """Per-point normals from the second moments of the reference points around each point.
-
-    The moments are accumulated per grid cell and box-filtered over a (2·window+1)² cell
-    neighbourhood, so the cost is a few image filters whatever the number of neighbours.
-    Coordinates are taken relative to the grid centre; float64 keeps the centimetre-scale
-    variances exact enough at room scale.
-    """
-    h, w = shape
-    ix = np.clip(((points[:, 0] - origin[0]) / res).astype(np.int64), 0, w - 1)
-    iy = np.clip(((points[:, 1] - origin[1]) / res).astype(np.int64), 0, h - 1)
-    flat = iy * w + ix
-    x0 = origin[0] + 0.5 * w * res
-    y0 = origin[1] + 0.5 * h * res
-    dx, dy = points[:, 0] - x0, points[:, 1] - y0
-    size = 2 * window + 1
-    mom = []
-    for val in (np.ones(len(points)), dx, dy, dx * dx, dx * dy, dy * dy):
-        img = np.bincount(flat, weights=val, minlength=h * w).reshape(h, w)
-        mom.append(ndimage.uniform_filter(img, size=size, mode="constant"))
-    n = np.maximum(mom[0], 1e-12)
-    mx, my = mom[1] / n, mom[2] / n
-    sxx = mom[3] / n - mx * mx
-    sxy = mom[4] / n - mx * my
-    syy = mom[5] / n - my * my
-    # Principal direction of the 2x2 scatter; the normal is perpendicular to it.
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy).ravel()[flat]
-    return np.column_stack([-np.sin(phi), np.cos(phi)])
+    """Per-point normals from the second moments of the points around each point: moments per
+    grid cell, box-filtered over a (2·window+1)² neighbourhood — a few image filters whatever
+    the number of neighbours."""
+    flat, sums = _cell_moments(points, res, origin, shape)
+    return np.asarray(_normal_image(sums, shape, window)[flat])
 
 
 def build_field(
@@ -148,27 +150,24 @@ def build_field(
     w = math.ceil(float(ext[0]) / res) + 1
     h = math.ceil(float(ext[1]) / res) + 1
     origin = (float(lo[0]), float(lo[1]))
-    if normals is None:
-        normals = estimate_normals(pts, res, origin, (h, w))
-    nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 2)
     sig = np.zeros(len(pts)) if sigma is None else np.asarray(sigma, dtype=np.float64)
-
-    ix = np.clip(((pts[:, 0] - origin[0]) / res).astype(np.int64), 0, w - 1)
-    iy = np.clip(((pts[:, 1] - origin[1]) / res).astype(np.int64), 0, h - 1)
-    flat = iy * w + ix
-    cnt = np.bincount(flat, minlength=h * w)
+    flat, sums = _cell_moments(pts, res, origin, (h, w))
+    cnt = sums[0]
     occ = cnt > 0
-    # One representative line per occupied cell: mean point, sign-free mean normal.
-    sx = np.bincount(flat, weights=pts[:, 0], minlength=h * w)
-    sy = np.bincount(flat, weights=pts[:, 1], minlength=h * w)
-    d2 = _orientation_free_mean(nrm[:, 0], nrm[:, 1], np.ones(len(pts)))
-    c2 = np.bincount(flat, weights=d2[:, 0], minlength=h * w)
-    s2 = np.bincount(flat, weights=d2[:, 1], minlength=h * w)
     with np.errstate(invalid="ignore", divide="ignore"):
-        qx = sx / cnt
-        qy = sy / cnt
-    ang = 0.5 * np.arctan2(s2, c2)
-    cnx, cny = np.cos(ang), np.sin(ang)
+        qx = sums[1] / cnt + (origin[0] + 0.5 * w * res)
+        qy = sums[2] / cnt + (origin[1] + 0.5 * h * res)
+    if normals is None:
+        cell_n = _normal_image(sums, (h, w), 2)
+        nrm = cell_n[flat]
+        cnx, cny = cell_n[:, 0], cell_n[:, 1]
+    else:
+        nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 2)
+        # One line per occupied cell: the sign-free (doubled-angle) mean of its normals.
+        c2 = np.bincount(flat, weights=nrm[:, 0] ** 2 - nrm[:, 1] ** 2, minlength=h * w)
+        s2 = np.bincount(flat, weights=2.0 * nrm[:, 0] * nrm[:, 1], minlength=h * w)
+        ang = 0.5 * np.arctan2(s2, c2)
+        cnx, cny = np.cos(ang), np.sin(ang)
 
     dist, (niy, nix) = ndimage.distance_transform_edt(
         ~occ.reshape(h, w), return_distances=True, return_indices=True
@@ -507,6 +506,23 @@ def sgd(
                    caps[-1], "sgd", evals, surf, refine=False)
 
 
+def _solve_sym3(
+    a: float, b: float, c: float, d: float, e: float, f: float, g0: float, g1: float, g2: float
+) -> FloatArray | None:
+    """Solve [[a b c] [b d e] [c e f]] x = g in plain floats (np.linalg.solve costs more than
+    the whole Gauss–Newton iteration at this size)."""
+    A = d * f - e * e
+    B = c * e - b * f
+    C = b * e - c * d
+    det = a * A + b * B + c * C
+    if not math.isfinite(det) or abs(det) < 1e-18:
+        return None
+    D = a * f - c * c
+    E = b * c - a * e
+    F = a * d - b * b
+    return np.array([A * g0 + B * g1 + C * g2, B * g0 + D * g1 + E * g2, C * g0 + E * g1 + F * g2]) / det
+
+
 def gauss_newton(
     field: ReferenceField,
     pts: FloatArray,
@@ -516,33 +532,46 @@ def gauss_newton(
     caps: tuple[float, ...] = (0.2, 0.1, 0.05),
 ) -> tuple[FloatArray, float, float]:
     """Point-to-line Gauss–Newton on the field (used by the survey's frame-to-reference
-    alignment). Returns pose, RMS residual of the inliers and inlier ratio."""
+    alignment and to polish candidates). Returns pose, RMS residual of the inliers and the
+    inlier ratio."""
     pose = np.asarray(start, dtype=np.float64).copy()
     n = len(pts)
     if n < 3:
         return pose, float("inf"), 0.0
     rms, ratio = float("inf"), 0.0
+    px, py = pts[:, 0], pts[:, 1]
+    h, w = field.shape
+    inv = 1.0 / field.res
+    ox, oy = field.origin
+    tab = field.table
     for it in range(iters):
         cap = caps[min(it, len(caps) - 1)]
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        wx = c * pts[:, 0] - s * pts[:, 1] + pose[0]
-        wy = s * pts[:, 0] + c * pts[:, 1] + pose[1]
-        nrm, off, has = field.lines(np.column_stack([wx, wy]))
-        r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
-        use = has & (np.abs(r) < cap)
-        k = int(use.sum())
+        rx = c * px - s * py
+        ry = s * px + c * py
+        wx = rx + pose[0]
+        wy = ry + pose[1]
+        ix = ((wx - ox) * inv).astype(np.int64)
+        iy = ((wy - oy) * inv).astype(np.int64)
+        inside = (ix >= 0) & (ix < w) & (iy >= 0) & (iy < h)
+        rows = tab[np.where(inside, iy * w + ix, 0)]
+        nx_ = rows[:, 0].astype(np.float64)
+        ny_ = rows[:, 1].astype(np.float64)
+        r = nx_ * wx + ny_ * wy - rows[:, 2]
+        use = inside & (np.abs(r) < cap) & ((nx_ != 0.0) | (ny_ != 0.0))
+        k = int(np.count_nonzero(use))
         ratio = k / n
         if k < 6:
             return pose, float("inf"), ratio
-        rr = r[use]
-        rms = float(np.sqrt((rr * rr).mean()))
-        jx, jy = nrm[use, 0], nrm[use, 1]
-        jt = jx * (-(wy[use] - pose[1])) + jy * (wx[use] - pose[0])
-        jac = np.column_stack([jx, jy, jt])
-        h = jac.T @ jac + np.diag([1e-6, 1e-6, 1e-6])
-        try:
-            d = -np.linalg.solve(h, jac.T @ rr)
-        except np.linalg.LinAlgError:
+        rr, jx, jy = r[use], nx_[use], ny_[use]
+        rms = float(np.sqrt(np.dot(rr, rr) / k))
+        jt = jy * rx[use] - jx * ry[use]
+        d = _solve_sym3(
+            float(np.dot(jx, jx)) + 1e-6, float(np.dot(jx, jy)), float(np.dot(jx, jt)),
+            float(np.dot(jy, jy)) + 1e-6, float(np.dot(jy, jt)), float(np.dot(jt, jt)) + 1e-6,
+            -float(np.dot(jx, rr)), -float(np.dot(jy, rr)), -float(np.dot(jt, rr)),
+        )
+        if d is None:
             break
         pose += d
         if abs(d[0]) + abs(d[1]) < 1e-5 and abs(d[2]) < 1e-6 and it >= len(caps) - 1:

@@ -15,6 +15,7 @@ Sections (fixed seeds; timings are wall-clock per call on one core and noisy on 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 import tracemalloc
@@ -58,7 +59,10 @@ def _static(quick: bool) -> dict[str, Any]:
     frames = simulate_frames(room, StaticTrajectory(poses, frames_per_pose=per), seed=SEED)
     out: dict[str, Any] = {"poses": n_poses, "frames_per_pose": per}
     loc = Localizer(room)
-    errs, crl, ts, reloc_ts, ests = [], [], [], [], []
+    errs: list[FloatArray] = []
+    crl: list[FloatArray] = []
+    ts: list[float] = []
+    reloc_ts: list[float] = []
     for fr in frames:
         if fr.index % per == 0:
             loc.reset()  # every pose starts without a prior: the first frame is global
@@ -72,7 +76,6 @@ def _static(quick: bool) -> dict[str, Any]:
         e = _err(est.pose.as_array(), fr.truth_start.as_array())
         errs.append(e)
         crl.append(np.diag(est.crlb))
-        ests.append((est.pose.as_array(), fr.truth_start.as_array()))
     E = np.array(errs)
     pe = np.hypot(E[:, 0], E[:, 1])
     C = np.array(crl)
@@ -223,7 +226,7 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
         ts, es = [], []
         for f, init in zip(frames, inits, strict=True):
             loc.reset()
-            loc.set_initial_pose(*init, 0.05, 0.02)
+            loc.set_initial_pose(float(init[0]), float(init[1]), float(init[2]), 0.05, 0.02)
             loc.update(f.scan)  # seeds the track
             t0 = time.perf_counter()
             est = loc.update(f.scan)  # a tracking update on the same frame
@@ -299,18 +302,22 @@ def _reloc(quick: bool) -> dict[str, Any]:
         poses = random_static_poses(room, n, clearance=1.0, seed=SEED + 7)
         frames = simulate_frames(room, StaticTrajectory(poses, 1), seed=SEED + 7)
         loc = Localizer(room)
-        ok, amb, ts = 0, 0, []
-        for fr in frames:
-            loc.reset()
-            t0 = time.perf_counter()
-            est = loc.update(fr.scan)
-            ts.append(1000.0 * (time.perf_counter() - t0))
-            amb += est.ambiguous
-            if est.pose is not None and not est.ambiguous:
-                e = _err(est.pose.as_array(), fr.truth_start.as_array())
-                ok += math.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < math.radians(2)
-        out[name] = {"attempts": n, "correct_share": ok / n, "ambiguous": amb,
-                     "ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99), "ms_max": float(max(ts))}
+        for hint in (False, True):
+            ok, amb, ts = 0, 0, []
+            for fr in frames:
+                loc.reset()
+                # Without the device's own reflector pose and observations: contours only.
+                scan = fr.scan if hint else dataclasses.replace(fr.scan, device_pose=None, reflectors=())
+                t0 = time.perf_counter()
+                est = loc.update(scan)
+                ts.append(1000.0 * (time.perf_counter() - t0))
+                amb += est.ambiguous
+                if est.pose is not None and not est.ambiguous:
+                    e = _err(est.pose.as_array(), fr.truth_start.as_array())
+                    ok += math.hypot(e[0], e[1]) < 0.05 and abs(e[2]) < math.radians(2)
+            key = f"{name} + device hint" if hint else name
+            out[key] = {"attempts": n, "correct_share": ok / n, "ambiguous": amb,
+                        "ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99), "ms_max": float(max(ts))}
     # A symmetric rectangle (no marker, no reflectors): the answer should be "ambiguous".
     paper = builtin_room("paper")
     outer = paper.outer

@@ -19,6 +19,7 @@ sensor's pose, converted with the mounting transform ``mount`` (default identity
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -55,12 +56,12 @@ class LocalizerOptions:
     track_scale: float = 0.08  # Tukey start scale when tracking (m)
     accel_sigma: float = 2.0  # m/s² of unmodelled acceleration (prediction noise)
     alpha_sigma: float = 6.0  # rad/s² (prediction noise)
-    model_sigma_xy: float = 0.00015  # m: floor for unmodelled error per frame (room, footprint)
-    model_sigma_theta: float = 0.000025  # rad
+    model_sigma_xy: float = 0.00018  # m: floor for unmodelled error per frame (room, footprint)
+    model_sigma_theta: float = 0.00003  # rad
     reloc_points: int = 100
     max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
-    surprise_xy: float = 0.01  # m: a fit this far from the prediction re-estimates the twist
-    surprise_theta: float = math.radians(0.3)
+    surprise_xy: float = 0.025  # m: a fit this far from the prediction re-estimates the twist
+    surprise_theta: float = math.radians(0.6)
     max_predict_dt: float = 0.6  # s: frames further apart are searched, not predicted
     search_speed: float = 0.6  # m/s assumed when searching after a gap
     search_turn_rate: float = 0.6  # rad/s assumed when searching after a gap
@@ -181,7 +182,43 @@ class Localizer:
         prior: tuple[FloatArray, FloatArray] | None,
     ) -> gn.FitResult:
         pts = deskew(fp.xy, fp.times, twist) if self.options.deskew else fp.xy
-        return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges, prior=prior)
+        return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges,
+                      prior=prior, times=fp.times if self.options.deskew else None)
+
+    @staticmethod
+    def _consistent_pose(
+        res: gn.FitResult, tr: _Track, twist: FloatArray, dt: float
+    ) -> tuple[FloatArray, FloatArray]:
+        """Make the fitted pose agree with the twist it implies (closed-form de-skew refinement).
+
+        The scan was de-skewed with ``twist``; the fit moves by -K·δ for a world-frame twist
+        error δ (K = ``motion_sensitivity``). The consistent pose p solves
+        p = p0 - K·(f(p) - f0), f(p) being the world twist of the arc prev → p; two Newton
+        steps with df/dp ≈ I/dt solve it. The result blends the fit with the previous pose, so
+        its covariance is propagated from both.
+        """
+        K = res.motion_sensitivity
+        assert K is not None
+        p0 = res.pose
+        prev = tr.pose
+
+        def world(body: FloatArray, th: float) -> FloatArray:
+            c, s = math.cos(th), math.sin(th)
+            return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1], body[2]])
+
+        f0 = world(twist, float(p0[2]))
+        A = np.eye(3) + K / dt
+        p = p0.copy()
+        for _ in range(2):
+            f = world(twist_between(prev, p, dt), float(p[2]))
+            r = p0 - K @ (f - f0) - p
+            r[2] = math.remainder(float(r[2]), 2 * math.pi)
+            p = p + np.linalg.solve(A, r)
+        # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
+        Ai = np.linalg.inv(A)
+        Kd = K / dt
+        cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
+        return p, 0.5 * (cov + cov.T)
 
     def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
         tr = self._track
@@ -192,17 +229,9 @@ class Localizer:
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
         res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
-        if self.options.deskew and 0.0 < dt <= 0.5:
-            for _ in range(self.options.deskew_iterations):
-                new_twist = twist_between(tr.pose, res.pose, dt)
-                # Effect of the twist change on the last beam's point (~5 m away), in metres.
-                dur = scan.duration()
-                change = (np.hypot(*(new_twist[:2] - twist[:2])) + 5.0 * abs(new_twist[2] - twist[2])) * dur
-                # Below ~1 mm the change is the poses' own noise, not acceleration.
-                if change < 3e-3:
-                    break
-                twist = new_twist
-                res = self._fit_deskewed(fp, res.pose, twist, self._fit_opt.scale_final, prior)
+        if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
+            p, cov = self._consistent_pose(res, tr, twist, dt)
+            res = dataclasses.replace(res, pose=p, covariance=cov)
         jump = res.pose - pred
         jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
         joint_twist: FloatArray | None = None

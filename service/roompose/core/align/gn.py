@@ -11,6 +11,7 @@ operations (grid scale folded into scalars, one ``take`` per lookup, one 3x4 pro
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -49,6 +50,8 @@ class FitResult:
     iterations: int
     converged: bool
     matched: np.ndarray  # bool per input point
+    #: d pose / d (world-frame twist error used in the de-skew), 3x3; None without times.
+    motion_sensitivity: FloatArray | None = None
 
 
 def _solve3(m: FloatArray) -> tuple[float, float, float] | None:
@@ -163,8 +166,13 @@ def fit(
     scale_start: float | None = None,
     ranges: FloatArray | None = None,
     prior: tuple[FloatArray, FloatArray] | None = None,
+    times: FloatArray | None = None,
 ) -> FitResult:
     """Fit sensor-frame points ``pts`` (n, 2) to the room from the initial sensor pose ``init``.
+
+    With ``times`` (s after the stamp per point) the result carries the fit's sensitivity to
+    an error in the de-skew twist, so the tracker can make pose and twist consistent in closed
+    form instead of refitting.
 
     ``ranges`` (n,) are the points' ranges when the caller has them (saves a hypot).
     ``prior`` = (pose, information 3x3) fuses a predicted pose, which keeps directions the room
@@ -191,6 +199,8 @@ def fit(
     if not inside.all():
         pts = pts[inside]
         ranges = ranges[inside]
+        if times is not None:
+            times = times[inside]
         n = int(pts.shape[0])
         if n < 3:
             return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
@@ -240,7 +250,15 @@ def fit(
         m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final, ir2_all)
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2)
-    return _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
+    res = _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
+    if times is not None:
+        # A world twist error δ displaces point i by t_i·(δv + δω × r_i): t_i times its own
+        # pose Jacobian, so the fitted pose moves by -H⁻¹ Σ w t J Jᵀ δ.
+        Hi = inv3(res.information)
+        if Hi is not None:
+            Jw = G[0:3] * (u * times)
+            res = dataclasses.replace(res, motion_sensitivity=Hi @ (Jw @ G[0:3].T))
+    return res
 
 
 def _with_prior(
@@ -339,8 +357,13 @@ def fit_with_twist(
     H = np.eye(6)
     reg = np.array([1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[0] ** 2, 1.0 / twist_sigma[1] ** 2])
     reg *= opt.sigma_range**2
+    n = int(pts.shape[0])
+    step = max(1, n // 300)
     for _ in range(iterations):
-        q = deskew(pts, times, xi)
+        # While the scale is still wide a subsample is enough; the last steps use every point.
+        k = step if scale > opt.scale_final * 1.0001 else 1
+        pk, tk = (pts[::k], times[::k]) if k > 1 else (pts, times)
+        q = deskew(pk, tk, xi)
         px = np.ascontiguousarray(q[:, 0])
         py = np.ascontiguousarray(q[:, 1])
         ir2 = 1.0 / np.maximum(px * px + py * py, 1e-6) if opt.incidence_weights else None
@@ -349,14 +372,15 @@ def fit_with_twist(
         # Normal in the sensor frame: Rᵀ n.
         snx = c * G[0] + s * G[1]
         sny = -s * G[0] + c * G[1]
-        J = np.vstack([G[0], G[1], G[2], times * snx, times * sny, times * G[2]])
+        J = np.vstack([G[0], G[1], G[2], tk * snx, tk * sny, tk * G[2]])
         Jw = J * u
         H = Jw @ J.T
         g = Jw @ G[3]
-        H[3:, 3:] += np.diag(reg)
-        g[3:] += reg * (xi - xi0)
+        # Priors keep their weight relative to the data when it is subsampled.
+        H[3:, 3:] += np.diag(reg / k)
+        g[3:] += reg / k * (xi - xi0)
         if prior is not None:
-            pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2)
+            pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2 / k)
             H[0:3, 0:3] += pm[:, 0:3]
             g[0:3] += pm[:, 3]
         try:

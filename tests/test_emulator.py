@@ -13,7 +13,7 @@ from tests.helpers.sim import RawClient
 
 from roompose import nav350
 from roompose.commands.sim import write_dataset
-from roompose.runtime.emulator import Faults, NavEmulator, load_replay
+from roompose.runtime.emulator import Faults, NavEmulator, answer_for_frame, load_replay
 from roompose.sim import (
     DriveTrajectory,
     SensorModel,
@@ -236,3 +236,44 @@ async def test_replay_serves_a_recording_in_either_dialect(tmp_path: Path) -> No
         assert e.truth_for_stamp(0) is None
     finally:
         await e.stop()
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+def test_answer_for_frame_round_trips_through_the_codec(dialect: str) -> None:
+    from roompose.core.room import parse_room
+    from roompose.sim import simulate_frames
+
+    frames = []
+    two = parse_room({"format": "roompose.room/1", "name": "two", "walls": [
+        [[-6, -4], [6, -4], [6, 4], [-6, 4]]], "landmarks": [
+        {"id": "R1", "kind": "reflector", "x": 5.9, "y": 0.0},
+        {"id": "R7", "kind": "reflector", "x": -5.9, "y": 1.0}]})
+    for room in (builtin_room("paper"), two):  # the second has too few reflectors for a pose
+        poses = random_static_poses(room, 6, seed=8)
+        frames += simulate_frames(room, StaticTrajectory(poses), seed=1, people=1)
+    no_pose = 0
+    for f in frames:
+        for command in ("mNPOSGetData", "mNLMDGetData"):
+            wire = nav350.encode(answer_for_frame(f, command=command), dialect)  # type: ignore[arg-type]
+            ans = nav350.decode(nav350.frame_one(wire))
+            s = nav350.to_scan(ans)
+            np.testing.assert_array_equal(s.ranges, f.scan.ranges)
+            np.testing.assert_array_equal(s.rssi, f.scan.rssi)
+            assert s.stamp_ms == f.scan.stamp_ms
+            assert len(s.reflectors) == len(f.scan.reflectors)
+            for got, ref in zip(s.reflectors, f.scan.reflectors, strict=True):
+                assert got.global_id == ref.global_id
+                assert math.hypot(got.x - ref.x, got.y - ref.y) < 0.002
+            dp, ref_dp = s.device_pose, f.scan.device_pose
+            if command == "mNLMDGetData" or ref_dp is None:
+                assert dp is None
+                no_pose += ref_dp is None
+                if command == "mNPOSGetData":
+                    assert ans.error_code == 4  # no position, scan still sent
+            else:
+                assert ans.error_code == 0 and dp is not None
+                assert abs(dp.x - ref_dp.x) <= 5e-4 and abs(dp.y - ref_dp.y) <= 5e-4
+                assert abs(math.remainder(dp.theta - ref_dp.theta, 2 * math.pi)) < 2e-5
+                assert dp.reflectors_used == ref_dp.reflectors_used
+                assert dp.timestamp_ms == f.scan.stamp_ms
+    assert no_pose >= 1

@@ -44,7 +44,7 @@ def add_scene_arguments(p: argparse.ArgumentParser, *, room_is_input: bool) -> N
     p.add_argument("--trajectory", default=None, metavar="SPEC",
                    help="static:N (N random poses) or drive:SECONDS (a smooth loop)")
     p.add_argument("--frames-per-pose", type=int, default=1, metavar="K",
-                   help="frames at each static pose (default 1)")
+                   help="frames at each static pose (default 1; emulate: 8)")
     p.add_argument("--speed", type=float, default=1.5, help="drive speed, m/s (default 1.5)")
     p.add_argument("--yaw-rate", type=float, default=1.047,
                    help="yaw rate in turns, rad/s (default 1.047)")

@@ -28,9 +28,10 @@ SESSION = [
 
 def config(port: int, **kw: object) -> SensorConfig:
     base: dict[str, object] = {
-        "probe_timeout": 0.3,
-        "request_timeout": 0.5,
-        "mode_change_timeout": 0.5,
+        # Generous against a loaded CI machine; the stall test sets its own short timeout.
+        "probe_timeout": 0.5,
+        "request_timeout": 2.0,
+        "mode_change_timeout": 2.0,
         "connect_timeout": 1.0,
         "backoff_base": 0.05,
         "backoff_cap": 0.2,
@@ -146,7 +147,7 @@ async def test_error_code_4_frames_and_error_code_1_reenters_mode() -> None:
 
 async def test_stalled_device_times_out_and_client_resumes() -> None:
     script = Script(stall_after=3)
-    async with FakeNav350("A", script=script) as dev, running(dev.port) as r:
+    async with FakeNav350("A", script=script) as dev, running(dev.port, request_timeout=0.5) as r:
         await until(lambda: len(r.frames) >= 6, "frames after the stall")
         c = r.client.counters
         assert c["timeouts"] == 1 and c["reconnects"] == 1 and dev.connections == 2

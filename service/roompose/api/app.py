@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
@@ -113,6 +114,52 @@ class _TooLarge(Exception):
     pass
 
 
+class PosesFastPath:
+    """``GET /api/v1/poses`` straight from ASGI: the most polled call skips routing and
+    dependency injection and serves bytes cached until the next pose (or 50 ms, so `stale`
+    shows up). Same body, status and auth as the FastAPI route, which stays for the docs."""
+
+    PATH = PREFIX + "/poses"
+
+    def __init__(self, app: ASGIApp, fastapi_app: FastAPI) -> None:
+        self.app = app
+        self.fastapi_app = fastapi_app
+        self.cors = bool(fastapi_app.state.settings.http.cors_origins)
+        self._key: tuple[int, int] | None = None
+        self._body = b"[]"
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if (
+            scope["type"] != "http"
+            or scope["path"] != self.PATH
+            or scope["method"] != "GET"
+            or scope.get("query_string")
+        ):
+            await self.app(scope, receive, send)
+            return
+        svc = self.fastapi_app.state.service
+        tokens = self.fastapi_app.state.settings.auth.tokens
+        if svc is None or not svc.ready_event.is_set() or tokens or self.cors:
+            await self.app(scope, receive, send)  # the slow path handles auth and 503s
+            return
+        key = (svc.bus.published, int(time.monotonic() * 20))
+        if key != self._key:
+            out = [m for m in (p.current_pose() for p in svc.pipelines.values()) if m is not None]
+            self._body = json.dumps(out, separators=(",", ":")).encode()
+            self._key = key
+        await send(
+            {
+                "type": "http.response.start",
+                "status": 200,
+                "headers": [
+                    (b"content-type", b"application/json"),
+                    (b"content-length", str(len(self._body)).encode()),
+                ],
+            }
+        )
+        await send({"type": "http.response.body", "body": self._body})
+
+
 def create_app(
     settings: Settings | None = None,
     *,
@@ -205,6 +252,7 @@ def create_app(
             allow_headers=["Authorization", "Content-Type"],
         )
     app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
+    app.add_middleware(PosesFastPath, fastapi_app=app)
     return app
 
 

@@ -157,6 +157,26 @@ async def test_a_pinned_dialect_ignores_the_other() -> None:
         await e.stop()
 
 
+async def test_a_second_port_of_the_same_device() -> None:
+    e = _emulator(dialect="A")
+    await e.start("127.0.0.1", 0)
+    try:
+        hb, pb = await e.add_port("127.0.0.1", 0, "B")
+        a = await _client(e, "A")
+        b = await RawClient.connect(hb, pb, "B")
+        await a.login_and_navigate()
+        # One device: the mode set through port A holds on port B.
+        (ok,) = await b.call(nav350.SetAccessModeRequest())
+        assert ok == nav350.SetAccessModeAnswer(1)
+        sa = nav350.to_scan(await _poll(a))
+        sb = nav350.to_scan(await _poll(b, nav350.GetPoseDataRequest(0, 2)))
+        assert sb.stamp_ms in (sa.stamp_ms, sa.stamp_ms + 125)
+        await a.close()
+        await b.close()
+    finally:
+        await e.stop()
+
+
 @pytest.mark.parametrize("dialect", ["A", "B"])
 async def test_fault_switches(dialect: str) -> None:
     e = _emulator(faults=Faults(drop_after=3, corrupt_at=2))

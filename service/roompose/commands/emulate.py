@@ -29,6 +29,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=2111, help="TCP port (default 2111; 0 = any)")
     p.add_argument("--dialect", choices=["auto", "A", "B"], default="auto",
                    help="CoLa dialect of the port (default auto: follow the client)")
+    p.add_argument("--port-b", type=int, default=None, metavar="PORT",
+                   help="also listen on PORT with CoLa B, as a device's port 2112")
     p.add_argument("--replay", metavar="REC.cola", default=None,
                    help="answer polls from this recording instead of simulating")
     p.add_argument("--mode", type=int, default=1, choices=range(5),
@@ -49,7 +51,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="connections the count-based faults hit (default 1; 0 = all)")
 
 
-async def _serve(emu: object, host: str, port: int, seconds: float | None) -> None:
+async def _serve(emu: object, host: str, port: int, seconds: float | None,
+                 port_b: int | None = None) -> None:
     from roompose.runtime.emulator import NavEmulator
 
     assert isinstance(emu, NavEmulator)
@@ -58,6 +61,13 @@ async def _serve(emu: object, host: str, port: int, seconds: float | None) -> No
     except OSError as exc:
         raise InputError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
     print(f"listening on {h}:{p}", flush=True)
+    if port_b is not None:
+        try:
+            hb, pb = await emu.add_port(host, port_b, "B")
+        except OSError as exc:
+            await emu.stop()
+            raise InputError(f"cannot listen on {host}:{port_b}: {exc.strerror}") from None
+        print(f"listening on {hb}:{pb} (CoLa B)", flush=True)
     try:
         if seconds is None:
             await emu.serve_forever()
@@ -97,5 +107,5 @@ def run(args: argparse.Namespace) -> int:
         what = f"room {room.name!r}"
     print(f"roompose emulate: NAV-350 ({what}, CoLa {args.dialect})", file=sys.stderr)
     with contextlib.suppress(KeyboardInterrupt):
-        asyncio.run(_serve(emu, args.host, args.port, args.seconds))
+        asyncio.run(_serve(emu, args.host, args.port, args.seconds, args.port_b))
     return 0

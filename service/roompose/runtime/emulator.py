@@ -205,6 +205,7 @@ class NavEmulator:
         self._wire: OrderedDict[tuple[int, str, int, int, Dialect, tuple[int, ...]], bytes] = OrderedDict()
         self._cache_size = cache_frames
         self._server: asyncio.AbstractServer | None = None
+        self._extra: list[asyncio.AbstractServer] = []
         self._tasks: set[asyncio.Task[None]] = set()
         self._t0 = 0.0
         self._conns = 0
@@ -222,7 +223,21 @@ class NavEmulator:
         log.info("NAV-350 emulator on %s:%d (dialect %s)", *self.address, self.dialect or "auto")
         return self.address
 
+    async def add_port(self, host: str, port: int, dialect: Dialect | None) -> tuple[str, int]:
+        """Listen on one more port of the same device (a NAV-350 serves 2111 and 2112, each
+        with its own dialect setting). Call after :meth:`start`."""
+        def serve(r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
+            self._spawn(r, w, dialect)
+
+        srv = await asyncio.start_server(serve, host, port)
+        self._extra.append(srv)
+        sock = srv.sockets[0].getsockname()
+        log.info("NAV-350 emulator also on %s:%d (dialect %s)", sock[0], sock[1], dialect or "auto")
+        return str(sock[0]), int(sock[1])
+
     async def stop(self) -> None:
+        for srv in self._extra:
+            srv.close()
         if self._server is not None:
             self._server.close()
         for t in list(self._tasks):
@@ -234,6 +249,7 @@ class NavEmulator:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), 2.0)
         self._server = None
+        self._extra.clear()
 
     async def serve_forever(self) -> None:
         assert self._server is not None
@@ -303,17 +319,22 @@ class NavEmulator:
 
     # ------------------------------------------------------------------ sessions
     def _serve(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
-        task = asyncio.ensure_future(self._session(reader, writer))
+        self._spawn(reader, writer, self.dialect)
+
+    def _spawn(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+               dialect: Dialect | None) -> None:
+        task = asyncio.ensure_future(self._session(reader, writer, dialect))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _session(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    async def _session(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
+                       dialect: Dialect | None) -> None:
         peer = writer.get_extra_info("peername")
         self._conns += 1
         self.connections_seen += 1
         lim = self.faults.connections
         conn = _Conn(peer=str(peer), index=self._conns, faulty=lim is None or self._conns <= lim)
-        framer = nav350.Framer(dialect=self.dialect)
+        framer = nav350.Framer(dialect=dialect)
         log.debug("client %s connected (#%d)", peer, conn.index)
         try:
             while True:

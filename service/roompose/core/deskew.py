@@ -14,7 +14,6 @@ import math
 
 import numpy as np
 
-from roompose.core.se2 import between
 from roompose.core.types import FloatArray
 
 
@@ -49,10 +48,33 @@ def log_se2(rel: FloatArray) -> FloatArray:
 
 
 def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
-    """Constant body twist that moves pose a to pose b in dt seconds."""
+    """Constant body twist that moves pose a to pose b in dt seconds (scalar math: hot path)."""
     if dt <= 0:
         return np.zeros(3)
-    return log_se2(between(a, b)) / dt
+    ca, sa = math.cos(float(a[2])), math.sin(float(a[2]))
+    dx, dy = float(b[0] - a[0]), float(b[1] - a[1])
+    x, y = ca * dx + sa * dy, -sa * dx + ca * dy
+    th = math.remainder(float(b[2] - a[2]), 2.0 * math.pi)
+    if abs(th) < 1e-9:
+        return np.array([x / dt, y / dt, th / dt])
+    p = math.sin(th) / th
+    q = (1.0 - math.cos(th)) / th
+    det = p * p + q * q
+    return np.array([(p * x + q * y) / det / dt, (-q * x + p * y) / det / dt, th / dt])
+
+
+def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
+    """pose ⊕ exp(dt·twist) (scalar math: hot path)."""
+    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    th = w * dt
+    if abs(th) < 1e-9:
+        a, b = dt, 0.5 * w * dt * dt
+    else:
+        a, b = math.sin(th) / w, (1.0 - math.cos(th)) / w
+    lx, ly = a * vx - b * vy, b * vx + a * vy
+    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
+    return np.array([pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly,
+                     math.remainder(float(pose[2]) + th, 2.0 * math.pi)])
 
 
 def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:

@@ -28,9 +28,9 @@ import numpy as np
 
 from roompose.core.align import correlative, gn
 from roompose.core.align.gn import inv3
-from roompose.core.deskew import deskew, exp_se2, twist_between
+from roompose.core.deskew import advance, deskew, twist_between
 from roompose.core.fields import RoomField, build_field
-from roompose.core.prefilter import FilteredPoints, prefilter
+from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan
@@ -92,6 +92,7 @@ class Localizer:
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
+        self._table: BeamTable | None = None
         self.reset()
 
     # -- FrameLocalizer -------------------------------------------------------------------
@@ -138,7 +139,9 @@ class Localizer:
         if self.field.empty:
             self._fails += 1
             return PoseEstimate(None, None, "lost", stamp_ms=stamp, reason="room has no walls or points")
-        fp = prefilter(scan)
+        if self._table is None or not self._table.matches(scan):
+            self._table = BeamTable.for_scan(scan)
+        fp = prefilter(scan, table=self._table)
         if fp.xy.shape[0] < 20:
             return self._no_fit(stamp, f"too few valid returns ({fp.xy.shape[0]})")
         if self._track is not None:
@@ -163,15 +166,15 @@ class Localizer:
         assert tr is not None
         dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
         twist = np.zeros(3) if dt > 1.0 else tr.twist
-        dx, dy, dth = exp_se2(twist, np.array([dt]))
-        pred = compose(tr.pose, np.array([dx[0], dy[0], dth[0]]))
+        pred = advance(tr.pose, twist, dt)
         # Unmodelled acceleration over dt grows the prediction's covariance.
-        q = np.diag([
-            (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8,
-            (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8,
-            (0.5 * self.options.alpha_sigma * dt * dt) ** 2 + 1e-10,
-        ])
-        return pred, tr.cov + q, twist, dt
+        qa = (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8
+        qw = (0.5 * self.options.alpha_sigma * dt * dt) ** 2 + 1e-10
+        cov = tr.cov.copy()
+        cov[0, 0] += qa
+        cov[1, 1] += qa
+        cov[2, 2] += qw
+        return pred, cov, twist, dt
 
     def _fit_deskewed(
         self,
@@ -208,14 +211,14 @@ class Localizer:
 
         f0 = world(twist, float(p0[2]))
         A = np.eye(3) + K / dt
+        Ai = np.linalg.inv(A)
         p = p0.copy()
         for _ in range(2):
             f = world(twist_between(prev, p, dt), float(p[2]))
             r = p0 - K @ (f - f0) - p
             r[2] = math.remainder(float(r[2]), 2 * math.pi)
-            p = p + np.linalg.solve(A, r)
+            p = p + Ai @ r
         # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
-        Ai = np.linalg.inv(A)
         Kd = K / dt
         cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
         return p, 0.5 * (cov + cov.T)
@@ -246,8 +249,7 @@ class Localizer:
             if abs(twist[2]) > 0.1 or math.hypot(twist[0], twist[1]) > 0.3:
                 # ... or the turn / drive has just ended: also try the motion without it.
                 still = np.array([twist[0], twist[1], 0.0])
-                dx, dy, dth = exp_se2(still, np.array([dt]))
-                hyps.append((compose(tr.pose, np.array([dx[0], dy[0], dth[0]])), still))
+                hyps.append((advance(tr.pose, still, dt), still))
             if self.grids is not None:
                 # A heading error of a few degrees is outside the fit's basin: a small
                 # correlative search around the prediction finds the basin again.

@@ -455,30 +455,54 @@ def _standard_frame(points: FloatArray) -> _Standard:
     x0, x1 = ex
     y0, y1 = ey
     c = np.array([0.5 * (x0 + x1), 0.5 * (y0 + y1)])
-    # Returns beyond an outer wall line (3 cm .. 60 cm out, within the wall's extent) are a
-    # recess: the marker. The side with the most such points is the marker wall.
-    sides = {
-        "bottom": (xy[:, 1] < y0 - 0.03) & (xy[:, 1] > y0 - 0.6) & (xy[:, 0] > x0 + 0.05) & (xy[:, 0] < x1 - 0.05),
-        "top": (xy[:, 1] > y1 + 0.03) & (xy[:, 1] < y1 + 0.6) & (xy[:, 0] > x0 + 0.05) & (xy[:, 0] < x1 - 0.05),
-        "left": (xy[:, 0] < x0 - 0.03) & (xy[:, 0] > x0 - 0.6) & (xy[:, 1] > y0 + 0.05) & (xy[:, 1] < y1 - 0.05),
-        "right": (xy[:, 0] > x1 + 0.03) & (xy[:, 0] < x1 + 0.6) & (xy[:, 1] > y0 + 0.05) & (xy[:, 1] < y1 - 0.05),
-    }
-    counts = {k: int(v.sum()) for k, v in sides.items()}
-    best = max(counts, key=lambda k: counts[k])
-    # Rotation that brings each side to the bottom.
-    turn = {"bottom": 0.0, "right": -math.pi / 2, "top": math.pi, "left": math.pi / 2}
-    if counts[best] < 5:
+    # The marker is a structure on one outer wall: a recess (returns 3–60 cm *beyond* the wall
+    # line — nothing else puts returns there) or a box (returns 3–60 cm inside it, away from
+    # the corners). Runs of such returns along the wall of 0.15–1.5 m qualify; reflector posts
+    # are too small, a recess wins over a box.
+    best: tuple[float, str, float, float] | None = None  # (score, side, along, wall coordinate)
+    for side, along_axis, wall_c, outward, lo_a, hi_a in (
+        ("bottom", 0, y0, -1.0, x0, x1), ("top", 0, y1, 1.0, x0, x1),
+        ("left", 1, x0, -1.0, y0, y1), ("right", 1, x1, 1.0, y0, y1),
+    ):
+        perp = (xy[:, 1 - along_axis] - wall_c) * outward  # > 0 beyond the wall
+        along = xy[:, along_axis]
+        for kind, sel, bonus in (
+            ("recess", (perp > 0.03) & (perp < 0.6) & (along > lo_a + 0.05) & (along < hi_a - 0.05), 2.0),
+            ("box", (perp < -0.03) & (perp > -0.6) & (along > lo_a + 0.65) & (along < hi_a - 0.65), 1.0),
+        ):
+            run = _longest_run(along[sel])
+            if run is None:
+                continue
+            length = run[1] - run[0]
+            if 0.15 <= length <= 1.5:
+                score = bonus * length
+                if best is None or score > best[0]:
+                    best = (score, side, 0.5 * (run[0] + run[1]), wall_c)
+            del kind
+    if best is None:
         return _Standard(compose(np.array([-c[0], -c[1], 0.0]), snap), None)
-    m = xy[sides[best]]
-    # The marker position is the recess's centre on the wall line.
-    wall = {"bottom": (None, y0), "top": (None, y1), "left": (x0, None), "right": (x1, None)}[best]
-    mx = float(np.median(m[:, 0])) if wall[0] is None else wall[0]
-    my = float(np.median(m[:, 1])) if wall[1] is None else wall[1]
-    th = turn[best]
+    _, side, mid, wall_c = best
+    # Rotation that brings the marker's side to the bottom.
+    th = {"bottom": 0.0, "right": -math.pi / 2, "top": math.pi, "left": math.pi / 2}[side]
+    mx, my = (mid, wall_c) if side in ("bottom", "top") else (wall_c, mid)
     r = rot(th)
     t = -(r @ c)
     mk = r @ np.array([mx, my]) + t
     return _Standard(compose(np.array([t[0], t[1], th]), snap), (float(mk[0]), float(mk[1])))
+
+
+def _longest_run(v: FloatArray, gap: float = 0.06) -> tuple[float, float] | None:
+    """Longest stretch of sorted values without a gap larger than ``gap`` (m)."""
+    if len(v) < 4:
+        return None
+    v = np.sort(v)
+    cut = np.flatnonzero(np.diff(v) > gap)
+    starts = np.concatenate([[0], cut + 1])
+    ends = np.concatenate([cut, [len(v) - 1]])
+    k = int(np.argmax(v[ends] - v[starts]))
+    if ends[k] - starts[k] < 3:
+        return None
+    return float(v[starts[k]]), float(v[ends[k]])
 
 
 def _apply(tr: FloatArray, xy: FloatArray) -> FloatArray:

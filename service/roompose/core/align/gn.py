@@ -187,16 +187,21 @@ def fit(
                          np.zeros(n, dtype=bool))
     # Keep the points that fall inside the field's grid at the initial pose (with half the
     # margin to spare for the motion of the fit), so the lookups need no per-axis clipping.
-    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
-    gx = c0 * pts[:, 0] - s0 * pts[:, 1] + (pose[0] - field.origin[0])
-    gy = s0 * pts[:, 0] + c0 * pts[:, 1] + (pose[1] - field.origin[1])
-    hh, ww = field.shape
-    lim = 1.0
-    inside = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
     if ranges is None:
         ranges = np.hypot(pts[:, 0], pts[:, 1])
+    hh, ww = field.shape
+    lim = 1.0
+    reach = float(ranges.max()) + lim
+    ox, oy = pose[0] - field.origin[0], pose[1] - field.origin[1]
     n_total = n  # points beyond the field's grid count as unmatched
-    if not inside.all():
+    if ox - reach < 0 or oy - reach < 0 or ox + reach > ww * field.res or oy + reach > hh * field.res:
+        c0, s0 = math.cos(pose[2]), math.sin(pose[2])
+        gx = c0 * pts[:, 0] - s0 * pts[:, 1] + ox
+        gy = s0 * pts[:, 0] + c0 * pts[:, 1] + oy
+        inside = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
+    else:
+        inside = None  # every point is inside whatever the heading
+    if inside is not None and not inside.all():
         pts = pts[inside]
         ranges = ranges[inside]
         if times is not None:

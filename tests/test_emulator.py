@@ -297,3 +297,22 @@ def test_answer_for_frame_round_trips_through_the_codec(dialect: str) -> None:
                 assert dp.reflectors_used == ref_dp.reflectors_used
                 assert dp.timestamp_ms == f.scan.stamp_ms
     assert no_pose >= 1
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+async def test_garbage_from_a_client_does_not_break_the_device(emu: NavEmulator, dialect: str) -> None:
+    rng = np.random.default_rng(5)
+    c = await _client(emu, dialect)
+    # Random bytes, STX-framed junk and a truncated frame, then a valid session.
+    c.writer.write(rng.integers(0, 256, 3000, dtype=np.uint8).tobytes())
+    junk = nav350.frame(b"sMN \xff\xfe", dialect)  # type: ignore[arg-type]
+    c.writer.write(junk + nav350.encode(nav350.SetAccessModeRequest(), dialect)[:7])  # type: ignore[arg-type]
+    await c.writer.drain()
+    other = await _client(emu, dialect)  # the device still serves everyone
+    assert await other.call(nav350.ReadVariableRequest("SCdevicestate")) == [nav350.DeviceStateAnswer(1)]
+    await other.close()
+    await c.close()
+    d = await _client(emu, dialect)
+    await d.login_and_navigate()
+    assert (await _poll(d)).error_code == 0
+    await d.close()

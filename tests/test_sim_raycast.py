@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from roompose.sim import cast, cast_circles, cast_segments
+from roompose.sim.raycast import cast_segments_sparse
 
 BOX = np.array(
     [[-2.0, -1.0, 3.0, -1.0], [3.0, -1.0, 3.0, 4.0], [3.0, 4.0, -2.0, 4.0], [-2.0, 4.0, -2.0, -1.0]]
@@ -93,7 +94,6 @@ def test_circles_occlude_walls_and_moving_circles_per_ray() -> None:
 @pytest.mark.parametrize("name", ["racks", "warehouse", "pillars"])
 def test_angular_broad_phase_equals_the_dense_caster(name: str) -> None:
     from roompose.sim import builtin_room, random_static_poses
-    from roompose.sim.raycast import cast_segments_sparse
 
     room = builtin_room(name)
     segs = room.segments()
@@ -109,3 +109,41 @@ def test_angular_broad_phase_equals_the_dense_caster(name: str) -> None:
         fin = np.isfinite(dense.dist)
         np.testing.assert_allclose(sparse.dist[fin], dense.dist[fin], rtol=0, atol=1e-9)
         np.testing.assert_allclose(sparse.cos_inc, dense.cos_inc, atol=1e-9)
+
+
+def _scalar_nearest(o: np.ndarray, d: np.ndarray, segs: np.ndarray) -> float:
+    """An independent, obvious ray/segment loop (tests only)."""
+    best = math.inf
+    for x0, y0, x1, y1 in segs:
+        m = np.array([[d[0], x0 - x1], [d[1], y0 - y1]])
+        if abs(np.linalg.det(m)) < 1e-12:
+            continue
+        t, u = np.linalg.solve(m, np.array([x0 - o[0], y0 - o[1]]))
+        if t > 1e-9 and 0.0 <= u <= 1.0:
+            best = min(best, float(t))
+    return best
+
+
+def test_random_rays_against_random_segments_match_a_scalar_loop() -> None:
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    coord = st.floats(-20.0, 20.0, allow_nan=False)
+
+    @settings(max_examples=60, deadline=None, derandomize=True)
+    @given(st.lists(st.tuples(coord, coord, coord, coord), min_size=1, max_size=40),
+           st.tuples(coord, coord), st.floats(-math.pi, math.pi))
+    def check(segs: list, origin: tuple, angle: float) -> None:
+        s = np.array(segs, dtype=np.float64)
+        a = angle + np.linspace(0.0, 2 * math.pi, 64, endpoint=False)
+        o, d = _rays(origin, a)
+        for caster in (cast_segments, cast_segments_sparse):
+            h = caster(o, d, s)
+            for i in range(0, 64, 7):
+                ref = _scalar_nearest(o[i], d[i], s)
+                if math.isinf(ref):
+                    assert math.isinf(h.dist[i])
+                else:
+                    assert h.dist[i] == pytest.approx(ref, rel=1e-7, abs=1e-7)
+
+    check()

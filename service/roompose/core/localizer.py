@@ -19,7 +19,6 @@ sensor's pose, converted with the mounting transform ``mount`` (default identity
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -52,7 +51,11 @@ class LocalizerOptions:
     bad_frames: int = 2  # failed fits in a row before relocalizing
     lost_after: int = 4  # failed relocalizations in a row before reporting lost
     hint_radius: float = 10.0  # m searched around the last pose / a device hint first
-    ambiguity_margin: float = 0.01  # matched-share gap below which twin solutions are ambiguous
+    # Twin solutions closer than this many matched points (or this share) are ambiguous: in an
+    # exactly symmetric room the twins differ by noise only (a few points), while a marker or a
+    # corner seen by one of them and not the other moves a dozen or more.
+    ambiguity_points: int = 6
+    ambiguity_margin: float = 0.004
     track_scale: float = 0.08  # Tukey start scale when tracking (m)
     accel_sigma: float = 2.0  # m/s² of unmodelled acceleration (prediction noise)
     alpha_sigma: float = 6.0  # rad/s² (prediction noise)
@@ -79,6 +82,22 @@ class _Track:
     confirmed: bool = False
 
 
+def _inv3_general(a: FloatArray) -> FloatArray:
+    """Inverse of a general 3x3 matrix by its adjugate (np.linalg.inv costs ~20 µs here)."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a.tolist()
+    m00, m01, m02 = b1 * c2 - b2 * c1, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1
+    m10, m11, m12 = b2 * c0 - b0 * c2, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2
+    m20, m21, m22 = b0 * c1 - b1 * c0, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0
+    det = a0 * m00 + a1 * m10 + a2 * m20
+    if det == 0.0 or not math.isfinite(det):
+        pinv: FloatArray = np.asarray(np.linalg.pinv(a), dtype=np.float64)
+        return pinv
+    k = 1.0 / det
+    out: FloatArray = np.array([[m00, m01, m02], [m10, m11, m12], [m20, m21, m22]], dtype=np.float64)
+    out *= k
+    return out
+
+
 class Localizer:
     """``roompose.core.methods.FrameLocalizer`` for the default method."""
 
@@ -93,6 +112,11 @@ class Localizer:
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
         self._table: BeamTable | None = None
+        # Big rooms repeat themselves (rack aisles): look at more blocks and candidates there.
+        xmin, ymin, xmax, ymax = room.bounds()
+        big = (xmax - xmin) * (ymax - ymin) > 2000.0
+        self._blocks = 30_000 if big else 8_000
+        self._candidates = 10 if big else 4
         self.reset()
 
     # -- FrameLocalizer -------------------------------------------------------------------
@@ -211,7 +235,7 @@ class Localizer:
 
         f0 = world(twist, float(p0[2]))
         A = np.eye(3) + K / dt
-        Ai = np.linalg.inv(A)
+        Ai = _inv3_general(A)
         p = p0.copy()
         for _ in range(2):
             f = world(twist_between(prev, p, dt), float(p[2]))
@@ -233,8 +257,7 @@ class Localizer:
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
         res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
         if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
-            p, cov = self._consistent_pose(res, tr, twist, dt)
-            res = dataclasses.replace(res, pose=p, covariance=cov)
+            res.pose, res.covariance = self._consistent_pose(res, tr, twist, dt)
         jump = res.pose - pred
         jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
         joint_twist: FloatArray | None = None
@@ -468,8 +491,11 @@ class Localizer:
         for kw in searches:
             if best is not None and not best[1]:
                 break
-            cands = correlative.search(self.grids, pts, n_points=self.options.reloc_points, **kw)  # type: ignore[arg-type]
-            for c in cands[:4]:
+            cands = correlative.search(
+                self.grids, pts, n_points=self.options.reloc_points, max_blocks=self._blocks,
+                max_candidates=self._candidates, **kw,  # type: ignore[arg-type]
+            )
+            for c in cands:
                 fits.append(refine(c.pose, 0.3))
             best = self._pick(fits, pts, scan, near_prior)
         if best is None:
@@ -512,7 +538,8 @@ class Localizer:
 
         group = [pairs[0]] + [
             ft for ft in pairs[1:]
-            if best.matched_ratio - ft[0].matched_ratio < self.options.ambiguity_margin
+            if best.n_matched - ft[0].n_matched
+            < max(self.options.ambiguity_points, self.options.ambiguity_margin * best.n_points)
             and distinct(ft[0])
         ]
         if len(group) == 1:

@@ -11,7 +11,6 @@ operations (grid scale folded into scalars, one ``take`` per lookup, one 3x4 pro
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -37,7 +36,7 @@ class FitOptions:
     incidence_weights: bool = True  # weight residuals by their incidence-dependent noise
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)
 class FitResult:
     pose: FloatArray  # sensor pose in the room frame (x, y, theta)
     covariance: FloatArray  # 3x3 sandwich covariance of the estimate (m², rad²)
@@ -103,6 +102,9 @@ def _linearise(
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
     """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), weights, rx, ry.
 
+    With ``inv_r2`` the returned ``rx`` is replaced by cos²(incidence) per point (the
+    statistics need it and the pose update does not need rx), saving a recomputation.
+
     With ``inv_r2`` (1/range² per point) each residual is weighted by its noise: a range error
     moves a point along its beam, so its distance to the wall varies with σ·cos(incidence);
     grazing beams are precise across the wall (capped at ``MIN_COS_INCIDENCE``).
@@ -152,8 +154,8 @@ def _linearise(
         cb += ny * ry
         cb *= cb
         cb *= inv_r2
-        cb += MIN_COS_INCIDENCE**2
-        u /= cb
+        u /= cb + MIN_COS_INCIDENCE**2
+        rx = cb
     m = (G[0:3] * u) @ G.T
     return m, G, u, rx, ry
 
@@ -182,7 +184,7 @@ def fit(
     pose = np.asarray(init, dtype=np.float64).copy()
     n = int(pts.shape[0])
     z = np.zeros((3, 3))
-    if n < 3 or field.empty:
+    if n < 3 or field.features.shape[0] == 0:
         return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
                          np.zeros(n, dtype=bool))
     # Keep the points that fall inside the field's grid at the initial pose (with half the
@@ -262,7 +264,7 @@ def fit(
         Hi = inv3(res.information)
         if Hi is not None:
             Jw = G[0:3] * (u * times)
-            res = dataclasses.replace(res, motion_sensitivity=Hi @ (Jw @ G[0:3].T))
+            res.motion_sensitivity = Hi @ (Jw @ G[0:3].T)
     return res
 
 
@@ -310,9 +312,12 @@ def _statistics(
     Hi = inv3(H) if neff > 3 else None
     # The first-order term ignores the 3 fitted parameters; correct its small bias.
     cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0)) if Hi is not None else np.full((3, 3), np.inf)
-    cosb = np.abs(J[0] * rx + J[1] * ry) / np.maximum(ranges, 1e-3)
-    np.maximum(cosb, MIN_COS_INCIDENCE, out=cosb)
-    wj = J * (matched / (opt.sigma_range * cosb) ** 2)
+    if opt.incidence_weights:
+        cos2 = np.maximum(rx, MIN_COS_INCIDENCE**2)  # _linearise handed cos² over in rx
+    else:
+        cosb = (J[0] * rx + J[1] * ry) / np.maximum(ranges, 1e-3)
+        cos2 = np.maximum(cosb * cosb, MIN_COS_INCIDENCE**2)
+    wj = J * (matched / (opt.sigma_range**2 * cos2))
     crlb_info = wj @ J.T
     rms = float(math.sqrt(float(np.dot(e[matched], e[matched])) / n_m)) if n_m else math.inf
     return FitResult(

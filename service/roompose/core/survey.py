@@ -178,11 +178,15 @@ def _prepare(scans: Sequence[Scan]) -> tuple[list[_Frame], list[int]]:
 
 
 def _coverage(world: FloatArray) -> float:
+    """Boundary seen so far (10 cm cells) relative to the perimeter of its bounding box."""
     if len(world) < 10:
         return 0.0
+    if len(world) > 20_000:  # progress only: an even subsample is plenty
+        world = world[np.linspace(0, len(world) - 1, 20_000).astype(np.int64)]
     lo, hi = world.min(axis=0), world.max(axis=0)
     per = 2.0 * float((hi - lo).sum())
-    cells = np.unique(np.floor(world / 0.1).astype(np.int64), axis=0)
+    ij = np.floor((world - lo) / 0.1).astype(np.int64)
+    cells = np.unique(ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1])
     return float(min(1.0, len(cells) * 0.1 / max(per, 1e-6)))
 
 
@@ -345,7 +349,7 @@ def aggregate(
     1.4826·MAD of the offsets are the cell's robust centre and sigma.
     """
     if min_frames is None:
-        min_frames = max(3, int(0.03 * n_frames))
+        min_frames = max(5, int(0.03 * n_frames))
     lo = world.min(axis=0) - 0.2
     hi = world.max(axis=0) + 0.2
     w = math.ceil(float(hi[0] - lo[0]) / res) + 1

@@ -65,3 +65,18 @@ def test_reflector_posts_are_circles() -> None:
     a = np.linspace(0, 2 * np.pi, 50)
     probe = np.column_stack([5.0 + 0.07 * np.cos(a), 4.0 + 0.07 * np.sin(a)])
     np.testing.assert_allclose(field.residuals(probe), 0.03, atol=1e-9)
+
+
+def test_symmetries_of_rectangle_square_and_marked_hall() -> None:
+    from tests.helpers.localize import paper_hall
+
+    from roompose.core.fields import room_symmetries
+
+    rect = paper_hall(marker=False)
+    sym = room_symmetries(rect, build_field(rect, res=0.05))
+    assert len(sym) == 1 and abs(abs(sym[0][2]) - np.pi) < 1e-9
+    square = parse_room({"format": "roompose.room/1", "name": "sq",
+                         "walls": [[[1, 1], [7, 1], [7, 7], [1, 7]]]})
+    assert len(room_symmetries(square, build_field(square, res=0.05))) == 3
+    marked = paper_hall(marker=True)
+    assert room_symmetries(marked, build_field(marked, res=0.05)) == []

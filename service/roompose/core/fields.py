@@ -224,3 +224,37 @@ def build_field(
         segments=seg,
         n_lines=n_lines,
     )
+
+
+def room_symmetries(room: Room, field: RoomField, tol: float = 0.02) -> list[FloatArray]:
+    """Rigid motions S (x, y, theta) that map the room onto itself: 90°, 180° and 270° turns about
+    the centre of its bounds. A pose P and S ⊕ P then see the same walls (a scan cannot tell
+    them apart unless reflectors or the prior do), so relocalization reports them as twins.
+    """
+    if field.empty:
+        return []
+    seg = room.segments()
+    if room.points is not None and len(room.points) >= 3:
+        samples = room.points[:, :2]
+    elif len(seg):
+        length = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1])
+        counts = np.maximum(2, np.ceil(length / 0.1).astype(np.int64))
+        sid = np.repeat(np.arange(len(seg)), counts)
+        starts = np.cumsum(counts) - counts
+        u = (np.arange(counts.sum()) - np.repeat(starts, counts) + 0.5) / np.repeat(counts, counts)
+        samples = seg[sid, 0:2] + u[:, None] * (seg[sid, 2:4] - seg[sid, 0:2])
+    else:
+        return []
+    x0, y0, x1, y1 = room.bounds()
+    cx, cy = 0.5 * (x0 + x1), 0.5 * (y0 + y1)
+    out: list[FloatArray] = []
+    for k in (1, 2, 3):
+        th = 0.5 * math.pi * k
+        c, s = math.cos(th), math.sin(th)
+        # Rotation about (cx, cy) as a pose: t = centre - R·centre.
+        t = np.array([cx - (c * cx - s * cy), cy - (s * cx + c * cy), th])
+        moved = np.column_stack([c * samples[:, 0] - s * samples[:, 1] + t[0],
+                                 s * samples[:, 0] + c * samples[:, 1] + t[1]])
+        if float(np.mean(np.abs(field.residuals(moved)) < tol)) >= 0.99:
+            out.append(t)
+    return out

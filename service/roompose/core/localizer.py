@@ -28,7 +28,7 @@ import numpy as np
 from roompose.core.align import correlative, gn
 from roompose.core.align.gn import inv3
 from roompose.core.deskew import advance, deskew, twist_between
-from roompose.core.fields import RoomField, build_field
+from roompose.core.fields import RoomField, build_field, room_symmetries
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
@@ -108,6 +108,8 @@ class Localizer:
             room, res=self.options.field_res, reflector_radius=self.options.reflector_radius
         )
         self.grids = correlative.build_score_grids(self.field) if not self.field.empty else None
+        # Turns that map the room onto itself: their twins are reported, never guessed between.
+        self.symmetries = room_symmetries(room, self.field)
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
@@ -115,7 +117,7 @@ class Localizer:
         # Big rooms repeat themselves (rack aisles): look at more blocks and candidates there.
         xmin, ymin, xmax, ymax = room.bounds()
         big = (xmax - xmin) * (ymax - ymin) > 2000.0
-        self._blocks = 30_000 if big else 8_000
+        self._blocks = 12_000 if big else 3_000
         self._candidates = 10 if big else 4
         self.reset()
 
@@ -542,6 +544,13 @@ class Localizer:
             < max(self.options.ambiguity_points, self.options.ambiguity_margin * best.n_points)
             and distinct(ft[0])
         ]
+        # A symmetric room's twins fit exactly as well even when the search did not visit them.
+        for sym in self.symmetries:
+            twin = compose(sym, best.pose)
+            if all(math.hypot(*(twin[:2] - ft[0].pose[:2])) > 0.3 for ft in group):
+                tres = gn.fit(self.field, pts, twin, self._fit_opt,
+                              scale_start=self._fit_opt.scale_final)
+                group.append((tres, pairs[0][1]))
         if len(group) == 1:
             return pairs[0], False
         # Symmetry breakers: the device's reflectors, then the prior.

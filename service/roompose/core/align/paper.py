@@ -339,9 +339,15 @@ def _finish(
     hess = None
     if refine:
         # The sub-step refinement and the Hessian use every point: 27 evaluations are cheap
-        # next to the grid, and the subsample's noise would otherwise set the precision.
-        pose, hess, ev = _quadratic_refine(field, pts_all, pose, steps, cap)
-        evaluations += ev
+        # next to the grid, and the subsample's noise would otherwise set the precision. A
+        # sample a few steps from the optimum (Monte Carlo) needs a few rounds to get there.
+        for _ in range(4):
+            new, hess, ev = _quadratic_refine(field, pts_all, pose, steps, cap)
+            evaluations += ev
+            moved = np.abs((new - pose) / steps).max()
+            pose = new
+            if moved < 0.5:
+                break
     pose = pose.copy()
     pose[2] = wrap_angle(float(pose[2]))
     r = residuals(field, pts_all, pose)
@@ -452,7 +458,7 @@ def sgd(
     batch: int = 64,
     iters_rotation: int = 40,
     iters_space: int = 60,
-    rounds: int = 2,
+    rounds: int = 3,
     lr: float = 0.7,
     caps: tuple[float, float] = (0.3, 0.05),
     seed: int = 0,
@@ -473,7 +479,10 @@ def sgd(
         return _finish(field, pts, pts, pose, np.array([0.005, 0.005, 0.001]), caps[-1], "sgd",
                        0, None, refine=False)
     cap_seq = np.geomspace(caps[0], caps[1], max(rounds, 1))
-    for rd in range(max(rounds, 1)):
+    rounds = max(rounds, 1)
+    avg_sum = [0.0, 0.0, 0.0]
+    avg_n = [0, 0, 0]
+    for rd in range(rounds):
         cap = float(cap_seq[rd])
         for stage, iters in (("rot", iters_rotation), ("xy", iters_space)):
             for it in range(iters):
@@ -500,6 +509,16 @@ def sgd(
                     pose[0] -= rate * gx / max(float((nx_ * nx_).mean()), 1e-3)
                     pose[1] -= rate * gy / max(float((ny_ * ny_).mean()), 1e-3)
                 traj.append([pose[0], pose[1], pose[2], abs(float(r.mean()))])
+                if rd == rounds - 1 and it >= iters // 2:
+                    # Polyak averaging over the second half of the last round's stages: the
+                    # minibatch noise of single iterates averages out.
+                    k = 2 if stage == "rot" else 0
+                    for q in ((k,) if stage == "rot" else (0, 1)):
+                        avg_sum[q] += pose[q]
+                        avg_n[q] += 1
+    for q in range(3):
+        if avg_n[q]:
+            pose[q] = avg_sum[q] / avg_n[q]
     pose[2] = wrap_angle(float(pose[2]))
     surf = np.asarray(traj, dtype=np.float64) if traj else None
     return _finish(field, pts, subsample(pts, 192), pose, np.array([0.004, 0.004, math.radians(0.05)]),

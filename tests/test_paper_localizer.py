@@ -1,0 +1,114 @@
+"""PaperLocalizer: the whole phase 2 per frame, on surveyed and drawn rooms, and bad input."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from tests.helpers import paper as H
+
+from roompose.core.methods import make_localizer
+from roompose.core.paper_localizer import PaperLocalizer
+from roompose.core.types import Scan
+from roompose.sim import SensorModel, StaticTrajectory, builtin_room, simulate_frames
+
+QUICK_BF = {"steps": (32, 32, 32), "span": (0.08, 0.08, math.radians(1.6))}
+
+
+def _errors(loc: PaperLocalizer, frames: tuple) -> tuple[np.ndarray, list[str]]:
+    errs, statuses = [], []
+    for f in frames:
+        loc.reset()
+        est = loc.update(f.scan)
+        statuses.append(est.status)
+        if est.pose is not None:
+            errs.append(np.abs(H.pose_error(est.pose.as_array(), f.truth_start.as_array())))
+    return np.array(errs), statuses
+
+
+@pytest.mark.parametrize(("method", "opts"), [
+    ("bruteforce", QUICK_BF), ("montecarlo", {}), ("sgd", {}),
+])
+def test_surveyed_room_each_method(method: str, opts: dict) -> None:
+    res, _ = H.surveyed()
+    loc = PaperLocalizer(res.room, method, **opts)
+    frames = H.static_frames(8, seed=51)
+    errs, statuses = _errors(loc, frames)
+    assert statuses.count("tracking") >= 7, statuses
+    mean = errs.mean(axis=0)
+    # The survey's own frame matches the truth to a few mm (see test_survey); the paper
+    # reports 0.75-0.79 cm mean error.
+    assert mean[0] < 0.006 and mean[1] < 0.006, mean
+    assert mean[2] < math.radians(0.1), mean
+
+
+def test_drawn_room_walls_only() -> None:
+    loc = make_localizer(H.drawn_paper_room(), "sgd")
+    assert isinstance(loc, PaperLocalizer)
+    errs, statuses = _errors(loc, H.static_frames(8, seed=52))
+    assert statuses.count("tracking") >= 7, statuses
+    assert errs[:, :2].mean() < 0.003
+
+
+def test_covariance_and_quality_are_reported() -> None:
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    f = H.static_frames(1, seed=53)[0]
+    est = loc.update(f.scan)
+    assert est.status == "tracking" and est.covariance is not None
+    assert (np.linalg.eigvalsh(est.covariance) > 0).all()
+    assert 0.5 < est.quality <= 1.0 and est.matched_ratio > 0.9
+    assert est.stamp_ms == f.scan.stamp_ms and est.method == "sgd"
+
+
+def test_no_usable_frame_is_lost_with_a_reason() -> None:
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    empty = Scan(ranges=np.full(1440, np.nan), angle_start=0.0, angle_step=2 * math.pi / 1440, stamp_ms=5)
+    est = loc.update(empty)
+    assert est.status == "lost" and est.pose is None
+    assert est.reason is not None and "no usable frame" in est.reason
+    # Garbage values never raise either.
+    junk = Scan(ranges=np.array([np.inf, -1.0, 0.0, np.nan] * 360), angle_start=0.0,
+                angle_step=2 * math.pi / 1440, stamp_ms=6)
+    assert loc.update(junk).status == "lost"
+
+
+def test_fewer_than_three_corners_visible() -> None:
+    # In the middle of a 40 m corridor with an 8 m range the ends (and their corners) are out
+    # of sight: the geometric step fails and says why; nothing is guessed.
+    room = builtin_room("corridor")
+    model = SensorModel(max_range=8.0)
+    frames = simulate_frames(room, StaticTrajectory(np.array([[0.0, 0.0, 0.3]]), 1), 1, seed=3,
+                             model=model)
+    loc = PaperLocalizer(room, "sgd")
+    est = loc.update(frames[0].scan)
+    assert est.status == "lost" and est.pose is None
+    assert est.reason is not None and "fewer than 3 corners" in est.reason
+
+
+def test_frame_full_of_people() -> None:
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    frames = H.static_frames(6, seed=54, people=25)
+    for f in frames:
+        loc.reset()
+        est = loc.update(f.scan)  # never raises
+        assert est.status in ("tracking", "relocalizing", "lost")
+        if est.status == "lost":
+            assert est.reason
+        else:
+            err = H.pose_error(est.pose.as_array(), f.truth_start.as_array())
+            assert math.hypot(err[0], err[1]) < 0.05
+
+
+def test_prior_carries_the_track_through_a_cornerless_frame() -> None:
+    room = builtin_room("corridor")
+    model = SensorModel(max_range=8.0)
+    truth = np.array([[1.0, 0.2, 0.3]])
+    frames = simulate_frames(room, StaticTrajectory(truth, 1), 1, seed=4, model=model)
+    loc = PaperLocalizer(room, "sgd")
+    loc.set_initial_pose(1.03, 0.18, 0.31)
+    est = loc.update(frames[0].scan)
+    assert est.pose is not None
+    # Across the corridor the pose is well determined; along it the walls say nothing, so the
+    # prior's x survives — what matters is that no exception escaped and y/theta are right.
+    assert abs(est.pose.y - 0.2) < 0.01 and abs(est.pose.theta - 0.3) < 0.01

@@ -152,7 +152,9 @@ async def _run_level(
             SensorSettings(id=f"s{i:02d}", host="127.0.0.1", port=emu_ports[i], room=stored.ref)
             for i in range(n_sensors)
         ],
-        pipeline=PipelineSettings(history=4000, ring_size=4),
+        pipeline=PipelineSettings(
+            history=4000, ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0"))
+        ),
     )
     app = create_app(settings)
     port = _free_port()
@@ -194,6 +196,14 @@ async def _run_level(
         cpu = sum(_proc_cpu_s(p) for p in [me, *svc.pool.pids()]) - cpu0
         lat: list[float] = []
         statuses: dict[str, int] = {}
+        tim = [t for p in svc.pipelines.values() for t in list(p.timings)[-int(seconds * 8):]]
+        if tim:
+            ta = np.asarray(tim) * 1000.0
+            out["queue_ms_p50_p99"] = [round(float(np.percentile(ta[:, 0], q)), 2) for q in (50, 99)]
+            out["worker_roundtrip_ms_p50_p99"] = [
+                round(float(np.percentile(ta[:, 1], q)), 2) for q in (50, 99)
+            ]
+            out["compute_ms_p50_p99"] = [round(float(np.percentile(ta[:, 2], q)), 2) for q in (50, 99)]
         for sid, p in svc.pipelines.items():
             for m in p.history:
                 if m["seq"] > seq0[sid] and m["latency_ms"] is not None:
@@ -264,11 +274,12 @@ async def _http_load(url: str, seconds: float) -> dict[str, Any]:
 
 
 async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
-    levels = [2, 4] if quick else [8, 16, 24, 32]
+    levels = [2, 4] if quick else [int(x) for x in os.environ.get(
+        "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",")]
     seconds = 4.0 if quick else 30.0
     http_s = 3.0 if quick else 10.0
     longest = max(seconds + WARMUP_S + http_s, soak_s + WARMUP_S) + 10
-    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max(levels))
+    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max(*levels, 4 if quick else 16))
     port, first = await asyncio.to_thread(emu.start)
     results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count()}
     try:
@@ -332,4 +343,4 @@ def table(result: dict[str, Any]) -> str:
 if __name__ == "__main__":
     res = run(quick=bool(os.environ.get("QUICK")))
     print(table(res))
-    print(json.dumps(res, indent=1)[:4000])
+    print(json.dumps(res, indent=1)[:6000])

@@ -108,6 +108,9 @@ class SensorPipeline:
         self.opts = opts
         self.ring: Ring[Frame] = Ring(opts.ring_size)
         self.history: deque[dict[str, Any]] = deque(maxlen=opts.history)
+        #: (waited in ring + lock, worker round trip, worker compute) seconds of recent frames,
+        #: to tell queueing from compute when latency grows (benchmarks read it).
+        self.timings: deque[tuple[float, float, float]] = deque(maxlen=opts.history)
         self.latest: dict[str, Any] | None = None
         self.latest_mono = 0.0
         self.last_good: dict[str, Any] | None = None
@@ -207,11 +210,14 @@ class SensorPipeline:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
             return
+        t0 = time.monotonic()
         res = await self.pool.call(self.id, W.w_localize, W.pack_scan(frame.scan))
+        t1 = time.monotonic()
         if res is None:  # the worker lost the room (restart); reload on the next frame
             self._generation = -1
             return
         est, compute_s = W.unpack_estimate(res)
+        self.timings.append((t0 - frame.received_mono, t1 - t0, compute_s))
         self._publish(frame, est, compute_s)
 
     def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> None:

@@ -78,12 +78,31 @@ def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
 
 
 def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
-    """Map sensor-frame points measured at ``times`` (s after the stamp) into the stamp's frame."""
-    if not np.any(twist):
+    """Map sensor-frame points measured at ``times`` (s after the stamp) into the stamp's frame.
+
+    Within one revolution |ω·t| stays small (7.5° at 60°/s), so sin and cos come from their
+    Taylor series (error < 1e-9), which is several times cheaper than the transcendental calls.
+    """
+    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    if vx == 0.0 and vy == 0.0 and w == 0.0:
         return pts
-    dx, dy, th = exp_se2(twist, times)
-    c, s = np.cos(th), np.sin(th)
+    th = w * times
+    th2 = th * th
+    if abs(w) * float(times[-1] if times.shape[0] else 0.0) < 0.5:
+        # sin θ / θ and (1 - cos θ) / θ² as series, so a = sin θ / ω and b = (1 - cos θ) / ω
+        # stay finite for ω → 0.
+        sinc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0))
+        cosc = 0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 / 40320.0))
+        s = th * sinc
+        c = 1.0 - th2 * cosc
+        a = times * sinc
+        b = (w * times) * times * cosc
+    else:
+        s, c = np.sin(th), np.cos(th)
+        a = s / w
+        b = (1.0 - c) / w
+    px, py = pts[:, 0], pts[:, 1]
     out = np.empty_like(pts)
-    out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + dx
-    out[:, 1] = s * pts[:, 0] + c * pts[:, 1] + dy
+    out[:, 0] = c * px - s * py + (a * vx - b * vy)
+    out[:, 1] = s * px + c * py + (b * vx + a * vy)
     return out

@@ -33,7 +33,9 @@ class FitOptions:
     coarse_points: int = 240  # points used while the scale is still shrinking
     tol_xy: float = 2e-5
     tol_theta: float = 3e-6
-    incidence_weights: bool = True  # weight residuals by their incidence-dependent noise
+    incidence_weights: bool = False  # weight residuals by their incidence-dependent noise
+    one_step_xy: float = 0.003  # m: a first step below this (and one_step_theta) is final
+    one_step_theta: float = 0.001
 
 
 @dataclass(slots=True)
@@ -244,6 +246,14 @@ def fit(
         pose[2] += d[2]
         small = abs(d[0]) + abs(d[1]) < opt.tol_xy and abs(d[2]) < opt.tol_theta
         at_final = scale <= opt.scale_final * 1.0001
+        if fine and at_final and it == 1 and abs(d[0]) + abs(d[1]) < opt.one_step_xy \
+                and abs(d[2]) < opt.one_step_theta:
+            # Tracking from a good prediction: the problem is linear to well below the noise
+            # over a step this small, so the step is the solution. Move the residuals with it
+            # (e += J·d) and take the statistics from this pass instead of another one.
+            G[3] += d[0] * G[0] + d[1] * G[1] + d[2] * G[2]
+            converged = True
+            break
         if fine and at_final and (small or (abs(d[0]) + abs(d[1]) < 10 * opt.tol_xy
                                              and abs(d[2]) < 10 * opt.tol_theta)):
             # Gauss–Newton converges quadratically here: the remaining step is far below noise.
@@ -299,30 +309,37 @@ def _statistics(
     n = G.shape[1]
     e = G[3]
     J = G[0:3]
-    matched = np.abs(e) < opt.inlier
+    e2 = e * e
+    matched = e2 < opt.inlier**2
     n_m = int(np.count_nonzero(matched))
     H = m[:, 0:3].copy()  # includes the prior's information when there is one
-    # Sandwich (HC) covariance: the weighted least-squares estimate's spread from its own
-    # residuals, so heteroscedastic noise (incidence, footprint) is accounted for without a model.
-    ue = J * (u * e)
-    S = ue @ ue.T
+    # Weights of the two other 3x3 products, computed in one matrix product:
+    # - the sandwich (HC) meat Σ (u e)² J Jᵀ: the estimate's spread from its own residuals, so
+    #   heteroscedastic noise (incidence, footprint) is accounted for without a model;
+    # - Censi's bound Σ J Jᵀ / (σ cos β)² over the matched points.
+    if opt.incidence_weights:
+        cos2 = np.maximum(rx, MIN_COS_INCIDENCE**2)  # _linearise handed cos² over in rx
+    else:
+        cosb = J[0] * rx
+        cosb += J[1] * ry
+        cosb *= cosb
+        cos2 = np.maximum(cosb / (ranges * ranges), MIN_COS_INCIDENCE**2)
+    W = np.empty((6, n))
+    np.multiply(J, (u * u) * e2, out=W[0:3])
+    np.multiply(J, matched / (opt.sigma_range**2 * cos2), out=W[3:6])
+    both = W @ J.T
+    S = both[0:3]
+    crlb_info = both[3:6]
     if prior is not None:
         S = S + prior[1] * opt.sigma_range**4
     neff = float(u.sum())
     Hi = inv3(H) if neff > 3 else None
     # The first-order term ignores the 3 fitted parameters; correct its small bias.
     cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0)) if Hi is not None else np.full((3, 3), np.inf)
-    if opt.incidence_weights:
-        cos2 = np.maximum(rx, MIN_COS_INCIDENCE**2)  # _linearise handed cos² over in rx
-    else:
-        cosb = (J[0] * rx + J[1] * ry) / np.maximum(ranges, 1e-3)
-        cos2 = np.maximum(cosb * cosb, MIN_COS_INCIDENCE**2)
-    wj = J * (matched / (opt.sigma_range**2 * cos2))
-    crlb_info = wj @ J.T
-    rms = float(math.sqrt(float(np.dot(e[matched], e[matched])) / n_m)) if n_m else math.inf
+    rms = float(math.sqrt(float(e2 @ matched) / n_m)) if n_m else math.inf
     return FitResult(
         pose=pose,
-        covariance=0.5 * (cov + cov.T),
+        covariance=cov,
         information=H,
         crlb_information=crlb_info,
         matched_ratio=n_m / max(n_total or n, 1),

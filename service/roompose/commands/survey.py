@@ -16,8 +16,16 @@ import json
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from roompose.errors import InputError, SurveyError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from roompose.core.room import Room
+    from roompose.core.survey import SurveyProgress
+    from roompose.core.types import Pose2D, Scan
 
 HELP = "build a reference room from an exploratory recording"
 
@@ -35,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from roompose.core.room import room_to_doc
-    from roompose.core.survey import SurveyProgress, build_reference_room
+    from roompose.core.survey import build_reference_room
     from roompose.runtime.sources import open_scans, open_scans_with_poses
 
     out = Path(args.output)
@@ -83,7 +91,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _room_from_logged(scans: list, poses: list, name: str, progress):  # type: ignore[no-untyped-def]
+def _room_from_logged(
+    scans: list[Scan], poses: list[Pose2D], name: str, progress: Callable[[SurveyProgress], None]
+) -> Room:
     """Logged poses: the other engineer's ``map_from_poses`` when present (CARMEN logs are not
     rooms with a marker), else the survey with the poses given."""
     try:

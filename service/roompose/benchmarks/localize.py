@@ -195,62 +195,64 @@ def _gicp_target(room: Room) -> Any:
 
 
 def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
+    """Tracking cost on the static sequences: every pose's first frame seeds the track, the
+    next ones are timed. Every method gets the same frames and the same initial guess (the
+    previous frame's pose); a second run starts all from truth + 2 cm / 0.5°."""
     from roompose.sim import builtin_room
 
     room = builtin_room("paper")
-    frames = static["_frames"]
     per = static["frames_per_pose"]
-    frames = [f for f in frames if f.index % per != 0][: (20 if quick else 200)]
-    rng = np.random.default_rng(SEED)
-    # The same initial guesses for every method: truth + 2 cm / 0.5° in a random direction.
-    inits = []
-    for f in frames:
-        a = rng.uniform(0, 2 * math.pi)
-        inits.append(f.truth_start.as_array() + np.array([0.02 * math.cos(a), 0.02 * math.sin(a),
-                                                          math.radians(0.5) * rng.choice([-1, 1])]))
+    frames = static["_frames"][: (12 if quick else 60) * per]
     loc = Localizer(room)
-    out: dict[str, Any] = {"frames": len(frames)}
+    out: dict[str, Any] = {"frames": 0}
+    seqs: list[tuple[Any, FloatArray]] = []  # (frame, previous pose estimate)
+    upd_ts, upd_es = [], []
+    for k in range(0, len(frames), per):
+        loc.reset()
+        t = frames[k].truth_start
+        loc.set_initial_pose(t.x, t.y, t.theta, 0.05, 0.02)
+        est = loc.update(frames[k].scan)
+        for f in frames[k + 1 : k + per]:
+            assert est.pose is not None
+            prev = est.pose.as_array()
+            t0 = time.perf_counter()
+            est = loc.update(f.scan)
+            upd_ts.append(1000.0 * (time.perf_counter() - t0))
+            if est.pose is not None:
+                upd_es.append(float(np.hypot(*_err(est.pose.as_array(), f.truth_start.as_array())[:2])))
+            seqs.append((f, prev))
+    out["frames"] = len(seqs)
+    out["default_update"] = {"ms_median": _pct(upd_ts, 50), "ms_p99": _pct(upd_ts, 99),
+                             "mean_pos_mm": 1000 * float(np.mean(upd_es))}
+    rng = np.random.default_rng(SEED)
+    rough = []
+    for f, _ in seqs:
+        a = rng.uniform(0, 2 * math.pi)
+        rough.append(f.truth_start.as_array() + np.array(
+            [0.02 * math.cos(a), 0.02 * math.sin(a), math.radians(0.5) * rng.choice([-1, 1])]))
+    guesses = {"prev": [p for _, p in seqs], "rough": rough}
+    gicp: tuple[Any, Any] | None = None
+    try:
+        import small_gicp
 
-    def ours_fit() -> tuple[list[float], list[float]]:
+        gicp = _gicp_target(room)
+    except ImportError:
+        out["small_gicp_plane_icp"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
+    for label, inits in guesses.items():
         ts, es = [], []
-        for f, init in zip(frames, inits, strict=True):
+        for (f, _), init in zip(seqs, inits, strict=True):
             t0 = time.perf_counter()
             fp = prefilter(f.scan)
             res = gn.fit(loc.field, fp.xy, init, scale_start=0.08, ranges=fp.ranges)
             ts.append(1000.0 * (time.perf_counter() - t0))
-            e = _err(res.pose, f.truth_start.as_array())
-            es.append(math.hypot(e[0], e[1]))
-        return ts, es
-
-    def ours_update() -> tuple[list[float], list[float]]:
+            es.append(float(np.hypot(*_err(res.pose, f.truth_start.as_array())[:2])))
+        out[f"default_fit_{label}"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
+                                       "mean_pos_mm": 1000 * float(np.mean(es))}
+        if gicp is None:
+            continue
+        tgt, tree = gicp
         ts, es = [], []
-        for f, init in zip(frames, inits, strict=True):
-            loc.reset()
-            loc.set_initial_pose(float(init[0]), float(init[1]), float(init[2]), 0.05, 0.02)
-            loc.update(f.scan)  # seeds the track
-            t0 = time.perf_counter()
-            est = loc.update(f.scan)  # a tracking update on the same frame
-            ts.append(1000.0 * (time.perf_counter() - t0))
-            assert est.pose is not None
-            e = _err(est.pose.as_array(), f.truth_start.as_array())
-            es.append(math.hypot(e[0], e[1]))
-        return ts, es
-
-    ours_fit()  # warm-up
-    ts, es = ours_fit()
-    out["default_fit"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
-                          "mean_pos_mm": 1000 * float(np.mean(es))}
-    ts, es = ours_update()
-    out["default_update"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
-                             "mean_pos_mm": 1000 * float(np.mean(es))}
-    try:
-        import small_gicp
-    except ImportError:
-        out["small_gicp"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
-    else:
-        tgt, tree = _gicp_target(room)
-        ts, es = [], []
-        for f, init in zip(frames, inits, strict=True):
+        for (f, _), init in zip(seqs, inits, strict=True):
             t0 = time.perf_counter()
             fp = prefilter(f.scan)
             src = small_gicp.PointCloud(np.column_stack([fp.xy, np.zeros(len(fp.xy))]))
@@ -265,9 +267,9 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
             e = _err(np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])]),
                      f.truth_start.as_array())
             es.append(math.hypot(e[0], e[1]))
-        out["small_gicp_plane_icp"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
-                                       "mean_pos_mm": 1000 * float(np.mean(es))}
-    out["paper_bruteforce"] = _bruteforce(room, frames[: (2 if quick else 10)])
+        out[f"small_gicp_plane_icp_{label}"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
+                                                "mean_pos_mm": 1000 * float(np.mean(es))}
+    out["paper_bruteforce"] = _bruteforce(room, [f for f, _ in seqs][: (2 if quick else 10)])
     return out
 
 
@@ -478,7 +480,8 @@ def table(result: dict[str, Any]) -> str:
     lines.append("")
     sp = result.get("speed", {})
     lines.append(f"{'speed (same frames, same guesses)':36} {'ms med':>8} {'ms p99':>8} {'mean mm':>8}")
-    for k in ("default_fit", "default_update", "small_gicp_plane_icp", "paper_bruteforce"):
+    for k in ("default_update", "default_fit_prev", "small_gicp_plane_icp_prev", "default_fit_rough",
+              "small_gicp_plane_icp_rough", "paper_bruteforce"):
         r = sp.get(k, {})
         if "ms_median" in r:
             lines.append(f"{k:36} {_f(r['ms_median'], 3):>8} {_f(r.get('ms_p99', math.nan), 3):>8} "

@@ -59,11 +59,11 @@ def prefilter(
     """Valid, filtered returns of ``scan`` in the sensor frame. ``table`` caches the beam trig."""
     opt = options or FilterOptions()
     r_all = scan.ranges
-    with np.errstate(invalid="ignore"):
-        valid = (r_all >= scan.range_min) & (r_all <= scan.range_max)  # NaN compares False
+    valid = r_all >= scan.range_min  # NaN compares False (and does not warn)
+    valid &= r_all <= scan.range_max
     idx = np.flatnonzero(valid)
     n = idx.shape[0]
-    r = r_all[idx].astype(np.float64, copy=False)
+    r = r_all.take(idx).astype(np.float64, copy=False)
     if table is None or not table.matches(scan):
         table = BeamTable.for_scan(scan)
     times: FloatArray = idx.astype(np.float64) * float(scan.time_increment)
@@ -71,31 +71,29 @@ def prefilter(
         xy = np.column_stack([r * table.cos[idx], r * table.sin[idx]])
         return FilteredPoints(xy, r, times, idx, n)
     # Neighbours in beam order; a missing beam between two valid ones also counts as a gap.
-    gap = np.diff(idx) > 1
-    step = np.abs(np.diff(r))
     # A smooth wall seen obliquely changes range by about r·Δφ·tan(incidence) per beam, so
     # coarse scanners (1° steps) get a proportionally larger threshold (tan 72° ≈ 3).
-    near = np.minimum(r[:-1], r[1:])
     k = max(opt.jump_rel, opt.oblique * abs(scan.angle_step))
-    jump = (step > opt.jump_abs) & (step > k * near)
-    jump |= gap
+    step = np.abs(r[1:] - r[:-1])
+    thr = np.minimum(r[:-1], r[1:])
+    thr *= k
+    np.maximum(thr, opt.jump_abs, out=thr)
+    ext = np.empty(n + 1, dtype=bool)  # ext[i]: discontinuity between point i-1 and i
+    np.greater(step, thr, out=ext[1:n])
+    ext[1:n] |= (idx[1:] - idx[:-1]) > 1
     if scan.angle_step * scan.n >= 2 * np.pi - 1e-6:
         # A full revolution wraps: the last beam neighbours the first.
         wstep = abs(float(r[-1] - r[0]))
-        wrap = bool(wstep > opt.jump_abs and wstep > k * min(r[-1], r[0]))
+        wrap = bool(wstep > max(opt.jump_abs, k * min(r[-1], r[0])))
         wrap |= bool(idx[0] != 0 or idx[-1] != scan.n - 1)
     else:
         wrap = True
-    left = np.empty(n, dtype=bool)
-    right = np.empty(n, dtype=bool)
-    left[0] = wrap
-    left[1:] = jump  # discontinuity before point i
-    right[:-1] = jump  # discontinuity after point i
-    right[-1] = wrap
-    keep = ~(left | right) if opt.drop_edges else ~(left & right)
-    ki = idx[keep]
-    rk = r[keep]
+    ext[0] = ext[n] = wrap
+    bad = (ext[:-1] | ext[1:]) if opt.drop_edges else (ext[:-1] & ext[1:])
+    keep = np.flatnonzero(~bad)
+    ki = idx.take(keep)
+    rk = r.take(keep)
     xy = np.empty((ki.shape[0], 2))
     np.multiply(rk, table.cos.take(ki), out=xy[:, 0])
     np.multiply(rk, table.sin.take(ki), out=xy[:, 1])
-    return FilteredPoints(xy, rk, times[keep], ki, n)
+    return FilteredPoints(xy, rk, times.take(keep), ki, n)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import copy
 import json
 from collections.abc import AsyncIterator
@@ -9,6 +10,8 @@ from collections.abc import AsyncIterator
 import httpx
 import pytest
 from tests.helpers.service import box_room, running_server, sqlite_url
+from websockets.asyncio.client import connect
+from websockets.exceptions import ConnectionClosed
 
 from roompose.settings import Settings
 
@@ -122,6 +125,15 @@ async def test_tokens_and_roles(tmp_path) -> None:
         r = await c.post("/api/v1/rooms", json=doc, headers=view)
         assert r.status_code == 403 and r.json()["error"] == "forbidden"
         assert (await c.post("/api/v1/rooms", json=doc, headers=op)).status_code == 201
+        # The WebSocket takes the token as ?token= (browsers cannot set headers).
+        ws_url = url.replace("http", "ws") + "/api/v1/ws/poses"
+        with pytest.raises(ConnectionClosed) as ei:
+            async with connect(ws_url) as ws:
+                await asyncio.wait_for(ws.recv(), 5)
+        assert ei.value.rcvd is not None and ei.value.rcvd.code == 4401
+        async with connect(ws_url + "?token=view-secret") as ws:
+            with pytest.raises(TimeoutError):  # open, and nothing to say without sensors
+                await asyncio.wait_for(ws.recv(), 0.5)
         # Health stays open for probes.
         assert (await c.get("/livez")).status_code == 200
         # CORS is off by default: no allow-origin header.

@@ -82,7 +82,11 @@ async def test_active_room_blocks_delete_and_pose_persists(store: RoomStore) -> 
     rec = await store.sensor_record("fl-07")
     assert rec is not None and rec.pose == (1.25, -0.5, 0.125) and rec.pose_stamp == stamp
     assert (rec.room_id, rec.room_version) == ("hall-a", 1)
-    await store.set_active_room("fl-07", None, None)
+    # A sensor dropped from the configuration releases its room.
+    assert await store.release_sensors_except(["fl-07"]) == 0
+    assert await store.release_sensors_except(["fl-08"]) == 1
+    rec = await store.sensor_record("fl-07")
+    assert rec is not None and rec.room_id is None and rec.pose == (1.25, -0.5, 0.125)
     await store.delete_room("hall-a")
     with pytest.raises(NotFound):
         await store.get_room("hall-a")
@@ -120,7 +124,15 @@ async def test_concurrent_uploads_get_distinct_versions(store: RoomStore) -> Non
         d = box_room("race")
         d["meta"] = {"i": i}
         docs.append(d)
-    res = await asyncio.gather(*(store.put_room(d) for d in docs))
+    # A second store on the same database stands for another service instance.
+    other = RoomStore(store.url)
+    await other.open()
+    try:
+        res = await asyncio.gather(
+            *(s.put_room(d) for s, d in zip([store, other] * 3, docs, strict=True))
+        )
+    finally:
+        await other.close()
     assert sorted(r.version for r in res) == [1, 2, 3, 4, 5, 6]
 
 

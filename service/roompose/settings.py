@@ -128,7 +128,10 @@ class PipelineSettings(_Strict):
         default=2.0, gt=0, description="How often the last good pose per sensor is persisted."
     )
     survey_max_frames: int = Field(
-        default=20_000, ge=10, description="Frames a survey records at most."
+        default=4800,
+        ge=10,
+        le=100_000,
+        description="Frames a survey records at most (4800 = 10 minutes at 8 Hz, about 55 MB).",
     )
 
 

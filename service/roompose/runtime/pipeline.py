@@ -259,6 +259,8 @@ class SensorPipeline:
     def poses_since(self, since: datetime | None, limit: int) -> list[dict[str, Any]]:
         items = list(self.history)
         if since is not None:
+            if since.tzinfo is None:
+                since = since.replace(tzinfo=UTC)  # the API speaks UTC
             iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
             items = [m for m in items if m["stamp"] > iso]
         return items[-limit:] if limit > 0 else []

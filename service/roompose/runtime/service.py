@@ -98,6 +98,7 @@ class Service:
             self.surveys = SurveyManager(
                 self.store, self.pipelines, self.settings.pipeline.survey_max_frames
             )
+            await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
                 await self._restore(cfg, demo_room if cfg.id == DEMO_SENSOR else None)
             for p in self.pipelines.values():

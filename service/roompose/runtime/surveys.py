@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
 
-from roompose.core.types import Scan
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.runtime import workers as W
 from roompose.runtime.pipeline import Frame, SensorPipeline
@@ -66,7 +65,8 @@ class _Survey:
     sensor: str
     name: str
     state: str = "recording"
-    frames: list[Scan] = field(default_factory=list)
+    #: Recorded scans, packed (float32 ranges) as they arrive: half the memory of Scans.
+    frames: list[tuple[Any, ...]] = field(default_factory=list)
     n_frames: int = 0  # recorded; kept when the scans are released
     progress: float = 0.0
     room_id: str | None = None
@@ -97,7 +97,7 @@ class SurveyManager:
             return
         s = self._active[sid]
         if s.state == "recording" and len(s.frames) < self.max_frames:
-            s.frames.append(frame.scan)
+            s.frames.append(W.pack_scan(frame.scan))
             s.n_frames += 1
             s.was_connected = True
 
@@ -205,7 +205,7 @@ class SurveyManager:
         return self.view(s)
 
     async def _build(self, s: _Survey) -> None:
-        packed = [W.pack_scan(sc) for sc in s.frames]
+        packed = s.frames
         n_frames = len(packed)
         recv, send = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(target=_build_main, args=(send, packed, s.name), daemon=True)

@@ -6,6 +6,7 @@ transaction, so a failed upload or survey leaves the previously stored room unto
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import re
@@ -111,6 +112,9 @@ class RoomStore:
         self.url = url
         self.cache = RoomCache(cache_size)
         self._engine: AsyncEngine | None = None
+        # Version numbering is read-then-write: serialise it within this process (SQLite has
+        # no row locks); across processes the primary key catches collisions (retry).
+        self._room_lock = asyncio.Lock()
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -203,9 +207,9 @@ class RoomStore:
         checksum = canonical_checksum(norm)
         rid = room_id or room_slug(room.name)
         when = now_utc()
-        for _attempt in range(3):
+        for attempt in range(8):
             try:
-                async with self.engine.begin() as conn:
+                async with self._room_lock, self.engine.begin() as conn:
                     cur = (
                         await conn.execute(
                             select(t.rooms.c.version).where(t.rooms.c.id == rid).with_for_update()
@@ -245,7 +249,9 @@ class RoomStore:
                             raise NotFound(f"survey {survey_id!r} not found")
                 break
             except IntegrityError:
-                # Two concurrent first uploads of the same id: the loser retries as version 2.
+                # Two writers (other instances on a shared PostgreSQL) took the same next
+                # version: the loser retries on top of the winner's.
+                await asyncio.sleep(0.01 * (attempt + 1) * (1 + secrets.randbelow(4)))
                 continue
         else:
             raise Conflict(f"room {rid!r} is being written concurrently; retry")
@@ -383,6 +389,16 @@ class RoomStore:
                 if not ok:
                     raise NotFound(f"room {room_id}@{version} not found")
             await self._upsert_sensor(conn, sensor, room_id=room_id, room_version=version)
+
+    async def release_sensors_except(self, sensors: list[str]) -> int:
+        """Clear the active room of sensors no longer configured (so their rooms can go)."""
+        async with self.engine.begin() as conn:
+            res = await conn.execute(
+                update(t.sensor_state)
+                .where(t.sensor_state.c.sensor.not_in(sensors) & t.sensor_state.c.room_id.is_not(None))
+                .values(room_id=None, room_version=None, updated=now_utc())
+            )
+        return int(res.rowcount or 0)
 
     async def save_pose(
         self, sensor: str, x: float, y: float, theta: float, room_ref: str | None, stamp: datetime

@@ -36,10 +36,11 @@ FEATURE_NAMES = (
     "kappa_10",  # ... ±10 cm
     "kappa_20",  # ... ±20 cm
     "sign",  # +1 turning left (concave as seen from the sensor), −1 right
-    "range",  # distance of the peak from the sensor (m)
+    "len_frac",  # shorter arm / the arm length available at this range (0..1)
     "rms_min",  # line-fit RMS of the better / worse arm (m)
     "rms_max",
-    "len_min",  # length of the shorter / longer arm (m)
+    "len_min",  # length of the shorter / longer arm (m, capped at 0.6 m: features stay
+    # comparable between near and far corners, so a model trained on one drive generalises)
     "len_max",
     "arm_angle",  # angle between the two fitted lines (rad, 0..pi/2 folded)
     "shift",  # distance from the raw peak to the refined corner (m)
@@ -306,7 +307,7 @@ def detect(
         prev_arc = float(b.arc[before[-1]]) if len(before) else -math.inf
         next_arc = float(b.arc[after[0]]) if len(after) else math.inf
         p, rms, lens, dirs, _cnts, inc = _refine_at(b, i, prev_arc, next_arc, params)
-        rng = float(np.hypot(*b.xy[i]))
+        lmax = max(params.arm_length, params.arm_rel * float(np.hypot(*b.xy[i])))
         s, e = int(b.seg_start[i]), int(b.seg_end[i])
         to_break = min(float(b.arc[i] - b.arc[s]), float(b.arc[e] - b.arc[i]), 1.0)
         at_break = bool(b.near_side[s] and (b.arc[i] - b.arc[s]) < params.scale) or bool(
@@ -325,7 +326,8 @@ def detect(
             ang = min(dd, math.pi - dd)
         feats[q] = [
             k05[i], abs(main[i]), k20[i],
-            math.copysign(1.0, main[i]), rng, min(rms), max(rms), min(lens), max(lens), ang,
+            math.copysign(1.0, main[i]), min(lens) / lmax, min(rms), max(rms),
+            min(min(lens), 0.6), min(max(lens), 0.6), ang,
             shift, to_break, float(at_break), min(inc), ok,
         ]
     return Candidates(peaks - pad, b.xy[peaks].copy(), refined, main[peaks].copy(), arm_dir, feats)

@@ -125,8 +125,17 @@ class PaperLocalizer:
             return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
                                 reason=f"no usable frame: {len(pts)} valid points", extras=extras)
         cpts = sp.xy[filt.corner_mask]
-        cands = corner_mod.detect(cpts, circular=circular and len(cpts) == len(sp.xy))
+        # Beam order is angle order: the last point neighbours the first on a full revolution,
+        # whatever was filtered out in between (the boundary splits at gaps anyway).
+        cands = corner_mod.detect(cpts, circular=circular)
         labels = corner_mod.classify(cands, self.model)
+        fallback = False
+        if self.model is not None and int((labels != corner_mod.NONE).sum()) < 3:
+            # The network was trained on one drive; where it finds too few corners (a part of
+            # the room the survey saw only from afar), the rule test adds its corners.
+            rule = corner_mod.classify(cands, None)
+            labels = np.where(labels == corner_mod.NONE, rule, labels)
+            fallback = True
         is_c = labels == corner_mod.CORNER
         is_m = labels == corner_mod.MARKER
         # Marker corners are corners of the room too; the marker class also tells the walls apart.
@@ -134,7 +143,7 @@ class PaperLocalizer:
         score = self._score(pts)
         geo = geometric_pose(cands.refined[use], cands.arm_dir[use], self.geometry, score=score,
                              markers=cands.refined[is_m])
-        extras.update(corners=float(use.sum()), peaks=float(cands.n),
+        extras.update(corners=float(use.sum()), peaks=float(cands.n), rule_fallback=float(fallback),
                       marker_seen=float(geo.marker_seen), people_points=float(filt.removed.get("foreground", 0)))
         start = geo.pose
         reason = geo.reason

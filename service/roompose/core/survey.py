@@ -172,7 +172,7 @@ def _prepare(scans: Sequence[Scan]) -> tuple[list[_Frame], list[int]]:
             continue
         xy = sp.xy[f.keep]
         frames.append(_Frame(xy, sp.times[f.keep], f.corner_mask[f.keep],
-                             int(scan.stamp_ms), circular and bool(f.keep.all()), _steep(xy)))
+                             int(scan.stamp_ms), circular, _steep(xy)))
         used.append(q)
     return frames, used
 
@@ -602,7 +602,7 @@ def _detect_world(frames: list[_Frame], poses: FloatArray, tw: FloatArray, which
     for k in which:
         f = frames[k]
         xy = deskew(f.xy, f.times, tw[k])[f.cmask]
-        c = corner_mod.detect(xy, circular=f.circular and bool(f.cmask.all()))
+        c = corner_mod.detect(xy, circular=f.circular)
         pos = np.where(np.isnan(c.refined), c.peak, c.refined)
         cands.append(c)
         worlds.append(_to_world(poses[k], pos) if c.n else np.zeros((0, 2)))

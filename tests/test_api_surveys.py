@@ -170,6 +170,7 @@ async def test_bad_input_with_live_sensors(tmp_path) -> None:
             assert "disconnected" in (await _survey(c, sid))["error"]
             assert (await c.post(f"/api/v1/surveys/{sid}/finish")).status_code == 409
             assert (await c.get("/api/v1/rooms")).json() == rooms_before
+            assert "never" not in {r["id"] for r in (await c.get("/api/v1/rooms")).json()}
 
             # WebSocket for an unknown sensor is refused with a 4404 close.
             ws_url = url.replace("http", "ws") + "/api/v1/ws/poses?sensor=nope"
@@ -177,6 +178,25 @@ async def test_bad_input_with_live_sensors(tmp_path) -> None:
                 async with connect(ws_url) as ws:
                     await asyncio.wait_for(ws.recv(), 5)
             assert ei.value.rcvd is not None and ei.value.rcvd.code == 4404
+
+            # A room switch lands between two frames: the history changes room once, in order.
+            await c.post("/api/v1/rooms", json=builtin_doc("pillars"))
+            seq_switch = (await c.get("/api/v1/sensors/live/pose")).json()["seq"]
+            r = await c.put("/api/v1/sensors/live/room", json={"room_id": "pillars"})
+            assert r.status_code == 200 and r.json()["room_id"] == "pillars@1"
+
+            async def switched() -> bool:
+                m = (await c.get("/api/v1/sensors/live/pose")).json()
+                return bool(m["room_id"] == "pillars@1")
+
+            await wait_for(switched, timeout=30, interval=0.1)
+            hist = (await c.get("/api/v1/sensors/live/poses", params={"limit": 1000})).json()
+            rooms = [m["room_id"] for m in hist if m["seq"] >= seq_switch]
+            first_new = rooms.index("pillars@1")
+            assert set(rooms[:first_new]) <= {"paper@1"} and set(rooms[first_new:]) == {"pillars@1"}
+            # Now paper is free to delete; pillars is not.
+            assert (await c.delete("/api/v1/rooms/paper")).status_code == 204
+            assert (await c.delete("/api/v1/rooms/pillars")).status_code == 409
 
             # The live sensor carried on through all of it.
             assert (await c.get("/api/v1/sensors/live/pose")).json()["status"] in (

@@ -275,7 +275,7 @@ async def _http_load(url: str, seconds: float) -> dict[str, Any]:
 
 async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
     levels = [2, 4] if quick else [int(x) for x in os.environ.get(
-        "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",")]
+        "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",") if x.strip()]
     seconds = 4.0 if quick else 30.0
     http_s = 3.0 if quick else 10.0
     longest = max(seconds + WARMUP_S + http_s, soak_s + WARMUP_S) + 10

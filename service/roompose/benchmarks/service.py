@@ -279,7 +279,7 @@ async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
     seconds = 4.0 if quick else 30.0
     http_s = 3.0 if quick else 10.0
     longest = max(seconds + WARMUP_S + http_s, soak_s + WARMUP_S) + 10
-    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max(*levels, 4 if quick else 16))
+    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max([*levels, 4 if quick else 16]))
     port, first = await asyncio.to_thread(emu.start)
     results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count()}
     try:

@@ -112,3 +112,20 @@ def test_prior_carries_the_track_through_a_cornerless_frame() -> None:
     # Across the corridor the pose is well determined; along it the walls say nothing, so the
     # prior's x survives — what matters is that no exception escaped and y/theta are right.
     assert abs(est.pose.y - 0.2) < 0.01 and abs(est.pose.theta - 0.3) < 0.01
+
+
+def test_mounted_sensor_reports_the_vehicle_pose() -> None:
+    from roompose.core import se2
+
+    mount = np.array([0.8, -0.3, 0.5])  # sensor 0.8 m ahead, 0.3 m right, turned 0.5 rad
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd", mount=tuple(mount))
+    f = H.static_frames(1, seed=55)[0]
+    est = loc.update(f.scan)
+    assert est.pose is not None and est.covariance is not None
+    vehicle = se2.compose(f.truth_start.as_array(), se2.inverse(mount))
+    err = H.pose_error(est.pose.as_array(), vehicle)
+    assert math.hypot(err[0], err[1]) < 0.005 and abs(err[2]) < 0.002
+    # The lever arm makes the vehicle's position less certain than the sensor's.
+    plain = PaperLocalizer(H.drawn_paper_room(), "sgd").update(f.scan)
+    assert plain.covariance is not None
+    assert np.trace(est.covariance[:2, :2]) > np.trace(plain.covariance[:2, :2])

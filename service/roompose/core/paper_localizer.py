@@ -24,6 +24,7 @@ from roompose.core.filters import RoomStats, filter_points, room_stats
 from roompose.core.geometric import RoomGeometry, Scorer, geometric_pose, room_geometry
 from roompose.core.room import Room
 from roompose.core.scanpoints import scan_to_points
+from roompose.core.se2 import compose, inverse
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 
@@ -51,8 +52,8 @@ class PaperLocalizer:
 
     Options: ``steps`` and ``span`` of the brute-force grid (default 64³ over ±16 cm, ±3.2°),
     ``samples`` (Monte Carlo), ``cap`` (truncation, m), ``max_points`` (points per grid pose),
-    ``seed``, ``res`` (field resolution, m), ``sensor_id`` (ignored; for symmetry with the
-    default localizer).
+    ``seed``, ``res`` (field resolution, m), ``mount`` (the sensor's (x, y, theta) on the
+    vehicle; poses are reported for the vehicle), ``sensor_id`` (ignored).
     """
 
     def __init__(self, room: Room, method: str = "bruteforce", **options: Any) -> None:
@@ -68,7 +69,10 @@ class PaperLocalizer:
         self.samples = int(options.pop("samples", 4096))
         self.max_points = int(options.pop("max_points", 192))
         options.pop("sensor_id", None)
-        options.pop("mount", None)
+        # The sensor's pose on the vehicle (x, y, theta): scans are aligned as the sensor, the
+        # pose reported is the vehicle reference point's.
+        mount = options.pop("mount", None)
+        self.mount = np.zeros(3) if mount is None else np.asarray(mount, dtype=np.float64).reshape(3)
         if options:
             raise ValueError(f"unknown PaperLocalizer options: {', '.join(sorted(options))}")
         self.field = reference_field(room, res)
@@ -85,7 +89,20 @@ class PaperLocalizer:
     def set_initial_pose(
         self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
     ) -> None:
-        self._prior = np.array([x, y, theta], dtype=np.float64)
+        self._prior = compose(np.array([x, y, theta], dtype=np.float64), self.mount)
+
+    def _vehicle(self, sensor_pose: FloatArray, cov: FloatArray | None) -> tuple[Pose2D, FloatArray | None]:
+        """Sensor pose (and covariance) → the vehicle reference point's."""
+        if not self.mount.any():
+            return Pose2D.from_array(sensor_pose), cov
+        inv = inverse(self.mount)
+        v = compose(sensor_pose, inv)
+        if cov is None:
+            return Pose2D.from_array(v), None
+        c, s_ = math.cos(float(sensor_pose[2])), math.sin(float(sensor_pose[2]))
+        jac = np.array([[1.0, 0.0, -(s_ * inv[0] + c * inv[1])], [0.0, 1.0, c * inv[0] - s_ * inv[1]],
+                        [0.0, 0.0, 1.0]])
+        return Pose2D.from_array(v), jac @ cov @ jac.T
 
     def reset(self) -> None:
         self._prior = None
@@ -163,17 +180,18 @@ class PaperLocalizer:
         if good and res.error <= 1.02 * geo_err + 2e-4:
             self._prior = res.pose.copy()
             quality = float(np.clip(res.inlier_ratio * min(1.0, 0.02 / max(res.error, 1e-9)), 0.0, 1.0))
+            vpose, vcov = self._vehicle(res.pose, res.covariance)
             return PoseEstimate(
-                Pose2D.from_array(res.pose), res.covariance, "tracking", quality=quality,
+                vpose, vcov, "tracking", quality=quality,
                 matched_ratio=res.inlier_ratio, stamp_ms=stamp, method=self.method,
                 iterations=res.evaluations, ambiguous=geo.ambiguous, extras=extras,
             )
         # The optimiser has nothing better: fall back to the geometric pose if it holds up.
         g_in = float((align.residuals(self.field, pts, start) < self.cap).mean())
         if geo.pose is not None and g_in >= MIN_INLIERS * 0.8:
-            cov = np.diag([0.05**2, 0.05**2, math.radians(2.0) ** 2])
+            vpose, vcov = self._vehicle(start, np.diag([0.05**2, 0.05**2, math.radians(2.0) ** 2]))
             return PoseEstimate(
-                Pose2D.from_array(start), cov, "relocalizing", quality=0.3 * g_in, matched_ratio=g_in,
+                vpose, vcov, "relocalizing", quality=0.3 * g_in, matched_ratio=g_in,
                 stamp_ms=stamp, method=self.method, reason="optimiser found nothing better than the "
                 "geometric pose", ambiguous=geo.ambiguous, extras=extras,
             )

@@ -3,28 +3,42 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import copy
 import json
 from collections.abc import AsyncIterator
 
 import httpx
 import pytest
-from tests.helpers.service import box_room, running_server, sqlite_url
+from tests.helpers.service import box_room, require_pg, running_server, sqlite_url, throwaway_pg
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from roompose.settings import Settings
 
 
-@pytest.fixture
-async def api(tmp_path) -> AsyncIterator[httpx.AsyncClient]:
-    settings = Settings(
-        database={"url": sqlite_url(tmp_path)},
-        http={"max_upload_bytes": 64 * 1024},
-        pipeline={"workers": 1},
-    )
-    async with running_server(settings) as (url, _app), httpx.AsyncClient(base_url=url, timeout=30) as c:
-        yield c
+@contextlib.asynccontextmanager
+async def _db(kind: str, tmp_path) -> AsyncIterator[str]:
+    if kind == "sqlite":
+        yield sqlite_url(tmp_path)
+    else:
+        require_pg()
+        async with throwaway_pg() as url:
+            yield url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+async def api(request, tmp_path) -> AsyncIterator[httpx.AsyncClient]:
+    async with _db(request.param, tmp_path) as db:
+        settings = Settings(
+            database={"url": db},
+            http={"max_upload_bytes": 64 * 1024},
+            pipeline={"workers": 1},
+        )
+        async with running_server(settings) as (url, _app), httpx.AsyncClient(
+            base_url=url, timeout=30
+        ) as c:
+            yield c
 
 
 async def test_room_crud_and_versions(api: httpx.AsyncClient) -> None:

@@ -210,7 +210,9 @@ class Localizer:
         scale: float,
         prior: tuple[FloatArray, FloatArray] | None,
     ) -> gn.FitResult:
-        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew else fp.xy
+        # Below 0.05 mm of motion over the scan the de-skew changes nothing measurable.
+        moving = (math.hypot(twist[0], twist[1]) + 5.0 * abs(twist[2])) * float(fp.times[-1]) > 5e-5
+        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew and moving else fp.xy
         return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges,
                       prior=prior, times=fp.times if self.options.deskew else None)
 
@@ -490,15 +492,26 @@ class Localizer:
             searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r)))
         searches.append({})
         best = self._pick(fits, pts, scan, near_prior)
+        searched_region = False
         for kw in searches:
-            if best is not None and not best[1]:
+            # Done when unambiguous; an ambiguity found near a hint is not resolved by
+            # searching the whole room, so it is reported as it is.
+            if best is not None and (not best[1] or searched_region):
                 break
+            searched_region = searched_region or "region" in kw
+            region = kw.get("region")
+            small = isinstance(region, tuple) and (region[2] - region[0]) * (region[3] - region[1]) <= 1000.0
             cands = correlative.search(
-                self.grids, pts, n_points=self.options.reloc_points, max_blocks=self._blocks,
+                self.grids, pts, n_points=self.options.reloc_points,
+                max_blocks=3_000 if small else self._blocks,
                 max_candidates=self._candidates, **kw,  # type: ignore[arg-type]
             )
-            for c in cands:
-                fits.append(refine(c.pose, 0.3))
+            # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
+            quick = [gn.fit(self.field, pts, c.pose, self._fit_opt, scale_start=0.3, ranges=fp.ranges,
+                            prior=prior_fit) for c in cands]
+            quick.sort(key=lambda f: -f.n_matched)
+            for q in quick[:3]:
+                fits.append(refine(q.pose, 0.1))
             best = self._pick(fits, pts, scan, near_prior)
         if best is None:
             self._track = None

@@ -90,6 +90,7 @@ class Candidates:
     kappa: FloatArray  # (k,) signed turning angle at the main scale
     arm_dir: FloatArray  # (k, 2) direction angle of each arm's fitted line (rad, mod pi)
     features: FloatArray  # (k, N_FEATURES)
+    arm_len: FloatArray  # (k, 2) length of each arm's straight part (m)
 
     @property
     def n(self) -> int:
@@ -97,12 +98,12 @@ class Candidates:
 
     def take(self, mask: NDArray[np.bool_]) -> Candidates:
         return Candidates(self.index[mask], self.peak[mask], self.refined[mask], self.kappa[mask],
-                          self.arm_dir[mask], self.features[mask])
+                          self.arm_dir[mask], self.features[mask], self.arm_len[mask])
 
 
 def empty_candidates() -> Candidates:
     return Candidates(np.zeros(0, np.int64), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0),
-                      np.zeros((0, 2)), np.zeros((0, N_FEATURES)))
+                      np.zeros((0, 2)), np.zeros((0, N_FEATURES)), np.zeros((0, 2)))
 
 
 # --------------------------------------------------------------------------------------------
@@ -297,6 +298,7 @@ def detect(
     k20 = np.abs(np.nan_to_num(kap[0.20], nan=0.0))
     refined = np.full((k, 2), np.nan)
     arm_dir = np.full((k, 2), np.nan)
+    arm_len = np.zeros((k, 2))
     feats = np.zeros((k, N_FEATURES))
     # Distance to the nearest break along the arc.
     for q, i in enumerate(peaks):
@@ -322,6 +324,7 @@ def detect(
             ok = 1.0
         if not math.isnan(dirs[0]):
             arm_dir[q] = dirs
+            arm_len[q] = lens
             dd = abs(dirs[0] - dirs[1]) % math.pi
             ang = min(dd, math.pi - dd)
         feats[q] = [
@@ -330,7 +333,8 @@ def detect(
             min(min(lens), 0.6), min(max(lens), 0.6), ang,
             shift, to_break, float(at_break), min(inc), ok,
         ]
-    return Candidates(peaks - pad, b.xy[peaks].copy(), refined, main[peaks].copy(), arm_dir, feats)
+    return Candidates(peaks - pad, b.xy[peaks].copy(), refined, main[peaks].copy(), arm_dir, feats,
+                      arm_len)
 
 
 # --------------------------------------------------------------------------------------------

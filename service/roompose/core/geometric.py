@@ -113,13 +113,20 @@ def _fail(reason: str, corners: int, cands: FloatArray | None = None) -> Geometr
     return GeometricPose(None, reason, corners, 0, False, False, math.nan, c)
 
 
-def _best_translation(rc: FloatArray, ref: FloatArray, tol: float) -> tuple[FloatArray, int, float] | None:
-    """Translation aligning rotated frame corners ``rc`` (k, 2) with reference corners (m, 2):
-    every frame-corner/reference-corner pairing is a hypothesis; the one matching most corners
-    wins, then the mean of the matched corner vectors gives the translation."""
+def _translations(
+    rc: FloatArray, ref: FloatArray, tol: float, keep: int = 3
+) -> list[tuple[FloatArray, int, float]]:
+    """Translations aligning rotated frame corners ``rc`` (k, 2) with reference corners (m, 2).
+
+    Every frame-corner/reference-corner pairing is a hypothesis, ranked by how many corners it
+    matches (then by their misfit); for the best ``keep`` distinct ones the translation is the
+    mean of the matched corner vectors. Several are kept because a room's own repetitions (two
+    corners of a recess half a metre apart) can make a wrong pairing look as good as the right
+    one; the alignment score decides.
+    """
     k, m = len(rc), len(ref)
     if k == 0 or m == 0:
-        return None
+        return []
     t = (ref[None, :, :] - rc[:, None, :]).reshape(-1, 2)  # (k·m, 2)
     moved = rc[None, :, :] + t[:, None, :]  # (H, k, 2)
     d = np.hypot(moved[..., None, 0] - ref[None, None, :, 0], moved[..., None, 1] - ref[None, None, :, 1])
@@ -127,29 +134,29 @@ def _best_translation(rc: FloatArray, ref: FloatArray, tol: float) -> tuple[Floa
     inl = dmin < tol
     cnt = inl.sum(axis=1)
     cost = np.where(inl, dmin, tol).sum(axis=1)
-    h = int(np.lexsort((cost, -cnt))[0])
-    if cnt[h] < 2:
-        return None
-    use = inl[h]
-    j = d[h].argmin(axis=1)[use]
-    # Each reference corner may be used once.
-    if len(np.unique(j)) < len(j):
-        keep = np.zeros(len(j), dtype=bool)
-        seen: set[int] = set()
+    out: list[tuple[FloatArray, int, float]] = []
+    for h in np.lexsort((cost, -cnt)):  # best first; stops after `keep` distinct ones
+        if cnt[h] < 2 or len(out) >= keep:
+            break
+        use = np.flatnonzero(inl[h])
+        j = d[h].argmin(axis=1)[use]
+        # Each reference corner may be used once (the closer frame corner keeps it).
         order = np.argsort(dmin[h][use])
+        seen: set[int] = set()
+        sel = []
         for q in order:
             if int(j[q]) not in seen:
                 seen.add(int(j[q]))
-                keep[q] = True
-        idx = np.flatnonzero(use)[keep]
-        j = j[keep]
-    else:
-        idx = np.flatnonzero(use)
-    if len(idx) < 2:
-        return None
-    tr = ref[j].mean(axis=0) - rc[idx].mean(axis=0)
-    res = float(np.hypot(*(rc[idx] + tr - ref[j]).T).mean())
-    return tr, len(idx), res
+                sel.append(q)
+        if len(sel) < 2:
+            continue
+        idx, jj = use[sel], j[sel]
+        tr = ref[jj].mean(axis=0) - rc[idx].mean(axis=0)
+        if any(float(np.hypot(*(tr - o[0]))) < 0.1 for o in out):
+            continue
+        res = float(np.hypot(*(rc[idx] + tr - ref[jj]).T).mean())
+        out.append((tr, len(idx), res))
+    return out
 
 
 def geometric_pose(
@@ -159,6 +166,7 @@ def geometric_pose(
     *,
     score: Scorer | None = None,
     markers: FloatArray | None = None,
+    arm_weights: FloatArray | None = None,
     tol: float = 0.25,
     min_corners: int = 3,
     consistency: float = 0.6,
@@ -176,7 +184,8 @@ def geometric_pose(
 
     hyps: list[tuple[FloatArray, int, float]] = []
     if geometry.rectilinear:
-        fdir, share = dominant_direction(np.asarray(arm_dirs))
+        # Long arms are the walls; a recess's short arms are less sure of their direction.
+        fdir, share = dominant_direction(np.asarray(arm_dirs), arm_weights)
         if share < consistency:
             return _fail(f"inconsistent walls: only {share:.0%} of the wall lines are "
                          "parallel or perpendicular", k)
@@ -184,9 +193,8 @@ def geometric_pose(
         for q in range(4):
             th = wrap_angle(base + q * math.pi / 2)
             rc = c @ rot(th).T
-            bt = _best_translation(rc, ref, tol)
-            if bt is not None:
-                hyps.append((np.array([bt[0][0], bt[0][1], th]), bt[1], bt[2]))
+            for tr, cnt, mis in _translations(rc, ref, tol):
+                hyps.append((np.array([tr[0], tr[1], th]), cnt, mis))
     else:
         # Heading hypotheses from pairs of corners with matching separations.
         for i1 in range(k):
@@ -198,9 +206,9 @@ def geometric_pose(
                         continue
                     p = fit_se2(c[[i1, i2]], ref[[j1, j2]])
                     rc = c @ rot(float(p[2])).T
-                    bt = _best_translation(rc, ref, tol)
-                    if bt is not None and bt[1] >= 3:
-                        hyps.append((np.array([bt[0][0], bt[0][1], float(p[2])]), bt[1], bt[2]))
+                    for tr, cnt, mis in _translations(rc, ref, tol, keep=1):
+                        if cnt >= 3:
+                            hyps.append((np.array([tr[0], tr[1], float(p[2])]), cnt, mis))
                 if len(hyps) > 200:
                     break
     if not hyps:

@@ -159,7 +159,7 @@ class PaperLocalizer:
         use = is_c | is_m
         score = self._score(pts)
         geo = geometric_pose(cands.refined[use], cands.arm_dir[use], self.geometry, score=score,
-                             markers=cands.refined[is_m])
+                             markers=cands.refined[is_m], arm_weights=cands.arm_len[use])
         extras.update(corners=float(use.sum()), peaks=float(cands.n), rule_fallback=float(fallback),
                       marker_seen=float(geo.marker_seen), people_points=float(filt.removed.get("foreground", 0)))
         start = geo.pose
@@ -173,6 +173,7 @@ class PaperLocalizer:
         if start is None:
             return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
                                 reason=f"no geometric pose: {reason}", extras=extras)
+        start = self._guard(pts, start, extras)
         res = self._optimise(pts, start)
         geo_err = math.sqrt(float(align.pose_errors(self.field, pts, start[None, :], self.cap)[0]))
         extras.update(error=res.error, geometric_error=geo_err, evaluations=float(res.evaluations))
@@ -201,6 +202,21 @@ class PaperLocalizer:
                     f"{100 * res.error:.1f} cm" + (f"; {reason}" if reason else "")),
             extras=extras,
         )
+
+    def _guard(self, pts: FloatArray, start: FloatArray, extras: dict[str, float]) -> FloatArray:
+        """A geometric pose further off than the optimisers can reach (a corner matched to its
+        neighbour half a metre away) is replaced by its polished version: the search then
+        starts where the room actually fits."""
+        sub = align.subsample(pts, 256)
+        pol, _, ratio = align.gauss_newton(self.field, sub, start, iters=8, caps=(0.3, 0.15, 0.08))
+        d = pol - start
+        far = math.hypot(d[0], d[1]) > 0.5 * float(self.span[0]) or abs(d[2]) > 0.5 * float(self.span[2])
+        if far and ratio > 0.5:
+            e0, e1 = align.pose_errors(self.field, sub, np.vstack([start, pol]), 0.1)
+            if e1 < e0:
+                extras["geometric_corrected"] = 1.0
+                return pol
+        return start
 
     def _optimise(self, pts: FloatArray, start: FloatArray) -> align.AlignResult:
         steps = (int(self.steps[0]), int(self.steps[1]), int(self.steps[2]))

@@ -1,9 +1,9 @@
 """The default localizer: a stateful per-sensor tracker with global relocalization.
 
 Per frame: prefilter → predict (constant velocity from the previous poses) → de-skew with the
-predicted twist → robust Gauss–Newton on the room field → refine the twist from the fitted pose
-and fit again → validate (matched share, jump from the prediction) → covariance, Cramér–Rao
-bound, degeneracy, quality.
+predicted twist → robust Gauss–Newton on the room field → make pose and twist consistent in
+closed form (or, after a surprise, fit them jointly) → validate (matched share, jump from the
+prediction) → covariance, Cramér–Rao bound, degeneracy, quality.
 
 Statuses, with hysteresis so one bad frame neither jumps the pose nor drops the track:
 ``initializing`` (no pose yet) → ``tracking`` ⇄ ``relocalizing`` (after ``bad_frames`` failed
@@ -43,7 +43,6 @@ class LocalizerOptions:
     field_res: float = 0.01  # finest nearest-feature grid (coarsened for big rooms)
     reflector_radius: float = 0.0  # > 0: reflector landmarks are posts of this radius
     deskew: bool = True
-    deskew_iterations: int = 2
     min_matched: float = 0.45  # share of points on walls for a tracked frame
     reloc_min_matched: float = 0.55  # ... and for accepting a global solution
     max_jump_xy: float = 0.5  # m a fit may move away from the prediction
@@ -224,8 +223,8 @@ class Localizer:
 
         The scan was de-skewed with ``twist``; the fit moves by -K·δ for a world-frame twist
         error δ (K = ``motion_sensitivity``). The consistent pose p solves
-        p = p0 - K·(f(p) - f0), f(p) being the world twist of the arc prev → p; two Newton
-        steps with df/dp ≈ I/dt solve it. The result blends the fit with the previous pose, so
+        p = p0 - K·(f(p) - f0), f(p) being the world twist of the arc prev → p; a Newton
+        step with df/dp ≈ I/dt solves it. The result blends the fit with the previous pose, so
         its covariance is propagated from both.
         """
         K = res.motion_sensitivity
@@ -240,12 +239,10 @@ class Localizer:
         f0 = world(twist, float(p0[2]))
         A = np.eye(3) + K / dt
         Ai = _inv3_general(A)
-        p = p0.copy()
-        for _ in range(2):
-            f = world(twist_between(prev, p, dt), float(p[2]))
-            r = p0 - K @ (f - f0) - p
-            r[2] = math.remainder(float(r[2]), 2 * math.pi)
-            p = p + Ai @ r
+        # One Newton step from p0: a second one left the benchmark errors unchanged.
+        f = world(twist_between(prev, p0, dt), float(p0[2]))
+        r = -(K @ (f - f0))
+        p = p0 + Ai @ r
         # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
         Kd = K / dt
         cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T

@@ -106,18 +106,22 @@ class Localizer:
         self.field: RoomField = build_field(
             room, res=self.options.field_res, reflector_radius=self.options.reflector_radius
         )
-        self.grids = correlative.build_score_grids(self.field) if not self.field.empty else None
+        # Big rooms repeat themselves (rack aisles): the global search there uses farther
+        # returns (cross aisles, outer walls tell the rows apart), more blocks and candidates.
+        xmin, ymin, xmax, ymax = room.bounds()
+        big = (xmax - xmin) * (ymax - ymin) > 2000.0
+        self.grids = (
+            correlative.build_score_grids(self.field, max_range=70.0 if big else 30.0)
+            if not self.field.empty else None
+        )
         # Turns that map the room onto itself: their twins are reported, never guessed between.
         self.symmetries = room_symmetries(room, self.field)
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
         self._table: BeamTable | None = None
-        # Big rooms repeat themselves (rack aisles): look at more blocks and candidates there.
-        xmin, ymin, xmax, ymax = room.bounds()
-        big = (xmax - xmin) * (ymax - ymin) > 2000.0
-        self._blocks = 12_000 if big else 3_000
-        self._candidates = 10 if big else 4
+        self._blocks = 30_000 if big else 3_000
+        self._candidates = 16 if big else 4
         self.reset()
 
     # -- FrameLocalizer -------------------------------------------------------------------

@@ -170,3 +170,18 @@ def test_deskew_removes_the_motion_error() -> None:
             pose = np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, pose[2] + th])
     assert np.mean(errs[True]) < 0.003
     assert np.mean(errs[False]) > 5 * np.mean(errs[True])
+
+
+@pytest.mark.parametrize("fov_deg, beams", [(270.0, 1081), (180.0, 361)])
+def test_other_scan_geometries(fov_deg: float, beams: int) -> None:
+    room = lshape()
+    loc = Localizer(room, field_res=0.02)
+    rng = np.random.default_rng(21)
+    pose = np.array([3.0, 2.5, 0.7])
+    est = None
+    for k in range(3):
+        scan = make_scan(room, pose, rng, beams=beams, fov=math.radians(fov_deg), stamp_ms=125 * k)
+        est = loc.update(scan)
+    assert est is not None and est.pose is not None and est.status == "tracking"
+    dxy, dth = _err(est.pose.as_array(), pose)
+    assert dxy < 0.003 and dth < math.radians(0.1)

@@ -147,7 +147,7 @@ class Localizer:
         t0 = time.perf_counter()
         try:
             est = self._update(scan)
-        except (ValueError, FloatingPointError, np.linalg.LinAlgError) as exc:
+        except (ValueError, FloatingPointError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
             # Localizers never raise on bad frames (architecture.md); report instead.
             est = PoseEstimate(None, None, "lost", stamp_ms=scan.stamp_ms, reason=f"error: {exc}")
         est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)

@@ -113,11 +113,16 @@ def deskew(xy: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
     (vx, vy, ω) per second: a point measured t seconds in was seen from exp(t·twist)."""
     if not np.any(twist):
         return xy
-    a = twist[2] * times
-    sa, ca = _v_matrix(a)
-    tx = (sa * twist[0] - ca * twist[1]) * times
-    ty = (ca * twist[0] + sa * twist[1]) * times
+    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    a = w * times
     c, s = np.cos(a), np.sin(a)
+    if abs(w) < 1e-9:
+        tx, ty = vx * times, vy * times
+    else:
+        # The SE(2) exponential's translation: V(a)·v·t with V = [[sin a, −(1−cos a)],
+        # [1−cos a, sin a]] / a, i.e. (sin a·v − (1−cos a)·v⊥) / ω.
+        tx = (s * vx - (1.0 - c) * vy) / w
+        ty = ((1.0 - c) * vx + s * vy) / w
     out = np.empty_like(xy)
     out[:, 0] = c * xy[:, 0] - s * xy[:, 1] + tx
     out[:, 1] = s * xy[:, 0] + c * xy[:, 1] + ty
@@ -238,7 +243,7 @@ def _align_sequential(
         pts = align.subsample(full, max_points)
         # Nothing is known about the new frame but the prediction: brute force around it.
         span = np.array([0.2, 0.2, math.radians(6.0)])
-        coarse = pts[:: max(1, len(pts) // 96)]
+        coarse = pts[:: max(1, len(pts) // 64)]
         cand = pred[None, :] + unit * span[None, :]
         e = align.pose_errors(fld, coarse, cand, 0.15)
         start = cand[int(np.argmin(e))]
@@ -620,8 +625,8 @@ def survey(
     poses: Sequence[Pose2D] | FloatArray | None = None,
     passes: int = 2,
     max_points: int = 360,
-    rebuild_every: int = 15,
-    label_frames: int = 100,
+    rebuild_every: int = 20,
+    label_frames: int = 60,
     train: bool = True,
     seed: int = 0,
 ) -> SurveyResult:

@@ -25,7 +25,7 @@ def test_residual_is_exact_distance_to_the_nearest_wall() -> None:
     seg = room.segments()
     # Points scattered within 20 cm of the walls, away from the corners.
     k = rng.integers(0, len(seg), 4000)
-    t = rng.uniform(0.1, 0.9, k.shape[0])
+    t = np.asarray(rng.uniform(0.1, 0.9, k.shape[0]))
     base = seg[k, 0:2] + t[:, None] * (seg[k, 2:4] - seg[k, 0:2])
     pts = base + rng.normal(0.0, 0.08, base.shape)
     d, inside = _point_segment_distance(pts, seg)

@@ -156,7 +156,7 @@ def test_deskew_removes_the_motion_error() -> None:
     for deskew in (True, False):
         loc = Localizer(room, field_res=0.02, deskew=deskew)
         pose = np.array([3.0, 2.5, 0.0])
-        loc.set_initial_pose(*pose, 0.02, 0.01)
+        loc.set_initial_pose(float(pose[0]), float(pose[1]), float(pose[2]), 0.02, 0.01)
         for k in range(12):
             est = loc.update(make_scan(room, pose, rng, twist=twist, stamp_ms=125 * k))
             if k >= 3:

@@ -82,9 +82,9 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
                 p.on_frame(frames[p.id][k])
         await wait_for(lambda: all(p.counters.localized == 12 for p in pipes), timeout=60)
         for p in pipes:
-            stamps = [m["sensor_ts_ms"] for m in p.history]
+            stamps = [m["sensor_ts_ms"] for m in p.history_messages()]
             assert stamps == [f.scan.stamp_ms for f in frames[p.id]], "frames must stay in order"
-            assert [m["seq"] for m in p.history] == list(range(1, 13))
+            assert [m["seq"] for m in p.history_messages()] == list(range(1, 13))
             assert p.latest is not None and p.latest["room_id"] == "paper@1"
         assert bus.published == 48 and sub.replaced > 0  # nobody read: latest-value only
 
@@ -97,7 +97,8 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
         t = asyncio.create_task(small.process_forever())
         await wait_for(lambda: small.counters.localized == 2, timeout=30)
         assert small.ring.dropped == 8
-        assert [m["sensor_ts_ms"] for m in small.history] == [f.scan.stamp_ms for f in burst[-2:]]
+        got = [m["sensor_ts_ms"] for m in small.history_messages()]
+        assert got == [f.scan.stamp_ms for f in burst[-2:]]
         t.cancel()
 
         # Kill the worker that runs s0: it is replaced and s0 goes on after reloading its room.

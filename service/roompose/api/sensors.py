@@ -82,7 +82,7 @@ async def pose_history(
     ] = None,
     limit: Annotated[int, Query(ge=1, le=100_000, description="At most this many (newest)")] = 100,
 ) -> Response:
-    return _json(svc.pipeline(sensor_id).poses_since(since, limit))
+    return Response(svc.pipeline(sensor_id).poses_since(since, limit), media_type="application/json")
 
 
 @router.post(

@@ -153,7 +153,7 @@ async def _run_level(
             for i in range(n_sensors)
         ],
         pipeline=PipelineSettings(
-            history=4000, ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0"))
+            ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0"))
         ),
     )
     app = create_app(settings)
@@ -194,21 +194,18 @@ async def _run_level(
                 )
         wall = time.monotonic() - t0
         cpu = sum(_proc_cpu_s(p) for p in [me, *svc.pool.pids()]) - cpu0
-        lat: list[float] = []
         statuses: dict[str, int] = {}
-        tim = [t for p in svc.pipelines.values() for t in list(p.timings)[-int(seconds * 8):]]
+        tim = [t for sid, p in svc.pipelines.items() for t in p.timings if t[0] > seq0[sid]]
         if tim:
-            ta = np.asarray(tim) * 1000.0
-            out["queue_ms_p50_p99"] = [round(float(np.percentile(ta[:, 0], q)), 2) for q in (50, 99)]
-            out["worker_roundtrip_ms_p50_p99"] = [
-                round(float(np.percentile(ta[:, 1], q)), 2) for q in (50, 99)
-            ]
-            out["compute_ms_p50_p99"] = [round(float(np.percentile(ta[:, 2], q)), 2) for q in (50, 99)]
-        for sid, p in svc.pipelines.items():
-            for m in p.history:
-                if m["seq"] > seq0[sid] and m["latency_ms"] is not None:
-                    lat.append(float(m["latency_ms"]))
-                    statuses[m["status"]] = statuses.get(m["status"], 0) + 1
+            ta = np.asarray(tim)[:, 1:] * 1000.0
+            for col, name in enumerate(("queue", "worker_roundtrip", "compute")):
+                out[f"{name}_ms_p50_p99"] = [
+                    round(float(np.percentile(ta[:, col], q)), 2) for q in (50, 99)
+                ]
+        for p in svc.pipelines.values():
+            for k, v in p.counters.by_status.items():
+                statuses[k] = statuses.get(k, 0) + v
+        lat = [1000.0 * t[4] for t in tim]
         frames = sum(p.counters.frames - frames0[sid] for sid, p in svc.pipelines.items())
         drops = sum(p.ring.dropped - drops0[sid] for sid, p in svc.pipelines.items())
         arr = np.asarray(lat) if lat else np.zeros(1)

@@ -8,6 +8,7 @@ pose takes the same lock, so it lands *between* two frames.
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import time
@@ -107,10 +108,12 @@ class SensorPipeline:
         self.metrics = metrics
         self.opts = opts
         self.ring: Ring[Frame] = Ring(opts.ring_size)
-        self.history: deque[dict[str, Any]] = deque(maxlen=opts.history)
-        #: (waited in ring + lock, worker round trip, worker compute) seconds of recent frames,
-        #: to tell queueing from compute when latency grows (benchmarks read it).
-        self.timings: deque[tuple[float, float, float]] = deque(maxlen=opts.history)
+        #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
+        #: dict, so a full history costs little memory and is served without re-encoding.
+        self.history: deque[tuple[str, bytes]] = deque(maxlen=opts.history)
+        #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency)
+        #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
+        self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
         self.latest: dict[str, Any] | None = None
         self.latest_mono = 0.0
         self.last_good: dict[str, Any] | None = None
@@ -217,10 +220,10 @@ class SensorPipeline:
             self._generation = -1
             return
         est, compute_s = W.unpack_estimate(res)
-        self.timings.append((t0 - frame.received_mono, t1 - t0, compute_s))
-        self._publish(frame, est, compute_s)
+        latency_s = self._publish(frame, est, compute_s)
+        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, compute_s, latency_s))
 
-    def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> None:
+    def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> float:
         self.seq += 1
         stamp = self._clock.wall(frame.scan.stamp_ms, frame.received_at, frame.scan.duration())
         latency_s = time.monotonic() - frame.received_mono
@@ -236,7 +239,7 @@ class SensorPipeline:
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
-        self.history.append(msg)
+        self.history.append((msg["stamp"], json.dumps(msg, separators=(",", ":")).encode()))
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
         self.counters.localized += 1
@@ -245,6 +248,7 @@ class SensorPipeline:
         self._compute_obs.observe(compute_s)
         self.metrics.poses.labels(self.id, est.status).inc()
         self.bus.publish(msg)
+        return latency_s
 
     # --- views ---------------------------------------------------------------------------
 
@@ -256,14 +260,19 @@ class SensorPipeline:
             return {**self.latest, "status": "stale"}
         return self.latest
 
-    def poses_since(self, since: datetime | None, limit: int) -> list[dict[str, Any]]:
+    def poses_since(self, since: datetime | None, limit: int) -> bytes:
+        """The newest ``limit`` poses after ``since`` as a JSON array (oldest first)."""
         items = list(self.history)
         if since is not None:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
             iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-            items = [m for m in items if m["stamp"] > iso]
-        return items[-limit:] if limit > 0 else []
+            items = [it for it in items if it[0] > iso]
+        items = items[-limit:] if limit > 0 else []
+        return b"[" + b",".join(b for _s, b in items) + b"]"
+
+    def history_messages(self) -> list[dict[str, Any]]:
+        return [json.loads(b) for _s, b in self.history]
 
     def source_status(self) -> dict[str, Any]:
         if self.source is None:

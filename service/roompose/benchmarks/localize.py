@@ -54,7 +54,7 @@ def _static(quick: bool) -> dict[str, Any]:
     from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
 
     room = builtin_room("paper")
-    n_poses, per = (12, 3) if quick else (100, 3)
+    n_poses, per = (4, 3) if quick else (100, 3)
     poses = random_static_poses(room, n_poses, clearance=1.0, seed=SEED)
     frames = simulate_frames(room, StaticTrajectory(poses, frames_per_pose=per), seed=SEED)
     out: dict[str, Any] = {"poses": n_poses, "frames_per_pose": per}
@@ -90,7 +90,8 @@ def _static(quick: bool) -> dict[str, Any]:
         "track_ms_p99": _pct(ts, 99),
         "reloc_ms_median": _pct(reloc_ts, 50),
     }
-    out["surveyed"] = _static_surveyed(room, frames, quick)
+    # The survey alone takes seconds; the quick run skips it.
+    out["surveyed"] = {"skipped": "quick run"} if quick else _static_surveyed(room, frames, quick)
     out["_frames"] = frames  # reused by the speed section, dropped before JSON
     return out
 
@@ -143,7 +144,7 @@ def _driving(quick: bool) -> dict[str, Any]:
 
     out: dict[str, Any] = {}
     rooms = ["paper"] if quick else ["paper", "pillars"]
-    n = 40 if quick else 400
+    n = 16 if quick else 400
     for name in rooms:
         room = builtin_room(name)
         traj = DriveTrajectory.through_room(room, speed=1.5, yaw_rate=math.radians(60.0),
@@ -269,7 +270,7 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
             es.append(math.hypot(e[0], e[1]))
         out[f"small_gicp_plane_icp_{label}"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
                                                 "mean_pos_mm": 1000 * float(np.mean(es))}
-    out["paper_bruteforce"] = _bruteforce(room, [f for f, _ in seqs][: (2 if quick else 10)])
+    out["paper_bruteforce"] = _bruteforce(room, [f for f, _ in seqs][: (1 if quick else 10)])
     return out
 
 
@@ -298,7 +299,7 @@ def _reloc(quick: bool) -> dict[str, Any]:
     from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
 
     out: dict[str, Any] = {}
-    n = 10 if quick else 100
+    n = 3 if quick else 100
     for name in ["paper", "pillars", "racks"]:
         room = builtin_room(name)
         poses = random_static_poses(room, n, clearance=1.0, seed=SEED + 7)
@@ -349,7 +350,7 @@ def _scale(quick: bool) -> dict[str, Any]:
     load_s = time.perf_counter() - t0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    n = 4 if quick else 20
+    n = 1 if quick else 20
     poses = random_static_poses(room, n, clearance=1.0, seed=SEED + 9)
     frames = simulate_frames(room, StaticTrajectory(poses, 2), seed=SEED + 9)
     rng = np.random.default_rng(SEED)
@@ -406,7 +407,7 @@ def _carmen(quick: bool, shared: Path) -> dict[str, Any]:
     for log in logs[:1] if quick else logs:
         items = list(read_carmen(log))
         if quick:
-            items = items[:60]
+            items = items[:24]
         scans = [s for s, _ in items]
         poses = [p for _, p in items]
         room = map_from_poses(scans[0::2], poses[0::2], log.name)

@@ -79,6 +79,7 @@ class _Track:
     stamp_ms: int
     twist: FloatArray = field(default_factory=lambda: np.zeros(3))
     confirmed: bool = False
+    matched: float = 1.0  # matched share of the last fitted frame
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -278,25 +279,30 @@ class Localizer:
                 # ... or the turn / drive has just ended: also try the motion without it.
                 still = np.array([twist[0], twist[1], 0.0])
                 hyps.append((advance(tr.pose, still, dt), still))
-            if self.grids is not None:
-                # A heading error of a few degrees is outside the fit's basin: a small
-                # correlative search around the prediction finds the basin again.
+            best: tuple[gn.FitResult, FloatArray] | None = None
+
+            def joint(hs: list[tuple[FloatArray, FloatArray]]) -> None:
+                nonlocal best
+                for init, tw0 in hs:
+                    jres, jtw, _ = gn.fit_with_twist(
+                        self.field, fp.xy, fp.times, init, tw0, self._fit_opt, 0.3,
+                        twist_sigma=(2.0, 2.0), twist_prior=tw0, iterations=24,
+                    )
+                    if best is None or jres.matched_ratio > best[0].matched_ratio + 0.002:
+                        best = (jres, jtw)
+
+            joint(hyps)
+            if self.grids is not None and (best is None or best[0].matched_ratio < 0.97 * tr.matched):
+                # Still worse than the last frame: a heading error of a few degrees is outside
+                # the fit's basin, and a small correlative search around the prediction finds
+                # the basin again.
                 r = self.options.surprise_radius
                 pts = deskew(fp.xy, fp.times, twist)
-                for c in correlative.search(
+                joint([(c.pose, twist) for c in correlative.search(
                     self.grids, pts, region=(pred[0] - r, pred[1] - r, pred[0] + r, pred[1] + r),
                     theta_center=float(pred[2]), theta_halfwidth=self.options.surprise_halfwidth,
                     n_points=self.options.reloc_points, max_candidates=2,
-                ):
-                    hyps.append((c.pose, twist))
-            best: tuple[gn.FitResult, FloatArray] | None = None
-            for init, tw0 in hyps:
-                jres, jtw, _ = gn.fit_with_twist(
-                    self.field, fp.xy, fp.times, init, tw0, self._fit_opt, 0.3,
-                    twist_sigma=(2.0, 2.0), twist_prior=tw0, iterations=24,
-                )
-                if best is None or jres.matched_ratio > best[0].matched_ratio + 0.002:
-                    best = (jres, jtw)
+                )])
             if best is not None and best[0].matched_ratio >= res.matched_ratio - 0.01:
                 res, joint_twist = best
                 jump = res.pose - pred
@@ -329,7 +335,8 @@ class Localizer:
                 tw[0:2] *= v2 / (v2 + var_v) if v2 > 0 else 0.0
                 tw[2] *= w2 / (w2 + var_w) if w2 > 0 else 0.0
         est = self._estimate(res, scan.stamp_ms, "tracking")
-        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, True)
+        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, True,
+                             res.matched_ratio)
         self._last_known = res.pose.copy()
         self._ever = True
         return est
@@ -371,7 +378,8 @@ class Localizer:
         self._bad = 0
         self._fails = 0
         est = self._estimate(best, scan.stamp_ms, "tracking")
-        self._track = _Track(best.pose.copy(), self._sensor_cov(best), scan.stamp_ms, np.zeros(3), True)
+        self._track = _Track(best.pose.copy(), self._sensor_cov(best), scan.stamp_ms, np.zeros(3), True,
+                             best.matched_ratio)
         self._last_known = best.pose.copy()
         self._ever = True
         return est
@@ -381,7 +389,7 @@ class Localizer:
         tr = self._track
         assert tr is not None
         if dt <= self.options.max_predict_dt:
-            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed)
+            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched)
         # After a gap the last fitted pose stays the anchor, so the next search widens.
         return PoseEstimate(
             self._vehicle(pred), pcov, "tracking", quality=0.0, stamp_ms=stamp, reason=reason
@@ -528,7 +536,8 @@ class Localizer:
         self._fails = 0
         self._bad = 0
         self._prior = None
-        self._track = _Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False)
+        self._track = _Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False,
+                             res.matched_ratio)
         self._ever = True
         status = "relocalizing" if was_ever else "initializing"
         self._last_known = res.pose.copy()

@@ -128,3 +128,41 @@ def test_aggregate_robust_centre_and_sigma() -> None:
     assert abs(float(np.median(pts[:, 1])) - 2.0) < 0.002
     assert 0.006 < float(np.median(pts[:, 2])) < 0.014
     assert float(np.abs(pts[:, 1] - 2.0).max()) < 0.02
+
+
+def _outline(poly: list[list[float]], seed: int) -> np.ndarray:
+    from roompose.core.align.paper import sample_segments
+
+    p = np.array(poly, dtype=np.float64)
+    segs = np.hstack([p, np.roll(p, -1, axis=0)])
+    pts, _ = sample_segments(segs, 0.02)
+    pts = pts + np.random.default_rng(seed).normal(0, 0.003, pts.shape)
+    return np.column_stack([pts, np.full(len(pts), 0.01)])
+
+
+@pytest.mark.parametrize("side", ["bottom", "right", "top", "left"])
+def test_standard_frame_puts_the_marker_wall_at_the_bottom(side: str) -> None:
+    from roompose.core import se2
+    from roompose.core.survey import _standard_frame
+
+    # A 6 m x 4 m room centred at (2, 1), a 0.4 m x 0.2 m recess in the middle of one wall.
+    bottom = [[-3, -2], [-0.2, -2], [-0.2, -2.2], [0.2, -2.2], [0.2, -2], [3, -2], [3, 2], [-3, 2]]
+    turn = {"bottom": 0.0, "right": math.pi / 2, "top": math.pi, "left": -math.pi / 2}[side]
+    tilt = 0.05  # and not quite axis-aligned
+    pose = np.array([2.0, 1.0, turn + tilt])
+    pts = _outline(se2.transform_points(pose, np.array(bottom, dtype=float)).tolist(), seed=1)
+    std = _standard_frame(pts)
+    assert std.marker is not None
+    assert abs(std.marker[0]) < 0.05 and abs(std.marker[1] + 2.0) < 0.02
+    back = se2.transform_points(std.transform, pts[:, :2])
+    np.testing.assert_allclose(back.min(axis=0), [-3.0, -2.2], atol=0.02)
+    np.testing.assert_allclose(back.max(axis=0), [3.0, 2.0], atol=0.02)
+
+
+def test_standard_frame_without_marker_puts_the_long_side_along_x() -> None:
+    from roompose.core.survey import _standard_frame
+
+    pts = _outline([[-1, -4], [3, -4], [3, 6], [-1, 6]], seed=2)  # 4 m wide, 10 m deep
+    std = _standard_frame(pts)
+    assert std.marker is None
+    assert abs(abs(float(std.transform[2])) - math.pi / 2) < 1e-3

@@ -422,9 +422,10 @@ def aggregate(
 # Standard orientation and marker
 
 
-def _extremes(vals: FloatArray, res: float = 0.02, share: float = 0.25) -> tuple[float, float] | None:
+def _extremes(vals: FloatArray, res: float = 0.02, share: float = 0.1) -> tuple[float, float] | None:
     """Outermost wall positions along one axis: the extreme histogram bins holding at least
-    ``share`` of the strongest bin (a recess floor or a post does not count as a wall)."""
+    ``share`` of the strongest bin (a recess floor or a post does not count as a wall; an
+    outer wall seen only from afar still does)."""
     if len(vals) < 10:
         return None
     lo = float(vals.min())
@@ -489,7 +490,11 @@ def _standard_frame(points: FloatArray) -> _Standard:
                     best = (score, side, 0.5 * (run[0] + run[1]), wall_c)
             del kind
     if best is None:
-        return _Standard(compose(np.array([-c[0], -c[1], 0.0]), snap), None)
+        # No marker: the walls cannot be told apart, so by convention the longer extent runs
+        # along x (the paper's hall is wider than deep).
+        th0 = math.pi / 2 if (y1 - y0) > (x1 - x0) else 0.0
+        t0 = -(rot(th0) @ c)
+        return _Standard(compose(np.array([t0[0], t0[1], th0]), snap), None)
     _, side, mid, wall_c = best
     # Rotation that brings the marker's side to the bottom.
     th = {"bottom": 0.0, "right": -math.pi / 2, "top": math.pi, "left": math.pi / 2}[side]

@@ -132,6 +132,7 @@ def _free_port() -> int:
 async def _run_level(
     n_sensors: int, seconds: float, emu_ports: list[int], first: tuple[float, float, float],
     db_dir: Path, *, http_seconds: float = 0.0, sample_rss_every: float = 0.0,
+    warmup: float = WARMUP_S,
 ) -> dict[str, Any]:
     import httpx
     import uvicorn
@@ -175,7 +176,7 @@ async def _run_level(
             for i in range(n_sensors):
                 await c.post(f"/api/v1/sensors/s{i:02d}/initial-pose",
                              json={"x": first[0], "y": first[1], "theta": first[2]})
-        await asyncio.sleep(WARMUP_S)
+        await asyncio.sleep(warmup)
         drops0 = {sid: p.ring.dropped for sid, p in svc.pipelines.items()}
         frames0 = {sid: p.counters.frames for sid, p in svc.pipelines.items()}
         seq0 = {sid: p.seq for sid, p in svc.pipelines.items()}
@@ -271,24 +272,31 @@ async def _http_load(url: str, seconds: float) -> dict[str, Any]:
 
 
 async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
-    levels = [2, 4] if quick else [int(x) for x in os.environ.get(
-        "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",") if x.strip()]
-    seconds = 4.0 if quick else 30.0
-    http_s = 3.0 if quick else 10.0
-    longest = max(seconds + WARMUP_S + http_s, soak_s + WARMUP_S) + 10
-    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max([*levels, 4 if quick else 16]))
+    if quick:
+        # One short level with the HTTP load inside it: a smoke run of a few seconds.
+        levels: list[int] = []
+        seconds, http_s, warmup, http_n = 2.0, 2.0, 1.5, 2
+    else:
+        levels = [int(x) for x in os.environ.get(
+            "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",") if x.strip()]
+        seconds, http_s, warmup, http_n = 30.0, 10.0, WARMUP_S, 16
+    longest = max(seconds + warmup + http_s, soak_s + warmup) + 5
+    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max([*levels, http_n]))
     port, first = await asyncio.to_thread(emu.start)
     results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count()}
     try:
         with tempfile.TemporaryDirectory() as d:
             for n in levels:
-                results["levels"].append(await _run_level(n, seconds, port, first, Path(d)))
-            http_n = 4 if quick else 16
+                results["levels"].append(
+                    await _run_level(n, seconds, port, first, Path(d), warmup=warmup)
+                )
             results["http"] = await _run_level(http_n, http_s, port, first, Path(d),
-                                               http_seconds=http_s)
+                                               http_seconds=http_s, warmup=warmup)
+            if quick:
+                results["levels"].append(results["http"])
             if soak_s > 0:
                 results["soak"] = await _run_level(16, soak_s, port, first, Path(d),
-                                                   sample_rss_every=30.0)
+                                                   sample_rss_every=30.0, warmup=warmup)
     finally:
         await asyncio.to_thread(emu.stop)
     ok = [lv for lv in results["levels"] if lv["drops"] == 0 and lv["latency_ms_p50"] <= 5.0
@@ -298,7 +306,7 @@ async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    """``quick``: 2 and 4 sensors for a few seconds. Full: 8..32 sensors for 30 s each, the
+    """``quick``: 2 sensors for a few seconds (HTTP load included). Full: 8..32 sensors for 30 s each, the
     HTTP load at 16 sensors; a 10-minute RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600."""
     soak = float(os.environ.get("ROOMPOSE_BENCH_SOAK_S", "0") or 0)
     runner_kw: dict[str, Any] = {}

@@ -80,9 +80,6 @@ class Metrics:
         self.poses = Counter(
             "roompose_poses", "Poses produced, by status", ["sensor", "status"], registry=self.registry
         )
-        self.http_errors = Counter(
-            "roompose_http_errors", "HTTP error responses", ["code"], registry=self.registry
-        )
 
     def attach(self, snapshot: Callable[[], dict[str, Any]]) -> None:
         self.registry.register(_LiveCollector(snapshot))

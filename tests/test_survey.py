@@ -166,3 +166,28 @@ def test_standard_frame_without_marker_puts_the_long_side_along_x() -> None:
     std = _standard_frame(pts)
     assert std.marker is None
     assert abs(abs(float(std.transform[2])) - math.pi / 2) < 1e-3
+
+
+def test_people_walking_during_the_survey_do_not_become_walls() -> None:
+    from roompose.sim import DriveTrajectory, simulate_frames
+
+    room = H.paper_room()
+    traj = DriveTrajectory.through_room(room, speed=1.0, yaw_rate=0.8, duration=41.0, seed=8)
+    frames = simulate_frames(room, traj, 320, seed=9, people=4)
+    res = build_reference_room([f.scan for f in frames], "busy", train=False)
+    assert res.points is not None
+    # Someone stands at the sensor for a while (blinded frames): the survey re-finds the
+    # vehicle after the gap instead of losing the map.
+    assert res.meta["frames"] < 320
+    _, fit = H.rms_to_truth(res.points[:, :2], room)
+    assert math.hypot(fit[0], fit[1]) < 0.02 and abs(fit[2]) < math.radians(0.3)
+    from scipy.spatial import cKDTree
+
+    from roompose.core import se2
+
+    tp, _ = H.truth_reference(room)
+    d, _ = cKDTree(tp).query(se2.transform_points(fit, res.points[:, :2]))
+    # People walk the same paths again and again; free space seen through their positions
+    # outvotes their returns. A person who stood still long enough may leave a few points.
+    assert float(np.mean(d > 0.03)) < 0.01, np.sort(d)[-20:]
+    assert float(np.median(d)) < 0.003

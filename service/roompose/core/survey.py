@@ -43,6 +43,9 @@ from roompose.core.types import FloatArray, Pose2D, Scan, wrap_angle
 from roompose.errors import RoomValidationError, SurveyError
 
 MIN_POINTS = 60
+#: Free-space evidence is gathered from every FREE_STRIDE-th frame (it only has to outvote
+#: transient returns, not measure anything).
+FREE_STRIDE = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -242,8 +245,18 @@ def _align_sequential(
         full = deskew(f.xy, f.times, tw)
         pts = align.subsample(full, max_points)
         # Nothing is known about the new frame but the prediction: brute force around it.
-        span = np.array([0.2, 0.2, math.radians(6.0)])
         coarse = pts[:: max(1, len(pts) // 64)]
+        if dt > 0.5:
+            # After a gap (frames blinded by someone standing at the sensor, dropped frames)
+            # the vehicle may be anywhere near: a wide coarse search first.
+            g13 = np.linspace(-1.0, 1.0, 13)
+            wx_, wy_, wt_ = np.meshgrid(g13, g13, g13, indexing="ij")
+            wide = np.column_stack([wx_.ravel(), wy_.ravel(), wt_.ravel()])
+            reach = min(3.0, 0.3 + 1.5 * dt)
+            cand = poses[k - 1][None, :] + wide * np.array([reach, reach, math.radians(45.0)])
+            e = align.pose_errors(fld, coarse, cand, 0.3)
+            pred = cand[int(np.argmin(e))]
+        span = np.array([0.2, 0.2, math.radians(6.0)])
         cand = pred[None, :] + unit * span[None, :]
         e = align.pose_errors(fld, coarse, cand, 0.15)
         start = cand[int(np.argmin(e))]
@@ -345,6 +358,7 @@ def _realign(
 def aggregate(
     world: FloatArray, frame_id: NDArray[np.int64], n_frames: int, *, res: float = 0.02,
     min_frames: int | None = None, band: float = 0.05, nms: float = 0.12,
+    free: Sequence[FloatArray] | None = None,
 ) -> FloatArray:
     """Robust boundary points [x, y, sigma] from all returns in the room frame.
 
@@ -352,6 +366,10 @@ def aggregate(
     normal (non-maximum suppression, as in an edge detector); every return is assigned to its
     nearest skeleton cell and offset along that cell's normal; the median offset and the
     1.4826·MAD of the offsets are the cell's robust centre and sigma.
+
+    ``free`` (one array per frame): points the frame's beams passed through on their way to
+    a return. A cell seen *through* more than twice as often as it was hit is not part of the
+    room — a person walking the same way again and again, a door that stood open.
     """
     if min_frames is None:
         min_frames = max(5, int(0.03 * n_frames))
@@ -411,11 +429,44 @@ def aggregate(
     pair = np.unique(gi.astype(np.int64) * (n_frames + 1) + fr)
     frames_per = np.bincount(pair // (n_frames + 1), minlength=len(uniq))
     keep = frames_per >= min_frames
+    if free is not None:
+        seen_through = np.zeros(h * w)
+        for fp in free:  # one bincount per frame: distinct frames per cell
+            inside = (fp[:, 0] >= lo[0]) & (fp[:, 1] >= lo[1])
+            fx = ((fp[inside, 0] - lo[0]) / res).astype(np.int64)
+            fy = ((fp[inside, 1] - lo[1]) / res).astype(np.int64)
+            ok_ = (fx < w) & (fy < h)
+            seen_through[np.unique(fy[ok_] * w + fx[ok_])] += 1
+        # The beams were thinned (every 4th beam of every FREE_STRIDE-th frame): a cell's
+        # neighbourhood stands for it, and the count is scaled back by the frame stride.
+        through = FREE_STRIDE * ndimage.maximum_filter(seen_through.reshape(h, w), size=3).ravel()
+        keep &= through[uniq] <= 2 * frames_per
     u = uniq[keep]
     px = lo[0] + (u % w + 0.5) * res + med[keep] * cnx.ravel()[u]
     py = lo[1] + (u // w + 0.5) * res + med[keep] * cny.ravel()[u]
     sig = np.maximum(1.4826 * mad[keep], 1e-4)
     return np.column_stack([px, py, sig])
+
+
+def _free_space(frames: list[_Frame], poses: FloatArray, tw: FloatArray, good: NDArray[np.bool_],
+                step: float = 0.1, margin: float = 0.3) -> list[FloatArray]:
+    """Points along the beams of every ``FREE_STRIDE``-th frame (every 4th steep beam, every
+    ``step`` m, up to ``margin`` before the return): space the sensor saw through."""
+    out: list[FloatArray] = []
+    for k in range(0, len(frames), FREE_STRIDE):
+        if not good[k]:
+            continue
+        f = frames[k]
+        xy = deskew(f.xy[f.steep][::4], f.times[f.steep][::4], tw[k])
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        if len(r) == 0:
+            continue
+        s = np.arange(step, float(r.max()), step)
+        frac = s[None, :] / np.maximum(r[:, None], 1e-9)
+        m = s[None, :] < (r[:, None] - margin)
+        local = (xy[:, None, :] * frac[:, :, None])[m]
+        out.append(_to_world(poses[k], local))
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -670,7 +721,7 @@ def survey(
     world = np.vstack(worlds)
     fid = np.repeat(np.arange(n), [len(w) for w in worlds]).astype(np.int64)
     report("aggregating", n, world)
-    pts = aggregate(world, fid, int(good.sum()))
+    pts = aggregate(world, fid, int(good.sum()), free=_free_space(frames, est, tw, good))
     if len(pts) < 10:
         raise SurveyError("the frames do not agree on a boundary (fewer than 10 reference points)")
 

@@ -82,13 +82,46 @@ def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
 
     Within one revolution |ω·t| stays small (7.5° at 60°/s), so sin and cos come from their
     Taylor series (error < 1e-9), which is several times cheaper than the transcendental calls.
+    While turning, exp(t·ξ) ⊕ p is a rotation by ω·t about the instantaneous centre of rotation
+    κ = i·v/ω (points as complex numbers), so the map is ``E·(p − κ) + κ`` with E = e^{iωt}:
+    three complex operations instead of a dozen real ones for the translation part.
     """
     vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
     if vx == 0.0 and vy == 0.0 and w == 0.0:
         return pts
+    n = pts.shape[0]
     th = w * times
     th2 = th * th
-    if abs(w) * float(times[-1] if times.shape[0] else 0.0) < 0.5:
+    tmax = float(times[-1]) if n else 0.0
+    # κ is far away for a nearly straight drive: beyond 1e5 m its rounding (1e-11 m) would
+    # still be harmless, but the translation form below is then the better conditioned one.
+    centre = abs(w) * 1e5 > math.hypot(vx, vy)
+    if centre and abs(w) * tmax < 0.5 and pts.flags.c_contiguous and pts.dtype == np.float64:
+        E = np.empty(n, dtype=np.complex128)
+        er, ei = E.real, E.imag
+        # cos θ = 1 - θ²(1/2 - θ²(1/24 - θ²(1/720 - θ²/40320))), sin θ likewise (to θ⁷).
+        u = th2 * (1.0 / 40320.0)
+        np.subtract(1.0 / 720.0, u, out=u)
+        u *= th2
+        np.subtract(1.0 / 24.0, u, out=u)
+        u *= th2
+        np.subtract(0.5, u, out=u)
+        u *= th2
+        np.subtract(1.0, u, out=er)
+        np.multiply(th2, 1.0 / 5040.0, out=u)
+        np.subtract(1.0 / 120.0, u, out=u)
+        u *= th2
+        np.subtract(1.0 / 6.0, u, out=u)
+        u *= th2
+        np.subtract(1.0, u, out=u)
+        np.multiply(th, u, out=ei)
+        kappa = complex(-vy / w, vx / w)
+        z = pts.view(np.complex128).reshape(n)
+        E *= z - kappa
+        E += kappa
+        out: FloatArray = E.view(np.float64).reshape(n, 2)
+        return out
+    if abs(w) * tmax < 0.5:
         # sin θ / θ and (1 - cos θ) / θ² as series, so a = sin θ / ω and b = (1 - cos θ) / ω
         # stay finite for ω → 0.
         sinc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0))
@@ -102,7 +135,7 @@ def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
         a = s / w
         b = (1.0 - c) / w
     px, py = pts[:, 0], pts[:, 1]
-    out = np.empty_like(pts)
-    out[:, 0] = c * px - s * py + (a * vx - b * vy)
-    out[:, 1] = s * px + c * py + (b * vx + a * vy)
-    return out
+    res = np.empty_like(pts)
+    res[:, 0] = c * px - s * py + (a * vx - b * vy)
+    res[:, 1] = s * px + c * py + (b * vx + a * vy)
+    return res

@@ -72,6 +72,14 @@ class RoomField:
         """(3, m) nx, ny, d rows: contiguous rows make the per-frame lookups cheap."""
         return np.ascontiguousarray(self.features[:, 0:3].T)
 
+    @cached_property
+    def features_g(self) -> FloatArray:
+        """(4, m) rows nx, ny, 0, -d: the fit takes them straight into its Jacobian block."""
+        g = np.zeros((4, int(self.features.shape[0])))
+        g[0:2] = self.features[:, 0:2].T
+        g[3] = -self.features[:, 2]
+        return g
+
     @property
     def empty(self) -> bool:
         return bool(self.features.shape[0] == 0)

@@ -120,6 +120,8 @@ class Localizer:
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
+        o = self.options
+        self._floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
         self._table: BeamTable | None = None
         self._blocks = 30_000 if big else 3_000
         self._candidates = 16 if big else 4
@@ -235,21 +237,21 @@ class Localizer:
         K = res.motion_sensitivity
         assert K is not None
         p0 = res.pose
-        prev = tr.pose
-
-        def world(body: FloatArray, th: float) -> FloatArray:
-            c, s = math.cos(th), math.sin(th)
-            return np.array([c * body[0] - s * body[1], s * body[0] + c * body[1], body[2]])
-
-        f0 = world(twist, float(p0[2]))
-        A = np.eye(3) + K / dt
+        # Scalar math on the 3-vectors: a numpy call per 3x3 operation costs more than the work.
+        c, s = math.cos(float(p0[2])), math.sin(float(p0[2]))
+        fb = twist_between(tr.pose, p0, dt).tolist()
+        tb = twist.tolist()
+        # World-frame twist difference f(p0) - f0 (the rotation is the same for both).
+        dvx, dvy = fb[0] - tb[0], fb[1] - tb[1]
+        df = (c * dvx - s * dvy, s * dvx + c * dvy, fb[2] - tb[2])
+        Kd = K * (1.0 / dt)
+        A = Kd + np.eye(3)
         Ai = _inv3_general(A)
         # One Newton step from p0: a second one left the benchmark errors unchanged.
-        f = world(twist_between(prev, p0, dt), float(p0[2]))
-        r = -(K @ (f - f0))
-        p = p0 + Ai @ r
+        k = K.tolist()
+        r = [-(k[i][0] * df[0] + k[i][1] * df[1] + k[i][2] * df[2]) for i in range(3)]
+        p = p0 + Ai @ np.array(r)
         # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
-        Kd = K / dt
         cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
         return p, 0.5 * (cov + cov.T)
 
@@ -275,8 +277,9 @@ class Localizer:
             # The motion changed within the scan (start of a turn, braking): the predicted
             # twist is wrong, so fit the pose and the twist jointly from here.
             hyps = [(pred, twist)]
-            if abs(twist[2]) > 0.1 or math.hypot(twist[0], twist[1]) > 0.3:
-                # ... or the turn / drive has just ended: also try the motion without it.
+            if abs(twist[2]) > 0.1:
+                # ... or the turn has just ended: also try the motion without it. (Without a
+                # turn this hypothesis would repeat the first one.)
                 still = np.array([twist[0], twist[1], 0.0])
                 hyps.append((advance(tr.pose, still, dt), still))
             best: tuple[gn.FitResult, FloatArray] | None = None
@@ -311,7 +314,7 @@ class Localizer:
             res.matched_ratio >= self.options.min_matched
             and math.hypot(jump[0], jump[1]) <= self.options.max_jump_xy
             and abs(jump[2]) <= self.options.max_jump_theta
-            and bool(np.all(np.isfinite(res.covariance)))
+            and math.isfinite(float(res.covariance.sum()))
         )
         if not ok:
             self._bad += 1
@@ -334,9 +337,9 @@ class Localizer:
             if np.isfinite(var_v) and np.isfinite(var_w):
                 tw[0:2] *= v2 / (v2 + var_v) if v2 > 0 else 0.0
                 tw[2] *= w2 / (w2 + var_w) if w2 > 0 else 0.0
-        est = self._estimate(res, scan.stamp_ms, "tracking")
-        self._track = _Track(res.pose.copy(), self._sensor_cov(res), scan.stamp_ms, tw, True,
-                             res.matched_ratio)
+        sc = self._sensor_cov(res)
+        est = self._estimate(res, scan.stamp_ms, "tracking", cov=sc.copy())
+        self._track = _Track(res.pose.copy(), sc, scan.stamp_ms, tw, True, res.matched_ratio)
         self._last_known = res.pose.copy()
         self._ever = True
         return est
@@ -396,18 +399,17 @@ class Localizer:
         )
 
     def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
-        o = self.options
-        floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
-        cov: FloatArray = res.covariance + floor
+        cov: FloatArray = res.covariance + self._floor
         return cov
 
     def _estimate(
         self, res: gn.FitResult, stamp: int, status: PoseStatus, ambiguous: bool = False,
-        reason: str | None = None,
+        reason: str | None = None, cov: FloatArray | None = None,
     ) -> PoseEstimate:
         bound = crlb(res.crlb_information)
         deg = degeneracy(bound)
-        cov = self._sensor_cov(res)
+        if cov is None:
+            cov = self._sensor_cov(res)
         est = PoseEstimate(
             pose=self._vehicle(res.pose),
             covariance=cov,

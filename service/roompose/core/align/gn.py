@@ -57,9 +57,7 @@ class FitResult:
 
 def _solve3(m: FloatArray) -> tuple[float, float, float] | None:
     """Solve H d = -g for the 3x4 block [H | g] with Cramer's rule (np.linalg is ~20 µs here)."""
-    a, b, c, g0 = m[0]
-    _, d, e, g1 = m[1]
-    _, _, f, g2 = m[2]
+    (a, b, c, g0), (_, d, e, g1), (_, _, f, g2) = m.tolist()
     A = d * f - e * e
     B = c * e - b * f
     C = b * e - c * d
@@ -79,8 +77,7 @@ def _solve3(m: FloatArray) -> tuple[float, float, float] | None:
 
 def inv3(h: FloatArray) -> FloatArray | None:
     """Inverse of a symmetric positive-definite 3x3 matrix by its adjugate (None if singular)."""
-    a, b, c = float(h[0, 0]), float(h[0, 1]), float(h[0, 2])
-    d, e, f = float(h[1, 1]), float(h[1, 2]), float(h[2, 2])
+    (a, b, c), (_, d, e), (_, _, f) = h.tolist()
     A = d * f - e * e
     B = c * e - b * f
     C = b * e - c * d
@@ -94,6 +91,10 @@ def inv3(h: FloatArray) -> FloatArray | None:
     return np.array([[A * k, B * k, C * k], [B * k, D * k, E * k], [C * k, E * k, F * k]])
 
 
+class _Outside(Exception):
+    """A point fell outside the field's grid (``_linearise`` with ``check``)."""
+
+
 def _linearise(
     field: RoomField,
     px: FloatArray,
@@ -101,8 +102,11 @@ def _linearise(
     pose: FloatArray,
     inv_scale: float,
     inv_r2: FloatArray | None = None,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), weights, rx, ry.
+    times: FloatArray | None = None,
+    check: bool = False,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray | None]:
+    """One pass: returns [H | g] (3x4), G (4,n: nx, ny, de/dθ, e), weights, rx, ry, and with
+    ``times`` Σ w t J Jᵀ (3x3, the fit's sensitivity to the de-skew twist) from the same product.
 
     With ``inv_r2`` the returned ``rx`` is replaced by cos²(incidence) per point (the
     statistics need it and the pose update does not need rx), saving a recomputation.
@@ -110,42 +114,54 @@ def _linearise(
     With ``inv_r2`` (1/range² per point) each residual is weighted by its noise: a range error
     moves a point along its beam, so its distance to the wall varies with σ·cos(incidence);
     grazing beams are precise across the wall (capped at ``MIN_COS_INCIDENCE``).
+
+    With ``check`` a point outside the grid raises ``_Outside`` (four reductions, cheaper than
+    masking every point up front); without it the caller guarantees every point is inside.
     """
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    rx = c * px - s * py
-    ry = s * px + c * py
+    rx = c * px
+    rx -= s * py
+    ry = s * px
+    ry += c * py
     inv = 1.0 / field.res
-    w = field.shape[1]
-    # Grid coordinates with the cell scale folded into the scalars; the caller keeps points
-    # inside the grid, so one clipped take on the flat index suffices.
+    h, w = field.shape
+    # Grid coordinates with the cell scale folded into the scalars; one clipped take on the
+    # flat index then suffices.
     gi = (ry * inv + (pose[1] - field.origin[1]) * inv).astype(np.intp)
     gj = (rx * inv + (pose[0] - field.origin[0]) * inv).astype(np.intp)
+    if check and (min(int(gi.min()), int(gj.min())) < 0 or int(gi.max()) >= h or int(gj.max()) >= w):
+        raise _Outside
     gi *= w
     gi += gj
     fid = field.nearest_flat.take(gi, mode="clip")
-    f = field.features_t.take(fid, axis=1)
-    G = np.empty((4, px.shape[0]))
-    G[0:2] = f[0:2]
+    n = px.shape[0]
+    # Rows nx, ny, (unused), -d of the features land straight in G.
+    G = np.empty((4, n))
+    field.features_g.take(fid, axis=1, out=G, mode="clip")
     nx, ny = G[0], G[1]
-    np.multiply(ny, rx, out=G[2])
-    G[2] -= nx * ry
-    # e = n·(R p + t) - d, with n·t - d folded per point into one fused expression.
-    np.multiply(nx, rx + pose[0], out=G[3])
-    G[3] += ny * (ry + pose[1])
-    G[3] -= f[2]
     if field.n_lines >= 0:
         ci = np.flatnonzero(fid >= field.n_lines)
         if ci.size:
-            # Reflector posts: exact point-to-circle residual, normal from the centre.
-            crx, cry = rx[ci], ry[ci]
-            dx = crx + (pose[0] - f[0, ci])
-            dy = cry + (pose[1] - f[1, ci])
+            # Reflector posts: exact point-to-circle residual, normal from the centre (the
+            # centre is in G[0:2], the radius is -G[3] until the fix-up here).
+            cx, cy, rad = G[0, ci], G[1, ci], -G[3, ci]
+            dx = rx[ci] + (pose[0] - cx)
+            dy = ry[ci] + (pose[1] - cy)
             dist = np.maximum(np.hypot(dx, dy), 1e-9)
             cnx, cny = dx / dist, dy / dist
             G[0, ci] = cnx
             G[1, ci] = cny
-            G[2, ci] = cny * crx - cnx * cry
-            G[3, ci] = dist - f[2, ci]
+            # The line formula below adds n·p_world = dist + n·c; leave dist - radius.
+            G[3, ci] = -rad - (cnx * cx + cny * cy)
+    np.multiply(ny, rx, out=G[2])
+    G[2] -= nx * ry
+    # e = n·(R p + t) - d.
+    t = rx + pose[0]
+    t *= nx
+    G[3] += t
+    np.add(ry, pose[1], out=t)
+    t *= ny
+    G[3] += t
     u = G[3] * inv_scale
     u *= u
     np.subtract(1.0, u, out=u)
@@ -158,8 +174,24 @@ def _linearise(
         cb *= inv_r2
         u /= cb + MIN_COS_INCIDENCE**2
         rx = cb
-    m = (G[0:3] * u) @ G.T
-    return m, G, u, rx, ry
+    if times is None:
+        m = (G[0:3] * u) @ G.T
+        return m, G, u, rx, ry, None
+    W = np.empty((6, n))
+    np.multiply(G[0:3], u, out=W[0:3])
+    np.multiply(W[0:3], times, out=W[3:6])
+    M = W @ G.T
+    return M[0:3], G, u, rx, ry, M[3:6, 0:3]
+
+
+def _inside(field: RoomField, px: FloatArray, py: FloatArray, pose: FloatArray, lim: float) -> np.ndarray:
+    """Points at least ``lim`` inside the field's grid at ``pose``."""
+    hh, ww = field.shape
+    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
+    gx = c0 * px - s0 * py + (pose[0] - field.origin[0])
+    gy = s0 * px + c0 * py + (pose[1] - field.origin[1])
+    inside: np.ndarray = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
+    return inside
 
 
 def fit(
@@ -189,8 +221,9 @@ def fit(
     if n < 3 or field.features.shape[0] == 0:
         return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
                          np.zeros(n, dtype=bool))
-    # Keep the points that fall inside the field's grid at the initial pose (with half the
-    # margin to spare for the motion of the fit), so the lookups need no per-axis clipping.
+    # Points that leave the field's grid are dropped (with a margin to spare for the motion
+    # of the fit) and count as unmatched. A sensor far from the grid's border needs no check;
+    # otherwise each pass checks its grid indices and the points are masked only when needed.
     if ranges is None:
         ranges = np.hypot(pts[:, 0], pts[:, 1])
     hh, ww = field.shape
@@ -198,44 +231,42 @@ def fit(
     reach = float(ranges.max()) + lim
     ox, oy = pose[0] - field.origin[0], pose[1] - field.origin[1]
     n_total = n  # points beyond the field's grid count as unmatched
-    if ox - reach < 0 or oy - reach < 0 or ox + reach > ww * field.res or oy + reach > hh * field.res:
-        c0, s0 = math.cos(pose[2]), math.sin(pose[2])
-        gx = c0 * pts[:, 0] - s0 * pts[:, 1] + ox
-        gy = s0 * pts[:, 0] + c0 * pts[:, 1] + oy
-        inside = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
-    else:
-        inside = None  # every point is inside whatever the heading
-    if inside is not None and not inside.all():
-        pts = pts[inside]
-        ranges = ranges[inside]
-        if times is not None:
-            times = times[inside]
-        n = int(pts.shape[0])
-        if n < 3:
-            return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
-                             np.zeros(n, dtype=bool))
+    check = ox - reach < 0 or oy - reach < 0 or ox + reach > ww * field.res or oy + reach > hh * field.res
     px_all = np.ascontiguousarray(pts[:, 0])
     py_all = np.ascontiguousarray(pts[:, 1])
     ir2_all = 1.0 / np.maximum(ranges, 1e-3) ** 2 if opt.incidence_weights else None
-    if n > 2 * opt.coarse_points:
-        step = n // opt.coarse_points
-        px_c, py_c = px_all[::step], py_all[::step]
-        ir2_c = ir2_all[::step] if ir2_all is not None else None
-    else:
-        px_c, py_c, ir2_c = px_all, py_all, ir2_all
+    step = n // opt.coarse_points if n > 2 * opt.coarse_points else 1
     scale = max(scale_start if scale_start is not None else opt.scale_start, opt.scale_final)
     converged = False
     # A good prior (tracking) starts straight on every point at the final scale.
-    fine = px_c is px_all or scale <= 1.5 * opt.scale_final
+    fine = step == 1 or scale <= 1.5 * opt.scale_final
     if fine:
         scale = opt.scale_final
     it = 0
     m = G = np.zeros((4, 0))
     u = rx = ry = np.zeros(0)
+    mt: FloatArray | None = None
     while it < opt.max_iterations:
+        if fine or step == 1:
+            px, py, ir2, tt = px_all, py_all, ir2_all, times
+        else:
+            px, py = px_all[::step], py_all[::step]
+            ir2 = ir2_all[::step] if ir2_all is not None else None
+            tt = None
+        try:
+            m, G, u, rx, ry, mt = _linearise(field, px, py, pose, 1.0 / scale, ir2, tt, check)
+        except _Outside:
+            keep = _inside(field, px_all, py_all, pose, lim)
+            px_all, py_all, ranges = px_all[keep], py_all[keep], ranges[keep]
+            ir2_all = ir2_all[keep] if ir2_all is not None else None
+            times = times[keep] if times is not None else None
+            n = int(px_all.shape[0])
+            if n < 3:
+                return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n_total, 0, math.inf, it,
+                                 False, np.zeros(n, dtype=bool))
+            step = n // opt.coarse_points if n > 2 * opt.coarse_points else 1
+            continue
         it += 1
-        px, py, ir2 = (px_all, py_all, ir2_all) if fine else (px_c, py_c, ir2_c)
-        m, G, u, rx, ry = _linearise(field, px, py, pose, 1.0 / scale, ir2)
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2 * (px.shape[0] / n))
         d = _solve3(m)
@@ -251,7 +282,7 @@ def fit(
             # Tracking from a good prediction: the problem is linear to well below the noise
             # over a step this small, so the step is the solution. Move the residuals with it
             # (e += J·d) and take the statistics from this pass instead of another one.
-            G[3] += d[0] * G[0] + d[1] * G[1] + d[2] * G[2]
+            G[3] += np.array(d) @ G[0:3]
             converged = True
             break
         if fine and at_final and (small or (abs(d[0]) + abs(d[1]) < 10 * opt.tol_xy
@@ -263,18 +294,27 @@ def fit(
             fine = True
         scale = max(opt.scale_final, scale * 0.5)
     pose[2] = math.remainder(pose[2], 2.0 * math.pi)
-    if not converged or int(G.shape[1]) != n:
-        m, G, u, rx, ry = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final, ir2_all)
+    if not converged or int(G.shape[1]) != n or (times is not None and mt is None):
+        while True:
+            try:
+                m, G, u, rx, ry, mt = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final,
+                                                 ir2_all, times, check)
+                break
+            except _Outside:
+                keep = _inside(field, px_all, py_all, pose, 0.0)
+                px_all, py_all, ranges = px_all[keep], py_all[keep], ranges[keep]
+                ir2_all = ir2_all[keep] if ir2_all is not None else None
+                times = times[keep] if times is not None else None
+                check = False
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2)
     res = _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
-    if times is not None:
+    if mt is not None:
         # A world twist error δ displaces point i by t_i·(δv + δω × r_i): t_i times its own
         # pose Jacobian, so the fitted pose moves by -H⁻¹ Σ w t J Jᵀ δ.
         Hi = inv3(res.information)
         if Hi is not None:
-            Jw = G[0:3] * (u * times)
-            res.motion_sensitivity = Hi @ (Jw @ G[0:3].T)
+            res.motion_sensitivity = Hi @ mt
     return res
 
 
@@ -309,34 +349,39 @@ def _statistics(
     n = G.shape[1]
     e = G[3]
     J = G[0:3]
-    e2 = e * e
-    matched = e2 < opt.inlier**2
+    matched = np.abs(e) < opt.inlier
     n_m = int(np.count_nonzero(matched))
     H = m[:, 0:3].copy()  # includes the prior's information when there is one
-    # Weights of the two other 3x3 products, computed in one matrix product:
+    # The weights of three products in one matrix product with [J; e]:
     # - the sandwich (HC) meat Σ (u e)² J Jᵀ: the estimate's spread from its own residuals, so
     #   heteroscedastic noise (incidence, footprint) is accounted for without a model;
-    # - Censi's bound Σ J Jᵀ / (σ cos β)² over the matched points.
+    # - Censi's bound Σ J Jᵀ / (σ cos β)² over the matched points;
+    # - Σ e² over the matched points (the RMS).
     if opt.incidence_weights:
         cos2 = np.maximum(rx, MIN_COS_INCIDENCE**2)  # _linearise handed cos² over in rx
     else:
-        cosb = J[0] * rx
-        cosb += J[1] * ry
-        cosb *= cosb
-        cos2 = np.maximum(cosb / (ranges * ranges), MIN_COS_INCIDENCE**2)
-    W = np.empty((6, n))
-    np.multiply(J, (u * u) * e2, out=W[0:3])
-    np.multiply(J, matched / (opt.sigma_range**2 * cos2), out=W[3:6])
-    both = W @ J.T
-    S = both[0:3]
-    crlb_info = both[3:6]
+        cos2 = J[0] * rx
+        cos2 += J[1] * ry
+        cos2 /= ranges
+        cos2 *= cos2
+        np.maximum(cos2, MIN_COS_INCIDENCE**2, out=cos2)
+    W = np.empty((7, n))
+    ue = u * e
+    ue *= ue
+    np.multiply(J, ue, out=W[0:3])
+    np.divide(matched, cos2, out=cos2)
+    np.multiply(J, cos2, out=W[3:6])
+    np.multiply(e, matched, out=W[6])
+    both = W @ G.T
+    S = both[0:3, 0:3]
+    crlb_info = both[3:6, 0:3] * (1.0 / opt.sigma_range**2)
     if prior is not None:
         S = S + prior[1] * opt.sigma_range**4
     neff = float(u.sum())
     Hi = inv3(H) if neff > 3 else None
     # The first-order term ignores the 3 fitted parameters; correct its small bias.
     cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0)) if Hi is not None else np.full((3, 3), np.inf)
-    rms = float(math.sqrt(float(e2 @ matched) / n_m)) if n_m else math.inf
+    rms = math.sqrt(max(float(both[6, 3]), 0.0) / n_m) if n_m else math.inf
     return FitResult(
         pose=pose,
         covariance=cov,
@@ -386,23 +431,39 @@ def fit_with_twist(
     reg *= opt.sigma_range**2
     n = int(pts.shape[0])
     step = max(1, n // 300)
+    # While the scale shrinks and the estimate still moves, a subsample is enough; once it
+    # has settled at the final scale, full passes polish it (at least one, so the twist
+    # covariance below is the full scan's).
+    sub = step > 1
+    full_done = 0
+    eye6 = 1e-12 * np.eye(6)
+    pts_sub = np.ascontiguousarray(pts[::step])
+    times_sub = np.ascontiguousarray(times[::step])
     for _ in range(iterations):
-        # While the scale is still wide a subsample is enough; the last steps use every point.
-        k = step if scale > opt.scale_final * 1.0001 else 1
-        pk, tk = (pts[::k], times[::k]) if k > 1 else (pts, times)
+        at_final = scale <= opt.scale_final * 1.0001
+        k = step if sub else 1
+        pk, tk = (pts_sub, times_sub) if sub else (pts, times)
         q = deskew(pk, tk, xi)
         px = np.ascontiguousarray(q[:, 0])
         py = np.ascontiguousarray(q[:, 1])
         ir2 = 1.0 / np.maximum(px * px + py * py, 1e-6) if opt.incidence_weights else None
-        _, G, u, _, _ = _linearise(field, px, py, pose, 1.0 / scale, ir2)
+        _, G, u, _, _, _ = _linearise(field, px, py, pose, 1.0 / scale, ir2)
         c, s = math.cos(pose[2]), math.sin(pose[2])
-        # Normal in the sensor frame: Rᵀ n.
-        snx = c * G[0] + s * G[1]
-        sny = -s * G[0] + c * G[1]
-        J = np.vstack([G[0], G[1], G[2], tk * snx, tk * sny, tk * G[2]])
-        Jw = J * u
-        H = Jw @ J.T
-        g = Jw @ G[3]
+        # Rows: the pose Jacobian, the twist Jacobian (t times the normal in the sensor frame,
+        # Rᵀ n, and t·de/dθ), the residual; one product gives H and g.
+        m = px.shape[0]
+        J = np.empty((7, m))
+        J[0:3] = G[0:3]
+        np.multiply(G[0], c, out=J[3])
+        J[3] += s * G[1]
+        np.multiply(G[1], c, out=J[4])
+        J[4] -= s * G[0]
+        J[3:5] *= tk
+        np.multiply(G[2], tk, out=J[5])
+        J[6] = G[3]
+        Hg = (J[0:6] * u) @ J.T
+        H = Hg[:, 0:6]
+        g = Hg[:, 6]
         # Priors keep their weight relative to the data when it is subsampled.
         H[3:, 3:] += np.diag(reg / k)
         g[3:] += reg / k * (xi - xi0)
@@ -411,15 +472,31 @@ def fit_with_twist(
             H[0:3, 0:3] += pm[:, 0:3]
             g[0:3] += pm[:, 3]
         try:
-            d = -np.linalg.solve(H + 1e-12 * np.eye(6), g)
+            d = -np.linalg.solve(H + eye6, g)
         except np.linalg.LinAlgError:
             break
         pose += d[0:3]
         xi += d[3:6]
-        if scale <= opt.scale_final * 1.0001 and abs(d[0]) + abs(d[1]) < 1e-4 and abs(d[2]) < 1e-5:
-            break
+        dxy, dth = abs(d[0]) + abs(d[1]), abs(d[2])
+        if not sub:
+            full_done += 1
+            if at_final and dxy < 1e-4 and dth < 1e-5:
+                break
+        elif at_final and dxy < 1e-3 and dth < 1e-4:
+            sub = False
         # Anneal slowly: six parameters need a few steps per scale to settle.
         scale = max(opt.scale_final, scale * 0.7)
+    if full_done == 0 and step > 1:
+        # Out of iterations on the subsample: the twist covariance needs the full scan's H.
+        q = deskew(pts, times, xi)
+        _, G, u, _, _, _ = _linearise(field, np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
+                                      pose, 1.0 / scale)
+        c, s = math.cos(pose[2]), math.sin(pose[2])
+        J = np.vstack([G[0:3], times * (c * G[0] + s * G[1]), times * (c * G[1] - s * G[0]), times * G[2]])
+        H = (J * u) @ J.T
+        H[3:, 3:] += np.diag(reg)
+        if prior is not None:
+            H[0:3, 0:3] += prior[1] * opt.sigma_range**2
     q = deskew(pts, times, xi)
     res = fit(field, q, pose, opt, scale_start=opt.scale_final, prior=prior)
     try:

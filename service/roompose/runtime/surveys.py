@@ -20,6 +20,7 @@ from typing import Any
 
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.runtime import workers as W
+from roompose.runtime.orphan import die_with_parent
 from roompose.runtime.pipeline import Frame, SensorPipeline
 from roompose.store import RoomStore
 
@@ -33,6 +34,7 @@ MIN_FRAMES = 8
 
 def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> None:
     """Survey-builder process: scans in, progress messages and a room document out."""
+    die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops (kills) the builder
     try:
         from roompose.core.room import room_to_doc

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation, Scan
+from roompose.runtime.orphan import die_with_parent
 
 log = logging.getLogger("roompose.workers")
 
@@ -131,6 +132,7 @@ _METHOD = {"name": "default"}
 
 def w_init(method: str) -> None:
     _METHOD["name"] = method
+    die_with_parent()
     # Ctrl-C / SIGTERM reach the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)

@@ -58,11 +58,11 @@ class RoomField:
     def n_circles(self) -> int:
         return 0 if self.n_lines < 0 else int(self.features.shape[0]) - self.n_lines
 
-    @property
+    @cached_property
     def shape(self) -> tuple[int, int]:
         return (int(self.nearest.shape[0]), int(self.nearest.shape[1]))
 
-    @property
+    @cached_property
     def nearest_flat(self) -> NDArray[np.int32]:
         flat: NDArray[np.int32] = self.nearest.reshape(-1)
         return flat

@@ -32,7 +32,7 @@ from roompose.core.fields import RoomField, build_field, room_symmetries
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
-from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan
+from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan, wrap_angle
 from roompose.core.uncertainty import crlb, degeneracy, quality, safe_inverse
 
 
@@ -120,6 +120,7 @@ class Localizer:
         self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
         self._mount = np.asarray(self.options.mount, dtype=np.float64)
         self._mount_inv = inverse(self._mount)
+        self._mounted = bool(np.any(self._mount != 0.0))
         o = self.options
         self._floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
         self._table: BeamTable | None = None
@@ -159,7 +160,10 @@ class Localizer:
 
     # -- internals ------------------------------------------------------------------------
     def _vehicle(self, sensor_pose: FloatArray) -> Pose2D:
-        return Pose2D.from_array(compose(sensor_pose, self._mount_inv))
+        if self._mounted:
+            return Pose2D.from_array(compose(sensor_pose, self._mount_inv))
+        x, y, th = sensor_pose.tolist()
+        return Pose2D(x, y, wrap_angle(th))
 
     def _status_without_pose(self) -> PoseStatus:
         if self._fails >= self.options.lost_after:
@@ -325,18 +329,21 @@ class Localizer:
         if joint_twist is not None:
             tw = joint_twist
         elif 0 < dt <= 0.5:
-            tw = twist_between(tr.pose, res.pose, dt)
-            if math.hypot(tw[0], tw[1]) > self.options.max_velocity:
-                tw = np.zeros(3)
+            vx, vy, w = twist_between(tr.pose, res.pose, dt).tolist()
+            if math.hypot(vx, vy) > self.options.max_velocity:
+                vx = vy = w = 0.0
             # Shrink the finite-difference twist by its own noise (Wiener): poses a few tenths
             # of a millimetre apart would otherwise feed their noise back through the de-skew.
-            var_v = 2.0 * (res.covariance[0, 0] + res.covariance[1, 1]) / (dt * dt)
-            var_w = 2.0 * res.covariance[2, 2] / (dt * dt)
-            v2 = tw[0] ** 2 + tw[1] ** 2
-            w2 = tw[2] ** 2
-            if np.isfinite(var_v) and np.isfinite(var_w):
-                tw[0:2] *= v2 / (v2 + var_v) if v2 > 0 else 0.0
-                tw[2] *= w2 / (w2 + var_w) if w2 > 0 else 0.0
+            (cxx, _, _), (_, cyy, _), (_, _, ctt) = res.covariance.tolist()
+            var_v = 2.0 * (cxx + cyy) / (dt * dt)
+            var_w = 2.0 * ctt / (dt * dt)
+            v2 = vx * vx + vy * vy
+            w2 = w * w
+            if math.isfinite(var_v) and math.isfinite(var_w):
+                kv = v2 / (v2 + var_v) if v2 > 0 else 0.0
+                vx, vy = vx * kv, vy * kv
+                w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
+            tw = np.array([vx, vy, w])
         sc = self._sensor_cov(res)
         est = self._estimate(res, scan.stamp_ms, "tracking", cov=sc.copy())
         self._track = _Track(res.pose.copy(), sc, scan.stamp_ms, tw, True, res.matched_ratio)

@@ -42,11 +42,13 @@ class BeamTable:
     angle_step: float
     cos: FloatArray
     sin: FloatArray
+    index: np.ndarray  # 0 .. n-1 (intp)
 
     @staticmethod
     def for_scan(scan: Scan) -> BeamTable:
-        a = scan.angle_start + scan.angle_step * np.arange(scan.n, dtype=np.float64)
-        return BeamTable(scan.n, scan.angle_start, scan.angle_step, np.cos(a), np.sin(a))
+        i = np.arange(scan.n)
+        a = scan.angle_start + scan.angle_step * i.astype(np.float64)
+        return BeamTable(scan.n, scan.angle_start, scan.angle_step, np.cos(a), np.sin(a), i)
 
     def matches(self, scan: Scan) -> bool:
         return (self.n == scan.n and self.angle_start == scan.angle_start
@@ -61,15 +63,22 @@ def prefilter(
     r_all = scan.ranges
     valid = r_all >= scan.range_min  # NaN compares False (and does not warn)
     valid &= r_all <= scan.range_max
-    idx = np.flatnonzero(valid)
-    n = idx.shape[0]
-    r = r_all.take(idx).astype(np.float64, copy=False)
     if table is None or not table.matches(scan):
         table = BeamTable.for_scan(scan)
-    times: FloatArray = idx.astype(np.float64) * float(scan.time_increment)
+    # Every beam returns in a closed room: then the beam index is the position and there
+    # are no gaps to look for.
+    dense = bool(valid.all())
+    if dense:
+        idx = table.index
+        r = r_all.astype(np.float64, copy=False)
+    else:
+        idx = np.flatnonzero(valid)
+        r = r_all.take(idx).astype(np.float64, copy=False)
+    n = idx.shape[0]
+    inc = float(scan.time_increment)
     if n < 3:
         xy = np.column_stack([r * table.cos[idx], r * table.sin[idx]])
-        return FilteredPoints(xy, r, times, idx, n)
+        return FilteredPoints(xy, r, idx * inc, idx, n)
     # Neighbours in beam order; a missing beam between two valid ones also counts as a gap.
     # A smooth wall seen obliquely changes range by about r·Δφ·tan(incidence) per beam, so
     # coarse scanners (1° steps) get a proportionally larger threshold (tan 72° ≈ 3).
@@ -80,20 +89,22 @@ def prefilter(
     np.maximum(thr, opt.jump_abs, out=thr)
     ext = np.empty(n + 1, dtype=bool)  # ext[i]: discontinuity between point i-1 and i
     np.greater(step, thr, out=ext[1:n])
-    ext[1:n] |= (idx[1:] - idx[:-1]) > 1
+    if not dense:
+        ext[1:n] |= (idx[1:] - idx[:-1]) > 1
     if scan.angle_step * scan.n >= 2 * np.pi - 1e-6:
         # A full revolution wraps: the last beam neighbours the first.
-        wstep = abs(float(r[-1] - r[0]))
-        wrap = bool(wstep > max(opt.jump_abs, k * min(r[-1], r[0])))
-        wrap |= bool(idx[0] != 0 or idx[-1] != scan.n - 1)
+        r0, r1 = float(r[0]), float(r[-1])
+        wrap = abs(r1 - r0) > max(opt.jump_abs, k * min(r1, r0))
+        wrap |= not dense and bool(idx[0] != 0 or idx[-1] != scan.n - 1)
     else:
         wrap = True
     ext[0] = ext[n] = wrap
     bad = (ext[:-1] | ext[1:]) if opt.drop_edges else (ext[:-1] & ext[1:])
     keep = np.flatnonzero(~bad)
-    ki = idx.take(keep)
+    ki = keep if dense else idx.take(keep)
     rk = r.take(keep)
     xy = np.empty((ki.shape[0], 2))
     np.multiply(rk, table.cos.take(ki), out=xy[:, 0])
     np.multiply(rk, table.sin.take(ki), out=xy[:, 1])
-    return FilteredPoints(xy, rk, times.take(keep), ki, n)
+    times: FloatArray = np.asarray(ki * inc, dtype=np.float64)
+    return FilteredPoints(xy, rk, times, ki, n)

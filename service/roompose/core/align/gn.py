@@ -129,7 +129,8 @@ def _linearise(
     # flat index then suffices.
     gi = (ry * inv + (pose[1] - field.origin[1]) * inv).astype(np.intp)
     gj = (rx * inv + (pose[0] - field.origin[0]) * inv).astype(np.intp)
-    if check and (min(int(gi.min()), int(gj.min())) < 0 or int(gi.max()) >= h or int(gj.max()) >= w):
+    # Viewed unsigned, a negative index is huge: one reduction per axis checks both bounds.
+    if check and (int(gi.view(np.uintp).max()) >= h or int(gj.view(np.uintp).max()) >= w):
         raise _Outside
     gi *= w
     gi += gj
@@ -175,12 +176,12 @@ def _linearise(
         u /= cb + MIN_COS_INCIDENCE**2
         rx = cb
     if times is None:
-        m = (G[0:3] * u) @ G.T
+        m = np.inner(G[0:3] * u, G)
         return m, G, u, rx, ry, None
     W = np.empty((6, n))
     np.multiply(G[0:3], u, out=W[0:3])
     np.multiply(W[0:3], times, out=W[3:6])
-    M = W @ G.T
+    M = np.inner(W, G)
     return M[0:3], G, u, rx, ry, M[3:6, 0:3]
 
 
@@ -308,13 +309,11 @@ def fit(
                 check = False
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2)
-    res = _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
-    if mt is not None:
+    res, Hi = _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
+    if mt is not None and Hi is not None:
         # A world twist error δ displaces point i by t_i·(δv + δω × r_i): t_i times its own
         # pose Jacobian, so the fitted pose moves by -H⁻¹ Σ w t J Jᵀ δ.
-        Hi = inv3(res.information)
-        if Hi is not None:
-            res.motion_sensitivity = Hi @ mt
+        res.motion_sensitivity = Hi @ mt
     return res
 
 
@@ -323,13 +322,15 @@ def _with_prior(
 ) -> FloatArray:
     """Add the prior's information (scaled to the unit-weight normal equations) to [H | g]."""
     p_pose, p_info = prior
-    diff = pose - p_pose
-    diff[2] = math.remainder(float(diff[2]), 2.0 * math.pi)
-    out = m.copy()
-    pi = p_info * var
-    out[:, 0:3] += pi
-    out[:, 3] += pi @ diff
-    return out
+    x, y, th = pose.tolist()
+    px, py, pth = p_pose.tolist()
+    dx, dy, dth = x - px, y - py, math.remainder(th - pth, 2.0 * math.pi)
+    (a, b, c), (d, e, f), (g, h, k) = (p_info * var).tolist()
+    add = np.array([[a, b, c, a * dx + b * dy + c * dth],
+                    [d, e, f, d * dx + e * dy + f * dth],
+                    [g, h, k, g * dx + h * dy + k * dth]])
+    add += m
+    return add
 
 
 def _statistics(
@@ -345,7 +346,7 @@ def _statistics(
     converged: bool,
     prior: tuple[FloatArray, FloatArray] | None = None,
     n_total: int | None = None,
-) -> FitResult:
+) -> tuple[FitResult, FloatArray | None]:
     n = G.shape[1]
     e = G[3]
     J = G[0:3]
@@ -372,15 +373,16 @@ def _statistics(
     np.divide(matched, cos2, out=cos2)
     np.multiply(J, cos2, out=W[3:6])
     np.multiply(e, matched, out=W[6])
-    both = W @ G.T
+    both = np.inner(W, G)
     S = both[0:3, 0:3]
     crlb_info = both[3:6, 0:3] * (1.0 / opt.sigma_range**2)
     if prior is not None:
         S = S + prior[1] * opt.sigma_range**4
     neff = float(u.sum())
-    Hi = inv3(H) if neff > 3 else None
+    Hi = inv3(H)
+    Hs = Hi if neff > 3 else None
     # The first-order term ignores the 3 fitted parameters; correct its small bias.
-    cov = (Hi @ S @ Hi) * (neff / max(neff - 3.0, 1.0)) if Hi is not None else np.full((3, 3), np.inf)
+    cov = (Hs @ S @ Hs) * (neff / max(neff - 3.0, 1.0)) if Hs is not None else np.full((3, 3), np.inf)
     rms = math.sqrt(max(float(both[6, 3]), 0.0) / n_m) if n_m else math.inf
     return FitResult(
         pose=pose,
@@ -394,7 +396,7 @@ def _statistics(
         iterations=it,
         converged=converged,
         matched=matched,
-    )
+    ), Hi
 
 
 def fit_with_twist(

@@ -51,10 +51,12 @@ def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
     """Constant body twist that moves pose a to pose b in dt seconds (scalar math: hot path)."""
     if dt <= 0:
         return np.zeros(3)
-    ca, sa = math.cos(float(a[2])), math.sin(float(a[2]))
-    dx, dy = float(b[0] - a[0]), float(b[1] - a[1])
+    ax, ay, ath = a.tolist()
+    bx, by, bth = b.tolist()
+    ca, sa = math.cos(ath), math.sin(ath)
+    dx, dy = bx - ax, by - ay
     x, y = ca * dx + sa * dy, -sa * dx + ca * dy
-    th = math.remainder(float(b[2] - a[2]), 2.0 * math.pi)
+    th = math.remainder(bth - ath, 2.0 * math.pi)
     if abs(th) < 1e-9:
         return np.array([x / dt, y / dt, th / dt])
     p = math.sin(th) / th
@@ -65,16 +67,16 @@ def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
 
 def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
     """pose ⊕ exp(dt·twist) (scalar math: hot path)."""
-    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    vx, vy, w = twist.tolist()
     th = w * dt
     if abs(th) < 1e-9:
         a, b = dt, 0.5 * w * dt * dt
     else:
         a, b = math.sin(th) / w, (1.0 - math.cos(th)) / w
     lx, ly = a * vx - b * vy, b * vx + a * vy
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    return np.array([pose[0] + c * lx - s * ly, pose[1] + s * lx + c * ly,
-                     math.remainder(float(pose[2]) + th, 2.0 * math.pi)])
+    px, py, pth = pose.tolist()
+    c, s = math.cos(pth), math.sin(pth)
+    return np.array([px + c * lx - s * ly, py + s * lx + c * ly, math.remainder(pth + th, 2.0 * math.pi)])
 
 
 def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:

@@ -49,13 +49,13 @@ def crlb(info: FloatArray) -> FloatArray:
 
 def degeneracy(bound: FloatArray) -> Degeneracy:
     """Weakest direction of a frame's bound (covariance; x, y block with θ marginalised)."""
-    a, b, d = float(bound[0, 0]), float(bound[0, 1]), float(bound[1, 1])
+    (a, b, _), (_, d, _), (_, _, hvar) = bound.tolist()
     # Largest eigenvalue / eigenvector of the symmetric 2x2 block in closed form.
     tr, det = a + d, a * d - b * b
     lam = 0.5 * tr + math.sqrt(max(0.25 * tr * tr - det, 0.0))
     axis = 0.5 * math.atan2(2.0 * b, a - d)
     std = math.sqrt(max(lam, 0.0))
-    hstd = math.sqrt(max(float(bound[2, 2]), 0.0))
+    hstd = math.sqrt(max(hvar, 0.0))
     return Degeneracy(std > DEGENERATE_STD_M or hstd > DEGENERATE_STD_RAD, std, axis, hstd)
 
 

@@ -361,10 +361,10 @@ def _statistics(
     if opt.incidence_weights:
         cos2 = np.maximum(rx, MIN_COS_INCIDENCE**2)  # _linearise handed cos² over in rx
     else:
-        cos2 = J[0] * rx
-        cos2 += J[1] * ry
-        cos2 /= ranges
+        # de/dθ = n × Rp = r·sin β (unit normals), so cos² β = 1 - (de/dθ / r)².
+        cos2 = J[2] / ranges
         cos2 *= cos2
+        np.subtract(1.0, cos2, out=cos2)
         np.maximum(cos2, MIN_COS_INCIDENCE**2, out=cos2)
     W = np.empty((7, n))
     ue = u * e

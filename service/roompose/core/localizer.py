@@ -220,11 +220,17 @@ class Localizer:
         scale: float,
         prior: tuple[FloatArray, FloatArray] | None,
     ) -> gn.FitResult:
-        # Below 0.05 mm of motion over the scan the de-skew changes nothing measurable.
-        moving = (math.hypot(twist[0], twist[1]) + 5.0 * abs(twist[2])) * float(fp.times[-1]) > 5e-5
-        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew and moving else fp.xy
+        # Below 1 mm of motion over the scan (at 5 m) the points are fitted as measured: the
+        # closed-form pose/twist consistency step, which models the de-skew to first order,
+        # then accounts for the whole motion (the caller passes it a zero de-skew twist).
+        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew and self._moving(twist, fp) else fp.xy
         return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges,
                       prior=prior, times=fp.times if self.options.deskew else None)
+
+    @staticmethod
+    def _moving(twist: FloatArray, fp: FilteredPoints) -> bool:
+        vx, vy, w = twist.tolist()
+        return bool((math.hypot(vx, vy) + 5.0 * abs(w)) * float(fp.times[-1]) > 1e-3)
 
     @staticmethod
     def _consistent_pose(
@@ -269,7 +275,8 @@ class Localizer:
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
         res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
         if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
-            res.pose, res.covariance = self._consistent_pose(res, tr, twist, dt)
+            used = twist if self._moving(twist, fp) else np.zeros(3)
+            res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
         jump = res.pose - pred
         jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
         joint_twist: FloatArray | None = None

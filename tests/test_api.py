@@ -3,33 +3,27 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import copy
 import json
 from collections.abc import AsyncIterator
 
 import httpx
 import pytest
-from tests.helpers.service import box_room, require_pg, running_server, sqlite_url, throwaway_pg
+from tests.helpers.service import (
+    box_room,
+    database_url,
+    running_server,
+    sqlite_url,
+)
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed
 
 from roompose.settings import Settings
 
 
-@contextlib.asynccontextmanager
-async def _db(kind: str, tmp_path) -> AsyncIterator[str]:
-    if kind == "sqlite":
-        yield sqlite_url(tmp_path)
-    else:
-        require_pg()
-        async with throwaway_pg() as url:
-            yield url
-
-
 @pytest.fixture(params=["sqlite", "postgresql"])
 async def api(request, tmp_path) -> AsyncIterator[httpx.AsyncClient]:
-    async with _db(request.param, tmp_path) as db:
+    async with database_url(request.param, tmp_path) as db:
         settings = Settings(
             database={"url": db},
             http={"max_upload_bytes": 64 * 1024},

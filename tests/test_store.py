@@ -3,32 +3,21 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import copy
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 
 import pytest
-from tests.helpers.service import box_room, require_pg, sqlite_url, throwaway_pg
+from tests.helpers.service import box_room, database_url, sqlite_url
 
 from roompose.errors import Conflict, NotFound, RoomValidationError
 from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
 from roompose.store import schema as t
 
 
-@contextlib.asynccontextmanager
-async def _url(kind: str, tmp_path) -> AsyncIterator[str]:
-    if kind == "sqlite":
-        yield sqlite_url(tmp_path)
-    else:
-        require_pg()
-        async with throwaway_pg() as url:
-            yield url
-
-
 @pytest.fixture(params=["sqlite", "postgresql"])
 async def store(request, tmp_path) -> AsyncIterator[RoomStore]:
-    async with _url(request.param, tmp_path) as url:
+    async with database_url(request.param, tmp_path) as url:
         s = RoomStore(url)
         await s.open()
         try:

@@ -22,14 +22,13 @@ from typing import Any
 
 import pytest
 
+from roompose.benchmarks.mqtt import find_mosquitto
+
 
 def mosquitto_binary() -> str:
-    found = shutil.which("mosquitto")
+    found = find_mosquitto()
     if found:
         return found
-    for cand in ("/usr/sbin/mosquitto", "/usr/local/sbin/mosquitto"):
-        if os.access(cand, os.X_OK):
-            return cand
     pytest.fail(
         "mosquitto is not installed (looked on PATH and in /usr/sbin); the MQTT tests need a "
         "real broker: apt-get install mosquitto (.ci/run does this)"
@@ -37,6 +36,8 @@ def mosquitto_binary() -> str:
 
 
 def _free_port() -> int:
+    # Not tests.conftest.free_port: this file also runs as a script (spawn_bridge), where the
+    # tests package is not importable.
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])

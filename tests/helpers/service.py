@@ -58,6 +58,17 @@ def sqlite_url(tmp_path: Any, name: str = "roompose.db") -> str:
     return f"sqlite+aiosqlite:///{tmp_path / name}"
 
 
+@contextlib.asynccontextmanager
+async def database_url(kind: str, tmp_path: Any) -> AsyncIterator[str]:
+    """A fresh database of ``kind`` ("sqlite" or "postgresql") for one test."""
+    if kind == "sqlite":
+        yield sqlite_url(tmp_path)
+    else:
+        require_pg()
+        async with throwaway_pg() as url:
+            yield url
+
+
 def box_room(name: str = "hall-a", w: float = 10.7, h: float = 8.9) -> dict[str, Any]:
     """A plain rectangular room document with a pillar (so it is not symmetric)."""
     hx, hy = w / 2, h / 2

@@ -28,7 +28,8 @@ RATE_HZ = 8.0
 WARMUP_TICKS = 4
 
 
-def _mosquitto() -> str | None:
+def find_mosquitto() -> str | None:
+    """The broker binary on PATH or in the sbin folders Debian installs it to."""
     found = shutil.which("mosquitto")
     if found:
         return found
@@ -174,7 +175,7 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    binary = _mosquitto()
+    binary = find_mosquitto()
     if binary is None:
         return {"error": "mosquitto not found (apt-get install mosquitto)"}
     with tempfile.TemporaryDirectory(prefix="roompose-mqtt-bench-") as tmp:

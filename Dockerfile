@@ -7,9 +7,9 @@ ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
     ROOMPOSE_DATABASE__URL=sqlite+aiosqlite:////var/lib/roompose/roompose.db
 
 WORKDIR /app
-COPY pyproject.toml README.md ./
+COPY pyproject.toml requirements.lock README.md ./
 COPY service ./service
-RUN pip install --no-cache-dir . && useradd --system --home /var/lib/roompose roompose \
+RUN pip install --no-cache-dir -r requirements.lock && pip install --no-cache-dir --no-deps . && useradd --system --home /var/lib/roompose roompose \
     && mkdir -p /var/lib/roompose && chown roompose /var/lib/roompose
 
 USER roompose

@@ -1,15 +1,19 @@
 # Every target bootstraps .venv from nothing, so a fresh clone needs only `make run` / `make test`.
+# The venv installs exactly the versions in requirements.lock (what the suite was last run with);
+# pyproject.toml keeps the compatible ranges for people who install the package themselves.
 PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+LATEST := .venv-latest
 
-.PHONY: run test lint typecheck bench openapi clean
+.PHONY: run test test-latest lint typecheck bench openapi lock clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[dev,bench]' || $(BIN)/python -m pip install --quiet -e '.[dev]'
+	$(BIN)/python -m pip install --quiet -r requirements.lock
+	$(BIN)/python -m pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
 run: $(STAMP)
@@ -17,6 +21,16 @@ run: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q
+
+# The suite against the newest versions pyproject.toml's ranges allow (not part of `make test`):
+# drift in numpy, scipy or scikit-learn shows up here before a user's fresh install meets it.
+test-latest:
+	rm -rf $(LATEST)
+	$(PY) -m venv $(LATEST)
+	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
+	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[dev,bench]'
+	$(LATEST)/bin/python -m pip freeze --exclude-editable | grep -iE '^(numpy|scipy|scikit-learn)=='
+	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
 
 lint: $(STAMP)
 	$(BIN)/ruff check service tests
@@ -28,5 +42,10 @@ bench: $(STAMP)
 openapi: $(STAMP)
 	$(BIN)/python -m roompose.api.openapi_dump openapi/openapi.json
 
+# Refresh the lock after changing a dependency range in pyproject.toml.
+lock: $(STAMP)
+	$(BIN)/uv pip compile pyproject.toml --extra dev --extra bench --python-version 3.11 \
+		-o requirements.lock --custom-compile-command "make lock"
+
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) $(LATEST) .pytest_cache .mypy_cache .ruff_cache

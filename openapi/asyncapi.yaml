@@ -346,7 +346,7 @@ components:
             maxItems: 3
             items: {type: [number, "null"]}
         quality: {type: number, minimum: 0, maximum: 1}
-        status: {type: string, enum: [initializing, tracking, relocalizing, lost, stale]}
+        status: {type: string, enum: [initializing, tracking, coasting, relocalizing, lost, stale]}
         room_id: {type: [string, "null"], description: "Active room as `ID@VERSION`."}
         matched_ratio: {type: number, minimum: 0, maximum: 1}
         latency_ms: {type: [number, "null"]}

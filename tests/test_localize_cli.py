@@ -49,13 +49,15 @@ def test_localize_finds_every_pose_without_an_initial_pose(dataset: dict[str, Pa
         assert 0.0 <= float(m["quality"]) <= 1.0  # type: ignore[arg-type]
         err = math.hypot(m["x"] - t["x"], m["y"] - t["y"])  # type: ignore[operator]
         if seq in (3, 6):
-            # The vehicle jumps to the next static pose here: the frame is rejected with a
-            # reason instead of jumping the pose, and the next frames relocalize.
-            assert err > 0.5 and m.get("reason")
+            # The vehicle jumps to the next static pose here: the frame does not fit the
+            # prediction but fits the room elsewhere, so it is relocalized on that frame, with
+            # the reason, and not reported as `tracking` until the next frame confirms it.
+            assert m["status"] == "relocalizing" and m.get("reason")
+            assert err < 0.01
         elif m["status"] == "tracking" or seq == 0:
             assert err < 0.01
             good += 1
-    assert good >= 5 and msgs[-1]["status"] == "tracking"
+    assert good == 7 and msgs[-1]["status"] == "tracking"
 
 
 def test_localize_with_initial_pose_to_stdout(dataset: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:

@@ -85,11 +85,12 @@ def test_kidnapped_vehicle_is_detected_and_recovered(paper: Room, paper_loc: Loc
         statuses.append(est.status)
         errors.append(_err(est.pose.as_array(), fr.truth_start.as_array())[0] if est.pose else np.inf)
     assert statuses[1:6] == ["tracking"] * 5 and max(errors[:6]) < 0.003
-    # The jump is not silently tracked: the first frame at b is rejected (pose held, not jumped)
-    # and a relocalization follows.
-    assert errors[6] > 1.0
-    assert "relocalizing" in statuses[6:9]
-    assert statuses[-1] == "tracking" and max(errors[-2:]) < 0.003
+    # The jump is neither tracked nor held: the first frame at b does not fit the prediction but
+    # fits the room 5.8 m away, so it is relocalized on that very frame. It is `relocalizing`,
+    # not `tracking`: a relocalized pose is vouched for once the next frame tracks from it.
+    assert statuses[6] == "relocalizing" and errors[6] < 0.003
+    assert statuses[7:] == ["tracking"] * 5 and max(errors[7:]) < 0.003
+    assert not any(s == "tracking" and e > 0.05 for s, e in zip(statuses, errors, strict=True))
 
 
 def test_lost_when_the_scan_matches_nothing_in_the_room(paper: Room) -> None:

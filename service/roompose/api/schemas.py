@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PoseStatusName = Literal["initializing", "tracking", "relocalizing", "lost", "stale"]
+PoseStatusName = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
 
 

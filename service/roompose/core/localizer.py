@@ -5,13 +5,23 @@ predicted twist → robust Gauss–Newton on the room field → make pose and tw
 closed form (or, after a surprise, fit them jointly) → validate (matched share, jump from the
 prediction) → covariance, Cramér–Rao bound, degeneracy, quality.
 
-Statuses, with hysteresis so one bad frame neither jumps the pose nor drops the track:
-``initializing`` (no pose yet) → ``tracking`` ⇄ ``relocalizing`` (after ``bad_frames`` failed
-fits in a row; global search each frame, hinted around the last pose first) → ``lost`` (after
-``lost_after`` failed relocalizations; global search continues). A relocalized pose is only
-reported as ``tracking`` once the next frame tracks from it. In a room whose symmetry the scan
-cannot break (no marker, corners or reflectors that tell the twins apart) the estimate is
-flagged ``ambiguous`` instead of guessing.
+Statuses. ``tracking`` means one thing: this scan was fitted, the fit passed validation, and
+the resulting position is known to ``max_tracking_std_m`` along its weakest axis. Everything
+else says what it is:
+``initializing`` (no pose yet) → ``tracking`` ⇄ ``coasting`` (the scan did not confirm the
+pose: a rejected fit, too few returns, or a corridor that leaves the position along it to the
+prediction; the pose is the prediction with the covariance it really has) → ``relocalizing``
+(after ``bad_frames`` unconfirmed frames, or at once when the scan fits the room well
+elsewhere; hinted around the last pose first, then global) → ``lost`` (after ``lost_after``
+failed relocalizations; global search continues). A relocalized pose is only reported as
+``tracking`` once the next frame tracks from it. In a room whose symmetry the scan cannot
+break (no marker, corners or reflectors that tell the twins apart) the estimate is flagged
+``ambiguous`` instead of guessing.
+
+Prediction: from wheel odometry when the caller passes the vehicle's cumulative odometry pose
+with each scan (``update(scan, odom=...)``; ``roompose.core.motion``), else constant velocity
+from the previous poses. With odometry the fit's prior is the odometry's prediction, so a
+corridor's unobserved direction follows the wheels and its variance grows frame by frame.
 
 Poses are the vehicle's at the scan's ``stamp_ms`` (beam 0); internally everything is the
 sensor's pose, converted with the mounting transform ``mount`` (default identity).
@@ -29,6 +39,7 @@ from roompose.core.align import correlative, gn
 from roompose.core.align.gn import inv3
 from roompose.core.deskew import advance, deskew, twist_between
 from roompose.core.fields import RoomField, build_field, room_symmetries
+from roompose.core.motion import MotionNoise, predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
@@ -70,6 +81,20 @@ class LocalizerOptions:
     sparse_min_matched: float = 0.6  # matched share needed after a gap
     surprise_radius: float = 0.3  # m searched around the prediction after a surprise
     surprise_halfwidth: float = math.radians(15.0)
+    motion_noise: MotionNoise = field(default_factory=MotionNoise)  # odometry noise (AMCL α₁–α₅)
+    max_odometry_dt: float = 60.0  # s: odometry bridges gaps up to this long (sparse logs)
+    # A fitted pose whose position std along its weakest axis exceeds this is not vouched for
+    # (``coasting``): the scan left that direction to the prediction (a corridor).
+    max_tracking_std_m: float = 0.1
+    # Unconfirmed frames carried by odometry before relocalizing, while the predicted position
+    # std stays below ``max_coast_std_m`` (without odometry: ``bad_frames``).
+    odometry_coast_frames: int = 8
+    max_coast_std_m: float = 0.3
+    # A prediction looser than this (m, rad) also seeds the fit from a correlative search.
+    seed_std_m: float = 0.04
+    seed_std_rad: float = math.radians(2.0)
+    min_matched_drop: float = 0.8  # matched share below this x the last frame's: not confirmed
+    odometry_gate_chi2: float = 16.3  # χ²(3) at 0.999: fit vs odometry prediction
 
 
 @dataclass
@@ -80,6 +105,7 @@ class _Track:
     twist: FloatArray = field(default_factory=lambda: np.zeros(3))
     confirmed: bool = False
     matched: float = 1.0  # matched share of the last fitted frame
+    odom: Pose2D | None = None  # the vehicle's cumulative odometry pose at stamp
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -137,6 +163,9 @@ class Localizer:
         self._ever = False
         self._last_known: FloatArray | None = None  # hint for relocalization after a loss
         self._last_stamp: int | None = None
+        self._odom: Pose2D | None = None  # the current frame's odometry pose, if any
+        self._by_odometry = False  # the current frame's prediction came from odometry
+        self._rejected: str | None = None  # why the current frame's tracking fit was rejected
 
     def set_initial_pose(
         self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
@@ -147,14 +176,21 @@ class Localizer:
         self._bad = 0
         self._fails = 0
 
-    def update(self, scan: Scan) -> PoseEstimate:
+    def update(self, scan: Scan, odom: Pose2D | None = None) -> PoseEstimate:
+        """Localize one frame. ``odom``: the vehicle's cumulative odometry pose at
+        ``scan.stamp_ms`` (any odometry frame, consistent from call to call), or None."""
         t0 = time.perf_counter()
+        self._odom = odom if odom is not None and all(
+            math.isfinite(v) for v in (odom.x, odom.y, odom.theta)) else None
+        self._by_odometry = False
         try:
             est = self._update(scan)
         except (ValueError, FloatingPointError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
             # Localizers never raise on bad frames (architecture.md); report instead.
             est = PoseEstimate(None, None, "lost", stamp_ms=scan.stamp_ms, reason=f"error: {exc}")
         est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
+        if self._by_odometry:
+            est.extras["odometry"] = 1.0
         self._last_stamp = scan.stamp_ms
         return est
 
@@ -184,23 +220,48 @@ class Localizer:
             est = self._track_frame(scan, fp)
             if est is not None:
                 return est
-            if self._bad < self.options.bad_frames:
-                return self._coast(stamp, "frame rejected: the scan does not fit the prediction")
+            # The scan does not fit the prediction. If it fits the room well near the last
+            # pose (a kidnap, a wheel slip, a wrong initial pose), take that on this frame.
+            found = self._relocalize(scan, fp, hinted_only=True)
+            if found.pose is not None and not found.ambiguous:
+                found.reason = f"relocalized after a rejected fit: {self._rejected or 'no fit'}"
+                return found
+            if self._may_coast(stamp):
+                return self._coast(stamp, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)
+
+    def _may_coast(self, stamp: int) -> bool:
+        """Whether an unconfirmed frame may still be carried by the prediction."""
+        if self._track is None:
+            return False
+        if self._bad < self.options.bad_frames:
+            return True
+        if self._odom is None or self._track.odom is None:
+            return False
+        _, pcov, _, _ = self._predict(stamp)
+        std = math.sqrt(max(np.linalg.eigvalsh(pcov[:2, :2]).max(), 0.0))
+        return self._bad < self.options.odometry_coast_frames and std <= self.options.max_coast_std_m
 
     def _no_fit(self, stamp: int, reason: str) -> PoseEstimate:
         if self._track is not None:
             self._bad += 1
-            if self._bad < self.options.bad_frames:
+            if self._may_coast(stamp):
                 return self._coast(stamp, reason)
             self._track = None
         self._fails += 1
         return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp, reason=reason)
 
     def _predict(self, stamp: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        """Predicted sensor pose (3,), its covariance (3x3), the de-skew twist (3,) and dt (s)."""
         tr = self._track
         assert tr is not None
         dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
+        if self._odom is not None and tr.odom is not None and dt <= self.options.max_odometry_dt:
+            pred, cov = predict_from_odometry(tr.pose, tr.cov, tr.odom, self._odom, self._mount,
+                                              self.options.motion_noise)
+            self._by_odometry = True
+            twist = twist_between(tr.pose, pred, dt) if 0.0 < dt <= 0.5 else np.zeros(3)
+            return pred, cov, twist, dt
         twist = np.zeros(3) if dt > 1.0 else tr.twist
         pred = advance(tr.pose, twist, dt)
         # Unmodelled acceleration over dt grows the prediction's covariance.
@@ -269,11 +330,19 @@ class Localizer:
         tr = self._track
         assert tr is not None
         pred, pcov, twist, dt = self._predict(scan.stamp_ms)
-        if dt > self.options.max_predict_dt:
+        if dt > self.options.max_predict_dt and not self._by_odometry:
             return self._track_sparse(scan, fp, dt)
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
-        res = self._fit_deskewed(fp, pred, twist, self.options.track_scale, prior)
+        pstd = math.sqrt(max(float(pcov[0, 0]), float(pcov[1, 1])))
+        pstd_th = math.sqrt(float(pcov[2, 2]))
+        # The robust fit's basin is about its start scale: a loose prediction (odometry over
+        # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
+        scale = max(self.options.track_scale, min(0.5, 2.5 * pstd))
+        res = self._fit_deskewed(fp, pred, twist, scale, prior)
+        if self.grids is not None and (pstd > self.options.seed_std_m
+                                       or pstd_th > self.options.seed_std_rad):
+            res = self._seeded_fit(fp, pred, pcov, twist, prior, res)
         if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
             used = twist if self._moving(twist, fp) else np.zeros(3)
             res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
@@ -321,17 +390,10 @@ class Localizer:
                 res, joint_twist = best
                 jump = res.pose - pred
                 jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
-        ok = (
-            res.matched_ratio >= self.options.min_matched
-            and math.hypot(jump[0], jump[1]) <= self.options.max_jump_xy
-            and abs(jump[2]) <= self.options.max_jump_theta
-            and math.isfinite(float(res.covariance.sum()))
-        )
-        if not ok:
+        self._rejected = self._validate(res, jump, pcov, pstd, pstd_th, tr.matched)
+        if self._rejected is not None:
             self._bad += 1
             return None
-        self._bad = 0
-        self._fails = 0
         tw = np.zeros(3)
         if joint_twist is not None:
             tw = joint_twist
@@ -351,12 +413,97 @@ class Localizer:
                 vx, vy = vx * kv, vy * kv
                 w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
             tw = np.array([vx, vy, w])
+        return self._accept_fit(res, scan.stamp_ms, tw)
+
+    def _validate(self, res: gn.FitResult, jump: FloatArray, pcov: FloatArray, pstd: float,
+                  pstd_th: float, last_matched: float) -> str | None:
+        """Why a tracking fit is not accepted (None: it is)."""
+        o = self.options
+        if not math.isfinite(float(res.covariance.sum())):
+            return "the fit has no finite covariance"
+        if res.matched_ratio < o.min_matched:
+            return f"only {res.matched_ratio:.0%} of the points lie on the room"
+        if res.matched_ratio < o.min_matched_drop * last_matched:
+            # A frame that fits far worse than the last one has slid onto other structure.
+            return f"the fit matches {res.matched_ratio:.0%} of the points (last frame {last_matched:.0%})"
+        if math.hypot(jump[0], jump[1]) > max(o.max_jump_xy, 3.0 * pstd) or abs(jump[2]) > max(
+                o.max_jump_theta, 3.0 * pstd_th):
+            return "the fit jumped away from the prediction"
+        if self._by_odometry and self._mahalanobis2(jump, pcov + res.covariance) > o.odometry_gate_chi2:
+            # Odometry knows where the vehicle can be: the fit must agree with its prediction.
+            return "the fit disagrees with the odometry"
+        return None
+
+    def _seeded_fit(
+        self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, twist: FloatArray,
+        prior: tuple[FloatArray, FloatArray], res: gn.FitResult,
+    ) -> gn.FitResult:
+        """With a loose prediction, also fit from the best correlative matches within 3σ of it.
+
+        The fits all carry the prediction's prior; the one that matches most points wins, and
+        a near tie goes to the one closer to the prediction.
+        """
+        assert self.grids is not None
+        o = self.options
+        r = min(o.hint_radius, max(0.1, 3.0 * math.sqrt(max(float(pcov[0, 0]), float(pcov[1, 1])))))
+        hw = min(math.pi, max(math.radians(2.0), 3.0 * math.sqrt(float(pcov[2, 2]))))
+        cands = correlative.search(
+            self.grids, fp.xy, region=(pred[0] - r, pred[1] - r, pred[0] + r, pred[1] + r),
+            theta_center=float(pred[2]), theta_halfwidth=hw, n_points=o.reloc_points,
+            max_candidates=3, max_blocks=3_000,
+        )
+        best, best_key = res, (res.n_matched, -self._mahalanobis2(self._wrap(res.pose - pred), pcov))
+        for c in cands:
+            if math.hypot(*(c.pose[:2] - res.pose[:2])) < 0.02:
+                continue
+            f = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=0.1, ranges=fp.ranges,
+                       prior=prior)
+            key = (f.n_matched, -self._mahalanobis2(self._wrap(f.pose - pred), pcov))
+            # More matched points win; within a few points the one nearer the prediction.
+            tol = max(3, int(0.01 * f.n_points))
+            if key[0] > best_key[0] + tol or (abs(key[0] - best_key[0]) <= tol and key[1] > best_key[1]):
+                best, best_key = f, key
+        return best
+
+    @staticmethod
+    def _wrap(d: FloatArray) -> FloatArray:
+        out = d.copy()
+        out[2] = math.remainder(float(out[2]), 2 * math.pi)
+        return out
+
+    @staticmethod
+    def _mahalanobis2(d: FloatArray, cov: FloatArray) -> float:
+        info = inv3(cov)
+        if info is None:
+            info = safe_inverse(cov, 1e-18)
+        return float(d @ info @ d)
+
+    def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray) -> PoseEstimate:
+        """A validated tracking fit becomes the track; ``tracking`` only if it pins the position."""
         sc = self._sensor_cov(res)
-        est = self._estimate(res, scan.stamp_ms, "tracking", cov=sc.copy())
-        self._track = _Track(res.pose.copy(), sc, scan.stamp_ms, tw, True, res.matched_ratio)
+        weakest = self._weakest_std(sc)
+        self._fails = 0
+        if weakest > self.options.max_tracking_std_m:
+            # Fitted, but the scan pinned only some directions (a corridor, one wall): the
+            # position along the rest is the prediction's, so the frame is not vouched for.
+            est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
+                f"the scan leaves the position uncertain to {weakest:.2f} m along its weakest axis"))
+            est.quality = 0.0
+        else:
+            self._bad = 0
+            est = self._estimate(res, stamp, "tracking", cov=sc.copy())
+        self._track = _Track(res.pose.copy(), sc, stamp, twist, True, res.matched_ratio, self._odom)
         self._last_known = res.pose.copy()
         self._ever = True
         return est
+
+    @staticmethod
+    def _weakest_std(cov: FloatArray) -> float:
+        """Position standard deviation (m) along the weakest axis of a 3x3 covariance."""
+        (a, b, _), (_, d, _), _ = cov.tolist()
+        tr, det = a + d, a * d - b * b
+        lam = 0.5 * tr + math.sqrt(max(0.25 * tr * tr - det, 0.0))
+        return math.sqrt(max(lam, 0.0))
 
     def _track_sparse(self, scan: Scan, fp: FilteredPoints, dt: float) -> PoseEstimate | None:
         """Frames far apart (sparse logs, dropped frames): search around the last pose.
@@ -392,24 +539,17 @@ class Localizer:
         if best is None or best.matched_ratio < max(o.min_matched, o.sparse_min_matched):
             self._bad += 1
             return None
-        self._bad = 0
-        self._fails = 0
-        est = self._estimate(best, scan.stamp_ms, "tracking")
-        self._track = _Track(best.pose.copy(), self._sensor_cov(best), scan.stamp_ms, np.zeros(3), True,
-                             best.matched_ratio)
-        self._last_known = best.pose.copy()
-        self._ever = True
-        return est
+        return self._accept_fit(best, scan.stamp_ms, np.zeros(3))
 
     def _coast(self, stamp: int, reason: str) -> PoseEstimate:
         pred, pcov, twist, dt = self._predict(stamp)
         tr = self._track
         assert tr is not None
-        if dt <= self.options.max_predict_dt:
-            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched)
+        if dt <= self.options.max_predict_dt or self._by_odometry:
+            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched, self._odom)
         # After a gap the last fitted pose stays the anchor, so the next search widens.
         return PoseEstimate(
-            self._vehicle(pred), pcov, "tracking", quality=0.0, stamp_ms=stamp, reason=reason
+            self._vehicle(pred), pcov, "coasting", quality=0.0, stamp_ms=stamp, reason=reason
         )
 
     def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
@@ -465,7 +605,12 @@ class Localizer:
         d = np.hypot(wx[:, None] - L[None, :, 0], wy[:, None] - L[None, :, 1]).min(axis=1)
         return int((d < 0.25).sum())
 
-    def _relocalize(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate:
+    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
+        """Search the room for the scan's pose: near the prior and hints first, then everywhere.
+
+        ``hinted_only``: the track's frame just failed; search only around the prediction and
+        the hints (no global search) and leave the track untouched when nothing is found.
+        """
         stamp = scan.stamp_ms
         assert self.grids is not None
         pts = fp.xy
@@ -480,6 +625,9 @@ class Localizer:
         def refine(init: FloatArray, scale: float) -> tuple[gn.FitResult, FloatArray]:
             # The motion is unknown here: fit the pose and the twist during the scan jointly,
             # and keep the twist only when the scan shows it (a standing vehicle's twist is noise).
+            if not self.options.deskew or scan.duration() <= 0.0:
+                return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale,
+                              ranges=fp.ranges, prior=prior_fit), np.zeros(3)
             res, tw, tcov = gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt,
                                               scale, prior=prior_fit)
             # A single scan pins the twist to a few cm/s only: keep it when it is significant.
@@ -508,14 +656,15 @@ class Localizer:
             dp = scan.device_pose
             hints.append(compose(np.array([dp.x, dp.y, dp.theta]), self._mount))
         if self._track is not None:
-            hints.append(self._track.pose)
+            hints.append(self._predict(stamp)[0] if hinted_only else self._track.pose)
         elif self._last_known is not None:
             hints.append(self._last_known)
         for h in hints:
             fits.append(refine(h, 0.3))
             r = self.options.hint_radius
             searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r)))
-        searches.append({})
+        if not hinted_only:
+            searches.append({})
         best = self._pick(fits, pts, scan, near_prior)
         searched_region = False
         for kw in searches:
@@ -538,7 +687,10 @@ class Localizer:
             for q in quick[:3]:
                 fits.append(refine(q.pose, 0.1))
             best = self._pick(fits, pts, scan, near_prior)
-        if best is None:
+        if best is None or (hinted_only and best[1]):
+            if hinted_only:
+                return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
+                                    ambiguous=best is not None)
             self._track = None
             self._fails += 1
             return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
@@ -553,7 +705,7 @@ class Localizer:
         self._bad = 0
         self._prior = None
         self._track = _Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False,
-                             res.matched_ratio)
+                             res.matched_ratio, self._odom)
         self._ever = True
         status = "relocalizing" if was_ever else "initializing"
         self._last_known = res.pose.copy()

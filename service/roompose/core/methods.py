@@ -10,14 +10,19 @@ from collections.abc import Callable
 from typing import Any, Protocol
 
 from roompose.core.room import Room
-from roompose.core.types import PoseEstimate, Scan
+from roompose.core.types import Pose2D, PoseEstimate, Scan
 
 METHODS = ("default", "bruteforce", "montecarlo", "sgd")
 
 
 class FrameLocalizer(Protocol):
-    def update(self, scan: Scan) -> PoseEstimate:
-        """Localize one frame; never raises for bad data (reports a status instead)."""
+    def update(self, scan: Scan, odom: Pose2D | None = None) -> PoseEstimate:
+        """Localize one frame; never raises for bad data (reports a status instead).
+
+        ``odom``: the vehicle's cumulative odometry pose at ``scan.stamp_ms`` when odometry is
+        available (``roompose.core.odometry.OdometryBuffer.pose_at``); methods that cannot use
+        it ignore it.
+        """
         ...
 
     def set_initial_pose(

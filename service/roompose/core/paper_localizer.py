@@ -107,7 +107,9 @@ class PaperLocalizer:
     def reset(self) -> None:
         self._prior = None
 
-    def update(self, scan: Scan) -> PoseEstimate:
+    def update(self, scan: Scan, odom: Pose2D | None = None) -> PoseEstimate:
+        # The paper's method localizes each frame from the room alone; odometry is not used.
+        del odom
         try:
             return self._update(scan)
         except Exception as exc:  # a localizer never raises for a bad frame

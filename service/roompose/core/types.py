@@ -21,7 +21,7 @@ NAV350_BEAMS = 1440
 NAV350_MIN_RANGE_M = 0.5
 NAV350_MAX_RANGE_M = 250.0
 
-PoseStatus = Literal["initializing", "tracking", "relocalizing", "lost", "stale"]
+PoseStatus = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 
 
 @dataclass(frozen=True, slots=True)

@@ -86,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
             raise InputError(f"--{name.replace('_', '-')} must be >= 1")
     if args.answer_delay < 0 or (args.seconds is not None and args.seconds <= 0):
         raise InputError("--answer-delay must be >= 0 and --seconds > 0")
+    for flag, port in (("--port", args.port), ("--port-b", args.port_b)):
+        # asyncio raises OverflowError (not OSError) for these, which escaped as a traceback.
+        if port is not None and not 0 <= port <= 65535:
+            raise InputError(f"{flag} must be 0..65535, not {port}")
     faults = Faults(
         drop_after=args.drop_after, stall_after=args.stall_after,
         stall_seconds=args.stall_seconds, corrupt_at=args.corrupt_at,

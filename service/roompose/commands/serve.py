@@ -8,10 +8,12 @@ sensor session), the hall's room pre-loaded, SQLite under ./data, HTTP on 127.0.
 from __future__ import annotations
 
 import argparse
+import asyncio
 import logging
 import os
+import socket
 
-from roompose.errors import ConfigError
+from roompose.errors import ConfigError, RoomposeError
 from roompose.settings import Settings, load_settings
 
 HELP = "run the localization service (HTTP, WebSocket, MQTT)"
@@ -47,12 +49,83 @@ def resolve_settings(config: str | None, host: str | None = None, port: int | No
     return settings
 
 
+class StartupError(RoomposeError):
+    """The service cannot start (port taken, database unreachable): exit code 1, one line."""
+
+
+def bind_http(host: str, port: int) -> socket.socket:
+    """Bind the HTTP socket before anything starts.
+
+    Uvicorn binds only after the app's lifespan has started the sensors, and a failed bind
+    then waits on that shutdown with its signal handlers installed, so a taken port hung the
+    process for good. Binding first makes it a one-line error before any task exists.
+    """
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except socket.gaierror as exc:
+        raise StartupError(f"cannot listen on {host}:{port}: {exc.strerror}") from None
+    family, kind, proto, _, addr = infos[0]
+    sock = socket.socket(family, kind, proto)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        sock.bind(addr)
+        sock.listen(2048)
+    except OSError as exc:
+        sock.close()
+        raise StartupError(f"cannot listen on {host}:{port}: {exc.strerror or exc}") from None
+    sock.set_inheritable(True)
+    return sock
+
+
+def check_store(url: str) -> None:
+    """Open and close the store once, so an unreachable or too-new database is one line.
+
+    Inside the lifespan the same failure surfaces as uvicorn's multi-line exception-group
+    traceback and exit code 3.
+    """
+    from roompose.store import RoomStore
+
+    async def probe() -> None:
+        store = RoomStore(url)
+        await store.open()
+        await store.close()
+
+    try:
+        asyncio.run(probe())
+    except RoomposeError as exc:
+        raise StartupError(f"database: {exc}") from None
+    except Exception as exc:  # driver errors (refused, auth, unknown database) vary by backend
+        raise StartupError(f"database {_safe_url(url)} unusable: {_one_line(exc)}") from None
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    try:
+        return make_url(url).render_as_string(hide_password=True)
+    except Exception:
+        return "(unparsable url)"
+
+
+def _one_line(exc: BaseException) -> str:
+    while isinstance(exc, BaseExceptionGroup) and exc.exceptions:
+        exc = exc.exceptions[0]
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {text}"
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from roompose.api.app import create_app
 
     settings = resolve_settings(args.config, args.host, args.port)
+    sock = bind_http(settings.http.host, settings.http.port)
+    try:
+        check_store(settings.database.url)
+    except StartupError:
+        sock.close()
+        raise
     if not settings.sensors and not settings.emulate:
         log.warning("no sensors configured and emulate is off: serving rooms and surveys only")
     if settings.http.host not in ("127.0.0.1", "localhost", "::1") and not settings.auth.tokens:
@@ -61,14 +134,23 @@ def run(args: argparse.Namespace) -> int:
             settings.http.host,
         )
     app = create_app(settings)
-    log.info("roompose on http://%s:%d/", settings.http.host, settings.http.port)
-    uvicorn.run(
+    port = sock.getsockname()[1]
+    log.info("roompose on http://%s:%d/", settings.http.host, port)
+    config = uvicorn.Config(
         app,
         host=settings.http.host,
-        port=settings.http.port,
+        port=port,
         log_level=logging.getLevelName(logging.getLogger().level).lower(),
         ws="websockets-sansio",
         lifespan="on",
         timeout_graceful_shutdown=10,
     )
+    server = uvicorn.Server(config)
+    try:
+        server.run(sockets=[sock])
+    finally:
+        sock.close()
+    if not server.started:
+        # The lifespan failed (uvicorn has logged why); exit 1 as documented, not uvicorn's 3.
+        raise StartupError("the service did not start; see the log above")
     return 0

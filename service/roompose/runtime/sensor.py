@@ -89,6 +89,13 @@ class SensorConfig:
     poll_wait: int = 1
     poll_mask: int = 2
     standby_timeout: float = 1.0
+    #: The sensor's id in the service, so log lines name the vehicle, not only the address.
+    name: str | None = None
+
+    @property
+    def label(self) -> str:
+        where = f"{self.host}:{self.port}"
+        return f"{self.name} ({where})" if self.name else where
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,7 +209,7 @@ class SensorClient:
                 except (OSError, ProtocolError) as exc:
                     self._fail(f"{type(exc).__name__}: {exc}")
                 except Exception as exc:  # a bug must not kill the sensor task
-                    log.exception("sensor %s: unexpected error", self.config.host)
+                    log.exception("sensor %s: unexpected error", self.config.label)
                     self._fail(f"{type(exc).__name__}: {exc}")
                 # Not in a finally: on cancellation the open link is still needed for standby.
                 self._close()
@@ -226,7 +233,7 @@ class SensorClient:
 
     def _fail(self, reason: str) -> None:
         self.last_error = reason
-        log.warning("sensor %s:%d: %s", self.config.host, self.config.port, reason)
+        log.warning("sensor %s: %s", self.config.label, reason)
 
     def _close(self) -> None:
         conn, self._conn = self._conn, None
@@ -237,9 +244,10 @@ class SensorClient:
 
     async def _session(self) -> None:
         c = self.config
-        reader, writer = await asyncio.wait_for(
-            asyncio.open_connection(c.host, c.port), c.connect_timeout
-        )
+        # asyncio.timeout, not wait_for: Python 3.11's wait_for drops a cancellation that
+        # arrives as the connection completes, and the session then ran on after shutdown.
+        async with asyncio.timeout(c.connect_timeout):
+            reader, writer = await asyncio.open_connection(c.host, c.port)
         self.connected_since = time.time()
         self.state = "configuring"
         self._conn = conn = _Conn(reader, writer, Framer(self.dialect), self.dialect or "A")
@@ -291,7 +299,7 @@ class SensorClient:
                 await self._request(conn, w, c.request_timeout)
             except DeviceError as exc:
                 # Older firmware lacks some format variables; the defaults still stream.
-                log.warning("sensor %s: %s rejected (%s)", c.host, w.name, exc)
+                log.warning("sensor %s: %s rejected (%s)", c.label, w.name, exc)
         await self._enter_mode(conn)
 
     async def _enter_mode(self, conn: _Conn) -> None:
@@ -351,7 +359,7 @@ class SensorClient:
                 self.on_frame(frame)
             except Exception:
                 self.counters["callback_errors"] += 1
-                log.exception("sensor %s: frame consumer failed", c.host)
+                log.exception("sensor %s: frame consumer failed", c.label)
 
     # ------------------------------------------------------------------- I/O
     async def _send(self, conn: _Conn, msg: Message) -> None:
@@ -395,7 +403,7 @@ class SensorClient:
                         ans = decode(tel)
                     except DecodeError as exc:
                         self.counters["malformed"] += 1
-                        log.debug("sensor %s: malformed telegram: %s", self.config.host, exc)
+                        log.debug("sensor %s: malformed telegram: %s", self.config.label, exc)
                         if self._is_answer_to(tel, want_cmd, name):
                             raise _MalformedAnswer(str(exc)) from exc
                         continue

@@ -44,7 +44,8 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
     from roompose.runtime.sensor import SensorClient, SensorConfig
 
     sc = SensorConfig(
-        host=cfg.host, port=cfg.port, dialect=cfg.dialect, use_device_pose=cfg.use_device_pose
+        host=cfg.host, port=cfg.port, dialect=cfg.dialect, use_device_pose=cfg.use_device_pose,
+        name=cfg.id,
     )
     client: FrameSource = SensorClient(sc, on_frame)
     return client
@@ -164,7 +165,12 @@ class Service:
         if tasks:
             _done, pending = await asyncio.wait(tasks, timeout=10)
             for t in pending:
-                log.error("task %s did not stop within 10 s", t.get_name())
+                # Cancel again: a task that swallowed the first cancellation would otherwise
+                # keep the lifespan's TaskGroup (and so the process) alive for good.
+                log.error("task %s did not stop within 10 s; cancelling it again", t.get_name())
+                t.cancel()
+            if pending:
+                await asyncio.wait(pending, timeout=5)
         await self._save_poses()
         await self._close_resources()
 

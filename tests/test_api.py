@@ -93,6 +93,21 @@ async def test_bad_uploads_change_nothing(api: httpx.AsyncClient) -> None:
     assert (await api.get("/api/v1/rooms")).json() == before
 
 
+@pytest.mark.parametrize("token", ["NaN", "Infinity", "-Infinity", "1e999"])
+async def test_non_finite_points_are_a_422_naming_the_value(api: httpx.AsyncClient, token: str) -> None:
+    """Planted bug (issue 18): non-finite values in ``points`` accepted by the parser, so
+    ``POST /rooms`` with NaN answered 500. Python's JSON reader takes ``NaN``/``Infinity`` (and
+    reads ``1e999`` as inf), so each must be refused with the value's JSON path."""
+    doc = json.dumps(box_room("finite"))
+    body = doc[:-1] + f', "points": [[0.5, 1.0, 0.01], [1.0, {token}, 0.01]]}}'
+    r = await api.post(
+        "/api/v1/rooms", content=body.encode(), headers={"content-type": "application/json"}
+    )
+    assert r.status_code == 422, r.text
+    assert (r.json()["error"], r.json()["path"]) == ("invalid_room", "$.points[1][1]")
+    assert (await api.get("/api/v1/rooms")).json() == []
+
+
 async def test_unknown_things_are_404_json(api: httpx.AsyncClient) -> None:
     for path in ("/api/v1/sensors/nope", "/api/v1/sensors/nope/pose", "/api/v1/surveys/s-x"):
         r = await api.get(path)

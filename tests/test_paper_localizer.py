@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.stats import chi2
 from tests.helpers import paper as H
 
 from roompose.core.methods import make_localizer
@@ -61,6 +62,39 @@ def test_covariance_and_quality_are_reported() -> None:
     assert est.stamp_ms == f.scan.stamp_ms and est.method == "sgd"
 
 
+@pytest.mark.parametrize(("method", "opts"), [("bruteforce", QUICK_BF), ("montecarlo", {})])
+def test_covariance_is_consistent_with_the_true_error(method: str, opts: dict) -> None:
+    """Planted bug (issue 18): the paper methods' covariance × 100 (every uncertainty 10× too
+    wide) passed a 100× window on σ. Here the normalised estimation error squared over 40
+    independent frames against the simulator's truth must fit χ²(3): × 3, × 100 or ÷ 100
+    fail. Measured: mean NEES 2.66 (bruteforce) and 2.66 (Monte Carlo), σ_x ≈ 0.46 mm."""
+    loc = PaperLocalizer(H.drawn_paper_room(), method, **opts)
+    nees = []
+    for f in H.static_frames(40, seed=61):
+        loc.reset()
+        est = loc.update(f.scan)
+        assert est.status == "tracking" and est.pose is not None and est.covariance is not None
+        d = H.pose_error(est.pose.as_array(), f.truth_start.as_array())
+        nees.append(float(d @ np.linalg.solve(est.covariance, d)))
+    lo, hi = chi2.ppf([0.005, 0.995], 3 * len(nees)) / len(nees)
+    assert lo <= np.mean(nees) <= hi, (np.mean(nees), lo, hi)
+
+
+def test_sgd_covariance_is_within_its_measured_optimiser_noise() -> None:
+    """SGD shares the covariance of the other two, but its minibatch iterates stop a little off
+    the optimum: measured mean NEES 6.8 over the same 40 frames (σ about 1.5× optimistic). The
+    band [3.5, 14] holds that figure with margin and still fails × 3, ÷ 3, × 100 and ÷ 100."""
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    nees = []
+    for f in H.static_frames(40, seed=61):
+        loc.reset()
+        est = loc.update(f.scan)
+        assert est.status == "tracking" and est.pose is not None and est.covariance is not None
+        d = H.pose_error(est.pose.as_array(), f.truth_start.as_array())
+        nees.append(float(d @ np.linalg.solve(est.covariance, d)))
+    assert 3.5 <= np.mean(nees) <= 14.0, np.mean(nees)
+
+
 def test_no_usable_frame_is_lost_with_a_reason() -> None:
     loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
     empty = Scan(ranges=np.full(1440, np.nan), angle_start=0.0, angle_step=2 * math.pi / 1440, stamp_ms=5)
@@ -86,18 +120,40 @@ def test_fewer_than_three_corners_visible() -> None:
     assert est.reason is not None and "fewer than 3 corners" in est.reason
 
 
-def test_frame_full_of_people() -> None:
+def test_frames_with_people_track_accurately_or_say_why() -> None:
+    """With 4 people walking about most frames still track, to millimetres; the rest are lost
+    with a reason and no pose. (The old version of this test passed with every frame lost.)"""
     loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
-    frames = H.static_frames(6, seed=54, people=25)
-    for f in frames:
+    tracked, lost = [], []
+    for f in H.static_frames(8, seed=54, people=4):
         loc.reset()
-        est = loc.update(f.scan)  # never raises
-        assert est.status in ("tracking", "relocalizing", "lost")
-        if est.status == "lost":
-            assert est.reason
-        else:
+        est = loc.update(f.scan)
+        # The people are really in the scans: the foreground filter removed 70-209 points per
+        # frame (measured).
+        assert est.extras["people_points"] >= 50
+        if est.status == "tracking":
+            assert est.pose is not None
             err = H.pose_error(est.pose.as_array(), f.truth_start.as_array())
-            assert math.hypot(err[0], err[1]) < 0.05
+            tracked.append(math.hypot(err[0], err[1]))
+        else:
+            lost.append((est.status, est.pose, est.reason))
+    # Measured: 5 of 8 tracking, errors 0.33-2.2 mm; 3 lost (no marker seen / 2 corners).
+    assert len(tracked) >= 5, lost
+    assert max(tracked) < 0.005, tracked
+    for status, pose, reason in lost:
+        assert status == "lost" and pose is None
+        assert reason is not None and reason.startswith("no geometric pose: ")
+
+
+def test_a_frame_full_of_people_is_lost_not_wrong() -> None:
+    """25 people hide the room: the paper pipeline (measured) loses all 6 frames, and says why,
+    rather than reporting a pose. Nothing raises."""
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    for f in H.static_frames(6, seed=54, people=25):
+        loc.reset()
+        est = loc.update(f.scan)
+        assert (est.status, est.pose, est.covariance) == ("lost", None, None)
+        assert est.reason is not None and not est.reason.startswith("internal error")
 
 
 def test_prior_carries_the_track_through_a_cornerless_frame() -> None:

@@ -107,6 +107,61 @@ async def test_survey_records_and_transactional_finish(store: RoomStore) -> None
     assert (await store.get_survey(s2.id)).state == "failed"
 
 
+async def _raw(store: RoomStore) -> tuple[list[tuple], list[tuple], list[tuple]]:
+    """The rows of rooms, room_versions and surveys as stored (no joins that could hide any)."""
+    from sqlalchemy import select
+
+    async with store.engine.connect() as conn:
+        rooms = (await conn.execute(
+            select(t.rooms.c.id, t.rooms.c.version).order_by(t.rooms.c.id))).all()
+        versions = (await conn.execute(
+            select(t.room_versions.c.room_id, t.room_versions.c.version, t.room_versions.c.source)
+            .order_by(t.room_versions.c.room_id, t.room_versions.c.version))).all()
+        surveys = (await conn.execute(
+            select(t.surveys.c.id, t.surveys.c.state, t.surveys.c.room_id)
+            .order_by(t.surveys.c.id))).all()
+    return [tuple(r) for r in rooms], [tuple(r) for r in versions], [tuple(r) for r in surveys]
+
+
+async def test_a_failed_write_leaves_no_half_written_room_in_the_tables(store: RoomStore) -> None:
+    """Planted bug (issue 18): the room row and its version row written in two transactions.
+
+    A failed ``finish_survey_with_room`` then leaves a ``rooms`` row (or a bumped version) with no
+    ``room_versions`` row: ``list_rooms`` hides it behind its join, the next upload becomes
+    version 2 and ``get_room(id, 1)`` says "has no version 1". Checked on the raw tables.
+    """
+    s = await store.create_survey("fl-07", "built")
+    # A new room whose survey vanished: nothing at all may be left.
+    with pytest.raises(NotFound):
+        await store.finish_survey_with_room("s-missing", box_room("orphan"))
+    assert await _raw(store) == ([], [], [(s.id, "recording", None)])
+    # An existing room: its head version must not move past its last version row.
+    await store.put_room(box_room("hall-a"))
+    doc2 = box_room("hall-a")
+    doc2["meta"] = {"v": 2}
+    with pytest.raises(NotFound):
+        await store.finish_survey_with_room("s-missing", doc2)
+    assert await _raw(store) == (
+        [("hall-a", 1)], [("hall-a", 1, "upload")], [(s.id, "recording", None)]
+    )
+    # The store still numbers on from what is really there.
+    assert (await store.put_room(box_room("orphan"))).version == 1
+    assert (await store.put_room(doc2)).version == 2
+    assert (await store.get_room("hall-a", 1))[0].version == 1
+    done = await store.finish_survey_with_room(s.id, box_room("built"))
+    assert await _raw(store) == (
+        [("built", 1), ("hall-a", 2), ("orphan", 1)],
+        [("built", 1, "survey"), ("hall-a", 1, "upload"), ("hall-a", 2, "upload"),
+         ("orphan", 1, "upload")],
+        [(s.id, "done", done.ref)],
+    )
+    # Deleting takes the versions with the room.
+    await store.delete_room("hall-a")
+    rooms, versions, _ = await _raw(store)
+    assert rooms == [("built", 1), ("orphan", 1)]
+    assert versions == [("built", 1, "survey"), ("orphan", 1, "upload")]
+
+
 async def test_concurrent_uploads_get_distinct_versions(store: RoomStore) -> None:
     docs = []
     for i in range(6):

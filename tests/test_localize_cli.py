@@ -59,12 +59,23 @@ def test_localize_finds_every_pose_without_an_initial_pose(dataset: dict[str, Pa
 
 
 def test_localize_with_initial_pose_to_stdout(dataset: dict[str, Path], capsys: pytest.CaptureFixture[str]) -> None:
-    t = _lines(dataset["truth"])[0]
+    """Seeded with the first true pose, every frame where the vehicle did not just jump to the
+    next static pose matches the simulator's ground truth (truth.jsonl, not the localizer)."""
+    truth = _lines(dataset["truth"])
+    t = truth[0]
     rc = main(["localize", "--room", str(dataset["room"]), "--input", str(dataset["rec"]),
                "--initial", f"{t['x']},{t['y']},{t['theta']}"])
     assert rc == 0
     msgs = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
     assert len(msgs) == 9 and msgs[1]["status"] == "tracking"
+    # Frames 3 and 6 are the jumps between the 3 static poses (3 frames each).
+    for seq in (0, 1, 2, 4, 5, 7, 8):
+        m, tr = msgs[seq], truth[seq]
+        assert m["sensor_ts_ms"] == tr["stamp_ms"]
+        # Measured: 0.29-1.18 mm and at most 0.011 deg over these frames.
+        err = math.hypot(m["x"] - tr["x"], m["y"] - tr["y"])
+        dth = abs(math.remainder(m["theta"] - tr["theta"], 2 * math.pi))
+        assert err < 0.003 and dth < math.radians(0.05), (seq, err, dth)
 
 
 @pytest.mark.parametrize("args, why", [
@@ -89,28 +100,35 @@ def test_bad_input_exits_2(dataset: dict[str, Path], tmp_path: Path, capsys: pyt
 
 
 def test_localize_reads_a_carmen_log(shared_dir: Path, tmp_path: Path) -> None:
+    """A map from the even scans of the real log's first 80, localization of 12 odd scans it was
+    not built from, against the log's corrected poses (an external SLAM's, not ours)."""
     src = shared_dir / "data" / "carmen" / "fhw-corrected.log.gz"
-    items = list(islice(read_carmen(src), 40))
-    room = map_from_poses([s for s, _ in items], [p for _, p in items], "fhw")
+    items = list(islice(read_carmen(src), 80))
+    room = map_from_poses([s for s, _ in items[0::2]], [p for _, p in items[0::2]], "fhw")
     (tmp_path / "fhw.json").write_text(json.dumps(room_to_doc(room)))
-    # A short excerpt of the real log, gzipped again.
     lines = []
     with gzip.open(src, "rt") as f:
         for line in f:
             if line.startswith("FLASER"):
                 lines.append(line)
-                if len(lines) == 12:
+                if len(lines) == 24:
                     break
     log = tmp_path / "excerpt.log.gz"
     with gzip.open(log, "wt") as f:
-        f.writelines(lines)
-    p0 = items[0][1]
+        f.writelines(lines[1::2])
+    held_out = [p for _, p in items[1:24:2]]
+    p0 = held_out[0]
     out = tmp_path / "fhw.jsonl"
     rc = main(["localize", "--room", str(tmp_path / "fhw.json"), "--input", str(log),
                "--output", str(out), "--initial", f"{p0.x},{p0.y},{p0.theta}"])
     assert rc == 0
     msgs = _lines(out)
     assert len(msgs) == 12
+    # Frames the localizer accepted (tracking, no `reason`: the field is optional). Measured: 10 of 12
+    # (frame 0 initializes, frame 6 is rejected and carried), errors 4.2-85 mm, median 29 mm —
+    # the corrected poses themselves are good to a few centimetres.
     errs = [math.hypot(m["x"] - p.x, m["y"] - p.y)  # type: ignore[operator]
-            for m, (_, p) in zip(msgs, items[:12], strict=True) if m["x"] is not None]
-    assert len(errs) >= 10 and sorted(errs)[len(errs) // 2] < 0.05
+            for m, p in zip(msgs, held_out, strict=True)
+            if m["status"] == "tracking" and "reason" not in m]
+    assert len(errs) >= 10, [(m["status"], m.get("reason")) for m in msgs]  # optional field
+    assert max(errs) < 0.15 and sorted(errs)[len(errs) // 2] < 0.045, errs

@@ -358,10 +358,14 @@ async def test_mqtts_with_client_certificate(tls_broker: Broker) -> None:
     finally:
         await _stop(task)
     assert got and got[0]["agvPosition"]["x"] is not None
-    # an unknown CA, or no client certificate: clear error, retries, no crash
-    for bad in (
-        good.model_copy(update={"ca_file": f["other_ca.pem"]}),
-        good.model_copy(update={"cert_file": None, "key_file": None}),
+    # an unknown CA, or no client certificate: the error says which, retries, no crash.
+    # Measured (3 runs, same each time): the CA case fails the TLS verification; without a
+    # client certificate (TLS 1.3 checks it after the handshake) the CONNACK never comes.
+    for bad, why in (
+        (good.model_copy(update={"ca_file": f["other_ca.pem"]}),
+         "[SSL: CERTIFICATE_VERIFY_FAILED] certificate verify failed"),
+        (good.model_copy(update={"cert_file": None, "key_file": None}),
+         "broker did not answer"),
     ):
         fast = bad.model_copy(update={"reconnect_max_s": 0.3, "timeout_s": 1.0})
         bridge = MqttBridge(fast, bus, IDENT)
@@ -371,7 +375,8 @@ async def test_mqtts_with_client_certificate(tls_broker: Broker) -> None:
             while bridge.status()["connect_failures"] < 2:
                 assert time.monotonic() < deadline, bridge.status()
                 await asyncio.sleep(0.05)
-            assert bridge.status()["last_error"] and not task.done()
+            assert str(bridge.status()["last_error"]).startswith(why), bridge.status()
+            assert not task.done()
         finally:
             await _stop(task)
 

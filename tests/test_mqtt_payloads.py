@@ -285,7 +285,42 @@ def test_any_numbers_give_valid_finite_messages(
     pos = vis.get("agvPosition")
     finite = all(v is not None and math.isfinite(v) for v in (x, y, theta))
     assert (pos is not None) is finite
-    if pos is not None:
-        assert -math.pi <= pos["theta"] <= math.pi
-        assert 0.0 <= pos.get("localizationScore", 0.0) <= 1.0
-        assert pos.get("deviationRange", 0.0) >= 0.0
+    if pos is None:
+        return
+    assert -math.pi <= pos["theta"] <= math.pi
+    assert pos["positionInitialized"] is (status == "tracking")
+    # The optional fields are there exactly when their input is usable, with the value an
+    # independent computation gives: the clipped quality, and 2 σ along the major axis from
+    # the closed-form eigenvalue of the symmetrised 2×2 block.
+    if quality is not None and math.isfinite(quality):
+        assert pos["localizationScore"] == min(1.0, max(0.0, quality))
+    else:
+        assert "localizationScore" not in pos
+    major = _major_eigenvalue(cov)
+    if major is None:
+        assert "deviationRange" not in pos
+    else:
+        # Both eigenvalue computations carry rounding of order eps × the largest entry, and
+        # the payload rounds to 1 µm: the band allows exactly that.
+        lam, tol = major
+        lo = 2.0 * math.sqrt(max(0.0, lam - tol)) - 5.1e-7
+        hi = 2.0 * math.sqrt(lam + tol) + 5.1e-7
+        assert lo <= pos["deviationRange"] <= hi, (pos["deviationRange"], lo, hi)
+
+
+def _major_eigenvalue(cov: list[float] | None) -> tuple[float, float] | None:
+    """(largest eigenvalue, its rounding tolerance) of the symmetrised xy block, closed form;
+    None where the payload must leave ``deviationRange`` out."""
+    if cov is None or not all(math.isfinite(v) for v in cov):
+        return None
+    a, b, d = cov[0], 0.5 * (cov[1] + cov[3]), cov[4]
+    if not math.isfinite(b):  # the symmetrised block overflows
+        return None
+    scale = max(abs(a), abs(b), abs(d))
+    if scale == 0.0:
+        return 0.0, 0.0
+    lam = scale * (0.5 * (a / scale + d / scale) + math.hypot(0.5 * (a / scale - d / scale), b / scale))
+    tol = 1e-12 * scale
+    if lam < -tol:
+        return None
+    return lam, tol

@@ -294,6 +294,32 @@ def test_checksum_is_xor_of_payload() -> None:
 
 
 # ------------------------------------------------------------------- fuzzing
+def _decode_checked(payload: bytes, dialect: str) -> nav350.Message | None:
+    """Decode, allowing only DecodeError; what is accepted must be a well-formed message:
+    it encodes again and decodes back to itself (a decoder that lets garbage through as a
+    half-built message fails here)."""
+    try:
+        m = nav350.decode_payload(payload, dialect)  # type: ignore[arg-type]
+    except DecodeError:
+        return None
+    again = nav350.decode_payload(nav350.encode_payload(m, dialect), dialect)  # type: ignore[arg-type]
+    assert again == m, (payload, m, again)
+    if isinstance(m, nav350.PoseDataAnswer | nav350.ScanDataTelegram):
+        with contextlib.suppress(DecodeError):  # e.g. an answer with no distance channel
+            nav350.to_scan(m)
+    return m
+
+
+def _mutate(payload: bytearray, op: str, i: int, flip: int, insert: bytes) -> bytes:
+    if op == "truncate":
+        del payload[i:]
+    elif op == "flip" and payload:
+        payload[i] ^= flip
+    else:
+        payload[i:i] = insert
+    return bytes(payload)
+
+
 @settings(max_examples=300, deadline=None)
 @given(
     msg=st.sampled_from(sorted(messages)).flatmap(lambda k: messages[k]),
@@ -303,19 +329,41 @@ def test_checksum_is_xor_of_payload() -> None:
 def test_mutated_telegrams_raise_only_decode_error(
     msg: nav350.Message, dialect: str, data: st.DataObject
 ) -> None:
-    payload = bytearray(nav350.encode_payload(msg, dialect))  # type: ignore[arg-type]
+    payload = nav350.encode_payload(msg, dialect)  # type: ignore[arg-type]
+    # The control: the unmutated telegram decodes to the message (a decoder that raises
+    # DecodeError for everything fails here).
+    assert _decode_checked(payload, dialect) == msg
     op = data.draw(st.sampled_from(["truncate", "flip", "insert"]))
     i = data.draw(st.integers(0, max(len(payload) - 1, 0)))
-    if op == "truncate":
-        del payload[i:]
-    elif op == "flip" and payload:
-        payload[i] ^= data.draw(st.integers(1, 255))
-    else:
-        payload[i:i] = data.draw(st.binary(min_size=1, max_size=8))
-    with contextlib.suppress(DecodeError):  # the only acceptable failure
-        m = nav350.decode_payload(bytes(payload), dialect)  # type: ignore[arg-type]
-        if isinstance(m, nav350.PoseDataAnswer | nav350.ScanDataTelegram):
-            nav350.to_scan(m)
+    mutated = _mutate(bytearray(payload), op, i, data.draw(st.integers(1, 255)),
+                      data.draw(st.binary(min_size=1, max_size=8)))
+    _decode_checked(mutated, dialect)
+
+
+def test_mutated_telegrams_are_refused_and_accepted_in_measured_shares() -> None:
+    """The documented mNPOSGetData answer in both dialects, mutated 600 times each (seeded) and
+    counted: a decoder that accepts everything, or refuses everything, is out of the bands."""
+    import random
+
+    rng = random.Random(20261215)
+    ans = nav350.decode_payload(EXAMPLE_A, "A")
+    shares = {}
+    for dialect in DIALECTS:
+        payload = nav350.encode_payload(ans, dialect)  # type: ignore[arg-type]
+        counts = {"truncate": [0, 0], "flip": [0, 0], "insert": [0, 0]}
+        for _ in range(600):
+            op = rng.choice(sorted(counts))
+            mutated = _mutate(bytearray(payload), op, rng.randrange(len(payload)),
+                              rng.randrange(1, 256), rng.randbytes(rng.randrange(1, 9)))
+            counts[op][_decode_checked(mutated, dialect) is not None] += 1
+        shares[dialect] = {op: round(ok / (ok + bad), 3) for op, (bad, ok) in counts.items()}
+    # Measured: A truncate 0.067, flip 0.12, insert 0.015; B truncate 0.074, flip 0.801,
+    # insert 0.01. A CoLa B flip mostly lands in a binary number (another valid value); a
+    # CoLa A flip mostly breaks a token. A cut is accepted only at a field boundary.
+    assert shares["A"]["flip"] >= 0.05 and shares["B"]["flip"] >= 0.6, shares
+    assert shares["B"]["flip"] <= 0.95 and shares["A"]["flip"] <= 0.4, shares
+    for dialect in DIALECTS:
+        assert shares[dialect]["truncate"] <= 0.2 and shares[dialect]["insert"] <= 0.1, shares
 
 
 @settings(max_examples=200, deadline=None)
@@ -326,8 +374,10 @@ def test_mutated_telegrams_raise_only_decode_error(
     dialect=st.sampled_from(DIALECTS),
 )
 def test_random_bodies_raise_only_decode_error(head: bytes, body: bytes, dialect: str) -> None:
-    with contextlib.suppress(DecodeError):
-        nav350.decode_payload(head + body, dialect)  # type: ignore[arg-type]
+    # The control: a real device's error answer (verbatim from its log) decodes.
+    real = b"sFA 1" if dialect == "A" else b"sFA\x00\x01"
+    assert _decode_checked(real, dialect) == nav350.ErrorAnswer(1)
+    _decode_checked(head + body, dialect)
 
 
 def test_trailing_space_before_etx_is_tolerated() -> None:

@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LATEST := .venv-latest
 
-.PHONY: run test test-latest lint typecheck bench openapi lock clean
+.PHONY: run test test-latest system-deps lint typecheck bench openapi lock clean
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
@@ -19,12 +19,16 @@ $(STAMP): pyproject.toml requirements.lock
 run: $(STAMP)
 	$(BIN)/roompose serve
 
-test: $(STAMP)
+test: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q
+
+# Mosquitto and Chromium, which the suite drives for real (installed when missing).
+system-deps:
+	bash scripts/system-deps.sh
 
 # The suite against the newest versions pyproject.toml's ranges allow (not part of `make test`):
 # drift in numpy, scipy or scikit-learn shows up here before a user's fresh install meets it.
-test-latest:
+test-latest: system-deps
 	rm -rf $(LATEST)
 	$(PY) -m venv $(LATEST)
 	$(LATEST)/bin/python -m pip install --quiet --upgrade pip

@@ -37,6 +37,9 @@ class RoomposeClient:
 
     # -- plumbing -------------------------------------------------------------------------
     def _request(self, method: str, path: str, body: Any = None) -> Any:
+        return self._request_with_headers(method, path, body)[0]
+
+    def _request_with_headers(self, method: str, path: str, body: Any = None) -> tuple[Any, Any]:
         data = None if body is None else json.dumps(body).encode()
         req = urllib.request.Request(self.base_url + path, data=data, method=method)
         req.add_header("Accept", "application/json")
@@ -47,6 +50,7 @@ class RoomposeClient:
         try:
             with urllib.request.urlopen(req, timeout=self.timeout) as resp:
                 raw = resp.read()
+                headers = resp.headers
         except urllib.error.HTTPError as exc:
             try:
                 err = json.loads(exc.read() or b"{}")
@@ -54,7 +58,7 @@ class RoomposeClient:
                 err = {}
             raise RoomposeHTTPError(exc.code, str(err.get("error", exc.reason)),
                                     str(err.get("detail", ""))) from None
-        return json.loads(raw) if raw else None
+        return (json.loads(raw) if raw else None), headers
 
     # -- poses ----------------------------------------------------------------------------
     def poses(self) -> list[dict[str, Any]]:
@@ -66,9 +70,20 @@ class RoomposeClient:
         return dict(self._request("GET", f"/api/v1/sensors/{urllib.parse.quote(sensor)}/pose"))
 
     def history(self, sensor: str, since: str | None = None, limit: int = 100) -> Any:
-        q = {"limit": str(limit)} | ({"since": since} if since else {})
+        """One page of history: the newest ``limit`` poses, or the first ``limit`` after ``since``."""
+        return self.history_page(sensor, since=since, limit=limit)[0]
+
+    def history_page(self, sensor: str, *, since: str | None = None, after: str | None = None,
+                     limit: int = 100) -> tuple[list[dict[str, Any]], str, bool]:
+        """(poses oldest first, cursor for ``after`` of the next call, whether poses were lost).
+
+        Poll with ``after=<the cursor returned last time>`` to get every pose exactly once.
+        """
+        q = {"limit": str(limit)} | ({"since": since} if since else {}) | (
+            {"after": after} if after else {})
         path = f"/api/v1/sensors/{urllib.parse.quote(sensor)}/poses?{urllib.parse.urlencode(q)}"
-        return self._request("GET", path)
+        body, headers = self._request_with_headers("GET", path)
+        return list(body), str(headers["X-Next-Cursor"]), headers.get("X-History-Gap") == "true"
 
     def set_initial_pose(self, sensor: str, x: float, y: float, theta: float) -> Any:
         return self._request("POST", f"/api/v1/sensors/{urllib.parse.quote(sensor)}/initial-pose",

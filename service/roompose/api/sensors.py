@@ -6,7 +6,7 @@ import json
 from datetime import datetime
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Path, Query
+from fastapi import APIRouter, Depends, HTTPException, Path, Query, Request
 from fastapi.responses import Response
 
 from roompose.api import auth
@@ -20,6 +20,7 @@ from roompose.api.schemas import (
     RoomActivateIn,
     SensorOut,
 )
+from roompose.errors import InputError
 from roompose.runtime.service import Service
 
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
@@ -68,21 +69,54 @@ async def latest_pose(sensor_id: SensorId, svc: Svc) -> Response:
     return _json(m)
 
 
+_PAGE_HEADERS: dict[str, Any] = {
+    "X-Next-Cursor": {
+        "description": "Pass as `after` to get the poses that follow this page, none skipped "
+        "or repeated (also in `Link: <…>; rel=\"next\"`).",
+        "schema": {"type": "string"},
+    },
+    "X-History-Gap": {
+        "description": "`true` when poses after `after` were evicted from the bounded history "
+        "before this call (poll more often or with a larger `limit`).",
+        "schema": {"type": "string", "enum": ["true", "false"]},
+    },
+}
+
+
 @router.get(
     "/sensors/{sensor_id}/poses",
     response_model=list[PoseMessage],
-    summary="Pose history (bounded; oldest first)",
-    responses=_404,
+    summary="Pose history, paged forward (oldest first)",
+    description="Without `since` / `after`: the newest `limit` poses. With `since`: the first "
+    "`limit` poses stamped after it. With `after` (the `X-Next-Cursor` of the previous page): "
+    "the first `limit` poses after that page. Follow the cursor to read every pose once.",
+    responses={**_404, 200: {"headers": _PAGE_HEADERS}},
 )
 async def pose_history(
     sensor_id: SensorId,
     svc: Svc,
+    request: Request,
     since: Annotated[
-        datetime | None, Query(description="Only poses with a later `stamp` (ISO 8601)")
+        datetime | None, Query(description="Start after this instant (`stamp`, ISO 8601)")
     ] = None,
-    limit: Annotated[int, Query(ge=1, le=100_000, description="At most this many (newest)")] = 100,
+    after: Annotated[
+        str | None,
+        Query(max_length=64, description="Cursor from a previous page's `X-Next-Cursor`"),
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=100_000, description="Page size")] = 100,
 ) -> Response:
-    return Response(svc.pipeline(sensor_id).poses_since(since, limit), media_type="application/json")
+    if since is not None and after is not None:
+        raise InputError("pass either since or after, not both")
+    page = svc.pipeline(sensor_id).poses_page(since=since, after=after, limit=limit)
+    link = request.url.remove_query_params(["since", "after"]).include_query_params(
+        after=page.next, limit=limit
+    )
+    headers = {
+        "X-Next-Cursor": page.next,
+        "X-History-Gap": "true" if page.gap else "false",
+        "Link": f'<{link.path}?{link.query}>; rel="next"',
+    }
+    return Response(page.body, media_type="application/json", headers=headers)
 
 
 @router.post(

@@ -11,6 +11,7 @@ import asyncio
 import json
 import logging
 import math
+import secrets
 import time
 from collections import deque
 from collections.abc import Callable
@@ -19,6 +20,7 @@ from datetime import UTC, datetime
 from typing import Any, Protocol
 
 from roompose.core.types import PoseEstimate, Scan
+from roompose.errors import InputError
 from roompose.posemsg import pose_message
 from roompose.runtime import workers as W
 from roompose.runtime.bus import PoseBus
@@ -110,7 +112,10 @@ class SensorPipeline:
         self.ring: Ring[Frame] = Ring(opts.ring_size)
         #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
         #: dict, so a full history costs little memory and is served without re-encoding.
-        self.history: deque[tuple[str, bytes]] = deque(maxlen=opts.history)
+        self.history: deque[tuple[int, str, bytes]] = deque(maxlen=opts.history)
+        #: Names this run's ``seq`` numbering in history cursors: ``seq`` restarts with the
+        #: service, so a cursor from an earlier run must not be read as a position in this one.
+        self.epoch = secrets.token_hex(4)
         #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency)
         #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
@@ -239,7 +244,9 @@ class SensorPipeline:
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
-        self.history.append((msg["stamp"], json.dumps(msg, separators=(",", ":")).encode()))
+        self.history.append(
+            (self.seq, msg["stamp"], json.dumps(msg, separators=(",", ":")).encode())
+        )
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
         self.counters.localized += 1
@@ -260,19 +267,51 @@ class SensorPipeline:
             return {**self.latest, "status": "stale"}
         return self.latest
 
-    def poses_since(self, since: datetime | None, limit: int) -> bytes:
-        """The newest ``limit`` poses after ``since`` as a JSON array (oldest first)."""
+    def poses_page(
+        self, *, since: datetime | None = None, after: str | None = None, limit: int = 100
+    ) -> HistoryPage:
+        """One page of the history, oldest first, and the cursor of the next page.
+
+        ``after`` (a cursor from an earlier page) continues exactly after that page, by
+        ``seq``; ``since`` starts after an instant; neither gives the newest ``limit``. A
+        page is at most ``limit`` long, so a poller that follows ``next`` sees every
+        retained pose once; ``gap`` says that poses it had not seen were already evicted.
+        """
         items = list(self.history)
-        if since is not None:
+        gap = False
+        if after is not None:
+            epoch, last = parse_cursor(after)
+            if epoch != self.epoch:
+                # A cursor from before a restart: everything retained now is new to the caller.
+                chosen = items[:limit]
+                gap = True
+            else:
+                chosen = [it for it in items if it[0] > last][:limit]
+                gap = bool(items) and items[0][0] > last + 1
+        elif since is not None:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
             iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
-            items = [it for it in items if it[0] > iso]
-        items = items[-limit:] if limit > 0 else []
-        return b"[" + b",".join(b for _s, b in items) + b"]"
+            chosen = [it for it in items if it[1] > iso][:limit]
+        else:
+            chosen = items[-limit:] if limit > 0 else []
+        if chosen:
+            nxt = f"{self.epoch}.{chosen[-1][0]}"
+        elif after is not None and not gap:
+            nxt = after  # nothing new yet: ask again with the same cursor
+        elif after is not None or not items:
+            nxt = f"{self.epoch}.0"  # every pose of this run is still to come
+        else:
+            nxt = f"{self.epoch}.{items[-1][0]}"  # all retained poses are at or before `since`
+        body = b"[" + b",".join(b for _q, _s, b in chosen) + b"]"
+        return HistoryPage(body=body, count=len(chosen), next=nxt, gap=gap)
+
+    def poses_since(self, since: datetime | None, limit: int) -> bytes:
+        """The first ``limit`` poses after ``since`` (the newest without it), oldest first."""
+        return self.poses_page(since=since, limit=limit).body
 
     def history_messages(self) -> list[dict[str, Any]]:
-        return [json.loads(b) for _s, b in self.history]
+        return [json.loads(b) for _q, _s, b in self.history]
 
     def source_status(self) -> dict[str, Any]:
         if self.source is None:
@@ -344,6 +383,24 @@ class SensorPipeline:
 
     def close(self) -> None:
         self.ring.close()
+
+
+@dataclass(frozen=True, slots=True)
+class HistoryPage:
+    """A page of pose history: the JSON array, its length, the next cursor, a lost-data flag."""
+
+    body: bytes
+    count: int
+    next: str
+    gap: bool
+
+
+def parse_cursor(text: str) -> tuple[str, int]:
+    """``EPOCH.SEQ`` → (epoch, seq); anything else is the caller's error."""
+    epoch, dot, seq = text.partition(".")
+    if not dot or not epoch or not seq.isdigit() or len(seq) > 18:
+        raise InputError(f"after: {text!r} is not a cursor from a previous page")
+    return epoch, int(seq)
 
 
 def finite_pose(msg: dict[str, Any] | None) -> tuple[float, float, float] | None:

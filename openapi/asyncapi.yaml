@@ -3,12 +3,16 @@ info:
   title: roompose asynchronous API
   version: 0.1.0
   description: |
-    Everything roompose sends and receives asynchronously: MQTT (VDA 5050 2.x visualization,
-    instantActions with initPosition, an optional minimal state, and roompose's own pose and
-    status topics) and the WebSocket pose stream of the HTTP service.
+    Everything roompose sends and receives asynchronously: MQTT (VDA 5050 2.1 or 3.0, chosen
+    per sensor with `sensors[].vda5050.version`: visualization, instantActions with
+    initPosition / initializePosition and the map actions downloadMap / enableMap /
+    deleteMap, an optional minimal state with maps[] and errors, an optional connection topic
+    with a last will, and roompose's own pose and status topics) and the WebSocket pose
+    stream of the HTTP service. The 2.1 ↔ 3.0 table is in docs/mqtt.md.
 
     Topic levels in braces are settings: `interface` (`mqtt.vda5050_interface`, default
-    `uagv`), `major` (`mqtt.vda5050_major_version`, default `v2`), `manufacturer` and
+    `uagv`), `major` (2.1 sensors: `mqtt.vda5050_major_version`, default `v2`; 3.0 sensors:
+    `v3`; `sensors[].vda5050.major_version` overrides), `manufacturer` and
     `serial` (per sensor, `sensors[].vda5050`), `prefix` (`mqtt.roompose_prefix`, default
     `roompose`), `sensor` (the sensor id). Units are SI (metres, radians); angles wrap to
     [-pi, pi]. No message ever carries NaN or infinity.
@@ -36,7 +40,8 @@ channels:
     title: VDA 5050 visualization
     description: |
       One message per pose (the sensor rate, 8 Hz) or at most `mqtt.visualization_max_hz`.
-      QoS 0, not retained. Off with `mqtt.publish.visualization: false`.
+      QoS 0, not retained. Off with `mqtt.publish.visualization: false`. 2.1 sensors send
+      `visualization` (agvPosition), 3.0 sensors `visualizationV3` (mobileRobotPosition).
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: &vdaParams
       interface: {$ref: "#/components/parameters/interface"}
@@ -45,15 +50,20 @@ channels:
       serial: {$ref: "#/components/parameters/serial"}
     messages:
       visualization: {$ref: "#/components/messages/visualization"}
+      visualizationV3: {$ref: "#/components/messages/visualizationV3"}
     bindings:
       mqtt: {bindingVersion: 0.2.0}
   instantActions:
     address: "{interface}/{major}/{manufacturer}/{serial}/instantActions"
     title: VDA 5050 instantActions
     description: |
-      Subscribed with QoS 1. `initPosition` sets the sensor's initial pose (and activates the
-      stored room `mapId` names when it is not the active one); other actions are ignored;
-      malformed messages are counted and skipped. Off with `mqtt.publish.instant_actions: false`.
+      Subscribed with QoS 1, same shape in 2.1 and 3.0. `initPosition` / `initializePosition`
+      (both names in both versions) sets the sensor's initial pose (and activates the stored
+      room `mapId` names when it is not the active one). `downloadMap` fetches a room document
+      from `mapDownloadLink` (http/https, bounded in size and time, `mapHash` checked) and
+      stores it as `mapId@mapVersion`; `enableMap` activates it; `deleteMap` removes a stored
+      version that no sensor has active. Other actions are ignored; malformed messages are
+      counted and skipped. Off with `mqtt.publish.instant_actions: false`.
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *vdaParams
     messages:
@@ -63,13 +73,30 @@ channels:
     title: VDA 5050 state (minimal, optional)
     description: |
       Off by default (the vehicle's own VDA 5050 adapter owns `state`). With
-      `mqtt.publish.state: true`: at most `mqtt.state_max_hz` per sensor and after each
-      initPosition. Carries `agvPosition` and the `actionStates` of initPosition; the other
-      required fields are neutral placeholders. QoS 0, not retained.
+      `mqtt.publish.state: true`: at most `mqtt.state_max_hz` per sensor, after each step of
+      an instant action (never superseded), and at once when the localization error comes or
+      goes. Carries the position, the instant action states (2.1 `actionStates`, 3.0
+      `instantActionStates`), `maps` (every stored room version, the active one ENABLED) and
+      `errors` (`LOCALIZATION_ERROR` FATAL while lost; map errors); the other required fields
+      are neutral placeholders. QoS 0, not retained.
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *vdaParams
     messages:
       state: {$ref: "#/components/messages/state"}
+      stateV3: {$ref: "#/components/messages/stateV3"}
+  connection:
+    address: "{interface}/{major}/{manufacturer}/{serial}/connection"
+    title: VDA 5050 connection (optional)
+    description: |
+      Off by default (`mqtt.publish.connection: true` when roompose is the vehicle's
+      adapter). Retained, QoS 1: `ONLINE` on every (re)connect, `OFFLINE` on clean shutdown,
+      and the MQTT last will `CONNECTIONBROKEN` (2.1) / `CONNECTION_BROKEN` (3.0) when the
+      process dies or loses the broker. The will's headerId and timestamp are those of the
+      moment it was armed (as the spec says, outdated when delivered).
+    servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
+    parameters: *vdaParams
+    messages:
+      connection: {$ref: "#/components/messages/connection"}
   pose:
     address: "{prefix}/{sensor}/pose"
     title: roompose pose
@@ -115,7 +142,9 @@ operations:
   sendVisualization:
     action: send
     channel: {$ref: "#/channels/visualization"}
-    messages: [{$ref: "#/channels/visualization/messages/visualization"}]
+    messages:
+      - {$ref: "#/channels/visualization/messages/visualization"}
+      - {$ref: "#/channels/visualization/messages/visualizationV3"}
     bindings: {mqtt: {qos: 0, retain: false, bindingVersion: 0.2.0}}
   receiveInstantActions:
     action: receive
@@ -125,8 +154,15 @@ operations:
   sendState:
     action: send
     channel: {$ref: "#/channels/state"}
-    messages: [{$ref: "#/channels/state/messages/state"}]
+    messages:
+      - {$ref: "#/channels/state/messages/state"}
+      - {$ref: "#/channels/state/messages/stateV3"}
     bindings: {mqtt: {qos: 0, retain: false, bindingVersion: 0.2.0}}
+  sendConnection:
+    action: send
+    channel: {$ref: "#/channels/connection"}
+    messages: [{$ref: "#/channels/connection/messages/connection"}]
+    bindings: {mqtt: {qos: 1, retain: true, bindingVersion: 0.2.0}}
   sendPose:
     action: send
     channel: {$ref: "#/channels/pose"}
@@ -145,7 +181,10 @@ operations:
 components:
   parameters:
     interface: {description: "VDA 5050 interfaceName (`mqtt.vda5050_interface`).", default: uagv}
-    major: {description: "VDA 5050 major version (`mqtt.vda5050_major_version`).", default: v2}
+    major:
+      description: "VDA 5050 major version: `mqtt.vda5050_major_version` (2.1 sensors) or `v3` (3.0 sensors)."
+      enum: [v2, v3]
+      default: v2
     manufacturer: {description: "`sensors[].vda5050.manufacturer`.", default: roompose}
     serial: {description: "`sensors[].vda5050.serial_number` (default: the sensor id)."}
     prefix: {description: "`mqtt.roompose_prefix`.", default: roompose}
@@ -154,8 +193,14 @@ components:
   messages:
     visualization:
       name: visualization
+      title: visualization (2.1)
       contentType: application/json
       payload: {$ref: "#/components/schemas/visualization"}
+    visualizationV3:
+      name: visualizationV3
+      title: visualization (3.0)
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/visualizationV3"}
     instantActions:
       name: instantActions
       contentType: application/json
@@ -178,10 +223,52 @@ components:
                   - {key: theta, value: 0.5}
                   - {key: mapId, value: hall-a}
                   - {key: lastNodeId, value: n3}
+        - name: mapLifecycle
+          summary: 3.0 download, enable and initialize in one message (run in order).
+          payload:
+            headerId: 18
+            timestamp: "2026-12-13T08:00:01.000Z"
+            version: 3.0.0
+            manufacturer: Acme
+            serialNumber: FL-07
+            actions:
+              - actionType: downloadMap
+                actionId: dl-1
+                blockingType: NONE
+                actionParameters:
+                  - {key: mapId, value: hall-a}
+                  - {key: mapVersion, value: "4"}
+                  - {key: mapDownloadLink, value: "https://maps.example/hall-a/4.json"}
+                  - {key: mapHash, value: "sha256:9f2c5d0b6f0e1c7a4b3d2e1f0a9b8c7d6e5f4a3b2c1d0e9f8a7b6c5d4e3f2a1b"}
+              - actionType: enableMap
+                actionId: en-1
+                blockingType: NONE
+                actionParameters:
+                  - {key: mapId, value: hall-a}
+                  - {key: mapVersion, value: "4"}
+              - actionType: initializePosition
+                actionId: init-2
+                blockingType: NONE  # 3.0: instant actions are always NONE
+                actionParameters:
+                  - {key: x, value: 1.5}
+                  - {key: y, value: -2.0}
+                  - {key: theta, value: 0.5}
+                  - {key: mapId, value: hall-a}
+                  - {key: lastNodeId, value: n3}
     state:
       name: state
+      title: state (2.1)
       contentType: application/json
       payload: {$ref: "#/components/schemas/state"}
+    stateV3:
+      name: stateV3
+      title: state (3.0)
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/stateV3"}
+    connection:
+      name: connection
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/connection"}
     pose:
       name: pose
       contentType: application/json
@@ -221,7 +308,9 @@ components:
           format: date-time
           description: UTC ISO 8601 with milliseconds and `Z`.
           pattern: "^\\d{4}-\\d{2}-\\d{2}T\\d{2}:\\d{2}:\\d{2}\\.\\d{3}Z$"
-        version: {type: string, description: "`mqtt.vda5050_version` (default 2.1.0)."}
+        version:
+          type: string
+          description: "`mqtt.vda5050_version` (2.1, default 2.1.0) or `mqtt.vda5050_v3_version` (3.0, default 3.0.0)."
         manufacturer: {type: string}
         serialNumber: {type: string}
     agvPosition:
@@ -231,13 +320,99 @@ components:
         x: {type: number, description: Room frame, metres.}
         y: {type: number, description: Room frame, metres.}
         theta: {type: number, minimum: -3.141592653589793, maximum: 3.141592653589793}
-        mapId: {type: string, description: "Active room as `ID@VERSION` (empty when none)."}
-        positionInitialized: {type: boolean, description: "True while the status is `tracking`."}
+        mapId: {type: string, description: "The pose's room as `ID@VERSION` (empty when none)."}
+        positionInitialized:
+          type: boolean
+          description: |
+            The integrity rule (docs/mqtt.md): true for `tracking`, and for `coasting` while
+            the position standard deviation stays below `mqtt.localized_max_std_m`.
         localizationScore: {type: number, minimum: 0, maximum: 1, description: The pose quality.}
         deviationRange:
           type: number
           minimum: 0
           description: 2 x the standard deviation along the major axis of the x/y covariance (m).
+    mobileRobotPosition:
+      type: object
+      required: [x, y, theta, mapId, localized]
+      properties:
+        x: {type: number, description: Room frame, metres.}
+        y: {type: number, description: Room frame, metres.}
+        theta: {type: number, minimum: -3.141592653589793, maximum: 3.141592653589793}
+        mapId: {type: string, description: "The pose's room id, without the version (that is `maps[].mapVersion`)."}
+        localized:
+          type: boolean
+          description: The same integrity rule as 2.1 `positionInitialized`.
+        localizationScore: {type: number, minimum: 0, maximum: 1, description: The pose quality.}
+        deviationRange:
+          type: number
+          minimum: 0
+          description: 2 x the standard deviation along the major axis of the x/y covariance (m).
+    visualizationV3:
+      description: VDA 5050 3.0.0 visualization; header only without a finite pose.
+      allOf:
+        - {$ref: "#/components/schemas/header"}
+        - type: object
+          required: [referenceStateHeaderId]
+          properties:
+            referenceStateHeaderId: {type: integer, description: "headerId of the last state sent (0 before any)."}
+            mobileRobotPosition: {$ref: "#/components/schemas/mobileRobotPosition"}
+    actionState:
+      type: object
+      required: [actionId, actionStatus]
+      properties:
+        actionId: {type: string}
+        actionType:
+          type: string
+          enum: [initPosition, initializePosition, downloadMap, enableMap, deleteMap]
+        actionStatus:
+          type: string
+          enum: [INITIALIZING, RUNNING, FINISHED, FAILED]
+          description: downloadMap goes INITIALIZING → RUNNING → FINISHED | FAILED; the others FINISHED | FAILED.
+        resultDescription: {type: string, description: "2.1: why it FAILED."}
+        actionResult: {type: string, description: "3.0: why it FAILED."}
+    maps:
+      type: array
+      description: Every stored room version (mapId = room id, mapVersion = version); the sensor's active one ENABLED.
+      items:
+        type: object
+        required: [mapId, mapVersion, mapStatus]
+        properties:
+          mapId: {type: string}
+          mapVersion: {type: string, pattern: "^[1-9][0-9]*$"}
+          mapStatus: {type: string, enum: [ENABLED, DISABLED]}
+    errors:
+      type: array
+      items:
+        type: object
+        required: [errorType, errorLevel]
+        properties:
+          errorType:
+            type: string
+            description: |
+              `LOCALIZATION_ERROR` (FATAL; from `lost` until the pose is vouched for again),
+              `DUPLICATE_MAP`, `UNKNOWN_MAP_ID`, `MAP_DOWNLOAD_FAILED`, `MAP_HASH_MISMATCH`,
+              `INVALID_MAP`, `MAP_IN_USE`, `MAP_ACTION_FAILED` (WARNING; until the next map
+              action is accepted).
+          errorLevel: {type: string, enum: [WARNING, FATAL]}
+          errorDescription: {type: string}
+          errorReferences:
+            type: array
+            items:
+              type: object
+              required: [referenceKey, referenceValue]
+              properties:
+                referenceKey: {type: string, enum: [actionId, mapId, mapVersion]}
+                referenceValue: {type: string}
+    connection:
+      allOf:
+        - {$ref: "#/components/schemas/header"}
+        - type: object
+          required: [connectionState]
+          properties:
+            connectionState:
+              type: string
+              enum: [ONLINE, OFFLINE, CONNECTIONBROKEN, CONNECTION_BROKEN]
+              description: "The will is CONNECTIONBROKEN in 2.1, CONNECTION_BROKEN in 3.0."
     visualization:
       description: |
         VDA 5050 2.1.0 visualization (the official schema's fields). Without a finite pose
@@ -248,7 +423,9 @@ components:
           properties:
             agvPosition: {$ref: "#/components/schemas/agvPosition"}
     instantActions:
-      description: VDA 5050 2.1.0 instantActions (only `initPosition` is acted upon).
+      description: |
+        VDA 5050 2.1.0 / 3.0.0 instantActions (`initPosition`, `initializePosition`,
+        `downloadMap`, `enableMap`, `deleteMap` are acted upon).
       type: object
       required: [actions]
       properties:
@@ -263,15 +440,21 @@ components:
             type: object
             required: [actionId, actionType, blockingType]
             properties:
-              actionType: {type: string, description: "`initPosition`; others are ignored."}
+              actionType:
+                type: string
+                description: "`initPosition`, `initializePosition`, `downloadMap`, `enableMap`, `deleteMap`; others are ignored."
               actionId: {type: string}
               blockingType: {type: string, enum: [NONE, SOFT, HARD]}
               actionParameters:
                 type: array
                 description: |
-                  initPosition: `x`, `y`, `theta` (numbers or numeric strings, metres /
-                  radians), optional `mapId` (stored room id, optionally `@VERSION`) and
-                  `lastNodeId`.
+                  initPosition / initializePosition: `x`, `y`, `theta` (numbers or numeric
+                  strings, metres / radians), optional `mapId` (stored room id, optionally
+                  `@VERSION`) and `lastNodeId`. downloadMap: `mapId` (1-128 of letters,
+                  digits, `_.-`), `mapVersion` (a positive integer as a string),
+                  `mapDownloadLink` (http/https), optional `mapHash` (`sha256:HEX`, any
+                  `ALGO:HEX`, or bare hex = SHA-256). enableMap / deleteMap: `mapId`,
+                  `mapVersion`.
                 items:
                   type: object
                   required: [key, value]
@@ -290,6 +473,7 @@ components:
             orderId: {type: string, const: ""}
             orderUpdateId: {type: integer, const: 0}
             lastNodeId: {type: string, description: "From the last initPosition."}
+            maps: {$ref: "#/components/schemas/maps"}
             lastNodeSequenceId: {type: integer}
             nodeStates: {type: array, maxItems: 0}
             edgeStates: {type: array, maxItems: 0}
@@ -297,14 +481,8 @@ components:
             agvPosition: {$ref: "#/components/schemas/agvPosition"}
             actionStates:
               type: array
-              items:
-                type: object
-                required: [actionId, actionStatus]
-                properties:
-                  actionId: {type: string}
-                  actionType: {type: string, const: initPosition}
-                  actionStatus: {type: string, enum: [FINISHED, FAILED]}
-                  resultDescription: {type: string}
+              description: The instant actions (2.1 has no separate list).
+              items: {$ref: "#/components/schemas/actionState"}
             batteryState:
               type: object
               required: [batteryCharge, charging]
@@ -312,12 +490,48 @@ components:
                 batteryCharge: {type: number}
                 charging: {type: boolean}
             operatingMode: {type: string}
-            errors: {type: array}
+            errors: {$ref: "#/components/schemas/errors"}
             safetyState:
               type: object
               required: [eStop, fieldViolation]
               properties:
                 eStop: {type: string}
+                fieldViolation: {type: boolean}
+    stateV3:
+      description: Minimal VDA 5050 3.0.0 state (valid against the official schema).
+      allOf:
+        - {$ref: "#/components/schemas/header"}
+        - type: object
+          required: [orderId, orderUpdateId, lastNodeId, lastNodeSequenceId, nodeStates,
+                     edgeStates, driving, actionStates, instantActionStates, powerSupply,
+                     operatingMode, errors, safetyState]
+          properties:
+            maps: {$ref: "#/components/schemas/maps"}
+            orderId: {type: string, const: ""}
+            orderUpdateId: {type: integer, const: 0}
+            lastNodeId: {type: string, description: "From the last initializePosition."}
+            lastNodeSequenceId: {type: integer}
+            nodeStates: {type: array, maxItems: 0}
+            edgeStates: {type: array, maxItems: 0}
+            driving: {type: boolean}
+            mobileRobotPosition: {$ref: "#/components/schemas/mobileRobotPosition"}
+            actionStates: {type: array, maxItems: 0, description: "Order actions: roompose has none."}
+            instantActionStates:
+              type: array
+              items: {$ref: "#/components/schemas/actionState"}
+            powerSupply:
+              type: object
+              required: [stateOfCharge, charging]
+              properties:
+                stateOfCharge: {type: number}
+                charging: {type: boolean}
+            operatingMode: {type: string}
+            errors: {$ref: "#/components/schemas/errors"}
+            safetyState:
+              type: object
+              required: [activeEmergencyStop, fieldViolation]
+              properties:
+                activeEmergencyStop: {type: string}
                 fieldViolation: {type: boolean}
     poseMessage:
       description: The roompose pose message (design.md).

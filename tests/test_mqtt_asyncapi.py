@@ -111,7 +111,8 @@ def test_documented_instant_actions_example(doc: dict, shared_dir) -> None:
     official = jsonschema.Draft202012Validator(
         json.loads((shared_dir / "vda5050/2.1.0/instantActions.schema").read_text())
     )
-    (example,) = doc["components"]["messages"]["instantActions"]["examples"]
+    examples = doc["components"]["messages"]["instantActions"]["examples"]
+    example = next(e for e in examples if e["name"] == "initPosition")
     official.validate(example["payload"])
     _validator(doc, "instantActions").validate(example["payload"])
     (init,) = P.parse_instant_actions(json.dumps(example["payload"])).init_positions

@@ -24,6 +24,7 @@ from tests.helpers import mqtt as mqtt_helpers
 from tests.helpers.mqtt import Broker, Collector, wait_retained
 from tests.helpers.service import box_room, running_server, sqlite_url, wait_for
 
+from roompose.mqtt.integrity import vouched
 from roompose.settings import Settings
 
 broker = mqtt_helpers.broker
@@ -110,7 +111,7 @@ async def test_service_visualization_and_init_position(
                     assert (p["x"], p["y"]) == (h["x"], h["y"])
                     assert math.isclose(p["theta"], h["theta"], abs_tol=1e-9)
                 assert p["mapId"] == h["room_id"]
-                assert p["positionInitialized"] is (h["status"] == "tracking")
+                assert p["positionInitialized"] is vouched(h)
             poses_topic = col.json_on(f"roompose/{SENSOR}/pose")
             rest_by_seq = {h["seq"]: h for h in hist}
             matched = [m for m in poses_topic if m["seq"] in rest_by_seq]

@@ -70,3 +70,12 @@ class NotFound(RoomposeError):
 
 class Conflict(RoomposeError):
     """The request conflicts with the current state (e.g. deleting an active room)."""
+
+
+class MapActionError(RoomposeError):
+    """A VDA 5050 map action failed; ``error_type`` is the ``errors[].errorType`` to report
+    (e.g. ``DUPLICATE_MAP``, ``UNKNOWN_MAP_ID``, ``MAP_DOWNLOAD_FAILED``)."""
+
+    def __init__(self, error_type: str, message: str) -> None:
+        super().__init__(message)
+        self.error_type = error_type

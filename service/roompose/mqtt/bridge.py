@@ -6,9 +6,13 @@ latest-value-per-topic outbox, and a separate sender drains it while connected. 
 that is down or refuses us costs dropped messages (counted), never a stalled pipeline.
 
 MQTT allows one last will per connection, but every sensor has its own retained
-``roompose/{sensor}/status``. The primary connection (all publishing and subscribing) carries
-the first sensor's will; each further sensor gets a small will-holder connection that only
-keeps its will armed and says ``online`` / ``offline``.
+``roompose/{sensor}/status`` (and, with ``publish.connection``, its VDA 5050 ``connection``).
+The primary connection (all publishing and subscribing) carries the first will; each further
+will gets a small will-holder connection that only keeps it armed and says online / offline.
+
+VDA 5050 2.1 and 3.0 are chosen per sensor (``vda5050.version``); the per-vehicle state and
+the payloads of each version live in ``roompose.mqtt.vda``, the map actions run in
+``roompose.mqtt.mapactions``.
 """
 
 from __future__ import annotations
@@ -20,16 +24,19 @@ import math
 import random
 import ssl
 import time
-from collections import OrderedDict, deque
-from collections.abc import Awaitable, Callable, Mapping
+from collections import OrderedDict
+from collections.abc import Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import aiomqtt
 
 from roompose.errors import RoomposeError
+from roompose.mqtt import actions as A
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
+from roompose.mqtt.mapactions import MapActionRunner, MapHandler
+from roompose.mqtt.vda import VdaVehicle
 from roompose.runtime.bus import PoseBus
 
 log = logging.getLogger("roompose.mqtt")
@@ -39,8 +46,9 @@ RoomIdFor = Callable[[str], "str | None"]
 
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
-#: actionStates kept per sensor for the optional ``state``.
-MAX_ACTION_STATES = 16
+#: The map list in ``state`` is refreshed from the room store this often (seconds), so rooms
+#: uploaded over REST show up without a map action.
+MAPS_REFRESH_S = 5.0
 
 
 @dataclass(slots=True)
@@ -50,6 +58,10 @@ class _Out:
     retain: bool = False
     #: VDA 5050 messages get their per-topic headerId when actually sent
     vda: bool = False
+    #: 3.0 visualization: ``referenceStateHeaderId`` = the last headerId sent on this topic
+    ref_state_topic: str | None = None
+    #: the topic when the outbox key is not the topic (a message that must not be superseded)
+    topic: str | None = None
 
 
 class _Outbox:
@@ -124,6 +136,7 @@ class MqttBridge:
         on_init_position: InitPositionHandler | None = None,
         room_id_for: RoomIdFor | None = None,
         *,
+        maps: MapHandler | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
@@ -131,10 +144,19 @@ class MqttBridge:
         self.identities: dict[str, Vda5050Identity] = {
             s: resolve_identity(s, ident) for s, ident in sensors.items()
         }
-        self.topics: dict[str, P.SensorTopics] = {
-            s: P.sensor_topics(settings, s, ident) for s, ident in self.identities.items()
+        self.vehicles: dict[str, VdaVehicle] = {
+            s: VdaVehicle(settings, s, ident) for s, ident in self.identities.items()
         }
+        self.topics: dict[str, P.SensorTopics] = {s: v.topics for s, v in self.vehicles.items()}
         self._actions_topic: dict[str, str] = {t.instant_actions: s for s, t in self.topics.items()}
+        # One will per connection: (sensor, "status" | "connection") in connection order.
+        self._wills: list[tuple[str, str]] = [
+            (s, kind)
+            for kind, on in (("status", settings.publish.status), ("connection", settings.publish.connection))
+            if on
+            for s in self.topics
+        ]
+        self.map_runner = MapActionRunner(maps, self._after_map_action)
         self.on_init_position = on_init_position
         self.room_id_for = room_id_for
         self._clock = clock
@@ -142,9 +164,7 @@ class MqttBridge:
         self._header_ids: dict[str, int] = {}
         self._last_vis: dict[str, float] = {}
         self._last_state: dict[str, float] = {}
-        self._last_pose: dict[str, dict[str, Any]] = {}
-        self._action_states: dict[str, deque[P.ActionState]] = {}
-        self._last_node: dict[str, str] = {}
+        self._kept = 0
         self._tasks: set[asyncio.Task[None]] = set()
         # status
         self._connected = False
@@ -193,20 +213,23 @@ class MqttBridge:
             "init_positions": self.init_positions,
             "init_failures": self.init_failures,
             "will_holders_connected": dict(self._holders_connected),
+            "map_actions": self.map_runner.actions,
+            "map_failures": self.map_runner.failures,
         }
 
     async def run(self) -> None:
         """Run until cancelled. Never raises otherwise (errors are logged and in status())."""
         sub = self.bus.subscribe()
         self._sub = sub
-        sensors = list(self.topics)
+        wills = list(self._wills)
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._consume(sub))
-                tg.create_task(self._link(sensors[0] if sensors else None, primary=True))
-                if self.settings.publish.status:
-                    for s in sensors[1:]:
-                        tg.create_task(self._link(s, primary=False))
+                tg.create_task(self._link(wills[0] if wills else None, primary=True))
+                for w in wills[1:]:
+                    tg.create_task(self._link(w, primary=False))
+                if self.map_runner.enabled:
+                    tg.create_task(self._refresh_maps_forever())
         finally:
             sub.close()
             for t in list(self._tasks):
@@ -231,7 +254,8 @@ class MqttBridge:
             # A sensor the bridge was not told about still gets default topics.
             ident = resolve_identity(sensor, None)
             self.identities[sensor] = ident
-            self.topics[sensor] = P.sensor_topics(self.settings, sensor, ident)
+            self.vehicles[sensor] = VdaVehicle(self.settings, sensor, ident)
+            self.topics[sensor] = self.vehicles[sensor].topics
         return self.identities[sensor], self.topics[sensor]
 
     def _map_id(self, sensor: str) -> str | None:
@@ -244,10 +268,11 @@ class MqttBridge:
 
     def _enqueue_pose(self, msg: dict[str, Any]) -> None:
         sensor = str(msg.get("sensor"))
-        ident, topics = self._identity(sensor)
+        _ident, topics = self._identity(sensor)
+        vehicle = self.vehicles[sensor]
         pub = self.settings.publish
         now_mono = time.monotonic()
-        self._last_pose[sensor] = msg
+        error_changed = vehicle.note_pose(msg)
         if pub.pose:
             self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
         if pub.visualization:
@@ -262,49 +287,61 @@ class MqttBridge:
                 self.throttled += 1
             else:
                 self._last_vis[sensor] = t
-                vis = P.visualization_payload(
+                vis = vehicle.visualization(
                     msg,
-                    header_id=0,
-                    settings=self.settings,
-                    ident=ident,
                     now=self._clock(),
                     # the pose is in the frame of the room it was computed in; the active
                     # room may already have changed under it
                     map_id=None if msg.get("room_id") else self._map_id(sensor),
                 )
-                self._outbox.put(topics.visualization, _Out(vis, vda=True))
+                ref = topics.state if vehicle.v3 else None
+                self._outbox.put(topics.visualization, _Out(vis, vda=True, ref_state_topic=ref))
         if pub.state:
             last = self._last_state.get(sensor)
-            if last is None or now_mono - last >= 0.95 / self.settings.state_max_hz:
+            # a localization error that comes or goes is reported at once, not at the next tick
+            if error_changed or last is None or now_mono - last >= 0.95 / self.settings.state_max_hz:
                 self._enqueue_state(sensor)
 
-    def _enqueue_state(self, sensor: str) -> None:
-        ident, topics = self._identity(sensor)
+    def _enqueue_state(self, sensor: str, *, keep: bool = False) -> None:
+        """Queue a state; ``keep``: one that a newer state must not supersede (an action step
+        the fleet manager has to see, e.g. downloadMap's INITIALIZING → RUNNING → FINISHED)."""
+        _ident, topics = self._identity(sensor)
+        vehicle = self.vehicles[sensor]
         self._last_state[sensor] = time.monotonic()
-        st = P.state_payload(
-            self._last_pose.get(sensor),
-            header_id=0,
-            settings=self.settings,
-            ident=ident,
+        st = vehicle.state(
             now=self._clock(),
-            action_states=list(self._action_states.get(sensor, ())),
-            last_node_id=self._last_node.get(sensor, ""),
-            map_id=None
-            if (self._last_pose.get(sensor) or {}).get("room_id")
-            else self._map_id(sensor),
+            map_id=None if (vehicle.last_pose or {}).get("room_id") else self._map_id(sensor),
         )
-        self._outbox.put(topics.state, _Out(st, vda=True))
+        if keep:
+            self._kept += 1
+            self._outbox.put(f"{topics.state}\x00{self._kept}", _Out(st, vda=True, topic=topics.state))
+        else:
+            self._outbox.put(topics.state, _Out(st, vda=True))
 
     # --- connections ------------------------------------------------------------------
 
-    def _client(self, will_sensor: str | None, suffix: str) -> aiomqtt.Client:
+    def _will_message(self, will: tuple[str, str], online: bool | None) -> tuple[str, bytes]:
+        """(topic, payload) of a will: online / offline, or (``online`` None) the will itself."""
+        sensor, kind = will
+        if kind == "status":
+            return self.topics[sensor].status, P.STATUS_ONLINE if online else P.STATUS_OFFLINE
+        vehicle = self.vehicles[sensor]
+        topic = self.topics[sensor].connection
+        state = (
+            vehicle.connection_broken if online is None else ("ONLINE" if online else "OFFLINE")
+        )
+        # headerId per topic like every VDA message; the will's is taken when it is armed
+        hid = self._header_ids.get(topic, -1) + 1
+        self._header_ids[topic] = hid
+        return topic, P.dumps(vehicle.connection(state, header_id=hid, now=self._clock()))
+
+    def _client(self, will_spec: tuple[str, str] | None, suffix: str) -> aiomqtt.Client:
         s = self.settings
         user, password = s.credentials()
         will = None
-        if will_sensor is not None and s.publish.status:
-            will = aiomqtt.Will(
-                self.topics[will_sensor].status, P.STATUS_OFFLINE, qos=1, retain=True
-            )
+        if will_spec is not None:
+            topic, payload = self._will_message(will_spec, None)
+            will = aiomqtt.Will(topic, payload, qos=1, retain=True)
         tls_params = None
         if s.tls:
             tls_params = aiomqtt.TLSParameters(
@@ -344,19 +381,19 @@ class MqttBridge:
                 retry_in,
             )
 
-    async def _link(self, will_sensor: str | None, *, primary: bool) -> None:
+    async def _link(self, will: tuple[str, str] | None, *, primary: bool) -> None:
         """One connection with its reconnect loop (jittered exponential backoff)."""
         s = self.settings
-        where = "connection to" if primary else f"will holder of {will_sensor} at"
-        suffix = (
-            "" if primary or will_sensor is None else f"-w{list(self.topics).index(will_sensor)}"
-        )
+        # status() names holders by sensor (status will) or sensor:connection
+        holder = None if will is None else (will[0] if will[1] == "status" else ":".join(will))
+        where = "connection to" if primary else f"will holder of {holder} at"
+        suffix = "" if primary or will is None else f"-w{self._wills.index(will)}"
         attempt = 0
         ever = False
         while True:
             connected_at: float | None = None
             try:
-                async with self._client(will_sensor, suffix) as client:
+                async with self._client(will, suffix) as client:
                     connected_at = time.monotonic()
                     if primary:
                         self.connects += 1
@@ -364,13 +401,13 @@ class MqttBridge:
                             self.reconnects += 1
                         self._connected = True
                         log.info("MQTT connected to %s as %s", s.redacted_url(), s.client_id)
-                    elif will_sensor is not None:
-                        self._holders_connected[will_sensor] = True
+                    elif holder is not None:
+                        self._holders_connected[holder] = True
                     ever = True
                     try:
-                        await self._session(client, will_sensor, primary=primary)
+                        await self._session(client, will, primary=primary)
                     except asyncio.CancelledError:
-                        await self._say_offline(client, will_sensor, primary=primary)
+                        await self._say_offline(client, will)
                         raise
             except asyncio.CancelledError:
                 raise
@@ -387,40 +424,29 @@ class MqttBridge:
                     self._connected = False
                     if connected_at is None:
                         self.connect_failures += 1
-                elif will_sensor is not None:
-                    self._holders_connected[will_sensor] = False
+                elif holder is not None:
+                    self._holders_connected[holder] = False
                 await asyncio.sleep(delay)
             finally:
                 if primary:
                     self._connected = False
 
-    async def _say_offline(
-        self, client: aiomqtt.Client, will_sensor: str | None, *, primary: bool
-    ) -> None:
-        """Clean shutdown: retained ``offline`` for the sensors this connection speaks for."""
-        if not self.settings.publish.status:
+    async def _say_offline(self, client: aiomqtt.Client, will: tuple[str, str] | None) -> None:
+        """Clean shutdown: retained offline for the will this connection carries."""
+        if will is None:
             return
-        sensors = self._status_sensors(will_sensor, primary=primary)
+        # Each connection speaks only for the will it carries.
+        topic, payload = self._will_message(will, False)
         with contextlib.suppress(Exception):
-            for sensor in sensors:
-                await client.publish(
-                    self.topics[sensor].status, P.STATUS_OFFLINE, qos=1, retain=True, timeout=2.0
-                )
-
-    @staticmethod
-    def _status_sensors(will_sensor: str | None, *, primary: bool) -> list[str]:
-        # Each connection speaks only for the sensor whose will it carries.
-        return [will_sensor] if will_sensor is not None else []
+            await client.publish(topic, payload, qos=1, retain=True, timeout=2.0)
 
     async def _session(
-        self, client: aiomqtt.Client, will_sensor: str | None, *, primary: bool
+        self, client: aiomqtt.Client, will: tuple[str, str] | None, *, primary: bool
     ) -> None:
         """Everything done while connected; returns or raises when the connection ends."""
-        if self.settings.publish.status:
-            for sensor in self._status_sensors(will_sensor, primary=primary):
-                await client.publish(
-                    self.topics[sensor].status, P.STATUS_ONLINE, qos=1, retain=True
-                )
+        if will is not None:
+            topic, payload = self._will_message(will, True)
+            await client.publish(topic, payload, qos=1, retain=True)
         if not primary:
             # Holders only keep their will armed; the message iterator ends on disconnect.
             async for _ in client.messages:
@@ -443,18 +469,24 @@ class MqttBridge:
 
     async def _send(self, client: aiomqtt.Client) -> None:
         while True:
-            topic, out = await self._outbox.get()
+            key, out = await self._outbox.get()
+            topic = out.topic or key
             payload = out.payload
             if isinstance(payload, dict):
                 hid = self._header_ids.get(topic, -1) + 1
-                payload = P.dumps({**payload, "headerId": hid})
+                extra: dict[str, Any] = {"headerId": hid}
+                if out.ref_state_topic is not None:
+                    extra["referenceStateHeaderId"] = max(
+                        0, self._header_ids.get(out.ref_state_topic, 0)
+                    )
+                payload = P.dumps({**payload, **extra})
             else:
                 hid = None
             try:
                 await client.publish(topic, payload, qos=out.qos, retain=out.retain)
             except Exception:
                 self.publish_errors += 1
-                self._outbox.put_back(topic, out)
+                self._outbox.put_back(key, out)
                 raise
             if hid is not None:
                 self._header_ids[topic] = hid
@@ -471,19 +503,34 @@ class MqttBridge:
             raw = message.payload
             data = raw if isinstance(raw, bytes | str) else b""
             try:
-                parsed = P.parse_instant_actions(data)
+                parsed = A.parse_actions(data)
             except P.MalformedMessage as exc:
                 self.malformed += 1
                 log.warning("MQTT: malformed instantActions for %s skipped: %s", sensor, exc)
                 continue
-            for action_id, reason in parsed.rejected:
-                self.malformed += 1
-                log.warning(
-                    "MQTT: initPosition %s for %s rejected: %s", action_id or "?", sensor, reason
-                )
-                self._record_action(sensor, P.ActionState(action_id, "FAILED", reason))
-            for init in parsed.init_positions:
-                task = asyncio.create_task(self._apply(sensor, init))
+            vehicle = self.vehicles[sensor]
+            for action in parsed.actions:
+                if isinstance(action, A.Rejected):
+                    self.malformed += 1
+                    log.warning(
+                        "MQTT: %s %s for %s rejected: %s",
+                        action.action_type or "action",
+                        action.action_id or "?",
+                        sensor,
+                        action.reason,
+                    )
+                    kind = action.action_type
+                    if kind in A.INIT_TYPES:
+                        kind = vehicle.init_type
+                    self._record_action(
+                        sensor, P.ActionState(action.action_id, "FAILED", action.reason, kind)
+                    )
+                    continue
+                if isinstance(action, A.MapAction):
+                    coro: Coroutine[Any, Any, None] = self.map_runner.run(vehicle, action)
+                else:
+                    coro = self._apply(sensor, action)
+                task = asyncio.create_task(coro)
                 self._tasks.add(task)
                 task.add_done_callback(self._tasks.discard)
 
@@ -498,6 +545,7 @@ class MqttBridge:
             init.theta,
             init.map_id,
         )
+        kind = self.vehicles[sensor].init_type
         try:
             if self.on_init_position is not None:
                 await self.on_init_position(sensor, init)
@@ -505,17 +553,31 @@ class MqttBridge:
             self.init_failures += 1
             reason = str(exc) if isinstance(exc, RoomposeError) else f"{type(exc).__name__}: {exc}"
             log.warning("MQTT: initPosition for %s failed: %s", sensor, reason)
-            self._record_action(sensor, P.ActionState(init.action_id, "FAILED", reason))
+            self._record_action(sensor, P.ActionState(init.action_id, "FAILED", reason, kind))
             return
         if init.last_node_id:
-            self._last_node[sensor] = init.last_node_id
-        self._record_action(sensor, P.ActionState(init.action_id, "FINISHED"))
+            self.vehicles[sensor].last_node = init.last_node_id
+        # an initPosition with a mapId may have switched the active map: the FINISHED state
+        # shows the new map ENABLED
+        await self.map_runner.refresh(self.vehicles[sensor])
+        self._record_action(sensor, P.ActionState(init.action_id, "FINISHED", "", kind))
 
     def _record_action(self, sensor: str, st: P.ActionState) -> None:
-        q = self._action_states.setdefault(sensor, deque(maxlen=MAX_ACTION_STATES))
-        q.append(st)
+        self.vehicles[sensor].record(st)
         if self.settings.publish.state:
-            self._enqueue_state(sensor)
+            self._enqueue_state(sensor, keep=True)
+
+    # --- maps -------------------------------------------------------------------------
+
+    async def _after_map_action(self, vehicle: VdaVehicle, state: P.ActionState) -> None:
+        """Called by the map runner at every step (the map list is fresh): report it."""
+        self._record_action(vehicle.sensor, state)
+
+    async def _refresh_maps_forever(self) -> None:
+        while True:
+            for vehicle in list(self.vehicles.values()):
+                await self.map_runner.refresh(vehicle)
+            await asyncio.sleep(MAPS_REFRESH_S)
 
 
 __all__ = ["InitPositionHandler", "MqttBridge"]

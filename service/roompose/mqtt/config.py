@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import secrets
 from pathlib import Path
+from typing import Literal
 from urllib.parse import unquote, urlsplit
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, field_validator, model_validator
@@ -45,7 +46,13 @@ class Vda5050Identity(BaseModel):
     major_version: str | None = Field(
         default=None,
         description="Override of the major version topic level (e.g. `v2`) for this vehicle "
-        "(default: `mqtt.vda5050_major_version`).",
+        "(default: `mqtt.vda5050_major_version` for 2.1, `v3` for 3.0).",
+    )
+    version: Literal["2.1", "3.0"] = Field(
+        default="2.1",
+        description="VDA 5050 version this vehicle's fleet manager speaks: `2.1` (topics "
+        "`…/v2/…`, `agvPosition`, `initPosition`) or `3.0` (topics `…/v3/…`, "
+        "`mobileRobotPosition`, `initializePosition`). See docs/mqtt.md for the table.",
     )
 
     @field_validator("manufacturer", "serial_number", "interface_name")
@@ -79,7 +86,14 @@ class MqttPublishers(BaseModel):
     )
     instant_actions: bool = Field(
         default=True,
-        description="Subscribe to `…/instantActions` and apply `initPosition` actions.",
+        description="Subscribe to `…/instantActions` and apply `initPosition` / "
+        "`initializePosition` and the map actions `downloadMap`, `enableMap`, `deleteMap`.",
+    )
+    connection: bool = Field(
+        default=False,
+        description="Publish VDA 5050 `…/connection` (retained ONLINE / OFFLINE, with a last "
+        "will CONNECTIONBROKEN (2.1) / CONNECTION_BROKEN (3.0)). Off by default: only when "
+        "roompose is the vehicle's adapter, otherwise the vehicle's own adapter owns it.",
     )
 
 
@@ -148,7 +162,33 @@ class MqttSettings(BaseModel):
         default="v2", pattern=r"^v\d+$", description="VDA 5050 major version topic level."
     )
     vda5050_version: str = Field(
-        default="2.1.0", description="VDA 5050 protocol version written into message headers."
+        default="2.1.0",
+        description="VDA 5050 protocol version written into 2.1 message headers.",
+    )
+    vda5050_v3_version: str = Field(
+        default="3.0.0",
+        pattern=r"^3\.\d+\.\d+$",
+        description="VDA 5050 protocol version written into 3.0 message headers.",
+    )
+    localized_max_std_m: float = Field(
+        default=0.1,
+        gt=0,
+        le=10,
+        description="A `coasting` pose (carried by prediction over a short gap) is still "
+        "vouched for (`positionInitialized` / `localized` true) while the position standard "
+        "deviation along the covariance's major axis stays below this (metres).",
+    )
+    map_download_max_bytes: int = Field(
+        default=16 * 1024 * 1024,
+        ge=1024,
+        le=1024 * 1024 * 1024,
+        description="`downloadMap`: largest room document accepted (bytes); larger fails.",
+    )
+    map_download_timeout_s: float = Field(
+        default=30.0,
+        gt=0,
+        le=600,
+        description="`downloadMap`: time bound of the whole download (seconds).",
     )
     visualization_max_hz: float | None = Field(
         default=None,

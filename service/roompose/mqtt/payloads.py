@@ -1,6 +1,6 @@
 """Topics and payloads of the MQTT bridge (pure: dicts and bytes in, dicts and bytes out).
 
-VDA 5050 2.x field names. Every number that leaves here is finite: a non-finite value
+VDA 5050 2.x field names (3.0 is ``payloads_v3``; both share ``vda_common``). Every number that leaves here is finite: a non-finite value
 either drops the field (optional fields) or the whole ``agvPosition`` (required ones).
 """
 
@@ -13,15 +13,16 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import Any
 
-import numpy as np
-
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
-
-#: Statuses in which roompose vouches for the pose (VDA 5050 ``positionInitialized``).
-INITIALIZED_STATUSES = frozenset({"tracking"})
-#: ``deviationRange`` is this many standard deviations along the major axis of the
-#: position covariance — about the 95 % extent along the worst direction.
-DEVIATION_SIGMAS = 2.0
+from roompose.mqtt.integrity import DEFAULT_MAX_STD_M, position_std
+from roompose.mqtt.vda_common import (
+    DEVIATION_SIGMAS,
+    ActionState,
+    MapEntry,
+    VdaError,
+    position,
+    wrap_pi,
+)
 
 STATUS_ONLINE = b"online"
 STATUS_OFFLINE = b"offline"
@@ -39,6 +40,7 @@ class SensorTopics:
     instant_actions: str
     pose: str
     status: str
+    connection: str = ""
 
 
 def vda5050_base(settings: MqttSettings, ident: Vda5050Identity) -> str:
@@ -57,6 +59,7 @@ def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity) -
         instant_actions=f"{base}/instantActions",
         pose=f"{own}/pose",
         status=f"{own}/status",
+        connection=f"{base}/connection",
     )
 
 
@@ -86,27 +89,10 @@ def _lenient_num(v: Any) -> float | None:
     return _num(v)
 
 
-def wrap_pi(a: float) -> float:
-    """Wrap to [-pi, pi] (VDA 5050 theta range)."""
-    w = math.atan2(math.sin(a), math.cos(a))
-    return w
-
-
 def deviation_range(covariance: Any) -> float | None:
     """``DEVIATION_SIGMAS`` x the standard deviation along the major axis of the xy covariance."""
-    if covariance is None:
-        return None
-    try:
-        c = np.asarray(covariance, dtype=np.float64)
-    except (TypeError, ValueError):
-        return None
-    if c.shape != (3, 3) or not np.all(np.isfinite(c)):
-        return None
-    xy = 0.5 * (c[:2, :2] + c[:2, :2].T)
-    lam = float(np.max(np.linalg.eigvalsh(xy)))
-    if not math.isfinite(lam) or lam < 0.0:
-        return None
-    return round(DEVIATION_SIGMAS * math.sqrt(lam), 6)
+    std = position_std(covariance)
+    return round(DEVIATION_SIGMAS * std, 6) if std is not None else None
 
 
 def header(
@@ -133,25 +119,27 @@ def _stamp_of(pose_msg: Mapping[str, Any], now: float) -> str:
 # --- visualization / state ---------------------------------------------------------------
 
 
-def agv_position(pose_msg: Mapping[str, Any], map_id: str | None = None) -> dict[str, Any] | None:
+def agv_position(
+    pose_msg: Mapping[str, Any],
+    map_id: str | None = None,
+    *,
+    max_std_m: float = DEFAULT_MAX_STD_M,
+) -> dict[str, Any] | None:
     """VDA 5050 ``agvPosition`` from a pose message; None when the message has no finite pose."""
-    x, y, th = _num(pose_msg.get("x")), _num(pose_msg.get("y")), _num(pose_msg.get("theta"))
-    if x is None or y is None or th is None:
+    p = position(pose_msg, map_id, max_std_m=max_std_m)
+    if p is None:
         return None
-    mid = map_id if map_id is not None else pose_msg.get("room_id")
     pos: dict[str, Any] = {
-        "x": x,
-        "y": y,
-        "theta": wrap_pi(th),
-        "mapId": str(mid) if mid is not None else "",
-        "positionInitialized": pose_msg.get("status") in INITIALIZED_STATUSES,
+        "x": p.x,
+        "y": p.y,
+        "theta": p.theta,
+        "mapId": p.map_id,
+        "positionInitialized": p.localized,
     }
-    q = _num(pose_msg.get("quality"))
-    if q is not None:
-        pos["localizationScore"] = min(1.0, max(0.0, q))
-    dev = deviation_range(pose_msg.get("covariance"))
-    if dev is not None:
-        pos["deviationRange"] = dev
+    if p.score is not None:
+        pos["localizationScore"] = p.score
+    if p.deviation is not None:
+        pos["deviationRange"] = p.deviation
     return pos
 
 
@@ -170,19 +158,10 @@ def visualization_payload(
     optional), so a controller still sees the vehicle is alive but gets no made-up position.
     """
     msg = header(header_id, _stamp_of(pose_msg, now), settings, ident)
-    pos = agv_position(pose_msg, map_id)
+    pos = agv_position(pose_msg, map_id, max_std_m=settings.localized_max_std_m)
     if pos is not None:
         msg["agvPosition"] = pos
     return msg
-
-
-@dataclass(slots=True)
-class ActionState:
-    """State of one ``initPosition`` action, for the optional minimal ``state``."""
-
-    action_id: str
-    status: str  # VDA 5050 actionStatus: FINISHED | FAILED
-    description: str = ""
 
 
 def state_payload(
@@ -195,12 +174,15 @@ def state_payload(
     action_states: Sequence[ActionState] = (),
     last_node_id: str = "",
     map_id: str | None = None,
+    maps: Sequence[MapEntry] = (),
+    errors: Sequence[VdaError] = (),
 ) -> dict[str, Any]:
     """A minimal VDA 5050 ``state`` for setups where roompose is the vehicle's adapter.
 
-    It carries ``agvPosition`` and the ``actionStates`` of ``initPosition``; the other fields
-    the schema requires are neutral placeholders (no order, no errors, no e-stop), because
-    roompose knows nothing about orders, the battery or safety.
+    It carries ``agvPosition``, the ``actionStates`` of the instant actions, ``maps`` and the
+    localization / map ``errors``; the other fields the schema requires are neutral
+    placeholders (no order, no e-stop), because roompose knows nothing about orders, the
+    battery or safety.
     """
     msg = header(header_id, iso_utc_ms(now), settings, ident)
     msg.update(
@@ -215,7 +197,7 @@ def state_payload(
             "actionStates": [
                 {
                     "actionId": a.action_id,
-                    "actionType": "initPosition",
+                    "actionType": a.action_type,
                     "actionStatus": a.status,
                     **({"resultDescription": a.description} if a.description else {}),
                 }
@@ -223,15 +205,32 @@ def state_payload(
             ],
             "batteryState": {"batteryCharge": 0.0, "charging": False},
             "operatingMode": "AUTOMATIC",
-            "errors": [],
+            "errors": [e.as_dict() for e in errors],
             "safetyState": {"eStop": "NONE", "fieldViolation": False},
+            "maps": [m.as_dict() for m in maps],
         }
     )
     if pose_msg is not None:
-        pos = agv_position(pose_msg, map_id)
+        pos = agv_position(pose_msg, map_id, max_std_m=settings.localized_max_std_m)
         if pos is not None:
             msg["agvPosition"] = pos
     return msg
+
+
+def connection_payload(
+    state: str,
+    *,
+    header_id: int,
+    settings: MqttSettings,
+    ident: Vda5050Identity,
+    now: float,
+) -> dict[str, Any]:
+    """``…/connection``: ONLINE | OFFLINE | CONNECTIONBROKEN (2.x spelling)."""
+    return {**header(header_id, iso_utc_ms(now), settings, ident), "connectionState": state}
+
+
+#: 2.x spelling of the last-will connection state.
+CONNECTION_BROKEN = "CONNECTIONBROKEN"
 
 
 def pose_payload(pose_msg: Mapping[str, Any]) -> bytes:
@@ -352,6 +351,7 @@ def parse_instant_actions(payload: bytes | str) -> InstantActions:
 
 
 __all__ = [
+    "CONNECTION_BROKEN",
     "DEVIATION_SIGMAS",
     "STATUS_OFFLINE",
     "STATUS_ONLINE",
@@ -361,6 +361,7 @@ __all__ = [
     "MalformedMessage",
     "SensorTopics",
     "agv_position",
+    "connection_payload",
     "deviation_range",
     "dumps",
     "header",

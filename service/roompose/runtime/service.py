@@ -207,6 +207,7 @@ class Service:
 
     async def _run_mqtt(self) -> None:
         from roompose.mqtt.bridge import MqttBridge
+        from roompose.runtime.mapdist import MapDistribution
 
         assert self.settings.mqtt is not None
         self.mqtt = MqttBridge(
@@ -215,6 +216,7 @@ class Service:
             {p.id: p.cfg.vda5050 for p in self.pipelines.values()},
             on_init_position=self._mqtt_init_position,
             room_id_for=self._room_ref,
+            maps=MapDistribution(self),
         )
         await self.mqtt.run()
 

@@ -258,6 +258,108 @@ class RoomStore:
         self.cache.put(checksum, room)
         return StoredRoom(rid, room.name, version, checksum, when, source)
 
+    async def put_room_version(
+        self, doc: Any, *, room_id: str, version: int, source: str
+    ) -> StoredRoom:
+        """Validate and store ``doc`` as exactly ``room_id@version`` (VDA 5050 map download).
+
+        :class:`Conflict` when that version exists already (the fleet manager deletes it first);
+        the room's latest version becomes the highest one stored.
+        """
+        if version < 1:
+            raise InputError(f"bad room version {version}; versions start at 1")
+        room = parse_room(doc)
+        norm = room_to_doc(room)
+        checksum = canonical_checksum(norm)
+        when = now_utc()
+        try:
+            async with self._room_lock, self.engine.begin() as conn:
+                cur = (
+                    await conn.execute(
+                        select(t.rooms.c.version).where(t.rooms.c.id == room_id).with_for_update()
+                    )
+                ).first()
+                if cur is None:
+                    await conn.execute(
+                        insert(t.rooms).values(
+                            id=room_id, name=room.name, version=version, created=when, updated=when
+                        )
+                    )
+                else:
+                    taken = await conn.scalar(
+                        select(func.count()).where(
+                            (t.room_versions.c.room_id == room_id)
+                            & (t.room_versions.c.version == version)
+                        )
+                    )
+                    if taken:
+                        raise Conflict(f"room {room_id}@{version} is stored already")
+                    if version > int(cur[0]):
+                        await conn.execute(
+                            update(t.rooms)
+                            .where(t.rooms.c.id == room_id)
+                            .values(version=version, name=room.name, updated=when)
+                        )
+                await conn.execute(
+                    insert(t.room_versions).values(
+                        room_id=room_id,
+                        version=version,
+                        document=norm,
+                        checksum=checksum,
+                        source=source,
+                        created=when,
+                    )
+                )
+        except IntegrityError:
+            # another instance on a shared PostgreSQL stored the same version first
+            raise Conflict(f"room {room_id}@{version} is stored already") from None
+        self.cache.put(checksum, room)
+        return StoredRoom(room_id, room.name, version, checksum, when, source)
+
+    async def delete_room_version(self, room_id: str, version: int) -> None:
+        """Delete one stored version; :class:`Conflict` while a sensor has it active.
+
+        The room's latest version falls back to the highest one left; the room itself goes
+        with its last version.
+        """
+        async with self._room_lock, self.engine.begin() as conn:
+            exists = await conn.scalar(
+                select(func.count()).where(
+                    (t.room_versions.c.room_id == room_id) & (t.room_versions.c.version == version)
+                )
+            )
+            if not exists:
+                raise NotFound(f"room {room_id}@{version} not found")
+            users = (
+                await conn.execute(
+                    select(t.sensor_state.c.sensor).where(
+                        (t.sensor_state.c.room_id == room_id)
+                        & (t.sensor_state.c.room_version == version)
+                    )
+                )
+            ).all()
+            if users:
+                names = ", ".join(sorted(r[0] for r in users))
+                raise Conflict(f"room {room_id}@{version} is active for sensor(s) {names}")
+            await conn.execute(
+                delete(t.room_versions).where(
+                    (t.room_versions.c.room_id == room_id) & (t.room_versions.c.version == version)
+                )
+            )
+            left = await conn.scalar(
+                select(func.max(t.room_versions.c.version)).where(
+                    t.room_versions.c.room_id == room_id
+                )
+            )
+            if left is None:
+                await conn.execute(delete(t.rooms).where(t.rooms.c.id == room_id))
+            else:
+                await conn.execute(
+                    update(t.rooms)
+                    .where(t.rooms.c.id == room_id)
+                    .values(version=int(left), updated=now_utc())
+                )
+
     async def ensure_room(self, doc: Any, *, room_id: str, source: str) -> StoredRoom:
         """The stored version of ``room_id`` with exactly this document, storing it if new."""
         norm = room_to_doc(parse_room(doc))
@@ -291,6 +393,17 @@ class RoomStore:
         async with self.engine.connect() as conn:
             rows = (await conn.execute(q)).all()
         return [StoredRoom(r[0], r[1], int(r[2]), r[3], _aware(r[4]) or now_utc(), r[5]) for r in rows]
+
+    async def all_room_versions(self, limit: int = 1000) -> list[tuple[str, int]]:
+        """(room id, version) of every stored version, by id then version (at most ``limit``)."""
+        q = (
+            select(t.room_versions.c.room_id, t.room_versions.c.version)
+            .order_by(t.room_versions.c.room_id, t.room_versions.c.version)
+            .limit(limit)
+        )
+        async with self.engine.connect() as conn:
+            rows = (await conn.execute(q)).all()
+        return [(str(r[0]), int(r[1])) for r in rows]
 
     async def room_versions(self, room_id: str) -> list[StoredRoom]:
         q = (

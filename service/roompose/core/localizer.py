@@ -92,8 +92,11 @@ class LocalizerOptions:
     max_coast_std_m: float = 0.3
     # A prediction looser than this (m, rad) also seeds the fit from a correlative search.
     seed_std_m: float = 0.04
-    seed_std_rad: float = math.radians(2.0)
+    seed_std_rad: float = math.radians(4.0)
     min_matched_drop: float = 0.8  # matched share below this x the last frame's: not confirmed
+    # Without a motion model (no odometry, no clock, a gap) a pose is unique only when no other
+    # pose within reach matches within this share of the points.
+    rival_margin: float = 0.05
     odometry_gate_chi2: float = 16.3  # χ²(3) at 0.999: fit vs odometry prediction
 
 
@@ -106,6 +109,8 @@ class _Track:
     confirmed: bool = False
     matched: float = 1.0  # matched share of the last fitted frame
     odom: Pose2D | None = None  # the vehicle's cumulative odometry pose at stamp
+    vouched: bool = False  # the pose was reported ``tracking``
+    rivals: tuple[FloatArray, ...] = ()  # other poses that explained the last scan as well
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -164,6 +169,11 @@ class Localizer:
         self._last_known: FloatArray | None = None  # hint for relocalization after a loss
         self._last_stamp: int | None = None
         self._odom: Pose2D | None = None  # the current frame's odometry pose, if any
+        self._odom_disagree = 0  # frames in a row whose fit the odometry contradicted
+        # This frame's prediction (pose, covariance) and relocalized fit (fit, twist), if any.
+        self._last_pred: tuple[FloatArray, FloatArray] | None = None
+        self._reloc_fit: tuple[gn.FitResult, FloatArray] | None = None
+        self._reloc_stamp = 0
         self._by_odometry = False  # the current frame's prediction came from odometry
         self._rejected: str | None = None  # why the current frame's tracking fit was rejected
 
@@ -183,6 +193,8 @@ class Localizer:
         self._odom = odom if odom is not None and all(
             math.isfinite(v) for v in (odom.x, odom.y, odom.theta)) else None
         self._by_odometry = False
+        self._last_pred = None
+        self._reloc_fit = None
         try:
             est = self._update(scan)
         except (ValueError, FloatingPointError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
@@ -191,6 +203,8 @@ class Localizer:
         est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
         if self._by_odometry:
             est.extras["odometry"] = 1.0
+            # Reported so an operator sees wheels and scans parting ways (slip, a bad mount).
+            est.extras["odometry_disagree_frames"] = float(self._odom_disagree)
         self._last_stamp = scan.stamp_ms
         return est
 
@@ -222,13 +236,46 @@ class Localizer:
                 return est
             # The scan does not fit the prediction. If it fits the room well near the last
             # pose (a kidnap, a wheel slip, a wrong initial pose), take that on this frame.
+            last = self._track
+            rejected = self._rejected
             found = self._relocalize(scan, fp, hinted_only=True)
-            if found.pose is not None and not found.ambiguous:
-                found.reason = f"relocalized after a rejected fit: {self._rejected or 'no fit'}"
+            if found.pose is not None and not found.ambiguous and (
+                    self._by_odometry or found.matched_ratio >= self.options.sparse_min_matched):
+                confirmed = self._confirm_relocalized(last)
+                if confirmed is not None:
+                    return confirmed
+                self._keep_velocity(last)
+                found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
                 return found
             if self._may_coast(stamp):
                 return self._coast(stamp, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)
+
+    def _confirm_relocalized(self, last: _Track | None) -> PoseEstimate | None:
+        """A same-frame relocalization that passes the tracking validation against the
+        prediction (odometry only) is a tracking fit found from a better start: report it so."""
+        fit, pred = self._reloc_fit, self._last_pred
+        if fit is None or pred is None or last is None or not self._by_odometry:
+            return None
+        res, twist = fit
+        jump = self._wrap(res.pose - pred[0])
+        pstd = math.sqrt(max(float(pred[1][0, 0]), float(pred[1][1, 1])))
+        if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2])),
+                          last.matched) is not None:
+            return None
+        return self._accept_fit(res, self._reloc_stamp, twist)
+
+    def _keep_velocity(self, last: _Track | None) -> None:
+        """A pose found near the last one also tells the velocity: without it the next frame
+        would be predicted at a standstill and miss again (fast robots, sparse logs)."""
+        tr = self._track
+        if last is None or tr is None or np.any(tr.twist != 0.0):
+            return
+        dt = (tr.stamp_ms - last.stamp_ms) / 1000.0
+        if 0.0 < dt <= self.options.max_predict_dt:
+            tw = twist_between(last.pose, tr.pose, dt)
+            if math.hypot(float(tw[0]), float(tw[1])) <= self.options.max_velocity:
+                tr.twist = tw
 
     def _may_coast(self, stamp: int) -> bool:
         """Whether an unconfirmed frame may still be carried by the prediction."""
@@ -330,8 +377,11 @@ class Localizer:
         tr = self._track
         assert tr is not None
         pred, pcov, twist, dt = self._predict(scan.stamp_ms)
-        if dt > self.options.max_predict_dt and not self._by_odometry:
-            return self._track_sparse(scan, fp, dt)
+        self._last_pred = (pred, pcov)
+        if not self._by_odometry and (dt > self.options.max_predict_dt or scan.stamp_ms <= tr.stamp_ms):
+            # A gap, or a source without a usable clock (stamps that do not advance: some
+            # logs print them with five digits): the motion since the last pose is unknown.
+            return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
         pstd = math.sqrt(max(float(pcov[0, 0]), float(pcov[1, 1])))
@@ -431,7 +481,10 @@ class Localizer:
             return "the fit jumped away from the prediction"
         if self._by_odometry and self._mahalanobis2(jump, pcov + res.covariance) > o.odometry_gate_chi2:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
+            self._odom_disagree += 1
             return "the fit disagrees with the odometry"
+        if self._by_odometry:
+            self._odom_disagree = 0
         return None
 
     def _seeded_fit(
@@ -492,7 +545,8 @@ class Localizer:
         else:
             self._bad = 0
             est = self._estimate(res, stamp, "tracking", cov=sc.copy())
-        self._track = _Track(res.pose.copy(), sc, stamp, twist, True, res.matched_ratio, self._odom)
+        self._track = _Track(res.pose.copy(), sc, stamp, twist, True, res.matched_ratio, self._odom,
+                             est.status == "tracking")
         self._last_known = res.pose.copy()
         self._ever = True
         return est
@@ -515,31 +569,66 @@ class Localizer:
         tr = self._track
         assert tr is not None and self.grids is not None
         o = self.options
-        r = min(o.hint_radius, 0.3 + o.search_speed * dt)
-        hw = min(math.pi, 0.3 + o.search_turn_rate * dt)
+        # The reach: where the vehicle can have gone, widened by how unsure the last pose is
+        # (after an ambiguous frame the twins' spread is in its covariance). Beyond the hint
+        # radius the whole room is searched, so a "unique" pose is unique in the room.
+        anchor_std = 0.0 if tr.vouched else math.sqrt(max(float(tr.cov[0, 0]), float(tr.cov[1, 1])))
+        r = min(o.hint_radius, 0.3 + o.search_speed * dt) + 3.0 * anchor_std
+        hw = min(math.pi, 0.3 + o.search_turn_rate * dt
+                 + (0.0 if tr.vouched else 3.0 * math.sqrt(float(tr.cov[2, 2]))))
         p = tr.pose
+        region = (p[0] - r, p[1] - r, p[0] + r, p[1] + r) if r <= o.hint_radius else None
         cands = correlative.search(
-            self.grids, fp.xy, region=(p[0] - r, p[1] - r, p[0] + r, p[1] + r),
-            theta_center=float(p[2]), theta_halfwidth=hw, n_points=max(o.reloc_points, 250),
-            keep=0.85, max_candidates=10,
+            self.grids, fp.xy, region=region,
+            theta_center=float(p[2]), theta_halfwidth=hw if region is not None else math.pi,
+            n_points=max(o.reloc_points, 250), keep=0.85, max_candidates=10,
+            max_blocks=3_000 if region is not None else self._blocks,
         )
-        best: gn.FitResult | None = None
-        best_score = -math.inf
-        for c in cands:
-            res = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=0.3, ranges=fp.ranges)
+        scored: list[tuple[float, gn.FitResult]] = []
+        # The last frame's twins are followed too: the rival check must see them again.
+        starts = [c.pose for c in cands] + list(tr.rivals)
+        for start in starts:
+            res = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=0.3, ranges=fp.ranges)
             d = math.hypot(*(res.pose[:2] - p[:2]))
             dth = abs(math.remainder(float(res.pose[2] - p[2]), 2 * math.pi))
-            if d > r + 0.5 or not np.all(np.isfinite(res.covariance)):
+            if (region is not None and d > r + 0.5) or not np.all(np.isfinite(res.covariance)):
                 continue
             # Near-ties go to the candidate nearer the last pose.
-            score = res.matched_ratio - 0.005 * d - 0.01 * dth
-            if score > best_score:
-                best, best_score = res, score
+            scored.append((res.matched_ratio - 0.005 * d - 0.01 * dth, res))
+        scored.sort(key=lambda sr: -sr[0])
+        best = scored[0][1] if scored else None
         # Without a motion prior a wrong place can fit a partly unmapped view: ask for more.
         if best is None or best.matched_ratio < max(o.min_matched, o.sparse_min_matched):
             self._bad += 1
+            self._rejected = "no pose within reach explains the scan"
             return None
+        rival = self._rival(best, [f for _, f in scored[1:]])
+        if rival is not None:
+            # Another pose within reach explains the scan as well (a corridor's repeating
+            # doors): without a motion prior nothing tells them apart, so the nearer one is
+            # kept and the spread between them goes into the covariance.
+            spread = self._wrap(rival.pose - best.pose)
+            est = self._accept_fit(best, scan.stamp_ms, np.zeros(3))
+            assert est.covariance is not None and self._track is not None
+            self._track.cov = self._track.cov + np.outer(spread, spread)
+            self._track.rivals = (rival.pose.copy(),)
+            est.covariance = self._track.cov.copy()
+            est.status, est.quality = "coasting", 0.0
+            est.reason = (f"another pose {math.hypot(spread[0], spread[1]):.2f} m away explains "
+                          "the scan as well")
+            return est
         return self._accept_fit(best, scan.stamp_ms, np.zeros(3))
+
+    def _rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
+        """A distinct pose (> 0.3 m or 5° away) that matches about as many points as ``best``."""
+        o = self.options
+        tol = max(o.ambiguity_points, o.rival_margin * best.n_points)
+        for f in others:
+            dd = self._wrap(f.pose - best.pose)
+            if (math.hypot(dd[0], dd[1]) > 0.3 or abs(dd[2]) > math.radians(5)) and \
+                    f.n_matched >= best.n_matched - tol:
+                return f
+        return None
 
     def _coast(self, stamp: int, reason: str) -> PoseEstimate:
         pred, pcov, twist, dt = self._predict(stamp)
@@ -696,6 +785,7 @@ class Localizer:
             return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
                                 reason="no pose in the room explains the scan")
         (res, twist), ambiguous = best
+        self._reloc_fit, self._reloc_stamp = (res, twist), stamp
         if ambiguous:
             status: PoseStatus = "relocalizing" if self._ever else "initializing"
             return self._estimate(res, stamp, status, ambiguous=True,

@@ -2,7 +2,8 @@
 FROM python:3.11-slim
 
 ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1 \
-    # Inside a container the service must listen beyond loopback; protect it with auth tokens.
+    # Inside a container the service must listen beyond loopback, so it needs auth tokens
+    # (ROOMPOSE_AUTH__TOKENS): without them `roompose serve` refuses to start (exit 2).
     ROOMPOSE_HTTP__HOST=0.0.0.0 \
     ROOMPOSE_DATABASE__URL=sqlite+aiosqlite:////var/lib/roompose/roompose.db
 

@@ -6,6 +6,8 @@ services:
     environment:
       ROOMPOSE_DATABASE__URL: postgresql+asyncpg://roompose:roompose@postgres/roompose
       ROOMPOSE_MQTT__URL: mqtt://mosquitto:1883
+      # The image listens on 0.0.0.0, which roompose refuses without tokens: set real secrets.
+      ROOMPOSE_AUTH__TOKENS: '{"change-me-operator": "operator", "change-me-viewer": "viewer"}'
     volumes: ["./config.example.yaml:/etc/roompose/config.yaml:ro"]
     command: ["serve", "--config", "/etc/roompose/config.yaml"]
     depends_on: [postgres, mosquitto]

@@ -39,6 +39,11 @@ class HttpSettings(_Strict):
         default_factory=list,
         description="Origins allowed by CORS (e.g. `https://ops.example.com`); empty = CORS off.",
     )
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Extra names clients may use in `Host` without tokens (besides `http.host` "
+        "and the loopback names); other names get 421 (DNS-rebinding guard).",
+    )
     max_upload_bytes: int = Field(
         default=16 * 1024 * 1024,
         ge=1024,

@@ -252,6 +252,9 @@ def create_app(
             allow_headers=["Authorization", "Content-Type"],
         )
     app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
+    from roompose.api.guard import BrowserGuard
+
+    app.add_middleware(BrowserGuard, settings=settings)
     app.add_middleware(PosesFastPath, fastapi_app=app)
     return app
 

@@ -11,6 +11,7 @@ from fastapi.responses import JSONResponse
 from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
+from roompose.core import room as R
 from roompose.errors import RoomValidationError
 from roompose.runtime.service import Service
 from roompose.store import StoredRoom
@@ -35,6 +36,35 @@ ROOM_DOC_SCHEMA: dict[str, Any] = {
     },
     "additionalProperties": False,
 }
+
+
+#: Upper bounds on the arrays and values a valid document can hold (every vertex and point is
+#: an array; every number a value). Counted on the raw bytes, so a flood is refused before the
+#: JSON decoder (which holds the event loop) ever sees it.
+MAX_ARRAYS = R.MAX_POINTS + R.MAX_WALL_VERTICES + R.MAX_WALLS + R.MAX_FREEFORM_NODES + 16
+MAX_VALUES = (
+    4 * R.MAX_POINTS + 3 * R.MAX_WALL_VERTICES + 5 * R.MAX_LANDMARKS + R.MAX_FREEFORM_NODES + 64
+)
+
+
+def _no_constant(name: str) -> Any:
+    raise RoomValidationError("$", f"{name} is not a JSON number; values must be finite")
+
+
+def decode_room_body(raw: bytes) -> Any:
+    """The JSON of an upload, refusing floods and non-standard JSON with a 422 naming why."""
+    if raw.count(b"[") > MAX_ARRAYS:
+        raise RoomValidationError("$", f"more than {MAX_ARRAYS} arrays (limit points + vertices)")
+    if raw.count(b",") > MAX_VALUES:
+        raise RoomValidationError("$", f"more than {MAX_VALUES} values (limit points + vertices)")
+    try:
+        return json.loads(raw, parse_constant=_no_constant)
+    except RecursionError:
+        raise RoomValidationError("$", f"nested too deeply (limit nesting {R.MAX_NESTING})") from None
+    except RoomValidationError:
+        raise
+    except ValueError as exc:  # bad JSON, bad UTF-8, an integer of thousands of digits
+        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
 
 
 def _active_for(svc: Service, room_id: str) -> list[str]:
@@ -73,11 +103,7 @@ def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
     },
 )
 async def upload_room(request: Request, svc: Svc) -> JSONResponse:
-    raw = await request.body()
-    try:
-        doc = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+    doc = decode_room_body(await request.body())
     stored = await svc.store.put_room(doc, source="upload")
     return JSONResponse(_info(svc, stored), status_code=201)
 

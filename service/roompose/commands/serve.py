@@ -8,6 +8,7 @@ sensor session), the hall's room pre-loaded, SQLite under ./data, HTTP on 127.0.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 
@@ -47,19 +48,33 @@ def resolve_settings(config: str | None, host: str | None = None, port: int | No
     return settings
 
 
+def check_bind(settings: Settings) -> None:
+    """Without tokens the service trusts every caller: refuse to listen beyond loopback."""
+    if not settings.auth.tokens and not is_loopback(settings.http.host):
+        raise ConfigError(
+            f"refusing to bind HTTP to {settings.http.host} without auth.tokens "
+            "(anyone who can reach it could change rooms); set auth.tokens or bind 127.0.0.1"
+        )
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
 def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from roompose.api.app import create_app
 
     settings = resolve_settings(args.config, args.host, args.port)
+    check_bind(settings)
     if not settings.sensors and not settings.emulate:
         log.warning("no sensors configured and emulate is off: serving rooms and surveys only")
-    if settings.http.host not in ("127.0.0.1", "localhost", "::1") and not settings.auth.tokens:
-        log.warning(
-            "HTTP is bound to %s without auth.tokens: anyone who can reach it can change rooms",
-            settings.http.host,
-        )
     app = create_app(settings)
     log.info("roompose on http://%s:%d/", settings.http.host, settings.http.port)
     uvicorn.run(

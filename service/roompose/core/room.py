@@ -20,6 +20,21 @@ from roompose.errors import RoomValidationError
 ROOM_FORMAT = "roompose.room/1"
 MAX_EXTENT_M = 1000.0
 MAX_POINTS = 200_000
+#: Limits checked by counting before any per-vertex work (docs/service.md "Limits and trust").
+#: The activation cost of a room (the worker's precomputed fields) grows with the total wall
+#: length, so that is bounded too: 10 km is twice a 150 m x 80 m warehouse with 40 rack rows.
+MAX_WALLS = 2_000
+MAX_POLYGON_VERTICES = 5_000
+MAX_WALL_VERTICES = 20_000
+MAX_WALL_LENGTH_M = 10_000.0
+MAX_LANDMARKS = 1_000
+#: ``meta`` and ``corner_model`` are free-form JSON: nesting and size are bounded so that
+#: every stored document can be serialised and read back (deep nesting overflows encoders).
+MAX_NESTING = 16
+MAX_FREEFORM_NODES = 100_000
+MAX_ID_CHARS = 64
+#: A polygon smaller than this (m²) is a degenerate wall (collinear or repeated vertices).
+MIN_POLYGON_AREA_M2 = 1e-4
 LANDMARK_KINDS = ("reflector", "corner", "marker")
 _TOP_KEYS = {"format", "name", "walls", "landmarks", "points", "corner_model", "meta"}
 
@@ -83,7 +98,10 @@ def _fail(path: str, msg: str) -> RoomValidationError:
 def _number(v: Any, path: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise _fail(path, "must be a number")
-    f = float(v)
+    try:
+        f = float(v)
+    except OverflowError:  # a JSON integer with hundreds of digits
+        raise _fail(path, f"exceeds the {MAX_EXTENT_M:g} m extent limit") from None
     if not math.isfinite(f):
         raise _fail(path, "must be finite")
     if abs(f) > MAX_EXTENT_M:
@@ -105,13 +123,58 @@ def _xy_list(v: Any, path: str, min_len: int) -> FloatArray:
     return out
 
 
-def _segments_cross(a0: FloatArray, a1: FloatArray, b0: FloatArray, b1: FloatArray) -> bool:
-    def orient(p: FloatArray, q: FloatArray, r: FloatArray) -> float:
-        return float((q[0] - p[0]) * (r[1] - p[1]) - (q[1] - p[1]) * (r[0] - p[0]))
+def _first_crossing(poly: FloatArray) -> tuple[int, int] | None:
+    """Two edges of the closed polygon that properly cross, or None.
 
-    d1, d2 = orient(b0, b1, a0), orient(b0, b1, a1)
-    d3, d4 = orient(a0, a1, b0), orient(a0, a1, b1)
-    return (d1 * d2 < 0) and (d3 * d4 < 0)
+    Edges are sorted by their left end; a block of edges is only compared with the edges that
+    start left of the block's right end (sweep-style pruning), and each comparison is
+    vectorised. Touching or collinear edges do not count (as before), so adjacent edges, which
+    share a vertex, never match.
+    """
+    n = len(poly)
+    a0 = poly
+    a1 = np.roll(poly, -1, axis=0)
+    xmin = np.minimum(a0[:, 0], a1[:, 0])
+    xmax = np.maximum(a0[:, 0], a1[:, 0])
+    ymin = np.minimum(a0[:, 1], a1[:, 1])
+    ymax = np.maximum(a0[:, 1], a1[:, 1])
+    order = np.argsort(xmin, kind="stable")
+    sx = xmin[order]
+    block = 256
+    for s0 in range(0, n, block):
+        rows = order[s0 : s0 + block]
+        stop = int(np.searchsorted(sx, xmax[rows].max(), side="right"))
+        if stop <= s0 + 1:
+            continue
+        cols = order[s0 + 1 : stop]
+        # Pair (r, c) only once: c later than r in the sorted order.
+        later = (np.arange(s0 + 1, stop)[None, :] > np.arange(s0, s0 + len(rows))[:, None])
+        ov = (
+            later
+            & (xmin[cols][None, :] <= xmax[rows][:, None])
+            & (ymin[cols][None, :] <= ymax[rows][:, None])
+            & (ymax[cols][None, :] >= ymin[rows][:, None])
+        )
+        ri, ci = np.nonzero(ov)
+        if not len(ri):
+            continue
+        i, j = rows[ri], cols[ci]
+        p0, p1, q0, q1 = a0[i], a1[i], a0[j], a1[j]
+
+        def orient(p: FloatArray, q: FloatArray, r: FloatArray) -> FloatArray:
+            out: FloatArray = (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (
+                r[:, 0] - p[:, 0]
+            )
+            return out
+
+        d1, d2 = orient(q0, q1, p0), orient(q0, q1, p1)
+        d3, d4 = orient(p0, p1, q0), orient(p0, p1, q1)
+        hit = np.nonzero((d1 * d2 < 0) & (d3 * d4 < 0))[0]
+        if len(hit):
+            k = int(hit[0])
+            lo, hi = sorted((int(i[k]), int(j[k])))
+            return lo, hi
+    return None
 
 
 def _check_polygon(poly: FloatArray, path: str) -> FloatArray:
@@ -120,19 +183,92 @@ def _check_polygon(poly: FloatArray, path: str) -> FloatArray:
     distinct = np.unique(np.round(poly, 9), axis=0)
     if len(distinct) < 3:
         raise _fail(path, "a polygon needs at least 3 distinct vertices")
-    n = len(poly)
-    if n <= 3:
-        return poly
-    # O(n^2) pairwise check; rooms have few vertices per polygon. Adjacent edges share a vertex
-    # and are skipped.
-    for i in range(n):
-        a0, a1 = poly[i], poly[(i + 1) % n]
-        for j in range(i + 2, n):
-            if i == 0 and j == n - 1:
-                continue
-            if _segments_cross(a0, a1, poly[j], poly[(j + 1) % n]):
-                raise _fail(path, f"polygon self-intersects (edges {i} and {j})")
+    x, y = poly[:, 0], poly[:, 1]
+    area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+    if area < MIN_POLYGON_AREA_M2:
+        raise _fail(path, f"polygon has (almost) zero area ({area:.3g} m²); collinear vertices?")
+    hit = _first_crossing(poly)
+    if hit is not None:
+        raise _fail(path, f"polygon self-intersects (edges {hit[0]} and {hit[1]})")
     return poly
+
+
+def _list_len(v: Any) -> int:
+    return len(v) if isinstance(v, list) else 0
+
+
+def _check_counts(walls: list[Any]) -> None:
+    """Reject floods by counting list lengths only, before any per-vertex work."""
+    if len(walls) > MAX_WALLS:
+        raise _fail("$.walls", f"at most {MAX_WALLS} walls (limit walls)")
+    total = 0
+    for i, item in enumerate(walls):
+        if isinstance(item, Mapping):
+            k = _list_len(item.get("polyline"))
+        else:
+            k = _list_len(item)
+            if k > MAX_POLYGON_VERTICES:
+                raise _fail(
+                    f"$.walls[{i}]",
+                    f"at most {MAX_POLYGON_VERTICES} vertices per polygon (limit polygon_vertices)",
+                )
+        total += k
+        if total > MAX_WALL_VERTICES:
+            raise _fail(
+                "$.walls", f"at most {MAX_WALL_VERTICES} wall vertices in all (limit wall_vertices)"
+            )
+
+
+def _check_text(v: str, path: str, *, controls: bool = True) -> None:
+    """Text must survive UTF-8 and every store: no lone surrogates and no NUL (PostgreSQL
+    refuses it); names and ids (``controls``) take no control characters at all."""
+    try:
+        v.encode("utf-8")
+    except UnicodeEncodeError:
+        raise _fail(path, "contains an invalid character (a lone surrogate)") from None
+    if "\x00" in v:
+        raise _fail(path, "contains a NUL character")
+    if controls and any(ord(c) < 32 or ord(c) == 127 for c in v):
+        raise _fail(path, "contains a control character (newline, tab, ...)")
+
+
+def check_freeform(value: Any, path: str) -> None:
+    """``meta`` / ``corner_model``: plain JSON of bounded depth and size, storable everywhere.
+
+    Iterative (no recursion), so depth is bounded before anything can overflow.
+    """
+    stack: list[tuple[Any, str, int]] = [(value, path, 0)]
+    nodes = 0
+    while stack:
+        v, p, depth = stack.pop()
+        nodes += 1
+        if nodes > MAX_FREEFORM_NODES:
+            raise _fail(path, f"at most {MAX_FREEFORM_NODES} values (limit freeform_nodes)")
+        if isinstance(v, Mapping):
+            if depth >= MAX_NESTING:
+                raise _fail(p, f"nested deeper than {MAX_NESTING} levels (limit nesting)")
+            for k, item in v.items():
+                if not isinstance(k, str):
+                    raise _fail(p, "object keys must be strings")
+                _check_text(k, f"{p}.{k!a}", controls=False)
+                stack.append((item, f"{p}.{k}", depth + 1))
+        elif isinstance(v, list):
+            if depth >= MAX_NESTING:
+                raise _fail(p, f"nested deeper than {MAX_NESTING} levels (limit nesting)")
+            stack.extend((item, f"{p}[{i}]", depth + 1) for i, item in enumerate(v))
+        elif isinstance(v, str):
+            _check_text(v, p, controls=False)
+        elif isinstance(v, bool) or v is None:
+            pass
+        elif isinstance(v, int):
+            # Beyond 64 bits a number is not portable JSON (PostgreSQL, JavaScript readers).
+            if not -(2**63) <= v < 2**63:
+                raise _fail(p, "integer out of the 64-bit range")
+        elif isinstance(v, float):
+            if not math.isfinite(v):
+                raise _fail(p, "must be finite (no NaN or Infinity)")
+        else:
+            raise _fail(p, "must be plain JSON")
 
 
 def parse_room(doc: Any) -> Room:
@@ -147,12 +283,14 @@ def parse_room(doc: Any) -> Room:
     name = doc.get("name")
     if not isinstance(name, str) or not name.strip() or len(name) > 200:
         raise _fail("$.name", "must be a non-empty string of at most 200 characters")
+    _check_text(name, "$.name")
 
     polygons: list[FloatArray] = []
     polylines: list[FloatArray] = []
     walls = doc.get("walls", [])
     if not isinstance(walls, list):
         raise _fail("$.walls", "must be a list")
+    _check_counts(walls)
     for i, item in enumerate(walls):
         path = f"$.walls[{i}]"
         if isinstance(item, Mapping):
@@ -160,12 +298,14 @@ def parse_room(doc: Any) -> Room:
                 raise _fail(path, "an object item must be {\"polyline\": [[x, y], ...]}")
             polylines.append(_xy_list(item["polyline"], f"{path}.polyline", 2))
         else:
-            polygons.append(_check_polygon(_xy_list(item, path, 3), path))
+            polygons.append(_xy_list(item, path, 3))
 
     landmarks: list[Landmark] = []
     raw_lms = doc.get("landmarks", [])
     if not isinstance(raw_lms, list):
         raise _fail("$.landmarks", "must be a list")
+    if len(raw_lms) > MAX_LANDMARKS:
+        raise _fail("$.landmarks", f"at most {MAX_LANDMARKS} landmarks (limit landmarks)")
     seen: set[str] = set()
     for i, lm in enumerate(raw_lms):
         path = f"$.landmarks[{i}]"
@@ -175,8 +315,9 @@ def parse_room(doc: Any) -> Room:
         if extra:
             raise _fail(f"{path}.{extra[0]}", "unknown key")
         lid = lm.get("id")
-        if not isinstance(lid, str) or not lid:
-            raise _fail(f"{path}.id", "must be a non-empty string")
+        if not isinstance(lid, str) or not lid or len(lid) > MAX_ID_CHARS:
+            raise _fail(f"{path}.id", f"must be a non-empty string of at most {MAX_ID_CHARS} characters")
+        _check_text(lid, f"{path}.id")
         if lid in seen:
             raise _fail(f"{path}.id", f"duplicate landmark id {lid!r}")
         seen.add(lid)
@@ -193,14 +334,14 @@ def parse_room(doc: Any) -> Room:
         if not isinstance(raw_pts, list):
             raise _fail("$.points", "must be a list of [x, y, sigma]")
         if len(raw_pts) > MAX_POINTS:
-            raise _fail("$.points", f"at most {MAX_POINTS} points")
+            raise _fail("$.points", f"at most {MAX_POINTS} points (limit points)")
         try:
             arr = (
                 np.asarray(raw_pts, dtype=np.float64).reshape(len(raw_pts), -1)
                 if raw_pts
                 else np.zeros((0, 3), dtype=np.float64)
             )
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             arr = None
         if arr is None or (len(raw_pts) and arr.shape[1] != 3):
             # Find the first bad entry to name it precisely.
@@ -222,13 +363,37 @@ def parse_room(doc: Any) -> Room:
 
     if not polygons and not polylines and (points is None or len(points) == 0):
         raise _fail("$", "a room needs walls or points")
+    if polygons or polylines:
+        segs = [np.diff(np.vstack([p, p[:1]]), axis=0) for p in polygons]
+        segs += [np.diff(line, axis=0) for line in polylines]
+        length = float(sum(np.hypot(d[:, 0], d[:, 1]).sum() for d in segs))
+        if length > MAX_WALL_LENGTH_M:
+            raise _fail(
+                "$.walls",
+                f"total wall length {length:.0f} m exceeds {MAX_WALL_LENGTH_M:g} m (limit wall_length)",
+            )
+        if points is None or len(points) < 3:
+            # Walls on one line (or one point) constrain no pose: every frame would be `lost`.
+            allv = np.vstack([*polygons, *polylines])
+            spread = np.linalg.svd(allv - allv.mean(axis=0), compute_uv=False)
+            if len(spread) < 2 or spread[-1] < 1e-3:
+                raise _fail("$.walls", "the walls are collinear; a room needs walls in two directions")
+    # The costliest check last, once every count and length limit has passed.
+    pi = 0
+    for i, item in enumerate(walls):
+        if not isinstance(item, Mapping):
+            polygons[pi] = _check_polygon(polygons[pi], f"$.walls[{i}]")
+            pi += 1
 
     corner_model = doc.get("corner_model")
     if corner_model is not None and not isinstance(corner_model, Mapping):
         raise _fail("$.corner_model", "must be an object of plain arrays")
+    if corner_model is not None:
+        check_freeform(corner_model, "$.corner_model")
     meta = doc.get("meta", {})
     if not isinstance(meta, Mapping):
         raise _fail("$.meta", "must be an object")
+    check_freeform(meta, "$.meta")
 
     room = Room(
         name=name,

@@ -266,7 +266,12 @@ class SensorPipeline:
         if since is not None:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
-            iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+            try:
+                iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+            except OverflowError:
+                # 0001-01-01T00:00+14:00 (or 9999-12-31T23:59-14:00) has no UTC datetime: it is
+                # before (after) every stamp, so the answer is everything (nothing).
+                iso = "" if since.year == 1 else "~"
             items = [it for it in items if it[0] > iso]
         items = items[-limit:] if limit > 0 else []
         return b"[" + b",".join(b for _s, b in items) + b"]"

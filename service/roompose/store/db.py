@@ -11,6 +11,7 @@ import hashlib
 import json
 import re
 import secrets
+import unicodedata
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -28,6 +29,7 @@ from roompose.store.cache import RoomCache
 
 SURVEY_STATES = ("recording", "building", "done", "failed", "cancelled")
 _SLUG = re.compile(r"[^a-z0-9_.-]+")
+MAX_VERSION = 2**31 - 1
 
 
 class StoreError(RoomposeError):
@@ -46,9 +48,18 @@ def _aware(d: datetime | None) -> datetime | None:
 
 
 def room_slug(name: str) -> str:
-    """The room id a document's name maps to (``Hall A`` → ``hall-a``)."""
-    slug = _SLUG.sub("-", name.strip().lower()).strip("-.")
-    return slug[:120] or "room"
+    """The room id a document's name maps to (``Hall A`` → ``hall-a``, ``Café`` → ``cafe``).
+
+    Accents are folded to ASCII. A name with nothing left after that (``房间``, ``🏭``) gets
+    ``room-`` and a digest of the name, so two such names never share an id; a name whose
+    slug is already taken by a differently named room is refused by :meth:`RoomStore.put_room`.
+    """
+    folded = unicodedata.normalize("NFKD", name.strip()).encode("ascii", "ignore").decode()
+    slug = _SLUG.sub("-", folded.lower()).strip("-.")[:120]
+    if not slug or not any(c.isalnum() for c in slug):
+        digest = hashlib.sha256(name.strip().encode("utf-8", "surrogatepass")).hexdigest()[:12]
+        return f"room-{digest}"
+    return slug
 
 
 def canonical_checksum(doc: dict[str, Any]) -> str:
@@ -60,10 +71,43 @@ def split_room_ref(ref: str) -> tuple[str, int | None]:
     """``hall-a`` → (hall-a, None = latest); ``hall-a@3`` → (hall-a, 3)."""
     if "@" in ref:
         rid, _, ver = ref.rpartition("@")
-        if ver.isdigit():
+        # Versions are 32-bit in the store; a longer number is a bad reference, not a 500.
+        if ver.isascii() and ver.isdigit() and len(ver) <= 10 and 1 <= int(ver) <= MAX_VERSION:
             return rid, int(ver)
-        raise InputError(f"bad room reference {ref!r}; use ID or ID@VERSION")
+        raise InputError(f"bad room reference {ref!r}; use ID or ID@VERSION (1..{MAX_VERSION})")
     return ref, None
+
+
+#: Documents with more numbers than this are validated in a thread, so a large upload does
+#: not hold the event loop (small ones are faster inline than a thread hop).
+_INLINE_VALUES = 2_000
+
+
+def _validate_sync(doc: Any) -> tuple[Room, dict[str, Any], str]:
+    room = parse_room(doc)
+    norm = room_to_doc(room)
+    return room, norm, canonical_checksum(norm)
+
+
+def _size_hint(doc: Any) -> int:
+    if not isinstance(doc, dict):
+        return 0
+    n = 0
+    walls = doc.get("walls")
+    for w in walls[:10_000] if isinstance(walls, list) else ():
+        v = w.get("polyline") if isinstance(w, dict) else w
+        n += len(v) if isinstance(v, list) else 1
+    pts = doc.get("points")
+    n += len(pts) if isinstance(pts, list) else 0
+    # Free-form parts are walked value by value; their size is unknown without walking them.
+    return n + (_INLINE_VALUES if doc.get("meta") or doc.get("corner_model") else 0)
+
+
+async def validate_room_doc(doc: Any) -> tuple[Room, dict[str, Any], str]:
+    """Parse, normalise and checksum a room document; off the event loop when it is large."""
+    if _size_hint(doc) > _INLINE_VALUES:
+        return await asyncio.to_thread(_validate_sync, doc)
+    return _validate_sync(doc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -202,9 +246,7 @@ class RoomStore:
 
         Raises :class:`RoomValidationError` before anything is written.
         """
-        room = parse_room(doc)
-        norm = room_to_doc(room)
-        checksum = canonical_checksum(norm)
+        room, norm, checksum = await validate_room_doc(doc)
         rid = room_id or room_slug(room.name)
         when = now_utc()
         for attempt in range(8):
@@ -217,6 +259,17 @@ class RoomStore:
                     ).first()
                     if cur is None:
                         version = 1
+                    elif room_id is None:
+                        # The id comes from the name: a different name mapping to the same id
+                        # (``Hall A`` / ``hall-a``) must not silently become its next version.
+                        held = await conn.scalar(select(t.rooms.c.name).where(t.rooms.c.id == rid))
+                        if held is not None and held != room.name:
+                            raise Conflict(
+                                f"the name {room.name!r} maps to room id {rid!r}, which the room "
+                                f"named {held!r} already uses; upload under that exact name to "
+                                "add a version, or choose a distinct name"
+                            )
+                    if cur is None:
                         await conn.execute(
                             insert(t.rooms).values(
                                 id=rid, name=room.name, version=1, created=when, updated=when
@@ -260,8 +313,7 @@ class RoomStore:
 
     async def ensure_room(self, doc: Any, *, room_id: str, source: str) -> StoredRoom:
         """The stored version of ``room_id`` with exactly this document, storing it if new."""
-        norm = room_to_doc(parse_room(doc))
-        checksum = canonical_checksum(norm)
+        _room, norm, checksum = await validate_room_doc(doc)
         try:
             versions = await self.room_versions(room_id)
         except NotFound:

@@ -47,10 +47,6 @@ MAX_VALUES = (
 )
 
 
-def _no_constant(name: str) -> Any:
-    raise RoomValidationError("$", f"{name} is not a JSON number; values must be finite")
-
-
 def decode_room_body(raw: bytes) -> Any:
     """The JSON of an upload, refusing floods and non-standard JSON with a 422 naming why."""
     if raw.count(b"[") > MAX_ARRAYS:
@@ -58,11 +54,10 @@ def decode_room_body(raw: bytes) -> Any:
     if raw.count(b",") > MAX_VALUES:
         raise RoomValidationError("$", f"more than {MAX_VALUES} values (limit points + vertices)")
     try:
-        return json.loads(raw, parse_constant=_no_constant)
+        # NaN / Infinity decode to floats here; the validator refuses them naming their path.
+        return json.loads(raw)
     except RecursionError:
         raise RoomValidationError("$", f"nested too deeply (limit nesting {R.MAX_NESTING})") from None
-    except RoomValidationError:
-        raise
     except ValueError as exc:  # bad JSON, bad UTF-8, an integer of thousands of digits
         raise RoomValidationError("$", f"not valid JSON: {exc}") from None
 

@@ -7,13 +7,17 @@ answering within 100 ms while the request was in flight (issue 13, items 1, 2, 7
 
 from __future__ import annotations
 
-import asyncio
 import contextlib
 import json
 import math
+import os
+import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -26,6 +30,8 @@ from tests.helpers.service import box_room, database_url, running_server
 from roompose.core import room as R
 from roompose.settings import Settings
 
+ROOT = Path(__file__).resolve().parents[1]
+
 JSON = {"content-type": "application/json"}
 #: The liveness bound of the issue. /livez is a trivial handler: anything near 100 ms means the
 #: event loop was blocked by the upload (before the fix: 0.45-25 s), not ordinary scheduling
@@ -33,59 +39,48 @@ JSON = {"content-type": "application/json"}
 LIVEZ_BOUND_S = 0.1
 
 
-class ThreadServer:
-    """The real app under uvicorn in a background thread, so sync hypothesis tests can use it."""
-
-    def __init__(self, settings: Settings) -> None:
-        self.settings = settings
-        self.url = ""
-        self._ready = threading.Event()
-        self._stop: asyncio.Event | None = None
-        self._loop: asyncio.AbstractEventLoop | None = None
-        self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._run, daemon=True)
-
-    def _run(self) -> None:
-        async def main() -> None:
-            self._stop = asyncio.Event()
-            self._loop = asyncio.get_running_loop()
-            async with running_server(self.settings) as (url, _app):
-                self.url = url
-                self._ready.set()
-                await self._stop.wait()
-
-        try:
-            asyncio.run(main())
-        except BaseException as exc:  # surfaced by start()
-            self._error = exc
-            self._ready.set()
-
-    def start(self) -> str:
-        self._thread.start()
-        self._ready.wait(120)
-        if self._error is not None or not self.url:
-            raise RuntimeError(f"server did not start: {self._error!r}")
-        return self.url
-
-    def stop(self) -> None:
-        if self._loop is not None and self._stop is not None:
-            self._loop.call_soon_threadsafe(self._stop.set)
-        self._thread.join(60)
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    db = tmp_path_factory.mktemp("hostile") / "roompose.db"
-    dead = free_port()  # a configured sensor nobody answers for: sensor calls reach the store
-    srv = ThreadServer(
-        Settings(
-            database={"url": f"sqlite+aiosqlite:///{db}"},
-            pipeline={"workers": 1},
-            sensors=[{"id": "s1", "host": "127.0.0.1", "port": dead}],
-        )
+    """``roompose serve`` in its own process (its own GIL: the client side of a 10 MB upload
+    must not be what slows /livez), SQLite, one configured sensor nobody answers for (so
+    sensor calls reach the store)."""
+    tmp = tmp_path_factory.mktemp("hostile")
+    port = free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROOMPOSE_")}
+    env.update(
+        PYTHONPATH=str(ROOT / "service"),
+        ROOMPOSE_DATABASE__URL=f"sqlite+aiosqlite:///{tmp / 'roompose.db'}",
+        ROOMPOSE_PIPELINE__WORKERS="1",
+        ROOMPOSE_EMULATE="false",
+        ROOMPOSE_SENSORS=json.dumps([{"id": "s1", "host": "127.0.0.1", "port": free_port()}]),
     )
-    yield srv.start()
-    srv.stop()
+    log = open(tmp / "serve.log", "wb")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "roompose.cli", "--log-level", "warning", "serve",
+         "--port", str(port)],
+        env=env, cwd=tmp, stdout=log, stderr=subprocess.STDOUT,
+    )
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            assert proc.poll() is None, (tmp / "serve.log").read_text()
+            try:
+                if httpx.get(url + "/livez", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+            assert time.monotonic() < deadline, "the service did not start"
+            time.sleep(0.2)
+        yield url
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+        log.close()
 
 
 @pytest.fixture

@@ -11,13 +11,24 @@ from fastapi.responses import JSONResponse
 from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
-from roompose.errors import RoomValidationError
+from roompose.errors import InputError, RoomValidationError
 from roompose.runtime.service import Service
-from roompose.store import StoredRoom
+from roompose.store import StoredRoom, split_room_ref
 
 router = APIRouter(tags=["rooms"], dependencies=[auth.viewer])
 Svc = Annotated[Service, Depends(service)]
-RoomId = Annotated[str, Path(min_length=1, max_length=128, description="Room id")]
+RoomId = Annotated[
+    str,
+    Path(
+        min_length=1,
+        max_length=140,
+        description="Room id, or `ID@VERSION` (as surveys, `active_room` and VDA 5050 `mapId` "
+        "name rooms) for one version",
+    ),
+]
+Version = Annotated[
+    int | None, Query(ge=1, le=2**31 - 1, description="Version; default: latest (or `@VERSION`)")
+]
 
 ROOM_DOC_SCHEMA: dict[str, Any] = {
     "type": "object",
@@ -43,9 +54,18 @@ def _active_for(svc: Service, room_id: str) -> list[str]:
     )
 
 
+def _room_ref(room_id: str, version: int | None) -> tuple[str, int | None]:
+    """``hall-a`` / ``hall-a@3`` in the path, optionally ``?version=``; both must agree."""
+    rid, ref_version = split_room_ref(room_id)
+    if ref_version is not None and version is not None and ref_version != version:
+        raise InputError(f"{room_id!r} and version={version} name different versions")
+    return rid, ref_version if ref_version is not None else version
+
+
 def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
     return {
         "id": r.id,
+        "ref": r.ref,
         "name": r.name,
         "version": r.version,
         "checksum": r.checksum,
@@ -93,24 +113,38 @@ async def list_rooms(svc: Svc) -> list[dict[str, Any]]:
     summary="A stored room with its document",
     responses={404: {"model": ErrorOut, "description": "Unknown room or version"}},
 )
-async def get_room(
-    room_id: RoomId,
-    svc: Svc,
-    version: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Default: latest")] = None,
-) -> dict[str, Any]:
-    info, doc = await svc.store.get_room(room_id, version)
+async def get_room(room_id: RoomId, svc: Svc, version: Version = None) -> dict[str, Any]:
+    info, doc = await svc.store.get_room(*_room_ref(room_id, version))
     return {**_info(svc, info), "document": doc}
+
+
+@router.get(
+    "/rooms/{room_id}/document",
+    summary="The plain `roompose.room/1` document (for `roompose localize --room`, editors)",
+    responses={
+        200: {"content": {"application/json": {"schema": ROOM_DOC_SCHEMA}}},
+        404: {"model": ErrorOut, "description": "Unknown room or version"},
+    },
+)
+async def get_room_document(room_id: RoomId, svc: Svc, version: Version = None) -> JSONResponse:
+    info, doc = await svc.store.get_room(*_room_ref(room_id, version))
+    filename = f"{info.id}@{info.version}.json"
+    return JSONResponse(doc, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 @router.delete(
     "/rooms/{room_id}",
     status_code=204,
-    summary="Delete a room and all its versions",
+    summary="Delete a room and all its versions (`ID@VERSION` or `?version=`: only that one)",
     dependencies=[auth.operator],
     responses={
         404: {"model": ErrorOut, "description": "Unknown room"},
         409: {"model": ErrorOut, "description": "The room is active for a sensor"},
     },
 )
-async def delete_room(room_id: RoomId, svc: Svc) -> None:
-    await svc.store.delete_room(room_id)
+async def delete_room(room_id: RoomId, svc: Svc, version: Version = None) -> None:
+    rid, ver = _room_ref(room_id, version)
+    if ver is None:
+        await svc.store.delete_room(rid)
+        return
+    await svc.store.delete_room_version(rid, ver)

@@ -111,6 +111,7 @@ class InitialPoseOut(BaseModel):
 
 class RoomInfo(BaseModel):
     id: str
+    ref: str = Field(description="`ID@VERSION`: names exactly this version everywhere.")
     name: str
     version: int
     checksum: str = Field(description="SHA-256 of the canonical document.")

@@ -22,7 +22,8 @@ HELP = "localize every frame of a recording against a room"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--room", required=True, help="room document (roompose.room/1 JSON)")
+    parser.add_argument("--room", required=True,
+                        help="room document (roompose.room/1 JSON, or a downloaded GET /rooms/{id} answer)")
     parser.add_argument("--input", required=True, help="recording (.cola) or CARMEN log (.log[.gz])")
     parser.add_argument("--output", help="write pose messages (JSON lines) here instead of stdout")
     parser.add_argument("--method", default="default", choices=METHODS, help="localizer (default: default)")
@@ -38,7 +39,9 @@ def load_room(path: str | Path) -> Room:
         raise InputError(f"room file {p} does not exist") from None
     except (OSError, UnicodeError, json.JSONDecodeError) as exc:
         raise InputError(f"room file {p} is not readable JSON ({exc})") from None
-    return parse_room(doc)
+    from roompose.commands.sim import room_document
+
+    return parse_room(room_document(doc))
 
 
 def parse_initial(text: str) -> tuple[float, float, float]:

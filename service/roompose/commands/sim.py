@@ -71,8 +71,19 @@ def load_room(args: argparse.Namespace, input_attr: str) -> Room:
             doc = json.loads(Path(path).read_text(encoding="utf-8"))
         except json.JSONDecodeError as exc:
             raise InputError(f"{path}: not JSON ({exc.msg} at line {exc.lineno})") from None
-        return parse_room(doc)
+        return parse_room(room_document(doc))
     return builtin_room(args.scene or "paper")
+
+
+def room_document(doc: Any) -> Any:
+    """The room document itself, also from a downloaded ``GET /rooms/{id}`` answer.
+
+    That answer wraps the document (``{id, version, …, document}``); feeding it to a command
+    used to fail on ``$.active_for: unknown key``.
+    """
+    if isinstance(doc, dict) and "format" not in doc and isinstance(doc.get("document"), dict):
+        return doc["document"]
+    return doc
 
 
 def sensor_model(args: argparse.Namespace) -> Any:

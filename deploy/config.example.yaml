@@ -10,5 +10,5 @@ sensors:
     port: 2111
     dialect: auto            # auto | A | B
     room: hall-a             # stored room id to activate at start
-    vda5050: {manufacturer: Acme, serial_number: FL-07}
+    vda5050: {manufacturer: Acme, serial_number: FL-07, version: "2.1"}   # or "3.0"
 emulate: false

@@ -15,7 +15,7 @@ import signal
 import subprocess
 import sys
 import threading
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 
@@ -149,10 +149,13 @@ def _errors(st: dict[str, Any]) -> list[str]:
     return [e["errorType"] for e in st["errors"]]
 
 
-@pytest.mark.parametrize("version", ["3.0", "2.1"])
-async def test_map_lifecycle_and_initialize_position(
-    version: str, broker: Broker, tmp_path, shared_dir
-) -> None:
+@contextlib.asynccontextmanager
+async def vehicle(
+    version: str, broker: Broker, tmp_path: Any, shared_dir: Any, files: dict[str, bytes]
+) -> AsyncIterator[tuple[Any, httpx.AsyncClient, Fleet, Collector, Any, str]]:
+    """A service with one emulated sensor (no room yet) speaking ``version``, a map server
+    with ``files``, and the fleet manager's side: (service, http, fleet, collector, emulator,
+    map server URL)."""
     v = V[version]
     val = {
         name: jsonschema.Draft202012Validator(
@@ -161,15 +164,6 @@ async def test_map_lifecycle_and_initialize_position(
         for name in ("state", "visualization", "connection", "instantActions")
     }
     base = f"uagv/{v['major']}/Acme/FL-07"
-    paper = json.dumps(builtin_doc("paper")).encode()
-    hall_b = json.dumps(box_room("hall-b")).encode()
-    files = {
-        "/paper.json": paper,
-        "/hall-b.json": hall_b,
-        "/big.json": b"[" + b"0," * MAX_BYTES + b"0]",
-        "/notroom.json": json.dumps({"format": "roompose.room/1", "walls": "none"}).encode(),
-        "/notjson.json": b"<html>map server error page</html>",
-    }
     with map_server(files) as maps_url:
         async with emulated_sensor("paper", seed=3) as emu:
             settings = Settings(
@@ -196,116 +190,190 @@ async def test_map_lifecycle_and_initialize_position(
                 svc = app.state.service
                 fleet = Fleet(broker.port, version, base, col, val)
                 await wait_for(lambda: svc.mqtt is not None and svc.mqtt.status()["connected"], 30)
-
-                # --- downloadMap, good: INITIALIZING → RUNNING → FINISHED, then listed DISABLED
-                good = hashlib.sha256(paper).hexdigest()
-                st = await fleet.run(_act("downloadMap", "d1", mapId="paper", mapVersion="1",
-                                          mapDownloadLink=f"{maps_url}/paper.json", mapHash=f"sha256:{good}"))
-                assert fleet.steps("d1") == ["INITIALIZING", "RUNNING", "FINISHED"]
-                assert _maps(st) == {("paper", "1"): "DISABLED"} and _errors(st) == []
-                # stored exactly as mapId@mapVersion, validated like an upload
-                info = (await http.get("/api/v1/rooms/paper", params={"version": 1})).json()
-                assert (info["version"], info["source"]) == (1, "vda5050")
-                assert info["document"]["name"] == "paper"
-
-                # --- the failures, each FAILED with its error, nothing stored
-                cases = [
-                    ("d2", dict(mapId="paper", mapVersion="2", mapDownloadLink=f"{maps_url}/paper.json",
-                                mapHash="sha256:" + "0" * 64), "MAP_HASH_MISMATCH"),
-                    ("d3", dict(mapId="big", mapVersion="1", mapDownloadLink=f"{maps_url}/big.json"),
-                     "MAP_DOWNLOAD_FAILED"),
-                    ("d4", dict(mapId="gone", mapVersion="1",
-                                mapDownloadLink=f"http://127.0.0.1:{free_port()}/x.json"), "MAP_DOWNLOAD_FAILED"),
-                    ("d5", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/notroom.json"),
-                     "INVALID_MAP"),
-                    ("d6", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/notjson.json"),
-                     "INVALID_MAP"),
-                    ("d7", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/missing.json"),
-                     "MAP_DOWNLOAD_FAILED"),
-                    ("d8", dict(mapId="bad", mapVersion="1", mapDownloadLink="ftp://127.0.0.1/x.json"),
-                     "MAP_DOWNLOAD_FAILED"),
-                    ("d9", dict(mapId="paper", mapVersion="1", mapDownloadLink=f"{maps_url}/paper.json"),
-                     "DUPLICATE_MAP"),
-                ]
-                for aid, params, error in cases:
-                    st = await fleet.run(_act("downloadMap", aid, **params))
-                    a = fleet.status_of(st, aid)
-                    assert a["actionStatus"] == "FAILED" and a.get(v["result"]), (aid, a)
-                    assert _errors(st) == [error], (aid, st["errors"])
-                    refs = {r["referenceKey"]: r["referenceValue"] for r in st["errors"][0]["errorReferences"]}
-                    assert refs == {"actionId": aid, "mapId": params["mapId"], "mapVersion": params["mapVersion"]}
-                    assert _maps(st) == {("paper", "1"): "DISABLED"}, aid
-                rooms = {r["id"] for r in (await http.get("/api/v1/rooms")).json()}
-                assert rooms == {"paper"}
-
-                st = await fleet.run(_act("downloadMap", "d10", mapId="hall-b", mapVersion="1",
-                                          mapDownloadLink=f"{maps_url}/hall-b.json",
-                                          mapHash=hashlib.sha256(hall_b).hexdigest()))
-                # a map action accepted clears the previous map error
-                assert _errors(st) == [] and _maps(st) == {("paper", "1"): "DISABLED", ("hall-b", "1"): "DISABLED"}
-
-                # --- enableMap: the atomic switch; poses come in that map
-                st = await fleet.run(_act("enableMap", "e1", mapId="paper", mapVersion="1"))
-                assert fleet.steps("e1") == ["FINISHED"]
-                assert _maps(st) == {("paper", "1"): "ENABLED", ("hall-b", "1"): "DISABLED"}
-                sensor = (await http.get("/api/v1/sensors/fl-07")).json()
-                assert sensor["active_room"] == "paper@1"
-                want_map = "paper" if version == "3.0" else "paper@1"
-
-                def localized_in(map_id: str, after: int = 0) -> bool:
-                    return any(
-                        m.get(v["pos"], {}).get(v["flag"]) and m[v["pos"]]["mapId"] == map_id
-                        for m in col.json_on(f"{base}/visualization")[after:]
-                    )
-
-                await col.wait_for(lambda: localized_in(want_map), timeout=60)
-                st = await fleet.run(_act("enableMap", "e2", mapId="paper", mapVersion="9"))
-                assert fleet.status_of(st, "e2")["actionStatus"] == "FAILED"
-                assert _errors(st) == ["UNKNOWN_MAP_ID"]
-                st = await fleet.run(_act("deleteMap", "x1", mapId="paper", mapVersion="1"))
-                assert fleet.status_of(st, "x1")["actionStatus"] == "FAILED"
-                assert _errors(st) == ["MAP_IN_USE"] and ("paper", "1") in _maps(st)
-
-                # --- kidnap into the wrong map, then initializePosition back at the true pose
-                st = await fleet.run(_act(v["init"], "i1", x=0.0, y=0.0, theta=0.0, mapId="hall-b",
-                                          lastNodeId="n1"))
-                assert fleet.status_of(st, "i1")["actionStatus"] == "FINISHED"
-                assert _maps(st)[("hall-b", "1")] == "ENABLED" and _maps(st)[("paper", "1")] == "DISABLED"
-                assert st["lastNodeId"] == "n1"
-                latest = svc.pipelines["fl-07"].latest
-                t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
-                n_vis = len(col.json_on(f"{base}/visualization"))
-                st = await fleet.run(_act(v["init"], "i2", x=t.x, y=t.y, theta=t.theta, mapId="paper",
-                                          lastNodeId="n2"))
-                assert fleet.status_of(st, "i2")["actionStatus"] == "FINISHED"
-
-                async def relocated() -> bool:
-                    m = (await http.get("/api/v1/sensors/fl-07/pose")).json()
-                    if m["room_id"] != "paper@1" or m["status"] != "tracking" or m["x"] is None:
-                        return False
-                    tr = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
-                    return math.hypot(m["x"] - tr.x, m["y"] - tr.y) < 0.15
-
-                await wait_for(relocated, 20)
-                await col.wait_for(lambda: localized_in(want_map, n_vis), timeout=10)
-
-                # --- deleteMap of a disabled map, and again (gone)
-                st = await fleet.run(_act("deleteMap", "x2", mapId="hall-b", mapVersion="1"))
-                assert fleet.status_of(st, "x2")["actionStatus"] == "FINISHED"
-                assert _maps(st) == {("paper", "1"): "ENABLED"}
-                st = await fleet.run(_act("deleteMap", "x3", mapId="hall-b", mapVersion="1"))
-                assert fleet.status_of(st, "x3")["actionStatus"] == "FAILED"
-                assert _errors(st) == ["UNKNOWN_MAP_ID"]
-                assert svc.mqtt.status()["map_failures"] == len(cases) + 3
-
-                # --- every message on the vehicle's topics meets the official schema
+                yield svc, http, fleet, col, emu, maps_url
+                # every message on the vehicle's topics meets the official schema
                 for _, topic, raw, _retain in col.messages:
                     kind = topic.rsplit("/", 1)[1]
                     if kind in val:
                         val[kind].validate(json.loads(raw))
-                assert {tp.rsplit("/", 1)[1] for _, tp, _, _ in col.messages} >= {
-                    "state", "visualization", "connection", "instantActions"
-                }
+
+
+@pytest.mark.parametrize("version", ["3.0", "2.1"])
+async def test_map_lifecycle_and_initialize_position(
+    version: str, broker: Broker, tmp_path, shared_dir
+) -> None:
+    v = V[version]
+    base = f"uagv/{v['major']}/Acme/FL-07"
+    paper = json.dumps(builtin_doc("paper")).encode()
+    hall_b = json.dumps(box_room("hall-b")).encode()
+    files = {
+        "/paper.json": paper,
+        "/hall-b.json": hall_b,
+        "/big.json": b"[" + b"0," * MAX_BYTES + b"0]",
+        "/notroom.json": json.dumps({"format": "roompose.room/1", "walls": "none"}).encode(),
+        "/notjson.json": b"<html>map server error page</html>",
+    }
+    async with vehicle(version, broker, tmp_path, shared_dir, files) as (svc, http, fleet, col, emu, maps_url):
+        # --- downloadMap, good: INITIALIZING → RUNNING → FINISHED, then listed DISABLED
+        good = hashlib.sha256(paper).hexdigest()
+        st = await fleet.run(_act("downloadMap", "d1", mapId="paper", mapVersion="1",
+                                  mapDownloadLink=f"{maps_url}/paper.json", mapHash=f"sha256:{good}"))
+        assert fleet.steps("d1") == ["INITIALIZING", "RUNNING", "FINISHED"]
+        assert _maps(st) == {("paper", "1"): "DISABLED"} and _errors(st) == []
+        # stored exactly as mapId@mapVersion, validated like an upload
+        info = (await http.get("/api/v1/rooms/paper", params={"version": 1})).json()
+        assert (info["version"], info["source"]) == (1, "vda5050")
+        assert info["document"]["name"] == "paper"
+
+        # --- the failures, each FAILED with its error, nothing stored
+        cases = [
+            ("d2", dict(mapId="paper", mapVersion="2", mapDownloadLink=f"{maps_url}/paper.json",
+                        mapHash="sha256:" + "0" * 64), "MAP_HASH_MISMATCH"),
+            ("d3", dict(mapId="big", mapVersion="1", mapDownloadLink=f"{maps_url}/big.json"),
+             "MAP_DOWNLOAD_FAILED"),
+            ("d4", dict(mapId="gone", mapVersion="1",
+                        mapDownloadLink=f"http://127.0.0.1:{free_port()}/x.json"), "MAP_DOWNLOAD_FAILED"),
+            ("d5", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/notroom.json"),
+             "INVALID_MAP"),
+            ("d6", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/notjson.json"),
+             "INVALID_MAP"),
+            ("d7", dict(mapId="bad", mapVersion="1", mapDownloadLink=f"{maps_url}/missing.json"),
+             "MAP_DOWNLOAD_FAILED"),
+            ("d8", dict(mapId="bad", mapVersion="1", mapDownloadLink="ftp://127.0.0.1/x.json"),
+             "MAP_DOWNLOAD_FAILED"),
+            ("d9", dict(mapId="paper", mapVersion="1", mapDownloadLink=f"{maps_url}/paper.json"),
+             "DUPLICATE_MAP"),
+        ]
+        for aid, params, error in cases:
+            st = await fleet.run(_act("downloadMap", aid, **params))
+            a = fleet.status_of(st, aid)
+            assert a["actionStatus"] == "FAILED" and a.get(v["result"]), (aid, a)
+            assert _errors(st) == [error], (aid, st["errors"])
+            refs = {r["referenceKey"]: r["referenceValue"] for r in st["errors"][0]["errorReferences"]}
+            assert refs == {"actionId": aid, "mapId": params["mapId"], "mapVersion": params["mapVersion"]}
+            assert _maps(st) == {("paper", "1"): "DISABLED"}, aid
+        rooms = {r["id"] for r in (await http.get("/api/v1/rooms")).json()}
+        assert rooms == {"paper"}
+
+        st = await fleet.run(_act("downloadMap", "d10", mapId="hall-b", mapVersion="1",
+                                  mapDownloadLink=f"{maps_url}/hall-b.json",
+                                  mapHash=hashlib.sha256(hall_b).hexdigest()))
+        # a map action accepted clears the previous map error
+        assert _errors(st) == [] and _maps(st) == {("paper", "1"): "DISABLED", ("hall-b", "1"): "DISABLED"}
+
+        # --- enableMap: the atomic switch; poses come in that map
+        st = await fleet.run(_act("enableMap", "e1", mapId="paper", mapVersion="1"))
+        assert fleet.steps("e1") == ["FINISHED"]
+        assert _maps(st) == {("paper", "1"): "ENABLED", ("hall-b", "1"): "DISABLED"}
+        sensor = (await http.get("/api/v1/sensors/fl-07")).json()
+        assert sensor["active_room"] == "paper@1"
+        want_map = "paper" if version == "3.0" else "paper@1"
+
+        def localized_in(map_id: str, after: int = 0) -> bool:
+            return any(
+                m.get(v["pos"], {}).get(v["flag"]) and m[v["pos"]]["mapId"] == map_id
+                for m in col.json_on(f"{base}/visualization")[after:]
+            )
+
+        await col.wait_for(lambda: localized_in(want_map), timeout=60)
+        st = await fleet.run(_act("enableMap", "e2", mapId="paper", mapVersion="9"))
+        assert fleet.status_of(st, "e2")["actionStatus"] == "FAILED"
+        assert _errors(st) == ["UNKNOWN_MAP_ID"]
+        st = await fleet.run(_act("deleteMap", "x1", mapId="paper", mapVersion="1"))
+        assert fleet.status_of(st, "x1")["actionStatus"] == "FAILED"
+        assert _errors(st) == ["MAP_IN_USE"] and ("paper", "1") in _maps(st)
+
+        # --- kidnap into the wrong map, then initializePosition back at the true pose
+        st = await fleet.run(_act(v["init"], "i1", x=0.0, y=0.0, theta=0.0, mapId="hall-b",
+                                  lastNodeId="n1"))
+        assert fleet.status_of(st, "i1")["actionStatus"] == "FINISHED"
+        assert _maps(st)[("hall-b", "1")] == "ENABLED" and _maps(st)[("paper", "1")] == "DISABLED"
+        assert st["lastNodeId"] == "n1"
+        latest = svc.pipelines["fl-07"].latest
+        t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
+        n_vis = len(col.json_on(f"{base}/visualization"))
+        st = await fleet.run(_act(v["init"], "i2", x=t.x, y=t.y, theta=t.theta, mapId="paper",
+                                  lastNodeId="n2"))
+        assert fleet.status_of(st, "i2")["actionStatus"] == "FINISHED"
+
+        async def relocated() -> bool:
+            m = (await http.get("/api/v1/sensors/fl-07/pose")).json()
+            if m["room_id"] != "paper@1" or m["status"] != "tracking" or m["x"] is None:
+                return False
+            tr = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
+            return math.hypot(m["x"] - tr.x, m["y"] - tr.y) < 0.15
+
+        await wait_for(relocated, 20)
+        await col.wait_for(lambda: localized_in(want_map, n_vis), timeout=10)
+
+        # --- deleteMap of a disabled map, and again (gone)
+        st = await fleet.run(_act("deleteMap", "x2", mapId="hall-b", mapVersion="1"))
+        assert fleet.status_of(st, "x2")["actionStatus"] == "FINISHED"
+        assert _maps(st) == {("paper", "1"): "ENABLED"}
+        st = await fleet.run(_act("deleteMap", "x3", mapId="hall-b", mapVersion="1"))
+        assert fleet.status_of(st, "x3")["actionStatus"] == "FAILED"
+        assert _errors(st) == ["UNKNOWN_MAP_ID"]
+        assert svc.mqtt.status()["map_failures"] == len(cases) + 3
+
+        assert {tp.rsplit("/", 1)[1] for _, tp, _, _ in col.messages} >= {
+            "state", "visualization", "connection", "instantActions"
+        }
+
+
+@pytest.mark.parametrize("version", ["3.0", "2.1"])
+async def test_lost_gives_fatal_localization_error_and_back(
+    version: str, broker: Broker, tmp_path, shared_dir
+) -> None:
+    """The real localizer loses the sensor (a map that is not the hall: nothing fits), state
+    says not localized with LOCALIZATION_ERROR FATAL; back in the right map at the true pose,
+    the error clears and the position is vouched for again."""
+    v = V[version]
+    files = {
+        "/paper.json": json.dumps(builtin_doc("paper")).encode(),
+        "/closet.json": json.dumps(box_room("closet", w=1.6, h=1.2)).encode(),
+    }
+    async with vehicle(version, broker, tmp_path, shared_dir, files) as (svc, http, fleet, col, emu, maps_url):
+        for i, name in enumerate(("paper", "closet")):
+            st = await fleet.run(_act("downloadMap", f"d{i}", mapId=name, mapVersion="1",
+                                      mapDownloadLink=f"{maps_url}/{name}.json"))
+            assert fleet.status_of(st, f"d{i}")["actionStatus"] == "FINISHED"
+        await fleet.run(_act("enableMap", "e1", mapId="paper", mapVersion="1"))
+
+        def fatal(st: dict[str, Any]) -> bool:
+            return any(
+                e["errorType"] == "LOCALIZATION_ERROR" and e["errorLevel"] == "FATAL"
+                for e in st["errors"]
+            )
+
+        def vouched_state(st: dict[str, Any]) -> bool:
+            return bool(st.get(v["pos"], {}).get(v["flag"]))
+
+        await col.wait_for(lambda: any(vouched_state(m) for m in fleet.states()), timeout=60)
+        assert not any(fatal(m) for m in fleet.states())  # never lost so far
+
+        # --- lose it: the closet's walls explain none of the hall's scan
+        n0 = len(fleet.states())
+        await fleet.run(_act("enableMap", "e2", mapId="closet", mapVersion="1"))
+        await col.wait_for(lambda: any(fatal(m) for m in fleet.states()[n0:]), timeout=60)
+        lost_at = next(i for i, m in enumerate(fleet.states()) if i >= n0 and fatal(m))
+        lost = fleet.states()[lost_at]
+        assert not vouched_state(lost)
+        pose = (await http.get("/api/v1/sensors/fl-07/pose")).json()
+        assert pose["status"] in ("lost", "relocalizing")
+
+        # --- back: the right map, at the true pose
+        await fleet.run(_act("enableMap", "e3", mapId="paper", mapVersion="1"))
+        latest = svc.pipelines["fl-07"].latest
+        t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
+        await fleet.run(_act(v["init"], "i1", x=t.x, y=t.y, theta=t.theta, mapId="paper"))
+        await col.wait_for(
+            lambda: (lambda m: vouched_state(m) and not fatal(m))(fleet.states()[-1]), timeout=30
+        )
+        after = fleet.states()[lost_at:]
+        # the error held until the position was vouched for again, never beside it
+        assert all(not vouched_state(m) for m in after if fatal(m))
+        cleared = next(i for i, m in enumerate(after) if not fatal(m))
+        assert vouched_state(after[cleared]) and all(fatal(m) for m in after[:cleared])
 
 
 @pytest.mark.parametrize("version", ["3.0", "2.1"])

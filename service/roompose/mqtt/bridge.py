@@ -228,7 +228,7 @@ class MqttBridge:
                 tg.create_task(self._link(wills[0] if wills else None, primary=True))
                 for w in wills[1:]:
                     tg.create_task(self._link(w, primary=False))
-                if self.map_runner.enabled:
+                if self.map_runner.enabled and self.settings.publish.state:
                     tg.create_task(self._refresh_maps_forever())
         finally:
             sub.close()

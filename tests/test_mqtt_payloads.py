@@ -324,3 +324,15 @@ def _major_eigenvalue(cov: list[float] | None) -> tuple[float, float] | None:
     if lam < -tol:
         return None
     return lam, tol
+
+
+def test_map_id_without_version_when_configured() -> None:
+    # A master control configured with the map `hall-a` does not match `hall-a@3`.
+    rng = np.random.default_rng(5)
+    msg = {**_pose(rng), "room_id": "hall-a@3"}
+    plain = MqttSettings(url="mqtt://127.0.0.1:1883", map_id_with_version=False)
+    for s, want in ((SETTINGS, "hall-a@3"), (plain, "hall-a")):
+        vis = P.visualization_payload(msg, header_id=1, settings=s, ident=IDENT, now=0.0)
+        st_msg = P.state_payload(msg, header_id=1, settings=s, ident=IDENT, now=0.0)
+        assert vis["agvPosition"]["mapId"] == want
+        assert st_msg["agvPosition"]["mapId"] == want

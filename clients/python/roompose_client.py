@@ -99,6 +99,18 @@ class RoomposeClient:
     def rooms(self) -> Any:
         return self._request("GET", "/api/v1/rooms")
 
+    def room(self, ref: str) -> Any:
+        """One stored room with its ``document``; ``ref`` is ``ID`` (latest) or ``ID@VERSION``."""
+        return self._request("GET", f"/api/v1/rooms/{urllib.parse.quote(ref, safe='@')}")
+
+    def room_document(self, ref: str) -> Any:
+        """The plain ``roompose.room/1`` document of ``ref`` (what ``roompose localize`` reads)."""
+        return self._request("GET", f"/api/v1/rooms/{urllib.parse.quote(ref, safe='@')}/document")
+
+    def delete_room(self, ref: str) -> None:
+        """Delete every version of ``ID``, or only ``ID@VERSION``."""
+        self._request("DELETE", f"/api/v1/rooms/{urllib.parse.quote(ref, safe='@')}")
+
     def activate_room(self, sensor: str, room_id: str) -> Any:
         return self._request("PUT", f"/api/v1/sensors/{urllib.parse.quote(sensor)}/room",
                              {"room_id": room_id})
@@ -110,8 +122,18 @@ class RoomposeClient:
     def survey(self, survey_id: str) -> Any:
         return self._request("GET", f"/api/v1/surveys/{urllib.parse.quote(str(survey_id))}")
 
+    def surveys(self, *, sensor: str | None = None, state: str | None = None,
+                limit: int = 100) -> Any:
+        """Surveys newest first, e.g. ``state="recording"`` for one started elsewhere."""
+        q = {"limit": str(limit)} | ({"sensor": sensor} if sensor else {}) | (
+            {"state": state} if state else {})
+        return self._request("GET", f"/api/v1/surveys?{urllib.parse.urlencode(q)}")
+
     def finish_survey(self, survey_id: str) -> Any:
         return self._request("POST", f"/api/v1/surveys/{urllib.parse.quote(str(survey_id))}/finish")
+
+    def cancel_survey(self, survey_id: str) -> Any:
+        return self._request("POST", f"/api/v1/surveys/{urllib.parse.quote(str(survey_id))}/cancel")
 
     # -- streams --------------------------------------------------------------------------
     async def stream(self, sensor: str | None = None) -> AsyncIterator[dict[str, Any]]:

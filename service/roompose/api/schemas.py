@@ -145,6 +145,9 @@ class SurveyOut(BaseModel):
     room_id: str | None = Field(description="The built room (`ID@VERSION`) once done.")
     error: str | None
     stage: str | None = Field(default=None, description="Builder stage while building.")
+    created: str | None = Field(
+        default=None, description="When it started (UTC ISO 8601; in `GET /surveys`)."
+    )
 
 
 class Health(BaseModel):

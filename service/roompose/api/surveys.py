@@ -4,12 +4,12 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Path
+from fastapi import APIRouter, Depends, HTTPException, Path, Query
 from fastapi.responses import JSONResponse
 
 from roompose.api import auth
 from roompose.api.deps import service
-from roompose.api.schemas import ErrorOut, SurveyIn, SurveyOut
+from roompose.api.schemas import ErrorOut, SurveyIn, SurveyOut, SurveyState
 from roompose.runtime.service import Service
 from roompose.runtime.surveys import SurveyManager
 
@@ -36,6 +36,22 @@ def _mgr(svc: Service) -> SurveyManager:
 )
 async def start_survey(body: SurveyIn, svc: Svc) -> JSONResponse:
     return JSONResponse(await _mgr(svc).start(body.sensor, body.name), status_code=201)
+
+
+@router.get(
+    "/surveys",
+    response_model=list[SurveyOut],
+    summary="Surveys, newest first (e.g. `?state=recording` to find one started elsewhere)",
+)
+async def list_surveys(
+    svc: Svc,
+    sensor: Annotated[str | None, Query(max_length=64, description="Only this sensor's")] = None,
+    state: Annotated[
+        list[SurveyState] | None, Query(description="Only in these states (repeatable)")
+    ] = None,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> list[dict[str, Any]]:
+    return await _mgr(svc).list(sensor=sensor, states=tuple(state or ()), limit=limit)
 
 
 @router.get("/surveys/{survey_id}", response_model=SurveyOut, responses=_404)

@@ -170,6 +170,12 @@ class MqttSettings(BaseModel):
         pattern=r"^3\.\d+\.\d+$",
         description="VDA 5050 protocol version written into 3.0 message headers.",
     )
+    map_id_with_version: bool = Field(
+        default=True,
+        description="VDA 5050 2.1 `agvPosition.mapId` as the room reference `ID@VERSION` "
+        "(true) or the room id alone (false: for a master control configured with `hall-a`; "
+        "the version is in `state.maps`). 3.0 messages always carry the id alone.",
+    )
     localized_max_std_m: float = Field(
         default=0.1,
         gt=0,

@@ -160,8 +160,16 @@ def visualization_payload(
     msg = header(header_id, _stamp_of(pose_msg, now), settings, ident)
     pos = agv_position(pose_msg, map_id, max_std_m=settings.localized_max_std_m)
     if pos is not None:
-        msg["agvPosition"] = pos
+        msg["agvPosition"] = _map_id_setting(pos, settings)
     return msg
+
+
+def _map_id_setting(pos: dict[str, Any], settings: MqttSettings) -> dict[str, Any]:
+    # A master control configured with the map `hall-a` does not match `hall-a@3`; the
+    # version stays available in `state.maps` (mapVersion).
+    if not settings.map_id_with_version and isinstance(pos.get("mapId"), str):
+        pos["mapId"] = pos["mapId"].split("@", 1)[0]
+    return pos
 
 
 def state_payload(
@@ -213,7 +221,7 @@ def state_payload(
     if pose_msg is not None:
         pos = agv_position(pose_msg, map_id, max_std_m=settings.localized_max_std_m)
         if pos is not None:
-            msg["agvPosition"] = pos
+            msg["agvPosition"] = _map_id_setting(pos, settings)
     return msg
 
 

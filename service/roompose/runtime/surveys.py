@@ -157,19 +157,35 @@ class SurveyManager:
         s = self._live(survey_id)
         if s is not None:
             return self.view(s)
-        rec = await self.store.get_survey(survey_id)
+        return self._stored_view(await self.store.get_survey(survey_id))
+
+    async def list(
+        self, *, sensor: str | None = None, states: tuple[str, ...] = (), limit: int = 100
+    ) -> list[dict[str, Any]]:
+        """Surveys newest first; a live one shows its live counters (the row lags them)."""
+        recs = await self.store.list_surveys(sensor=sensor, states=states, limit=limit)
+        out = []
+        for rec in recs:
+            s = self._live(rec.id)
+            view = self.view(s, rec.created) if s is not None else self._stored_view(rec)
+            if not states or view["state"] in states:
+                out.append(view)
+        return out
+
+    @staticmethod
+    def _stored_view(rec: Any) -> dict[str, Any]:
         return {
             "id": rec.id, "sensor": rec.sensor, "name": rec.name, "state": rec.state,
             "frames": rec.frames, "coverage": rec.coverage, "progress": rec.progress,
-            "room_id": rec.room_id, "error": rec.error,
+            "room_id": rec.room_id, "error": rec.error, "created": _iso(rec.created),
         }
 
-    def view(self, s: _Survey) -> dict[str, Any]:
+    def view(self, s: _Survey, created: Any = None) -> dict[str, Any]:
         return {
             "id": s.id, "sensor": s.sensor, "name": s.name, "state": s.state,
             "frames": s.n_frames, "coverage": self._coverage(s),
             "progress": round(s.progress, 4), "room_id": s.room_id, "error": s.error,
-            "stage": s.stage,
+            "stage": s.stage, "created": _iso(created) if created is not None else None,
         }
 
     async def finish(self, survey_id: str) -> dict[str, Any]:
@@ -265,6 +281,10 @@ class SurveyManager:
         for t in tasks:
             with contextlib.suppress(BaseException):
                 await t
+
+
+def _iso(d: Any) -> str:
+    return str(d.isoformat()).replace("+00:00", "Z")
 
 
 def _recv(conn: Connection) -> tuple[str, Any]:

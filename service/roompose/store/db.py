@@ -34,6 +34,14 @@ class StoreError(RoomposeError):
     """The database is unusable (wrong schema version, unreachable)."""
 
 
+def _survey_record(m: Any) -> SurveyRecord:
+    return SurveyRecord(
+        m["id"], m["sensor"], m["name"], m["state"], int(m["frames"]), float(m["coverage"]),
+        float(m["progress"]), m["room_id"], m["error"],
+        _aware(m["created"]) or now_utc(), _aware(m["updated"]) or now_utc(),
+    )
+
+
 def now_utc() -> datetime:
     return datetime.now(UTC)
 
@@ -577,12 +585,20 @@ class RoomStore:
             r = (await conn.execute(select(t.surveys).where(t.surveys.c.id == survey_id))).first()
         if r is None:
             raise NotFound(f"survey {survey_id!r} not found")
-        m = r._mapping
-        return SurveyRecord(
-            m["id"], m["sensor"], m["name"], m["state"], int(m["frames"]), float(m["coverage"]),
-            float(m["progress"]), m["room_id"], m["error"],
-            _aware(m["created"]) or now_utc(), _aware(m["updated"]) or now_utc(),
-        )
+        return _survey_record(r._mapping)
+
+    async def list_surveys(
+        self, *, sensor: str | None = None, states: tuple[str, ...] = (), limit: int = 100
+    ) -> list[SurveyRecord]:
+        """Surveys newest first, optionally of one sensor and in some states."""
+        q = select(t.surveys).order_by(t.surveys.c.created.desc(), t.surveys.c.id.desc())
+        if sensor is not None:
+            q = q.where(t.surveys.c.sensor == sensor)
+        if states:
+            q = q.where(t.surveys.c.state.in_(states))
+        async with self.engine.connect() as conn:
+            rows = (await conn.execute(q.limit(limit))).all()
+        return [_survey_record(r._mapping) for r in rows]
 
     async def abandon_open_surveys(self) -> int:
         """Surveys left recording/building by a previous run can never finish: mark them failed."""

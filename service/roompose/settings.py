@@ -138,6 +138,19 @@ class PipelineSettings(_Strict):
         le=100_000,
         description="Frames a survey records at most (4800 = 10 minutes at 8 Hz, about 55 MB).",
     )
+    worker_deadline_s: float = Field(
+        default=2.0,
+        gt=0,
+        le=60,
+        description="A worker call (one frame) that takes longer means the worker is hung: it "
+        "is killed and replaced and its sensors move to the other workers.",
+    )
+    builder_deadline_s: float = Field(
+        default=600.0,
+        gt=0,
+        description="A survey build that sends nothing (progress or result) for this long is "
+        "killed and the survey fails.",
+    )
 
 
 class Settings(BaseSettings):

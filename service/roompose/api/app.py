@@ -20,6 +20,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.middleware.cors import CORSMiddleware
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from sqlalchemy.exc import SQLAlchemyError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -37,6 +38,8 @@ from roompose.settings import Settings
 log = logging.getLogger("roompose.api")
 STATIC = Path(__file__).parent / "static"
 PREFIX = "/api/v1"
+#: Seconds a client should wait after a 503 (the store probe runs every second).
+RETRY_AFTER_S = "5"
 
 _HTTP_CODES = {
     400: "bad_request",
@@ -210,7 +213,25 @@ def create_app(
     @app.exception_handler(RoomposeError)
     async def _roompose(_: Request, exc: RoomposeError) -> JSONResponse:
         log.error("request failed: %s", exc)
-        return error_response(503, "unavailable", str(exc))
+        resp = error_response(503, "unavailable", str(exc))
+        resp.headers["Retry-After"] = RETRY_AFTER_S
+        return resp
+
+    @app.exception_handler(SQLAlchemyError)
+    @app.exception_handler(OSError)
+    async def _store_down(_: Request, exc: Exception) -> JSONResponse:
+        # The database is unreachable, dropped, read-only or out of disk: nothing was stored
+        # (every write is one transaction), and retrying later is the right answer.
+        from roompose.store.db import one_line
+
+        log.error("store unavailable: %s", one_line(exc))
+        svc = app.state.service
+        if svc is not None:
+            svc.store.healthy = False
+            svc.store.health_reason = f"database unavailable: {one_line(exc)}"
+        resp = error_response(503, "unavailable", "the room store is unavailable; retry later")
+        resp.headers["Retry-After"] = RETRY_AFTER_S
+        return resp
 
     @app.exception_handler(StarletteHTTPException)
     async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:

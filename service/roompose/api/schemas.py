@@ -158,3 +158,6 @@ class Readiness(BaseModel):
     ready: bool
     sensors: dict[str, dict[str, Any]]
     mqtt: dict[str, Any] | None
+    store: dict[str, Any] | None = Field(
+        default=None, description="`{ready, reason}` of the room store (the database)"
+    )

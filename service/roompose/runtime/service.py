@@ -63,7 +63,9 @@ class Service:
         self.store = RoomStore(settings.database.url)
         self.bus = PoseBus()
         self.metrics = Metrics()
-        self.pool = WorkerPool(settings.effective_workers())
+        self.pool = WorkerPool(
+            settings.effective_workers(), call_deadline_s=settings.pipeline.worker_deadline_s
+        )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
         self.mqtt: Any = None
@@ -97,7 +99,10 @@ class Service:
                     source_factory=self.source_factory,
                 )
             self.surveys = SurveyManager(
-                self.store, self.pipelines, self.settings.pipeline.survey_max_frames
+                self.store,
+                self.pipelines,
+                self.settings.pipeline.survey_max_frames,
+                builder_deadline_s=self.settings.pipeline.builder_deadline_s,
             )
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
@@ -191,8 +196,12 @@ class Service:
     async def _housekeeping(self) -> None:
         every = self.settings.pipeline.save_pose_every_s
         next_save = time.monotonic() + every
+        next_probe = time.monotonic() + 1.0
         while True:
             await asyncio.sleep(0.2)
+            if time.monotonic() >= next_probe:
+                next_probe = time.monotonic() + 1.0
+                await self.store.check()
             if self.surveys is not None:
                 self.surveys.watch()
             if time.monotonic() >= next_save:
@@ -279,9 +288,11 @@ class Service:
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
             ok = ok and r
+        store = {"ready": self.store.healthy, "reason": self.store.health_reason}
+        ok = ok and self.store.healthy
         mqtt = None
         if self.settings.mqtt is not None:
             st = self.mqtt.status() if self.mqtt is not None else {"connected": False}
             mqtt = {"connected": bool(st.get("connected")), "last_error": st.get("last_error")}
             ok = ok and bool(mqtt["connected"])
-        return {"ready": ok, "sensors": checks, "mqtt": mqtt}
+        return {"ready": ok, "sensors": checks, "mqtt": mqtt, "store": store}

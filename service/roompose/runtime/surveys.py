@@ -81,10 +81,23 @@ class _Survey:
 
 
 class SurveyManager:
-    def __init__(self, store: RoomStore, pipelines: dict[str, SensorPipeline], max_frames: int) -> None:
+    #: Builds running at once; more wait their turn in state `building` (stage `queued`).
+    #: Each takes a core and up to ~200 MB: six at once took 1.1 GB and starved REST.
+    MAX_BUILDS = 2
+
+    def __init__(
+        self,
+        store: RoomStore,
+        pipelines: dict[str, SensorPipeline],
+        max_frames: int,
+        *,
+        builder_deadline_s: float = 600.0,
+    ) -> None:
         self.store = store
         self.pipelines = pipelines
         self.max_frames = max_frames
+        self.builder_deadline_s = builder_deadline_s
+        self._builds = asyncio.Semaphore(self.MAX_BUILDS)
         self._active: dict[str, _Survey] = {}  # survey id -> live survey
         self._by_sensor: dict[str, str] = {}
         self._ctx = mp.get_context("spawn")
@@ -223,6 +236,13 @@ class SurveyManager:
         return self.view(s)
 
     async def _build(self, s: _Survey) -> None:
+        s.stage = "queued"
+        async with self._builds:
+            if s.state == "cancelled":
+                return
+            await self._build_now(s)
+
+    async def _build_now(self, s: _Survey) -> None:
         packed = s.frames
         n_frames = len(packed)
         recv, send = self._ctx.Pipe(duplex=False)
@@ -234,9 +254,15 @@ class SurveyManager:
         try:
             while True:
                 try:
-                    kind, value = await asyncio.to_thread(_recv, recv)
+                    kind, value = await asyncio.to_thread(_recv, recv, self.builder_deadline_s)
                 except EOFError:
                     kind, value = "error", "the survey builder exited without a result"
+                except TimeoutError:
+                    proc.kill()  # hung (or stopped): it will never answer
+                    kind, value = "error", (
+                        f"the survey builder sent nothing for {self.builder_deadline_s:g} s; "
+                        "it was stopped"
+                    )
                 if kind == "progress":
                     frac, cov, stage = value
                     s.progress = max(s.progress, min(0.99, float(frac)))
@@ -287,6 +313,8 @@ def _iso(d: Any) -> str:
     return str(d.isoformat()).replace("+00:00", "Z")
 
 
-def _recv(conn: Connection) -> tuple[str, Any]:
+def _recv(conn: Connection, timeout: float) -> tuple[str, Any]:
+    if not conn.poll(timeout):
+        raise TimeoutError
     msg: tuple[str, Any] = conn.recv()
     return msg

@@ -226,16 +226,39 @@ class WorkerGone(Exception):
 
 
 class WorkerPool:
-    """``n`` single-process executors; :meth:`pin` assigns a sensor to the least-loaded one."""
+    """``n`` single-process executors; :meth:`pin` assigns a sensor to the least-loaded one.
 
-    def __init__(self, n: int, *, method: str = "default") -> None:
+    Every call has a deadline (``call_deadline_s``; room loads ``load_deadline_s``, spawning
+    ``START_DEADLINE_S``). A worker that misses one is hung (stopped, deadlocked, swapping):
+    it is killed and replaced, its sensors are re-pinned to the live workers and reload their
+    rooms there on their next frame, so they resume without waiting for the new process.
+    """
+
+    START_DEADLINE_S = 120.0
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        method: str = "default",
+        call_deadline_s: float = 2.0,
+        load_deadline_s: float = 60.0,
+    ) -> None:
         self.n = max(1, n)
         self.method = method
+        self.call_deadline_s = call_deadline_s
+        self.load_deadline_s = load_deadline_s
         self._ctx = mp.get_context("spawn")  # never fork a process that runs an event loop
         self._execs: list[ProcessPoolExecutor | None] = [None] * self.n
         self._pins: dict[str, int] = {}
-        self.generation = [0] * self.n
+        #: Per worker, a value no other worker (or earlier process of this one) ever had: a
+        #: sensor compares it with the one it loaded its room under, also after a re-pin.
+        self.generation = list(range(self.n))
+        self._next_gen = self.n
+        self._warming: set[int] = set()
+        self._tasks: set[asyncio.Task[Any]] = set()
         self.restarts = 0
+        self.hung = 0
         self.closed = False
 
     def _make(self, i: int) -> ProcessPoolExecutor:
@@ -249,35 +272,80 @@ class WorkerPool:
         """Spawn every worker and wait until each has imported the numeric core."""
         for i in range(self.n):
             self._make(i)
-        return list(await asyncio.gather(*(self.call_worker(i, w_ping) for i in range(self.n))))
+        return list(
+            await asyncio.gather(
+                *(self.call_worker(i, w_ping, timeout=self.START_DEADLINE_S) for i in range(self.n))
+            )
+        )
 
     def pin(self, sensor: str) -> int:
         if sensor not in self._pins:
             load = [0] * self.n
             for w in self._pins.values():
                 load[w] += 1
-            self._pins[sensor] = int(np.argmin(load))
+            # A replacement still starting cannot take frames yet: prefer the live workers.
+            live = [i for i in range(self.n) if i not in self._warming] or list(range(self.n))
+            self._pins[sensor] = min(live, key=lambda i: load[i])
         return self._pins[sensor]
 
     def worker_of(self, sensor: str) -> int:
         return self.pin(sensor)
 
-    async def call_worker(self, i: int, fn: Callable[..., Any], *args: Any) -> Any:
+    def _deadline(self, fn: Callable[..., Any]) -> float:
+        return self.load_deadline_s if fn is w_load_room else self.call_deadline_s
+
+    def _replace(self, i: int, ex: ProcessPoolExecutor, why: str) -> None:
+        """Kill worker ``i`` (if ``ex`` is still it) and start a fresh one in the background."""
+        if self._execs[i] is not ex or self.closed:
+            return
+        log.error("worker %d %s; replacing it", i, why)
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):
+            with contextlib.suppress(Exception):
+                proc.kill()  # SIGKILL also ends a SIGSTOPped process
+        ex.shutdown(wait=False, cancel_futures=True)
+        self.restarts += 1
+        self.generation[i] = self._next_gen
+        self._next_gen += 1
+        for sensor in [s for s, w in self._pins.items() if w == i]:
+            del self._pins[sensor]
+        new = self._make(i)
+        self._warming.add(i)
+        task = asyncio.get_running_loop().create_task(self._warm(i, new))
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
+
+    async def _warm(self, i: int, ex: ProcessPoolExecutor) -> None:
+        try:
+            await asyncio.wait_for(
+                asyncio.wrap_future(ex.submit(w_ping)), timeout=self.START_DEADLINE_S
+            )
+        except Exception:
+            log.error("replacement worker %d did not start", i)
+            return
+        finally:
+            self._warming.discard(i)
+
+    async def call_worker(
+        self, i: int, fn: Callable[..., Any], *args: Any, timeout: float | None = None
+    ) -> Any:
         if self.closed:
             raise WorkerGone("the worker pool is shut down")
         ex = self._execs[i] or self._make(i)
         loop = asyncio.get_running_loop()
         try:
-            return await asyncio.wrap_future(ex.submit(fn, *args), loop=loop)
+            # submit() itself raises BrokenProcessPool once the process is known dead.
+            fut = ex.submit(fn, *args)
+            return await asyncio.wait_for(
+                asyncio.wrap_future(fut, loop=loop), timeout=timeout or self._deadline(fn)
+            )
         except BrokenProcessPool:
             # Replace the dead process once; the callers reload their rooms (generation bump).
-            if self._execs[i] is ex and not self.closed:
-                log.error("worker %d died; restarting it", i)
-                self.restarts += 1
-                self.generation[i] += 1
-                ex.shutdown(wait=False, cancel_futures=True)
-                self._make(i)
+            self._replace(i, ex, "died")
             raise WorkerGone(f"worker {i} died") from None
+        except TimeoutError:
+            self.hung += 1
+            self._replace(i, ex, f"missed its {timeout or self._deadline(fn):g} s deadline")
+            raise WorkerGone(f"worker {i} missed its deadline") from None
 
     async def call(self, sensor: str, fn: Callable[..., Any], *args: Any) -> Any:
         return await self.call_worker(self.pin(sensor), fn, sensor, *args)
@@ -291,6 +359,8 @@ class WorkerPool:
 
     async def close(self) -> None:
         self.closed = True
+        for task in list(self._tasks):
+            task.cancel()
         execs = [ex for ex in self._execs if ex is not None]
         self._execs = [None] * self.n
         procs = [p for ex in execs for p in list((getattr(ex, "_processes", None) or {}).values())]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import json
+import logging
 import re
 import secrets
 import unicodedata
@@ -19,7 +20,7 @@ from typing import Any
 
 from sqlalchemy import delete, event, func, insert, select, update
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.ext.asyncio import AsyncConnection, AsyncEngine, create_async_engine
 
 from roompose.core.room import Room, parse_room, room_to_doc
@@ -30,6 +31,15 @@ from roompose.store.cache import RoomCache
 SURVEY_STATES = ("recording", "building", "done", "failed", "cancelled")
 _SLUG = re.compile(r"[^a-z0-9_.-]+")
 MAX_VERSION = 2**31 - 1
+
+
+log = logging.getLogger("roompose.store")
+
+
+def one_line(exc: BaseException) -> str:
+    """A driver error as one short line (SQLAlchemy appends SQL and a help link)."""
+    text = " ".join(str(getattr(exc, "orig", None) or exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {text[:200]}"
 
 
 class StoreError(RoomposeError):
@@ -167,6 +177,8 @@ class RoomStore:
         # Version numbering is read-then-write: serialise it within this process (SQLite has
         # no row locks); across processes the primary key catches collisions (retry).
         self._room_lock = asyncio.Lock()
+        self.healthy = True
+        self.health_reason = "ok"
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -203,24 +215,52 @@ class RoomStore:
 
         self._engine = engine
         try:
-            async with engine.begin() as conn:
-                await conn.run_sync(t.metadata.create_all)
-                row = (
-                    await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
-                ).first()
-                if row is None:
-                    await conn.execute(
-                        insert(t.meta).values(key="schema_version", value=str(t.SCHEMA_VERSION))
-                    )
-                elif int(row[0]) > t.SCHEMA_VERSION:
-                    raise StoreError(
-                        f"the database has schema version {row[0]}, newer than this roompose "
-                        f"({t.SCHEMA_VERSION}); upgrade roompose"
-                    )
+            await self._ensure_schema()
         except Exception:
             await engine.dispose()
             self._engine = None
             raise
+
+    async def _ensure_schema(self) -> None:
+        """Create the tables that are missing (all of them in a new or dropped database)."""
+        async with self.engine.begin() as conn:
+            await conn.run_sync(t.metadata.create_all)
+            row = (
+                await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
+            ).first()
+            if row is None:
+                await conn.execute(
+                    insert(t.meta).values(key="schema_version", value=str(t.SCHEMA_VERSION))
+                )
+            elif int(row[0]) > t.SCHEMA_VERSION:
+                raise StoreError(
+                    f"the database has schema version {row[0]}, newer than this roompose "
+                    f"({t.SCHEMA_VERSION}); upgrade roompose"
+                )
+
+    async def check(self, timeout: float = 3.0) -> bool:
+        """Probe the database for ``/readyz``; recreate the schema if the tables are gone.
+
+        Sets :attr:`healthy` and :attr:`health_reason`. Connections are re-established by the
+        pool (pre-ping), so a database that comes back is used again without a restart.
+        """
+        try:
+            async with asyncio.timeout(timeout):
+                try:
+                    async with self.engine.connect() as conn:
+                        await conn.execute(
+                            select(t.meta.c.value).where(t.meta.c.key == "schema_version")
+                        )
+                except SQLAlchemyError:
+                    # Unreachable, or reachable without our tables (dropped and recreated):
+                    # creating the schema succeeds only in the second case.
+                    await self._ensure_schema()
+                    log.warning("store: the schema was missing and has been recreated")
+            self.healthy, self.health_reason = True, "ok"
+        except Exception as exc:
+            self.healthy = False
+            self.health_reason = f"database unavailable: {one_line(exc)}"
+        return self.healthy
 
     async def close(self) -> None:
         if self._engine is not None:

@@ -183,6 +183,10 @@ def create_app(
         version=__version__,
         description="Room localization for NAV-350 vehicles: poses, rooms, surveys.",
         lifespan=lifespan,
+        # /docs is served below from packaged assets: the default pulls Swagger UI from a CDN
+        # and is blank on a site network without internet. ReDoc has no packaged assets.
+        docs_url=None,
+        redoc_url=None,
         responses={
             401: {"model": _error_model(), "description": "Missing or unknown bearer token"},
             403: {"model": _error_model(), "description": "The token's role may not do this"},
@@ -243,6 +247,7 @@ def create_app(
         return FileResponse(STATIC / "index.html", media_type="text/html")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    _mount_swagger_ui(app)
 
     if settings.http.cors_origins:
         app.add_middleware(
@@ -254,6 +259,24 @@ def create_app(
     app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
     app.add_middleware(PosesFastPath, fastapi_app=app)
     return app
+
+
+def _mount_swagger_ui(app: FastAPI) -> None:
+    """``/docs``: Swagger UI from the ``swagger-ui-bundle`` package, no CDN."""
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from swagger_ui_bundle import swagger_ui_path
+
+    app.mount("/docs/assets", StaticFiles(directory=swagger_ui_path), name="swagger-ui")
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui() -> Response:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title=f"{app.title} API",
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/favicon-32x32.png",
+        )
 
 
 def _error_model() -> Any:

@@ -12,6 +12,7 @@ import pytest
 from tests.helpers.service import (
     box_room,
     database_url,
+    metric_samples,
     running_server,
     sqlite_url,
 )
@@ -128,7 +129,13 @@ async def test_health_and_metrics(api: httpx.AsyncClient) -> None:
     ready = await api.get("/readyz")
     assert ready.status_code == 200 and ready.json()["ready"] is True
     m = await api.get("/metrics")
-    assert m.status_code == 200 and "roompose_worker_restarts" in m.text
+    assert m.status_code == 200
+    samples = metric_samples(m.text)
+    # No sensors, no streams, no restarts: the live counters are there, at exactly zero, and no
+    # per-sensor series exists.
+    assert samples[("roompose_worker_restarts_total", ())] == 0.0
+    assert samples[("roompose_ws_clients", ())] == 0.0
+    assert [k for k in samples if dict(k[1]).get("sensor") is not None] == []
 
 
 async def test_tokens_and_roles(tmp_path) -> None:

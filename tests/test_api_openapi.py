@@ -1,4 +1,4 @@
-"""The committed OpenAPI file matches the app, and schemathesis finds no 5xx against it."""
+"""The committed OpenAPI file matches the app, and schemathesis holds the app to it."""
 
 from __future__ import annotations
 
@@ -21,20 +21,26 @@ def test_committed_openapi_is_current() -> None:
     assert OPENAPI.read_text() == render(), "openapi/openapi.json is stale: run `make openapi`"
 
 
-async def test_schemathesis_finds_no_server_errors(tmp_path: Path) -> None:
+async def test_schemathesis_finds_no_contract_violations(tmp_path: Path) -> None:
     settings = Settings(
         database={"url": sqlite_url(tmp_path)},
         sensors=[{"id": "ghost", "host": "127.0.0.1", "port": free_port()}],
+        auth={"tokens": {"st-operator": "operator"}},
         pipeline={"workers": 1},
     )
     async with running_server(settings) as (url, _app):
         st = Path(sys.executable).with_name("schemathesis")
         proc = await asyncio.create_subprocess_exec(
             str(st), "run", f"{url}/openapi.json",
-            "--checks", "not_a_server_error",
+            # Every check, so the documented responses (schemas, status codes, content types,
+            # headers, auth) are held to, not only "no 5xx". Excluded: positive_data_acceptance
+            # — a schema-valid room document can still be no room (no walls, a bow tie) and a
+            # schema-valid string no room reference; the service answers those 422 by design.
+            "--checks", "all", "--exclude-checks", "positive_data_acceptance",
+            "--header", "Authorization: Bearer st-operator",
             # /readyz answers 503 by design while a sensor is down.
             "--exclude-path", "/readyz",
-            "--max-examples", "5", "--workers", "2", "--seed", "20261213",
+            "--max-examples", "20", "--workers", "2", "--seed", "20261213",
             "--generation-deterministic", "--phases", "examples,fuzzing,stateful",
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
             env={**os.environ, "NO_COLOR": "1"},

@@ -75,6 +75,16 @@ async def test_streams_5_seconds_at_8hz_in_both_dialects_with_true_device_poses(
             assert f.scan.n == 1440 and np.isfinite(f.scan.ranges).mean() > 0.95
 
 
+EXPECTED_COUNTERS = {
+    "drop-A": {"resyncs": 0, "malformed": 0, "timeouts": 0, "reconnects": 1},
+    "drop-B": {"resyncs": 0, "malformed": 0, "timeouts": 0, "reconnects": 1},
+    "stall": {"resyncs": 0, "malformed": 0, "timeouts": 1, "reconnects": 1},
+    "corrupt-A": {"resyncs": 1, "malformed": 1, "timeouts": 0, "reconnects": 0},
+    "corrupt-B": {"resyncs": 2, "malformed": 0, "timeouts": 1, "reconnects": 1},
+    "slow": {"resyncs": 0, "malformed": 0, "timeouts": 0, "reconnects": 0},
+}
+
+
 async def test_client_recovers_from_every_fault_switch() -> None:
     cases = {
         "drop-A": (Faults(drop_after=4), "A"),
@@ -105,15 +115,15 @@ async def test_client_recovers_from_every_fault_switch() -> None:
             truth = emus[k].truth_for_stamp(f.scan.stamp_ms)
             assert truth is not None and f.scan.device_pose is not None
             assert math.hypot(f.scan.device_pose.x - truth.x, f.scan.device_pose.y - truth.y) < 0.05
-        if k.startswith(("drop", "stall", "corrupt-B")):
-            assert c["reconnects"] >= 1, (k, c)  # EOF, or a poll that never got its answer
+        # What each fault does to the session, exactly (measured, the same on every run): a
+        # drop is an EOF and one reconnect; a stall a poll timeout and one reconnect; a cut
+        # CoLa A frame one resync and one malformed telegram, skipped without reconnecting; a
+        # CoLa B checksum error two resyncs (the bad frame, then the hunt for the next STX),
+        # its poll's timeout and one reconnect; slow answers nothing at all.
+        counted = {n: c[n] for n in ("resyncs", "malformed", "timeouts", "reconnects")}
+        assert counted == EXPECTED_COUNTERS[k], (k, c)
+        if c["reconnects"]:
             assert emus[k].connections_seen >= 2
-        if k == "corrupt-A":
-            assert c["malformed"] >= 1, c  # the cut frame is counted and skipped
-        if k == "corrupt-B":
-            assert c["resyncs"] >= 1 or clients[k].status()["counters"]["timeouts"] >= 1
-        if k == "slow":
-            assert c["reconnects"] == 0
 
 
 def test_roompose_emulate_and_roompose_record_make_a_valid_recording(tmp_path: Path) -> None:

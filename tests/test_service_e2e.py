@@ -11,6 +11,7 @@ import statistics
 import httpx
 from tests.helpers.service import (
     emulated_sensor,
+    metric_samples,
     pose_error,
     running_server,
     sqlite_url,
@@ -88,6 +89,7 @@ async def test_two_sensors_rest_ws_ground_truth_and_resume(tmp_path) -> None:
 
             # REST: latest of all, latest of one, bounded history — same accuracy.
             latest = (await c.get("/api/v1/poses")).json()
+            st_by_sensor: dict[str, dict] = {}
             assert sorted(m["sensor"] for m in latest) == ["fl-a", "fl-b"]
             for sid in emus:
                 one = (await c.get(f"/api/v1/sensors/{sid}/pose")).json()
@@ -104,13 +106,26 @@ async def test_two_sensors_rest_ws_ground_truth_and_resume(tmp_path) -> None:
                 newer = (await c.get(f"/api/v1/sensors/{sid}/poses", params={"since": since})).json()
                 assert newer and all(m["stamp"] > since for m in newer)
                 st = (await c.get(f"/api/v1/sensors/{sid}")).json()
+                st_by_sensor[sid] = st
                 assert st["connected"] and st["frames"] > 30 and st["active_room"]
                 assert st["resumed_from"] is None
             ready = await c.get("/readyz")
             assert ready.status_code == 200, ready.text
-            metrics = (await c.get("/metrics")).text
-            assert 'roompose_poses_total{sensor="fl-a",status="tracking"}' in metrics
-            assert "roompose_pose_latency_seconds_bucket" in metrics
+            samples = metric_samples((await c.get("/metrics")).text)
+            for sid in emus:
+                lab = (("sensor", sid),)
+                by_status = {
+                    dict(k[1])["status"]: v for k, v in samples.items()
+                    if k[0] == "roompose_poses_total" and dict(k[1])["sensor"] == sid
+                }
+                # Counted after the status read above, so at least as many; every pose is
+                # counted once, timed once and localized once, in one step of the pipeline.
+                assert by_status["tracking"] >= st_by_sensor[sid]["poses_by_status"]["tracking"] > 30
+                total = sum(by_status.values())
+                assert samples[("roompose_pose_latency_seconds_count", lab)] == total
+                assert samples[("roompose_localize_seconds_count", lab)] == total
+                assert samples[("roompose_frames_total", lab)] >= total
+                assert samples[("roompose_sensor_connected", lab)] == 1.0
             # Let the saver persist a tracking pose.
             await asyncio.sleep(1.0)
 

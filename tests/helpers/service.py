@@ -171,3 +171,15 @@ def pose_error(msg: dict[str, Any], emu: Any) -> tuple[float, float]:
     d = math.hypot(msg["x"] - truth.x, msg["y"] - truth.y)
     dth = abs(math.remainder(msg["theta"] - truth.theta, 2 * math.pi))
     return d, dth
+
+
+def metric_samples(text: str) -> dict[tuple[str, tuple[tuple[str, str], ...]], float]:
+    """A Prometheus exposition parsed (by prometheus_client's own parser, not string search):
+    {(sample name, sorted labels): value}."""
+    from prometheus_client.parser import text_string_to_metric_families
+
+    out: dict[tuple[str, tuple[tuple[str, str], ...]], float] = {}
+    for fam in text_string_to_metric_families(text):
+        for s in fam.samples:
+            out[(s.name, tuple(sorted(s.labels.items())))] = float(s.value)
+    return out

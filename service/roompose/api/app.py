@@ -253,7 +253,44 @@ def create_app(
         )
     app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
     app.add_middleware(PosesFastPath, fastapi_app=app)
+
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            _document_validation_errors(default_openapi())
+        return app.openapi_schema  # type: ignore[return-value]
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+def _document_validation_errors(doc: dict[str, Any]) -> None:
+    """Request validation errors are answered as ``ErrorOut`` (see ``_validation``), not as
+    FastAPI's default ``HTTPValidationError`` list, and an unreadable body as a 400 ``ErrorOut``:
+    say so in the document."""
+    ref = {"$ref": "#/components/schemas/ErrorOut"}
+    for ops in doc.get("paths", {}).values():
+        for op in ops.values():
+            if "requestBody" in op and "400" not in op["responses"]:
+                # A body FastAPI cannot even read (not JSON, not UTF-8) is a 400 before any
+                # validation.
+                op["responses"]["400"] = {
+                    "description": "The body could not be parsed",
+                    "content": {"application/json": {"schema": dict(ref)}},
+                }
+            r422 = op.get("responses", {}).get("422")
+            if r422 is None:
+                continue
+            content = r422.setdefault("content", {}).setdefault("application/json", {})
+            if content.get("schema") == {"$ref": "#/components/schemas/HTTPValidationError"}:
+                content["schema"] = ref
+                r422["description"] = "Invalid request; `detail` names the parameter"
+    schemas = doc.get("components", {}).get("schemas", {})
+    blob = json.dumps(doc.get("paths", {}))
+    if "HTTPValidationError" not in blob:
+        schemas.pop("HTTPValidationError", None)
+        schemas.pop("ValidationError", None)
 
 
 def _error_model() -> Any:

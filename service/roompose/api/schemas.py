@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PoseStatusName = Literal["initializing", "tracking", "relocalizing", "lost", "stale"]
+PoseStatusName = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
 
 
@@ -111,6 +111,7 @@ class InitialPoseOut(BaseModel):
 
 class RoomInfo(BaseModel):
     id: str
+    ref: str = Field(description="`ID@VERSION`: names exactly this version everywhere.")
     name: str
     version: int
     checksum: str = Field(description="SHA-256 of the canonical document.")

@@ -62,8 +62,9 @@ channels:
       room `mapId` names when it is not the active one). `downloadMap` fetches a room document
       from `mapDownloadLink` (http/https, bounded in size and time, `mapHash` checked) and
       stores it as `mapId@mapVersion`; `enableMap` activates it; `deleteMap` removes a stored
-      version that no sensor has active. Other actions are ignored; malformed messages are
-      counted and skipped. Off with `mqtt.publish.instant_actions: false`.
+      version that no sensor has active. With `mqtt.publish.state`, `stateRequest` and
+      `clearInstantActions` are answered too. Other actions are ignored; malformed messages
+      are counted and skipped. Off with `mqtt.publish.instant_actions: false`.
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *vdaParams
     messages:
@@ -363,7 +364,8 @@ components:
         actionId: {type: string}
         actionType:
           type: string
-          enum: [initPosition, initializePosition, downloadMap, enableMap, deleteMap]
+          enum: [initPosition, initializePosition, downloadMap, enableMap, deleteMap,
+                 stateRequest, clearInstantActions]
         actionStatus:
           type: string
           enum: [INITIALIZING, RUNNING, FINISHED, FAILED]
@@ -442,7 +444,10 @@ components:
             properties:
               actionType:
                 type: string
-                description: "`initPosition`, `initializePosition`, `downloadMap`, `enableMap`, `deleteMap`; others are ignored."
+                description: |
+                  `initPosition`, `initializePosition`, `downloadMap`, `enableMap`, `deleteMap`;
+                  with `mqtt.publish.state` also `stateRequest` (a state now) and
+                  `clearInstantActions` (drops FINISHED / FAILED states); others are ignored.
               actionId: {type: string}
               blockingType: {type: string, enum: [NONE, SOFT, HARD]}
               actionParameters:

@@ -170,3 +170,64 @@ async def test_status_and_connection_wills_each_get_a_connection(broker: Broker)
     for s in SENSORS:
         await wait_retained(broker.port, f"roompose/{s}/status", b"offline", timeout=3)
         await _retained(broker, f"{BASE[s]}/connection", "OFFLINE", timeout=3)
+
+
+async def test_state_request_and_clear_instant_actions(broker: Broker, shared_dir) -> None:
+    import aiomqtt
+
+    from roompose.mqtt.payloads import InitPosition
+
+    validator = jsonschema.Draft202012Validator(
+        json.loads((shared_dir / "vda5050/3.0/state.schema").read_text())
+    )
+    inits: list[InitPosition] = []
+
+    async def on_init(sensor: str, init: InitPosition) -> None:
+        inits.append(init)
+
+    settings = MqttSettings(url=broker.url, state_max_hz=0.1, publish={"state": True})
+    bridge = MqttBridge(settings, PoseBus(), {"fl-08": SENSORS["fl-08"]}, on_init_position=on_init)
+    topic = f"{BASE['fl-08']}/state"
+
+    async def send(*actions: tuple[str, str, dict[str, Any]]) -> None:
+        msg = {
+            "headerId": 1, "timestamp": "2026-12-15T08:00:00.000Z", "version": "3.0.0",
+            "manufacturer": "Acme", "serialNumber": "FL-08",
+            "actions": [
+                {"actionType": k, "actionId": a, "blockingType": "NONE",
+                 "actionParameters": [{"key": pk, "value": pv} for pk, pv in p.items()]}
+                for k, a, p in actions
+            ],
+        }
+        async with aiomqtt.Client("127.0.0.1", broker.port) as c:
+            await c.publish(f"{BASE['fl-08']}/instantActions", json.dumps(msg), qos=1)
+
+    def ids(st: dict[str, Any]) -> dict[str, str]:
+        return {a["actionId"]: a["actionStatus"] for a in st["instantActionStates"]}
+
+    async with Collector(broker.port, [topic]) as col:
+        task = asyncio.create_task(bridge.run())
+        try:
+            await col.wait_for(lambda: bridge.status()["connected"])
+            await send(
+                ("initializePosition", "i1", {"x": 1.0, "y": 2.0, "theta": 0.0, "mapId": "m"}),
+                ("downloadMap", "bad", {"mapId": "m", "mapVersion": "one"}),
+            )
+            await col.wait_for(lambda: any(ids(m) == {"i1": "FINISHED", "bad": "FAILED"}
+                                           for m in col.json_on(topic)))
+            n = len(col.json_on(topic))
+            await send(("stateRequest", "s1", {}))
+            await col.wait_for(lambda: any("s1" in ids(m) for m in col.json_on(topic)[n:]))
+            await send(("clearInstantActions", "c1", {}))
+            await col.wait_for(lambda: any("c1" in ids(m) for m in col.json_on(topic)))
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+    states = col.json_on(topic)
+    for m in states:
+        validator.validate(m)
+    assert [i.action_id for i in inits] == ["i1"]
+    answered = next(m for m in states if "s1" in ids(m))
+    assert ids(answered) == {"i1": "FINISHED", "bad": "FAILED", "s1": "FINISHED"}
+    # the finished and failed ones are gone; only the clear itself is reported
+    assert ids(states[-1]) == {"c1": "FINISHED"}

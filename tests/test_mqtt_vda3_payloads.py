@@ -224,14 +224,18 @@ def test_parse_actions_both_versions(shared_dir) -> None:
         _act("downloadMap", "x2", mapId="hall-a", mapVersion="5"),
         _act("enableMap", "x3", mapId="hall/a", mapVersion="5"),
         _act("startPause", "p1"),
+        _act("stateRequest", "s1"),
     )
     val[("3.0", "instantActions")].validate(msg)
     val[("2.1", "instantActions")].validate({**msg, "version": "2.1.0"})
     parsed = A.parse_actions(json.dumps(msg))
     assert parsed.ignored == 1 and parsed.header_id == 3
     kinds = [type(a).__name__ for a in parsed.actions]
-    assert kinds == ["MapAction", "MapAction", "InitPosition", "InitPosition"] + ["Rejected"] * 3
-    d, e, i1, i2, *rej = parsed.actions
+    assert kinds == ["MapAction", "MapAction", "InitPosition", "InitPosition"] + ["Rejected"] * 3 + [
+        "StateAction"
+    ]
+    d, e, i1, i2, *rej, sr = parsed.actions
+    assert sr == A.StateAction("stateRequest", "s1")
     assert isinstance(d, A.MapAction) and d.ref == "hall-a@4" and d.map_hash and d.download_link
     assert isinstance(e, A.MapAction) and e.action_type == "enableMap" and e.download_link is None
     assert (i1.x, i1.y, i1.map_id, i1.last_node_id) == (1.0, 2.0, "hall-a", "n7")  # type: ignore[union-attr]

@@ -1,8 +1,10 @@
 """``instantActions`` of both VDA 5050 versions, parsed into typed requests (pure).
 
 Understood: ``initPosition`` (2.x) / ``initializePosition`` (3.0) — both names in both
-versions, since fleet managers in transition mix them — and the map distribution actions
-``downloadMap``, ``enableMap``, ``deleteMap``. Other action types are counted and ignored.
+versions, since fleet managers in transition mix them — the map distribution actions
+``downloadMap``, ``enableMap``, ``deleteMap``, and the state actions ``stateRequest`` and
+``clearInstantActions`` (acted upon only where roompose publishes ``state``). Other action
+types are counted and ignored.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from roompose.mqtt.payloads import InitPosition, MalformedMessage, _init_positio
 INIT_TYPES = frozenset({"initPosition", "initializePosition"})
 MAP_TYPES = frozenset({"downloadMap", "enableMap", "deleteMap"})
 MapActionType = Literal["downloadMap", "enableMap", "deleteMap"]
+STATE_TYPES = frozenset({"stateRequest", "clearInstantActions"})
+StateActionType = Literal["stateRequest", "clearInstantActions"]
 
 #: A map id becomes a room id and a topic-free reference ``mapId@mapVersion``.
 _MAP_ID = re.compile(r"^[A-Za-z0-9_.\-]{1,128}$")
@@ -51,7 +55,15 @@ class Rejected:
     reason: str
 
 
-Action = InitPosition | MapAction | Rejected
+@dataclass(frozen=True, slots=True)
+class StateAction:
+    """``stateRequest`` (send a state now) / ``clearInstantActions`` (drop finished ones)."""
+
+    action_type: StateActionType
+    action_id: str
+
+
+Action = InitPosition | MapAction | StateAction | Rejected
 
 
 @dataclass(slots=True)
@@ -117,6 +129,8 @@ def parse_actions(payload: bytes | str) -> ParsedActions:
                 out.actions.append(_init_position(a))
             elif kind in MAP_TYPES:
                 out.actions.append(_map_action(a, kind))
+            elif kind in STATE_TYPES:
+                out.actions.append(StateAction(kind, aid))
             else:
                 out.ignored += 1
         except ValueError as exc:
@@ -127,9 +141,11 @@ def parse_actions(payload: bytes | str) -> ParsedActions:
 __all__ = [
     "INIT_TYPES",
     "MAP_TYPES",
+    "STATE_TYPES",
     "Action",
     "MapAction",
     "ParsedActions",
     "Rejected",
+    "StateAction",
     "parse_actions",
 ]

@@ -526,6 +526,9 @@ class MqttBridge:
                         sensor, P.ActionState(action.action_id, "FAILED", action.reason, kind)
                     )
                     continue
+                if isinstance(action, A.StateAction):
+                    self._state_action(vehicle, action)
+                    continue
                 if isinstance(action, A.MapAction):
                     coro: Coroutine[Any, Any, None] = self.map_runner.run(vehicle, action)
                 else:
@@ -566,6 +569,17 @@ class MqttBridge:
         self.vehicles[sensor].record(st)
         if self.settings.publish.state:
             self._enqueue_state(sensor, keep=True)
+
+    def _state_action(self, vehicle: VdaVehicle, action: A.StateAction) -> None:
+        # Only where roompose is the adapter: otherwise they are the vehicle adapter's.
+        if not self.settings.publish.state:
+            return
+        if action.action_type == "clearInstantActions":
+            vehicle.clear_finished()
+        # FINISHED with the state that carries it: "the state has been communicated"
+        self._record_action(
+            vehicle.sensor, P.ActionState(action.action_id, "FINISHED", "", action.action_type)
+        )
 
     # --- maps -------------------------------------------------------------------------
 

@@ -67,6 +67,12 @@ class VdaVehicle:
                 return
         self.action_states.append(st)
 
+    def clear_finished(self) -> None:
+        """``clearInstantActions``: drop the FINISHED and FAILED instant action states."""
+        keep = [a for a in self.action_states if a.status not in ("FINISHED", "FAILED")]
+        self.action_states.clear()
+        self.action_states.extend(keep)
+
     def visualization(self, msg: Mapping[str, Any], *, now: float, map_id: str | None) -> dict[str, Any]:
         if self.v3:
             return P3.visualization_payload(

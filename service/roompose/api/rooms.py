@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request
@@ -11,8 +10,8 @@ from fastapi.responses import JSONResponse
 from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
-from roompose.core import room as R
-from roompose.errors import InputError, RoomValidationError
+from roompose.core.roomjson import decode_room_json
+from roompose.errors import InputError
 from roompose.runtime.service import Service
 from roompose.store import StoredRoom, split_room_ref
 
@@ -49,28 +48,8 @@ ROOM_DOC_SCHEMA: dict[str, Any] = {
 }
 
 
-#: Upper bounds on the arrays and values a valid document can hold (every vertex and point is
-#: an array; every number a value). Counted on the raw bytes, so a flood is refused before the
-#: JSON decoder (which holds the event loop) ever sees it.
-MAX_ARRAYS = R.MAX_POINTS + R.MAX_WALL_VERTICES + R.MAX_WALLS + R.MAX_FREEFORM_NODES + 16
-MAX_VALUES = (
-    4 * R.MAX_POINTS + 3 * R.MAX_WALL_VERTICES + 5 * R.MAX_LANDMARKS + R.MAX_FREEFORM_NODES + 64
-)
-
-
-def decode_room_body(raw: bytes) -> Any:
-    """The JSON of an upload, refusing floods and non-standard JSON with a 422 naming why."""
-    if raw.count(b"[") > MAX_ARRAYS:
-        raise RoomValidationError("$", f"more than {MAX_ARRAYS} arrays (limit points + vertices)")
-    if raw.count(b",") > MAX_VALUES:
-        raise RoomValidationError("$", f"more than {MAX_VALUES} values (limit points + vertices)")
-    try:
-        # NaN / Infinity decode to floats here; the validator refuses them naming their path.
-        return json.loads(raw)
-    except RecursionError:
-        raise RoomValidationError("$", f"nested too deeply (limit nesting {R.MAX_NESTING})") from None
-    except ValueError as exc:  # bad JSON, bad UTF-8, an integer of thousands of digits
-        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+# The flood limits live beside the validator so downloadMap (VDA 5050) decodes the same way.
+decode_room_body = decode_room_json
 
 
 def _active_for(svc: Service, room_id: str) -> list[str]:

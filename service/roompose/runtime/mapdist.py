@@ -8,10 +8,11 @@ kept in the store as ``mapId@mapVersion``. ``downloadMap`` validates exactly as
 
 from __future__ import annotations
 
-import json
+import asyncio
 import logging
 from typing import TYPE_CHECKING
 
+from roompose.core.roomjson import decode_room_json
 from roompose.errors import Conflict, MapActionError, NotFound, RoomValidationError
 from roompose.mqtt.actions import MapAction
 from roompose.mqtt.vda_common import MapEntry
@@ -61,12 +62,12 @@ class MapDistribution:
             map_hash=action.map_hash,
         )
         try:
-            doc = json.loads(raw)
+            # the same decoding (flood limits) and validation as POST /api/v1/rooms; decoded
+            # off the event loop, a map may be megabytes
+            doc = await asyncio.to_thread(decode_room_json, raw)
             stored = await self.svc.store.put_room_version(
                 doc, room_id=action.map_id, version=version, source="vda5050"
             )
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise MapActionError(INVALID_MAP, f"the map is not valid JSON: {exc}") from None
         except RoomValidationError as exc:
             raise MapActionError(INVALID_MAP, f"the map is not a room document: {exc}") from None
         except Conflict as exc:

@@ -327,11 +327,9 @@ class RoomStore:
         :class:`Conflict` when that version exists already (the fleet manager deletes it first);
         the room's latest version becomes the highest one stored.
         """
-        if version < 1:
-            raise InputError(f"bad room version {version}; versions start at 1")
-        room = parse_room(doc)
-        norm = room_to_doc(room)
-        checksum = canonical_checksum(norm)
+        if not 1 <= version <= MAX_VERSION:
+            raise InputError(f"bad room version {version}; versions are 1..{MAX_VERSION}")
+        room, norm, checksum = await validate_room_doc(doc)
         when = now_utc()
         try:
             async with self._room_lock, self.engine.begin() as conn:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, Path, Query, Request
@@ -11,7 +10,8 @@ from fastapi.responses import JSONResponse
 from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
-from roompose.errors import InputError, RoomValidationError
+from roompose.core.roomjson import decode_room_json
+from roompose.errors import InputError
 from roompose.runtime.service import Service
 from roompose.store import StoredRoom, split_room_ref
 
@@ -46,6 +46,10 @@ ROOM_DOC_SCHEMA: dict[str, Any] = {
     },
     "additionalProperties": False,
 }
+
+
+# The flood limits live beside the validator so downloadMap (VDA 5050) decodes the same way.
+decode_room_body = decode_room_json
 
 
 def _active_for(svc: Service, room_id: str) -> list[str]:
@@ -93,11 +97,7 @@ def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
     },
 )
 async def upload_room(request: Request, svc: Svc) -> JSONResponse:
-    raw = await request.body()
-    try:
-        doc = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+    doc = decode_room_body(await request.body())
     stored = await svc.store.put_room(doc, source="upload")
     return JSONResponse(_info(svc, stored), status_code=201)
 

@@ -291,7 +291,12 @@ class SensorPipeline:
         elif since is not None:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
-            iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+            try:
+                iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+            except OverflowError:
+                # 0001-01-01T00:00+14:00 (or 9999-12-31T23:59-14:00) has no UTC datetime: it is
+                # before (after) every stamp, so the answer is everything (nothing).
+                iso = "" if since.year == 1 else "~"
             chosen = [it for it in items if it[1] > iso][:limit]
         else:
             chosen = items[-limit:] if limit > 0 else []

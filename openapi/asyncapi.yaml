@@ -4,8 +4,8 @@ info:
   version: 0.1.0
   description: |
     Everything roompose sends and receives asynchronously: MQTT (VDA 5050 2.x visualization,
-    instantActions with initPosition, an optional minimal state, and roompose's own pose and
-    status topics) and the WebSocket pose stream of the HTTP service.
+    instantActions with initPosition, an optional minimal state, roompose's own pose and
+    status topics, and the odometry input topic) and the WebSocket pose stream of the HTTP service.
 
     Topic levels in braces are settings: `interface` (`mqtt.vda5050_interface`, default
     `uagv`), `major` (`mqtt.vda5050_major_version`, default `v2`), `manufacturer` and
@@ -90,6 +90,19 @@ channels:
     parameters: *ownParams
     messages:
       status: {$ref: "#/components/messages/status"}
+  odometry:
+    address: "{prefix}/{sensor}/odometry"
+    title: roompose odometry (input)
+    description: |
+      The vehicle's wheel odometry for one sensor (docs/odometry.md), the same JSON as REST
+      `POST /api/v1/sensors/{id}/odometry`: one sample or `{"samples": [...]}`. Subscribed
+      with QoS 0 for every configured sensor. Malformed payloads are counted
+      (`odometry_malformed` in the MQTT status) and logged, never acted on; well-formed but
+      bad samples are counted by reason in the sensor's status (`odometry.rejected`).
+    servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
+    parameters: *ownParams
+    messages:
+      odometry: {$ref: "#/components/messages/odometry"}
   wsPoses:
     address: /api/v1/ws/poses
     title: WebSocket pose stream
@@ -137,6 +150,11 @@ operations:
     channel: {$ref: "#/channels/status"}
     messages: [{$ref: "#/channels/status/messages/status"}]
     bindings: {mqtt: {qos: 1, retain: true, bindingVersion: 0.2.0}}
+  receiveOdometry:
+    action: receive
+    channel: {$ref: "#/channels/odometry"}
+    messages: [{$ref: "#/channels/odometry/messages/odometry"}]
+    bindings: {mqtt: {qos: 0, bindingVersion: 0.2.0}}
   streamPoses:
     action: send
     channel: {$ref: "#/channels/wsPoses"}
@@ -203,6 +221,18 @@ components:
             matched_ratio: 0.93
             latency_ms: 1.8
             device: {x: 1.236, y: -0.498, theta: 0.1231, reflectors_used: 4}
+    odometry:
+      name: odometry
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/odometry"}
+      examples:
+        - name: velocity
+          payload: {stamp: 1234567, vx: 0.8, vy: 0.0, omega: 0.05}
+        - name: batch
+          payload:
+            samples:
+              - {stamp: 1234567, x: 12.31, y: -0.42, theta: 0.61}
+              - {stamp: "2026-01-05T10:00:00.125Z", x: 12.35, y: -0.42, theta: 0.612}
     status:
       name: status
       contentType: text/plain
@@ -211,6 +241,39 @@ components:
         enum: [online, offline]
 
   schemas:
+    odometrySample:
+      type: object
+      additionalProperties: false
+      required: [stamp]
+      description: |
+        A stamp and either a velocity `vx, vy, omega` (vehicle frame; `vy` defaults to 0) or a
+        cumulative odometry pose `x, y, theta` (the odometry's own frame), not both.
+      properties:
+        stamp:
+          oneOf:
+            - {type: integer, minimum: 0, maximum: 4294967295, description: ms of the sensor clock.}
+            - {type: string, format: date-time, description: "ISO 8601 (UTC when no offset)."}
+        vx: {type: number, description: Forward speed (m/s).}
+        vy: {type: number, description: Leftward speed (m/s).}
+        omega: {type: number, description: Yaw rate, counter-clockwise (rad/s).}
+        x: {type: number, description: Odometry x (m).}
+        y: {type: number, description: Odometry y (m).}
+        theta: {type: number, description: Odometry heading (rad).}
+      oneOf:
+        - {required: [vx, omega], not: {anyOf: [{required: [x]}, {required: [y]}, {required: [theta]}]}}
+        - {required: [x, y, theta], not: {anyOf: [{required: [vx]}, {required: [vy]}, {required: [omega]}]}}
+    odometry:
+      oneOf:
+        - {$ref: "#/components/schemas/odometrySample"}
+        - type: object
+          additionalProperties: false
+          required: [samples]
+          properties:
+            samples:
+              type: array
+              minItems: 1
+              maxItems: 1000
+              items: {$ref: "#/components/schemas/odometrySample"}
     header:
       type: object
       required: [headerId, timestamp, version, manufacturer, serialNumber]

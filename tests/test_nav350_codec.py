@@ -335,3 +335,51 @@ def test_trailing_space_before_etx_is_tolerated() -> None:
         nav350.ChangeStateAnswer(0, 4)
     )
     assert nav350.decode_payload(b"sWA NEVACurrLayer ", "A") == nav350.WriteAck("NEVACurrLayer")
+
+
+# ------------------------------------------------------------------ mNPOSSetSpeed
+def test_set_speed_request_bytes_both_dialects() -> None:
+    req = nav350.SetSpeedRequest(vx=1500, vy=-20, omega=-45000, timestamp=0x12D687, coord_base=0)
+    # CoLa A: host → device numbers are decimal with a sign (as mNPOSSetPose), u32/u8 hex.
+    assert nav350.encode_payload(req, "A") == b"sMN mNPOSSetSpeed +1500 -20 -45000 12D687 0"
+    assert nav350.decode_payload(b"sMN mNPOSSetSpeed +1500 -20 -45000 12D687 0", "A") == req
+    # The hex form of the same numbers (two's complement) decodes alike.
+    assert nav350.decode_payload(b"sMN mNPOSSetSpeed 5DC FFEC FFFF5038 12D687 0", "A") == req
+    # CoLa B: i16 vx, i16 vy, i32 omega, u32 ts, u8 coordBase, big-endian.
+    b = nav350.encode_payload(req, "B")
+    assert b == (b"sMN mNPOSSetSpeed " + bytes.fromhex("05dc" "ffec" "ffff5038" "0012d687" "00"))
+    assert nav350.decode_payload(b, "B") == req
+
+
+@pytest.mark.parametrize("dialect", DIALECTS)
+def test_set_speed_answer(dialect: str) -> None:
+    ans = nav350.SetSpeedAnswer(0)
+    raw = nav350.encode(ans, dialect)
+    assert nav350.decode(nav350.frame_one(raw)) == ans
+    payload = nav350.encode_payload(nav350.SetSpeedAnswer(1), dialect)
+    assert payload == (b"sAN mNPOSSetSpeed 1" if dialect == "A" else b"sAN mNPOSSetSpeed \x01")
+
+
+@pytest.mark.parametrize(("dialect", "payload", "why"), [
+    ("A", b"sMN mNPOSSetSpeed +1 +2 +3 0", "missing token for coordBase"),
+    ("A", b"sMN mNPOSSetSpeed +40000 0 0 0 0", "vx"),
+    ("B", b"sMN mNPOSSetSpeed \x00\x01", "vy"),
+    ("A", b"sAN mNPOSSetSpeed", "errorCode"),
+])
+def test_set_speed_malformed(dialect: str, payload: bytes, why: str) -> None:
+    with pytest.raises(DecodeError, match=why):
+        nav350.decode_payload(payload, dialect)
+
+
+def test_speed_request_si_round_trip_and_clamp() -> None:
+    req = nav350.speed_request(1.2345, -0.25, math.radians(30.0), 2**32 + 5)
+    assert (req.vx, req.vy, req.omega, req.timestamp, req.coord_base) == (1234, -250, 30000, 5, 0)
+    vx, vy, om = nav350.speed_si(req)
+    assert vx == pytest.approx(1.234) and vy == pytest.approx(-0.25)
+    assert om == pytest.approx(math.radians(30.0), abs=1e-9)
+    # Garbage speeds are clamped to the i16 width instead of failing the encoder.
+    fast = nav350.speed_request(100.0, -100.0, 0.0, 0)
+    assert (fast.vx, fast.vy) == (32767, -32767)
+    nav350.encode(fast, "B")
+    with pytest.raises(ValueError, match="finite"):
+        nav350.speed_request(float("nan"), 0.0, 0.0, 0)

@@ -107,6 +107,7 @@ messages: dict[str, st.SearchStrategy[nav350.Message]] = {
     "ChangeStateAnswer": st.builds(nav350.ChangeStateAnswer, u8, u8),
     "WriteAck": st.builds(nav350.WriteAck, name_chars),
     "EventAck": st.builds(nav350.EventAck, name_chars, u8),
+    "SetSpeedAnswer": st.builds(nav350.SetSpeedAnswer, u8),
     "DeviceStateAnswer": st.builds(nav350.DeviceStateAnswer, u8),
     "DeviceIdentAnswer": st.builds(nav350.DeviceIdentAnswer, text, text),
     "ErrorAnswer": st.builds(nav350.ErrorAnswer, u16),

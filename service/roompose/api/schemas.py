@@ -49,6 +49,17 @@ class PoseMessage(BaseModel):
     device: DeviceOut | None = None
 
 
+class OdometryStatusOut(BaseModel):
+    accepted: int = Field(description="Samples taken into the sensor's odometry buffer.")
+    rejected: dict[str, int] = Field(description="Rejected samples by reason, since start.")
+    frames_with_odometry: int = Field(description="Frames localized with odometry.")
+    frames_without_odometry: int = Field(
+        description="Frames localized after odometry started whose stamp it did not cover."
+    )
+    last_stamp_ms: int | None = Field(description="Sensor-clock stamp of the newest sample.")
+    speeds_forwarded: int = Field(description="Velocities handed on to the NAV-350.")
+
+
 class SensorOut(BaseModel):
     model_config = ConfigDict(extra="allow")
 
@@ -71,6 +82,9 @@ class SensorOut(BaseModel):
     status: str | None = Field(description="Status of the latest pose.")
     poses_by_status: dict[str, int]
     last_pose_age_s: float | None
+    odometry: OdometryStatusOut | None = Field(
+        default=None, description="Odometry input counters (docs/odometry.md)."
+    )
 
 
 def _finite(v: float) -> float:

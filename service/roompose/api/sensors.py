@@ -1,4 +1,5 @@
-"""Sensors and their poses: latest (all / one), bounded history, initial pose, active room."""
+"""Sensors and their poses: latest (all / one), bounded history, initial pose, active room,
+odometry input."""
 
 from __future__ import annotations
 
@@ -20,6 +21,7 @@ from roompose.api.schemas import (
     RoomActivateIn,
     SensorOut,
 )
+from roompose.odomsg import OdometryIn, OdometryOut
 from roompose.runtime.service import Service
 
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
@@ -109,3 +111,18 @@ async def initial_pose(sensor_id: SensorId, body: InitialPoseIn, svc: Svc) -> In
 async def activate_room(sensor_id: SensorId, body: RoomActivateIn, svc: Svc) -> ActiveRoomOut:
     ref = await svc.activate_room(sensor_id, body.room_id)
     return ActiveRoomOut(sensor=sensor_id, room_id=ref)
+
+
+@router.post(
+    "/sensors/{sensor_id}/odometry",
+    response_model=OdometryOut,
+    summary="Feed the vehicle's odometry (one sample or a batch); see docs/odometry.md",
+    description="Each sample: `stamp` (integer ms of the sensor clock, or an ISO 8601 time) "
+    "and either `vx, vy, omega` (vehicle frame, m/s and rad/s) or a cumulative odometry pose "
+    "`x, y, theta` (m, rad). A malformed body is a 422; samples that are well-formed but "
+    "bad (not finite, stamps going back, jumps) are counted in `rejected` with their reason.",
+    dependencies=[auth.operator],
+    responses=_404,
+)
+async def feed_odometry(sensor_id: SensorId, body: OdometryIn, svc: Svc) -> OdometryOut:
+    return OdometryOut.of(svc.feed_odometry(sensor_id, body.to_inputs()))

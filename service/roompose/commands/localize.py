@@ -28,6 +28,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="default", choices=METHODS, help="localizer (default: default)")
     parser.add_argument("--initial", help="initial pose x,y,theta (m, m, rad); otherwise found globally")
     parser.add_argument("--sensor", default="offline", help="sensor name in the messages")
+    parser.add_argument(
+        "--odometry", default="auto", choices=("auto", "log", "none"),
+        help="odometry recorded in the input: auto = use it when there is any (default), "
+        "log = require it, none = ignore it",
+    )
 
 
 def load_room(path: str | Path) -> Room:
@@ -53,20 +58,30 @@ def parse_initial(text: str) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roompose.runtime.sources import open_scans
+    from roompose.core.odometry import OdometryBuffer
+    from roompose.runtime.sources import open_scans_with_odometry
 
     room = load_room(args.room)
     initial = parse_initial(args.initial) if args.initial else None
-    scans = open_scans(args.input)
+    pairs, has_odometry = open_scans_with_odometry(args.input)
+    mode = getattr(args, "odometry", "auto")
+    if mode == "log" and not has_odometry:
+        raise InputError(f"--odometry log: {args.input} holds no odometry")
+    buffer = OdometryBuffer() if mode != "none" and has_odometry else None
     loc = make_localizer(room, args.method)
     if initial is not None:
         loc.set_initial_pose(*initial, sigma_xy=0.1, sigma_theta=0.05)
     out: TextIO = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout  # noqa: SIM115
     try:
         n = 0
-        for seq, scan in enumerate(scans):
+        for seq, (scan, samples) in enumerate(pairs):
+            odom = None
+            if buffer is not None:
+                for sample in samples:
+                    buffer.add(sample)  # rejections are the buffer's to count
+                odom = buffer.pose_at(scan.stamp_ms)
             t0 = time.perf_counter()
-            est = loc.update(scan)
+            est = loc.update(scan) if odom is None else loc.update(scan, odom=odom)
             latency = 1000.0 * (time.perf_counter() - t0)
             msg: dict[str, Any] = pose_message(
                 est, sensor=args.sensor, seq=seq, stamp=scan.stamp_ms / 1000.0,

@@ -1,7 +1,13 @@
-"""``roompose record --sensor HOST:PORT --output REC.cola [--seconds N] [--dialect auto|A|B]``.
+"""``roompose record --sensor HOST:PORT --output REC.cola [--seconds N] [--dialect auto|A|B]
+[--odometry ODOM.jsonl|-]``.
 
 Runs the normal sensor session and writes every telegram the device sends, byte for byte,
 to the output file. Without ``--seconds`` it records until interrupted (Ctrl-C).
+
+``--odometry`` reads odometry samples as JSON lines (the REST/MQTT sample of
+docs/odometry.md, integer sensor-clock stamps) from a file or a pipe (``-`` = stdin) while
+recording, hands each velocity to the device as ``sMN mNPOSSetSpeed`` (≤ 8 Hz, newest
+wins) and writes every request sent into the recording, where ``roompose localize`` finds it.
 """
 
 from __future__ import annotations
@@ -9,12 +15,18 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import json
 import sys
+import threading
+from typing import TextIO
 
+from roompose.core.types import Pose2D
 from roompose.errors import InputError, RoomposeError
 from roompose.nav350 import Telegram, is_pose_answer_payload
+from roompose.odomsg import OdometrySampleIn
 from roompose.runtime.recording import RecordingWriter
 from roompose.runtime.sensor import ReceivedFrame, SensorClient, SensorConfig, run_until
+from roompose.runtime.speedfeed import SpeedFeed
 
 HELP = "record the raw telegrams of a NAV-350 to a .cola file"
 
@@ -45,10 +57,73 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         action="store_true",
         help="landmark-detection mode 3 + mNLMDGetData instead of navigation mode 4",
     )
+    p.add_argument(
+        "--odometry",
+        metavar="ODOM.jsonl|-",
+        default=None,
+        help="odometry samples (JSON lines, sensor-clock stamps) to send to the device with "
+        "mNPOSSetSpeed; what is sent is recorded",
+    )
 
 
 def _ignore(_: ReceivedFrame) -> None:
     pass
+
+
+class _OdometryLines:
+    """Feeds JSON-line odometry samples to the client from a daemon thread (a pipe may block
+    forever; the recording must still stop on time)."""
+
+    def __init__(self, stream: TextIO, client: SensorClient) -> None:
+        self.stream = stream
+        self.client = client
+        self.lines = 0
+        self.bad = 0
+        self._feed = SpeedFeed()
+
+    def start(self, loop: asyncio.AbstractEventLoop) -> None:
+        threading.Thread(target=self._read, args=(loop,), daemon=True).start()
+
+    def _read(self, loop: asyncio.AbstractEventLoop) -> None:
+        try:
+            for line in self.stream:
+                if line.strip():
+                    loop.call_soon_threadsafe(self._take, line)
+        except (ValueError, OSError, RuntimeError):
+            pass  # the stream was closed or the loop ended: the recording is over
+
+    def _take(self, line: str) -> None:
+        self.lines += 1
+        try:
+            s = OdometrySampleIn.model_validate(json.loads(line))
+            if not isinstance(s.stamp, int):
+                raise ValueError("record takes sensor-clock stamps (integers) only")
+        except ValueError:
+            self.bad += 1
+            return
+        inp = s.to_input()
+        pose = Pose2D(*inp.pose) if inp.pose is not None else None
+        assert inp.stamp_ms is not None
+        req = self._feed.request_for(inp.stamp_ms, pose, inp.twist)
+        if req is not None:
+            self.client.set_speed(req)
+
+
+async def _record(client: SensorClient, seconds: float | None, odo: _OdometryLines | None) -> None:
+    if odo is not None:
+        odo.start(asyncio.get_running_loop())
+    await run_until(client, seconds)
+
+
+def _open_odometry(path: str | None) -> TextIO | None:
+    if path is None:
+        return None
+    if path == "-":
+        return sys.stdin
+    try:
+        return open(path, encoding="utf-8")  # noqa: SIM115 - closed by run()
+    except OSError as exc:
+        raise InputError(f"--odometry {path}: {exc.strerror}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,8 +133,15 @@ def run(args: argparse.Namespace) -> int:
     cfg = SensorConfig(
         host=host, port=port, dialect=args.dialect, use_device_pose=not args.no_device_pose
     )
+    odo_stream = _open_odometry(args.odometry)
     with RecordingWriter(args.output) as writer:
         frames = 0
+        speeds = 0
+
+        def on_sent(data: bytes) -> None:
+            nonlocal speeds
+            writer.write(data)  # the odometry the device was given, framed as on the wire
+            speeds += 1
 
         def on_telegram(tel: Telegram) -> None:
             # Count what the file holds: an answer arriving during the final standby request
@@ -69,14 +151,22 @@ def run(args: argparse.Namespace) -> int:
             if is_pose_answer_payload(tel.payload):
                 frames += 1
 
-        client = SensorClient(cfg, _ignore, on_telegram=on_telegram)
-        with contextlib.suppress(KeyboardInterrupt):
-            asyncio.run(run_until(client, args.seconds))
+        client = SensorClient(cfg, _ignore, on_telegram=on_telegram, on_sent=on_sent)
+        odo = _OdometryLines(odo_stream, client) if odo_stream is not None else None
+        try:
+            with contextlib.suppress(KeyboardInterrupt):
+                asyncio.run(_record(client, args.seconds, odo))
+        finally:
+            if odo_stream is not None and odo_stream is not sys.stdin:
+                odo_stream.close()
         writer.flush()
         st = client.status()
+    odo_note = ""
+    if odo is not None:
+        odo_note = f", {speeds} mNPOSSetSpeed sent of {odo.lines} odometry lines ({odo.bad} bad)"
     print(
         f"recorded {frames} frames, {writer.telegrams} telegrams, {writer.bytes} bytes "
-        f"from {host}:{port} (CoLa {st['dialect'] or '?'}) to {args.output}",
+        f"from {host}:{port} (CoLa {st['dialect'] or '?'}) to {args.output}{odo_note}",
         file=sys.stderr,
     )
     if frames == 0:

@@ -2,7 +2,7 @@
 
     roompose sim --scene paper --trajectory static:100 [--frames-per-pose K] \\
                  --output rec.cola --truth truth.jsonl [--room room.json] [--dialect A|B] \\
-                 [--seed N] [--people N] [--noise SIGMA]
+                 [--seed N] [--people N] [--noise SIGMA] [--odometry ODOM.jsonl]
     roompose sim --scene racks --trajectory drive:60 --output drive.cola --truth drive.jsonl
 
 The recording holds what a NAV-350 sends to a client polling ``mNPOSGetData 1 2`` — for every
@@ -10,6 +10,10 @@ frame the ``sMA`` acknowledgement and the ``sAN`` answer — so every reader of 
 accepts it. The truth file has one JSON line per frame (``stamp_ms``, the pose at scan start as
 ``x, y, theta``, the pose at the last beam as ``end``). ``--room`` writes the room document
 (``--input-room`` simulates a room document of your own instead of a built-in scene).
+``--odometry`` also simulates wheel odometry (``roompose.sim.odometry``: scale error, heading
+bias, slip): every 50 Hz reading as a JSON line (``stamp`` ms, cumulative ``x, y, theta`` and
+measured ``vx, vy, omega``: the REST/MQTT odometry sample), and after each frame's answer the
+``sMN mNPOSSetSpeed`` a client would have sent, so the recording carries odometry too.
 The same arguments and seed give byte-identical files.
 """
 
@@ -119,19 +123,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dialect", choices=["A", "B"], default="B", help="CoLa dialect (default B)")
     p.add_argument("--frames", type=int, default=None,
                    help="number of frames (default: the whole trajectory)")
+    p.add_argument("--odometry", metavar="ODOM.jsonl", default=None,
+                   help="simulate wheel odometry: write it here and into the recording")
+    p.add_argument("--odom-scale", type=float, default=0.02,
+                   help="odometry scale error (default 0.02: 2 %% too long)")
+    p.add_argument("--odom-bias", type=float, default=0.5, metavar="DEG_PER_M",
+                   help="odometry heading bias, degrees per metre driven (default 0.5)")
+    p.add_argument("--odom-slip", type=float, default=0.02, metavar="FRACTION",
+                   help="slip noise, 1-sigma fraction of each step (default 0.02)")
 
 
 def write_dataset(room: Room, trajectory: Any, model: Any, *, seed: int, people: int,
                   dialect: str, output: Path, truth: Path | None, room_out: Path | None,
-                  n_frames: int | None = None) -> int:
+                  n_frames: int | None = None, odometry: Path | None = None,
+                  odometry_model: Any = None) -> int:
     """Simulate and write the files; returns the number of frames."""
     from roompose import nav350
     from roompose.runtime.emulator import answer_for_frame
-    from roompose.sim import FrameSimulator
+    from roompose.sim import FrameSimulator, readings_per_frame, simulate_odometry
 
     sim = FrameSimulator(room, trajectory, seed=seed, model=model, people=people)
     n = n_frames if n_frames is not None else trajectory.frame_count(model.scan_period)
     ack = nav350.encode(nav350.MethodAck("mNPOSGetData"), dialect)  # type: ignore[arg-type]
+    speeds: list[bytes] = []
+    if odometry is not None:
+        readings = simulate_odometry(trajectory, int(n) * model.scan_period,
+                                     model=odometry_model, seed=seed)
+        with odometry.open("w", encoding="utf-8") as odom_f:
+            for r in readings:
+                odom_f.write(json.dumps(r.to_json(), separators=(",", ":")) + "\n")
+        speeds = [
+            nav350.encode(nav350.speed_request(r.vx_m_s, r.vy_m_s, r.omega_rad_s, r.stamp_ms),
+                          dialect)  # type: ignore[arg-type]
+            for r in readings_per_frame(readings, model.scan_period)
+        ]
     truth_f = truth.open("w", encoding="utf-8") if truth else None
     try:
         with output.open("wb") as rec:
@@ -139,6 +164,8 @@ def write_dataset(room: Room, trajectory: Any, model: Any, *, seed: int, people:
                 frame = sim.frame(k)
                 rec.write(ack)
                 rec.write(nav350.encode(answer_for_frame(frame), dialect))  # type: ignore[arg-type]
+                if k < len(speeds):
+                    rec.write(speeds[k])  # sent after the answer, as the client does
                 if truth_f:
                     truth_f.write(json.dumps(frame.to_truth_json(), separators=(",", ":")) + "\n")
     finally:
@@ -147,6 +174,18 @@ def write_dataset(room: Room, trajectory: Any, model: Any, *, seed: int, people:
     if room_out:
         room_out.write_text(json.dumps(room_to_doc(room), indent=2) + "\n", encoding="utf-8")
     return int(n)
+
+
+def odometry_model(args: argparse.Namespace) -> Any:
+    import math
+
+    from roompose.sim import OdometryModel
+
+    if args.odom_slip < 0:
+        raise InputError("--odom-slip must be >= 0")
+    return OdometryModel(scale_error=args.odom_scale,
+                         heading_bias_rad_per_m=math.radians(args.odom_bias),
+                         slip_fraction=args.odom_slip, turn_fraction=1.5 * args.odom_slip)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -158,8 +197,11 @@ def run(args: argparse.Namespace) -> int:
     n = write_dataset(room, traj, model, seed=args.seed, people=args.people,
                       dialect=args.dialect, output=Path(args.output),
                       truth=Path(args.truth) if args.truth else None,
-                      room_out=Path(args.room) if args.room else None, n_frames=args.frames)
+                      room_out=Path(args.room) if args.room else None, n_frames=args.frames,
+                      odometry=Path(args.odometry) if args.odometry else None,
+                      odometry_model=odometry_model(args))
     print(f"simulated {n} frames of {room.name!r} to {args.output}"
           + (f", truth {args.truth}" if args.truth else "")
+          + (f", odometry {args.odometry}" if args.odometry else "")
           + (f", room {args.room}" if args.room else ""), file=sys.stderr)
     return 0

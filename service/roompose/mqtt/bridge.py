@@ -30,12 +30,14 @@ import aiomqtt
 from roompose.errors import RoomposeError
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
+from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
 from roompose.runtime.bus import PoseBus
 
 log = logging.getLogger("roompose.mqtt")
 
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
+OdometryHandler = Callable[[str, list[OdometryInput]], OdometryFeedResult]
 
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
@@ -114,6 +116,8 @@ class MqttBridge:
     ``on_init_position(sensor, init)`` is awaited for each ``initPosition`` action; raising
     (anything) marks the action FAILED. ``mapId`` is the pose message's ``room_id``;
     ``room_id_for(sensor)`` (the active room reference) fills in when a message has none.
+    ``on_odometry(sensor, samples)`` (the service's odometry port) takes the samples of each
+    ``roompose/{sensor}/odometry`` message; a malformed one is counted and logged.
     """
 
     def __init__(
@@ -124,6 +128,7 @@ class MqttBridge:
         on_init_position: InitPositionHandler | None = None,
         room_id_for: RoomIdFor | None = None,
         *,
+        on_odometry: OdometryHandler | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
@@ -137,6 +142,13 @@ class MqttBridge:
         self._actions_topic: dict[str, str] = {t.instant_actions: s for s, t in self.topics.items()}
         self.on_init_position = on_init_position
         self.room_id_for = room_id_for
+        self.on_odometry = on_odometry
+        self._odometry_topic: dict[str, str] = {
+            f"{settings.roompose_prefix}/{s}/odometry": s for s in self.identities
+        }
+        self.odometry_messages = 0
+        self.odometry_malformed = 0
+        self._odometry_error_logged = -math.inf
         self._clock = clock
         self._outbox = _Outbox(settings.queue_size)
         self._header_ids: dict[str, int] = {}
@@ -192,6 +204,8 @@ class MqttBridge:
             "malformed": self.malformed,
             "init_positions": self.init_positions,
             "init_failures": self.init_failures,
+            "odometry_messages": self.odometry_messages,
+            "odometry_malformed": self.odometry_malformed,
             "will_holders_connected": dict(self._holders_connected),
         }
 
@@ -429,6 +443,9 @@ class MqttBridge:
         if self.settings.publish.instant_actions:
             for topic in self._actions_topic:
                 await client.subscribe(topic, qos=1)
+        if self.on_odometry is not None:
+            for topic in self._odometry_topic:
+                await client.subscribe(topic, qos=0)  # a stream: a lost sample is superseded
         reader = asyncio.create_task(self._read(client))
         sender = asyncio.create_task(self._send(client))
         try:
@@ -465,7 +482,12 @@ class MqttBridge:
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
             self.received += 1
-            sensor = self._actions_topic.get(str(message.topic))
+            topic = str(message.topic)
+            odom_sensor = self._odometry_topic.get(topic)
+            if odom_sensor is not None:
+                self._odometry(odom_sensor, message.payload)
+                continue
+            sensor = self._actions_topic.get(topic)
             if sensor is None:
                 continue
             raw = message.payload
@@ -511,6 +533,34 @@ class MqttBridge:
             self._last_node[sensor] = init.last_node_id
         self._record_action(sensor, P.ActionState(init.action_id, "FINISHED"))
 
+    def _odometry(self, sensor: str, raw: Any) -> None:
+        """One odometry message to the port; never raises (a bad payload is counted)."""
+        self.odometry_messages += 1
+        data = raw if isinstance(raw, bytes | str) else b""
+        try:
+            samples = parse_odometry_json(data)
+        except ValueError as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("malformed odometry for %s skipped: %s", sensor, describe_error(exc))
+            return
+        if self.on_odometry is None:
+            return
+        try:
+            res = self.on_odometry(sensor, samples)
+        except Exception as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("odometry for %s failed: %s", sensor, str(exc))
+            return
+        if res.rejected:
+            self._log_odometry("odometry for %s: rejected %s", sensor, str(res.rejected))
+
+    def _log_odometry(self, fmt: str, sensor: str, what: str) -> None:
+        # Odometry streams at tens of Hz: one warning per LOG_REPEAT_S, the rest in counters.
+        now = time.monotonic()
+        if now - self._odometry_error_logged > LOG_REPEAT_S:
+            self._odometry_error_logged = now
+            log.warning("MQTT: " + fmt, sensor, what)
+
     def _record_action(self, sensor: str, st: P.ActionState) -> None:
         q = self._action_states.setdefault(sensor, deque(maxlen=MAX_ACTION_STATES))
         q.append(st)
@@ -518,4 +568,4 @@ class MqttBridge:
             self._enqueue_state(sensor)
 
 
-__all__ = ["InitPositionHandler", "MqttBridge"]
+__all__ = ["InitPositionHandler", "MqttBridge", "OdometryHandler"]

@@ -24,6 +24,8 @@ from roompose.nav350.framing import (
     xor_checksum,
 )
 from roompose.nav350.messages import (
+    COORD_BASE_VEHICLE,
+    COORD_BASE_WORLD,
     ERROR_CODES,
     MODE_LANDMARK,
     MODE_MAPPING,
@@ -59,14 +61,18 @@ from roompose.nav350.messages import (
     SetAccessModeAnswer,
     SetAccessModeRequest,
     SetPoseRequest,
+    SetSpeedAnswer,
     SetSpeedRequest,
     UnknownTelegram,
     WriteAck,
     WriteVariableRequest,
 )
 from roompose.nav350.scan import device_pose, to_scan
+from roompose.nav350.speed import speed_request, speed_si
 
 __all__ = [
+    "COORD_BASE_VEHICLE",
+    "COORD_BASE_WORLD",
     "DEFAULT_MAX_A",
     "DEFAULT_MAX_B",
     "ERROR_CODES",
@@ -106,6 +112,7 @@ __all__ = [
     "SetAccessModeAnswer",
     "SetAccessModeRequest",
     "SetPoseRequest",
+    "SetSpeedAnswer",
     "SetSpeedRequest",
     "Telegram",
     "UnknownTelegram",
@@ -121,6 +128,8 @@ __all__ = [
     "is_pose_answer_payload",
     "msg_cmd",
     "msg_name",
+    "speed_request",
+    "speed_si",
     "split_header",
     "to_scan",
     "xor_checksum",

@@ -36,6 +36,7 @@ from roompose.nav350.messages import (
     SetAccessModeAnswer,
     SetAccessModeRequest,
     SetPoseRequest,
+    SetSpeedAnswer,
     SetSpeedRequest,
     UnknownTelegram,
     WriteAck,
@@ -334,6 +335,8 @@ def _write_args(w: ArgWriter, msg: Message) -> None:
         case ChangeStateAnswer(error_code=ec, mode=mode):
             w.uint("u8", ec)
             w.uint("u8", mode)
+        case SetSpeedAnswer(error_code=ec):
+            w.uint("u8", ec)
         case DeviceStateAnswer(state=st):
             w.uint("u8", st)
         case DeviceIdentAnswer(device=dev, version=ver):
@@ -452,6 +455,9 @@ _BY_NAME: dict[tuple[str, str], _Decoder] = {
     ("sAN", "mNEVAChangeState"): lambda r, n: _fixed(
         r, "sAN mNEVAChangeState",
         ChangeStateAnswer(r.uint("u8", "errorCode"), r.uint("u8", "mode")),
+    ),
+    ("sAN", "mNPOSSetSpeed"): lambda r, n: _fixed(
+        r, "sAN mNPOSSetSpeed", SetSpeedAnswer(r.uint("u8", "errorCode"))
     ),
     ("sAN", "mNPOSGetData"): _read_pose_answer,
     ("sAN", "mNLMDGetData"): _read_pose_answer,

@@ -114,6 +114,15 @@ class SetSpeedRequest:
     CMD: ClassVar[str] = "sMN"
     NAME: ClassVar[str] = "mNPOSSetSpeed"
 
+    #: Widest values of the CoLa B argument types (i16 speeds, i32 omega).
+    SPEED_LIMIT_MM_S: ClassVar[int] = 32767
+    OMEGA_LIMIT_MDEG_S: ClassVar[int] = 2**31 - 1
+
+
+#: ``mNPOSSetSpeed`` coordBase: 0 = speeds in the vehicle frame, 1 = in the world frame.
+COORD_BASE_VEHICLE = 0
+COORD_BASE_WORLD = 1
+
 
 #: Argument widths of the variables roompose writes (SICK driver; all unsigned).
 VARIABLE_WIDTHS: dict[str, tuple[str, ...]] = {
@@ -178,6 +187,15 @@ class ChangeStateAnswer:
     mode: int
     CMD: ClassVar[str] = "sAN"
     NAME: ClassVar[str] = "mNEVAChangeState"
+
+
+@dataclass(frozen=True, slots=True)
+class SetSpeedAnswer:
+    """``sAN mNPOSSetSpeed <errorCode>`` (0 = accepted; the ``ERROR_CODES`` meanings)."""
+
+    error_code: int
+    CMD: ClassVar[str] = "sAN"
+    NAME: ClassVar[str] = "mNPOSSetSpeed"
 
 
 @dataclass(frozen=True, slots=True)
@@ -394,6 +412,7 @@ Answer = (
     SetAccessModeAnswer
     | MethodAck
     | ChangeStateAnswer
+    | SetSpeedAnswer
     | WriteAck
     | EventAck
     | DeviceStateAnswer

@@ -213,6 +213,10 @@ class NavEmulator:
         #: Frames served (all connections) and per-connection peers, for tests and metrics.
         self.answers_sent = 0
         self.connections_seen = 0
+        #: mNPOSSetSpeed requests accepted and the latest one (the emulator does not use them
+        #: for its own pose: the simulated trajectory is the truth).
+        self.speeds_received = 0
+        self.last_speed: nav350.SetSpeedRequest | None = None
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self, host: str = "127.0.0.1", port: int = 2111) -> tuple[str, int]:
@@ -418,7 +422,16 @@ class NavEmulator:
                 await say(nav350.ErrorAnswer(3))  # unknown variable
             case nav350.GetPoseDataRequest(wait=w, mask=m) | nav350.GetLandmarkDataRequest(wait=w, mask=m):
                 return await self._poll(msg, w, m, conn, reader, writer, d)
-            case nav350.SetPoseRequest() | nav350.SetSpeedRequest():
+            case nav350.SetSpeedRequest():
+                # A synchronous method (no sMA): errorCode 0 in navigation mode, 1 (wrong
+                # mode) otherwise. The client skips an sMA either way.
+                if st.mode != nav350.MODE_NAVIGATION:
+                    await say(nav350.SetSpeedAnswer(1))
+                    return True
+                self.speeds_received += 1
+                self.last_speed = msg
+                await say(nav350.SetSpeedAnswer(0))
+            case nav350.SetPoseRequest():
                 name = nav350.msg_name(msg)
                 await say(nav350.MethodAck(name))
                 await say(nav350.UnknownTelegram("sAN", name, b"\x00" if d == "B" else b"0"))

@@ -37,12 +37,27 @@ class _LiveCollector(Collector):
         connected = GaugeMetricFamily(
             "roompose_sensor_connected", "1 while the sensor session is up", labels=["sensor"]
         )
+        odom_ok = CounterMetricFamily(
+            "roompose_odometry_accepted", "Odometry samples accepted", labels=["sensor"]
+        )
+        odom_bad = CounterMetricFamily(
+            "roompose_odometry_rejected", "Odometry samples rejected, by reason",
+            labels=["sensor", "reason"],
+        )
+        odom_frames = CounterMetricFamily(
+            "roompose_odometry_frames", "Frames localized with odometry", labels=["sensor"]
+        )
         for sid, s in sensors.items():
             frames.add_metric([sid], float(s.get("frames", 0)))
             drops.add_metric([sid], float(s.get("drops", 0)))
             reconnects.add_metric([sid], float(s.get("reconnects", 0)))
             connected.add_metric([sid], 1.0 if s.get("connected") else 0.0)
-        yield from (frames, drops, reconnects, connected)
+            odom = s.get("odometry") or {}
+            odom_ok.add_metric([sid], float(odom.get("accepted", 0)))
+            odom_frames.add_metric([sid], float(odom.get("frames_with_odometry", 0)))
+            for reason, n in (odom.get("rejected") or {}).items():
+                odom_bad.add_metric([sid, str(reason)], float(n))
+        yield from (frames, drops, reconnects, connected, odom_ok, odom_bad, odom_frames)
         ws = GaugeMetricFamily("roompose_ws_clients", "Open WebSocket pose streams")
         ws.add_metric([], float(snap.get("ws_clients", 0)))
         yield ws

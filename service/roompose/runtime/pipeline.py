@@ -3,6 +3,11 @@
 The sensor callback only pushes into the ring (never waits). The processing task takes one
 frame at a time, so frames of a sensor are localized in order; a room switch or an initial
 pose takes the same lock, so it lands *between* two frames.
+
+Odometry (REST / MQTT through ``Service.feed_odometry``) goes into the sensor's
+:class:`~roompose.core.odometry.OdometryBuffer` here, on the event loop, and each frame ships
+only the interpolated pose at its stamp to the worker (three floats): the buffer stays
+whole across worker restarts and costs the worker round trip nothing.
 """
 
 from __future__ import annotations
@@ -16,14 +21,18 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
-from roompose.core.types import PoseEstimate, Scan
+from roompose.core.odometry import OdometryBuffer, OdometrySample
+from roompose.core.types import Pose2D, PoseEstimate, Scan
+from roompose.nav350 import SetSpeedRequest
+from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.posemsg import pose_message
 from roompose.runtime import workers as W
 from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.ring import Ring, RingClosed
+from roompose.runtime.speedfeed import SpeedFeed
 from roompose.settings import PipelineSettings, SensorSettings
 
 log = logging.getLogger("roompose.pipeline")
@@ -39,6 +48,40 @@ class FrameSource(Protocol):
     async def run(self) -> None: ...
 
     def status(self) -> dict[str, Any]: ...
+
+
+@runtime_checkable
+class SpeedSink(Protocol):
+    """A source that forwards the vehicle's velocity to the device (``mNPOSSetSpeed``)."""
+
+    def set_speed(self, req: SetSpeedRequest) -> None: ...
+
+
+#: Rejection reasons of the pipeline itself (the buffer names its own).
+REASON_NO_CLOCK = "sensor_clock_unknown"
+REASON_STAMP_RANGE = "stamp_out_of_range"
+
+
+@dataclass
+class OdometryCounters:
+    accepted: int = 0
+    rejected: dict[str, int] = field(default_factory=dict)
+    #: frames localized with an odometry pose at their stamp
+    frames_with_odometry: int = 0
+    #: frames localized while odometry was arriving but did not cover their stamp
+    frames_without_odometry: int = 0
+    last_stamp_ms: int | None = None
+    speeds_forwarded: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "accepted": self.accepted,
+            "rejected": dict(self.rejected),
+            "frames_with_odometry": self.frames_with_odometry,
+            "frames_without_odometry": self.frames_without_odometry,
+            "last_stamp_ms": self.last_stamp_ms,
+            "speeds_forwarded": self.speeds_forwarded,
+        }
 
 
 @dataclass(slots=True)
@@ -86,6 +129,10 @@ class _ClockMap:
         self._offs.append(received_at - duration_s - stamp_ms / 1000.0)
         return stamp_ms / 1000.0 + min(self._offs)
 
+    def offset_s(self) -> float | None:
+        """Wall time minus device time (s); None before the first frame."""
+        return min(self._offs) if self._offs else None
+
     def reset(self) -> None:
         self._offs.clear()
 
@@ -124,6 +171,9 @@ class SensorPipeline:
         self.frame_taps: list[Callable[[str, Frame], None]] = []
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
+        self.odometry = OdometryBuffer()
+        self.odom_counters = OdometryCounters()
+        self._speed_feed = SpeedFeed()
         self._generation = -1
         self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
@@ -147,6 +197,50 @@ class SensorPipeline:
             except Exception:  # a broken tap (survey recorder) must not stop tracking
                 log.exception("frame tap failed for %s", self.id)
         self.ring.put(f)
+
+    def feed_odometry(self, samples: list[OdometryInput]) -> OdometryFeedResult:
+        """Odometry samples into the buffer (event-loop thread, never blocks); counted."""
+        results: list[str | None] = []
+        for inp in samples:
+            reason = self._feed_one(inp)
+            results.append(reason)
+            if reason is None:
+                self.odom_counters.accepted += 1
+            else:
+                rej = self.odom_counters.rejected
+                rej[reason] = rej.get(reason, 0) + 1
+        rejected: dict[str, int] = {}
+        for r in results:
+            if r is not None:
+                rejected[r] = rejected.get(r, 0) + 1
+        return OdometryFeedResult(self.id, results.count(None), rejected, tuple(results))
+
+    def _feed_one(self, inp: OdometryInput) -> str | None:
+        stamp = inp.stamp_ms
+        if stamp is None:
+            off = self._clock.offset_s()
+            if off is None or inp.stamp_unix_s is None:
+                return REASON_NO_CLOCK  # an ISO time needs the offset measured from frames
+            stamp = round((inp.stamp_unix_s - off) * 1000.0)
+            if not 0 <= stamp <= 0xFFFFFFFF:
+                return REASON_STAMP_RANGE
+        pose = Pose2D(*inp.pose) if inp.pose is not None else None
+        sample = OdometrySample(stamp_ms=stamp, pose=pose, twist=inp.twist)
+        reason = self.odometry.add(sample)
+        if reason is None:
+            self.odom_counters.last_stamp_ms = stamp
+            self._forward_speed(sample)
+        return reason
+
+    def _forward_speed(self, sample: OdometrySample) -> None:
+        """The vehicle's newest velocity to the device (the client rate-limits and keeps only
+        the newest one)."""
+        if not self.cfg.use_device_pose or not isinstance(self.source, SpeedSink):
+            return  # landmark mode (3) does not localize on the device: nothing to feed
+        req = self._speed_feed.request_for(sample.stamp_ms, sample.pose, sample.twist)
+        if req is not None:
+            self.source.set_speed(req)
+            self.odom_counters.speeds_forwarded += 1
 
     # --- control ------------------------------------------------------------------------
 
@@ -213,8 +307,14 @@ class SensorPipeline:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
             return
+        odom = self.odometry.pose_at(frame.scan.stamp_ms)
+        if odom is not None:
+            self.odom_counters.frames_with_odometry += 1
+        elif self.odom_counters.accepted:
+            self.odom_counters.frames_without_odometry += 1
+        packed_odom = None if odom is None else (odom.x, odom.y, odom.theta)
         t0 = time.monotonic()
-        res = await self.pool.call(self.id, W.w_localize, W.pack_scan(frame.scan))
+        res = await self.pool.call(self.id, W.w_localize, W.pack_scan(frame.scan), packed_odom)
         t1 = time.monotonic()
         if res is None:  # the worker lost the room (restart); reload on the next frame
             self._generation = -1
@@ -309,6 +409,7 @@ class SensorPipeline:
             "resumed_from": list(self.resumed_from) if self.resumed_from else None,
             "status": latest["status"] if latest else None,
             "poses_by_status": dict(self.counters.by_status),
+            "odometry": self.odom_counters.as_dict(),
             "last_pose_age_s": (
                 None if latest is None else round(time.monotonic() - self.latest_mono, 3)
             ),

@@ -6,6 +6,12 @@ it as the same :class:`~roompose.runtime.sensor.ReceivedFrame` objects the live 
 (as fast as possible, or paced by the device timestamps), :func:`read_scans` is the
 synchronous form for the CLI. Telegrams without a scan (acks, login answers) are skipped;
 malformed ones are counted and skipped.
+
+Odometry: the ``sMN mNPOSSetSpeed`` requests the client sent to the device are written into
+the same file, framed as on the wire (``SensorClient(on_sent=…)``, ``roompose sim
+--odometry``). Readers that predate them skip them like any other non-scan telegram, so old
+and new files read alike; :func:`read_odometry` / :func:`read_scans_with_odometry` turn them
+into :class:`~roompose.core.odometry.OdometrySample` twists (vehicle frame, device clock).
 """
 
 from __future__ import annotations
@@ -18,12 +24,26 @@ from pathlib import Path
 from types import TracebackType
 from typing import BinaryIO
 
+from roompose.core.odometry import OdometrySample
 from roompose.core.types import Scan
 from roompose.errors import DecodeError, RecordingError
-from roompose.nav350 import Framer, PoseDataAnswer, ScanDataTelegram, Telegram, decode, to_scan
+from roompose.nav350 import (
+    COORD_BASE_VEHICLE,
+    Framer,
+    PoseDataAnswer,
+    ScanDataTelegram,
+    SetSpeedRequest,
+    Telegram,
+    decode,
+    speed_si,
+    to_scan,
+)
 from roompose.runtime.sensor import ReceivedFrame
 
 CHUNK = 1 << 16
+#: Odometry stamped up to this long after a scan is handed out with it: the client sends the
+#: velocity of a scan's moment only after that scan's answer, so a scan's odometry follows it.
+ODOMETRY_LOOKAHEAD_MS = 250
 #: Longest pause replayed in paced mode: a recording that spans a reconnect should not hang.
 MAX_PACED_GAP_S = 1.0
 
@@ -90,6 +110,9 @@ class _Decoder:
         self.framer = Framer()
         self.malformed = 0
         self.frames = 0
+        #: Odometry (mNPOSSetSpeed) seen while scanning, when ``keep_odometry`` is set.
+        self.odometry: list[OdometrySample] = []
+        self.keep_odometry = False
 
     def scans(self, chunk: bytes) -> list[tuple[Scan, int, int]]:
         """(scan, wire size, errorCode) of every scan telegram completed by ``chunk``."""
@@ -97,6 +120,12 @@ class _Decoder:
         for tel in self.framer.feed(chunk):
             try:
                 msg = decode(tel)
+                if isinstance(msg, SetSpeedRequest):
+                    if self.keep_odometry and msg.coord_base == COORD_BASE_VEHICLE:
+                        self.odometry.append(
+                            OdometrySample(stamp_ms=msg.timestamp, twist=speed_si(msg))
+                        )
+                    continue
                 if not isinstance(msg, PoseDataAnswer | ScanDataTelegram):
                     continue
                 if isinstance(msg, PoseDataAnswer) and msg.dist is None:
@@ -120,6 +149,38 @@ def read_scans(path: str | os.PathLike[str]) -> Iterator[Scan]:
                 yield scan
     if dec.frames == 0:
         raise RecordingError(f"recording {Path(path)} holds no scan frames")
+
+
+def read_odometry(path: str | os.PathLike[str]) -> list[OdometrySample]:
+    """The odometry (``mNPOSSetSpeed`` twists, vehicle frame) recorded in a file, in file order.
+
+    Empty for recordings without odometry (every recording made before it existed).
+    """
+    dec = _Decoder()
+    dec.keep_odometry = True
+    with _open(path) as f:
+        while chunk := f.read(CHUNK):
+            dec.scans(chunk)
+    return dec.odometry
+
+
+def read_scans_with_odometry(
+    path: str | os.PathLike[str],
+) -> Iterator[tuple[Scan, tuple[OdometrySample, ...]]]:
+    """Every scan with the recorded odometry that became available up to it, in stamp order.
+
+    Each sample is handed out once, with the first scan whose stamp is at most
+    :data:`ODOMETRY_LOOKAHEAD_MS` before the sample's; feed them to an ``OdometryBuffer``
+    before localizing the scan. Raises :class:`RecordingError` when the file holds no scans.
+    """
+    samples = sorted(read_odometry(path), key=lambda s: s.stamp_ms)
+    i = 0
+    for scan in read_scans(path):
+        j = i
+        while j < len(samples) and samples[j].stamp_ms <= scan.stamp_ms + ODOMETRY_LOOKAHEAD_MS:
+            j += 1
+        yield scan, tuple(samples[i:j])
+        i = j
 
 
 class RecordingSource:

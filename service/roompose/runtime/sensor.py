@@ -16,6 +16,8 @@ Session (PROTOCOL.md)::
     sWN NPOSPoseDataFormat 1 1
     sMN mNEVAChangeState 4          (or 3 = landmark detection when use_device_pose=False)
     sMN mNPOSGetData 1 2            (or mNLMDGetData 1 2), again after every answer
+    sMN mNPOSSetSpeed vx vy ω ts 0  (between two polls, when the service has a new vehicle
+                                     velocity from odometry; at most every speed_interval_s)
 """
 
 from __future__ import annotations
@@ -50,6 +52,8 @@ from roompose.nav350 import (
     ReadVariableRequest,
     SetAccessModeAnswer,
     SetAccessModeRequest,
+    SetSpeedAnswer,
+    SetSpeedRequest,
     Telegram,
     WriteVariableRequest,
     decode,
@@ -89,6 +93,8 @@ class SensorConfig:
     poll_wait: int = 1
     poll_mask: int = 2
     standby_timeout: float = 1.0
+    #: Least time between two ``mNPOSSetSpeed`` requests (8 Hz: one per scan at most).
+    speed_interval_s: float = 0.125
 
 
 @dataclass(frozen=True, slots=True)
@@ -135,6 +141,11 @@ def _new_counters() -> dict[str, Any]:
         "callback_errors": 0,
         "sfa": {},
         "error_codes": {},
+        # mNPOSSetSpeed: sent and answered 0, refused (errorCode / sFA / no answer),
+        # superseded by a newer velocity before it could be sent.
+        "speed_sent": 0,
+        "speed_refused": 0,
+        "speed_superseded": 0,
     }
 
 
@@ -142,7 +153,9 @@ class SensorClient:
     """The NAV-350 session task. Run ``await client.run()`` inside a TaskGroup; cancel it to stop.
 
     ``on_telegram`` (optional) sees every framed telegram received, raw bytes included —
-    the recorder uses it to write a ``.cola`` file exactly as on the wire.
+    the recorder uses it to write a ``.cola`` file exactly as on the wire. ``on_sent``
+    (optional) sees the frame of every ``mNPOSSetSpeed`` sent, so a recording keeps the
+    odometry the device was given.
     """
 
     def __init__(
@@ -151,11 +164,16 @@ class SensorClient:
         on_frame: Callable[[ReceivedFrame], None],
         *,
         on_telegram: Callable[[Telegram], None] | None = None,
+        on_sent: Callable[[bytes], None] | None = None,
         rng: random.Random | None = None,
     ) -> None:
         self.config = config
         self.on_frame = on_frame
         self.on_telegram = on_telegram
+        self.on_sent = on_sent
+        #: The newest velocity to forward (None: nothing new since the last send).
+        self._speed: SetSpeedRequest | None = None
+        self._speed_sent_mono = -1e9
         self.state: SensorState = "stopped"
         self.counters: dict[str, Any] = _new_counters()
         self.dialect: Dialect | None = None if config.dialect == "auto" else config.dialect
@@ -183,6 +201,15 @@ class SensorClient:
             "last_error": self.last_error,
             "counters": c,
         }
+
+    def set_speed(self, req: SetSpeedRequest) -> None:
+        """Forward the vehicle's velocity to the device before the next poll (never blocks).
+
+        Only the newest velocity matters to the device, so an unsent older one is replaced.
+        """
+        if self._speed is not None:
+            self.counters["speed_superseded"] += 1
+        self._speed = req
 
     async def run(self) -> None:
         """Stream forever; returns only by cancellation (after trying to go to standby)."""
@@ -314,6 +341,10 @@ class SensorClient:
         )
         wrong_mode = 0
         while True:
+            if self._speed is not None and (
+                time.monotonic() - self._speed_sent_mono >= c.speed_interval_s
+            ):
+                await self._send_speed(conn)
             try:
                 ans, tel = await self._request_t(conn, req, c.request_timeout)
             except _MalformedAnswer:
@@ -353,9 +384,28 @@ class SensorClient:
                 self.counters["callback_errors"] += 1
                 log.exception("sensor %s: frame consumer failed", c.host)
 
+    async def _send_speed(self, conn: _Conn) -> None:
+        """One ``mNPOSSetSpeed``; a refusal is counted, it never ends the session."""
+        speed, self._speed = self._speed, None
+        assert speed is not None
+        self._speed_sent_mono = time.monotonic()
+        try:
+            ans = await self._request(conn, speed, self.config.request_timeout)
+        except (DeviceError, SensorTimeout, _MalformedAnswer) as exc:
+            self.counters["speed_refused"] += 1
+            log.debug("sensor %s: mNPOSSetSpeed refused: %s", self.config.host, exc)
+            return
+        if isinstance(ans, SetSpeedAnswer) and ans.error_code == 0:
+            self.counters["speed_sent"] += 1
+        else:
+            self.counters["speed_refused"] += 1
+
     # ------------------------------------------------------------------- I/O
     async def _send(self, conn: _Conn, msg: Message) -> None:
-        conn.writer.write(encode(msg, conn.dialect))
+        data = encode(msg, conn.dialect)
+        conn.writer.write(data)
+        if self.on_sent is not None and isinstance(msg, SetSpeedRequest):
+            self.on_sent(data)
         await conn.writer.drain()
 
     async def _next_telegram(self, conn: _Conn) -> Telegram:

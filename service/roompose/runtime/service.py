@@ -17,6 +17,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from roompose.errors import Conflict, InputError, NotFound
+from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import (
@@ -215,6 +216,7 @@ class Service:
             {p.id: p.cfg.vda5050 for p in self.pipelines.values()},
             on_init_position=self._mqtt_init_position,
             room_id_for=self._room_ref,
+            on_odometry=self.feed_odometry,
         )
         await self.mqtt.run()
 
@@ -255,6 +257,13 @@ class Service:
             raise Conflict(f"sensor {sensor!r} has no active room; activate one first")
         if not await p.set_initial_pose(x, y, theta, sigma_xy, sigma_theta):
             raise InputError(f"sensor {sensor!r} could not take the initial pose")
+
+    def feed_odometry(self, sensor: str, samples: list[OdometryInput]) -> OdometryFeedResult:
+        """The odometry port (REST and MQTT): samples into the sensor's buffer; never blocks.
+
+        Raises NotFound for an unknown sensor; bad samples are counted rejections, not errors.
+        """
+        return self.pipeline(sensor).feed_odometry(samples)
 
     def snapshot(self) -> dict[str, Any]:
         return {

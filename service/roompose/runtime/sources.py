@@ -6,6 +6,7 @@ import os
 from collections.abc import Iterator
 from pathlib import Path
 
+from roompose.core.odometry import OdometrySample
 from roompose.core.types import Pose2D, Scan
 from roompose.errors import InputError
 from roompose.runtime.carmen import is_carmen, read_carmen
@@ -36,3 +37,20 @@ def open_scans_with_poses(path: str | os.PathLike[str]) -> Iterator[tuple[Scan, 
     if not is_carmen(p):
         raise InputError(f"{p.name} carries no logged poses (only CARMEN logs do)")
     return read_carmen(p)
+
+
+ScansWithOdometry = Iterator[tuple[Scan, tuple[OdometrySample, ...]]]
+
+
+def open_scans_with_odometry(path: str | os.PathLike[str]) -> tuple[ScansWithOdometry, bool]:
+    """Scans with the odometry recorded beside them (feed each scan's samples to an
+    ``OdometryBuffer`` before localizing it), and whether the input holds any odometry.
+
+    ``.cola``: the ``mNPOSSetSpeed`` twists in the recording (``runtime.recording``).
+    """
+    p = _check(path)
+    if is_carmen(p):
+        return ((scan, ()) for scan, _ in read_carmen(p)), False
+    from roompose.runtime.recording import read_odometry, read_scans_with_odometry
+
+    return read_scans_with_odometry(p), bool(read_odometry(p))

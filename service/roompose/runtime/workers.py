@@ -200,14 +200,25 @@ def w_reset(sensor: str) -> bool:
     return True
 
 
-def w_localize(sensor: str, packed: tuple[Any, ...]) -> tuple[Any, ...] | None:
-    """One frame through the sensor's localizer; None when the sensor has no room here."""
+def w_localize(
+    sensor: str,
+    packed: tuple[Any, ...],
+    odom: tuple[float, float, float] | None = None,
+) -> tuple[Any, ...] | None:
+    """One frame through the sensor's localizer; None when the sensor has no room here.
+
+    ``odom`` is the cumulative odometry pose (x, y, theta) at the scan's stamp, if known.
+    """
     slot = _SLOTS.get(sensor)
     if slot is None:
         return None
     t0 = time.perf_counter()
     scan = unpack_scan(packed)
-    est = slot.localizer.update(scan)
+    est = (
+        slot.localizer.update(scan)
+        if odom is None
+        else slot.localizer.update(scan, odom=Pose2D(*odom))
+    )
     return pack_estimate(est, time.perf_counter() - t0)
 
 

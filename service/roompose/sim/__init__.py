@@ -5,6 +5,12 @@ trajectories and ground truth. No asyncio, sockets, files or settings in here; t
 
 from roompose.sim.frames import FrameSimulator, SimFrame, simulate_frames
 from roompose.sim.geometry import REFLECTOR_RADIUS, Scene
+from roompose.sim.odometry import (
+    OdometryModel,
+    OdometryReading,
+    readings_per_frame,
+    simulate_odometry,
+)
 from roompose.sim.people import People
 from roompose.sim.raycast import RayHits, cast, cast_circles, cast_segments
 from roompose.sim.scenes import BUILTIN_SCENES, builtin_doc, builtin_room
@@ -32,6 +38,8 @@ __all__ = [
     "REFLECTOR_RADIUS",
     "DriveTrajectory",
     "FrameSimulator",
+    "OdometryModel",
+    "OdometryReading",
     "People",
     "RayHits",
     "Scene",
@@ -46,5 +54,7 @@ __all__ = [
     "cast_circles",
     "cast_segments",
     "random_static_poses",
+    "readings_per_frame",
     "simulate_frames",
+    "simulate_odometry",
 ]

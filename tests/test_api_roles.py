@@ -49,6 +49,8 @@ CASES = (
          {"room_id": "roles"}, 200),
     Case("POST", "/api/v1/sensors/{sensor_id}/initial-pose", "/api/v1/sensors/ghost/initial-pose",
          {"x": 0.5, "y": -0.25, "theta": 0.1}, 200),
+    Case("POST", "/api/v1/sensors/{sensor_id}/odometry", "/api/v1/sensors/ghost/odometry",
+         {"stamp": 5, "vx": 0.1, "omega": 0.0}, 200),
     Case("POST", "/api/v1/surveys/{survey_id}/finish", "/api/v1/surveys/{survey}/finish", None, 409),
     Case("POST", "/api/v1/surveys/{survey_id}/cancel", "/api/v1/surveys/{survey}/cancel", None, 200),
     Case("POST", "/api/v1/surveys", "/api/v1/surveys", {"sensor": "ghost", "name": "again"}, 201),

@@ -121,7 +121,7 @@ def _open_odometry(path: str | None) -> TextIO | None:
     if path == "-":
         return sys.stdin
     try:
-        return open(path, encoding="utf-8")  # noqa: SIM115 - closed by run()
+        return open(path, encoding="utf-8")
     except OSError as exc:
         raise InputError(f"--odometry {path}: {exc.strerror}") from None
 

@@ -41,10 +41,15 @@ def _truth_samples(emu: Any, stamp0_ms: int, seconds: float, step_ms: int = 40) 
     ]
 
 
-async def _tracking(http: httpx.AsyncClient, sensor: str) -> dict:
+async def _tracking(http: httpx.AsyncClient, sensor: str, after_seq: int = -1) -> dict:
+    """A tracking pose newer than ``after_seq``."""
+
     async def ok() -> dict | None:
         r = await http.get(f"/api/v1/sensors/{sensor}/pose")
-        return r.json() if r.status_code == 200 and r.json()["status"] == "tracking" else None
+        if r.status_code != 200:
+            return None
+        m = r.json()
+        return m if m["status"] == "tracking" and m["seq"] > after_seq else None
 
     return await wait_for(ok, 60)
 
@@ -104,8 +109,10 @@ async def test_rest_odometry_end_to_end(tmp_path) -> None:
             assert st["odometry"]["accepted"] == len(samples)
             assert st["odometry"]["frames_with_odometry"] >= 8
             assert st["odometry"]["last_stamp_ms"] == samples[-1]["stamp"]
-            # tracking goes on with odometry (the truth: no disagreement with the scans)
-            m = await _tracking(http, SENSOR)
+            # tracking goes on with odometry (the truth: no disagreement with the scans), and
+            # the worker took every frame
+            assert st["errors"] == 0 and pipe.counters.errors == 0
+            m = await _tracking(http, SENSOR, after_seq=pipe.seq)
             truth = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
             assert math.hypot(m["x"] - truth.x, m["y"] - truth.y) < 0.05
 
@@ -193,5 +200,9 @@ async def test_mqtt_odometry_end_to_end(broker: Broker, tmp_path) -> None:
             assert mq["odometry_malformed"] == 2
             await wait_for(lambda: pipe.odom_counters.frames_with_odometry >= 8, 20)
             await wait_for(lambda: emu.speeds_received >= 1, 10)
-            # the bridge and the service are still up and tracking
-            await _tracking(http, SENSOR)
+            # the bridge and the service are still up, and tracking with the odometry
+            seq = pipe.seq
+            m = await _tracking(http, SENSOR, after_seq=seq)
+            assert pipe.counters.errors == 0
+            truth = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
+            assert math.hypot(m["x"] - truth.x, m["y"] - truth.y) < 0.05

@@ -11,13 +11,25 @@ from fastapi.responses import JSONResponse
 from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
-from roompose.errors import RoomValidationError
+from roompose.core import room as R
+from roompose.errors import InputError, RoomValidationError
 from roompose.runtime.service import Service
-from roompose.store import StoredRoom
+from roompose.store import StoredRoom, split_room_ref
 
 router = APIRouter(tags=["rooms"], dependencies=[auth.viewer])
 Svc = Annotated[Service, Depends(service)]
-RoomId = Annotated[str, Path(min_length=1, max_length=128, description="Room id")]
+RoomId = Annotated[
+    str,
+    Path(
+        min_length=1,
+        max_length=140,
+        description="Room id, or `ID@VERSION` (as surveys, `active_room` and VDA 5050 `mapId` "
+        "name rooms) for one version",
+    ),
+]
+Version = Annotated[
+    int | None, Query(ge=1, le=2**31 - 1, description="Version; default: latest (or `@VERSION`)")
+]
 
 ROOM_DOC_SCHEMA: dict[str, Any] = {
     "type": "object",
@@ -37,15 +49,48 @@ ROOM_DOC_SCHEMA: dict[str, Any] = {
 }
 
 
+#: Upper bounds on the arrays and values a valid document can hold (every vertex and point is
+#: an array; every number a value). Counted on the raw bytes, so a flood is refused before the
+#: JSON decoder (which holds the event loop) ever sees it.
+MAX_ARRAYS = R.MAX_POINTS + R.MAX_WALL_VERTICES + R.MAX_WALLS + R.MAX_FREEFORM_NODES + 16
+MAX_VALUES = (
+    4 * R.MAX_POINTS + 3 * R.MAX_WALL_VERTICES + 5 * R.MAX_LANDMARKS + R.MAX_FREEFORM_NODES + 64
+)
+
+
+def decode_room_body(raw: bytes) -> Any:
+    """The JSON of an upload, refusing floods and non-standard JSON with a 422 naming why."""
+    if raw.count(b"[") > MAX_ARRAYS:
+        raise RoomValidationError("$", f"more than {MAX_ARRAYS} arrays (limit points + vertices)")
+    if raw.count(b",") > MAX_VALUES:
+        raise RoomValidationError("$", f"more than {MAX_VALUES} values (limit points + vertices)")
+    try:
+        # NaN / Infinity decode to floats here; the validator refuses them naming their path.
+        return json.loads(raw)
+    except RecursionError:
+        raise RoomValidationError("$", f"nested too deeply (limit nesting {R.MAX_NESTING})") from None
+    except ValueError as exc:  # bad JSON, bad UTF-8, an integer of thousands of digits
+        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+
+
 def _active_for(svc: Service, room_id: str) -> list[str]:
     return sorted(
         p.id for p in svc.pipelines.values() if p.room is not None and p.room.room_id == room_id
     )
 
 
+def _room_ref(room_id: str, version: int | None) -> tuple[str, int | None]:
+    """``hall-a`` / ``hall-a@3`` in the path, optionally ``?version=``; both must agree."""
+    rid, ref_version = split_room_ref(room_id)
+    if ref_version is not None and version is not None and ref_version != version:
+        raise InputError(f"{room_id!r} and version={version} name different versions")
+    return rid, ref_version if ref_version is not None else version
+
+
 def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
     return {
         "id": r.id,
+        "ref": r.ref,
         "name": r.name,
         "version": r.version,
         "checksum": r.checksum,
@@ -73,11 +118,7 @@ def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
     },
 )
 async def upload_room(request: Request, svc: Svc) -> JSONResponse:
-    raw = await request.body()
-    try:
-        doc = json.loads(raw)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise RoomValidationError("$", f"not valid JSON: {exc}") from None
+    doc = decode_room_body(await request.body())
     stored = await svc.store.put_room(doc, source="upload")
     return JSONResponse(_info(svc, stored), status_code=201)
 
@@ -93,24 +134,38 @@ async def list_rooms(svc: Svc) -> list[dict[str, Any]]:
     summary="A stored room with its document",
     responses={404: {"model": ErrorOut, "description": "Unknown room or version"}},
 )
-async def get_room(
-    room_id: RoomId,
-    svc: Svc,
-    version: Annotated[int | None, Query(ge=1, le=2**31 - 1, description="Default: latest")] = None,
-) -> dict[str, Any]:
-    info, doc = await svc.store.get_room(room_id, version)
+async def get_room(room_id: RoomId, svc: Svc, version: Version = None) -> dict[str, Any]:
+    info, doc = await svc.store.get_room(*_room_ref(room_id, version))
     return {**_info(svc, info), "document": doc}
+
+
+@router.get(
+    "/rooms/{room_id}/document",
+    summary="The plain `roompose.room/1` document (for `roompose localize --room`, editors)",
+    responses={
+        200: {"content": {"application/json": {"schema": ROOM_DOC_SCHEMA}}},
+        404: {"model": ErrorOut, "description": "Unknown room or version"},
+    },
+)
+async def get_room_document(room_id: RoomId, svc: Svc, version: Version = None) -> JSONResponse:
+    info, doc = await svc.store.get_room(*_room_ref(room_id, version))
+    filename = f"{info.id}@{info.version}.json"
+    return JSONResponse(doc, headers={"Content-Disposition": f'attachment; filename="{filename}"'})
 
 
 @router.delete(
     "/rooms/{room_id}",
     status_code=204,
-    summary="Delete a room and all its versions",
+    summary="Delete a room and all its versions (`ID@VERSION` or `?version=`: only that one)",
     dependencies=[auth.operator],
     responses={
         404: {"model": ErrorOut, "description": "Unknown room"},
         409: {"model": ErrorOut, "description": "The room is active for a sensor"},
     },
 )
-async def delete_room(room_id: RoomId, svc: Svc) -> None:
-    await svc.store.delete_room(room_id)
+async def delete_room(room_id: RoomId, svc: Svc, version: Version = None) -> None:
+    rid, ver = _room_ref(room_id, version)
+    if ver is None:
+        await svc.store.delete_room(rid)
+        return
+    await svc.store.delete_room_version(rid, ver)

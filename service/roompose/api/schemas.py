@@ -7,7 +7,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PoseStatusName = Literal["initializing", "tracking", "relocalizing", "lost", "stale"]
+PoseStatusName = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
 
 
@@ -125,6 +125,7 @@ class InitialPoseOut(BaseModel):
 
 class RoomInfo(BaseModel):
     id: str
+    ref: str = Field(description="`ID@VERSION`: names exactly this version everywhere.")
     name: str
     version: int
     checksum: str = Field(description="SHA-256 of the canonical document.")
@@ -158,6 +159,9 @@ class SurveyOut(BaseModel):
     room_id: str | None = Field(description="The built room (`ID@VERSION`) once done.")
     error: str | None
     stage: str | None = Field(default=None, description="Builder stage while building.")
+    created: str | None = Field(
+        default=None, description="When it started (UTC ISO 8601; in `GET /surveys`)."
+    )
 
 
 class Health(BaseModel):

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import ipaddress
 import logging
 import os
 import socket
@@ -47,6 +48,24 @@ def resolve_settings(config: str | None, host: str | None = None, port: int | No
     }:
         settings = settings.model_copy(update={"emulate": True})
     return settings
+
+
+def check_bind(settings: Settings) -> None:
+    """Without tokens the service trusts every caller: refuse to listen beyond loopback."""
+    if not settings.auth.tokens and not is_loopback(settings.http.host):
+        raise ConfigError(
+            f"refusing to bind HTTP to {settings.http.host} without auth.tokens "
+            "(anyone who can reach it could change rooms); set auth.tokens or bind 127.0.0.1"
+        )
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
 
 
 class StartupError(RoomposeError):
@@ -120,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
     from roompose.api.app import create_app
 
     settings = resolve_settings(args.config, args.host, args.port)
+    check_bind(settings)
     sock = bind_http(settings.http.host, settings.http.port)
     try:
         check_store(settings.database.url)
@@ -128,11 +148,6 @@ def run(args: argparse.Namespace) -> int:
         raise
     if not settings.sensors and not settings.emulate:
         log.warning("no sensors configured and emulate is off: serving rooms and surveys only")
-    if settings.http.host not in ("127.0.0.1", "localhost", "::1") and not settings.auth.tokens:
-        log.warning(
-            "HTTP is bound to %s without auth.tokens: anyone who can reach it can change rooms",
-            settings.http.host,
-        )
     app = create_app(settings)
     port = sock.getsockname()[1]
     log.info("roompose on http://%s:%d/", settings.http.host, port)

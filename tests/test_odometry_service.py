@@ -132,10 +132,13 @@ async def test_rest_odometry_end_to_end(tmp_path) -> None:
                 {**last, "stamp": last["stamp"] + 40, "x": float("nan")},  # not finite
                 {**last, "stamp": last["stamp"] - 4000},  # stamp going back
             ]
-            r = await http.post(path, json={"samples": bad_batch}, headers=OP)
+            # NaN is not strict JSON, but Python and many producers write it: sent as such
+            r = await http.post(path, content=json.dumps({"samples": bad_batch}),
+                                headers={**OP, "Content-Type": "application/json"})
             assert r.status_code == 200, r.text
             body = r.json()
             assert body["accepted"] == 0 and all(x is not None for x in body["results"])
+            assert body["results"] == ["non-finite value", "stamp went back"]
             assert sum(body["rejected"].values()) == 2
             st = (await http.get(f"/api/v1/sensors/{SENSOR}")).json()
             assert sum(st["odometry"]["rejected"].values()) == 2

@@ -37,12 +37,14 @@ from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
 from roompose.mqtt.mapactions import MapActionRunner, MapHandler
 from roompose.mqtt.vda import VdaVehicle
+from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
 from roompose.runtime.bus import PoseBus
 
 log = logging.getLogger("roompose.mqtt")
 
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
+OdometryHandler = Callable[[str, list[OdometryInput]], OdometryFeedResult]
 
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
@@ -126,6 +128,8 @@ class MqttBridge:
     ``on_init_position(sensor, init)`` is awaited for each ``initPosition`` action; raising
     (anything) marks the action FAILED. ``mapId`` is the pose message's ``room_id``;
     ``room_id_for(sensor)`` (the active room reference) fills in when a message has none.
+    ``on_odometry(sensor, samples)`` (the service's odometry port) takes the samples of each
+    ``roompose/{sensor}/odometry`` message; a malformed one is counted and logged.
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class MqttBridge:
         on_init_position: InitPositionHandler | None = None,
         room_id_for: RoomIdFor | None = None,
         *,
+        on_odometry: OdometryHandler | None = None,
         maps: MapHandler | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
@@ -159,6 +164,13 @@ class MqttBridge:
         self.map_runner = MapActionRunner(maps, self._after_map_action)
         self.on_init_position = on_init_position
         self.room_id_for = room_id_for
+        self.on_odometry = on_odometry
+        self._odometry_topic: dict[str, str] = {
+            f"{settings.roompose_prefix}/{s}/odometry": s for s in self.identities
+        }
+        self.odometry_messages = 0
+        self.odometry_malformed = 0
+        self._odometry_error_logged = -math.inf
         self._clock = clock
         self._outbox = _Outbox(settings.queue_size)
         self._header_ids: dict[str, int] = {}
@@ -212,6 +224,8 @@ class MqttBridge:
             "malformed": self.malformed,
             "init_positions": self.init_positions,
             "init_failures": self.init_failures,
+            "odometry_messages": self.odometry_messages,
+            "odometry_malformed": self.odometry_malformed,
             "will_holders_connected": dict(self._holders_connected),
             "map_actions": self.map_runner.actions,
             "map_failures": self.map_runner.failures,
@@ -455,6 +469,9 @@ class MqttBridge:
         if self.settings.publish.instant_actions:
             for topic in self._actions_topic:
                 await client.subscribe(topic, qos=1)
+        if self.on_odometry is not None:
+            for topic in self._odometry_topic:
+                await client.subscribe(topic, qos=0)  # a stream: a lost sample is superseded
         reader = asyncio.create_task(self._read(client))
         sender = asyncio.create_task(self._send(client))
         try:
@@ -497,7 +514,12 @@ class MqttBridge:
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
             self.received += 1
-            sensor = self._actions_topic.get(str(message.topic))
+            topic = str(message.topic)
+            odom_sensor = self._odometry_topic.get(topic)
+            if odom_sensor is not None:
+                self._odometry(odom_sensor, message.payload)
+                continue
+            sensor = self._actions_topic.get(topic)
             if sensor is None:
                 continue
             raw = message.payload
@@ -565,6 +587,34 @@ class MqttBridge:
         await self.map_runner.refresh(self.vehicles[sensor])
         self._record_action(sensor, P.ActionState(init.action_id, "FINISHED", "", kind))
 
+    def _odometry(self, sensor: str, raw: Any) -> None:
+        """One odometry message to the port; never raises (a bad payload is counted)."""
+        self.odometry_messages += 1
+        data = raw if isinstance(raw, bytes | str) else b""
+        try:
+            samples = parse_odometry_json(data)
+        except ValueError as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("malformed odometry for %s skipped: %s", sensor, describe_error(exc))
+            return
+        if self.on_odometry is None:
+            return
+        try:
+            res = self.on_odometry(sensor, samples)
+        except Exception as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("odometry for %s failed: %s", sensor, str(exc))
+            return
+        if res.rejected:
+            self._log_odometry("odometry for %s: rejected %s", sensor, str(res.rejected))
+
+    def _log_odometry(self, fmt: str, sensor: str, what: str) -> None:
+        # Odometry streams at tens of Hz: one warning per LOG_REPEAT_S, the rest in counters.
+        now = time.monotonic()
+        if now - self._odometry_error_logged > LOG_REPEAT_S:
+            self._odometry_error_logged = now
+            log.warning("MQTT: " + fmt, sensor, what)
+
     def _record_action(self, sensor: str, st: P.ActionState) -> None:
         self.vehicles[sensor].record(st)
         if self.settings.publish.state:
@@ -594,4 +644,4 @@ class MqttBridge:
             await asyncio.sleep(MAPS_REFRESH_S)
 
 
-__all__ = ["InitPositionHandler", "MqttBridge"]
+__all__ = ["InitPositionHandler", "MqttBridge", "OdometryHandler"]

@@ -225,7 +225,9 @@ components:
                   - {key: mapId, value: hall-a}
                   - {key: lastNodeId, value: n3}
         - name: mapLifecycle
-          summary: 3.0 download, enable and initialize in one message (run in order).
+          summary: |
+            3.0 download, enable and initialize in one message: map actions run in order, and
+            an initialization naming a mapId waits for them.
           payload:
             headerId: 18
             timestamp: "2026-12-13T08:00:01.000Z"

@@ -361,11 +361,20 @@ async def test_lost_gives_fatal_localization_error_and_back(
         pose = (await http.get("/api/v1/sensors/fl-07/pose")).json()
         assert pose["status"] in ("lost", "relocalizing")
 
-        # --- back: the right map, at the true pose
-        await fleet.run(_act("enableMap", "e3", mapId="paper", mapVersion="1"))
+        # --- back: the right map, at the true pose, in one message (the initialization names
+        # the map, so it runs after the enable; the download of a third map first delays both)
         latest = svc.pipelines["fl-07"].latest
         t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
-        await fleet.run(_act(v["init"], "i1", x=t.x, y=t.y, theta=t.theta, mapId="paper"))
+        await fleet.send(
+            _act("downloadMap", "d9", mapId="paper-copy", mapVersion="1",
+                 mapDownloadLink=f"{maps_url}/paper.json"),
+            _act("enableMap", "e3", mapId="paper", mapVersion="1"),
+            _act(v["init"], "i1", x=t.x, y=t.y, theta=t.theta, mapId="paper"),
+        )
+        await col.wait_for(lambda: fleet._final("i1") is not None, timeout=20)
+        assert fleet.status_of(fleet._final("i1"), "i1")["actionStatus"] == "FINISHED"
+        done = {a: fleet.states().index(fleet._final(a)) for a in ("d9", "e3", "i1")}  # type: ignore[arg-type]
+        assert done["d9"] <= done["e3"] <= done["i1"], done
         await col.wait_for(
             lambda: (lambda m: vouched_state(m) and not fatal(m))(fleet.states()[-1]), timeout=30
         )

@@ -531,11 +531,18 @@ class MqttBridge:
                     continue
                 if isinstance(action, A.MapAction):
                     coro: Coroutine[Any, Any, None] = self.map_runner.run(vehicle, action)
+                elif action.map_id:
+                    coro = self._apply_after_maps(sensor, action)
                 else:
                     coro = self._apply(sensor, action)
                 task = asyncio.create_task(coro)
                 self._tasks.add(task)
                 task.add_done_callback(self._tasks.discard)
+
+    async def _apply_after_maps(self, sensor: str, init: P.InitPosition) -> None:
+        # It names a map: let the map actions received before it (download, enable) finish.
+        async with self.map_runner.lock(sensor):
+            await self._apply(sensor, init)
 
     async def _apply(self, sensor: str, init: P.InitPosition) -> None:
         self.init_positions += 1

@@ -10,7 +10,8 @@ sequence says.
   errors last until the next map action is accepted.
 
 Map actions of one sensor run one after the other in arrival order (a download and the
-enable that follows it in the same message must not race).
+enable that follows it in the same message must not race); an initPosition that names a
+``mapId`` queues behind them, since it may name the map just downloaded.
 """
 
 from __future__ import annotations
@@ -75,9 +76,12 @@ class MapActionRunner:
         except Exception:  # the store being away must not stop the bridge
             log.exception("MQTT: could not list the maps of %s", vehicle.sensor)
 
+    def lock(self, sensor: str) -> asyncio.Lock:
+        """The sensor's FIFO of map actions (an initPosition naming a map queues here too)."""
+        return self._locks.setdefault(sensor, asyncio.Lock())
+
     async def run(self, vehicle: VdaVehicle, action: MapAction) -> None:
-        lock = self._locks.setdefault(vehicle.sensor, asyncio.Lock())
-        async with lock:
+        async with self.lock(vehicle.sensor):
             await self._run(vehicle, action)
 
     async def _step(self, vehicle: VdaVehicle, action: MapAction, status: str, text: str = "") -> None:

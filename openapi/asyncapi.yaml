@@ -112,12 +112,29 @@ channels:
     address: "{prefix}/{sensor}/status"
     title: roompose status
     description: |
-      Retained, QoS 1. `online` on every (re)connect; `offline` on clean shutdown, and as the
-      MQTT last will when the process dies or loses the broker.
+      Retained, QoS 1. `online` while the sensor delivers poses (and on every (re)connect
+      before its first); `stale` when its session is up but no pose came for
+      `pipeline.stale_after_s`; `offline` when its device session is down (unplugged), on
+      clean shutdown, and as the MQTT last will when the process dies or loses the broker.
+      With `stale` / `offline` the last pose is sent once more with status `stale`
+      (visualization `positionInitialized: false`).
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *ownParams
     messages:
       status: {$ref: "#/components/messages/status"}
+  actions:
+    address: "{prefix}/{sensor}/actions"
+    title: roompose initPosition outcomes
+    description: |
+      QoS 1, not retained. One message per outcome of each `initPosition` /
+      `initializePosition`: `accepted` (seeded), `rejected` (malformed), `failed` (e.g. an
+      unknown `mapId`), then for an accepted one `confirmed` (the first tracking pose is within
+      2 m / 0.5 rad of it), `overridden` (relocalization tracks elsewhere) or `unconfirmed`
+      (no tracking pose within 10 s). Needs no VDA 5050 `state`.
+    servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
+    parameters: *ownParams
+    messages:
+      initResult: {$ref: "#/components/messages/initResult"}
   odometry:
     address: "{prefix}/{sensor}/odometry"
     title: roompose odometry (input)
@@ -187,6 +204,11 @@ operations:
     channel: {$ref: "#/channels/status"}
     messages: [{$ref: "#/channels/status/messages/status"}]
     bindings: {mqtt: {qos: 1, retain: true, bindingVersion: 0.2.0}}
+  sendInitResult:
+    action: send
+    channel: {$ref: "#/channels/actions"}
+    messages: [{$ref: "#/channels/actions/messages/initResult"}]
+    bindings: {mqtt: {qos: 1, retain: false, bindingVersion: 0.2.0}}
   receiveOdometry:
     action: receive
     channel: {$ref: "#/channels/odometry"}
@@ -328,9 +350,29 @@ components:
       contentType: text/plain
       payload:
         type: string
-        enum: [online, offline]
+        enum: [online, stale, offline]
+    initResult:
+      name: initResult
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/initResult"}
 
   schemas:
+    initResult:
+      type: object
+      required: [sensor, action_id, action_type, result, reason, stamp]
+      additionalProperties: false
+      properties:
+        sensor: {type: string}
+        action_id: {type: string}
+        action_type: {type: string, enum: [initPosition, initializePosition]}
+        result: {type: string, enum: [accepted, rejected, failed, confirmed, overridden, unconfirmed]}
+        reason: {type: string}
+        stamp: {type: string, description: UTC ISO 8601 with milliseconds and `Z`.}
+        pose:
+          type: object
+          description: The given pose (accepted) or the tracked one (confirmed / overridden).
+          required: [x, y, theta]
+          properties: {x: {type: number}, y: {type: number}, theta: {type: number}}
     odometrySample:
       type: object
       additionalProperties: false

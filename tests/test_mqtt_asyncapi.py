@@ -80,7 +80,19 @@ def test_channels_match_the_bridge_topics(doc: dict) -> None:
     for op in doc["operations"].values():
         assert op["channel"]["$ref"].split("/")[-1] in channels
     status = doc["components"]["messages"]["status"]["payload"]["enum"]
-    assert set(status) == {P.STATUS_ONLINE.decode(), P.STATUS_OFFLINE.decode()}
+    assert set(status) == {P.STATUS_ONLINE.decode(), P.STATUS_STALE.decode(),
+                           P.STATUS_OFFLINE.decode()}
+    assert addresses["actions"] == f"{SETTINGS.roompose_prefix}/fl-07/actions"
+
+
+def test_init_results_meet_the_documented_schema(doc: dict) -> None:
+    from roompose.mqtt.initresults import InitResult
+
+    v = _validator(doc, "initResult")
+    v.validate(InitResult("fl-07", "a1", "initPosition", "rejected", "missing x").as_dict(
+        "2026-12-13T08:00:00.125Z"))
+    v.validate(InitResult("fl-07", "a2", "initializePosition", "overridden", "far", 1.0, 2.0,
+                          0.5).as_dict("2026-12-13T08:00:00.125Z"))
 
 
 def test_payloads_meet_the_documented_schemas(doc: dict, shared_dir) -> None:

@@ -35,6 +35,7 @@ from roompose.errors import RoomposeError
 from roompose.mqtt import actions as A
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
+from roompose.mqtt.initresults import InitResult, InitWatch
 from roompose.mqtt.mapactions import MapActionRunner, MapHandler
 from roompose.mqtt.vda import VdaVehicle
 from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
@@ -45,6 +46,10 @@ log = logging.getLogger("roompose.mqtt")
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
 OdometryHandler = Callable[[str, list[OdometryInput]], OdometryFeedResult]
+#: ``online`` (fresh poses), ``stale`` (connected, no recent pose) or ``offline`` (no session).
+SensorHealth = Callable[[str], str]
+#: How often sensor health is checked for the status topic (seconds).
+HEALTH_POLL_S = 0.25
 
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
@@ -142,6 +147,7 @@ class MqttBridge:
         *,
         on_odometry: OdometryHandler | None = None,
         maps: MapHandler | None = None,
+        sensor_health: SensorHealth | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
@@ -165,6 +171,10 @@ class MqttBridge:
         self.on_init_position = on_init_position
         self.room_id_for = room_id_for
         self.on_odometry = on_odometry
+        self.sensor_health = sensor_health
+        self._health: dict[str, str] = {}
+        self.init_watch = InitWatch()
+        self._action_results = 0
         self._odometry_topic: dict[str, str] = {
             f"{settings.roompose_prefix}/{s}/odometry": s for s in self.identities
         }
@@ -244,6 +254,8 @@ class MqttBridge:
                     tg.create_task(self._link(w, primary=False))
                 if self.map_runner.enabled and self.settings.publish.state:
                     tg.create_task(self._refresh_maps_forever())
+                if self.sensor_health is not None:
+                    tg.create_task(self._watch_health())
         finally:
             sub.close()
             for t in list(self._tasks):
@@ -287,6 +299,9 @@ class MqttBridge:
         pub = self.settings.publish
         now_mono = time.monotonic()
         error_changed = vehicle.note_pose(msg)
+        decided = self.init_watch.on_pose(msg, now=self._clock())
+        if decided is not None:
+            self._init_result(decided)
         if pub.pose:
             self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
         if pub.visualization:
@@ -338,7 +353,9 @@ class MqttBridge:
         """(topic, payload) of a will: online / offline, or (``online`` None) the will itself."""
         sensor, kind = will
         if kind == "status":
-            return self.topics[sensor].status, P.STATUS_ONLINE if online else P.STATUS_OFFLINE
+            # (re)connecting says the sensor's current health, not a blanket online
+            health = self._health.get(sensor, "online").encode()
+            return self.topics[sensor].status, health if online else P.STATUS_OFFLINE
         vehicle = self.vehicles[sensor]
         topic = self.topics[sensor].connection
         state = (
@@ -547,6 +564,9 @@ class MqttBridge:
                     self._record_action(
                         sensor, P.ActionState(action.action_id, "FAILED", action.reason, kind)
                     )
+                    if kind == vehicle.init_type:
+                        self._init_result(InitResult(
+                            sensor, action.action_id, kind, "rejected", action.reason))
                     continue
                 if isinstance(action, A.StateAction):
                     self._state_action(vehicle, action)
@@ -586,13 +606,49 @@ class MqttBridge:
             reason = str(exc) if isinstance(exc, RoomposeError) else f"{type(exc).__name__}: {exc}"
             log.warning("MQTT: initPosition for %s failed: %s", sensor, reason)
             self._record_action(sensor, P.ActionState(init.action_id, "FAILED", reason, kind))
+            self._init_result(InitResult(sensor, init.action_id, kind, "failed", reason))
             return
+        now = self._clock()
+        self.init_watch.accepted(sensor, init.action_id, kind, init.x, init.y, init.theta,
+                                 now=now, now_iso=P.iso_utc_ms(now))
+        self._init_result(InitResult(sensor, init.action_id, kind, "accepted", "",
+                                     init.x, init.y, init.theta))
         if init.last_node_id:
             self.vehicles[sensor].last_node = init.last_node_id
         # an initPosition with a mapId may have switched the active map: the FINISHED state
         # shows the new map ENABLED
         await self.map_runner.refresh(self.vehicles[sensor])
         self._record_action(sensor, P.ActionState(init.action_id, "FINISHED", "", kind))
+
+    def _init_result(self, res: InitResult) -> None:
+        """``{prefix}/{sensor}/actions``: every outcome, none superseded by the next."""
+        if not self.settings.publish.actions:
+            return
+        self._action_results += 1
+        topic = f"{self.settings.roompose_prefix}/{res.sensor}/actions"
+        payload = P.dumps(res.as_dict(P.iso_utc_ms(self._clock())))
+        self._outbox.put(f"{topic}\x00{self._action_results}", _Out(payload, qos=1, topic=topic))
+
+    async def _watch_health(self) -> None:
+        """A sensor that stops delivering poses: retained ``stale`` / ``offline`` status, and
+        the last pose once more as ``stale`` so visualization says positionInitialized false
+        (before, the last message stayed initialized and the status ``online``)."""
+        assert self.sensor_health is not None
+        while True:
+            for sensor in list(self.vehicles):
+                health = self.sensor_health(sensor)
+                if health == self._health.get(sensor, "online"):
+                    continue
+                self._health[sensor] = health
+                if self.settings.publish.status:
+                    self._outbox.put(
+                        self.topics[sensor].status, _Out(health.encode(), qos=1, retain=True)
+                    )
+                last = self.vehicles[sensor].last_pose
+                if health != "online" and last is not None:
+                    self._last_vis.pop(sensor, None)  # not throttled: it is the news
+                    self._enqueue_pose({**last, "status": "stale", "reason": f"sensor {health}"})
+            await asyncio.sleep(HEALTH_POLL_S)
 
     def _odometry(self, sensor: str, raw: Any) -> None:
         """One odometry message to the port; never raises (a bad payload is counted)."""

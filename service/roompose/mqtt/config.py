@@ -76,8 +76,13 @@ class MqttPublishers(BaseModel):
     )
     status: bool = Field(
         default=True,
-        description="Publish retained `online` / `offline` on `roompose/{sensor}/status` "
-        "(with a last will `offline`).",
+        description="Publish retained `online` / `stale` / `offline` on "
+        "`roompose/{sensor}/status` (with a last will `offline`).",
+    )
+    actions: bool = Field(
+        default=True,
+        description="Publish each `initPosition` outcome (accepted, rejected, failed, "
+        "confirmed, overridden, unconfirmed) on `roompose/{sensor}/actions`.",
     )
     state: bool = Field(
         default=False,

@@ -26,6 +26,8 @@ from roompose.mqtt.vda_common import (
 
 STATUS_ONLINE = b"online"
 STATUS_OFFLINE = b"offline"
+#: The sensor is connected but has not delivered a pose for ``pipeline.stale_after_s``.
+STATUS_STALE = b"stale"
 
 
 # --- topics ------------------------------------------------------------------------------
@@ -363,6 +365,7 @@ __all__ = [
     "DEVIATION_SIGMAS",
     "STATUS_OFFLINE",
     "STATUS_ONLINE",
+    "STATUS_STALE",
     "ActionState",
     "InitPosition",
     "InstantActions",

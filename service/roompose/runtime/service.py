@@ -225,8 +225,21 @@ class Service:
             room_id_for=self._room_ref,
             on_odometry=self.feed_odometry,
             maps=MapDistribution(self),
+            sensor_health=self.sensor_health,
         )
         await self.mqtt.run()
+
+    def sensor_health(self, sensor: str) -> str:
+        """``online`` / ``stale`` (connected, no pose for ``stale_after_s``) / ``offline``
+        (no device session). ``online`` until the sensor's first pose: nothing to retract."""
+        p = self.pipelines.get(sensor)
+        if p is None or p.latest is None:
+            return "online"
+        if not p.connected():
+            return "offline"
+        if time.monotonic() - p.latest_mono > self.settings.pipeline.stale_after_s:
+            return "stale"
+        return "online"
 
     def _room_ref(self, sensor: str) -> str | None:
         p = self.pipelines.get(sensor)

@@ -23,7 +23,7 @@ from roompose.runtime.recording import (
     read_scans_with_odometry,
 )
 from roompose.runtime.sensor import SensorClient, SensorConfig
-from roompose.sim import readings_per_frame
+from roompose.sim import held_twists, readings_per_frame
 from roompose.sim.odometry import OdometryReading
 
 
@@ -50,12 +50,12 @@ def test_sim_writes_odometry_beside_truth_and_into_the_recording(tmp_path: Path)
     lines = [json.loads(x) for x in odom_path.read_text().splitlines()]
     assert len(lines) == 151 and lines[0]["stamp"] == 0 and lines[-1]["stamp"] == 3000
     assert set(lines[0]) == {"stamp", "x", "y", "theta", "vx", "vy", "omega"}
-    # The recording: one mNPOSSetSpeed per frame, the velocities of the readings, rounded
-    # to the device's units (mm/s, mdeg/s).
+    # The recording: one mNPOSSetSpeed per frame, the velocity held to the next tick,
+    # rounded to the device's units (mm/s, mdeg/s).
     rec = read_odometry(with_odom)
     readings = [OdometryReading(d["stamp"], d["x"], d["y"], d["theta"], d["vx"], d["vy"],
                                 d["omega"]) for d in lines]
-    want = readings_per_frame(readings)[: len(a)]
+    want = held_twists(readings_per_frame(readings))[: len(a)]
     assert [s.stamp_ms for s in rec] == [r.stamp_ms for r in want]
     for s, r in zip(rec, want, strict=True):
         assert s.twist is not None and s.pose is None

@@ -66,8 +66,25 @@ def test_slip_is_white_noise_around_the_scaled_step() -> None:
     assert across.mean() == pytest.approx(0.0, abs=5e-5)
     assert across.std() == pytest.approx(0.02 * step, rel=0.05)
     # Seeded: the same seed gives the same readings, another seed others.
-    assert simulate_odometry(traj, 5.0, model=m, seed=3) == r[:251]
-    assert simulate_odometry(traj, 5.0, model=m, seed=4) != r[:251]
+    # (the last reading of a shorter run repeats its last velocity: compare before it)
+    assert simulate_odometry(traj, 5.0, model=m, seed=3)[:250] == r[:250]
+    assert simulate_odometry(traj, 5.0, model=m, seed=4)[:250] != r[:250]
+
+
+def test_zero_order_hold_of_the_velocities_gives_back_the_poses() -> None:
+    # What an odometry buffer does with velocity samples: hold each until the next one.
+    from roompose.core.odometry import OdometryBuffer, OdometrySample
+
+    traj = TwistTrajectory((0.0, 0.0, 0.3), v=1.2, omega=0.5)
+    r = simulate_odometry(traj, 4.0, model=OdometryModel(slip_fraction=0.02, turn_fraction=0.03))
+    buf = OdometryBuffer()
+    for x in r:
+        assert buf.add(OdometrySample(x.stamp_ms, twist=(x.vx_m_s, x.vy_m_s, x.omega_rad_s))) is None
+    for x in r[::10]:
+        p = buf.pose_at(x.stamp_ms)
+        assert p is not None
+        assert math.hypot(p.x - x.x_m, p.y - x.y_m) < 1e-9
+        assert abs(math.remainder(p.theta - x.theta_rad, 2 * math.pi)) < 1e-9
 
 
 def test_static_jumps_are_kidnaps_the_wheels_do_not_see() -> None:
@@ -86,3 +103,31 @@ def test_readings_per_frame_at_most_one_per_scan_period() -> None:
     assert simulate_odometry(TwistTrajectory((0.0, 0.0, 0.0), 1.0, 0.0), 0.0)[0].to_json() == {
         "stamp": 0, "x": 0.0, "y": 0.0, "theta": 0.0, "vx": 0.0, "vy": 0.0, "omega": 0.0,
     }
+
+
+def test_held_twists_integrate_sparse_ticks_through_a_turn() -> None:
+    # A drive that turns between two 8 Hz ticks: instantaneous velocities held for 125 ms
+    # miss part of the turn, the held (mean) ones land on the odometry's poses.
+    from roompose.core.odometry import OdometryBuffer, OdometrySample
+    from roompose.sim import DriveTrajectory, builtin_room, held_twists
+
+    traj = DriveTrajectory.through_room(builtin_room("paper"), speed=1.5, yaw_rate=1.047, seed=3)
+    r = simulate_odometry(traj, 12.0, model=OdometryModel.perfect())
+    ticks = readings_per_frame(r)
+
+    def worst_heading_error(samples: list) -> float:
+        buf = OdometryBuffer()
+        for x in samples:
+            assert buf.add(OdometrySample(x.stamp_ms, twist=(x.vx_m_s, x.vy_m_s, x.omega_rad_s))) is None
+        x0, p0 = samples[0], buf.pose_at(samples[0].stamp_ms)
+        assert p0 is not None
+        worst = 0.0
+        for x in samples[1:]:
+            p = buf.pose_at(x.stamp_ms)
+            assert p is not None
+            want = x.theta_rad - x0.theta_rad
+            worst = max(worst, abs(math.remainder(p.theta - p0.theta - want, 2 * math.pi)))
+        return worst
+
+    assert worst_heading_error(held_twists(ticks)) < 1e-9
+    assert worst_heading_error(ticks) > math.radians(1.0)  # what the held twists avoid

@@ -13,7 +13,8 @@ accepts it. The truth file has one JSON line per frame (``stamp_ms``, the pose a
 ``--odometry`` also simulates wheel odometry (``roompose.sim.odometry``: scale error, heading
 bias, slip): every 50 Hz reading as a JSON line (``stamp`` ms, cumulative ``x, y, theta`` and
 measured ``vx, vy, omega``: the REST/MQTT odometry sample), and after each frame's answer the
-``sMN mNPOSSetSpeed`` a client would have sent, so the recording carries odometry too.
+``sMN mNPOSSetSpeed`` a client would have sent, so the recording carries odometry too
+(its velocity is the mean over the time to the next one: see ``sim.odometry.held_twists``).
 The same arguments and seed give byte-identical files.
 """
 
@@ -151,7 +152,7 @@ def write_dataset(room: Room, trajectory: Any, model: Any, *, seed: int, people:
     """Simulate and write the files; returns the number of frames."""
     from roompose import nav350
     from roompose.runtime.emulator import answer_for_frame
-    from roompose.sim import FrameSimulator, readings_per_frame, simulate_odometry
+    from roompose.sim import FrameSimulator, held_twists, readings_per_frame, simulate_odometry
 
     sim = FrameSimulator(room, trajectory, seed=seed, model=model, people=people)
     n = n_frames if n_frames is not None else trajectory.frame_count(model.scan_period)
@@ -166,7 +167,7 @@ def write_dataset(room: Room, trajectory: Any, model: Any, *, seed: int, people:
         speeds = [
             nav350.encode(nav350.speed_request(r.vx_m_s, r.vy_m_s, r.omega_rad_s, r.stamp_ms),
                           dialect)  # type: ignore[arg-type]
-            for r in readings_per_frame(readings, model.scan_period)
+            for r in held_twists(readings_per_frame(readings, model.scan_period))
         ]
     truth_f = truth.open("w", encoding="utf-8") if truth else None
     try:

@@ -8,6 +8,7 @@ from roompose.sim.geometry import REFLECTOR_RADIUS, Scene
 from roompose.sim.odometry import (
     OdometryModel,
     OdometryReading,
+    held_twists,
     readings_per_frame,
     simulate_odometry,
 )
@@ -53,6 +54,7 @@ __all__ = [
     "cast",
     "cast_circles",
     "cast_segments",
+    "held_twists",
     "random_static_poses",
     "readings_per_frame",
     "simulate_frames",

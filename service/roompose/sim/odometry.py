@@ -14,17 +14,20 @@ odometry distorts it:
 A tick whose trajectory velocity is zero at both ends adds no motion, even when the pose
 jumps: a static trajectory's jumps are kidnaps, which wheels do not see. The readings are
 cumulative poses in the odometry's own frame (starting at 0, 0, 0) plus the measured body
-twist over the step that ends at the reading, stamped on the sensor clock like the frames.
+twist held from the reading to the next one (so that a zero-order-hold integration of the
+twists gives back the poses), stamped on the sensor clock like the frames.
 Pure and seeded: the same arguments give the same readings.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
+from roompose.core.deskew import log_se2
 from roompose.core.se2 import between, compose
 from roompose.core.types import NAV350_SCAN_PERIOD_S, FloatArray
 from roompose.sim.trajectory import Trajectory
@@ -93,20 +96,30 @@ def simulate_odometry(
     rng = np.random.default_rng([int(seed), 0x0D0])
     noise = rng.standard_normal((n, 3))
     dt = 1.0 / m.rate_hz
+    steps = [
+        _measured_step(truth[k - 1], truth[k], bool(moving[k - 1] or moving[k]), m, noise[k])
+        for k in range(1, n)
+    ]
+    # The velocity a reading reports is the one held until the next tick (the twist whose
+    # exponential is the next step): integrating the readings with a zero-order hold, as an
+    # odometry buffer does, gives back their poses. The last reading repeats the last step's.
+    twists = [log_se2(st) / dt for st in steps]
+    twists.append(twists[-1] if twists else np.zeros(3, dtype=np.float64))
     odom = np.zeros(3, dtype=np.float64)
-    out = [OdometryReading(stamp0_ms + round(1000.0 * t[0]), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)]
-    for k in range(1, n):
-        step = _measured_step(truth[k - 1], truth[k], moving[k - 1] or moving[k], m, noise[k])
-        odom = compose(odom, step)
+    out: list[OdometryReading] = []
+    for k in range(n):
+        if k > 0:
+            odom = compose(odom, steps[k - 1])
+        tw = twists[k]
         out.append(
             OdometryReading(
                 stamp_ms=stamp0_ms + round(1000.0 * t[k]),
                 x_m=float(odom[0]),
                 y_m=float(odom[1]),
                 theta_rad=float(odom[2]),
-                vx_m_s=float(step[0]) / dt,
-                vy_m_s=float(step[1]) / dt,
-                omega_rad_s=float(step[2]) / dt,
+                vx_m_s=float(tw[0]),
+                vy_m_s=float(tw[1]),
+                omega_rad_s=float(tw[2]),
             )
         )
     return out
@@ -149,4 +162,29 @@ def readings_per_frame(
     return out
 
 
-__all__ = ["OdometryModel", "OdometryReading", "readings_per_frame", "simulate_odometry"]
+def held_twists(readings: list[OdometryReading]) -> list[OdometryReading]:
+    """The readings with each velocity replaced by the one that, held until the next reading,
+    leads exactly to that reading's pose (the mean twist of the interval; the last reading
+    keeps its own). Sparse velocity ticks (``mNPOSSetSpeed`` at 8 Hz) made from single
+    instantaneous velocities would miss a turn that starts between two ticks by up to
+    ``omega · 0.125 s`` of heading; these do not."""
+    out: list[OdometryReading] = []
+    for a, b in itertools.pairwise(readings):
+        dt_s = (b.stamp_ms - a.stamp_ms) / 1000.0
+        if dt_s <= 0:
+            out.append(a)
+            continue
+        rel = between(np.array([a.x_m, a.y_m, a.theta_rad]), np.array([b.x_m, b.y_m, b.theta_rad]))
+        tw = log_se2(rel) / dt_s
+        out.append(replace(a, vx_m_s=float(tw[0]), vy_m_s=float(tw[1]), omega_rad_s=float(tw[2])))
+    out.extend(readings[len(out):])
+    return out
+
+
+__all__ = [
+    "OdometryModel",
+    "OdometryReading",
+    "held_twists",
+    "readings_per_frame",
+    "simulate_odometry",
+]

@@ -13,6 +13,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from roompose.commands.progress import Progress
 from roompose.core.methods import METHODS, make_localizer
 from roompose.core.room import Room, parse_room
 from roompose.errors import InputError
@@ -60,6 +61,12 @@ def parse_initial(text: str) -> tuple[float, float, float]:
     return vals[0], vals[1], vals[2]
 
 
+def _progress_line(n: int, elapsed: float, counts: dict[str, int]) -> str:
+    rate = n / elapsed if elapsed > 0 else 0.0
+    by_status = " · ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1]))
+    return f"localize: {n} frames ({rate:.0f}/s) {by_status}"
+
+
 def run(args: argparse.Namespace) -> int:
     from roompose.core.odometry import OdometryBuffer
     from roompose.runtime.sources import open_scans_with_odometry
@@ -75,6 +82,8 @@ def run(args: argparse.Namespace) -> int:
     if initial is not None:
         loc.set_initial_pose(*initial, sigma_xy=0.1, sigma_theta=0.05)
     out: TextIO = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout  # noqa: SIM115
+    progress = Progress()
+    counts: dict[str, int] = {}
     try:
         n = 0
         for seq, (scan, samples) in enumerate(pairs):
@@ -92,6 +101,10 @@ def run(args: argparse.Namespace) -> int:
             )
             out.write(json.dumps(msg, separators=(",", ":")) + "\n")
             n += 1
+            counts[est.status] = counts.get(est.status, 0) + 1
+            progress.update(_progress_line(n, progress.elapsed(), counts))
+        progress.update(_progress_line(n, progress.elapsed(), counts), force=True)
+        progress.done()
         if n == 0:
             raise InputError(f"{args.input} holds no frames")
     finally:

@@ -18,8 +18,11 @@ import contextlib
 import json
 import sys
 import threading
+from collections.abc import Callable
+from pathlib import Path
 from typing import TextIO
 
+from roompose.commands.progress import Progress
 from roompose.core.types import Pose2D
 from roompose.errors import InputError, RoomposeError
 from roompose.nav350 import Telegram, is_pose_answer_payload
@@ -50,7 +53,10 @@ def parse_hostport(text: str, default_port: int = 2111) -> tuple[str, int]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sensor", required=True, metavar="HOST:PORT", help="NAV-350 address")
     p.add_argument("--output", required=True, metavar="REC.cola", help="recording to write")
-    p.add_argument("--seconds", type=float, default=None, help="stop after N seconds")
+    p.add_argument("--seconds", type=float, default=None,
+                   help="stop after N seconds (default: until Ctrl-C)")
+    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="give up when no frame arrived within S seconds of the start (default 10)")
     p.add_argument("--dialect", choices=["auto", "A", "B"], default="auto")
     p.add_argument(
         "--no-device-pose",
@@ -109,10 +115,35 @@ class _OdometryLines:
             self.client.set_speed(req)
 
 
-async def _record(client: SensorClient, seconds: float | None, odo: _OdometryLines | None) -> None:
+async def _record(
+    client: SensorClient, seconds: float | None, odo: _OdometryLines | None, *,
+    wait_s: float, frames: Callable[[], int], tick: Callable[[], None],
+) -> bool:
+    """Record until ``seconds`` (or Ctrl-C); False when no frame came within ``wait_s``.
+
+    Without the bound, a wrong address or a closed port retried silently for ever.
+    """
+    loop = asyncio.get_running_loop()
     if odo is not None:
-        odo.start(asyncio.get_running_loop())
-    await run_until(client, seconds)
+        odo.start(loop)
+    task = asyncio.create_task(run_until(client, seconds))
+    give_up_at = loop.time() + wait_s
+    try:
+        while not task.done():
+            await asyncio.wait({task}, timeout=0.25)
+            tick()
+            if frames() == 0 and loop.time() > give_up_at and not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await task
+                return False
+        task.result()
+        return True
+    finally:
+        if not task.done():
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
 
 
 def _open_odometry(path: str | None) -> TextIO | None:
@@ -130,6 +161,8 @@ def run(args: argparse.Namespace) -> int:
     host, port = parse_hostport(args.sensor)
     if args.seconds is not None and args.seconds <= 0:
         raise InputError("--seconds must be positive")
+    if args.wait <= 0:
+        raise InputError("--wait must be positive")
     cfg = SensorConfig(
         host=host, port=port, dialect=args.dialect, use_device_pose=not args.no_device_pose
     )
@@ -153,14 +186,34 @@ def run(args: argparse.Namespace) -> int:
 
         client = SensorClient(cfg, _ignore, on_telegram=on_telegram, on_sent=on_sent)
         odo = _OdometryLines(odo_stream, client) if odo_stream is not None else None
+        progress = Progress()
+
+        def tick() -> None:
+            t = progress.elapsed()
+            state = client.status().get("state", "?")
+            progress.update(f"record: {frames} frames ({frames / t if t > 0 else 0:.1f}/s), "
+                            f"{writer.bytes / 1e6:.1f} MB, {t:.0f} s, {state}")
+
         try:
             with contextlib.suppress(KeyboardInterrupt):
-                asyncio.run(_record(client, args.seconds, odo))
+                asyncio.run(_record(client, args.seconds, odo, wait_s=args.wait,
+                                    frames=lambda: frames, tick=tick))
         finally:
+            progress.done()
             if odo_stream is not None and odo_stream is not sys.stdin:
                 odo_stream.close()
         writer.flush()
         st = client.status()
+    if frames == 0:
+        # An empty (or frameless) file would pass for a recording later; leave nothing.
+        with contextlib.suppress(OSError):
+            Path(args.output).unlink()
+        reason = st["last_error"] or "no answer"
+        waited = args.wait if args.seconds is None else min(args.wait, args.seconds)
+        raise RoomposeError(
+            f"no frames received from {host}:{port} within {waited:g} s ({reason}); "
+            f"{args.output} not written"
+        )
     odo_note = ""
     if odo is not None:
         odo_note = f", {speeds} mNPOSSetSpeed sent of {odo.lines} odometry lines ({odo.bad} bad)"
@@ -169,7 +222,4 @@ def run(args: argparse.Namespace) -> int:
         f"from {host}:{port} (CoLa {st['dialect'] or '?'}) to {args.output}{odo_note}",
         file=sys.stderr,
     )
-    if frames == 0:
-        reason = st["last_error"] or "no answer"
-        raise RoomposeError(f"no frames received from {host}:{port} ({reason})")
     return 0

@@ -328,8 +328,13 @@ def table(result: dict[str, Any]) -> str:
             f"{lv['drops']:>5}  {lv['latency_ms_p50']:>6}  {lv['latency_ms_p99']:>6}  "
             f"{lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  {lv['rss_mb']:>6}"
         )
-    rows.append(f"max sensors with p50<=5 ms, p99<=20 ms, no drops: "
-                f"{result.get('max_sensors_meeting_target')}")
+    if result.get("quick"):
+        # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.
+        rows.append("quick run (2 sensors, 2 s): a smoke test, no capacity figure; "
+                    "run without --quick for the max sensors meeting p50<=5 ms, p99<=20 ms")
+    else:
+        rows.append(f"max sensors with p50<=5 ms, p99<=20 ms, no drops: "
+                    f"{result.get('max_sensors_meeting_target')}")
     h = result.get("http", {})
     if h.get("http"):
         hh = h["http"]

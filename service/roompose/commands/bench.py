@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
+import logging
 import platform
 import sys
 import time
@@ -19,6 +20,14 @@ from roompose.errors import InputError
 
 HELP = "run the benchmark suite; prints a table and writes JSON"
 AREAS = ("codec", "sim", "localize", "paper", "service", "mqtt")
+#: Client libraries the benchmarks drive log every request at INFO: keep them out of tables.
+QUIET_LOGGERS = ("httpx", "httpcore", "websockets", "aiomqtt", "uvicorn.access")
+QUICK_NOTE = (
+    "quick run: small sizes and a few seconds per area, to check that every benchmark works. "
+    "It measures nothing comparable: no capacity (the service runs 2 sensors, no "
+    "sensors-meeting-target figure), no stable percentiles; the figures in README and docs/ "
+    "come from full runs (without --quick)."
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -50,6 +59,10 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"unknown benchmark area {unknown[0]!r}; choose from {', '.join(AREAS)}")
     out_dir = Path(args.output_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    for name in QUIET_LOGGERS:
+        logging.getLogger(name).setLevel(logging.WARNING)
+    if args.quick:
+        print(QUICK_NOTE + "\n", flush=True)
     failures = 0
     for area in areas:
         print(f"== {area} ==", flush=True)

@@ -11,6 +11,7 @@ from roompose.api import auth
 from roompose.api.deps import service
 from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
 from roompose.core.roomjson import decode_room_json
+from roompose.core.roomschema import room_json_schema
 from roompose.errors import InputError
 from roompose.runtime.service import Service
 from roompose.store import StoredRoom, split_room_ref
@@ -30,22 +31,29 @@ Version = Annotated[
     int | None, Query(ge=1, le=2**31 - 1, description="Version; default: latest (or `@VERSION`)")
 ]
 
-ROOM_DOC_SCHEMA: dict[str, Any] = {
-    "type": "object",
-    "description": "A `roompose.room/1` document (design.md); validated by the service, "
-    "errors name the JSON path.",
-    "required": ["format", "name"],
-    "properties": {
-        "format": {"type": "string", "enum": ["roompose.room/1"]},
-        "name": {"type": "string", "minLength": 1, "maxLength": 200},
-        "walls": {"type": "array", "items": {}},
-        "landmarks": {"type": "array", "items": {"type": "object"}},
-        "points": {"type": "array", "items": {"type": "array", "items": {"type": "number"}}},
-        "corner_model": {"type": "object"},
-        "meta": {"type": "object"},
-    },
-    "additionalProperties": False,
-}
+def _room_doc_schema() -> dict[str, Any]:
+    """The published room schema (openapi/room.schema.json) with its ``$defs`` inlined: the
+    request body schema lives inside the OpenAPI document, where ``#/$defs`` does not resolve."""
+    schema = room_json_schema()
+    defs = schema.pop("$defs")
+    for key in ("$schema", "$id"):
+        schema.pop(key)
+
+    def inline(node: Any) -> Any:
+        if isinstance(node, dict):
+            ref = node.get("$ref")
+            if isinstance(ref, str) and ref.startswith("#/$defs/"):
+                return inline(defs[ref.removeprefix("#/$defs/")])
+            return {k: inline(v) for k, v in node.items()}
+        if isinstance(node, list):
+            return [inline(v) for v in node]
+        return node
+
+    out: dict[str, Any] = inline(schema)
+    return out
+
+
+ROOM_DOC_SCHEMA: dict[str, Any] = _room_doc_schema()
 
 
 # The flood limits live beside the validator so downloadMap (VDA 5050) decodes the same way.

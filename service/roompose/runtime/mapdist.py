@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import time
 from typing import TYPE_CHECKING
 
 from roompose.core.roomjson import decode_room_json
@@ -29,11 +30,21 @@ INVALID_MAP = "INVALID_MAP"
 MAP_IN_USE = "MAP_IN_USE"
 #: ``maps[]`` lists at most this many stored versions.
 MAX_MAPS = 1000
+#: The version list is shared by every sensor's refresh within this many seconds (one query
+#: per refresh round, not one per sensor); map actions invalidate it at once.
+VERSIONS_TTL_S = 1.0
 
 
 class MapDistribution:
     def __init__(self, service: Service) -> None:
         self.svc = service
+        self._versions: tuple[float, list[tuple[str, int]]] | None = None
+
+    async def _all_versions(self) -> list[tuple[str, int]]:
+        now = time.monotonic()
+        if self._versions is None or now - self._versions[0] > VERSIONS_TTL_S:
+            self._versions = (now, await self.svc.store.all_room_versions(MAX_MAPS))
+        return self._versions[1]
 
     def _active_ref(self, sensor: str) -> str | None:
         p = self.svc.pipeline(sensor)
@@ -72,6 +83,7 @@ class MapDistribution:
             raise MapActionError(INVALID_MAP, f"the map is not a room document: {exc}") from None
         except Conflict as exc:
             raise MapActionError(DUPLICATE_MAP, str(exc)) from None
+        self._versions = None
         log.info("sensor %s: map %s downloaded (%d bytes)", sensor, stored.ref, len(raw))
 
     async def enable_map(self, sensor: str, map_id: str, map_version: str) -> None:
@@ -93,13 +105,16 @@ class MapDistribution:
             raise MapActionError(UNKNOWN_MAP_ID, str(exc)) from None
         except Conflict as exc:
             raise MapActionError(MAP_IN_USE, str(exc)) from None
+        finally:
+            # after the store changed, so no refresh in between caches the old list
+            self._versions = None
 
     async def maps(self, sensor: str) -> list[MapEntry]:
         """Every stored room version (any may be enabled for any sensor); the active one ENABLED."""
         active = self._active_ref(sensor) if sensor in self.svc.pipelines else None
         return [
             MapEntry(rid, str(ver), f"{rid}@{ver}" == active)
-            for rid, ver in await self.svc.store.all_room_versions(MAX_MAPS)
+            for rid, ver in await self._all_versions()
         ]
 
 

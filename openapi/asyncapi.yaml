@@ -7,8 +7,8 @@ info:
     per sensor with `sensors[].vda5050.version`: visualization, instantActions with
     initPosition / initializePosition and the map actions downloadMap / enableMap /
     deleteMap, an optional minimal state with maps[] and errors, an optional connection topic
-    with a last will, and roompose's own pose and status topics) and the WebSocket pose
-    stream of the HTTP service. The 2.1 ↔ 3.0 table is in docs/mqtt.md.
+    with a last will, roompose's own pose and status topics, and the odometry input topic)
+    and the WebSocket pose stream of the HTTP service. The 2.1 ↔ 3.0 table is in docs/mqtt.md.
 
     Topic levels in braces are settings: `interface` (`mqtt.vda5050_interface`, default
     `uagv`), `major` (2.1 sensors: `mqtt.vda5050_major_version`, default `v2`; 3.0 sensors:
@@ -62,8 +62,9 @@ channels:
       room `mapId` names when it is not the active one). `downloadMap` fetches a room document
       from `mapDownloadLink` (http/https, bounded in size and time, `mapHash` checked) and
       stores it as `mapId@mapVersion`; `enableMap` activates it; `deleteMap` removes a stored
-      version that no sensor has active. Other actions are ignored; malformed messages are
-      counted and skipped. Off with `mqtt.publish.instant_actions: false`.
+      version that no sensor has active. With `mqtt.publish.state`, `stateRequest` and
+      `clearInstantActions` are answered too. Other actions are ignored; malformed messages
+      are counted and skipped. Off with `mqtt.publish.instant_actions: false`.
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *vdaParams
     messages:
@@ -111,12 +112,42 @@ channels:
     address: "{prefix}/{sensor}/status"
     title: roompose status
     description: |
-      Retained, QoS 1. `online` on every (re)connect; `offline` on clean shutdown, and as the
-      MQTT last will when the process dies or loses the broker.
+      Retained, QoS 1. `online` while the sensor delivers poses (and on every (re)connect
+      before its first); `stale` when its session is up but no pose came for
+      `pipeline.stale_after_s`; `offline` when its device session is down (unplugged), on
+      clean shutdown, and as the MQTT last will when the process dies or loses the broker.
+      With `stale` / `offline` the last pose is sent once more with status `stale`
+      (visualization `positionInitialized: false`).
     servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
     parameters: *ownParams
     messages:
       status: {$ref: "#/components/messages/status"}
+  actions:
+    address: "{prefix}/{sensor}/actions"
+    title: roompose initPosition outcomes
+    description: |
+      QoS 1, not retained. One message per outcome of each `initPosition` /
+      `initializePosition`: `accepted` (seeded), `rejected` (malformed), `failed` (e.g. an
+      unknown `mapId`), then for an accepted one `confirmed` (the first tracking pose is within
+      2 m / 0.5 rad of it), `overridden` (relocalization tracks elsewhere) or `unconfirmed`
+      (no tracking pose within 10 s). Needs no VDA 5050 `state`.
+    servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
+    parameters: *ownParams
+    messages:
+      initResult: {$ref: "#/components/messages/initResult"}
+  odometry:
+    address: "{prefix}/{sensor}/odometry"
+    title: roompose odometry (input)
+    description: |
+      The vehicle's wheel odometry for one sensor (docs/odometry.md), the same JSON as REST
+      `POST /api/v1/sensors/{id}/odometry`: one sample or `{"samples": [...]}`. Subscribed
+      with QoS 0 for every configured sensor. Malformed payloads are counted
+      (`odometry_malformed` in the MQTT status) and logged, never acted on; well-formed but
+      bad samples are counted by reason in the sensor's status (`odometry.rejected`).
+    servers: [{$ref: "#/servers/broker"}, {$ref: "#/servers/broker-tls"}]
+    parameters: *ownParams
+    messages:
+      odometry: {$ref: "#/components/messages/odometry"}
   wsPoses:
     address: /api/v1/ws/poses
     title: WebSocket pose stream
@@ -173,6 +204,16 @@ operations:
     channel: {$ref: "#/channels/status"}
     messages: [{$ref: "#/channels/status/messages/status"}]
     bindings: {mqtt: {qos: 1, retain: true, bindingVersion: 0.2.0}}
+  sendInitResult:
+    action: send
+    channel: {$ref: "#/channels/actions"}
+    messages: [{$ref: "#/channels/actions/messages/initResult"}]
+    bindings: {mqtt: {qos: 1, retain: false, bindingVersion: 0.2.0}}
+  receiveOdometry:
+    action: receive
+    channel: {$ref: "#/channels/odometry"}
+    messages: [{$ref: "#/channels/odometry/messages/odometry"}]
+    bindings: {mqtt: {qos: 0, bindingVersion: 0.2.0}}
   streamPoses:
     action: send
     channel: {$ref: "#/channels/wsPoses"}
@@ -224,7 +265,9 @@ components:
                   - {key: mapId, value: hall-a}
                   - {key: lastNodeId, value: n3}
         - name: mapLifecycle
-          summary: 3.0 download, enable and initialize in one message (run in order).
+          summary: |
+            3.0 download, enable and initialize in one message: map actions run in order, and
+            an initialization naming a mapId waits for them.
           payload:
             headerId: 18
             timestamp: "2026-12-13T08:00:01.000Z"
@@ -290,14 +333,79 @@ components:
             matched_ratio: 0.93
             latency_ms: 1.8
             device: {x: 1.236, y: -0.498, theta: 0.1231, reflectors_used: 4}
+    odometry:
+      name: odometry
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/odometry"}
+      examples:
+        - name: velocity
+          payload: {stamp: 1234567, vx: 0.8, vy: 0.0, omega: 0.05}
+        - name: batch
+          payload:
+            samples:
+              - {stamp: 1234567, x: 12.31, y: -0.42, theta: 0.61}
+              - {stamp: "2026-01-05T10:00:00.125Z", x: 12.35, y: -0.42, theta: 0.612}
     status:
       name: status
       contentType: text/plain
       payload:
         type: string
-        enum: [online, offline]
+        enum: [online, stale, offline]
+    initResult:
+      name: initResult
+      contentType: application/json
+      payload: {$ref: "#/components/schemas/initResult"}
 
   schemas:
+    initResult:
+      type: object
+      required: [sensor, action_id, action_type, result, reason, stamp]
+      additionalProperties: false
+      properties:
+        sensor: {type: string}
+        action_id: {type: string}
+        action_type: {type: string, enum: [initPosition, initializePosition]}
+        result: {type: string, enum: [accepted, rejected, failed, confirmed, overridden, unconfirmed]}
+        reason: {type: string}
+        stamp: {type: string, description: UTC ISO 8601 with milliseconds and `Z`.}
+        pose:
+          type: object
+          description: The given pose (accepted) or the tracked one (confirmed / overridden).
+          required: [x, y, theta]
+          properties: {x: {type: number}, y: {type: number}, theta: {type: number}}
+    odometrySample:
+      type: object
+      additionalProperties: false
+      required: [stamp]
+      description: |
+        A stamp and either a velocity `vx, vy, omega` (vehicle frame; `vy` defaults to 0) or a
+        cumulative odometry pose `x, y, theta` (the odometry's own frame), not both.
+      properties:
+        stamp:
+          oneOf:
+            - {type: integer, minimum: 0, maximum: 4294967295, description: ms of the sensor clock.}
+            - {type: string, format: date-time, description: "ISO 8601 (UTC when no offset)."}
+        vx: {type: number, description: Forward speed (m/s).}
+        vy: {type: number, description: Leftward speed (m/s).}
+        omega: {type: number, description: Yaw rate, counter-clockwise (rad/s).}
+        x: {type: number, description: Odometry x (m).}
+        y: {type: number, description: Odometry y (m).}
+        theta: {type: number, description: Odometry heading (rad).}
+      oneOf:
+        - {required: [vx, omega], not: {anyOf: [{required: [x]}, {required: [y]}, {required: [theta]}]}}
+        - {required: [x, y, theta], not: {anyOf: [{required: [vx]}, {required: [vy]}, {required: [omega]}]}}
+    odometry:
+      oneOf:
+        - {$ref: "#/components/schemas/odometrySample"}
+        - type: object
+          additionalProperties: false
+          required: [samples]
+          properties:
+            samples:
+              type: array
+              minItems: 1
+              maxItems: 1000
+              items: {$ref: "#/components/schemas/odometrySample"}
     header:
       type: object
       required: [headerId, timestamp, version, manufacturer, serialNumber]
@@ -363,7 +471,8 @@ components:
         actionId: {type: string}
         actionType:
           type: string
-          enum: [initPosition, initializePosition, downloadMap, enableMap, deleteMap]
+          enum: [initPosition, initializePosition, downloadMap, enableMap, deleteMap,
+                 stateRequest, clearInstantActions]
         actionStatus:
           type: string
           enum: [INITIALIZING, RUNNING, FINISHED, FAILED]
@@ -442,7 +551,10 @@ components:
             properties:
               actionType:
                 type: string
-                description: "`initPosition`, `initializePosition`, `downloadMap`, `enableMap`, `deleteMap`; others are ignored."
+                description: |
+                  `initPosition`, `initializePosition`, `downloadMap`, `enableMap`, `deleteMap`;
+                  with `mqtt.publish.state` also `stateRequest` (a state now) and
+                  `clearInstantActions` (drops FINISHED / FAILED states); others are ignored.
               actionId: {type: string}
               blockingType: {type: string, enum: [NONE, SOFT, HARD]}
               actionParameters:

@@ -186,6 +186,10 @@ def create_app(
         version=__version__,
         description="Room localization for NAV-350 vehicles: poses, rooms, surveys.",
         lifespan=lifespan,
+        # /docs is served below from packaged assets: the default pulls Swagger UI from a CDN
+        # and is blank on a site network without internet. ReDoc has no packaged assets.
+        docs_url=None,
+        redoc_url=None,
         responses={
             401: {"model": _error_model(), "description": "Missing or unknown bearer token"},
             403: {"model": _error_model(), "description": "The token's role may not do this"},
@@ -264,6 +268,7 @@ def create_app(
         return FileResponse(STATIC / "index.html", media_type="text/html")
 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    _mount_swagger_ui(app)
 
     if settings.http.cors_origins:
         app.add_middleware(
@@ -277,7 +282,62 @@ def create_app(
 
     app.add_middleware(BrowserGuard, settings=settings)
     app.add_middleware(PosesFastPath, fastapi_app=app)
+
+    default_openapi = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            _document_validation_errors(default_openapi())
+        return app.openapi_schema  # type: ignore[return-value]
+
+    app.openapi = openapi  # type: ignore[method-assign]
     return app
+
+
+def _mount_swagger_ui(app: FastAPI) -> None:
+    """``/docs``: Swagger UI from the ``swagger-ui-bundle`` package, no CDN."""
+    from fastapi.openapi.docs import get_swagger_ui_html
+    from swagger_ui_bundle import swagger_ui_path
+
+    app.mount("/docs/assets", StaticFiles(directory=swagger_ui_path), name="swagger-ui")
+
+    @app.get("/docs", include_in_schema=False)
+    async def swagger_ui() -> Response:
+        return get_swagger_ui_html(
+            openapi_url=app.openapi_url or "/openapi.json",
+            title=f"{app.title} API",
+            swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+            swagger_css_url="/docs/assets/swagger-ui.css",
+            swagger_favicon_url="/docs/assets/favicon-32x32.png",
+        )
+
+
+def _document_validation_errors(doc: dict[str, Any]) -> None:
+    """Request validation errors are answered as ``ErrorOut`` (see ``_validation``), not as
+    FastAPI's default ``HTTPValidationError`` list, and an unreadable body as a 400 ``ErrorOut``:
+    say so in the document."""
+    ref = {"$ref": "#/components/schemas/ErrorOut"}
+    for ops in doc.get("paths", {}).values():
+        for op in ops.values():
+            if "requestBody" in op and "400" not in op["responses"]:
+                # A body FastAPI cannot even read (not JSON, not UTF-8) is a 400 before any
+                # validation.
+                op["responses"]["400"] = {
+                    "description": "The body could not be parsed",
+                    "content": {"application/json": {"schema": dict(ref)}},
+                }
+            r422 = op.get("responses", {}).get("422")
+            if r422 is None:
+                continue
+            content = r422.setdefault("content", {}).setdefault("application/json", {})
+            if content.get("schema") == {"$ref": "#/components/schemas/HTTPValidationError"}:
+                content["schema"] = ref
+                r422["description"] = "Invalid request; `detail` names the parameter"
+    schemas = doc.get("components", {}).get("schemas", {})
+    blob = json.dumps(doc.get("paths", {}))
+    if "HTTPValidationError" not in blob:
+        schemas.pop("HTTPValidationError", None)
+        schemas.pop("ValidationError", None)
 
 
 def _error_model() -> Any:

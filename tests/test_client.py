@@ -85,3 +85,27 @@ async def test_client_lists_and_cancels_a_survey_and_pages_history(client: Any) 
         later += page
     seqs = [m["seq"] for m in first + later]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+
+
+async def test_client_feeds_odometry(client: Any) -> None:
+    mod = _client_module()
+    await wait_for(lambda: _call_pose_ready(client), 60)
+    ts = (await _call(client.pose, "demo"))["sensor_ts_ms"]
+    got = await _call(client.feed_odometry, "demo", [
+        {"stamp": ts, "vx": 0.5, "omega": 0.0},
+        {"stamp": ts + 20, "vx": 0.5, "omega": 0.0},
+        {"stamp": ts + 10, "vx": 0.5, "omega": 0.0},  # went back
+    ])
+    assert got["accepted"] == 2 and got["results"][:2] == [None, None]
+    assert got["rejected"] == {"stamp went back": 1}
+    with pytest.raises(mod.RoomposeHTTPError) as err:
+        await _call(client.feed_odometry, "demo", [])
+    assert err.value.status == 422
+
+
+async def _call_pose_ready(client: Any) -> bool:
+    try:
+        await _call(client.pose, "demo")
+    except Exception:
+        return False
+    return True

@@ -89,6 +89,12 @@ class RoomposeClient:
         return self._request("POST", f"/api/v1/sensors/{urllib.parse.quote(sensor)}/initial-pose",
                              {"x": x, "y": y, "theta": theta})
 
+    def feed_odometry(self, sensor: str, samples: list[dict[str, Any]]) -> Any:
+        """Odometry samples (docs/odometry.md: ``stamp`` and ``vx, vy, omega`` or ``x, y,
+        theta``), oldest first; returns ``{accepted, rejected: {reason: n}, results}``."""
+        return self._request("POST", f"/api/v1/sensors/{urllib.parse.quote(sensor)}/odometry",
+                             {"samples": samples})
+
     # -- rooms and sensors ----------------------------------------------------------------
     def sensors(self) -> Any:
         return self._request("GET", "/api/v1/sensors")

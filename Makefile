@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 LATEST := .venv-latest
 
-.PHONY: run test test-latest system-deps lint typecheck bench openapi lock clean
+.PHONY: run test test-latest system-deps lint typecheck bench openapi lock mutate clean
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PY) -m venv $(VENV)
@@ -45,6 +45,14 @@ bench: $(STAMP)
 
 openapi: $(STAMP)
 	$(BIN)/python -m roompose.api.openapi_dump openapi/openapi.json
+
+# Mutation testing of nav350/, core/, store/ and api/auth (docs/testing.md; not part of `make test`).
+# MUTATE=nav350 (or "store api/auth") limits it; MUTATE_MINUTES caps the time (default 30).
+MUTATE ?=
+MUTATE_MINUTES ?= 30
+mutate: $(STAMP) system-deps
+	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet 'mutmut>=3.8,<4'
+	$(BIN)/python scripts/mutate.py $(MUTATE) --minutes $(MUTATE_MINUTES)
 
 # Refresh the lock after changing a dependency range in pyproject.toml.
 lock: $(STAMP)

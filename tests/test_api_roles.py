@@ -27,6 +27,10 @@ OP = {"Authorization": "Bearer op-secret"}
 VIEW = {"Authorization": "Bearer view-secret"}
 WRONG = {"Authorization": "Bearer not-a-token"}
 MUTATING = {"post", "put", "patch", "delete"}
+UNAUTHORIZED = {"error": "unauthorized", "detail": "a valid bearer token is required"}
+FORBIDDEN = {
+    "error": "forbidden", "detail": "the viewer role may not do this; an operator token is needed"
+}
 
 
 @dataclass(frozen=True)
@@ -108,13 +112,13 @@ async def test_every_mutating_route_needs_an_operator(server) -> None:
     refused: list[str] = []
     for k in CASES:
         path = k.path.format(survey=survey)
-        for who, headers, status, error in (
-            ("no token", {}, 401, "unauthorized"),
-            ("a wrong token", WRONG, 401, "unauthorized"),
-            ("a viewer", VIEW, 403, "forbidden"),
+        for who, headers, status, body in (
+            ("no token", {}, 401, UNAUTHORIZED),
+            ("a wrong token", WRONG, 401, UNAUTHORIZED),
+            ("a viewer", VIEW, 403, FORBIDDEN),
         ):
             r = await c.request(k.method, path, json=k.body, headers=headers)
-            if r.status_code != status or r.json()["error"] != error:
+            if r.status_code != status or r.json() != body:
                 refused.append(f"{k.method} {path} by {who}: {r.status_code} {r.text[:120]}")
             if await _state(c, survey) != before:
                 refused.append(f"{k.method} {path} by {who} changed the state")

@@ -11,8 +11,6 @@ from functools import cache
 
 import numpy as np
 
-from roompose.core import se2
-from roompose.core.align import paper as align
 from roompose.core.room import Room, parse_room
 from roompose.core.survey import SurveyProgress, SurveyResult, survey
 from roompose.core.types import FloatArray
@@ -57,8 +55,15 @@ def static_frames(n: int, seed: int, people: int = 0, per_pose: int = 1, scene: 
 
 
 def truth_reference(room: Room, reflector_radius: float = 0.04) -> tuple[FloatArray, FloatArray]:
-    """Dense samples of the true walls and reflector posts with their normals."""
-    wp, wn = align.sample_segments(room.segments(), 0.005)
+    """Dense samples (5 mm) of the true walls and reflector posts with their normals, sampled
+    here rather than by the aligners' own sampler."""
+    wps, wns = [], []
+    for x0, y0, x1, y1 in room.segments():
+        length = math.hypot(x1 - x0, y1 - y0)
+        t = np.linspace(0.0, 1.0, max(2, math.ceil(length / 0.005) + 1))
+        wps.append(np.column_stack([x0 + t * (x1 - x0), y0 + t * (y1 - y0)]))
+        wns.append(np.tile([-(y1 - y0) / length, (x1 - x0) / length], (len(t), 1)))
+    wp, wn = np.vstack(wps), np.vstack(wns)
     ang = np.linspace(0.0, 2.0 * math.pi, 64, endpoint=False)
     parts_p, parts_n = [wp], [wn]
     for lm in room.reflectors():
@@ -69,14 +74,33 @@ def truth_reference(room: Room, reflector_radius: float = 0.04) -> tuple[FloatAr
 
 
 def rms_to_truth(points: FloatArray, room: Room) -> tuple[float, FloatArray]:
-    """RMS distance of reference points to the true room after a rigid (SE(2)) fit."""
+    """RMS distance of reference points to the true room after a rigid (SE(2)) fit.
+
+    The fit is a textbook trimmed ICP (nearest true sample by k-d tree, closed-form Kabsch/SVD
+    step, inlier gate shrinking from 30 cm to 5 cm), independent of the project's own
+    aligners, so the survey is not graded by the code it is built with. Returns (rms, fit)
+    with ``fit`` = (x, y, theta) mapping survey coordinates onto the true room.
+    """
     from scipy.spatial import cKDTree
 
-    tp, tn = truth_reference(room)
-    field = align.build_field(tp, tn, res=0.01)
-    pose, _, _ = align.gauss_newton(field, points, np.zeros(3), iters=20, caps=(0.3, 0.1, 0.05))
-    d, _ = cKDTree(tp).query(se2.transform_points(pose, points))
-    return float(np.sqrt(np.mean(d * d))), pose
+    tp, _ = truth_reference(room)
+    tree = cKDTree(tp)
+    pts = np.asarray(points, dtype=np.float64)
+    rot, trans = np.eye(2), np.zeros(2)
+    for gate in np.geomspace(0.3, 0.05, 30):
+        cur = pts @ rot.T + trans
+        d, idx = tree.query(cur)
+        use = d < gate
+        if use.sum() < 3:
+            break
+        a, b = cur[use], tp[idx[use]]
+        ca, cb = a.mean(axis=0), b.mean(axis=0)
+        u, _, vt = np.linalg.svd((a - ca).T @ (b - cb))
+        r = vt.T @ np.diag([1.0, np.sign(np.linalg.det(vt.T @ u.T))]) @ u.T
+        rot, trans = r @ rot, r @ (trans - ca) + cb
+    d, _ = tree.query(pts @ rot.T + trans)
+    fit = np.array([trans[0], trans[1], math.atan2(rot[1, 0], rot[0, 0])])
+    return float(np.sqrt(np.mean(d * d))), fit
 
 
 def pose_error(est: FloatArray, truth: FloatArray) -> FloatArray:

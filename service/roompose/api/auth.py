@@ -36,13 +36,20 @@ def _check(tokens: dict[str, str], token: str | None, need: Role) -> None:
         raise HTTPException(403, f"the {role} role may not do this; an {need} token is needed")
 
 
+def authorize(request: Request, cred: HTTPAuthorizationCredentials | None, need: Role) -> None:
+    """The role check of one request (raises 401 / 403)."""
+    _check(request.app.state.settings.auth.tokens, cred.credentials if cred else None, need)
+
+
 def requires(need: Role) -> Any:
+    # Runs once, at import, to build the route dependencies: keep the logic in authorize(),
+    # which runs per request (and so can be mutation-tested).
     async def dep(
         request: Request, cred: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
     ) -> None:
-        _check(request.app.state.settings.auth.tokens, cred.credentials if cred else None, need)
+        authorize(request, cred, need)  # pragma: no mutate
 
-    return Depends(dep)
+    return Depends(dep)  # pragma: no mutate
 
 
 def ws_allowed(ws: WebSocket) -> bool:

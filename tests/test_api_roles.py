@@ -27,6 +27,10 @@ OP = {"Authorization": "Bearer op-secret"}
 VIEW = {"Authorization": "Bearer view-secret"}
 WRONG = {"Authorization": "Bearer not-a-token"}
 MUTATING = {"post", "put", "patch", "delete"}
+UNAUTHORIZED = {"error": "unauthorized", "detail": "a valid bearer token is required"}
+FORBIDDEN = {
+    "error": "forbidden", "detail": "the viewer role may not do this; an operator token is needed"
+}
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,8 @@ CASES = (
          {"room_id": "roles"}, 200),
     Case("POST", "/api/v1/sensors/{sensor_id}/initial-pose", "/api/v1/sensors/ghost/initial-pose",
          {"x": 0.5, "y": -0.25, "theta": 0.1}, 200),
+    Case("POST", "/api/v1/sensors/{sensor_id}/odometry", "/api/v1/sensors/ghost/odometry",
+         {"stamp": 5, "vx": 0.1, "omega": 0.0}, 200),
     Case("POST", "/api/v1/surveys/{survey_id}/finish", "/api/v1/surveys/{survey}/finish", None, 409),
     Case("POST", "/api/v1/surveys/{survey_id}/cancel", "/api/v1/surveys/{survey}/cancel", None, 200),
     Case("POST", "/api/v1/surveys", "/api/v1/surveys", {"sensor": "ghost", "name": "again"}, 201),
@@ -108,13 +114,13 @@ async def test_every_mutating_route_needs_an_operator(server) -> None:
     refused: list[str] = []
     for k in CASES:
         path = k.path.format(survey=survey)
-        for who, headers, status, error in (
-            ("no token", {}, 401, "unauthorized"),
-            ("a wrong token", WRONG, 401, "unauthorized"),
-            ("a viewer", VIEW, 403, "forbidden"),
+        for who, headers, status, body in (
+            ("no token", {}, 401, UNAUTHORIZED),
+            ("a wrong token", WRONG, 401, UNAUTHORIZED),
+            ("a viewer", VIEW, 403, FORBIDDEN),
         ):
             r = await c.request(k.method, path, json=k.body, headers=headers)
-            if r.status_code != status or r.json()["error"] != error:
+            if r.status_code != status or r.json() != body:
                 refused.append(f"{k.method} {path} by {who}: {r.status_code} {r.text[:120]}")
             if await _state(c, survey) != before:
                 refused.append(f"{k.method} {path} by {who} changed the state")

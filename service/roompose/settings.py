@@ -39,6 +39,11 @@ class HttpSettings(_Strict):
         default_factory=list,
         description="Origins allowed by CORS (e.g. `https://ops.example.com`); empty = CORS off.",
     )
+    allowed_hosts: list[str] = Field(
+        default_factory=list,
+        description="Extra names clients may use in `Host` without tokens (besides `http.host` "
+        "and the loopback names); other names get 421 (DNS-rebinding guard).",
+    )
     max_upload_bytes: int = Field(
         default=16 * 1024 * 1024,
         ge=1024,
@@ -132,6 +137,19 @@ class PipelineSettings(_Strict):
         ge=10,
         le=100_000,
         description="Frames a survey records at most (4800 = 10 minutes at 8 Hz, about 55 MB).",
+    )
+    worker_deadline_s: float = Field(
+        default=2.0,
+        gt=0,
+        le=60,
+        description="A worker call (one frame) that takes longer means the worker is hung: it "
+        "is killed and replaced and its sensors move to the other workers.",
+    )
+    builder_deadline_s: float = Field(
+        default=600.0,
+        gt=0,
+        description="A survey build that sends nothing (progress or result) for this long is "
+        "killed and the survey fails.",
     )
 
 

@@ -35,14 +35,21 @@ from roompose.errors import RoomposeError
 from roompose.mqtt import actions as A
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
+from roompose.mqtt.initresults import InitResult, InitWatch
 from roompose.mqtt.mapactions import MapActionRunner, MapHandler
 from roompose.mqtt.vda import VdaVehicle
+from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
 from roompose.runtime.bus import PoseBus
 
 log = logging.getLogger("roompose.mqtt")
 
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
+OdometryHandler = Callable[[str, list[OdometryInput]], OdometryFeedResult]
+#: ``online`` (fresh poses), ``stale`` (connected, no recent pose) or ``offline`` (no session).
+SensorHealth = Callable[[str], str]
+#: How often sensor health is checked for the status topic (seconds).
+HEALTH_POLL_S = 0.25
 
 #: Repeated identical connection errors are logged at most this often (seconds).
 LOG_REPEAT_S = 30.0
@@ -126,6 +133,8 @@ class MqttBridge:
     ``on_init_position(sensor, init)`` is awaited for each ``initPosition`` action; raising
     (anything) marks the action FAILED. ``mapId`` is the pose message's ``room_id``;
     ``room_id_for(sensor)`` (the active room reference) fills in when a message has none.
+    ``on_odometry(sensor, samples)`` (the service's odometry port) takes the samples of each
+    ``roompose/{sensor}/odometry`` message; a malformed one is counted and logged.
     """
 
     def __init__(
@@ -136,7 +145,9 @@ class MqttBridge:
         on_init_position: InitPositionHandler | None = None,
         room_id_for: RoomIdFor | None = None,
         *,
+        on_odometry: OdometryHandler | None = None,
         maps: MapHandler | None = None,
+        sensor_health: SensorHealth | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
@@ -159,6 +170,17 @@ class MqttBridge:
         self.map_runner = MapActionRunner(maps, self._after_map_action)
         self.on_init_position = on_init_position
         self.room_id_for = room_id_for
+        self.on_odometry = on_odometry
+        self.sensor_health = sensor_health
+        self._health: dict[str, str] = {}
+        self.init_watch = InitWatch()
+        self._action_results = 0
+        self._odometry_topic: dict[str, str] = {
+            f"{settings.roompose_prefix}/{s}/odometry": s for s in self.identities
+        }
+        self.odometry_messages = 0
+        self.odometry_malformed = 0
+        self._odometry_error_logged = -math.inf
         self._clock = clock
         self._outbox = _Outbox(settings.queue_size)
         self._header_ids: dict[str, int] = {}
@@ -212,6 +234,8 @@ class MqttBridge:
             "malformed": self.malformed,
             "init_positions": self.init_positions,
             "init_failures": self.init_failures,
+            "odometry_messages": self.odometry_messages,
+            "odometry_malformed": self.odometry_malformed,
             "will_holders_connected": dict(self._holders_connected),
             "map_actions": self.map_runner.actions,
             "map_failures": self.map_runner.failures,
@@ -228,8 +252,10 @@ class MqttBridge:
                 tg.create_task(self._link(wills[0] if wills else None, primary=True))
                 for w in wills[1:]:
                     tg.create_task(self._link(w, primary=False))
-                if self.map_runner.enabled:
+                if self.map_runner.enabled and self.settings.publish.state:
                     tg.create_task(self._refresh_maps_forever())
+                if self.sensor_health is not None:
+                    tg.create_task(self._watch_health())
         finally:
             sub.close()
             for t in list(self._tasks):
@@ -273,6 +299,9 @@ class MqttBridge:
         pub = self.settings.publish
         now_mono = time.monotonic()
         error_changed = vehicle.note_pose(msg)
+        decided = self.init_watch.on_pose(msg, now=self._clock())
+        if decided is not None:
+            self._init_result(decided)
         if pub.pose:
             self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
         if pub.visualization:
@@ -324,7 +353,9 @@ class MqttBridge:
         """(topic, payload) of a will: online / offline, or (``online`` None) the will itself."""
         sensor, kind = will
         if kind == "status":
-            return self.topics[sensor].status, P.STATUS_ONLINE if online else P.STATUS_OFFLINE
+            # (re)connecting says the sensor's current health, not a blanket online
+            health = self._health.get(sensor, "online").encode()
+            return self.topics[sensor].status, health if online else P.STATUS_OFFLINE
         vehicle = self.vehicles[sensor]
         topic = self.topics[sensor].connection
         state = (
@@ -455,6 +486,9 @@ class MqttBridge:
         if self.settings.publish.instant_actions:
             for topic in self._actions_topic:
                 await client.subscribe(topic, qos=1)
+        if self.on_odometry is not None:
+            for topic in self._odometry_topic:
+                await client.subscribe(topic, qos=0)  # a stream: a lost sample is superseded
         reader = asyncio.create_task(self._read(client))
         sender = asyncio.create_task(self._send(client))
         try:
@@ -497,7 +531,12 @@ class MqttBridge:
     async def _read(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
             self.received += 1
-            sensor = self._actions_topic.get(str(message.topic))
+            topic = str(message.topic)
+            odom_sensor = self._odometry_topic.get(topic)
+            if odom_sensor is not None:
+                self._odometry(odom_sensor, message.payload)
+                continue
+            sensor = self._actions_topic.get(topic)
             if sensor is None:
                 continue
             raw = message.payload
@@ -525,14 +564,27 @@ class MqttBridge:
                     self._record_action(
                         sensor, P.ActionState(action.action_id, "FAILED", action.reason, kind)
                     )
+                    if kind == vehicle.init_type:
+                        self._init_result(InitResult(
+                            sensor, action.action_id, kind, "rejected", action.reason))
+                    continue
+                if isinstance(action, A.StateAction):
+                    self._state_action(vehicle, action)
                     continue
                 if isinstance(action, A.MapAction):
                     coro: Coroutine[Any, Any, None] = self.map_runner.run(vehicle, action)
+                elif action.map_id:
+                    coro = self._apply_after_maps(sensor, action)
                 else:
                     coro = self._apply(sensor, action)
                 task = asyncio.create_task(coro)
                 self._tasks.add(task)
                 task.add_done_callback(self._tasks.discard)
+
+    async def _apply_after_maps(self, sensor: str, init: P.InitPosition) -> None:
+        # It names a map: let the map actions received before it (download, enable) finish.
+        async with self.map_runner.lock(sensor):
+            await self._apply(sensor, init)
 
     async def _apply(self, sensor: str, init: P.InitPosition) -> None:
         self.init_positions += 1
@@ -554,7 +606,13 @@ class MqttBridge:
             reason = str(exc) if isinstance(exc, RoomposeError) else f"{type(exc).__name__}: {exc}"
             log.warning("MQTT: initPosition for %s failed: %s", sensor, reason)
             self._record_action(sensor, P.ActionState(init.action_id, "FAILED", reason, kind))
+            self._init_result(InitResult(sensor, init.action_id, kind, "failed", reason))
             return
+        now = self._clock()
+        self.init_watch.accepted(sensor, init.action_id, kind, init.x, init.y, init.theta,
+                                 now=now, now_iso=P.iso_utc_ms(now))
+        self._init_result(InitResult(sensor, init.action_id, kind, "accepted", "",
+                                     init.x, init.y, init.theta))
         if init.last_node_id:
             self.vehicles[sensor].last_node = init.last_node_id
         # an initPosition with a mapId may have switched the active map: the FINISHED state
@@ -562,10 +620,79 @@ class MqttBridge:
         await self.map_runner.refresh(self.vehicles[sensor])
         self._record_action(sensor, P.ActionState(init.action_id, "FINISHED", "", kind))
 
+    def _init_result(self, res: InitResult) -> None:
+        """``{prefix}/{sensor}/actions``: every outcome, none superseded by the next."""
+        if not self.settings.publish.actions:
+            return
+        self._action_results += 1
+        topic = f"{self.settings.roompose_prefix}/{res.sensor}/actions"
+        payload = P.dumps(res.as_dict(P.iso_utc_ms(self._clock())))
+        self._outbox.put(f"{topic}\x00{self._action_results}", _Out(payload, qos=1, topic=topic))
+
+    async def _watch_health(self) -> None:
+        """A sensor that stops delivering poses: retained ``stale`` / ``offline`` status, and
+        the last pose once more as ``stale`` so visualization says positionInitialized false
+        (before, the last message stayed initialized and the status ``online``)."""
+        assert self.sensor_health is not None
+        while True:
+            for sensor in list(self.vehicles):
+                health = self.sensor_health(sensor)
+                if health == self._health.get(sensor, "online"):
+                    continue
+                self._health[sensor] = health
+                if self.settings.publish.status:
+                    self._outbox.put(
+                        self.topics[sensor].status, _Out(health.encode(), qos=1, retain=True)
+                    )
+                last = self.vehicles[sensor].last_pose
+                if health != "online" and last is not None:
+                    self._last_vis.pop(sensor, None)  # not throttled: it is the news
+                    self._enqueue_pose({**last, "status": "stale", "reason": f"sensor {health}"})
+            await asyncio.sleep(HEALTH_POLL_S)
+
+    def _odometry(self, sensor: str, raw: Any) -> None:
+        """One odometry message to the port; never raises (a bad payload is counted)."""
+        self.odometry_messages += 1
+        data = raw if isinstance(raw, bytes | str) else b""
+        try:
+            samples = parse_odometry_json(data)
+        except ValueError as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("malformed odometry for %s skipped: %s", sensor, describe_error(exc))
+            return
+        if self.on_odometry is None:
+            return
+        try:
+            res = self.on_odometry(sensor, samples)
+        except Exception as exc:
+            self.odometry_malformed += 1
+            self._log_odometry("odometry for %s failed: %s", sensor, str(exc))
+            return
+        if res.rejected:
+            self._log_odometry("odometry for %s: rejected %s", sensor, str(res.rejected))
+
+    def _log_odometry(self, fmt: str, sensor: str, what: str) -> None:
+        # Odometry streams at tens of Hz: one warning per LOG_REPEAT_S, the rest in counters.
+        now = time.monotonic()
+        if now - self._odometry_error_logged > LOG_REPEAT_S:
+            self._odometry_error_logged = now
+            log.warning("MQTT: " + fmt, sensor, what)
+
     def _record_action(self, sensor: str, st: P.ActionState) -> None:
         self.vehicles[sensor].record(st)
         if self.settings.publish.state:
             self._enqueue_state(sensor, keep=True)
+
+    def _state_action(self, vehicle: VdaVehicle, action: A.StateAction) -> None:
+        # Only where roompose is the adapter: otherwise they are the vehicle adapter's.
+        if not self.settings.publish.state:
+            return
+        if action.action_type == "clearInstantActions":
+            vehicle.clear_finished()
+        # FINISHED with the state that carries it: "the state has been communicated"
+        self._record_action(
+            vehicle.sensor, P.ActionState(action.action_id, "FINISHED", "", action.action_type)
+        )
 
     # --- maps -------------------------------------------------------------------------
 
@@ -580,4 +707,4 @@ class MqttBridge:
             await asyncio.sleep(MAPS_REFRESH_S)
 
 
-__all__ = ["InitPositionHandler", "MqttBridge"]
+__all__ = ["InitPositionHandler", "MqttBridge", "OdometryHandler"]

@@ -76,8 +76,13 @@ class MqttPublishers(BaseModel):
     )
     status: bool = Field(
         default=True,
-        description="Publish retained `online` / `offline` on `roompose/{sensor}/status` "
-        "(with a last will `offline`).",
+        description="Publish retained `online` / `stale` / `offline` on "
+        "`roompose/{sensor}/status` (with a last will `offline`).",
+    )
+    actions: bool = Field(
+        default=True,
+        description="Publish each `initPosition` outcome (accepted, rejected, failed, "
+        "confirmed, overridden, unconfirmed) on `roompose/{sensor}/actions`.",
     )
     state: bool = Field(
         default=False,
@@ -169,6 +174,12 @@ class MqttSettings(BaseModel):
         default="3.0.0",
         pattern=r"^3\.\d+\.\d+$",
         description="VDA 5050 protocol version written into 3.0 message headers.",
+    )
+    map_id_with_version: bool = Field(
+        default=True,
+        description="VDA 5050 2.1 `agvPosition.mapId` as the room reference `ID@VERSION` "
+        "(true) or the room id alone (false: for a master control configured with `hall-a`; "
+        "the version is in `state.maps`). 3.0 messages always carry the id alone.",
     )
     localized_max_std_m: float = Field(
         default=0.1,

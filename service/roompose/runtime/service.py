@@ -17,6 +17,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from roompose.errors import Conflict, InputError, NotFound
+from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import (
@@ -63,7 +64,9 @@ class Service:
         self.store = RoomStore(settings.database.url)
         self.bus = PoseBus()
         self.metrics = Metrics()
-        self.pool = WorkerPool(settings.effective_workers())
+        self.pool = WorkerPool(
+            settings.effective_workers(), call_deadline_s=settings.pipeline.worker_deadline_s
+        )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
         self.mqtt: Any = None
@@ -97,7 +100,10 @@ class Service:
                     source_factory=self.source_factory,
                 )
             self.surveys = SurveyManager(
-                self.store, self.pipelines, self.settings.pipeline.survey_max_frames
+                self.store,
+                self.pipelines,
+                self.settings.pipeline.survey_max_frames,
+                builder_deadline_s=self.settings.pipeline.builder_deadline_s,
             )
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
@@ -191,8 +197,12 @@ class Service:
     async def _housekeeping(self) -> None:
         every = self.settings.pipeline.save_pose_every_s
         next_save = time.monotonic() + every
+        next_probe = time.monotonic() + 1.0
         while True:
             await asyncio.sleep(0.2)
+            if time.monotonic() >= next_probe:
+                next_probe = time.monotonic() + 1.0
+                await self.store.check()
             if self.surveys is not None:
                 self.surveys.watch()
             if time.monotonic() >= next_save:
@@ -222,9 +232,23 @@ class Service:
             {p.id: p.cfg.vda5050 for p in self.pipelines.values()},
             on_init_position=self._mqtt_init_position,
             room_id_for=self._room_ref,
+            on_odometry=self.feed_odometry,
             maps=MapDistribution(self),
+            sensor_health=self.sensor_health,
         )
         await self.mqtt.run()
+
+    def sensor_health(self, sensor: str) -> str:
+        """``online`` / ``stale`` (connected, no pose for ``stale_after_s``) / ``offline``
+        (no device session). ``online`` until the sensor's first pose: nothing to retract."""
+        p = self.pipelines.get(sensor)
+        if p is None or p.latest is None:
+            return "online"
+        if not p.connected():
+            return "offline"
+        if time.monotonic() - p.latest_mono > self.settings.pipeline.stale_after_s:
+            return "stale"
+        return "online"
 
     def _room_ref(self, sensor: str) -> str | None:
         p = self.pipelines.get(sensor)
@@ -264,6 +288,13 @@ class Service:
         if not await p.set_initial_pose(x, y, theta, sigma_xy, sigma_theta):
             raise InputError(f"sensor {sensor!r} could not take the initial pose")
 
+    def feed_odometry(self, sensor: str, samples: list[OdometryInput]) -> OdometryFeedResult:
+        """The odometry port (REST and MQTT): samples into the sensor's buffer; never blocks.
+
+        Raises NotFound for an unknown sensor; bad samples are counted rejections, not errors.
+        """
+        return self.pipeline(sensor).feed_odometry(samples)
+
     def snapshot(self) -> dict[str, Any]:
         return {
             "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
@@ -279,9 +310,11 @@ class Service:
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
             ok = ok and r
+        store = {"ready": self.store.healthy, "reason": self.store.health_reason}
+        ok = ok and self.store.healthy
         mqtt = None
         if self.settings.mqtt is not None:
             st = self.mqtt.status() if self.mqtt is not None else {"connected": False}
             mqtt = {"connected": bool(st.get("connected")), "last_error": st.get("last_error")}
             ok = ok and bool(mqtt["connected"])
-        return {"ready": ok, "sensors": checks, "mqtt": mqtt}
+        return {"ready": ok, "sensors": checks, "mqtt": mqtt, "store": store}

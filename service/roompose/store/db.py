@@ -9,8 +9,10 @@ from __future__ import annotations
 import asyncio
 import hashlib
 import json
+import logging
 import re
 import secrets
+import unicodedata
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -18,7 +20,7 @@ from typing import Any
 
 from sqlalchemy import delete, event, func, insert, select, update
 from sqlalchemy.engine import make_url
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.ext.asyncio import AsyncConnection, AsyncEngine, create_async_engine
 
 from roompose.core.room import Room, parse_room, room_to_doc
@@ -28,10 +30,28 @@ from roompose.store.cache import RoomCache
 
 SURVEY_STATES = ("recording", "building", "done", "failed", "cancelled")
 _SLUG = re.compile(r"[^a-z0-9_.-]+")
+MAX_VERSION = 2**31 - 1
+
+
+log = logging.getLogger("roompose.store")
+
+
+def one_line(exc: BaseException) -> str:
+    """A driver error as one short line (SQLAlchemy appends SQL and a help link)."""
+    text = " ".join(str(getattr(exc, "orig", None) or exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {text[:200]}"
 
 
 class StoreError(RoomposeError):
     """The database is unusable (wrong schema version, unreachable)."""
+
+
+def _survey_record(m: Any) -> SurveyRecord:
+    return SurveyRecord(
+        m["id"], m["sensor"], m["name"], m["state"], int(m["frames"]), float(m["coverage"]),
+        float(m["progress"]), m["room_id"], m["error"],
+        _aware(m["created"]) or now_utc(), _aware(m["updated"]) or now_utc(),
+    )
 
 
 def now_utc() -> datetime:
@@ -46,9 +66,18 @@ def _aware(d: datetime | None) -> datetime | None:
 
 
 def room_slug(name: str) -> str:
-    """The room id a document's name maps to (``Hall A`` → ``hall-a``)."""
-    slug = _SLUG.sub("-", name.strip().lower()).strip("-.")
-    return slug[:120] or "room"
+    """The room id a document's name maps to (``Hall A`` → ``hall-a``, ``Café`` → ``cafe``).
+
+    Accents are folded to ASCII. A name with nothing left after that (``房间``, ``🏭``) gets
+    ``room-`` and a digest of the name, so two such names never share an id; a name whose
+    slug is already taken by a differently named room is refused by :meth:`RoomStore.put_room`.
+    """
+    folded = unicodedata.normalize("NFKD", name.strip()).encode("ascii", "ignore").decode()
+    slug = _SLUG.sub("-", folded.lower()).strip("-.")[:120]
+    if not slug or not any(c.isalnum() for c in slug):
+        digest = hashlib.sha256(name.strip().encode("utf-8", "surrogatepass")).hexdigest()[:12]
+        return f"room-{digest}"
+    return slug
 
 
 def canonical_checksum(doc: dict[str, Any]) -> str:
@@ -60,10 +89,43 @@ def split_room_ref(ref: str) -> tuple[str, int | None]:
     """``hall-a`` → (hall-a, None = latest); ``hall-a@3`` → (hall-a, 3)."""
     if "@" in ref:
         rid, _, ver = ref.rpartition("@")
-        if ver.isdigit():
+        # Versions are 32-bit in the store; a longer number is a bad reference, not a 500.
+        if ver.isascii() and ver.isdigit() and len(ver) <= 10 and 1 <= int(ver) <= MAX_VERSION:
             return rid, int(ver)
-        raise InputError(f"bad room reference {ref!r}; use ID or ID@VERSION")
+        raise InputError(f"bad room reference {ref!r}; use ID or ID@VERSION (1..{MAX_VERSION})")
     return ref, None
+
+
+#: Documents with more numbers than this are validated in a thread, so a large upload does
+#: not hold the event loop (small ones are faster inline than a thread hop).
+_INLINE_VALUES = 2_000
+
+
+def _validate_sync(doc: Any) -> tuple[Room, dict[str, Any], str]:
+    room = parse_room(doc)
+    norm = room_to_doc(room)
+    return room, norm, canonical_checksum(norm)
+
+
+def _size_hint(doc: Any) -> int:
+    if not isinstance(doc, dict):
+        return 0
+    n = 0
+    walls = doc.get("walls")
+    for w in walls[:10_000] if isinstance(walls, list) else ():
+        v = w.get("polyline") if isinstance(w, dict) else w
+        n += len(v) if isinstance(v, list) else 1
+    pts = doc.get("points")
+    n += len(pts) if isinstance(pts, list) else 0
+    # Free-form parts are walked value by value; their size is unknown without walking them.
+    return n + (_INLINE_VALUES if doc.get("meta") or doc.get("corner_model") else 0)
+
+
+async def validate_room_doc(doc: Any) -> tuple[Room, dict[str, Any], str]:
+    """Parse, normalise and checksum a room document; off the event loop when it is large."""
+    if _size_hint(doc) > _INLINE_VALUES:
+        return await asyncio.to_thread(_validate_sync, doc)
+    return _validate_sync(doc)
 
 
 @dataclass(frozen=True, slots=True)
@@ -115,6 +177,8 @@ class RoomStore:
         # Version numbering is read-then-write: serialise it within this process (SQLite has
         # no row locks); across processes the primary key catches collisions (retry).
         self._room_lock = asyncio.Lock()
+        self.healthy = True
+        self.health_reason = "ok"
 
     # --- lifecycle ---------------------------------------------------------------------
 
@@ -151,24 +215,52 @@ class RoomStore:
 
         self._engine = engine
         try:
-            async with engine.begin() as conn:
-                await conn.run_sync(t.metadata.create_all)
-                row = (
-                    await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
-                ).first()
-                if row is None:
-                    await conn.execute(
-                        insert(t.meta).values(key="schema_version", value=str(t.SCHEMA_VERSION))
-                    )
-                elif int(row[0]) > t.SCHEMA_VERSION:
-                    raise StoreError(
-                        f"the database has schema version {row[0]}, newer than this roompose "
-                        f"({t.SCHEMA_VERSION}); upgrade roompose"
-                    )
+            await self._ensure_schema()
         except Exception:
             await engine.dispose()
             self._engine = None
             raise
+
+    async def _ensure_schema(self) -> None:
+        """Create the tables that are missing (all of them in a new or dropped database)."""
+        async with self.engine.begin() as conn:
+            await conn.run_sync(t.metadata.create_all)
+            row = (
+                await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
+            ).first()
+            if row is None:
+                await conn.execute(
+                    insert(t.meta).values(key="schema_version", value=str(t.SCHEMA_VERSION))
+                )
+            elif int(row[0]) > t.SCHEMA_VERSION:
+                raise StoreError(
+                    f"the database has schema version {row[0]}, newer than this roompose "
+                    f"({t.SCHEMA_VERSION}); upgrade roompose"
+                )
+
+    async def check(self, timeout: float = 3.0) -> bool:
+        """Probe the database for ``/readyz``; recreate the schema if the tables are gone.
+
+        Sets :attr:`healthy` and :attr:`health_reason`. Connections are re-established by the
+        pool (pre-ping), so a database that comes back is used again without a restart.
+        """
+        try:
+            async with asyncio.timeout(timeout):
+                try:
+                    async with self.engine.connect() as conn:
+                        await conn.execute(
+                            select(t.meta.c.value).where(t.meta.c.key == "schema_version")
+                        )
+                except SQLAlchemyError:
+                    # Unreachable, or reachable without our tables (dropped and recreated):
+                    # creating the schema succeeds only in the second case.
+                    await self._ensure_schema()
+                    log.warning("store: the schema was missing and has been recreated")
+            self.healthy, self.health_reason = True, "ok"
+        except Exception as exc:
+            self.healthy = False
+            self.health_reason = f"database unavailable: {one_line(exc)}"
+        return self.healthy
 
     async def close(self) -> None:
         if self._engine is not None:
@@ -202,9 +294,7 @@ class RoomStore:
 
         Raises :class:`RoomValidationError` before anything is written.
         """
-        room = parse_room(doc)
-        norm = room_to_doc(room)
-        checksum = canonical_checksum(norm)
+        room, norm, checksum = await validate_room_doc(doc)
         rid = room_id or room_slug(room.name)
         when = now_utc()
         for attempt in range(8):
@@ -217,6 +307,17 @@ class RoomStore:
                     ).first()
                     if cur is None:
                         version = 1
+                    elif room_id is None:
+                        # The id comes from the name: a different name mapping to the same id
+                        # (``Hall A`` / ``hall-a``) must not silently become its next version.
+                        held = await conn.scalar(select(t.rooms.c.name).where(t.rooms.c.id == rid))
+                        if held is not None and held != room.name:
+                            raise Conflict(
+                                f"the name {room.name!r} maps to room id {rid!r}, which the room "
+                                f"named {held!r} already uses; upload under that exact name to "
+                                "add a version, or choose a distinct name"
+                            )
+                    if cur is None:
                         await conn.execute(
                             insert(t.rooms).values(
                                 id=rid, name=room.name, version=1, created=when, updated=when
@@ -266,11 +367,9 @@ class RoomStore:
         :class:`Conflict` when that version exists already (the fleet manager deletes it first);
         the room's latest version becomes the highest one stored.
         """
-        if version < 1:
-            raise InputError(f"bad room version {version}; versions start at 1")
-        room = parse_room(doc)
-        norm = room_to_doc(room)
-        checksum = canonical_checksum(norm)
+        if not 1 <= version <= MAX_VERSION:
+            raise InputError(f"bad room version {version}; versions are 1..{MAX_VERSION}")
+        room, norm, checksum = await validate_room_doc(doc)
         when = now_utc()
         try:
             async with self._room_lock, self.engine.begin() as conn:
@@ -362,8 +461,7 @@ class RoomStore:
 
     async def ensure_room(self, doc: Any, *, room_id: str, source: str) -> StoredRoom:
         """The stored version of ``room_id`` with exactly this document, storing it if new."""
-        norm = room_to_doc(parse_room(doc))
-        checksum = canonical_checksum(norm)
+        _room, norm, checksum = await validate_room_doc(doc)
         try:
             versions = await self.room_versions(room_id)
         except NotFound:
@@ -577,12 +675,20 @@ class RoomStore:
             r = (await conn.execute(select(t.surveys).where(t.surveys.c.id == survey_id))).first()
         if r is None:
             raise NotFound(f"survey {survey_id!r} not found")
-        m = r._mapping
-        return SurveyRecord(
-            m["id"], m["sensor"], m["name"], m["state"], int(m["frames"]), float(m["coverage"]),
-            float(m["progress"]), m["room_id"], m["error"],
-            _aware(m["created"]) or now_utc(), _aware(m["updated"]) or now_utc(),
-        )
+        return _survey_record(r._mapping)
+
+    async def list_surveys(
+        self, *, sensor: str | None = None, states: tuple[str, ...] = (), limit: int = 100
+    ) -> list[SurveyRecord]:
+        """Surveys newest first, optionally of one sensor and in some states."""
+        q = select(t.surveys).order_by(t.surveys.c.created.desc(), t.surveys.c.id.desc())
+        if sensor is not None:
+            q = q.where(t.surveys.c.sensor == sensor)
+        if states:
+            q = q.where(t.surveys.c.state.in_(states))
+        async with self.engine.connect() as conn:
+            rows = (await conn.execute(q.limit(limit))).all()
+        return [_survey_record(r._mapping) for r in rows]
 
     async def abandon_open_surveys(self) -> int:
         """Surveys left recording/building by a previous run can never finish: mark them failed."""

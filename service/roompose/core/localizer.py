@@ -93,7 +93,6 @@ class LocalizerOptions:
     # A prediction looser than this (m, rad) also seeds the fit from a correlative search.
     seed_std_m: float = 0.04
     seed_std_rad: float = math.radians(4.0)
-    min_matched_drop: float = 0.8  # matched share below this x the last frame's: not confirmed
     # Without a motion model (no odometry, no clock, a gap) a pose is unique only when no other
     # pose within reach matches within this share of the points.
     rival_margin: float = 0.05
@@ -260,8 +259,7 @@ class Localizer:
         res, twist = fit
         jump = self._wrap(res.pose - pred[0])
         pstd = math.sqrt(max(float(pred[1][0, 0]), float(pred[1][1, 1])))
-        if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2])),
-                          last.matched) is not None:
+        if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2]))) is not None:
             return None
         return self._accept_fit(res, self._reloc_stamp, twist)
 
@@ -440,7 +438,7 @@ class Localizer:
                 res, joint_twist = best
                 jump = res.pose - pred
                 jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
-        self._rejected = self._validate(res, jump, pcov, pstd, pstd_th, tr.matched)
+        self._rejected = self._validate(res, jump, pcov, pstd, pstd_th)
         if self._rejected is not None:
             self._bad += 1
             return None
@@ -466,16 +464,13 @@ class Localizer:
         return self._accept_fit(res, scan.stamp_ms, tw)
 
     def _validate(self, res: gn.FitResult, jump: FloatArray, pcov: FloatArray, pstd: float,
-                  pstd_th: float, last_matched: float) -> str | None:
+                  pstd_th: float) -> str | None:
         """Why a tracking fit is not accepted (None: it is)."""
         o = self.options
         if not math.isfinite(float(res.covariance.sum())):
             return "the fit has no finite covariance"
         if res.matched_ratio < o.min_matched:
             return f"only {res.matched_ratio:.0%} of the points lie on the room"
-        if res.matched_ratio < o.min_matched_drop * last_matched:
-            # A frame that fits far worse than the last one has slid onto other structure.
-            return f"the fit matches {res.matched_ratio:.0%} of the points (last frame {last_matched:.0%})"
         if math.hypot(jump[0], jump[1]) > max(o.max_jump_xy, 3.0 * pstd) or abs(jump[2]) > max(
                 o.max_jump_theta, 3.0 * pstd_th):
             return "the fit jumped away from the prediction"

@@ -19,6 +19,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -120,7 +121,8 @@ def run_package(name: str, minutes: float, jobs: int) -> dict[str, object]:
         proc.wait(timeout=minutes * 60)
     except subprocess.TimeoutExpired:
         capped = True
-        proc.terminate()
+        # mutmut records each verdict as it comes; an interrupt stops the workers cleanly.
+        proc.send_signal(signal.SIGINT)
         try:
             proc.wait(timeout=60)
         except subprocess.TimeoutExpired:

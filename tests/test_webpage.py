@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+import numpy as np
 import pytest
 from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
 from websockets.asyncio.client import connect
@@ -116,21 +117,46 @@ async def test_operator_page_draws_live_poses_and_runs_a_survey(tmp_path: Path) 
                     return bool(n and n >= 10)
 
                 await wait_for(poses_drawn, timeout=60, interval=0.25)
-                # The room polygon and the pose marker were drawn: plenty of painted pixels.
-                painted = await page.js(
-                    """(() => { const c = document.getElementById('map');
-                       const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-                       let n = 0; for (let i = 3; i < d.length; i += 4) if (d[i] > 0) n++;
-                       return n; })()"""
+                # Where things must be painted, from the room document and the pose (not from
+                # the page's own drawing code): the page fits the walls' bounding box plus 0.5 m
+                # (the trail stays inside the walls) into the 900 × 640 canvas, y up.
+                outer = np.array(builtin_doc("paper")["walls"][0], dtype=float)
+                x0, y0 = (float(v) for v in outer.min(axis=0) - 0.5)
+                x1, y1 = (float(v) for v in outer.max(axis=0) + 0.5)
+                scale = min(900 / (x1 - x0), 640 / (y1 - y0))
+                # One synchronous evaluation: the pose and the pixels are read with no redraw
+                # in between.
+                got = await page.js(
+                    f"""(() => {{ const c = document.getElementById('map');
+                       const g = c.getContext('2d');
+                       const px = (x, y) => Array.from(g.getImageData(
+                         Math.round((x - ({x0!r})) * {scale!r}),
+                         Math.round(c.height - (y - ({y0!r})) * {scale!r}), 1, 1).data);
+                       const p = state.poses['fl-web'];
+                       const t = state.trail;
+                       return {{size: [c.width, c.height], pose: [p.x, p.y, p.status],
+                         trail: [Math.min(...t.map(q => q[0])), Math.min(...t.map(q => q[1])),
+                                 Math.max(...t.map(q => q[0])), Math.max(...t.map(q => q[1]))],
+                         marker: px(p.x, p.y), wall: px({float(outer[0][0])!r}, {float(outer[0][1])!r}),
+                         outside: px({x0 + 0.25!r}, {y0 + 0.25!r})}}; }})()"""
                 )
-                assert painted > 2000
+                assert got["size"] == [900, 640]
+                tx0, ty0, tx1, ty1 = got["trail"]
+                assert outer[:, 0].min() < tx0 and tx1 < outer[:, 0].max(), got["trail"]
+                assert outer[:, 1].min() < ty0 and ty1 < outer[:, 1].max(), got["trail"]
+                # The tracking marker (#2e6db4, a 7 px disc) sits on the pose; a wall corner is
+                # stroked in #1d2330; the margin outside the room is blank.
+                assert got["pose"][2] == "tracking"
+                assert got["marker"] == [0x2E, 0x6D, 0xB4, 255], got
+                assert got["wall"][3] > 128 and max(got["wall"][:3]) < 0x50, got
+                assert got["outside"] == [0, 0, 0, 0], got
                 text = await page.js("document.getElementById('pose-text').textContent")
                 assert text.startswith("fl-web ") and "paper@1" in text
                 table = await page.js("document.getElementById('sensors').innerText")
                 assert "fl-web" in table and "paper@1" in table and "up" in table
                 assert await page.js("document.getElementById('conn').textContent") == "live"
                 shot = await page.call("Page.captureScreenshot", format="png")
-                assert len(shot["data"]) > 10_000
+                assert base64.b64decode(shot["data"])[:8] == b"\x89PNG\r\n\x1a\n"
                 (tmp_path / "operator-page.png").write_bytes(base64.b64decode(shot["data"]))
 
                 # Survey controls go through the API.

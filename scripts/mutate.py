@@ -34,7 +34,7 @@ BUILD = ROOT / "build" / "mutate"
 PACKAGES: dict[str, tuple[list[str], list[str]]] = {
     "nav350": (
         ["src/roompose/nav350/*"],
-        ["tests/test_nav350_codec.py", "tests/test_nav350_framing.py"],
+        ["tests/test_nav350_codec.py", "tests/test_nav350_framing.py", "tests/test_nav350_scan.py"],
     ),
     "store": (
         ["src/roompose/store/*"],

@@ -1,0 +1,134 @@
+"""nav350.scan: device units → SI, value by value, against hand-computed figures.
+
+Written for the survivors of the first ``make mutate`` run over nav350/ (docs/testing.md):
+the codec tests decoded these messages but never checked every converted number.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from roompose import nav350
+from roompose.errors import DecodeError, FramingError
+from roompose.nav350.messages import (
+    Channel,
+    LandmarkData,
+    PoseDataAnswer,
+    Reflector,
+    ReflectorOptData,
+    ScanDataTelegram,
+)
+from roompose.nav350.scan import mdeg_to_rad
+
+
+def _ch(name: str, data: list[int], *, factor: float = 1.0, offset: float = 0.0,
+        start: int = 0, res: int = 250, ts: int = 1000) -> Channel:
+    return Channel(name, factor, offset, start, res, ts, np.array(data, dtype=np.uint32))
+
+
+@pytest.mark.parametrize(("mdeg", "rad"), [
+    (0, 0.0), (90_000, math.pi / 2), (180_000, math.pi), (180_001, -math.radians(179.999)),
+    (270_000, -math.pi / 2), (359_999, -math.radians(0.001)), (360_000, 0.0),
+    (360_001, math.radians(0.001)), (-90_000, -math.pi / 2), (540_000, math.pi),
+])
+def test_mdeg_wraps_to_minus_pi_exclusive_pi_inclusive(mdeg: int, rad: float) -> None:
+    assert mdeg_to_rad(mdeg) == pytest.approx(rad, abs=1e-12)
+
+
+def test_ranges_scale_offset_and_no_return() -> None:
+    # 1000 units × 2 + 10 = 2010 mm; 0 stays "no return" whatever the scale.
+    ans = PoseDataAnswer(dist=_ch("DIST1", [1000, 0, 1], factor=2.0, offset=10.0))
+    r = nav350.to_scan(ans).ranges
+    assert r[0] == pytest.approx(2.010) and math.isnan(r[1]) and r[2] == pytest.approx(0.012)
+    # Offset alone, and factor alone, each apply.
+    assert nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [500], offset=4.0))).ranges[0] == (
+        pytest.approx(0.504))
+    assert nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [500], factor=0.5))).ranges[0] == (
+        pytest.approx(0.25))
+    plain = nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [1234])))
+    assert plain.ranges.dtype == np.float64 and plain.ranges[0] == pytest.approx(1.234)
+
+
+def test_nav_scan_geometry_and_timing() -> None:
+    ans = PoseDataAnswer(dist=_ch("DIST1", [5000] * 4, start=350_000, res=500, ts=77),
+                         rssi=_ch("RSSI1", [9, 8, 7, 6]))
+    s = nav350.to_scan(ans)
+    assert s.angle_start == pytest.approx(-math.radians(10.0))
+    assert s.angle_step == pytest.approx(math.radians(0.5))
+    assert s.stamp_ms == 77
+    assert s.time_increment == pytest.approx(0.125 * 0.5 / 360.0)
+    np.testing.assert_array_equal(s.rssi, [9.0, 8.0, 7.0, 6.0])
+    # An RSSI channel of another length cannot be matched beam by beam: dropped.
+    odd = PoseDataAnswer(dist=_ch("DIST1", [5000] * 4), rssi=_ch("RSSI1", [1, 2]))
+    assert nav350.to_scan(odd).rssi is None
+    assert s.device_pose is None and s.reflectors == ()
+    with pytest.raises(DecodeError, match="holds no values"):
+        nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [])))
+
+
+def test_reflectors_polar_cartesian_and_optional_data() -> None:
+    opt = ReflectorOptData(local_id=3, global_id=41, type=1, subtype=2, quality=87, timestamp=5,
+                           size=80, hit_count=9, mean_echo=100, start_index=10, end_index=12)
+    refl = (
+        Reflector(cartesian=(1500, -2500), polar=None, opt=opt),
+        Reflector(cartesian=None, polar=(2000, 90_000), opt=None),
+        Reflector(cartesian=(7, 8), polar=(1000, 180_000), opt=None),  # polar wins
+        Reflector(cartesian=None, polar=None, opt=None),
+    )
+    ans = PoseDataAnswer(dist=_ch("DIST1", [1000]), landmarks=LandmarkData(0, refl))
+    a, b, c, d = nav350.to_scan(ans).reflectors
+    assert (a.x, a.y, a.distance, a.bearing) == (pytest.approx(1.5), pytest.approx(-2.5), None, None)
+    assert (a.global_id, a.local_id, a.quality) == (41, 3, 87) and a.size == pytest.approx(0.08)
+    assert (b.x, b.y) == (pytest.approx(0.0, abs=1e-12), pytest.approx(2.0))
+    assert (b.distance, b.bearing) == (pytest.approx(2.0), pytest.approx(math.pi / 2))
+    assert (b.global_id, b.local_id, b.quality, b.size) == (None, None, None, None)
+    assert (c.x, c.y) == (pytest.approx(-1.0), pytest.approx(0.0, abs=1e-12))
+    assert (d.x, d.y, d.distance, d.bearing) == (None, None, None, None)
+
+
+def _lmd(channels16: tuple[Channel, ...], channels8: tuple[Channel, ...] = (), *,
+         freq: int = 2500, t_us: int = 123_456_789) -> ScanDataTelegram:
+    return ScanDataTelegram(
+        version=1, device_number=1, serial_number=1, device_status=0, telegram_counter=1,
+        scan_counter=1, time_since_start_us=t_us, time_of_transmission_us=t_us + 10,
+        input_status=0, output_status=0, reserved=0, scan_frequency=freq,
+        measurement_frequency=0, channels16=channels16, channels8=channels8,
+    )
+
+
+def test_lmd_scan_units() -> None:
+    # LMS1xx: angles in 1/10000 deg, 25 Hz (2500 in 1/100 Hz), ranges × scale factor in mm.
+    dist = _ch("DIST1", [1000, 0, 2000], factor=2.0, start=-450_000, res=5000, ts=0)
+    rssi = _ch("RSSI1", [10, 20, 30], start=-450_000, res=5000, ts=0)
+    s = nav350.to_scan(_lmd((dist,), (rssi,)))
+    assert s.angle_start == pytest.approx(-math.radians(45.0))
+    assert s.angle_step == pytest.approx(math.radians(0.5))
+    assert s.stamp_ms == 123_456
+    assert s.time_increment == pytest.approx((1 / 25.0) * 0.5 / 360.0)
+    assert s.ranges[0] == pytest.approx(2.0) and math.isnan(s.ranges[1])
+    assert s.ranges[2] == pytest.approx(4.0)
+    np.testing.assert_array_equal(s.rssi, [10.0, 20.0, 30.0])
+    assert (s.range_min, s.range_max) == (0.05, 80.0)
+    # A start angle past 180° wraps; a frequency of 0 gives no beam timing.
+    wrapped = nav350.to_scan(_lmd((_ch("DIST1", [1], start=2_700_000, res=10_000, ts=0),), freq=0))
+    assert wrapped.angle_start == pytest.approx(-math.pi / 2) and wrapped.time_increment == 0.0
+    # RSSI as a 16-bit channel is found too; one of another length is dropped.
+    s16 = nav350.to_scan(_lmd((dist, rssi)))
+    np.testing.assert_array_equal(s16.rssi, [10.0, 20.0, 30.0])
+    short = nav350.to_scan(_lmd((dist,), (_ch("RSSI1", [1], ts=0),)))
+    assert short.rssi is None
+    with pytest.raises(DecodeError, match="no DIST1"):
+        nav350.to_scan(_lmd((rssi,)))
+
+
+def test_frame_one_refuses_trailing_bytes() -> None:
+    raw = nav350.encode(nav350.ErrorAnswer(1), "A")
+    assert nav350.frame_one(raw).dialect == "A"
+    # A second telegram, or the start of one, after the first.
+    for extra in (raw, raw[:4]):
+        with pytest.raises(FramingError) as ei:
+            nav350.frame_one(raw + extra)
+        assert str(ei.value) == "trailing bytes after the telegram"

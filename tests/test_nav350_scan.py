@@ -16,7 +16,9 @@ from roompose.errors import DecodeError, FramingError
 from roompose.nav350.messages import (
     Channel,
     LandmarkData,
+    PoseData,
     PoseDataAnswer,
+    PoseOptData,
     Reflector,
     ReflectorOptData,
     ScanDataTelegram,
@@ -65,8 +67,10 @@ def test_nav_scan_geometry_and_timing() -> None:
     odd = PoseDataAnswer(dist=_ch("DIST1", [5000] * 4), rssi=_ch("RSSI1", [1, 2]))
     assert nav350.to_scan(odd).rssi is None
     assert s.device_pose is None and s.reflectors == ()
-    with pytest.raises(DecodeError, match="holds no values"):
+    with pytest.raises(DecodeError) as ei:
         nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [])))
+    assert str(ei.value) == "DIST1 channel holds no values"
+    assert (s.range_min, s.range_max) == (0.5, 250.0)  # the NAV-350 data sheet's reach
 
 
 def test_reflectors_polar_cartesian_and_optional_data() -> None:
@@ -120,8 +124,9 @@ def test_lmd_scan_units() -> None:
     np.testing.assert_array_equal(s16.rssi, [10.0, 20.0, 30.0])
     short = nav350.to_scan(_lmd((dist,), (_ch("RSSI1", [1], ts=0),)))
     assert short.rssi is None
-    with pytest.raises(DecodeError, match="no DIST1"):
+    with pytest.raises(DecodeError) as ei:
         nav350.to_scan(_lmd((rssi,)))
+    assert str(ei.value) == "sSN LMDscandata has no DIST1 channel"
 
 
 def test_frame_one_refuses_trailing_bytes() -> None:
@@ -132,3 +137,22 @@ def test_frame_one_refuses_trailing_bytes() -> None:
         with pytest.raises(FramingError) as ei:
             nav350.frame_one(raw + extra)
         assert str(ei.value) == "trailing bytes after the telegram"
+
+
+def test_device_pose_every_field() -> None:
+    ans = PoseDataAnswer(
+        pose=PoseData(-1500, 2250, 270_000),
+        pose_opt=PoseOptData(output_mode=1, timestamp=4242, mean_dev=12, nav_mode=2,
+                             info_state=0, quant_used_reflectors=5),
+        dist=_ch("DIST1", [1000]),
+    )
+    dp = nav350.to_scan(ans).device_pose
+    assert dp is not None
+    assert (dp.x, dp.y, dp.theta) == (pytest.approx(-1.5), pytest.approx(2.25),
+                                      pytest.approx(-math.pi / 2))
+    assert (dp.reflectors_used, dp.nav_mode, dp.timestamp_ms) == (5, 2, 4242)
+    assert dp.mean_deviation == pytest.approx(0.012)
+    bare = nav350.to_scan(PoseDataAnswer(pose=PoseData(1, 2, 0), dist=_ch("DIST1", [1]))).device_pose
+    assert bare is not None
+    assert (bare.reflectors_used, bare.mean_deviation, bare.nav_mode, bare.timestamp_ms) == (
+        None, None, None, None)

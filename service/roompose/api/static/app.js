@@ -5,7 +5,14 @@ const API = "/api/v1";
 const $ = (id) => document.getElementById(id);
 const state = {
   sensors: [], sensor: null, roomRef: null, room: null, poses: {}, trail: [],
-  count: 0, ws: null, survey: null,
+  count: 0, ws: null, survey: null, rooms: [],
+  // pan / zoom of the map (canvas pixels); reset by double-click
+  view: { zoom: 1, panX: 0, panY: 0 },
+};
+const DEG = 180 / Math.PI;
+const STATUS_COLOUR = {
+  tracking: "#2e9d58", coasting: "#c9a227", relocalizing: "#d9731a", initializing: "#d9731a",
+  lost: "#b3423a", stale: "#b3423a",
 };
 
 function token() { return localStorage.getItem("roompose.token") || ""; }
@@ -32,6 +39,7 @@ async function call(method, path, body, raw) {
   const r = await fetch(API + path, { method, headers, body: payload });
   const text = await r.text();
   const data = text ? JSON.parse(text) : null;
+  if (r.status === 401) needToken();
   if (!r.ok) {
     const why = data && data.detail ? data.detail : r.statusText;
     throw new Error(`${r.status} ${why}${data && data.path ? " at " + data.path : ""}`);
@@ -39,9 +47,18 @@ async function call(method, path, body, raw) {
   return data;
 }
 
+// The service has tokens configured and ours is missing or wrong: ask for one, plainly.
+function needToken() {
+  $("conn").textContent = "token needed"; $("conn").className = "badge auth";
+  say(token() ? "the token was refused: paste a valid one in the token field"
+              : "this service needs a token: paste it in the token field (top right)");
+  $("token").focus();
+}
+
 // ---------------------------------------------------------------- sensors, rooms
 async function refreshSensors() {
   state.sensors = await call("GET", "/sensors");
+  state.dirty = true;
   const sel = $("sensor");
   const keep = state.sensor;
   sel.innerHTML = "";
@@ -53,30 +70,41 @@ async function refreshSensors() {
   const ref = cur ? cur.active_room : null;
   if (ref !== state.roomRef) {
     state.roomRef = ref;
-    state.room = null;
     state.trail = [];
-    if (ref) {
-      const [id, ver] = ref.split("@");
-      const r = await call("GET", `/rooms/${encodeURIComponent(id)}?version=${ver}`);
-      state.room = r.document;
-    }
+    // Swap the drawn room only once the new one has arrived (no half-drawn frame between).
+    state.room = ref ? await call("GET", `/rooms/${encodeURIComponent(ref)}/document`) : null;
+    showActiveRoom();
   }
+}
+
+// The active room of the chosen sensor, and the drop-down pointing at it.
+function showActiveRoom() {
+  $("active-room").textContent = `active for ${state.sensor || "—"}: ${state.roomRef || "none"}`;
+  const sel = $("room-select");
+  for (const o of sel.options) o.textContent = o.dataset.label + (o.value === state.roomRef ? " — active" : "");
+  if (state.roomRef && [...sel.options].some((o) => o.value === state.roomRef)) sel.value = state.roomRef;
 }
 
 function fmt(v, n) { return v === null || v === undefined ? "—" : Number(v).toFixed(n); }
 
+// Rendered from the same pose the map draws (in draw()), so table and map never disagree.
 function renderSensors() {
   const body = $("sensors").querySelector("tbody");
   body.innerHTML = "";
   for (const s of state.sensors) {
     const p = state.poses[s.id] || {};
+    const status = p.status || s.status || "—";
     const tr = document.createElement("tr");
-    for (const v of [s.id, s.connected ? "up" : "down", s.active_room || "—", p.status || s.status || "—",
-                     fmt(p.x, 3), fmt(p.y, 3), fmt(p.theta, 3)]) {
+    tr.dataset.sensor = s.id;
+    tr.dataset.seq = p.seq === undefined ? "" : String(p.seq);
+    const cells = [s.id, s.connected ? "up" : "down", s.active_room || "—", status, fmt(p.quality, 2),
+                   fmt(p.x, 3), fmt(p.y, 3), p.theta === null || p.theta === undefined ? "—" : fmt(p.theta * DEG, 1)];
+    cells.forEach((v, i) => {
       const td = document.createElement("td");
       td.textContent = v;
+      if (i === 3 && STATUS_COLOUR[status]) { td.className = "status"; td.style.background = STATUS_COLOUR[status]; }
       tr.appendChild(td);
-    }
+    });
     body.appendChild(tr);
   }
 }
@@ -86,8 +114,13 @@ async function refreshRooms() {
   const sel = $("room-select");
   const keep = sel.value;
   sel.innerHTML = "";
-  for (const r of rooms) sel.add(new Option(`${r.id}@${r.version} (${r.source})`, `${r.id}@${r.version}`));
+  for (const r of rooms) {
+    const o = new Option("", `${r.id}@${r.version}`);
+    o.dataset.label = `${r.id}@${r.version} (${r.source})`;
+    sel.add(o);
+  }
   if (keep) sel.value = keep;
+  showActiveRoom();
 }
 
 // ---------------------------------------------------------------- map
@@ -104,15 +137,44 @@ function bounds() {
   return [x0 - 0.5, y0 - 0.5, x1 + 0.5, y1 + 0.5];
 }
 
+// A "nice" grid step (1, 2 or 5 x 10^k m) about 80 px apart at scale s (px per m).
+function niceStep(s) {
+  const raw = 80 / s;
+  const k = Math.pow(10, Math.floor(Math.log10(raw)));
+  return [1, 2, 5, 10].map((m) => m * k).find((v) => v >= raw) || 10 * k;
+}
+
+function label(v) { return Math.abs(v) < 1e-9 ? "0" : (Math.abs(v) >= 1 ? v.toFixed(0) : v.toPrecision(1)); }
+
 function draw() {
   const c = $("map");
   const g = c.getContext("2d");
   g.clearRect(0, 0, c.width, c.height);
   const [x0, y0, x1, y1] = bounds();
-  const s = Math.min(c.width / (x1 - x0), c.height / (y1 - y0));
-  // Room frame (x right, y up) to canvas (y down).
-  const X = (x) => (x - x0) * s;
-  const Y = (y) => c.height - (y - y0) * s;
+  const v = state.view;
+  const s = Math.min(c.width / (x1 - x0), c.height / (y1 - y0)) * v.zoom;
+  // Room frame (x right, y up) to canvas (y down), then the operator's pan.
+  const X = (x) => (x - x0) * s + v.panX;
+  const Y = (y) => c.height - (y - y0) * s + v.panY;
+  const IX = (px) => (px - v.panX) / s + x0;
+  const IY = (py) => (c.height - py + v.panY) / s + y0;
+  // Grid and axes in metres.
+  const step = niceStep(s);
+  const [gx0, gx1, gy0, gy1] = [IX(0), IX(c.width), IY(c.height), IY(0)];
+  g.lineWidth = 1; g.font = "11px system-ui, sans-serif"; g.fillStyle = "#7a8499";
+  for (let gx = Math.ceil(gx0 / step) * step; gx <= gx1; gx += step) {
+    g.strokeStyle = Math.abs(gx) < step / 2 ? "#8b93a6" : "#e6e9ef";
+    g.beginPath(); g.moveTo(X(gx), 0); g.lineTo(X(gx), c.height); g.stroke();
+    g.fillText(label(gx), X(gx) + 2, c.height - 4);
+  }
+  for (let gy = Math.ceil(gy0 / step) * step; gy <= gy1; gy += step) {
+    g.strokeStyle = Math.abs(gy) < step / 2 ? "#8b93a6" : "#e6e9ef";
+    g.beginPath(); g.moveTo(0, Y(gy)); g.lineTo(c.width, Y(gy)); g.stroke();
+    g.fillText(label(gy), 2, Y(gy) - 2);
+  }
+  g.fillStyle = "#1d2330"; g.font = "bold 12px system-ui, sans-serif";
+  g.fillText("x →", c.width - 34, Y(0) - 4);
+  g.fillText("↑ y", X(0) + 4, 14);
   if (state.room) {
     g.strokeStyle = "#1d2330"; g.lineWidth = 2;
     for (const w of state.room.walls || []) {
@@ -130,18 +192,80 @@ function draw() {
   g.strokeStyle = "rgba(46,109,180,.45)"; g.lineWidth = 1.5; g.beginPath();
   state.trail.forEach((p, i) => (i ? g.lineTo(X(p[0]), Y(p[1])) : g.moveTo(X(p[0]), Y(p[1]))));
   g.stroke();
+  let ellipse = false;
   for (const [id, p] of Object.entries(state.poses)) {
     if (p.x === null || p.x === undefined) continue;
     const mine = id === state.sensor;
-    g.fillStyle = mine ? (p.status === "tracking" ? "#2e6db4" : "#b3423a") : "#9aa3b5";
+    const colour = mine ? (STATUS_COLOUR[p.status] || "#b3423a") : "#9aa3b5";
+    const cov = p.covariance;
+    if (mine && cov && cov[0] && Number.isFinite(cov[0][0])) {
+      // 2σ ellipse of the x/y block: eigen-decomposition of [[a, b], [b, d]].
+      const a = cov[0][0], b = 0.5 * (cov[0][1] + cov[1][0]), d = cov[1][1];
+      const m = 0.5 * (a + d), r = Math.hypot(0.5 * (a - d), b);
+      const l1 = Math.max(m + r, 0), l2 = Math.max(m - r, 0);
+      const ang = 0.5 * Math.atan2(2 * b, a - d);
+      // at least 3 px, so a tight fix still shows that there is an ellipse
+      const rx = Math.max(2 * Math.sqrt(l1) * s, 3), ry = Math.max(2 * Math.sqrt(l2) * s, 3);
+      g.strokeStyle = "#2e6db4"; g.lineWidth = 1.5; g.beginPath();
+      g.ellipse(X(p.x), Y(p.y), rx, ry, -ang, 0, 2 * Math.PI); g.stroke();
+      ellipse = true;
+    }
+    g.fillStyle = colour;
     g.beginPath(); g.arc(X(p.x), Y(p.y), 7, 0, 7); g.fill();
-    g.strokeStyle = g.fillStyle; g.lineWidth = 3; g.beginPath();
+    g.strokeStyle = colour; g.lineWidth = 3; g.beginPath();
     g.moveTo(X(p.x), Y(p.y));
     g.lineTo(X(p.x + 0.6 * Math.cos(p.theta)), Y(p.y + 0.6 * Math.sin(p.theta)));
     g.stroke();
   }
-  document.body.dataset.drawn = String(state.count);
+  // Scale bar, bottom left.
+  const bar = step * s;
+  g.fillStyle = "rgba(255,255,255,.85)"; g.fillRect(8, c.height - 40, bar + 16, 28);
+  g.strokeStyle = "#1d2330"; g.lineWidth = 3; g.beginPath();
+  g.moveTo(16, c.height - 18); g.lineTo(16 + bar, c.height - 18); g.stroke();
+  g.fillStyle = "#1d2330"; g.font = "12px system-ui, sans-serif";
+  g.fillText(`${label(step)} m`, 16, c.height - 24);
+  $("grid-step").textContent = `${label(step)} m`;
+  const p = state.poses[state.sensor];
+  // The table and the text follow the pose just drawn (only when something changed).
+  if (state.dirty) { renderSensors(); state.dirty = false; }
+  $("pose-text").textContent = p
+    ? `${p.sensor} ${p.status} x=${fmt(p.x, 3)} m y=${fmt(p.y, 3)} m θ=${p.theta === null ? "—" : fmt(p.theta * DEG, 1)}° q=${fmt(p.quality, 2)} ${p.room_id || ""}`
+    : "—";
+  const ds = document.body.dataset;
+  ds.drawn = String(state.count); ds.gridStep = String(step); ds.zoom = String(v.zoom);
+  ds.ellipse = ellipse ? "1" : "0"; ds.seq = p && p.seq !== undefined ? String(p.seq) : "";
 }
+
+// Pan (drag) and zoom (wheel, about the cursor); double-click fits the room again.
+(() => {
+  const c = $("map");
+  let drag = null;
+  const px = (ev) => {
+    const r = c.getBoundingClientRect();
+    return [(ev.clientX - r.left) * c.width / r.width, (ev.clientY - r.top) * c.height / r.height];
+  };
+  c.addEventListener("wheel", (ev) => {
+    ev.preventDefault();
+    const [mx, my] = px(ev);
+    const f = Math.exp(-ev.deltaY * 0.0015);
+    const v = state.view;
+    const z = Math.min(50, Math.max(0.2, v.zoom * f));
+    const k = z / v.zoom;
+    // keep the point under the cursor in place: canvas y grows down from the bottom origin
+    v.panX = mx - (mx - v.panX) * k;
+    v.panY = (my - c.height) - ((my - c.height) - v.panY) * k;
+    v.zoom = z;
+  }, { passive: false });
+  c.addEventListener("pointerdown", (ev) => { drag = px(ev); c.setPointerCapture(ev.pointerId); });
+  c.addEventListener("pointermove", (ev) => {
+    if (!drag) return;
+    const [mx, my] = px(ev);
+    state.view.panX += mx - drag[0]; state.view.panY += my - drag[1];
+    drag = [mx, my];
+  });
+  c.addEventListener("pointerup", () => { drag = null; });
+  c.addEventListener("dblclick", () => { state.view = { zoom: 1, panX: 0, panY: 0 }; });
+})();
 
 // ---------------------------------------------------------------- live poses
 function connect() {
@@ -151,7 +275,8 @@ function connect() {
   const ws = new WebSocket(`${proto}://${location.host}${API}/ws/poses${q}`);
   state.ws = ws;
   ws.onopen = () => { $("conn").textContent = "live"; $("conn").className = "badge on"; };
-  ws.onclose = () => {
+  ws.onclose = (ev) => {
+    if (ev.code === 4401) { needToken(); setTimeout(connect, 5000); return; }
     $("conn").textContent = "offline"; $("conn").className = "badge off";
     setTimeout(connect, 1500);
   };
@@ -159,11 +284,10 @@ function connect() {
     const m = JSON.parse(ev.data);
     state.poses[m.sensor] = m;
     state.count += 1;
+    state.dirty = true;
     if (m.sensor === state.sensor && m.x !== null) {
       state.trail.push([m.x, m.y]);
       if (state.trail.length > 400) state.trail.shift();
-      $("pose-text").textContent =
-        `${m.sensor} ${m.status} x=${fmt(m.x, 3)} y=${fmt(m.y, 3)} θ=${fmt(m.theta, 3)} q=${fmt(m.quality, 2)} ${m.room_id || ""}`;
     }
     $("pose-count").textContent = String(state.count);
     if (document.hidden) draw();
@@ -202,13 +326,13 @@ $("activate").addEventListener("click", act(async () => {
 $("delete-room").addEventListener("click", act(async () => {
   const ref = $("room-select").value;
   if (!ref) return;
-  await call("DELETE", `/rooms/${encodeURIComponent(ref.split("@")[0])}`);
+  await call("DELETE", `/rooms/${encodeURIComponent(ref)}`);
   say(`deleted ${ref}`, true);
   await refreshRooms();
 }));
 
 $("set-pose").addEventListener("click", act(async () => {
-  const body = { x: Number($("ip-x").value), y: Number($("ip-y").value), theta: Number($("ip-t").value) };
+  const body = { x: Number($("ip-x").value), y: Number($("ip-y").value), theta: Number($("ip-t").value) / DEG };
   await call("POST", `/sensors/${encodeURIComponent(state.sensor)}/initial-pose`, body);
   say("initial pose sent", true);
 }));
@@ -242,6 +366,11 @@ async function poll() {
     if (state.survey && (state.survey.state === "recording" || state.survey.state === "building")) {
       showSurvey(await call("GET", `/surveys/${state.survey.id}`));
       if (state.survey.state === "done") await refreshRooms();
+    } else if (state.sensor) {
+      // A survey started elsewhere (another tab, the REST API) for this sensor.
+      const open = await call("GET",
+        `/surveys?sensor=${encodeURIComponent(state.sensor)}&state=recording&state=building&limit=1`);
+      if (open.length) showSurvey(open[0]);
     }
   } catch (e) { say(e.message); }
   setTimeout(poll, 1000);

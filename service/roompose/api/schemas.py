@@ -152,8 +152,12 @@ class SurveyOut(BaseModel):
     state: SurveyState
     frames: int = Field(description="Frames recorded so far.")
     coverage: float = Field(
-        description="While recording: the recorded share (0..1) of a recommended 640-frame "
-        "(80 s) drive; while building and after: the share of the room boundary seen."
+        description="The recorded share (0..1) of a recommended 640-frame (80 s) drive."
+    )
+    boundary_coverage: float | None = Field(
+        default=None,
+        description="Once the builder reports: the share (0..1) of the room boundary the "
+        "drive has seen (also the built room's `meta.coverage`); null before.",
     )
     progress: float = Field(description="Room build progress (0..1).")
     room_id: str | None = Field(description="The built room (`ID@VERSION`) once done.")

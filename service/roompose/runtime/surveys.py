@@ -142,10 +142,9 @@ class SurveyManager:
 
     @staticmethod
     def _coverage(s: _Survey) -> float:
-        # While recording: the share of a recommended drive; once the builder reports, the
-        # share of the room boundary it has seen.
-        if s.built_coverage is not None:
-            return round(s.built_coverage, 4)
+        # Always the recorded share of a recommended drive: it used to switch to the boundary
+        # share once the builder reported (0.48 of the drive became 1.0), one name for two
+        # measures. The boundary share is `boundary_coverage`.
         return round(min(1.0, s.n_frames / RECOMMENDED_FRAMES), 4)
 
     # --- API ------------------------------------------------------------------------------
@@ -199,6 +198,9 @@ class SurveyManager:
             "frames": s.n_frames, "coverage": self._coverage(s),
             "progress": round(s.progress, 4), "room_id": s.room_id, "error": s.error,
             "stage": s.stage, "created": _iso(created) if created is not None else None,
+            "boundary_coverage": (
+                round(s.built_coverage, 4) if s.built_coverage is not None else None
+            ),
         }
 
     async def finish(self, survey_id: str) -> dict[str, Any]:

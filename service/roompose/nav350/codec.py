@@ -54,6 +54,9 @@ from roompose.nav350.wire import (
 _REQUEST_CMDS = frozenset({"sMN", "sWN", "sRN", "sEN"})
 
 
+#: Reflectors one answer may list (the device reports a few dozen at most).
+MAX_REFLECTORS = 256
+
 # ------------------------------------------------------------------ pose data layout
 def _read_channel(r: ArgReader, kind: str, with_ts: bool, field: str) -> Channel:
     name = r.name5(f"{field} name")
@@ -150,6 +153,10 @@ def _read_pose_answer(r: ArgReader, command: str) -> PoseDataAnswer:
     if r.uint("u16", "landmarkDataValid"):
         filt = r.uint("u8", "landmarkFilter")
         n = r.uint("u16", "numReflectors")
+        if n > MAX_REFLECTORS:
+            # Each reflector is decoded field by field: 65 535 of them (926 KB) took the event
+            # loop for a third of a second. No NAV-350 reports anywhere near this many.
+            raise DecodeError(f"numReflectors {n} exceeds {MAX_REFLECTORS}")
         landmarks = LandmarkData(filt, tuple(_read_reflector(r, i) for i in range(n)))
     dist = angl = rssi = None
     nch = r.uint("u16", "scanDataValid")

@@ -66,6 +66,14 @@ from roompose.nav350 import (
 
 log = logging.getLogger(__name__)
 
+#: Telegrams larger than this are decoded in a thread, so a big (or hostile) answer does not
+#: hold the event loop that every other sensor and the API share. A 1440-point answer with
+#: RSSI is about 12 KB in CoLa B and 20 KB in CoLa A.
+DECODE_INLINE_BYTES = 64 * 1024
+#: Consecutive answers that cannot be decoded before the session is dropped and retried with
+#: the reconnect backoff: a device that only sends garbage must not be re-polled at full speed.
+MAX_MALFORMED_IN_A_ROW = 3
+
 SensorState = Literal["connecting", "configuring", "streaming", "backoff", "stopped"]
 DialectSetting = Literal["auto", "A", "B"]
 
@@ -185,6 +193,7 @@ class SensorClient:
         self.counters: dict[str, Any] = _new_counters()
         self.dialect: Dialect | None = None if config.dialect == "auto" else config.dialect
         self.last_error: str | None = None
+        self.last_error_at: float | None = None
         self.last_frame_at: float | None = None
         self.connected_since: float | None = None
         self._rng = rng or random.Random()
@@ -206,6 +215,8 @@ class SensorClient:
             "connected_since": self.connected_since,
             "last_frame_at": self.last_frame_at,
             "last_error": self.last_error,
+            # When: a reason from before the current streaming session is history, not state.
+            "last_error_at": self.last_error_at,
             "counters": c,
         }
 
@@ -260,6 +271,7 @@ class SensorClient:
 
     def _fail(self, reason: str) -> None:
         self.last_error = reason
+        self.last_error_at = time.time()
         log.warning("sensor %s: %s", self.config.label, reason)
 
     def _close(self) -> None:
@@ -348,6 +360,18 @@ class SensorClient:
             else GetLandmarkDataRequest(c.poll_wait, c.poll_mask)
         )
         wrong_mode = 0
+        malformed = 0
+
+        def bad_answer(why: str) -> None:
+            nonlocal malformed
+            malformed += 1
+            self.last_error = f"malformed answer: {why}"
+            self.last_error_at = time.time()
+            if malformed >= MAX_MALFORMED_IN_A_ROW:
+                raise ProtocolError(
+                    f"{malformed} malformed answers in a row (last: {why}); reconnecting"
+                )
+
         while True:
             if self._speed is not None and (
                 time.monotonic() - self._speed_sent_mono >= c.speed_interval_s
@@ -355,8 +379,9 @@ class SensorClient:
                 await self._send_speed(conn)
             try:
                 ans, tel = await self._request_t(conn, req, c.request_timeout)
-            except _MalformedAnswer:
-                continue  # counted; the device waits for the next poll
+            except _MalformedAnswer as exc:
+                bad_answer(str(exc))  # counted; a few in a row end the session
+                continue
             if not isinstance(ans, PoseDataAnswer):
                 raise ProtocolError(f"unexpected answer {type(ans).__name__} to a poll")
             ec = ans.error_code
@@ -379,9 +404,11 @@ class SensorClient:
                 continue
             try:
                 scan = to_scan(ans)
-            except DecodeError:
+            except DecodeError as exc:
                 self.counters["malformed"] += 1
+                bad_answer(str(exc))
                 continue
+            malformed = 0
             self.state = "streaming"
             frame = ReceivedFrame(scan, conn.rx_wall, conn.rx_mono, tel.size, ec)
             self.counters["frames"] += 1
@@ -450,7 +477,11 @@ class SensorClient:
                 while True:
                     tel = await self._next_telegram(conn)
                     try:
-                        ans = decode(tel)
+                        ans = (
+                            await asyncio.to_thread(decode, tel)
+                            if tel.size > DECODE_INLINE_BYTES
+                            else decode(tel)
+                        )
                     except DecodeError as exc:
                         self.counters["malformed"] += 1
                         log.debug("sensor %s: malformed telegram: %s", self.config.label, exc)

@@ -19,6 +19,7 @@ import json
 import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -33,7 +34,7 @@ BUILD = ROOT / "build" / "mutate"
 PACKAGES: dict[str, tuple[list[str], list[str]]] = {
     "nav350": (
         ["src/roompose/nav350/*"],
-        ["tests/test_nav350_codec.py", "tests/test_nav350_framing.py"],
+        ["tests/test_nav350_codec.py", "tests/test_nav350_framing.py", "tests/test_nav350_scan.py"],
     ),
     "store": (
         ["src/roompose/store/*"],
@@ -120,7 +121,8 @@ def run_package(name: str, minutes: float, jobs: int) -> dict[str, object]:
         proc.wait(timeout=minutes * 60)
     except subprocess.TimeoutExpired:
         capped = True
-        proc.terminate()
+        # mutmut records each verdict as it comes; an interrupt stops the workers cleanly.
+        proc.send_signal(signal.SIGINT)
         try:
             proc.wait(timeout=60)
         except subprocess.TimeoutExpired:

@@ -18,7 +18,7 @@ from typing import Any
 from roompose.errors import InputError
 
 HELP = "run the benchmark suite; prints a table and writes JSON"
-AREAS = ("codec", "sim", "localize", "paper", "service", "mqtt")
+AREAS = ("codec", "sim", "localize", "paper", "service", "mqtt", "realdata")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -1,0 +1,391 @@
+"""Real-data benchmark (issue 11): the CARMEN logs in ``shared/data/carmen``, with and without odometry.
+
+Protocol per log (docs/realdata.md):
+
+- map: ``core.mapping.map_from_poses`` from the EVEN scans at their logged poses;
+- the ODD scans localized in sequence by ``make_localizer(room, "default")``, seeded once with
+  ``set_initial_pose`` at the first odd scan's logged pose (5 cm, 2°);
+- twice: without odometry, and with synthetic wheel odometry built from the logged poses
+  (:func:`synthetic_odometry`: 2 % scale error, 0.5°/m heading bias, white noise 1 cm + 2 % of
+  each step and 0.3° + 3 % of each turn, in the odometry's own frame from (0, 0, 0), fixed
+  seed). The corrected logs' own odom fields and ODOM lines hold corrected poses: never used;
+- the peer, in the same run: small-gicp point-to-point ICP of each odd scan against the map's
+  points, seeded by its previous pose composed with the same odometry increment (or with no
+  increment in the run without odometry).
+
+Several corrected logs carry no clock (every FLASER stamp equal, or 0): those scans get a
+synthetic clock of :data:`FALLBACK_PERIOD_MS` per logged scan, so "time" moves forward at the
+logs' typical keyframe rate; the table says which logs.
+
+Figures per log and run: scans, share reported ``tracking``, median / p95 position error and
+median heading error over every scan that has a pose, share reported ``tracking`` while more
+than 0.3 m off, share ``coasting``, median / p99 ms per ``update`` call; the peer's median /
+p95 and ms.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import roompose
+from roompose.core.mapping import map_from_poses
+from roompose.core.methods import make_localizer
+from roompose.core.prefilter import prefilter
+from roompose.core.room import Room
+from roompose.core.se2 import between, compose
+from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
+from roompose.runtime.carmen import FlaserRecord, OdomSample, read_carmen_records, stamps_increase
+
+SEED = 20261214
+#: Synthetic odometry: scale error, heading bias per metre, white noise per step.
+ODOM_SCALE = 0.02
+ODOM_BIAS_RAD_PER_M = math.radians(0.5)
+ODOM_SIGMA_XY = 0.01
+ODOM_SIGMA_XY_PER_M = 0.02
+ODOM_SIGMA_TH = math.radians(0.3)
+ODOM_SIGMA_TH_PER_RAD = 0.03
+#: "Tracking while wrong": reported ``tracking`` but further than this from the logged pose.
+WRONG_M = 0.3
+#: Synthetic clock for logs whose stamps do not increase (ms per logged scan).
+FALLBACK_PERIOD_MS = 2000
+QUICK_SCANS = 120  # FLASER lines read per log with --quick
+INITIAL_SIGMA_XY = 0.05
+INITIAL_SIGMA_THETA = math.radians(2.0)
+
+
+def shared_dir() -> Path:
+    """``../shared`` beside the repository (as tests/conftest.py finds it)."""
+    return Path(roompose.__file__).resolve().parents[2].parent / "shared"
+
+
+def carmen_logs(shared: Path | None = None) -> list[Path]:
+    return sorted(((shared or shared_dir()) / "data" / "carmen").glob("*.log.gz"))
+
+
+def log_name(path: Path) -> str:
+    return path.name.split(".")[0].removesuffix("-corrected")
+
+
+# ------------------------------------------------------------------------------ inputs
+@dataclass
+class LogData:
+    name: str
+    records: list[FlaserRecord]
+    clock: str  # "logged" or "synthetic"
+
+    @property
+    def scans(self) -> list[Scan]:
+        return [r.scan for r in self.records]
+
+    @property
+    def poses(self) -> list[Pose2D]:
+        return [r.pose for r in self.records]
+
+
+def load_log(path: Path, max_scans: int | None = None) -> LogData:
+    """The log's FLASER records; a synthetic clock when its stamps do not increase."""
+    recs = list(read_carmen_records(path, max_scans=max_scans))
+    if stamps_increase(r.scan.stamp_ms for r in recs):
+        return LogData(log_name(path), recs, "logged")
+    fixed = [
+        replace(r, scan=replace(r.scan, stamp_ms=k * FALLBACK_PERIOD_MS),
+                odom=replace(r.odom, stamp_ms=k * FALLBACK_PERIOD_MS))
+        for k, r in enumerate(recs)
+    ]
+    return LogData(log_name(path), fixed, "synthetic")
+
+
+def synthetic_odometry(poses: Sequence[Pose2D], stamps_ms: Sequence[int], seed: int = SEED) -> list[OdomSample]:
+    """Wheel odometry from a pose sequence: one cumulative sample per pose, from (0, 0, 0).
+
+    Each step's true increment (in the vehicle frame) is scaled by 1 + 2 %, turned by a heading
+    bias of 0.5° per metre driven, and gets white noise of 1 cm + 2 % of the step on x and y and
+    0.3° + 3 % of the turn on theta; the samples integrate those increments.
+    """
+    rng = np.random.default_rng(seed)
+    out = [OdomSample(int(stamps_ms[0]), 0.0, 0.0, 0.0, source="synthetic")]
+    o = np.zeros(3)
+    for k in range(1, len(poses)):
+        d = between(poses[k - 1].as_array(), poses[k].as_array())
+        step = math.hypot(float(d[0]), float(d[1]))
+        turn = abs(float(d[2]))
+        sxy = ODOM_SIGMA_XY + ODOM_SIGMA_XY_PER_M * step
+        sth = ODOM_SIGMA_TH + ODOM_SIGMA_TH_PER_RAD * turn
+        nx, ny, nth = rng.standard_normal(3)
+        inc = np.array([
+            (1.0 + ODOM_SCALE) * d[0] + sxy * nx,
+            (1.0 + ODOM_SCALE) * d[1] + sxy * ny,
+            d[2] + ODOM_BIAS_RAD_PER_M * step + sth * nth,
+        ])
+        o = compose(o, inc)
+        out.append(OdomSample(int(stamps_ms[k]), float(o[0]), float(o[1]), float(o[2]), source="synthetic"))
+    return out
+
+
+# ------------------------------------------------------------------------------ odometry port
+def accepts_odometry(loc: Any) -> bool:
+    """True when the localizer's ``update`` takes ``odom=`` (the odometry port of issue 11)."""
+    try:
+        return "odom" in inspect.signature(loc.update).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def odometry_port() -> bool:
+    """True when the default localizer's ``update`` takes ``odom=``."""
+    from roompose.core.localizer import Localizer
+
+    return accepts_odometry(Localizer)
+
+
+def odom_argument(sample: OdomSample) -> Pose2D:
+    """What ``update(scan, odom=...)`` takes: the cumulative odometry pose at the scan's stamp."""
+    return sample.pose()
+
+
+# ------------------------------------------------------------------------------ the peer
+class IcpPeer:
+    """small-gicp point-to-point ICP of a scan against the map's points (2-D points at z = 0)."""
+
+    def __init__(self, room: Room, max_correspondence: float = 0.5, max_iterations: int = 50) -> None:
+        import small_gicp
+
+        assert room.points is not None
+        P = np.column_stack([room.points[:, :2], np.zeros(len(room.points))])
+        self._sg = small_gicp
+        self.target = small_gicp.PointCloud(P)
+        self.tree = small_gicp.KdTree(self.target)
+        self.max_corr = max_correspondence
+        self.max_iter = max_iterations
+
+    def align(self, scan: Scan, init: FloatArray) -> tuple[FloatArray, bool]:
+        fp = prefilter(scan)
+        src = self._sg.PointCloud(np.column_stack([fp.xy, np.zeros(len(fp.xy))]))
+        c, s = math.cos(float(init[2])), math.sin(float(init[2]))
+        T = np.eye(4)
+        T[:2, :2] = [[c, -s], [s, c]]
+        T[:2, 3] = init[:2]
+        res = self._sg.align(self.target, src, self.tree, init_T_target_source=T,
+                             registration_type="ICP", max_correspondence_distance=self.max_corr,
+                             max_iterations=self.max_iter, num_threads=1)
+        M = np.asarray(res.T_target_source)
+        return np.array([M[0, 3], M[1, 3], math.atan2(M[1, 0], M[0, 0])]), bool(res.converged)
+
+
+# ------------------------------------------------------------------------------ one run
+def _pct(a: Sequence[float] | FloatArray, q: float) -> float:
+    return float(np.percentile(np.asarray(a, dtype=np.float64), q)) if len(a) else math.nan
+
+
+def _errors(est: FloatArray, truth: FloatArray) -> tuple[float, float]:
+    return (math.hypot(float(est[0] - truth[0]), float(est[1] - truth[1])),
+            abs(math.remainder(float(est[2] - truth[2]), 2 * math.pi)))
+
+
+def _summary(n: int, pos: list[float], head: list[float], ms: list[float]) -> dict[str, Any]:
+    return {
+        "scans_with_pose": len(pos),
+        "median_mm": 1000.0 * _pct(pos, 50),
+        "p95_mm": 1000.0 * _pct(pos, 95),
+        "max_mm": 1000.0 * (max(pos) if pos else math.nan),
+        "heading_median_deg": math.degrees(_pct(head, 50)),
+        "heading_p95_deg": math.degrees(_pct(head, 95)),
+        "ms_median": _pct(ms, 50),
+        "ms_p99": _pct(ms, 99),
+    }
+
+
+def localize_sequence(
+    room: Room,
+    scans: Sequence[Scan],
+    truth: Sequence[Pose2D],
+    odom: Sequence[OdomSample] | None,
+    *,
+    peer: IcpPeer | None = None,
+    on_estimate: Callable[[int, PoseEstimate], None] | None = None,
+) -> dict[str, Any]:
+    """Localize ``scans`` in sequence (the protocol's odd scans) and score them against ``truth``."""
+    loc = make_localizer(room, "default")
+    t0p = truth[0]
+    loc.set_initial_pose(t0p.x, t0p.y, t0p.theta, INITIAL_SIGMA_XY, INITIAL_SIGMA_THETA)
+    use_odom = odom is not None and accepts_odometry(loc)
+    n = len(scans)
+    pos: list[float] = []
+    head: list[float] = []
+    ms: list[float] = []
+    statuses: dict[str, int] = {}
+    tracking = wrong = coasting = 0
+    for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
+        t0 = time.perf_counter()
+        if use_odom:
+            assert odom is not None
+            est = loc.update(scan, odom=odom_argument(odom[k]))  # type: ignore[call-arg]
+        else:
+            est = loc.update(scan)
+        ms.append(1000.0 * (time.perf_counter() - t0))
+        statuses[est.status] = statuses.get(est.status, 0) + 1
+        if on_estimate is not None:
+            on_estimate(k, est)
+        if est.status == "tracking":
+            tracking += 1
+        elif str(est.status) == "coasting":
+            coasting += 1
+        if est.pose is None:
+            continue
+        e, h = _errors(est.pose.as_array(), tp.as_array())
+        pos.append(e)
+        head.append(h)
+        if est.status == "tracking" and e > WRONG_M:
+            wrong += 1
+    out = {
+        "scans": n,
+        "odometry_used": use_odom,
+        "tracking_pct": 100.0 * tracking / max(n, 1),
+        "tracking_wrong_pct": 100.0 * wrong / max(n, 1),
+        "coasting_pct": 100.0 * coasting / max(n, 1),
+        "statuses": statuses,
+        **_summary(n, pos, head, ms),
+    }
+    if peer is not None:
+        out["peer"] = run_peer(peer, scans, truth, odom)
+    return out
+
+
+def run_peer(
+    peer: IcpPeer, scans: Sequence[Scan], truth: Sequence[Pose2D], odom: Sequence[OdomSample] | None
+) -> dict[str, Any]:
+    """The peer over the same scans: previous ICP pose ⊕ odometry increment (identity without)."""
+    pose = truth[0].as_array()
+    pos: list[float] = []
+    head: list[float] = []
+    ms: list[float] = []
+    wrong = 0
+    for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
+        if k > 0 and odom is not None:
+            inc = between(odom[k - 1].pose().as_array(), odom[k].pose().as_array())
+            seed = compose(pose, inc)
+        else:
+            seed = pose
+        t0 = time.perf_counter()
+        pose, _ = peer.align(scan, seed)
+        ms.append(1000.0 * (time.perf_counter() - t0))
+        e, h = _errors(pose, tp.as_array())
+        pos.append(e)
+        head.append(h)
+        wrong += e > WRONG_M
+    return {**_summary(len(scans), pos, head, ms), "off_pct": 100.0 * wrong / max(len(scans), 1)}
+
+
+def protocol(
+    log: LogData, *, with_peer: bool = True, seed: int = SEED,
+    on_estimate: Callable[[str, int, PoseEstimate], None] | None = None,
+) -> dict[str, Any]:
+    """The protocol on one log: map from the even scans, both runs over the odd ones."""
+    scans, poses = log.scans, log.poses
+    t0 = time.perf_counter()
+    room = map_from_poses(scans[0::2], poses[0::2], log.name)
+    map_s = time.perf_counter() - t0
+    odd_scans, odd_truth = scans[1::2], poses[1::2]
+    # Odometry runs at the logged scans' rate (every scan, even ones included), so the
+    # increment between two odd scans integrates two noisy steps.
+    odo_all = synthetic_odometry(poses, [s.stamp_ms for s in scans], seed=seed)
+    odo = odo_all[1::2]
+    peer = None
+    if with_peer:
+        try:
+            peer = IcpPeer(room)
+        except ImportError:
+            peer = None
+    out: dict[str, Any] = {
+        "scans_in_log": len(scans),
+        "map_points": int(0 if room.points is None else len(room.points)),
+        "map_s": map_s,
+        "clock": log.clock,
+        "beams": scans[0].n if scans else 0,
+        "angle_step_deg": math.degrees(scans[0].angle_step) if scans else math.nan,
+    }
+
+    def hook(run: str) -> Callable[[int, PoseEstimate], None] | None:
+        if on_estimate is None:
+            return None
+        return lambda k, est: on_estimate(run, k, est)
+
+    out["no_odometry"] = localize_sequence(room, odd_scans, odd_truth, None, peer=peer,
+                                           on_estimate=hook("no_odometry"))
+    if odometry_port():
+        out["odometry"] = localize_sequence(room, odd_scans, odd_truth, odo, peer=peer,
+                                            on_estimate=hook("odometry"))
+    else:
+        out["odometry"] = {"skipped": "no odom= in update yet",
+                           "scans": len(odd_scans)}
+        if peer is not None:
+            out["odometry"]["peer"] = run_peer(peer, odd_scans, odd_truth, odo)
+    if peer is None:
+        out["peer"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
+    return out
+
+
+# ------------------------------------------------------------------------------ entry points
+def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
+    logs = carmen_logs(shared)
+    if not logs:
+        return {"skipped": f"no CARMEN logs under {(shared or shared_dir()) / 'data' / 'carmen'}"}
+    res: dict[str, Any] = {"quick_scans": QUICK_SCANS if quick else None, "logs": {}}
+    for path in logs:
+        log = load_log(path, QUICK_SCANS if quick else None)
+        res["logs"][log.name] = protocol(log)
+    return res
+
+
+def _f(v: Any, nd: int = 1) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.{nd}f}"
+    return str(v)
+
+
+def table(result: dict[str, Any]) -> str:
+    if "skipped" in result:
+        return f"realdata: skipped ({result['skipped']})"
+    hdr = (f"{'log':13} {'run':7} {'scans':>5} {'track%':>6} {'med mm':>7} {'p95 mm':>7} "
+           f"{'head°':>5} {'wrong%':>6} {'coast%':>6} {'ms med':>6} {'ms p99':>6} | "
+           f"{'peer med':>8} {'p95':>6} {'ms':>5}")
+    lines = [
+        "map: even scans at their logged poses; odd scans localized in sequence; wrong% = reported "
+        "tracking while > 0.3 m off; peer = small-gicp point-to-point ICP, same seeds",
+        hdr,
+        "-" * len(hdr),
+    ]
+    for name, r in result.get("logs", {}).items():
+        for key, label in (("no_odometry", "no odo"), ("odometry", "odo")):
+            c = r[key]
+            p = c.get("peer", {})
+            if "skipped" in c:
+                lines.append(
+                    f"{name:13} {label:7} {c['scans']:>5} {'(localizer: ' + c['skipped'] + ')':<61}| "
+                    f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
+                    f"{_f(p.get('ms_median', math.nan), 2):>5}")
+                continue
+            note = "" if key == "no_odometry" or c.get("odometry_used") else "  (odom= not taken)"
+            lines.append(
+                f"{name:13} {label:7} {c['scans']:>5} {_f(c['tracking_pct']):>6} {_f(c['median_mm']):>7} "
+                f"{_f(c['p95_mm']):>7} {_f(c['heading_median_deg'], 2):>5} {_f(c['tracking_wrong_pct']):>6} "
+                f"{_f(c['coasting_pct']):>6} {_f(c['ms_median']):>6} {_f(c['ms_p99']):>6} | "
+                f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
+                f"{_f(p.get('ms_median', math.nan), 2):>5}{note}"
+            )
+    clocks = [n for n, r in result.get("logs", {}).items() if r.get("clock") == "synthetic"]
+    if clocks:
+        lines.append(f"no usable clock in the log (synthetic {FALLBACK_PERIOD_MS} ms per logged scan): "
+                     + ", ".join(clocks))
+    return "\n".join(lines)
+
+
+__all__ = ["load_log", "localize_sequence", "protocol", "run", "synthetic_odometry", "table"]

@@ -14,8 +14,8 @@ Protocol per log (docs/realdata.md):
   increment in the run without odometry).
 
 Several corrected logs carry no clock (every FLASER stamp equal, or 0): those scans get a
-synthetic clock of :data:`FALLBACK_PERIOD_MS` per logged scan, so "time" moves forward at the
-logs' typical keyframe rate; the table says which logs.
+synthetic clock of :data:`FALLBACK_PERIOD_MS` per logged scan, so time moves forward at the
+logs' typical keyframe rate (:func:`regular_clock`); the table says which logs.
 
 Figures per log and run: scans, share reported ``tracking``, median / p95 position error and
 median heading error over every scan that has a pose, share reported ``tracking`` while more
@@ -42,7 +42,7 @@ from roompose.core.prefilter import prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import between, compose
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
-from roompose.runtime.carmen import FlaserRecord, OdomSample, read_carmen_records, stamps_increase
+from roompose.runtime.carmen import FlaserRecord, OdomSample, read_carmen_records
 
 SEED = 20261214
 #: Synthetic odometry: scale error, heading bias per metre, white noise per step.
@@ -54,8 +54,9 @@ ODOM_SIGMA_TH = math.radians(0.3)
 ODOM_SIGMA_TH_PER_RAD = 0.03
 #: "Tracking while wrong": reported ``tracking`` but further than this from the logged pose.
 WRONG_M = 0.3
-#: Synthetic clock for logs whose stamps do not increase (ms per logged scan).
-FALLBACK_PERIOD_MS = 2000
+#: Synthetic clock for logs without one (ms per logged scan): about the typical period of the
+#: logs that have a clock (edmonton 2.1 s, intel 2.9 s, freiburg-101 3.2 s, fhw 4.1 s, seattle 4.9 s).
+FALLBACK_PERIOD_MS = 3000
 QUICK_SCANS = 120  # FLASER lines read per log with --quick
 INITIAL_SIGMA_XY = 0.05
 INITIAL_SIGMA_THETA = math.radians(2.0)
@@ -90,17 +91,40 @@ class LogData:
         return [r.pose for r in self.records]
 
 
+def regular_clock(stamps_ms: Sequence[int]) -> tuple[list[int], str]:
+    """The scans' stamps as the protocol uses them, and which clock that is.
+
+    A log whose stamps mostly go forward keeps them; the few that do not (intel has four
+    stamps up to 0.9 s behind the previous one) are moved one median step past the previous
+    stamp. A log without a usable clock (every stamp equal, or 0: belgioioso, csail, orebro)
+    gets :data:`FALLBACK_PERIOD_MS` per logged scan.
+    """
+    s = np.asarray(stamps_ms, dtype=np.int64)
+    if s.size < 2:
+        return [int(v) for v in s], "logged"
+    steps = np.diff(s)
+    forward = steps > 0
+    if forward.mean() < 0.95:
+        return [k * FALLBACK_PERIOD_MS for k in range(s.size)], "synthetic"
+    if forward.all():
+        return [int(v) for v in s], "logged"
+    med = int(np.median(steps[forward]))
+    out = [int(s[0])]
+    for v in s[1:].tolist():
+        out.append(v if v > out[-1] else out[-1] + med)
+    return out, f"logged, {int((~forward).sum())} repaired"
+
+
 def load_log(path: Path, max_scans: int | None = None) -> LogData:
-    """The log's FLASER records; a synthetic clock when its stamps do not increase."""
+    """The log's FLASER records on the protocol's clock (:func:`regular_clock`)."""
     recs = list(read_carmen_records(path, max_scans=max_scans))
-    if stamps_increase(r.scan.stamp_ms for r in recs):
-        return LogData(log_name(path), recs, "logged")
-    fixed = [
-        replace(r, scan=replace(r.scan, stamp_ms=k * FALLBACK_PERIOD_MS),
-                odom=replace(r.odom, stamp_ms=k * FALLBACK_PERIOD_MS))
-        for k, r in enumerate(recs)
-    ]
-    return LogData(log_name(path), fixed, "synthetic")
+    stamps, clock = regular_clock([r.scan.stamp_ms for r in recs])
+    if clock != "logged":
+        recs = [
+            replace(r, scan=replace(r.scan, stamp_ms=t), odom=replace(r.odom, stamp_ms=t))
+            for r, t in zip(recs, stamps, strict=True)
+        ]
+    return LogData(log_name(path), recs, clock)
 
 
 def synthetic_odometry(poses: Sequence[Pose2D], stamps_ms: Sequence[int], seed: int = SEED) -> list[OdomSample]:
@@ -381,10 +405,10 @@ def table(result: dict[str, Any]) -> str:
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
                 f"{_f(p.get('ms_median', math.nan), 2):>5}{note}"
             )
-    clocks = [n for n, r in result.get("logs", {}).items() if r.get("clock") == "synthetic"]
+    clocks = [f"{n} ({r['clock']})" for n, r in result.get("logs", {}).items() if r.get("clock") != "logged"]
     if clocks:
-        lines.append(f"no usable clock in the log (synthetic {FALLBACK_PERIOD_MS} ms per logged scan): "
-                     + ", ".join(clocks))
+        lines.append(f"clock: synthetic = none in the log, {FALLBACK_PERIOD_MS} ms per logged scan; "
+                     "repaired = stamps that went back moved one median step on: " + ", ".join(clocks))
     return "\n".join(lines)
 
 

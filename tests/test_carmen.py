@@ -4,6 +4,7 @@ map from the logged poses."""
 from __future__ import annotations
 
 import gzip
+import json
 import math
 from itertools import islice
 from pathlib import Path
@@ -11,13 +12,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from roompose.cli import main
 from roompose.core.localizer import Localizer
 from roompose.core.mapping import map_from_poses
+from roompose.core.room import room_to_doc
+from roompose.core.se2 import between, compose
+from roompose.core.types import Pose2D
 from roompose.errors import InputError, RecordingError
 from roompose.runtime.carmen import (
     beam_geometry,
     iter_carmen,
     parse_flaser,
+    parse_flaser_record,
     parse_odom,
     read_carmen,
     read_carmen_records,
@@ -276,3 +282,83 @@ def test_scans_with_odometry_in_file_order(tmp_path: Path) -> None:
 def test_stamps_increase() -> None:
     assert stamps_increase([1, 2, 5]) and stamps_increase([])
     assert not stamps_increase([0, 0]) and not stamps_increase([3, 2])
+
+
+# ---------------------------------------------------------------------------- localize --odometry
+def _raw_log_with_odom(src: Path, dst: Path, scans: int) -> tuple[list[Pose2D], int]:
+    """The first FLASER lines of ``src`` with ODOM lines made from their logged poses, in an
+    odometry frame of its own (turned 30°, shifted), five samples per scan interval; one of
+    them NaN. Returns the logged poses and the number of finite ODOM samples written."""
+    flaser = []
+    with gzip.open(src, "rt") as f:
+        for line in f:
+            if line.startswith("FLASER"):
+                flaser.append(line)
+                if len(flaser) == scans:
+                    break
+    recs = [parse_flaser_record(ln) for ln in flaser]
+    assert all(r is not None for r in recs)
+    poses = [r.pose for r in recs if r is not None]
+    stamps = [r.scan.stamp_ms / 1000.0 for r in recs if r is not None]
+    off = np.array([3.0, -1.0, math.radians(30.0)])
+
+    def odom_line(p: np.ndarray, t: float) -> str:
+        q = compose(off, p)
+        return f"ODOM {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} 0.3 0 0 {t:.4f} host {t:.4f}\n"
+
+    out = [odom_line(poses[0].as_array(), stamps[0] - 0.1), flaser[0]]
+    finite = 1
+    for k in range(1, len(flaser)):
+        a, b = poses[k - 1].as_array(), poses[k].as_array()
+        d = between(a, b)
+        for j in range(1, 6):
+            u = j / 5.0
+            t = stamps[k - 1] + u * (stamps[k] - stamps[k - 1])
+            out.append(odom_line(compose(a, u * d), t))
+            finite += 1
+            if k == 3 and j == 2:
+                out.append(f"ODOM nan 0 0 0 0 0 {t + 0.01:.4f} host {t + 0.01:.4f}\n")
+        out.append(flaser[k])
+    with gzip.open(dst, "wt") as f:
+        f.writelines(out)
+    return poses, finite
+
+
+def test_localize_feeds_the_logs_odometry(shared_dir: Path, tmp_path: Path,
+                                          capsys: pytest.CaptureFixture[str]) -> None:
+    src = shared_dir / "data" / "carmen" / "fhw-corrected.log.gz"
+    items = list(read_carmen(src, max_scans=40))
+    room = map_from_poses([s for s, _ in items], [p for _, p in items], "fhw")
+    (tmp_path / "fhw.json").write_text(json.dumps(room_to_doc(room)))
+    log = tmp_path / "raw.log.gz"
+    poses, finite = _raw_log_with_odom(src, log, 12)
+    p0 = poses[0]
+    base = ["localize", "--room", str(tmp_path / "fhw.json"), "--input", str(log),
+            "--initial", f"{p0.x},{p0.y},{p0.theta}"]
+    for mode in ("auto", "log", "none"):
+        out = tmp_path / f"{mode}.jsonl"
+        assert main([*base, "--output", str(out), "--odometry", mode]) == 0
+        err = capsys.readouterr().err
+        if mode == "none":
+            assert err == ""
+        else:
+            # Every ODOM line went through the buffer: the finite ones taken, the NaN one
+            # rejected and counted.
+            assert f"odometry: {finite} samples taken, rejected: non-finite value 1" in err
+        msgs = [json.loads(x) for x in out.read_text().splitlines()]
+        assert len(msgs) == 12
+        errs = [math.hypot(m["x"] - p.x, m["y"] - p.y) for m, p in zip(msgs, poses, strict=True)
+                if m["x"] is not None]
+        assert len(errs) >= 10 and float(np.median(errs)) < 0.05, (mode, errs)
+
+
+def test_localize_odometry_log_needs_odometry(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    d = tmp_path
+    assert main(["sim", "--scene", "paper", "--trajectory", "static:1", "--frames-per-pose", "2",
+                 "--seed", "1", "--output", str(d / "rec.cola"), "--room", str(d / "room.json")]) == 0
+    capsys.readouterr()
+    argv = ["localize", "--room", str(d / "room.json"), "--input", str(d / "rec.cola"),
+            "--output", str(d / "out.jsonl")]
+    assert main([*argv, "--odometry", "log"]) == 2
+    assert "--odometry log" in capsys.readouterr().err
+    assert main([*argv, "--odometry", "auto"]) == 0  # auto: none there, localized without

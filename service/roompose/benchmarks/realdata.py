@@ -25,7 +25,6 @@ p95 and ms.
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -155,21 +154,6 @@ def synthetic_odometry(poses: Sequence[Pose2D], stamps_ms: Sequence[int], seed: 
 
 
 # ------------------------------------------------------------------------------ odometry port
-def accepts_odometry(loc: Any) -> bool:
-    """True when the localizer's ``update`` takes ``odom=`` (the odometry port of issue 11)."""
-    try:
-        return "odom" in inspect.signature(loc.update).parameters
-    except (TypeError, ValueError):
-        return False
-
-
-def odometry_port() -> bool:
-    """True when the default localizer's ``update`` takes ``odom=``."""
-    from roompose.core.localizer import Localizer
-
-    return accepts_odometry(Localizer)
-
-
 def odom_argument(sample: OdomSample) -> Pose2D:
     """What ``update(scan, odom=...)`` takes: the cumulative odometry pose at the scan's stamp."""
     return sample.pose()
@@ -240,7 +224,7 @@ def localize_sequence(
     loc = make_localizer(room, "default")
     t0p = truth[0]
     loc.set_initial_pose(t0p.x, t0p.y, t0p.theta, INITIAL_SIGMA_XY, INITIAL_SIGMA_THETA)
-    use_odom = odom is not None and accepts_odometry(loc)
+    use_odom = odom is not None
     n = len(scans)
     pos: list[float] = []
     head: list[float] = []
@@ -249,11 +233,7 @@ def localize_sequence(
     tracking = wrong = coasting = 0
     for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
         t0 = time.perf_counter()
-        if use_odom:
-            assert odom is not None
-            est = loc.update(scan, odom=odom_argument(odom[k]))  # type: ignore[call-arg]
-        else:
-            est = loc.update(scan)
+        est = loc.update(scan, odom=None if odom is None else odom_argument(odom[k]))
         ms.append(1000.0 * (time.perf_counter() - t0))
         statuses[est.status] = statuses.get(est.status, 0) + 1
         if on_estimate is not None:
@@ -344,14 +324,8 @@ def protocol(
 
     out["no_odometry"] = localize_sequence(room, odd_scans, odd_truth, None, peer=peer,
                                            on_estimate=hook("no_odometry"))
-    if odometry_port():
-        out["odometry"] = localize_sequence(room, odd_scans, odd_truth, odo, peer=peer,
-                                            on_estimate=hook("odometry"))
-    else:
-        out["odometry"] = {"skipped": "no odom= in update yet",
-                           "scans": len(odd_scans)}
-        if peer is not None:
-            out["odometry"]["peer"] = run_peer(peer, odd_scans, odd_truth, odo)
+    out["odometry"] = localize_sequence(room, odd_scans, odd_truth, odo, peer=peer,
+                                        on_estimate=hook("odometry"))
     if peer is None:
         out["peer"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
     return out
@@ -391,19 +365,12 @@ def table(result: dict[str, Any]) -> str:
         for key, label in (("no_odometry", "no odo"), ("odometry", "odo")):
             c = r[key]
             p = c.get("peer", {})
-            if "skipped" in c:
-                lines.append(
-                    f"{name:13} {label:7} {c['scans']:>5} {'(localizer: ' + c['skipped'] + ')':<61}| "
-                    f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
-                    f"{_f(p.get('ms_median', math.nan), 2):>5}")
-                continue
-            note = "" if key == "no_odometry" or c.get("odometry_used") else "  (odom= not taken)"
             lines.append(
                 f"{name:13} {label:7} {c['scans']:>5} {_f(c['tracking_pct']):>6} {_f(c['median_mm']):>7} "
                 f"{_f(c['p95_mm']):>7} {_f(c['heading_median_deg'], 2):>5} {_f(c['tracking_wrong_pct']):>6} "
                 f"{_f(c['coasting_pct']):>6} {_f(c['ms_median']):>6} {_f(c['ms_p99']):>6} | "
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
-                f"{_f(p.get('ms_median', math.nan), 2):>5}{note}"
+                f"{_f(p.get('ms_median', math.nan), 2):>5}"
             )
     clocks = [f"{n} ({r['clock']})" for n, r in result.get("logs", {}).items() if r.get("clock") != "logged"]
     if clocks:

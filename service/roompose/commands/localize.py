@@ -1,6 +1,8 @@
 """``roompose localize``: localize every frame of a recording (or CARMEN log) against a room.
 
-Prints one pose message (design.md) per frame, in order, to stdout or ``--output``.
+Prints one pose message (design.md) per frame, in order, to stdout or ``--output``. With
+``--odometry auto|log`` the input's wheel odometry (CARMEN: ODOM lines, else the FLASER odom
+fields) goes through an ``OdometryBuffer`` into ``update(scan, odom=...)``.
 """
 
 from __future__ import annotations
@@ -29,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="default", choices=METHODS, help="localizer (default: default)")
     parser.add_argument("--initial", help="initial pose x,y,theta (m, m, rad); otherwise found globally")
     parser.add_argument("--sensor", default="offline", help="sensor name in the messages")
+    parser.add_argument(
+        "--odometry", default="auto", choices=("auto", "log", "none"),
+        help="wheel odometry from the input: auto = when it holds any (default), log = required, "
+             "none = ignore it (CARMEN: ODOM lines, else FLASER odom fields)",
+    )
 
 
 def load_room(path: str | Path) -> Room:
@@ -56,20 +63,30 @@ def parse_initial(text: str) -> tuple[float, float, float]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from roompose.runtime.sources import open_scans
+    from roompose.core.odometry import OdometryBuffer
+    from roompose.runtime.sources import open_scans_with_odometry
 
     room = load_room(args.room)
     initial = parse_initial(args.initial) if args.initial else None
-    scans = open_scans(args.input)
+    frames, has_odometry = open_scans_with_odometry(args.input)
+    mode = args.odometry
+    if mode == "log" and not has_odometry:
+        raise InputError(f"--odometry log: {args.input} holds no odometry")
+    odometry = OdometryBuffer() if mode != "none" and has_odometry else None
     loc = make_localizer(room, args.method)
     if initial is not None:
         loc.set_initial_pose(*initial, sigma_xy=0.1, sigma_theta=0.05)
     out: TextIO = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout  # noqa: SIM115
     try:
         n = 0
-        for seq, scan in enumerate(scans):
+        for seq, (scan, samples) in enumerate(frames):
             t0 = time.perf_counter()
-            est = loc.update(scan)
+            odom = None
+            if odometry is not None:
+                for sample in samples:
+                    odometry.add(sample)  # rejections are counted by the buffer
+                odom = odometry.pose_at(scan.stamp_ms)
+            est = loc.update(scan, odom=odom)
             latency = 1000.0 * (time.perf_counter() - t0)
             msg: dict[str, Any] = pose_message(
                 est, sensor=args.sensor, seq=seq, stamp=scan.stamp_ms / 1000.0,
@@ -79,6 +96,9 @@ def run(args: argparse.Namespace) -> int:
             n += 1
         if n == 0:
             raise InputError(f"{args.input} holds no frames")
+        if odometry is not None and odometry.rejected:
+            print(f"roompose localize: odometry: {odometry.accepted} samples taken, rejected: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(odometry.rejected.items())), file=sys.stderr)
     finally:
         if out is not sys.stdout:
             out.close()

@@ -3,12 +3,16 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
+from roompose.core.odometry import OdometrySample
 from roompose.core.types import Pose2D, Scan
 from roompose.errors import InputError
-from roompose.runtime.carmen import is_carmen, read_carmen
+from roompose.runtime.carmen import is_carmen, read_carmen, scans_with_odometry
+
+#: A scan with the odometry samples to take in before localizing it.
+FrameWithOdometry = tuple[Scan, Sequence[OdometrySample]]
 
 
 def _check(path: str | os.PathLike[str]) -> Path:
@@ -28,6 +32,24 @@ def open_scans(path: str | os.PathLike[str]) -> Iterator[Scan]:
     from roompose.runtime.recording import read_scans
 
     return read_scans(p)
+
+
+def open_scans_with_odometry(path: str | os.PathLike[str]) -> tuple[Iterator[FrameWithOdometry], bool]:
+    """Every scan with the odometry logged up to it, and whether the input holds odometry.
+
+    CARMEN logs: the ``ODOM`` lines when the log has any, else each FLASER line's odom fields
+    (``runtime.carmen.scans_with_odometry``). ``.cola`` recordings: no odometry here yet.
+    """
+    p = _check(path)
+    if is_carmen(p):
+        frames = (
+            (scan, [OdometrySample(o.stamp_ms, pose=o.pose()) for o in odo])
+            for scan, odo in scans_with_odometry(p, "auto")
+        )
+        return frames, True
+    from roompose.runtime.recording import read_scans
+
+    return ((scan, ()) for scan in read_scans(p)), False
 
 
 def open_scans_with_poses(path: str | os.PathLike[str]) -> Iterator[tuple[Scan, Pose2D]]:

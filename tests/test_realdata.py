@@ -1,0 +1,120 @@
+"""The real-data protocol (issue 11, docs/realdata.md) on a short slice of each shared CARMEN log.
+
+Per log: the first ``SLICE`` FLASER lines; the map from their even scans at the logged poses;
+the odd scans localized in sequence from the first odd scan's logged pose, with the synthetic
+odometry of the benchmark (2 % scale, 0.5°/m bias, white noise; fixed seed) over every odd
+scan of the slice, and without odometry over the first ``NO_ODOM_SCANS`` of them (the search
+without a motion prior costs ~100x more per scan). ``roompose bench --only realdata`` runs the
+same protocol on the whole logs.
+
+What is asserted is what must hold whatever the localizer's internals become: no scan reported
+``tracking`` while more than 0.3 m off with odometry, median / p95 errors and the tracked share
+with odometry within a margin of what was measured, and, without odometry, a share of wrong
+``tracking`` no worse than measured. The measured figures and the margins are in ``MEASURED``.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from roompose.benchmarks.realdata import load_log, localize_sequence, synthetic_odometry
+from roompose.core.mapping import map_from_poses
+
+SLICE = 200  # FLASER lines read per log: 100 odd scans localized with odometry
+NO_ODOM_SCANS = 30  # odd scans localized without odometry
+
+LOGS = ("belgioioso", "csail", "edmonton", "fhw", "freiburg-101", "intel", "orebro", "seattle")
+
+
+def _run(shared_dir: Path, name: str) -> dict[str, Any]:
+    log = load_log(shared_dir / "data" / "carmen" / f"{name}-corrected.log.gz", SLICE)
+    scans, poses = log.scans, log.poses
+    room = map_from_poses(scans[0::2], poses[0::2], name)
+    odo = synthetic_odometry(poses, [s.stamp_ms for s in scans])[1::2]
+    odd, truth = scans[1::2], poses[1::2]
+    c0 = time.process_time()
+    with_odom = localize_sequence(room, odd, truth, odo)
+    c1 = time.process_time()
+    without = localize_sequence(room, odd[:NO_ODOM_SCANS], truth[:NO_ODOM_SCANS], None)
+    c2 = time.process_time()
+    fig = {
+        "odo_scans": with_odom["scans"],
+        "odo_tracking_pct": with_odom["tracking_pct"],
+        "odo_wrong_pct": with_odom["tracking_wrong_pct"],
+        "odo_median_mm": with_odom["median_mm"],
+        "odo_p95_mm": with_odom["p95_mm"],
+        "odo_coasting_pct": with_odom["coasting_pct"],
+        "noodo_scans": without["scans"],
+        "noodo_tracking_pct": without["tracking_pct"],
+        "noodo_wrong_pct": without["tracking_wrong_pct"],
+        "noodo_median_mm": without["median_mm"],
+        "cpu_s": (c1 - c0, c2 - c1),
+    }
+    print(f"\n{name}: " + ", ".join(
+        f"{k} {v:.1f}" if isinstance(v, float) else f"{k} {v}" for k, v in fig.items() if k != "cpu_s"
+    ) + f", cpu {fig['cpu_s'][0]:.1f}+{fig['cpu_s'][1]:.1f} s")
+    return fig
+
+
+#: Measured at main b1116f9 (odometry in the core, "coasting" status) on this slice; the runs
+#: are deterministic (fixed seed, no time budget in the localizer), so these numbers repeat
+#: exactly until the localizer changes. Columns: with odometry (tracked %, wrong %, median mm,
+#: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
+#: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
+MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
+    "belgioioso": (90.0, 0.0, 15.6, 47.5, 96.7, 0.0, 14.6),
+    "csail": (98.0, 0.0, 19.2, 67.3, 96.7, 0.0, 12.8),
+    "edmonton": (58.0, 1.0, 46.3, 261.1, 43.3, 0.0, 49.0),
+    "fhw": (63.0, 1.0, 35.6, 5191.7, 80.0, 0.0, 37.6),
+    "freiburg-101": (97.0, 0.0, 20.8, 60.0, 96.7, 0.0, 18.8),
+    "intel": (93.0, 0.0, 16.8, 45.9, 96.7, 0.0, 26.3),
+    "orebro": (55.0, 8.0, 60.6, 29143.0, 86.7, 23.3, 21.7),
+    "seattle": (99.0, 0.0, 14.9, 35.9, 96.7, 0.0, 14.9),
+}
+#: Logs where the issue's integrity target (no wrong ``tracking``) did not hold at b1116f9.
+TARGET_OPEN = {"edmonton", "fhw", "orebro"}
+
+_cache: dict[str, dict[str, Any]] = {}
+
+
+def _figures(shared_dir: Path, name: str) -> dict[str, Any]:
+    if name not in _cache:
+        _cache[name] = _run(shared_dir, name)
+    return _cache[name]
+
+
+@pytest.mark.parametrize("name", LOGS)
+def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
+    """Regression bounds. Margins: the median may grow by 30 % + 3 mm (the logged poses are
+    themselves SLAM estimates scattered by ~15 mm; the peer ICP's medians are 17-49 mm), the
+    p95 by 50 % where it is below 0.3 m (above, it only says the slice has a failure, which the
+    wrong-tracking bound covers), the tracked share may drop 5 points (5 scans of 100), and not
+    one more scan than measured may be reported ``tracking`` while > 0.3 m off."""
+    fig = _figures(shared_dir, name)
+    trk, wrong, med, p95, n_trk, n_wrong, n_med = MEASURED[name]
+    assert fig["odo_scans"] == SLICE // 2 and fig["noodo_scans"] == NO_ODOM_SCANS
+    assert fig["odo_wrong_pct"] <= wrong + 0.05, fig  # + the rounding of the figures above
+    assert fig["odo_median_mm"] <= 1.3 * med + 3.0, fig
+    if p95 < 300.0:
+        assert fig["odo_p95_mm"] <= 1.5 * p95, fig
+    assert fig["odo_tracking_pct"] >= trk - 5.0, fig
+    assert fig["noodo_wrong_pct"] <= n_wrong + 0.05, fig
+    assert fig["noodo_median_mm"] <= 1.3 * n_med + 3.0, fig
+    assert fig["noodo_tracking_pct"] >= n_trk - 100.0 * 2 / NO_ODOM_SCANS, fig  # 2 scans of 30
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.xfail(
+        n in TARGET_OPEN, strict=True,
+        reason="issue 11 target not met at b1116f9: remove the log from TARGET_OPEN once it holds"))
+    for n in LOGS
+])
+def test_never_tracking_while_wrong(shared_dir: Path, name: str) -> None:
+    """Issue 11's integrity target on the slice: with odometry and without, no scan is reported
+    ``tracking`` while more than 0.3 m from the logged pose."""
+    fig = _figures(shared_dir, name)
+    assert fig["odo_wrong_pct"] == 0.0 and fig["noodo_wrong_pct"] == 0.0, fig

@@ -1,8 +1,6 @@
 """``roompose localize``: localize every frame of a recording (or CARMEN log) against a room.
 
-Prints one pose message (design.md) per frame, in order, to stdout or ``--output``. With
-``--odometry auto|log`` the input's wheel odometry (CARMEN: ODOM lines, else the FLASER odom
-fields) goes through an ``OdometryBuffer`` into ``update(scan, odom=...)``.
+Prints one pose message (design.md) per frame, in order, to stdout or ``--output``.
 """
 
 from __future__ import annotations
@@ -33,8 +31,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sensor", default="offline", help="sensor name in the messages")
     parser.add_argument(
         "--odometry", default="auto", choices=("auto", "log", "none"),
-        help="wheel odometry from the input: auto = when it holds any (default), log = required, "
-             "none = ignore it (CARMEN: ODOM lines, else FLASER odom fields)",
+        help="odometry recorded in the input: auto = use it when there is any (default), "
+        "log = require it, none = ignore it (CARMEN: the ODOM lines, else the FLASER odom fields)",
     )
 
 
@@ -68,25 +66,25 @@ def run(args: argparse.Namespace) -> int:
 
     room = load_room(args.room)
     initial = parse_initial(args.initial) if args.initial else None
-    frames, has_odometry = open_scans_with_odometry(args.input)
-    mode = args.odometry
+    pairs, has_odometry = open_scans_with_odometry(args.input)
+    mode = getattr(args, "odometry", "auto")
     if mode == "log" and not has_odometry:
         raise InputError(f"--odometry log: {args.input} holds no odometry")
-    odometry = OdometryBuffer() if mode != "none" and has_odometry else None
+    buffer = OdometryBuffer() if mode != "none" and has_odometry else None
     loc = make_localizer(room, args.method)
     if initial is not None:
         loc.set_initial_pose(*initial, sigma_xy=0.1, sigma_theta=0.05)
     out: TextIO = open(args.output, "w", encoding="utf-8") if args.output else sys.stdout  # noqa: SIM115
     try:
         n = 0
-        for seq, (scan, samples) in enumerate(frames):
-            t0 = time.perf_counter()
+        for seq, (scan, samples) in enumerate(pairs):
             odom = None
-            if odometry is not None:
+            if buffer is not None:
                 for sample in samples:
-                    odometry.add(sample)  # rejections are counted by the buffer
-                odom = odometry.pose_at(scan.stamp_ms)
-            est = loc.update(scan, odom=odom)
+                    buffer.add(sample)  # rejections are the buffer's to count
+                odom = buffer.pose_at(scan.stamp_ms)
+            t0 = time.perf_counter()
+            est = loc.update(scan) if odom is None else loc.update(scan, odom=odom)
             latency = 1000.0 * (time.perf_counter() - t0)
             msg: dict[str, Any] = pose_message(
                 est, sensor=args.sensor, seq=seq, stamp=scan.stamp_ms / 1000.0,
@@ -96,9 +94,9 @@ def run(args: argparse.Namespace) -> int:
             n += 1
         if n == 0:
             raise InputError(f"{args.input} holds no frames")
-        if odometry is not None and odometry.rejected:
-            print(f"roompose localize: odometry: {odometry.accepted} samples taken, rejected: "
-                  + ", ".join(f"{k} {v}" for k, v in sorted(odometry.rejected.items())), file=sys.stderr)
+        if buffer is not None and buffer.rejected:
+            print(f"roompose localize: odometry: {buffer.accepted} samples taken, rejected: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(buffer.rejected.items())), file=sys.stderr)
     finally:
         if out is not sys.stdout:
             out.close()

@@ -15,14 +15,22 @@ with odometry within a margin of what was measured, and, without odometry, a sha
 
 from __future__ import annotations
 
+import itertools
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from roompose.benchmarks.realdata import load_log, localize_sequence, synthetic_odometry
+from roompose.benchmarks.realdata import (
+    load_log,
+    localize_sequence,
+    regular_clock,
+    synthetic_odometry,
+)
 from roompose.core.mapping import map_from_poses
+from roompose.core.types import Pose2D
 
 SLICE = 200  # FLASER lines read per log: 100 odd scans localized with odometry
 NO_ODOM_SCANS = 30  # odd scans localized without odometry
@@ -118,3 +126,31 @@ def test_never_tracking_while_wrong(shared_dir: Path, name: str) -> None:
     ``tracking`` while more than 0.3 m from the logged pose."""
     fig = _figures(shared_dir, name)
     assert fig["odo_wrong_pct"] == 0.0 and fig["noodo_wrong_pct"] == 0.0, fig
+
+
+def test_synthetic_odometry_has_the_stated_errors() -> None:
+    """A 100 m straight drive in 0.5 m steps: the odometry's own frame starts at (0, 0, 0), its
+    length is 2 % long, and its heading drifts 0.5°/m (50° over 100 m) plus white noise
+    (0.3° per step: ~4° over 200 steps, so the drift is far outside the noise)."""
+    poses = [Pose2D(5.0 + 0.5 * k * math.cos(1.0), -2.0 + 0.5 * k * math.sin(1.0), 1.0) for k in range(201)]
+    odo = synthetic_odometry(poses, [1000 * k for k in range(201)], seed=3)
+    assert (odo[0].x, odo[0].y, odo[0].theta) == (0.0, 0.0, 0.0) and odo[-1].stamp_ms == 200_000
+    steps = [math.hypot(b.x - a.x, b.y - a.y) for a, b in itertools.pairwise(odo)]
+    assert sum(steps) == pytest.approx(102.0, rel=0.01)
+    assert math.degrees(odo[-1].theta) == pytest.approx(50.0, abs=8.0)
+    # The same seed gives the same odometry; another seed other noise.
+    again = synthetic_odometry(poses, [1000 * k for k in range(201)], seed=3)
+    assert again == odo and synthetic_odometry(poses, [0] * 201, seed=4)[-1].x != odo[-1].x
+
+
+def test_regular_clock() -> None:
+    assert regular_clock([5, 10, 15]) == ([5, 10, 15], "logged")
+    # A stamp behind the previous one is moved halfway to the next (intel has four), and
+    # only that one: the stamps after it stay as logged.
+    logged = [0, 100, 200, 150, *range(300, 2300, 100)]
+    stamps, how = regular_clock(logged)
+    assert stamps[:5] == [0, 100, 200, 250, 300] and stamps[4:] == logged[4:]
+    assert how == "logged, 1 repaired"
+    assert regular_clock([0, 100, 100, *range(200, 2200, 100)])[0][:4] == [0, 100, 150, 200]
+    # No clock at all (every stamp equal, or 0): the synthetic one.
+    assert regular_clock([7] * 5) == ([0, 3000, 6000, 9000, 12000], "synthetic")

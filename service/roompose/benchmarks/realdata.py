@@ -94,8 +94,7 @@ def regular_clock(stamps_ms: Sequence[int]) -> tuple[list[int], str]:
     """The scans' stamps as the protocol uses them, and which clock that is.
 
     A log whose stamps mostly go forward keeps them; the few that do not (intel has four
-    stamps up to 0.9 s behind the previous one) are moved one median step past the previous
-    stamp. A log without a usable clock (every stamp equal, or 0: belgioioso, csail, orebro)
+    stamps up to 0.9 s behind the previous one) are moved halfway to the next stamp. A log without a usable clock (every stamp equal, or 0: belgioioso, csail, orebro)
     gets :data:`FALLBACK_PERIOD_MS` per logged scan.
     """
     s = np.asarray(stamps_ms, dtype=np.int64)
@@ -108,9 +107,14 @@ def regular_clock(stamps_ms: Sequence[int]) -> tuple[list[int], str]:
     if forward.all():
         return [int(v) for v in s], "logged"
     med = int(np.median(steps[forward]))
-    out = [int(s[0])]
-    for v in s[1:].tolist():
-        out.append(v if v > out[-1] else out[-1] + med)
+    out = s.tolist()
+    for k in range(1, len(out)):
+        if out[k] > out[k - 1]:
+            continue
+        # Halfway to the next logged stamp past the previous one, so the repair does not push
+        # the stamps after it (moving it a whole step on would cascade down the log).
+        nxt = next((v for v in out[k + 1 :] if v > out[k - 1] + 1), None)
+        out[k] = (out[k - 1] + nxt) // 2 if nxt is not None else out[k - 1] + med
     return out, f"logged, {int((~forward).sum())} repaired"
 
 
@@ -375,7 +379,7 @@ def table(result: dict[str, Any]) -> str:
     clocks = [f"{n} ({r['clock']})" for n, r in result.get("logs", {}).items() if r.get("clock") != "logged"]
     if clocks:
         lines.append(f"clock: synthetic = none in the log, {FALLBACK_PERIOD_MS} ms per logged scan; "
-                     "repaired = stamps that went back moved one median step on: " + ", ".join(clocks))
+                     "repaired = stamps that went back moved halfway to the next: " + ", ".join(clocks))
     return "\n".join(lines)
 
 

@@ -9,7 +9,7 @@ from pathlib import Path
 from roompose.core.odometry import OdometrySample
 from roompose.core.types import Pose2D, Scan
 from roompose.errors import InputError
-from roompose.runtime.carmen import is_carmen, read_carmen
+from roompose.runtime.carmen import is_carmen, read_carmen, scans_with_odometry
 
 
 def _check(path: str | os.PathLike[str]) -> Path:
@@ -46,11 +46,18 @@ def open_scans_with_odometry(path: str | os.PathLike[str]) -> tuple[ScansWithOdo
     """Scans with the odometry recorded beside them (feed each scan's samples to an
     ``OdometryBuffer`` before localizing it), and whether the input holds any odometry.
 
-    ``.cola``: the ``mNPOSSetSpeed`` twists in the recording (``runtime.recording``).
+    ``.cola``: the ``mNPOSSetSpeed`` twists in the recording (``runtime.recording``). CARMEN
+    logs: the ``ODOM`` lines when the log has any, else each FLASER line's odom fields
+    (``runtime.carmen.scans_with_odometry``); every FLASER line has those, so a CARMEN log
+    always holds odometry.
     """
     p = _check(path)
     if is_carmen(p):
-        return ((scan, ()) for scan, _ in read_carmen(p)), False
+        frames = (
+            (scan, tuple(OdometrySample(o.stamp_ms, pose=o.pose()) for o in odo))
+            for scan, odo in scans_with_odometry(p, "auto")
+        )
+        return frames, True
     from roompose.runtime.recording import read_odometry, read_scans_with_odometry
 
     return read_scans_with_odometry(p), bool(read_odometry(p))

@@ -101,13 +101,19 @@ def test_intel_log_maps_and_localizes_at_the_logged_poses(shared_dir: Path) -> N
     first = poses[1]
     loc.set_initial_pose(first.x, first.y, first.theta, 0.05, 0.02)
     # The logged scans are 3-9 s and up to 2 m / 60° apart: every frame is a local search.
-    errs, fitted = [], 0
+    errs, fitted, wrong = [], 0, 0
     for scan, pose in zip(scans[1::2], poses[1::2], strict=True):
         est = loc.update(scan)
         if est.pose is not None:
-            errs.append(math.hypot(est.pose.x - pose.x, est.pose.y - pose.y))
+            err = math.hypot(est.pose.x - pose.x, est.pose.y - pose.y)
+            errs.append(err)
             fitted += est.status == "tracking" and est.reason is None
-    assert fitted >= 30
+            wrong += est.status == "tracking" and err > 0.3
+    # Without a motion prior a frame is vouched for only when no other pose within reach fits
+    # as well, and one found after a doubtful frame waits for the next to confirm it; on this
+    # 40-scan map 18 of 40 are (measured), the rest coast or relocalize with a reason.
+    assert fitted >= 16
+    assert wrong == 0
     assert float(np.median(errs)) < 0.05
 
 

@@ -154,6 +154,7 @@ def test_deskew_removes_the_motion_error() -> None:
     rng = np.random.default_rng(13)
     twist = np.array([1.5, 0.0, math.radians(60.0)])
     errs: dict[bool, list[float]] = {True: [], False: []}
+    tracked: dict[bool, int] = {True: 0, False: 0}
     for deskew in (True, False):
         loc = Localizer(room, field_res=0.02, deskew=deskew)
         pose = np.array([3.0, 2.5, 0.0])
@@ -161,15 +162,19 @@ def test_deskew_removes_the_motion_error() -> None:
         for k in range(12):
             est = loc.update(make_scan(room, pose, rng, twist=twist, stamp_ms=125 * k))
             if k >= 3:
-                assert est.pose is not None
-                errs[deskew].append(_err(est.pose.as_array(), pose)[0])
+                tracked[deskew] += est.status == "tracking"
+                if est.pose is not None:
+                    errs[deskew].append(_err(est.pose.as_array(), pose)[0])
             # Constant body twist: integrate exactly over one period.
             th = twist[2] * 0.125
             a, b = math.sin(th) / twist[2], (1 - math.cos(th)) / twist[2]
             c, s = math.cos(pose[2]), math.sin(pose[2])
             dx, dy = a * twist[0], b * twist[0]
             pose = np.array([pose[0] + c * dx - s * dy, pose[1] + s * dx + c * dy, pose[2] + th])
-    assert np.mean(errs[True]) < 0.003
+    assert tracked[True] == 9 and np.mean(errs[True]) < 0.003
+    # Without de-skew the scan taken while turning at 60°/s is bent: its best fit sits about
+    # 0.13 m off with half the points matched, a bias no covariance of the fit can show (hence
+    # de-skew is on by default).
     assert np.mean(errs[False]) > 5 * np.mean(errs[True])
 
 

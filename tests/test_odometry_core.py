@@ -105,3 +105,50 @@ def test_prediction_follows_the_odometry_through_the_mount() -> None:
     true_vehicle = compose(T_room_vehicle, np.array([1.0, 0.0, 0.2]))
     np.testing.assert_allclose(pred, compose(true_vehicle, mount), atol=1e-12)
     assert np.all(np.linalg.eigvalsh(cov) > 0)
+
+
+def _corridor_run(with_odometry: bool) -> list[tuple[str, float, float, float, float]]:
+    """A vehicle drives 5 m along a featureless 200 m corridor at 1 m/s; per frame: status,
+    x error, y error, heading error, and the covariance's x variance."""
+    from roompose.core.localizer import Localizer
+    from roompose.core.room import parse_room
+    from tests.helpers.localize import make_scan
+
+    room = parse_room({"format": "roompose.room/1", "name": "corridor",
+                       "walls": [[[-100.0, -1.5], [100.0, -1.5], [100.0, 1.5], [-100.0, 1.5]]]})
+    loc = Localizer(room, field_res=0.02)
+    rng = np.random.default_rng(5)
+    loc.set_initial_pose(0.0, 0.3, 0.0, 0.02, 0.01)
+    out = []
+    for k in range(41):
+        pose = np.array([0.125 * k, 0.3, 0.0])  # 1 m/s along x, 8 Hz
+        scan = make_scan(room, pose, rng, stamp_ms=125 * k)
+        scan.ranges[scan.ranges > 30.0] = np.nan  # a 30 m sensor: the corridor's ends unseen
+        odom = Pose2D(5.0 + 0.125 * k, -2.0, 0.0) if with_odometry else None
+        est = loc.update(scan, odom=odom)
+        assert est.pose is not None and est.covariance is not None
+        out.append((est.status, est.pose.x - pose[0], est.pose.y - pose[1],
+                    math.remainder(est.pose.theta - pose[2], 2 * math.pi), float(est.covariance[0, 0])))
+    return out
+
+
+def test_a_corridor_without_odometry_is_never_vouched_for_along_its_length() -> None:
+    """The scan pins y and heading, not x: the covariance must grow along x, and once the
+    position along the corridor is unknown to 0.1 m no frame may be reported ``tracking``."""
+    run = _corridor_run(with_odometry=False)
+    assert all(abs(dy) < 0.01 and abs(dth) < math.radians(0.3) for _, _, dy, dth, _ in run[1:])
+    var_x = [v for *_, v in run]
+    assert var_x[40] > 10 * var_x[5]  # grows, instead of shrinking as a fit would claim
+    assert not any(st == "tracking" and abs(dx) > 0.3 for st, dx, *_ in run)
+    # The estimate does not see the drive (no odometry, started at rest): 5 m behind at the end,
+    # and said so.
+    assert abs(run[40][1]) > 1.0 and run[40][0] == "coasting"
+
+
+def test_a_corridor_with_odometry_follows_the_wheels() -> None:
+    run = _corridor_run(with_odometry=True)
+    assert all(abs(dx) < 0.05 and abs(dy) < 0.01 for _, dx, dy, _, _ in run)
+    var_x = [v for *_, v in run]
+    assert var_x[40] > var_x[5]  # along the corridor only the odometry's growing uncertainty
+    # A metre of odometry is known to about 5 cm, well inside the tracking bound.
+    assert [st for st, *_ in run[1:]] == ["tracking"] * 40

@@ -68,22 +68,24 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
     return fig
 
 
-#: Measured at main b1116f9 (odometry in the core, "coasting" status) on this slice; the runs
-#: are deterministic (fixed seed, no time budget in the localizer), so these numbers repeat
+#: Measured on this slice with the localizer of the commit that last changed these rows (the
+#: same-frame relocalization, the clockless search and the odometry gate); the runs are
+#: deterministic (fixed seed, no time budget in the localizer), so these numbers repeat
 #: exactly until the localizer changes. Columns: with odometry (tracked %, wrong %, median mm,
 #: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
 #: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
-    "belgioioso": (90.0, 0.0, 15.6, 47.5, 96.7, 0.0, 14.6),
-    "csail": (98.0, 0.0, 19.2, 67.3, 96.7, 0.0, 12.8),
-    "edmonton": (58.0, 1.0, 46.3, 261.1, 43.3, 0.0, 49.0),
-    "fhw": (63.0, 1.0, 35.6, 5191.7, 80.0, 0.0, 37.6),
+    "belgioioso": (97.0, 0.0, 15.6, 47.1, 96.7, 0.0, 14.6),
+    "csail": (99.0, 0.0, 19.2, 67.3, 96.7, 0.0, 12.8),
+    "edmonton": (74.0, 1.0, 48.6, 217.8, 30.0, 0.0, 49.0),
+    "fhw": (78.0, 1.0, 34.3, 5191.7, 73.3, 0.0, 37.6),
     "freiburg-101": (97.0, 0.0, 20.8, 60.0, 96.7, 0.0, 18.8),
-    "intel": (93.0, 0.0, 16.8, 45.9, 96.7, 0.0, 26.3),
-    "orebro": (55.0, 8.0, 60.6, 29143.0, 86.7, 23.3, 21.7),
+    "intel": (99.0, 0.0, 16.8, 45.9, 80.0, 0.0, 26.3),
+    "orebro": (83.0, 4.0, 26.4, 22397.8, 33.3, 0.0, 21.7),
     "seattle": (99.0, 0.0, 14.9, 35.9, 96.7, 0.0, 14.9),
 }
-#: Logs where the issue's integrity target (no wrong ``tracking``) did not hold at b1116f9.
+#: Logs where the issue's integrity target (no wrong ``tracking``) does not hold on the slice
+#: yet (its map is the slice's 100 even scans: the odd ones near its edges see unmapped space).
 TARGET_OPEN = {"edmonton", "fhw", "orebro"}
 
 _cache: dict[str, dict[str, Any]] = {}
@@ -118,7 +120,7 @@ def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
 @pytest.mark.parametrize("name", [
     pytest.param(n, marks=pytest.mark.xfail(
         n in TARGET_OPEN, strict=True,
-        reason="issue 11 target not met at b1116f9: remove the log from TARGET_OPEN once it holds"))
+        reason="issue 11 target not met on the slice: remove the log from TARGET_OPEN once it holds"))
     for n in LOGS
 ])
 def test_never_tracking_while_wrong(shared_dir: Path, name: str) -> None:
@@ -152,5 +154,5 @@ def test_regular_clock() -> None:
     assert stamps[:5] == [0, 100, 200, 250, 300] and stamps[4:] == logged[4:]
     assert how == "logged, 1 repaired"
     assert regular_clock([0, 100, 100, *range(200, 2200, 100)])[0][:4] == [0, 100, 150, 200]
-    # No clock at all (every stamp equal, or 0): the synthetic one.
-    assert regular_clock([7] * 5) == ([0, 3000, 6000, 9000, 12000], "synthetic")
+    # No clock at all (every stamp equal, or 0): kept, and said so.
+    assert regular_clock([7] * 5) == ([7] * 5, "none")

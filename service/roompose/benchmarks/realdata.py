@@ -13,9 +13,9 @@ Protocol per log (docs/realdata.md):
   points, seeded by its previous pose composed with the same odometry increment (or with no
   increment in the run without odometry).
 
-Several corrected logs carry no clock (every FLASER stamp equal, or 0): those scans get a
-synthetic clock of :data:`FALLBACK_PERIOD_MS` per logged scan, so time moves forward at the
-logs' typical keyframe rate (:func:`regular_clock`); the table says which logs.
+Several corrected logs carry no clock (every FLASER stamp equal, or 0): their stamps are kept
+as they are, and the localizer, seeing stamps that do not advance, searches the reach of the
+last pose instead of predicting (:func:`regular_clock`); the table says which logs.
 
 Figures per log and run: scans, share reported ``tracking``, median / p95 position error and
 median heading error over every scan that has a pose, share reported ``tracking`` while more
@@ -55,7 +55,6 @@ ODOM_SIGMA_TH_PER_RAD = 0.03
 WRONG_M = 0.3
 #: Synthetic clock for logs without one (ms per logged scan): about the typical period of the
 #: logs that have a clock (edmonton 2.1 s, intel 2.9 s, freiburg-101 3.2 s, fhw 4.1 s, seattle 4.9 s).
-FALLBACK_PERIOD_MS = 3000
 QUICK_SCANS = 120  # FLASER lines read per log with --quick
 INITIAL_SIGMA_XY = 0.05
 INITIAL_SIGMA_THETA = math.radians(2.0)
@@ -94,8 +93,9 @@ def regular_clock(stamps_ms: Sequence[int]) -> tuple[list[int], str]:
     """The scans' stamps as the protocol uses them, and which clock that is.
 
     A log whose stamps mostly go forward keeps them; the few that do not (intel has four
-    stamps up to 0.9 s behind the previous one) are moved halfway to the next stamp. A log without a usable clock (every stamp equal, or 0: belgioioso, csail, orebro)
-    gets :data:`FALLBACK_PERIOD_MS` per logged scan.
+    stamps up to 0.9 s behind the previous one) are moved halfway to the next stamp. A log
+    without a usable clock (every stamp equal, or 0: belgioioso, csail, orebro) keeps its
+    stamps: inventing a period would hand the localizer a speed the log does not have.
     """
     s = np.asarray(stamps_ms, dtype=np.int64)
     if s.size < 2:
@@ -103,7 +103,7 @@ def regular_clock(stamps_ms: Sequence[int]) -> tuple[list[int], str]:
     steps = np.diff(s)
     forward = steps > 0
     if forward.mean() < 0.95:
-        return [k * FALLBACK_PERIOD_MS for k in range(s.size)], "synthetic"
+        return [int(v) for v in s], "none"
     if forward.all():
         return [int(v) for v in s], "logged"
     med = int(np.median(steps[forward]))
@@ -378,7 +378,7 @@ def table(result: dict[str, Any]) -> str:
             )
     clocks = [f"{n} ({r['clock']})" for n, r in result.get("logs", {}).items() if r.get("clock") != "logged"]
     if clocks:
-        lines.append(f"clock: synthetic = none in the log, {FALLBACK_PERIOD_MS} ms per logged scan; "
+        lines.append("clock: none = the log's stamps do not advance (kept as they are); "
                      "repaired = stamps that went back moved halfway to the next: " + ", ".join(clocks))
     return "\n".join(lines)
 

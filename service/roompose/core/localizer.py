@@ -96,7 +96,8 @@ class LocalizerOptions:
     # Without a motion model (no odometry, no clock, a gap) a pose is unique only when no other
     # pose within reach matches within this share of the points.
     rival_margin: float = 0.05
-    odometry_gate_chi2: float = 16.3  # χ²(3) at 0.999: fit vs odometry prediction
+    odometry_gate_chi2: float = 30.0  # χ²(3) at 1 - 1e-6: fit vs odometry prediction
+    initial_speed_sigma: float = 1.0  # m/s: velocity std of a fresh track (no odometry)
 
 
 @dataclass
@@ -110,6 +111,10 @@ class _Track:
     odom: Pose2D | None = None  # the vehicle's cumulative odometry pose at stamp
     vouched: bool = False  # the pose was reported ``tracking``
     rivals: tuple[FloatArray, ...] = ()  # other poses that explained the last scan as well
+    doubtful: bool = False  # carried by prediction, or a twin was as good: the pose may be wrong
+    # World-frame velocity variance (2x2, (m/s)²) of the constant-velocity model: large for a
+    # fresh track, small along directions the scans observe, growing along those they do not.
+    vel_var: FloatArray | None = None
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -309,14 +314,39 @@ class Localizer:
             return pred, cov, twist, dt
         twist = np.zeros(3) if dt > 1.0 else tr.twist
         pred = advance(tr.pose, twist, dt)
-        # Unmodelled acceleration over dt grows the prediction's covariance.
+        # Unmodelled acceleration over dt grows the prediction's covariance, and so does what
+        # is not known of the velocity (along a corridor: all of it).
         qa = (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8
         qw = (0.5 * self.options.alpha_sigma * dt * dt) ** 2 + 1e-10
         cov = tr.cov.copy()
         cov[0, 0] += qa
         cov[1, 1] += qa
         cov[2, 2] += qw
+        if dt <= 1.0:
+            cov[:2, :2] += self._vel_var(tr) * (dt * dt)
         return pred, cov, twist, dt
+
+    def _vel_var(self, tr: _Track) -> FloatArray:
+        if tr.vel_var is not None:
+            return tr.vel_var
+        v = self.options.initial_speed_sigma
+        return np.diag([v * v, v * v])
+
+    def _update_vel_var(self, tr: _Track, pcov: FloatArray, post: FloatArray, dt: float) -> FloatArray:
+        """The velocity variance after a fit: known where the fit pinned the position (finite
+        differences of two pinned poses), unchanged where the prior carried it."""
+        if not 0.0 < dt <= 1.0:
+            return self._vel_var(tr)
+        pinv = inv3(pcov)
+        if pinv is None:
+            return self._vel_var(tr)
+        # Share of each direction the scan observed: 0 where the posterior is the prior.
+        gain = np.eye(2) - (post @ pinv)[:2, :2]
+        keep = np.eye(2) - gain
+        measured = (post[:2, :2] + tr.cov[:2, :2]) / (dt * dt)
+        acc = (self.options.accel_sigma * dt) ** 2
+        out: FloatArray = keep @ self._vel_var(tr) @ keep.T + gain @ measured @ gain.T + acc * np.eye(2)
+        return 0.5 * (out + out.T)
 
     def _fit_deskewed(
         self,
@@ -461,7 +491,11 @@ class Localizer:
                 vx, vy = vx * kv, vy * kv
                 w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
             tw = np.array([vx, vy, w])
-        return self._accept_fit(res, scan.stamp_ms, tw)
+        vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
+        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed)
+        if self._track is not None:
+            self._track.vel_var = vel_var
+        return est
 
     def _validate(self, res: gn.FitResult, jump: FloatArray, pcov: FloatArray, pstd: float,
                   pstd_th: float) -> str | None:
@@ -526,11 +560,26 @@ class Localizer:
             info = safe_inverse(cov, 1e-18)
         return float(d @ info @ d)
 
-    def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray) -> PoseEstimate:
-        """A validated tracking fit becomes the track; ``tracking`` only if it pins the position."""
+    def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray,
+                    young: bool = False) -> PoseEstimate:
+        """A validated tracking fit becomes the track; ``tracking`` only if it pins the position.
+
+        ``young``: the track starts from a relocalization this fit is the first to follow. A
+        prediction from a relocalized pose agrees with the next scan by construction in
+        self-similar places, so the fit must also match as well as a relocalization must.
+        """
         sc = self._sensor_cov(res)
         weakest = self._weakest_std(sc)
         self._fails = 0
+        if young and res.matched_ratio < self.options.reloc_min_matched:
+            est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
+                f"the relocalized pose is not confirmed: the scan matches {res.matched_ratio:.0%}"))
+            est.quality = 0.0
+            # Still unconfirmed: the next frame is held to the same bar.
+            self._track = _Track(res.pose.copy(), sc, stamp, twist, False, res.matched_ratio,
+                                 self._odom, False)
+            self._last_known = res.pose.copy()
+            return est
         if weakest > self.options.max_tracking_std_m:
             # Fitted, but the scan pinned only some directions (a corridor, one wall): the
             # position along the rest is the prediction's, so the frame is not vouched for.
@@ -567,10 +616,10 @@ class Localizer:
         # The reach: where the vehicle can have gone, widened by how unsure the last pose is
         # (after an ambiguous frame the twins' spread is in its covariance). Beyond the hint
         # radius the whole room is searched, so a "unique" pose is unique in the room.
-        anchor_std = 0.0 if tr.vouched else math.sqrt(max(float(tr.cov[0, 0]), float(tr.cov[1, 1])))
+        anchor_std = math.sqrt(max(float(tr.cov[0, 0]), float(tr.cov[1, 1]))) if tr.doubtful else 0.0
         r = min(o.hint_radius, 0.3 + o.search_speed * dt) + 3.0 * anchor_std
         hw = min(math.pi, 0.3 + o.search_turn_rate * dt
-                 + (0.0 if tr.vouched else 3.0 * math.sqrt(float(tr.cov[2, 2]))))
+                 + (3.0 * math.sqrt(float(tr.cov[2, 2])) if tr.doubtful else 0.0))
         p = tr.pose
         region = (p[0] - r, p[1] - r, p[0] + r, p[1] + r) if r <= o.hint_radius else None
         cands = correlative.search(
@@ -607,12 +656,22 @@ class Localizer:
             assert est.covariance is not None and self._track is not None
             self._track.cov = self._track.cov + np.outer(spread, spread)
             self._track.rivals = (rival.pose.copy(),)
+            self._track.doubtful = True
             est.covariance = self._track.cov.copy()
             est.status, est.quality = "coasting", 0.0
             est.reason = (f"another pose {math.hypot(spread[0], spread[1]):.2f} m away explains "
                           "the scan as well")
             return est
-        return self._accept_fit(best, scan.stamp_ms, np.zeros(3))
+        if tr.doubtful:
+            # Found from a pose that was itself in doubt: a search result like a relocalized
+            # one, vouched for once the next frame confirms it.
+            est = self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True)
+            if est.status == "tracking":
+                est.status, est.reason = "relocalizing", "found again after an unconfirmed frame"
+                assert self._track is not None
+                self._track.confirmed = self._track.vouched = False
+            return est
+        return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=not tr.confirmed)
 
     def _rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
         """A distinct pose (> 0.3 m or 5° away) that matches about as many points as ``best``."""
@@ -630,7 +689,8 @@ class Localizer:
         tr = self._track
         assert tr is not None
         if dt <= self.options.max_predict_dt or self._by_odometry:
-            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched, self._odom)
+            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched, self._odom,
+                                 doubtful=True)
         # After a gap the last fitted pose stays the anchor, so the next search widens.
         return PoseEstimate(
             self._vehicle(pred), pcov, "coasting", quality=0.0, stamp_ms=stamp, reason=reason

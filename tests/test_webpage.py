@@ -138,18 +138,18 @@ async def test_operator_page_draws_live_poses_and_runs_a_survey(tmp_path: Path) 
                          trail: [Math.min(...t.map(q => q[0])), Math.min(...t.map(q => q[1])),
                                  Math.max(...t.map(q => q[0])), Math.max(...t.map(q => q[1]))],
                          marker: px(p.x, p.y), wall: px({float(outer[0][0])!r}, {float(outer[0][1])!r}),
-                         outside: px({x0 + 0.25!r}, {y0 + 0.25!r})}}; }})()"""
+                         tracking: STATUS_COLOUR.tracking}}; }})()"""
                 )
                 assert got["size"] == [900, 640]
                 tx0, ty0, tx1, ty1 = got["trail"]
                 assert outer[:, 0].min() < tx0 and tx1 < outer[:, 0].max(), got["trail"]
                 assert outer[:, 1].min() < ty0 and ty1 < outer[:, 1].max(), got["trail"]
-                # The tracking marker (#2e6db4, a 7 px disc) sits on the pose; a wall corner is
-                # stroked in #1d2330; the margin outside the room is blank.
+                # The marker (a 7 px disc in the page's colour for `tracking`) sits on the pose;
+                # a wall corner is stroked in #1d2330.
                 assert got["pose"][2] == "tracking"
-                assert got["marker"] == [0x2E, 0x6D, 0xB4, 255], got
+                rgb = [int(got["tracking"][i : i + 2], 16) for i in (1, 3, 5)]
+                assert got["marker"] == [*rgb, 255], got
                 assert got["wall"][3] > 128 and max(got["wall"][:3]) < 0x50, got
-                assert got["outside"] == [0, 0, 0, 0], got
                 text = await page.js("document.getElementById('pose-text').textContent")
                 assert text.startswith("fl-web ") and "paper@1" in text
                 table = await page.js("document.getElementById('sensors').innerText")

@@ -13,6 +13,7 @@ import pytest
 
 from roompose import nav350
 from roompose.errors import DecodeError, FramingError
+from roompose.nav350.framing import Framer
 from roompose.nav350.messages import (
     Channel,
     LandmarkData,
@@ -156,3 +157,33 @@ def test_device_pose_every_field() -> None:
     assert bare is not None
     assert (bare.reflectors_used, bare.mean_deviation, bare.nav_mode, bare.timestamp_ms) == (
         None, None, None, None)
+
+
+def test_cola_a_framer_counts_every_byte_it_throws_away() -> None:
+    """Exact counters over one byte stream (max_a = 10): a payload of 10 bytes is a frame, 11
+    is oversized; a frame cut by a new STX, an oversized frame without ETX (thrown away up to
+    its ETX), and garbage are each counted to the byte."""
+    stx, etx = b"\x02", b"\x03"
+    f = Framer("A", max_a=10)
+    ok = stx + b"sFA 123456" + etx  # payload of exactly 10 bytes
+    stream = (
+        b"zz"  # 2 bytes of garbage: one resync
+        + ok
+        + stx + b"sFA 1234567" + etx  # 11 bytes: oversized, 13 bytes skipped
+        + stx + b"sAB" + ok  # cut by the next STX after 3 bytes: 4 bytes skipped
+    )
+    out = f.feed(stream)
+    assert [t.payload for t in out] == [b"sFA 123456", b"sFA 123456"]
+    assert f.counters() == {"frames": 2, "bytes_in": len(stream), "skipped_bytes": 19,
+                            "resyncs": 3, "bad_checksum": 0, "oversized": 1, "bad_length": 0}
+    # No ETX within max_a: thrown away (13 bytes), and so is the rest up to its ETX (4).
+    assert f.feed(stx + b"sFA 12345678") == []
+    assert (f.oversized, f.skipped_bytes, f.buffered) == (2, 32, 0)
+    assert f.feed(b"abc" + etx + ok) == [out[0]]
+    assert (f.frames, f.skipped_bytes, f.resyncs) == (3, 36, 4)
+    # reset() drops a partial telegram and keeps the counters.
+    assert f.feed(stx + b"sF") == [] and f.buffered == 3
+    before = f.counters()
+    f.reset()
+    assert f.buffered == 0 and f.counters() == before
+    assert f.feed(ok) == [out[0]]

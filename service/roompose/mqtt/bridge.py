@@ -202,6 +202,8 @@ class MqttBridge:
         self.malformed = 0
         self.init_positions = 0
         self.init_failures = 0
+        self.rate_limited = 0
+        self._init_bucket: dict[str, tuple[float, float]] = {}
         self.received = 0
         self._logged: dict[str, tuple[str, float]] = {}
         self._sub: Any = None
@@ -233,6 +235,7 @@ class MqttBridge:
             "received": self.received,
             "malformed": self.malformed,
             "init_positions": self.init_positions,
+            "init_rate_limited": self.rate_limited,
             "init_failures": self.init_failures,
             "odometry_messages": self.odometry_messages,
             "odometry_malformed": self.odometry_malformed,
@@ -573,6 +576,10 @@ class MqttBridge:
                     continue
                 if isinstance(action, A.MapAction):
                     coro: Coroutine[Any, Any, None] = self.map_runner.run(vehicle, action)
+                elif (limited := self._rate_limited(sensor)) is not None:
+                    self._record_action(sensor, P.ActionState(
+                        action.action_id, "FAILED", limited, vehicle.init_type))
+                    continue
                 elif action.map_id:
                     coro = self._apply_after_maps(sensor, action)
                 else:
@@ -580,6 +587,23 @@ class MqttBridge:
                 task = asyncio.create_task(coro)
                 self._tasks.add(task)
                 task.add_done_callback(self._tasks.discard)
+
+    #: initPosition tasks in flight at once, over all sensors (each may load a room).
+    MAX_INIT_TASKS = 64
+
+    def _rate_limited(self, sensor: str) -> str | None:
+        """Token bucket per sensor (``init_position_rate``, burst twice that) and a cap on
+        tasks in flight: 3 000 initPositions in 0.2 s stalled the sensor for 2.3 s."""
+        rate = self.settings.init_position_rate
+        now = time.monotonic()
+        tokens, last = self._init_bucket.get(sensor, (2 * rate, now))
+        tokens = min(2 * rate, tokens + (now - last) * rate)
+        if tokens < 1 or len(self._tasks) >= self.MAX_INIT_TASKS:
+            self._init_bucket[sensor] = (tokens, now)
+            self.rate_limited += 1
+            return f"rate limited (at most {rate:g} initPosition/s per sensor)"
+        self._init_bucket[sensor] = (tokens - 1, now)
+        return None
 
     async def _apply_after_maps(self, sensor: str, init: P.InitPosition) -> None:
         # It names a map: let the map actions received before it (download, enable) finish.

@@ -155,6 +155,19 @@ class MqttSettings(BaseModel):
         description="Bound of the outgoing queue (distinct topics waiting); beyond it the "
         "oldest pending message is dropped and counted.",
     )
+    init_position_rooms: Literal["any", "configured"] = Field(
+        default="any",
+        description="`initPosition` with a `mapId` may switch to `any` stored room, or only to "
+        "the sensor's `configured` room (`sensors[].room`); the broker's ACLs decide who may "
+        "publish `instantActions` at all.",
+    )
+    init_position_rate: float = Field(
+        default=10.0,
+        gt=0,
+        le=1000,
+        description="`initPosition` actions per second and sensor (burst: twice that); more are "
+        "answered FAILED without being applied.",
+    )
     roompose_prefix: str = Field(
         default="roompose",
         min_length=1,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import math
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
@@ -255,12 +256,27 @@ class Service:
         return p.room.ref if p is not None and p.room is not None else None
 
     async def _mqtt_init_position(self, sensor: str, init: Any) -> None:
+        x, y, theta = float(init.x), float(init.y), float(init.theta)
+        # The limits of POST /sensors/{id}/initial-pose: MQTT is not a way around them.
+        if not all(math.isfinite(v) for v in (x, y, theta)) or max(abs(x), abs(y)) > 1000:
+            raise InputError("initPosition x and y must be finite and within ±1000 m")
+        if abs(theta) > 100:
+            raise InputError("initPosition theta must be within ±100 rad")
         map_id = getattr(init, "map_id", None) or getattr(init, "mapId", None)
         if map_id:
             p = self.pipelines.get(sensor)
             if p is not None and (p.room is None or map_id not in (p.room.ref, p.room.room_id)):
+                mqtt = self.settings.mqtt
+                if mqtt is not None and mqtt.init_position_rooms == "configured":
+                    allowed = p.cfg.room
+                    if not allowed or str(map_id) not in (allowed, split_room_ref(allowed)[0]):
+                        raise InputError(
+                            f"initPosition may not switch {sensor} to {map_id!r}: "
+                            "mqtt.init_position_rooms is 'configured' "
+                            f"(its configured room is {allowed or 'none'})"
+                        )
                 await self.activate_room(sensor, str(map_id))
-        await self.set_initial_pose(sensor, float(init.x), float(init.y), float(init.theta))
+        await self.set_initial_pose(sensor, x, y, theta)
 
     # --- operations used by the API and MQTT ---------------------------------------------
 

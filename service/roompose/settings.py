@@ -44,6 +44,13 @@ class HttpSettings(_Strict):
         description="Extra names clients may use in `Host` without tokens (besides `http.host` "
         "and the loopback names); other names get 421 (DNS-rebinding guard).",
     )
+    header_timeout_s: float = Field(
+        default=10.0,
+        gt=0,
+        le=600,
+        description="A request must complete its headers within this many seconds of the "
+        "connection opening (slow-header connections are closed).",
+    )
     max_upload_bytes: int = Field(
         default=16 * 1024 * 1024,
         ge=1024,

@@ -238,10 +238,17 @@ def create_app(
         return resp
 
     @app.exception_handler(StarletteHTTPException)
-    async def _http(_: Request, exc: StarletteHTTPException) -> JSONResponse:
+    async def _http(request: Request, exc: StarletteHTTPException) -> JSONResponse:
         code = _HTTP_CODES.get(exc.status_code, "error")
         detail = exc.detail if isinstance(exc.detail, str) else json.dumps(exc.detail)
-        return error_response(exc.status_code, code, detail)
+        resp = error_response(exc.status_code, code, detail)
+        # Keep the exception's headers: a 405 must say `Allow` (RFC 9110), found by the
+        # schemathesis coverage phase.
+        for k, v in (exc.headers or {}).items():
+            resp.headers.setdefault(k, v)
+        if exc.status_code == 405:
+            resp.headers["Allow"] = _allowed_methods(app, request)
+        return resp
 
     @app.exception_handler(RequestValidationError)
     async def _validation(_: Request, exc: RequestValidationError) -> JSONResponse:
@@ -338,6 +345,19 @@ def _document_validation_errors(doc: dict[str, Any]) -> None:
     if "HTTPValidationError" not in blob:
         schemas.pop("HTTPValidationError", None)
         schemas.pop("ValidationError", None)
+
+
+def _allowed_methods(app: FastAPI, request: Request) -> str:
+    """Every method of every route at this path: Starlette's 405 names only the first route's
+    (GET and DELETE of /rooms/{id} are two routes), but `Allow` must list them all."""
+    from starlette.routing import Match
+
+    methods: set[str] = set()
+    for route in app.router.routes:
+        match, _ = route.matches(request.scope)
+        if match != Match.NONE:
+            methods |= set(getattr(route, "methods", None) or ())
+    return ", ".join(sorted(methods))
 
 
 def _error_model() -> Any:

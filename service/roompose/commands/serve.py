@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from roompose.api.app import create_app
+    from roompose.api.protocol import header_deadline_protocol
 
     settings = resolve_settings(args.config, args.host, args.port)
     check_bind(settings)
@@ -157,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
         port=port,
         log_level=logging.getLevelName(logging.getLogger().level).lower(),
         ws="websockets-sansio",
+        http=header_deadline_protocol(settings.http.header_timeout_s),
         lifespan="on",
         timeout_graceful_shutdown=10,
     )

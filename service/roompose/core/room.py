@@ -7,6 +7,7 @@ aggregated survey points ``[x, y, sigma]``. Validation errors name the JSON path
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -336,6 +337,10 @@ def parse_room(doc: Any) -> Room:
         if len(raw_pts) > MAX_POINTS:
             raise _fail("$.points", f"at most {MAX_POINTS} points (limit points)")
         try:
+            # numpy would read true/false as 1/0 and "1.5" as 1.5: only JSON numbers pass.
+            kinds = set(map(type, itertools.chain.from_iterable(raw_pts)))
+            if not kinds <= {int, float}:
+                raise TypeError("non-numbers in points")
             arr = (
                 np.asarray(raw_pts, dtype=np.float64).reshape(len(raw_pts), -1)
                 if raw_pts

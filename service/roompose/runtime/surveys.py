@@ -14,6 +14,7 @@ import contextlib
 import logging
 import multiprocessing as mp
 import signal
+import time
 from dataclasses import dataclass, field
 from multiprocessing.connection import Connection
 from typing import Any
@@ -99,6 +100,7 @@ class SurveyManager:
         self.builder_deadline_s = builder_deadline_s
         self._builds = asyncio.Semaphore(self.MAX_BUILDS)
         self._active: dict[str, _Survey] = {}  # survey id -> live survey
+        self._ended: dict[str, float] = {}  # survey id -> when it was first seen finished
         self._by_sensor: dict[str, str] = {}
         self._ctx = mp.get_context("spawn")
         for p in pipelines.values():
@@ -116,9 +118,21 @@ class SurveyManager:
             s.n_frames += 1
             s.was_connected = True
 
+    #: Seconds a finished survey stays in memory (its full live view) before only the stored
+    #: record answers: without this, every survey ever run stayed in ``_active``.
+    KEEP_FINISHED_S = 600.0
+
     def watch(self) -> None:
-        """Called periodically: fail recording surveys whose sensor dropped its session."""
-        for s in list(self._active.values()):
+        """Called periodically: fail recording surveys whose sensor dropped its session, and
+        forget finished ones after ``KEEP_FINISHED_S``."""
+        now = time.monotonic()
+        for sid, s in list(self._active.items()):
+            if s.state in ("done", "failed", "cancelled") and (s.task is None or s.task.done()):
+                first = self._ended.setdefault(sid, now)
+                if now - first > self.KEEP_FINISHED_S:
+                    del self._active[sid]
+                    del self._ended[sid]
+                continue
             if s.state != "recording":
                 continue
             connected = self.pipelines[s.sensor].connected()

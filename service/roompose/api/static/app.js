@@ -11,7 +11,7 @@ const state = {
 };
 const DEG = 180 / Math.PI;
 const STATUS_COLOUR = {
-  tracking: "#2e9d58", coasting: "#c9a227", relocalizing: "#d9731a", initializing: "#d9731a",
+  tracking: "#2e6db4", coasting: "#c9a227", relocalizing: "#d9731a", initializing: "#d9731a",
   lost: "#b3423a", stale: "#b3423a",
 };
 
@@ -206,24 +206,27 @@ function draw() {
       const ang = 0.5 * Math.atan2(2 * b, a - d);
       // at least 3 px, so a tight fix still shows that there is an ellipse
       const rx = Math.max(2 * Math.sqrt(l1) * s, 3), ry = Math.max(2 * Math.sqrt(l2) * s, 3);
-      g.strokeStyle = "#2e6db4"; g.lineWidth = 1.5; g.beginPath();
+      g.strokeStyle = "#7fa7dc"; g.lineWidth = 1.5; g.beginPath();
       g.ellipse(X(p.x), Y(p.y), rx, ry, -ang, 0, 2 * Math.PI); g.stroke();
       ellipse = true;
     }
-    g.fillStyle = colour;
-    g.beginPath(); g.arc(X(p.x), Y(p.y), 7, 0, 7); g.fill();
+    // Heading first, then the disc over it: the disc's centre pixel is then exactly the
+    // status colour (an antialiased line end blended over it shifted it by one).
     g.strokeStyle = colour; g.lineWidth = 3; g.beginPath();
     g.moveTo(X(p.x), Y(p.y));
     g.lineTo(X(p.x + 0.6 * Math.cos(p.theta)), Y(p.y + 0.6 * Math.sin(p.theta)));
     g.stroke();
+    g.fillStyle = colour;
+    g.beginPath(); g.arc(X(p.x), Y(p.y), 7, 0, 7); g.fill();
   }
-  // Scale bar, bottom left.
+  // Scale bar, bottom right (the fitted room leaves its margin there).
   const bar = step * s;
-  g.fillStyle = "rgba(255,255,255,.85)"; g.fillRect(8, c.height - 40, bar + 16, 28);
+  const bx = c.width - bar - 24;
+  g.fillStyle = "rgba(255,255,255,.85)"; g.fillRect(bx - 8, c.height - 44, bar + 16, 28);
   g.strokeStyle = "#1d2330"; g.lineWidth = 3; g.beginPath();
-  g.moveTo(16, c.height - 18); g.lineTo(16 + bar, c.height - 18); g.stroke();
+  g.moveTo(bx, c.height - 22); g.lineTo(bx + bar, c.height - 22); g.stroke();
   g.fillStyle = "#1d2330"; g.font = "12px system-ui, sans-serif";
-  g.fillText(`${label(step)} m`, 16, c.height - 24);
+  g.fillText(`${label(step)} m`, bx, c.height - 28);
   $("grid-step").textContent = `${label(step)} m`;
   const p = state.poses[state.sensor];
   // The table and the text follow the pose just drawn (only when something changed).
@@ -290,7 +293,9 @@ function connect() {
       if (state.trail.length > 400) state.trail.shift();
     }
     $("pose-count").textContent = String(state.count);
-    if (document.hidden) draw();
+    // The chosen sensor's pose is drawn at once, so the map, the table and the text always
+    // show the newest pose together (animation frames also redraw for pan and zoom).
+    if (document.hidden || m.sensor === state.sensor) draw();
   };
 }
 

@@ -110,9 +110,10 @@ def test_prediction_follows_the_odometry_through_the_mount() -> None:
 def _corridor_run(with_odometry: bool) -> list[tuple[str, float, float, float, float]]:
     """A vehicle drives 5 m along a featureless 200 m corridor at 1 m/s; per frame: status,
     x error, y error, heading error, and the covariance's x variance."""
+    from tests.helpers.localize import make_scan
+
     from roompose.core.localizer import Localizer
     from roompose.core.room import parse_room
-    from tests.helpers.localize import make_scan
 
     room = parse_room({"format": "roompose.room/1", "name": "corridor",
                        "walls": [[[-100.0, -1.5], [100.0, -1.5], [100.0, 1.5], [-100.0, 1.5]]]})

@@ -199,8 +199,9 @@ async def test_bad_input_with_live_sensors(tmp_path) -> None:
             assert (await c.delete("/api/v1/rooms/pillars")).status_code == 409
 
             # The live sensor carried on through all of it.
+            # (A frame the scan did not confirm, e.g. under load right after the switch, coasts.)
             assert (await c.get("/api/v1/sensors/live/pose")).json()["status"] in (
-                "tracking", "relocalizing", "initializing",
+                "tracking", "coasting", "relocalizing", "initializing",
             )
             st = (await c.get("/api/v1/sensors/doomed")).json()
             assert st["connected"] is False

@@ -262,7 +262,7 @@ _any_float = st.floats(allow_nan=True, allow_infinity=True, width=64)
     theta=_any_float,
     quality=st.one_of(st.none(), _any_float),
     cov=st.one_of(st.none(), st.lists(_any_float, min_size=9, max_size=9)),
-    status=st.sampled_from(["initializing", "tracking", "relocalizing", "lost", "stale"]),
+    status=st.sampled_from(["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]),
 )
 def test_any_numbers_give_valid_finite_messages(
     shared_dir, x, y, theta, quality, cov, status

@@ -313,15 +313,17 @@ def _major_eigenvalue(cov: list[float] | None) -> tuple[float, float] | None:
     None where the payload must leave ``deviationRange`` out."""
     if cov is None or not all(math.isfinite(v) for v in cov):
         return None
-    a, b, d = cov[0], 0.5 * (cov[1] + cov[3]), cov[4]
-    if not math.isfinite(b):  # the symmetrised block overflows
-        return None
+    a, b, d = cov[0], 0.5 * cov[1] + 0.5 * cov[3], cov[4]
     scale = max(abs(a), abs(b), abs(d))
     if scale == 0.0:
         return 0.0, 0.0
     lam = scale * (0.5 * (a / scale + d / scale) + math.hypot(0.5 * (a / scale - d / scale), b / scale))
+    if not math.isfinite(lam):  # beyond the float range: no usable bound
+        return None
     tol = 1e-12 * scale
-    if lam < -tol:
+    if lam < 0.0:
+        # The payload leaves deviationRange out for any negative largest eigenvalue (e.g.
+        # diag(-1e12, -1): λ = -1, within a rounding band of 1 but still no variance).
         return None
     return lam, tol
 

@@ -64,10 +64,12 @@ def _msg(status: str, std: float | None = 0.02, x: float | None = 1.0) -> dict:
 def test_vouched_rule() -> None:
     assert vouched(_msg("tracking", std=None))  # tracking: this scan was fitted and validated
     assert vouched(_msg("tracking", std=5.0))
-    assert vouched(_msg("coasting", std=0.05))
-    assert not vouched(_msg("coasting", std=0.1))  # at the bound: no longer
-    assert not vouched(_msg("coasting", std=0.3))
-    assert not vouched(_msg("coasting", std=None))  # a bound that cannot be checked fails
+    # By default a pose this scan did not confirm is never vouched for, however tight.
+    assert not vouched(_msg("coasting", std=0.001))
+    assert vouched(_msg("coasting", std=0.05), max_std_m=0.1)
+    assert not vouched(_msg("coasting", std=0.1), max_std_m=0.1)  # at the bound: no longer
+    assert not vouched(_msg("coasting", std=0.3), max_std_m=0.1)
+    assert not vouched(_msg("coasting", std=None), max_std_m=0.1)  # an unusable bound fails
     assert vouched(_msg("coasting", std=0.3), max_std_m=0.5)
     for status in ("initializing", "relocalizing", "lost", "stale"):
         assert not vouched(_msg(status, std=0.001)), status

@@ -195,11 +195,12 @@ class MqttSettings(BaseModel):
         "the version is in `state.maps`). 3.0 messages always carry the id alone.",
     )
     localized_max_std_m: float = Field(
-        default=0.1,
-        gt=0,
+        default=0.0,
+        ge=0,
         le=10,
-        description="A `coasting` pose (carried by prediction over a short gap) is still "
-        "vouched for (`positionInitialized` / `localized` true) while the position standard "
+        description="0 (default): only a `tracking` pose, one this scan confirmed, is vouched "
+        "for (`positionInitialized` / `localized` true). Above 0: a `coasting` pose (carried by "
+        "prediction, not confirmed by its scan) is also vouched for while the position standard "
         "deviation along the covariance's major axis stays below this (metres).",
     )
     map_download_max_bytes: int = Field(

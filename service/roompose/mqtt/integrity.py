@@ -3,10 +3,12 @@ and ``localized`` (3.0), and the ``LOCALIZATION_ERROR`` latch. Pure.
 
 Pose statuses: ``initializing | tracking | coasting | relocalizing | lost | stale``.
 ``tracking`` means this very scan was fitted and validated, so the pose is vouched for.
-``coasting`` means the pose is carried by prediction only (odometry / constant velocity) over a
-short gap, with a covariance that grows with it: it is vouched for only while that covariance
-stays tight, because a fleet manager may keep driving on a ``true`` and has no other way to
-tell a 2 cm guess from a 50 cm one. Everything else is not vouched for.
+``coasting`` means this scan did not confirm the pose (carried by prediction: odometry or
+constant velocity, with a covariance that grows): by default it is not vouched for, because a
+pose labelled good must be one its scan confirmed. A site whose fleet manager would rather keep
+driving through short gaps can set a bound (``mqtt.localized_max_std_m``): a coasting pose is
+then vouched for while its position std stays below it, so a 2 cm guess still counts and a
+50 cm one does not. Everything else is not vouched for.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from typing import Any
 import numpy as np
 
 #: Default bound on the position standard deviation of a coasting pose (metres).
-DEFAULT_MAX_STD_M = 0.1
+DEFAULT_MAX_STD_M = 0.0
 #: The status that starts the ``LOCALIZATION_ERROR`` (FATAL) in ``state``.
 LOST_STATUS = "lost"
 
@@ -33,8 +35,14 @@ def position_std(covariance: Any) -> float | None:
         return None
     if c.shape != (3, 3) or not np.all(np.isfinite(c)):
         return None
-    xy = 0.5 * (c[:2, :2] + c[:2, :2].T)
-    lam = float(np.max(np.linalg.eigvalsh(xy)))
+    # Closed form on the symmetrised block, scaled so that entries near the float limit do not
+    # overflow (LAPACK's eigvalsh may, depending on its path).
+    a, d = float(c[0, 0]), float(c[1, 1])
+    b = 0.5 * float(c[0, 1]) + 0.5 * float(c[1, 0])
+    scale = max(abs(a), abs(b), abs(d))
+    if scale == 0.0:
+        return 0.0
+    lam = scale * (0.5 * (a / scale + d / scale) + math.hypot(0.5 * (a / scale - d / scale), b / scale))
     if not math.isfinite(lam) or lam < 0.0:
         return None
     return math.sqrt(lam)

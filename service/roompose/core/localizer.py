@@ -98,6 +98,8 @@ class LocalizerOptions:
     rival_margin: float = 0.05
     odometry_gate_chi2: float = 30.0  # χ²(3) at 1 - 1e-6: fit vs odometry prediction
     initial_speed_sigma: float = 1.0  # m/s: velocity std of a fresh track (no odometry)
+    odometry_min_matched: float = 0.3  # share of points on walls for a fit the odometry agrees with
+    odometry_kidnap_radius_m: float = 1.0  # with odometry, same-frame relocalization reaches this far
 
 
 @dataclass
@@ -503,7 +505,10 @@ class Localizer:
         o = self.options
         if not math.isfinite(float(res.covariance.sum())):
             return "the fit has no finite covariance"
-        if res.matched_ratio < o.min_matched:
+        # With odometry the fit is also held to the odometry's prediction (below), so a view
+        # that is mostly unmapped (pallets, an open door) may still confirm the pose.
+        floor = o.odometry_min_matched if self._by_odometry else o.min_matched
+        if res.matched_ratio < floor:
             return f"only {res.matched_ratio:.0%} of the points lie on the room"
         if math.hypot(jump[0], jump[1]) > max(o.max_jump_xy, 3.0 * pstd) or abs(jump[2]) > max(
                 o.max_jump_theta, 3.0 * pstd_th):
@@ -522,8 +527,9 @@ class Localizer:
     ) -> gn.FitResult:
         """With a loose prediction, also fit from the best correlative matches within 3σ of it.
 
-        The fits all carry the prediction's prior; the one that matches most points wins, and
-        a near tie goes to the one closer to the prediction.
+        The fits all carry the prediction's prior; each is scored by its matched points less
+        half its squared Mahalanobis distance from the prediction (a log-likelihood with one
+        unit per matched point), so a look-alike 4σ away must explain ~8 more points to win.
         """
         assert self.grids is not None
         o = self.options
@@ -534,17 +540,18 @@ class Localizer:
             theta_center=float(pred[2]), theta_halfwidth=hw, n_points=o.reloc_points,
             max_candidates=3, max_blocks=3_000,
         )
-        best, best_key = res, (res.n_matched, -self._mahalanobis2(self._wrap(res.pose - pred), pcov))
+        def score(f: gn.FitResult) -> float:
+            return f.n_matched - 0.5 * self._mahalanobis2(self._wrap(f.pose - pred), pcov)
+
+        best, best_score = res, score(res)
         for c in cands:
             if math.hypot(*(c.pose[:2] - res.pose[:2])) < 0.02:
                 continue
             f = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=0.1, ranges=fp.ranges,
                        prior=prior)
-            key = (f.n_matched, -self._mahalanobis2(self._wrap(f.pose - pred), pcov))
-            # More matched points win; within a few points the one nearer the prediction.
-            tol = max(3, int(0.01 * f.n_points))
-            if key[0] > best_key[0] + tol or (abs(key[0] - best_key[0]) <= tol and key[1] > best_key[1]):
-                best, best_key = f, key
+            sc = score(f)
+            if sc > best_score:
+                best, best_score = f, sc
         return best
 
     @staticmethod
@@ -803,9 +810,17 @@ class Localizer:
             hints.append(self._predict(stamp)[0] if hinted_only else self._track.pose)
         elif self._last_known is not None:
             hints.append(self._last_known)
+        r = self.options.hint_radius
+        if hinted_only and self._by_odometry and self._last_pred is not None:
+            # The wheels bound where the vehicle can be: a slip of a metre or five of the
+            # prediction's σ, not a teleport. A scan that fits only far away (a self-similar
+            # place seen from a mostly unmapped spot) coasts on the odometry instead; a real
+            # kidnap is found by the full search once coasting runs out.
+            pc = self._last_pred[1]
+            r = min(r, max(self.options.odometry_kidnap_radius_m,
+                           5.0 * math.sqrt(max(float(pc[0, 0]), float(pc[1, 1])))))
         for h in hints:
             fits.append(refine(h, 0.3))
-            r = self.options.hint_radius
             searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r)))
         if not hinted_only:
             searches.append({})

@@ -33,7 +33,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--odometry", default="auto", choices=("auto", "log", "none"),
         help="odometry recorded in the input: auto = use it when there is any (default), "
-        "log = require it, none = ignore it",
+        "log = require it, none = ignore it (CARMEN: the ODOM lines, else the FLASER odom fields)",
     )
 
 
@@ -107,6 +107,9 @@ def run(args: argparse.Namespace) -> int:
         progress.done()
         if n == 0:
             raise InputError(f"{args.input} holds no frames")
+        if buffer is not None and buffer.rejected:
+            print(f"roompose localize: odometry: {buffer.accepted} samples taken, rejected: "
+                  + ", ".join(f"{k} {v}" for k, v in sorted(buffer.rejected.items())), file=sys.stderr)
     finally:
         if out is not sys.stdout:
             out.close()

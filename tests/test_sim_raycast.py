@@ -124,6 +124,14 @@ def _scalar_nearest(o: np.ndarray, d: np.ndarray, segs: np.ndarray) -> float:
     return best
 
 
+def _grazes_an_endpoint(o: np.ndarray, d: np.ndarray, segs: np.ndarray) -> bool:
+    """Whether the ray passes within 1e-9 m of a segment's end point ahead of its origin."""
+    pts = np.vstack([segs[:, 0:2], segs[:, 2:4]]) - o
+    along = pts @ d
+    across = np.abs(pts[:, 0] * d[1] - pts[:, 1] * d[0])
+    return bool(np.any((along > 0.0) & (across < 1e-9)))
+
+
 def test_random_rays_against_random_segments_match_a_scalar_loop() -> None:
     from hypothesis import given, settings
     from hypothesis import strategies as st
@@ -140,6 +148,10 @@ def test_random_rays_against_random_segments_match_a_scalar_loop() -> None:
         for caster in (cast_segments, cast_segments_sparse):
             h = caster(o, d, s)
             for i in range(0, 64, 7):
+                if _grazes_an_endpoint(o[i], d[i], s):
+                    # A ray through a segment's end (u = 0 or 1 exactly) hits or misses by the
+                    # last bit of rounding, in either implementation: not a defined answer.
+                    continue
                 ref = _scalar_nearest(o[i], d[i], s)
                 if math.isinf(ref):
                     assert math.isinf(h.dist[i])

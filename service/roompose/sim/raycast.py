@@ -15,6 +15,10 @@ from roompose.core.types import FloatArray
 
 #: Hits closer than this to the ray origin are ignored (self-intersection guard).
 _EPS = 1e-9
+#: |d x e| below this (unit ray direction, segment vector in metres) is a ray parallel to the
+#: segment: no hit. Without it a grazing ray divides by ~1e-17 and the overflowed t, u can pass
+#: the range checks, which gave hits on collinear segments at arbitrary distances.
+_PARALLEL = 1e-12
 
 
 @dataclass(frozen=True, slots=True)
@@ -52,7 +56,7 @@ def cast_segments(origins: FloatArray, dirs: FloatArray, segs: FloatArray) -> Ra
         inv = 1.0 / den
         t = num_t * inv
         u = num_u * inv
-    ok = (t > _EPS) & (u >= 0.0) & (u <= 1.0)
+    ok = (t > _EPS) & (u >= 0.0) & (u <= 1.0) & (np.abs(den) >= _PARALLEL)
     t = np.where(ok, t, np.inf)
     j = np.argmin(t, axis=1)
     rows = np.arange(n)
@@ -183,7 +187,7 @@ def cast_segments_sparse(origins: FloatArray, dirs: FloatArray, segs: FloatArray
     with np.errstate(divide="ignore", invalid="ignore"):
         t = (wx * ey - wy * ex) / den
         uu = (wx * dy - wy * dx) / den
-    ok = (t > _EPS) & (uu >= 0.0) & (uu <= 1.0)
+    ok = (t > _EPS) & (uu >= 0.0) & (uu <= 1.0) & (np.abs(den) >= _PARALLEL)
     pr, pj, t = pr[ok], pj[ok], t[ok]
     dist = np.full(n, np.inf)
     np.minimum.at(dist, pr, t)

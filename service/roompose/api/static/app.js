@@ -39,7 +39,8 @@ async function call(method, path, body, raw) {
   const r = await fetch(API + path, { method, headers, body: payload });
   const text = await r.text();
   const data = text ? JSON.parse(text) : null;
-  if (r.status === 401) needToken();
+  // The prompt is also the error, so a caller that shows the error keeps asking for the token.
+  if (r.status === 401) throw new Error(needToken());
   if (!r.ok) {
     const why = data && data.detail ? data.detail : r.statusText;
     throw new Error(`${r.status} ${why}${data && data.path ? " at " + data.path : ""}`);
@@ -50,9 +51,11 @@ async function call(method, path, body, raw) {
 // The service has tokens configured and ours is missing or wrong: ask for one, plainly.
 function needToken() {
   $("conn").textContent = "token needed"; $("conn").className = "badge auth";
-  say(token() ? "the token was refused: paste a valid one in the token field"
-              : "this service needs a token: paste it in the token field (top right)");
+  const text = token() ? "the token was refused: paste a valid one in the token field"
+                       : "this service needs a token: paste it in the token field (top right)";
+  say(text);
   $("token").focus();
+  return text;
 }
 
 // ---------------------------------------------------------------- sensors, rooms

@@ -191,3 +191,28 @@ def test_other_scan_geometries(fov_deg: float, beams: int) -> None:
     assert est is not None and est.pose is not None and est.status == "tracking"
     dxy, dth = _err(est.pose.as_array(), pose)
     assert dxy < 0.003 and dth < math.radians(0.1)
+
+
+def test_a_coasted_frame_is_never_vouched_for(paper: Room, paper_loc: Localizer) -> None:
+    """Planted bug this catches (issue 18): a frame carried by the prediction reported as
+    ``tracking``, or with quality 1.0 - a pose its scan did not confirm, labelled good. A frame
+    with almost no returns (someone standing at the sensor) coasts: status ``coasting``, quality
+    0, the reason, the previous pose, and a covariance no tighter than the last fit's."""
+    a = np.array([-2.0, 1.0, 0.3])
+    frames = simulate_frames(paper, StaticTrajectory(np.array([a]), frames_per_pose=4), seed=6)
+    paper_loc.reset()
+    paper_loc.set_initial_pose(float(a[0]), float(a[1]), float(a[2]), 0.05, 0.02)
+    last = None
+    for fr in frames[:3]:
+        last = paper_loc.update(fr.scan)
+    assert last is not None and last.status == "tracking" and last.covariance is not None
+    blind = frames[3].scan
+    ranges = np.full(blind.n, np.nan)
+    ranges[:10] = blind.ranges[:10]  # 10 returns: too few to fit
+    est = paper_loc.update(Scan(ranges=ranges, angle_start=blind.angle_start,
+                                angle_step=blind.angle_step, stamp_ms=blind.stamp_ms))
+    assert est.status == "coasting" and est.quality == 0.0 and est.reason
+    assert est.pose is not None and est.covariance is not None
+    assert math.hypot(est.pose.x - a[0], est.pose.y - a[1]) < 0.003
+    assert np.trace(est.covariance) > np.trace(last.covariance)
+    assert np.all(np.linalg.eigvalsh(est.covariance - last.covariance) >= -1e-15)

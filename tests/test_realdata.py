@@ -77,11 +77,11 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
     "belgioioso": (97.0, 0.0, 15.8, 47.1, 96.7, 0.0, 14.6),
     "csail": (99.0, 0.0, 19.3, 67.3, 96.7, 0.0, 12.8),
-    "edmonton": (91.0, 0.0, 48.8, 149.1, 30.0, 0.0, 49.0),
-    "fhw": (80.0, 1.0, 34.3, 236.7, 73.3, 0.0, 37.6),
-    "freiburg-101": (97.0, 0.0, 20.8, 60.0, 96.7, 0.0, 18.8),
+    "edmonton": (73.0, 0.0, 48.8, 178.7, 30.0, 0.0, 49.0),
+    "fhw": (76.0, 1.0, 34.1, 230.3, 73.3, 0.0, 37.6),
+    "freiburg-101": (99.0, 0.0, 20.6, 60.2, 96.7, 0.0, 18.8),
     "intel": (99.0, 0.0, 16.4, 50.9, 80.0, 0.0, 26.3),
-    "orebro": (94.0, 4.0, 25.2, 322.8, 33.3, 0.0, 21.7),
+    "orebro": (83.0, 7.0, 30.1, 2429.0, 33.3, 0.0, 21.7),
     "seattle": (99.0, 0.0, 14.7, 35.9, 96.7, 0.0, 14.9),
 }
 #: Logs where the issue's integrity target (no wrong ``tracking``) does not hold on the slice

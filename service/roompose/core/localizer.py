@@ -98,7 +98,10 @@ class LocalizerOptions:
     rival_margin: float = 0.05
     odometry_gate_chi2: float = 30.0  # χ²(3) at 1 - 1e-6: fit vs odometry prediction
     initial_speed_sigma: float = 1.0  # m/s: velocity std of a fresh track (no odometry)
-    odometry_min_matched: float = 0.3  # share of points on walls for a fit the odometry agrees with
+    # Share of points on walls for a fit the odometry agrees with. Lower it for sites with much
+    # unmapped clutter: on the edmonton log 0.3 tracks 95.9 % of the scans instead of 77.6 %,
+    # but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md).
+    odometry_min_matched: float = 0.45
     odometry_kidnap_radius_m: float = 1.0  # with odometry, same-frame relocalization reaches this far
 
 
@@ -494,7 +497,10 @@ class Localizer:
                 w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
             tw = np.array([vx, vy, w])
         vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
-        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed)
+        # A young track whose last frame was carried by the prediction has no fitted frame
+        # behind this one: it stays unconfirmed whatever this fit matches.
+        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed,
+                               unconfirmed=not tr.confirmed and tr.doubtful)
         if self._track is not None:
             self._track.vel_var = vel_var
         return est
@@ -568,7 +574,7 @@ class Localizer:
         return float(d @ info @ d)
 
     def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray,
-                    young: bool = False) -> PoseEstimate:
+                    young: bool = False, unconfirmed: bool = False) -> PoseEstimate:
         """A validated tracking fit becomes the track; ``tracking`` only if it pins the position.
 
         ``young``: the track starts from a relocalization this fit is the first to follow. A
@@ -578,9 +584,11 @@ class Localizer:
         sc = self._sensor_cov(res)
         weakest = self._weakest_std(sc)
         self._fails = 0
-        if young and res.matched_ratio < self.options.reloc_min_matched:
+        if young and (unconfirmed or res.matched_ratio < self.options.reloc_min_matched):
             est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
-                f"the relocalized pose is not confirmed: the scan matches {res.matched_ratio:.0%}"))
+                "the relocalized pose is not confirmed: "
+                + ("the last frame was not fitted" if unconfirmed
+                   else f"the scan matches {res.matched_ratio:.0%}")))
             est.quality = 0.0
             # Still unconfirmed: the next frame is held to the same bar.
             self._track = _Track(res.pose.copy(), sc, stamp, twist, False, res.matched_ratio,
@@ -811,6 +819,7 @@ class Localizer:
         elif self._last_known is not None:
             hints.append(self._last_known)
         r = self.options.hint_radius
+        turn: dict[str, float] = {}
         if hinted_only and self._by_odometry and self._last_pred is not None:
             # The wheels bound where the vehicle can be: a slip of a metre or five of the
             # prediction's σ, not a teleport. A scan that fits only far away (a self-similar
@@ -819,9 +828,14 @@ class Localizer:
             pc = self._last_pred[1]
             r = min(r, max(self.options.odometry_kidnap_radius_m,
                            5.0 * math.sqrt(max(float(pc[0, 0]), float(pc[1, 1])))))
+            # ... and the heading too: a wrong heading turns every later odometry step the
+            # wrong way, and the next prediction then agrees with a wrong fit.
+            turn = {"theta_center": float(self._last_pred[0][2]),
+                    "theta_halfwidth": min(math.pi, max(math.radians(15.0),
+                                                        5.0 * math.sqrt(float(pc[2, 2]))))}
         for h in hints:
             fits.append(refine(h, 0.3))
-            searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r)))
+            searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r), **turn))
         if not hinted_only:
             searches.append({})
         best = self._pick(fits, pts, scan, near_prior)

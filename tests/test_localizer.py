@@ -216,3 +216,26 @@ def test_a_coasted_frame_is_never_vouched_for(paper: Room, paper_loc: Localizer)
     assert math.hypot(est.pose.x - a[0], est.pose.y - a[1]) < 0.003
     assert np.trace(est.covariance) > np.trace(last.covariance)
     assert np.all(np.linalg.eigvalsh(est.covariance - last.covariance) >= -1e-15)
+
+
+@pytest.mark.parametrize("scene", ["paper", "racks"])
+def test_a_new_location_every_few_frames_is_found_on_its_first_frame(scene: str) -> None:
+    """Static hold-out data with a new location every 4 frames (issue 11): the first frame at
+    each location is relocalized on that frame (the racks' look-alike aisles within the hint
+    radius must not pass for it), and no frame is reported ``tracking`` more than 5 cm off.
+    Measured: 8 of 8 first frames within 1 cm on both scenes, 0 wrong (before: racks had 28 of
+    80 frames `tracking` more than 5 cm off on 20 locations)."""
+    room = builtin_room(scene)
+    poses = random_static_poses(room, 8, seed=11)
+    frames = simulate_frames(room, StaticTrajectory(poses, frames_per_pose=4), seed=12)
+    loc = Localizer(room)
+    first_found, wrong = 0, 0
+    for fr in frames:
+        est = loc.update(fr.scan)
+        t = fr.truth_start
+        err = math.hypot(est.pose.x - t.x, est.pose.y - t.y) if est.pose is not None else math.inf
+        if fr.index % 4 == 0:
+            first_found += err < 0.01 and est.status in ("initializing", "relocalizing")
+        wrong += est.status == "tracking" and err > 0.05
+    assert first_found == 8
+    assert wrong == 0

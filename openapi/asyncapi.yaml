@@ -432,8 +432,9 @@ components:
         positionInitialized:
           type: boolean
           description: |
-            The integrity rule (docs/mqtt.md): true for `tracking`, and for `coasting` while
-            the position standard deviation stays below `mqtt.localized_max_std_m`.
+            The integrity rule (docs/mqtt.md): true for `tracking` (this scan confirmed the
+            pose); for `coasting` only when `mqtt.localized_max_std_m` > 0 (default 0) and the
+            position standard deviation stays below it.
         localizationScore: {type: number, minimum: 0, maximum: 1, description: The pose quality.}
         deviationRange:
           type: number

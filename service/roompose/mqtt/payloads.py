@@ -45,15 +45,18 @@ class SensorTopics:
     connection: str = ""
 
 
-def vda5050_base(settings: MqttSettings, ident: Vda5050Identity) -> str:
-    """``{interface}/{major}/{manufacturer}/{serial}`` of one vehicle."""
+def vda5050_base(settings: MqttSettings, ident: Vda5050Identity,
+                 default_major: str | None = None) -> str:
+    """``{interface}/{major}/{manufacturer}/{serial}`` of one vehicle (``default_major``: the
+    protocol version's own, e.g. ``v3``; 2.1 takes the configured one)."""
     interface = ident.interface_name or settings.vda5050_interface
-    major = ident.major_version or settings.vda5050_major_version
+    major = ident.major_version or default_major or settings.vda5050_major_version
     return f"{interface}/{major}/{ident.manufacturer}/{ident.serial_number}"
 
 
-def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity) -> SensorTopics:
-    base = vda5050_base(settings, ident)
+def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity,
+                  default_major: str | None = None) -> SensorTopics:
+    base = vda5050_base(settings, ident, default_major)
     own = f"{settings.roompose_prefix}/{sensor}"
     return SensorTopics(
         visualization=f"{base}/visualization",

@@ -12,6 +12,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+from roompose.mqtt import payloads as v2
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 from roompose.mqtt.integrity import DEFAULT_MAX_STD_M
 from roompose.mqtt.payloads import SensorTopics, _stamp_of, iso_utc_ms
@@ -24,22 +25,11 @@ INIT_TYPE = "initializePosition"
 
 
 def vda5050_base(settings: MqttSettings, ident: Vda5050Identity) -> str:
-    interface = ident.interface_name or settings.vda5050_interface
-    major = ident.major_version or MAJOR
-    return f"{interface}/{major}/{ident.manufacturer}/{ident.serial_number}"
+    return v2.vda5050_base(settings, ident, MAJOR)
 
 
 def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity) -> SensorTopics:
-    base = vda5050_base(settings, ident)
-    own = f"{settings.roompose_prefix}/{sensor}"
-    return SensorTopics(
-        visualization=f"{base}/visualization",
-        state=f"{base}/state",
-        instant_actions=f"{base}/instantActions",
-        pose=f"{own}/pose",
-        status=f"{own}/status",
-        connection=f"{base}/connection",
-    )
+    return v2.sensor_topics(settings, sensor, ident, MAJOR)
 
 
 def map_id_of(ref: str) -> str:

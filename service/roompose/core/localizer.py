@@ -103,9 +103,6 @@ class LocalizerOptions:
     # but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md).
     odometry_min_matched: float = 0.45
     odometry_kidnap_radius_m: float = 1.0  # with odometry, same-frame relocalization reaches this far
-    # A fit matching less than this x the last frame's share also searches the room, in case
-    # the vehicle was moved (the fit stands unless a clearly better pose is found elsewhere).
-    suspect_drop: float = 0.8
 
 
 @dataclass
@@ -168,7 +165,6 @@ class Localizer:
         self._floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
         self._table: BeamTable | None = None
         self._blocks = 30_000 if big else 3_000
-        self._big = big
         self._candidates = 16 if big else 4
         self.reset()
 
@@ -251,11 +247,7 @@ class Localizer:
             # pose (a kidnap, a wheel slip, a wrong initial pose), take that on this frame.
             last = self._track
             rejected = self._rejected
-            # Without odometry nothing bounds where the vehicle went: a look-alike within the
-            # hint radius (a rack aisle) is unique only if the whole room says so too, so in
-            # rooms whose global search fits the frame budget it runs on this frame as well.
-            found = self._relocalize(scan, fp, hinted_only=True,
-                                     confirm_globally=not self._by_odometry and not self._big)
+            found = self._relocalize(scan, fp, hinted_only=True)
             if found.pose is not None and not found.ambiguous and (
                     self._by_odometry or found.matched_ratio >= self.options.sparse_min_matched):
                 confirmed = self._confirm_relocalized(last)
@@ -267,24 +259,6 @@ class Localizer:
             if self._may_coast(stamp):
                 return self._coast(stamp, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)
-
-    def _moved_elsewhere(self, scan: Scan, fp: FilteredPoints, res: gn.FitResult) -> PoseEstimate | None:
-        """A fit that suddenly matches far fewer points than the last frame may be the old
-        place half-fitting a new view (the vehicle was lifted and set down nearby): search the
-        room. A clearly better pose elsewhere is taken (``relocalizing``); otherwise the fit
-        stands, and the search leaves no trace (at the start of a turn, a person passing)."""
-        saved = (self._track, self._fails, self._bad, self._prior, self._ever, self._last_known)
-        found = self._relocalize(scan, fp, hinted_only=True,
-                                 confirm_globally=not self._by_odometry and not self._big)
-        if found.pose is not None and not found.ambiguous and self._track is not None:
-            d = self._wrap(self._track.pose - res.pose)
-            far = math.hypot(d[0], d[1]) > 0.3 or abs(d[2]) > math.radians(5.0)
-            if far and found.matched_ratio >= res.matched_ratio + self.options.ambiguity_margin + 0.1:
-                found.reason = (f"moved: the fit here matched {res.matched_ratio:.0%} of the points "
-                                f"(last frame {saved[0].matched if saved[0] else 0.0:.0%})")
-                return found
-        self._track, self._fails, self._bad, self._prior, self._ever, self._last_known = saved
-        return None
 
     def _confirm_relocalized(self, last: _Track | None) -> PoseEstimate | None:
         """A same-frame relocalization that passes the tracking validation against the
@@ -429,9 +403,7 @@ class Localizer:
         r = [-(k[i][0] * df[0] + k[i][1] * df[1] + k[i][2] * df[2]) for i in range(3)]
         p = p0 + Ai @ np.array(r)
         # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
-        # A fit without a finite covariance makes this NaN; the validation then rejects it.
-        with np.errstate(invalid="ignore", over="ignore"):
-            cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
+        cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
         return p, 0.5 * (cov + cov.T)
 
     def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
@@ -505,10 +477,6 @@ class Localizer:
         if self._rejected is not None:
             self._bad += 1
             return None
-        if tr.vouched and res.matched_ratio < self.options.suspect_drop * tr.matched:
-            moved = self._moved_elsewhere(scan, fp, res)
-            if moved is not None:
-                return moved
         tw = np.zeros(3)
         if joint_twist is not None:
             tw = joint_twist
@@ -796,14 +764,11 @@ class Localizer:
         d = np.hypot(wx[:, None] - L[None, :, 0], wy[:, None] - L[None, :, 1]).min(axis=1)
         return int((d < 0.25).sum())
 
-    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False,
-                    confirm_globally: bool = False) -> PoseEstimate:
+    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
         """Search the room for the scan's pose: near the prior and hints first, then everywhere.
 
         ``hinted_only``: the track's frame just failed; search only around the prediction and
         the hints (no global search) and leave the track untouched when nothing is found.
-        ``confirm_globally``: search the whole room as well, even after a unique hinted result,
-        so that a twin outside the hint radius makes the frame ambiguous instead of wrong.
         """
         stamp = scan.stamp_ms
         assert self.grids is not None
@@ -871,14 +836,14 @@ class Localizer:
         for h in hints:
             fits.append(refine(h, 0.3))
             searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r), **turn))
-        if not hinted_only or confirm_globally:
+        if not hinted_only:
             searches.append({})
         best = self._pick(fits, pts, scan, near_prior)
         searched_region = False
         for kw in searches:
             # Done when unambiguous; an ambiguity found near a hint is not resolved by
             # searching the whole room, so it is reported as it is.
-            if best is not None and (not best[1] or searched_region) and not confirm_globally:
+            if best is not None and (not best[1] or searched_region):
                 break
             searched_region = searched_region or "region" in kw
             region = kw.get("region")

@@ -44,7 +44,7 @@ from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan, wrap_angle
-from roompose.core.uncertainty import crlb, degeneracy, quality, safe_inverse
+from roompose.core.uncertainty import crlb, degeneracy, major_position_std, quality, safe_inverse
 
 
 @dataclass(frozen=True, slots=True)
@@ -294,7 +294,7 @@ class Localizer:
         if self._odom is None or self._track.odom is None:
             return False
         _, pcov, _, _ = self._predict(stamp)
-        std = math.sqrt(max(np.linalg.eigvalsh(pcov[:2, :2]).max(), 0.0))
+        std = major_position_std(pcov)
         return self._bad < self.options.odometry_coast_frames and std <= self.options.max_coast_std_m
 
     def _no_fit(self, stamp: int, reason: str) -> PoseEstimate:
@@ -582,7 +582,7 @@ class Localizer:
         self-similar places, so the fit must also match as well as a relocalization must.
         """
         sc = self._sensor_cov(res)
-        weakest = self._weakest_std(sc)
+        weakest = major_position_std(sc)
         self._fails = 0
         if young and (unconfirmed or res.matched_ratio < self.options.reloc_min_matched):
             est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
@@ -609,14 +609,6 @@ class Localizer:
         self._last_known = res.pose.copy()
         self._ever = True
         return est
-
-    @staticmethod
-    def _weakest_std(cov: FloatArray) -> float:
-        """Position standard deviation (m) along the weakest axis of a 3x3 covariance."""
-        (a, b, _), (_, d, _), _ = cov.tolist()
-        tr, det = a + d, a * d - b * b
-        lam = 0.5 * tr + math.sqrt(max(0.25 * tr * tr - det, 0.0))
-        return math.sqrt(max(lam, 0.0))
 
     def _track_sparse(self, scan: Scan, fp: FilteredPoints, dt: float) -> PoseEstimate | None:
         """Frames far apart (sparse logs, dropped frames): search around the last pose.

@@ -47,12 +47,22 @@ def crlb(info: FloatArray) -> FloatArray:
     return inv if inv is not None else safe_inverse(info)
 
 
+def _major_variance(cov: FloatArray) -> tuple[float, float, float, float, float]:
+    """Largest eigenvalue of the symmetric x, y block of a 3x3 covariance in closed form, with
+    the block's entries a, b, d and the θ variance."""
+    (a, b, _), (_, d, _), (_, _, hvar) = cov.tolist()
+    tr, det = a + d, a * d - b * b
+    return 0.5 * tr + math.sqrt(max(0.25 * tr * tr - det, 0.0)), a, b, d, hvar
+
+
+def major_position_std(cov: FloatArray) -> float:
+    """Position standard deviation (m) along the weakest axis of a 3x3 covariance."""
+    return math.sqrt(max(_major_variance(cov)[0], 0.0))
+
+
 def degeneracy(bound: FloatArray) -> Degeneracy:
     """Weakest direction of a frame's bound (covariance; x, y block with θ marginalised)."""
-    (a, b, _), (_, d, _), (_, _, hvar) = bound.tolist()
-    # Largest eigenvalue / eigenvector of the symmetric 2x2 block in closed form.
-    tr, det = a + d, a * d - b * b
-    lam = 0.5 * tr + math.sqrt(max(0.25 * tr * tr - det, 0.0))
+    lam, a, b, d, hvar = _major_variance(bound)
     axis = 0.5 * math.atan2(2.0 * b, a - d)
     std = math.sqrt(max(lam, 0.0))
     hstd = math.sqrt(max(hvar, 0.0))

@@ -218,14 +218,9 @@ def test_a_coasted_frame_is_never_vouched_for(paper: Room, paper_loc: Localizer)
     assert np.all(np.linalg.eigvalsh(est.covariance - last.covariance) >= -1e-15)
 
 
-@pytest.mark.parametrize("scene", [
-    "paper",
-    # Open (issue 11): in the racks a look-alike aisle within the 10 m hint radius passes for
-    # the new location. Searching the whole room on that frame fixed it here but sent an
-    # occluded frame of the 400-frame drive benchmark to the paper hall's turned twin, so that
-    # change was not kept; remove the mark once a fix holds on both.
-    pytest.param("racks", marks=pytest.mark.xfail(strict=True, reason="issue 11: open")),
-])
+# The racks hold a look-alike aisle a few metres from several test poses: a kidnap there must be
+# searched over the whole room, not settled near the old pose.
+@pytest.mark.parametrize("scene", ["paper", "pillars", "racks"])
 def test_a_new_location_every_few_frames_is_found_on_its_first_frame(scene: str) -> None:
     """Static hold-out data with a new location every 4 frames (issue 11): the first frame at
     each location is relocalized on that frame, and no frame is reported ``tracking`` more than

@@ -103,6 +103,9 @@ class LocalizerOptions:
     # but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md).
     odometry_min_matched: float = 0.45
     odometry_kidnap_radius_m: float = 1.0  # with odometry, same-frame relocalization reaches this far
+    # Without odometry, a fit matching less than this share of the last frame's matched share
+    # is rejected (and the frame searched): the view changed more than people or clutter do.
+    matched_drop_ratio: float = 0.75
 
 
 @dataclass
@@ -240,8 +243,12 @@ class Localizer:
         if fp.xy.shape[0] < 20:
             return self._no_fit(stamp, f"too few valid returns ({fp.xy.shape[0]})")
         if self._track is not None:
+            last_matched = self._track.matched
             est = self._track_frame(scan, fp)
             if est is not None:
+                if not self._by_odometry and \
+                        est.matched_ratio < self.options.matched_drop_ratio * last_matched:
+                    return self._better_elsewhere(scan, fp, est)
                 return est
             # The scan does not fit the prediction. If it fits the room well near the last
             # pose (a kidnap, a wheel slip, a wrong initial pose), take that on this frame.
@@ -423,9 +430,12 @@ class Localizer:
         # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
         scale = max(self.options.track_scale, min(0.5, 2.5 * pstd))
         res = self._fit_deskewed(fp, pred, twist, scale, prior)
+        searched = False
         if self.grids is not None and (pstd > self.options.seed_std_m
                                        or pstd_th > self.options.seed_std_rad):
+            plain = res
             res = self._seeded_fit(fp, pred, pcov, twist, prior, res)
+            searched = res is not plain
         if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
             used = twist if self._moving(twist, fp) else np.zeros(3)
             res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
@@ -499,8 +509,12 @@ class Localizer:
         vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
         # A young track whose last frame was carried by the prediction has no fitted frame
         # behind this one: it stays unconfirmed whatever this fit matches.
-        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed,
-                               unconfirmed=not tr.confirmed and tr.doubtful)
+        # So is a fit that a search moved out of the prediction's basin right after a frame the
+        # scan did not confirm, unless odometry vouches for the prediction: nothing fitted
+        # supports that basin yet (a dropout, then a look-alike 0.2 m off in the drive bench).
+        from_search = searched and tr.doubtful and not self._by_odometry
+        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed or from_search,
+                               unconfirmed=(not tr.confirmed and tr.doubtful) or from_search)
         if self._track is not None:
             self._track.vel_var = vel_var
         return est
@@ -852,6 +866,20 @@ class Localizer:
             for q in quick[:3]:
                 fits.append(refine(q.pose, 0.1))
             best = self._pick(fits, pts, scan, near_prior)
+        if hinted_only and not self._by_odometry and best is not None and not best[1] \
+                and self._beyond_reach(best[0][0].pose, hints, stamp):
+            # Nothing bounds the motion but the clock: a pose the vehicle cannot have driven to
+            # since the last fit is a kidnap, and the hint radius says nothing about where a
+            # kidnapped vehicle is. So the whole room competes; a look-alike place near the old
+            # pose wins only if it is the best in the room, and is ambiguous if it ties.
+            cands = correlative.search(self.grids, pts, n_points=self.options.reloc_points,
+                                       max_blocks=self._blocks, max_candidates=self._candidates)
+            quick = [gn.fit(self.field, pts, c.pose, self._fit_opt, scale_start=0.3,
+                            ranges=fp.ranges, prior=prior_fit) for c in cands]
+            quick.sort(key=lambda f: -f.n_matched)
+            for q in quick[:3]:
+                fits.append(refine(q.pose, 0.1))
+            best = self._pick(fits, pts, scan, near_prior)
         if best is None or (hinted_only and best[1]):
             if hinted_only:
                 return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
@@ -863,6 +891,12 @@ class Localizer:
         (res, twist), ambiguous = best
         self._reloc_fit, self._reloc_stamp = (res, twist), stamp
         if ambiguous:
+            if not hinted_only:
+                # The track already failed its frames and the room search cannot tell the
+                # candidates apart: the old prediction is no evidence any more, and keeping it
+                # would let the next scan's fit near it pass for a continued track. Its pose
+                # stays a hint for the next search.
+                self._track = None
             status: PoseStatus = "relocalizing" if self._ever else "initializing"
             return self._estimate(res, stamp, status, ambiguous=True,
                                   reason="ambiguous: the room's symmetry is not broken by the scan")
@@ -876,6 +910,36 @@ class Localizer:
         status = "relocalizing" if was_ever else "initializing"
         self._last_known = res.pose.copy()
         return self._estimate(res, stamp, status, reason="global relocalization")
+
+    def _better_elsewhere(self, scan: Scan, fp: FilteredPoints, est: PoseEstimate) -> PoseEstimate:
+        """A tracked fit that lost much of the last frame's match: is the scan explained
+        clearly better elsewhere (a kidnap whose fit slid into a look-alike basin nearby)?
+
+        People and clutter also cut the matched share (to half, in the simulator's drives), so
+        the fit stands unless a search of this frame finds a distinct pose matching more than
+        ``rival_margin`` more of the points.
+        """
+        kept = self._track
+        assert kept is not None and est.pose is not None
+        found = self._relocalize(scan, fp, hinted_only=True)
+        if found.pose is not None and not found.ambiguous and \
+                found.matched_ratio > est.matched_ratio + self.options.rival_margin and \
+                math.hypot(found.pose.x - est.pose.x, found.pose.y - est.pose.y) > 0.3:
+            found.reason = (f"relocalized: the tracked fit matched {est.matched_ratio:.0%}, "
+                            f"this pose {found.matched_ratio:.0%}")
+            return found
+        self._track = kept
+        return est
+
+    def _beyond_reach(self, pose: FloatArray, hints: list[FloatArray], stamp: int) -> bool:
+        """Whether ``pose`` (sensor in room) lies farther from every hint than the vehicle can
+        have moved since the track's last fitted frame (``search_speed`` x dt + 0.3 m)."""
+        tr = self._track
+        if tr is None or not hints:
+            return False
+        dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
+        reach = 0.3 + self.options.search_speed * dt
+        return all(math.hypot(*(pose[:2] - h[:2])) > reach for h in hints)
 
     def _pick(
         self,

@@ -826,6 +826,7 @@ class Localizer:
             hints.append(self._last_known)
         r = self.options.hint_radius
         turn: dict[str, float] = {}
+        wheel_bound: tuple[FloatArray, float, float] | None = None
         if hinted_only and self._by_odometry and self._last_pred is not None:
             # The wheels bound where the vehicle can be: a slip of a metre or five of the
             # prediction's σ, not a teleport. A scan that fits only far away (a self-similar
@@ -839,6 +840,7 @@ class Localizer:
             turn = {"theta_center": float(self._last_pred[0][2]),
                     "theta_halfwidth": min(math.pi, max(math.radians(15.0),
                                                         5.0 * math.sqrt(float(pc[2, 2]))))}
+            wheel_bound = (self._last_pred[0], r, turn["theta_halfwidth"])
         for h in hints:
             fits.append(refine(h, 0.3))
             searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r), **turn))
@@ -880,6 +882,13 @@ class Localizer:
             for q in quick[:3]:
                 fits.append(refine(q.pose, 0.1))
             best = self._pick(fits, pts, scan, near_prior)
+        if best is not None and wheel_bound is not None:
+            # The bound holds for the answer, not only for the search window: the box's corners
+            # and the refinement reach past it (1.8 m off a 1.3 m bound on the orebro log).
+            centre, reach, halfwidth = wheel_bound
+            d = self._wrap(best[0][0].pose - centre)
+            if math.hypot(d[0], d[1]) > reach or abs(d[2]) > halfwidth:
+                best = None
         if best is None or (hinted_only and best[1]):
             if hinted_only:
                 return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
@@ -891,11 +900,11 @@ class Localizer:
         (res, twist), ambiguous = best
         self._reloc_fit, self._reloc_stamp = (res, twist), stamp
         if ambiguous:
-            if not hinted_only:
+            if not hinted_only and not self._by_odometry:
                 # The track already failed its frames and the room search cannot tell the
                 # candidates apart: the old prediction is no evidence any more, and keeping it
                 # would let the next scan's fit near it pass for a continued track. Its pose
-                # stays a hint for the next search.
+                # stays a hint for the next search. (With odometry the prediction is evidence.)
                 self._track = None
             status: PoseStatus = "relocalizing" if self._ever else "initializing"
             return self._estimate(res, stamp, status, ambiguous=True,

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from roompose.cli import main
+from roompose.core.geom import between, compose
 from roompose.core.localizer import Localizer
 from roompose.core.mapping import map_from_poses
 from roompose.core.room import room_to_doc
-from roompose.core.se2 import between, compose
 from roompose.core.types import Pose2D
 from roompose.errors import InputError, RecordingError
 from roompose.runtime.carmen import (

@@ -11,7 +11,7 @@ import pytest
 from tests.helpers import paper as H
 
 from roompose.core import corners as C
-from roompose.core import se2
+from roompose.core import geom
 from roompose.core.filters import filter_points, room_stats
 from roompose.core.scanpoints import scan_to_points
 from roompose.errors import InputError
@@ -78,7 +78,7 @@ def test_refined_corners_within_1cm_for_a_static_sensor() -> None:
         fl = filter_points(sp, stats, circular=True)
         c = C.detect(sp.xy[fl.corner_mask])
         ok = C.classify(c, None) == C.CORNER
-        w = se2.transform_points(f.truth_start.as_array(), c.refined[ok])
+        w = geom.transform_points(f.truth_start.as_array(), c.refined[ok])
         for p in w:
             d = np.hypot(verts[:, 0] - p[0], verts[:, 1] - p[1])
             j = int(np.argmin(d))
@@ -150,7 +150,7 @@ def test_surveyed_classifier_precision_recall_on_held_out_frames() -> None:
         fl = filter_points(sp, stats, circular=True)
         c = C.detect(sp.xy[fl.corner_mask])
         pos = np.where(np.isnan(c.refined), c.peak, c.refined)
-        w = se2.transform_points(f.truth_start.as_array(), pos)
+        w = geom.transform_points(f.truth_start.as_array(), pos)
         d = np.hypot(w[:, None, 0] - verts[None, :, 0], w[:, None, 1] - verts[None, :, 1]).min(axis=1)
         truth = d < 0.05
         pred = C.classify(c, model) != C.NONE

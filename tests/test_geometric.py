@@ -7,7 +7,7 @@ import math
 import numpy as np
 from tests.helpers import paper as H
 
-from roompose.core import se2
+from roompose.core import geom
 from roompose.core.geometric import RoomGeometry, dominant_direction, geometric_pose, room_geometry
 from roompose.core.room import parse_room
 from roompose.core.types import wrap_angle
@@ -17,7 +17,7 @@ RECT = np.array([[-5.35, -4.45], [5.35, -4.45], [5.35, 4.45], [-5.35, 4.45]])
 
 def _observe(pose: np.ndarray, world: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Corners and their two wall directions as a sensor at ``pose`` sees them."""
-    local = se2.transform_points(se2.inverse(pose), world)
+    local = geom.transform_points(geom.inverse(pose), world)
     dirs = np.tile([0.0, math.pi / 2], (len(world), 1)) - pose[2]
     return local, np.remainder(dirs, math.pi)
 
@@ -37,7 +37,7 @@ def test_centre_is_the_mean_of_the_corner_vectors() -> None:
         assert g.pose is not None, g.reason
         # The paper's formula: the room centre (origin) is the mean of the corner vectors.
         centre_in_sensor = c.mean(axis=0)
-        est_centre = se2.transform_points(g.pose, centre_in_sensor[None, :])[0]
+        est_centre = geom.transform_points(g.pose, centre_in_sensor[None, :])[0]
         assert np.hypot(*est_centre) < 1e-9
         assert np.hypot(*(g.pose[:2] - pose[:2])) < 0.01
         assert abs(wrap_angle(float(g.pose[2] - pose[2]))) < math.radians(0.3)

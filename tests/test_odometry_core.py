@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from roompose.core.geom import compose
 from roompose.core.motion import MotionNoise, increment_covariance, predict_from_odometry
 from roompose.core.odometry import (
     REJECT_BOTH_OR_NEITHER,
@@ -17,7 +18,6 @@ from roompose.core.odometry import (
     OdometryBuffer,
     OdometrySample,
 )
-from roompose.core.se2 import compose
 from roompose.core.types import Pose2D
 
 

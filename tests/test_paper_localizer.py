@@ -171,14 +171,14 @@ def test_prior_carries_the_track_through_a_cornerless_frame() -> None:
 
 
 def test_mounted_sensor_reports_the_vehicle_pose() -> None:
-    from roompose.core import se2
+    from roompose.core import geom
 
     mount = np.array([0.8, -0.3, 0.5])  # sensor 0.8 m ahead, 0.3 m right, turned 0.5 rad
     loc = PaperLocalizer(H.drawn_paper_room(), "sgd", mount=tuple(mount))
     f = H.static_frames(1, seed=55)[0]
     est = loc.update(f.scan)
     assert est.pose is not None and est.covariance is not None
-    vehicle = se2.compose(f.truth_start.as_array(), se2.inverse(mount))
+    vehicle = geom.compose(f.truth_start.as_array(), geom.inverse(mount))
     err = H.pose_error(est.pose.as_array(), vehicle)
     assert math.hypot(err[0], err[1]) < 0.005 and abs(err[2]) < 0.002
     # The lever arm makes the vehicle's position less certain than the sensor's.

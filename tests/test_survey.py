@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from tests.helpers import paper as H
 
+from roompose.core.deskew import deskew
 from roompose.core.room import parse_room, room_to_doc
-from roompose.core.survey import aggregate, build_reference_room, deskew
+from roompose.core.survey import aggregate, build_reference_room
 from roompose.core.types import Scan
 from roompose.errors import SurveyError
 
@@ -142,28 +143,28 @@ def _outline(poly: list[list[float]], seed: int) -> np.ndarray:
 
 @pytest.mark.parametrize("side", ["bottom", "right", "top", "left"])
 def test_standard_frame_puts_the_marker_wall_at_the_bottom(side: str) -> None:
-    from roompose.core import se2
-    from roompose.core.survey import _standard_frame
+    from roompose.core import geom
+    from roompose.core.survey.standard import standard_frame
 
     # A 6 m x 4 m room centred at (2, 1), a 0.4 m x 0.2 m recess in the middle of one wall.
     bottom = [[-3, -2], [-0.2, -2], [-0.2, -2.2], [0.2, -2.2], [0.2, -2], [3, -2], [3, 2], [-3, 2]]
     turn = {"bottom": 0.0, "right": math.pi / 2, "top": math.pi, "left": -math.pi / 2}[side]
     tilt = 0.05  # and not quite axis-aligned
     pose = np.array([2.0, 1.0, turn + tilt])
-    pts = _outline(se2.transform_points(pose, np.array(bottom, dtype=float)).tolist(), seed=1)
-    std = _standard_frame(pts)
+    pts = _outline(geom.transform_points(pose, np.array(bottom, dtype=float)).tolist(), seed=1)
+    std = standard_frame(pts)
     assert std.marker is not None
     assert abs(std.marker[0]) < 0.05 and abs(std.marker[1] + 2.0) < 0.02
-    back = se2.transform_points(std.transform, pts[:, :2])
+    back = geom.transform_points(std.transform, pts[:, :2])
     np.testing.assert_allclose(back.min(axis=0), [-3.0, -2.2], atol=0.02)
     np.testing.assert_allclose(back.max(axis=0), [3.0, 2.0], atol=0.02)
 
 
 def test_standard_frame_without_marker_puts_the_long_side_along_x() -> None:
-    from roompose.core.survey import _standard_frame
+    from roompose.core.survey.standard import standard_frame
 
     pts = _outline([[-1, -4], [3, -4], [3, 6], [-1, 6]], seed=2)  # 4 m wide, 10 m deep
-    std = _standard_frame(pts)
+    std = standard_frame(pts)
     assert std.marker is None
     assert abs(abs(float(std.transform[2])) - math.pi / 2) < 1e-3
 
@@ -183,10 +184,10 @@ def test_people_walking_during_the_survey_do_not_become_walls() -> None:
     assert math.hypot(fit[0], fit[1]) < 0.02 and abs(fit[2]) < math.radians(0.3)
     from scipy.spatial import cKDTree
 
-    from roompose.core import se2
+    from roompose.core import geom
 
     tp, _ = H.truth_reference(room)
-    d, _ = cKDTree(tp).query(se2.transform_points(fit, res.points[:, :2]))
+    d, _ = cKDTree(tp).query(geom.transform_points(fit, res.points[:, :2]))
     # People walk the same paths again and again; free space seen through their positions
     # outvotes their returns. A person who stood still long enough may leave a few points:
     # over ten drive/people seeds the share of reference points more than 3 cm from a true

@@ -26,10 +26,10 @@ import numpy as np
 
 import roompose
 from roompose.core.align import gn
+from roompose.core.geom import fit_se2
 from roompose.core.localizer import Localizer
 from roompose.core.prefilter import prefilter
 from roompose.core.room import Room
-from roompose.core.se2 import fit_se2
 from roompose.core.types import FloatArray
 
 SEED = 20261213

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from roompose.core import corners as C
-from roompose.core import se2
+from roompose.core import geom
 from roompose.core.align import paper as A
 from roompose.core.filters import filter_points, room_stats
 from roompose.core.paper_localizer import PaperLocalizer
@@ -57,7 +57,7 @@ def reference_rms(points: FloatArray, room: Room) -> tuple[float, FloatArray]:
 
     field, tp = _truth_field(room)
     pose, _, _ = A.gauss_newton(field, points, np.zeros(3), iters=20, caps=(0.3, 0.1, 0.05))
-    d, _ = cKDTree(tp).query(se2.transform_points(pose, points))
+    d, _ = cKDTree(tp).query(geom.transform_points(pose, points))
     return float(np.sqrt(np.mean(d * d))), pose
 
 
@@ -138,7 +138,7 @@ def run(quick: bool = False) -> dict[str, Any]:
         if c.n == 0:
             continue
         pos = np.where(np.isnan(c.refined), c.peak, c.refined)
-        w = se2.transform_points(f.truth_start.as_array(), pos)
+        w = geom.transform_points(f.truth_start.as_array(), pos)
         d = np.hypot(w[:, None, 0] - verts[None, :, 0], w[:, None, 1] - verts[None, :, 1])
         truth = d.min(axis=1) < 0.05
         pred = C.classify(c, model) != C.NONE

@@ -35,11 +35,11 @@ from typing import Any
 import numpy as np
 
 import roompose
+from roompose.core.geom import between, compose
 from roompose.core.mapping import map_from_poses
 from roompose.core.methods import make_localizer
 from roompose.core.prefilter import prefilter
 from roompose.core.room import Room
-from roompose.core.se2 import between, compose
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
 from roompose.runtime.carmen import FlaserRecord, OdomSample, read_carmen_records
 

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from roompose.core.geom import rotate_points, scatter_normals, transform_points
 from roompose.core.room import Room
 from roompose.core.types import FloatArray
 
@@ -136,9 +137,7 @@ def point_normals(xy: FloatArray, k: int = 8) -> FloatArray:
     sxx = np.einsum("mk,mk->m", c[:, :, 0], c[:, :, 0])
     syy = np.einsum("mk,mk->m", c[:, :, 1], c[:, :, 1])
     sxy = np.einsum("mk,mk->m", c[:, :, 0], c[:, :, 1])
-    # Direction of the largest spread of a 2x2 symmetric matrix in closed form; normal ⟂ it.
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    return np.column_stack([-np.sin(phi), np.cos(phi)])
+    return scatter_normals(sxx, sxy, syy)
 
 
 def _choose_res(bounds: tuple[float, float, float, float], margin: float, res: float) -> float:
@@ -258,11 +257,10 @@ def room_symmetries(room: Room, field: RoomField, tol: float = 0.02) -> list[Flo
     out: list[FloatArray] = []
     for k in (1, 2, 3):
         th = 0.5 * math.pi * k
-        c, s = math.cos(th), math.sin(th)
         # Rotation about (cx, cy) as a pose: t = centre - R·centre.
-        t = np.array([cx - (c * cx - s * cy), cy - (s * cx + c * cy), th])
-        moved = np.column_stack([c * samples[:, 0] - s * samples[:, 1] + t[0],
-                                 s * samples[:, 0] + c * samples[:, 1] + t[1]])
+        rc = rotate_points(th, np.array([[cx, cy]]))[0]
+        t = np.array([cx - rc[0], cy - rc[1], th])
+        moved = transform_points(t, samples)
         if float(np.mean(np.abs(field.residuals(moved)) < tol)) >= 0.99:
             out.append(t)
     return out

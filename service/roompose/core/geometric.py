@@ -27,8 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roompose.core.geom import fit_se2, rotate_points, transform_points
 from roompose.core.room import Room
-from roompose.core.se2 import fit_se2, rot
 from roompose.core.types import FloatArray, wrap_angle
 
 #: Scores ``(P, 3)`` candidate poses → ``(P,)`` errors (lower is better).
@@ -192,7 +192,7 @@ def geometric_pose(
         base = geometry.direction - fdir
         for q in range(4):
             th = wrap_angle(base + q * math.pi / 2)
-            rc = c @ rot(th).T
+            rc = rotate_points(th, c)
             for tr, cnt, mis in _translations(rc, ref, tol):
                 hyps.append((np.array([tr[0], tr[1], th]), cnt, mis))
     else:
@@ -205,7 +205,7 @@ def geometric_pose(
                     if j1 == j2:
                         continue
                     p = fit_se2(c[[i1, i2]], ref[[j1, j2]])
-                    rc = c @ rot(float(p[2])).T
+                    rc = rotate_points(float(p[2]), c)
                     for tr, cnt, mis in _translations(rc, ref, tol, keep=1):
                         if cnt >= 3:
                             hyps.append((np.array([tr[0], tr[1], float(p[2])]), cnt, mis))
@@ -224,7 +224,7 @@ def geometric_pose(
     marker_hit = np.zeros(len(poses), dtype=bool)
     if len(mk) and len(geometry.markers):
         for q, p in enumerate(poses):
-            w = mk @ rot(float(p[2])).T + p[:2]
+            w = transform_points(p, mk)
             d = np.hypot(w[:, None, 0] - geometry.markers[None, :, 0], w[:, None, 1] - geometry.markers[None, :, 1])
             marker_hit[q] = bool((d < 0.4).any())
     order = np.lexsort((sc, -inl)) if score is None else np.argsort(sc)

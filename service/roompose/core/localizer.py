@@ -36,13 +36,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from roompose.core.align import correlative, gn
-from roompose.core.align.gn import inv3
-from roompose.core.deskew import advance, deskew, twist_between
+from roompose.core.deskew import deskew
 from roompose.core.fields import RoomField, build_field, room_symmetries
+from roompose.core.geom import advance, compose, inverse, twist_between
+from roompose.core.geom import inv_sym3 as inv3
 from roompose.core.motion import MotionNoise, predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
-from roompose.core.se2 import compose, inverse
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan, wrap_angle
 from roompose.core.uncertainty import crlb, degeneracy, major_position_std, quality, safe_inverse
 

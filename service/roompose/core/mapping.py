@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from roompose.core.geom import transform_points
 from roompose.core.prefilter import prefilter
 from roompose.core.room import MAX_POINTS, Room
 from roompose.core.types import FloatArray, Pose2D, Scan
@@ -34,11 +35,7 @@ def map_from_poses(
         fp = prefilter(scan)
         keep = fp.ranges <= max_range
         xy = fp.xy[keep]
-        c, s = np.cos(pose.theta), np.sin(pose.theta)
-        w = np.empty_like(xy)
-        w[:, 0] = c * xy[:, 0] - s * xy[:, 1] + pose.x
-        w[:, 1] = s * xy[:, 0] + c * xy[:, 1] + pose.y
-        parts.append(w)
+        parts.append(transform_points(pose.as_array(), xy))
     allp = np.vstack(parts) if parts else np.zeros((0, 2))
     if allp.shape[0] == 0:
         return Room(name=name, points=np.zeros((0, 3)), meta={"source": "logged-poses", "frames": len(scans)})

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roompose.core.se2 import compose, inverse
+from roompose.core.geom import compose, inverse
 from roompose.core.types import FloatArray, Pose2D
 
 

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roompose.core.deskew import advance
+from roompose.core.geom import advance
 from roompose.core.types import Pose2D, wrap_angle
 
 #: Reasons a sample is rejected (keys of ``OdometryBuffer.rejected``).

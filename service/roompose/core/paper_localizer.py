@@ -21,10 +21,10 @@ import numpy as np
 from roompose.core import corners as corner_mod
 from roompose.core.align import paper as align
 from roompose.core.filters import RoomStats, filter_points, room_stats
+from roompose.core.geom import compose, compose_jacobian_left, inverse
 from roompose.core.geometric import RoomGeometry, Scorer, geometric_pose, room_geometry
 from roompose.core.room import Room
 from roompose.core.scanpoints import scan_to_points
-from roompose.core.se2 import compose, inverse
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 
@@ -99,9 +99,7 @@ class PaperLocalizer:
         v = compose(sensor_pose, inv)
         if cov is None:
             return Pose2D.from_array(v), None
-        c, s_ = math.cos(float(sensor_pose[2])), math.sin(float(sensor_pose[2]))
-        jac = np.array([[1.0, 0.0, -(s_ * inv[0] + c * inv[1])], [0.0, 1.0, c * inv[0] - s_ * inv[1]],
-                        [0.0, 0.0, 1.0]])
+        jac = compose_jacobian_left(sensor_pose, inv)
         return Pose2D.from_array(v), jac @ cov @ jac.T
 
     def reset(self) -> None:

@@ -41,7 +41,7 @@ def safe_inverse(info: FloatArray, floor: float = 1e-12) -> FloatArray:
 
 def crlb(info: FloatArray) -> FloatArray:
     """The Cramér–Rao bound (covariance) of a frame from its Censi information."""
-    from roompose.core.align.gn import inv3
+    from roompose.core.geom import inv_sym3 as inv3
 
     inv = inv3(info)
     return inv if inv is not None else safe_inverse(info)

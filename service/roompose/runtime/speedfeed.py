@@ -7,7 +7,7 @@ service pipeline and by ``roompose record --odometry``.
 
 from __future__ import annotations
 
-from roompose.core.se2 import between
+from roompose.core.geom import between
 from roompose.core.types import Pose2D
 from roompose.nav350 import SetSpeedRequest, speed_request
 

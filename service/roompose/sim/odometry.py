@@ -27,8 +27,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from roompose.core.deskew import log_se2
-from roompose.core.se2 import between, compose
+from roompose.core.geom import between, compose, log_se2
 from roompose.core.types import NAV350_SCAN_PERIOD_S, FloatArray
 from roompose.sim.trajectory import Trajectory
 

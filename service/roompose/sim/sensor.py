@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roompose.core.geom import points_into
 from roompose.core.types import (
     NAV350_BEAMS,
     NAV350_MAX_RANGE_M,
@@ -274,14 +275,12 @@ def _reflector_observations(scene: Scene, poses: FloatArray, prim: np.ndarray, t
             p0 = poses[0]
             rel = math.atan2(cy - p0[1], cx - p0[0]) - p0[2] - model.angle_start
             b = round(rel / model.angle_step) % len(poses)
-        px, py, th = poses[b]
-        dx, dy = cx - px, cy - py
-        if math.hypot(dx, dy) > model.reflector_max_range:
+        if math.hypot(cx - poses[b, 0], cy - poses[b, 1]) > model.reflector_max_range:
             continue
-        c, s = math.cos(th), math.sin(th)
+        local_xy = points_into(poses[b], np.array([[cx, cy]]))[0]
         e = rng.normal(0.0, model.reflector_sigma, 2)
-        xs = c * dx + s * dy + e[0]
-        ys = -s * dx + c * dy + e[1]
+        xs = local_xy[0] + e[0]
+        ys = local_xy[1] + e[1]
         obs.append(ReflectorObservation(
             x=float(xs), y=float(ys), distance=float(math.hypot(xs, ys)),
             bearing=float(math.atan2(ys, xs)), global_id=_global_id(scene.reflector_ids[j], int(j)),

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from roompose.core.fields import RoomField
+from roompose.core.geom import inv_sym3, solve_sym3
 from roompose.core.types import FloatArray
 
 #: Smallest |cos(incidence)| used in the noise model: grazing beams are not trusted beyond it.
@@ -55,40 +56,10 @@ class FitResult:
     motion_sensitivity: FloatArray | None = None
 
 
-def _solve3(m: FloatArray) -> tuple[float, float, float] | None:
-    """Solve H d = -g for the 3x4 block [H | g] with Cramer's rule (np.linalg is ~20 µs here)."""
+def _step(m: FloatArray) -> tuple[float, float, float] | None:
+    """The Gauss–Newton step d = -H⁻¹ g from the 3x4 block [H | g] (None if H is singular)."""
     (a, b, c, g0), (_, d, e, g1), (_, _, f, g2) = m.tolist()
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    det = a * A + b * B + c * C
-    if not det > 1e-300 * max(1.0, abs(a * d * f)):
-        return None
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    inv = -1.0 / det
-    return (
-        inv * (A * g0 + B * g1 + C * g2),
-        inv * (B * g0 + D * g1 + E * g2),
-        inv * (C * g0 + E * g1 + F * g2),
-    )
-
-
-def inv3(h: FloatArray) -> FloatArray | None:
-    """Inverse of a symmetric positive-definite 3x3 matrix by its adjugate (None if singular)."""
-    (a, b, c), (_, d, e), (_, _, f) = h.tolist()
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    det = a * A + b * B + c * C
-    if not (det > 0.0 and math.isfinite(det)) or det < 1e-12 * abs(a * d * f):
-        return None
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    k = 1.0 / det
-    return np.array([[A * k, B * k, C * k], [B * k, D * k, E * k], [C * k, E * k, F * k]])
+    return solve_sym3((a, b, c, d, e, f), (-g0, -g1, -g2))
 
 
 class _Outside(Exception):
@@ -270,7 +241,7 @@ def fit(
         it += 1
         if prior is not None:
             m = _with_prior(m, pose, prior, opt.sigma_range**2 * (px.shape[0] / n))
-        d = _solve3(m)
+        d = _step(m)
         if d is None:
             break
         pose[0] += d[0]
@@ -379,7 +350,7 @@ def _statistics(
     if prior is not None:
         S = S + prior[1] * opt.sigma_range**4
     neff = float(u.sum())
-    Hi = inv3(H)
+    Hi = inv_sym3(H)
     Hs = Hi if neff > 3 else None
     # The first-order term ignores the 3 fitted parameters; correct its small bias.
     cov = (Hs @ S @ Hs) * (neff / max(neff - 3.0, 1.0)) if Hs is not None else np.full((3, 3), np.inf)

@@ -30,6 +30,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from roompose.core.geom import inv_sym3, scatter_normals, solve_sym3, sym3, transform_points
 from roompose.core.types import FloatArray, wrap_angle
 
 #: Cells further than this from every reference point have no tangent line: their residual is
@@ -105,9 +106,7 @@ def _normal_image(sums: list[FloatArray], shape: tuple[int, int], window: int) -
     sxx = m[3] / n - mx * mx
     sxy = m[4] / n - mx * my
     syy = m[5] / n - my * my
-    # Principal direction of the 2x2 scatter; the normal is perpendicular to it.
-    phi = 0.5 * np.arctan2(2.0 * sxy, sxx - syy)
-    return np.column_stack([-np.sin(phi), np.cos(phi)])
+    return scatter_normals(sxx, sxy, syy)
 
 
 def estimate_normals(
@@ -247,9 +246,7 @@ def pose_errors(
 
 def residuals(field: ReferenceField, pts: FloatArray, pose: FloatArray) -> FloatArray:
     """Per-point residual (metres) of sensor-frame points at one pose."""
-    c, s = math.cos(float(pose[2])), math.sin(float(pose[2]))
-    w = np.column_stack([c * pts[:, 0] - s * pts[:, 1] + pose[0], s * pts[:, 0] + c * pts[:, 1] + pose[1]])
-    return field.lookup(w)
+    return field.lookup(transform_points(pose, pts))
 
 
 # --------------------------------------------------------------------------------------------
@@ -302,16 +299,11 @@ def _quadratic_refine(
     coef, *_ = np.linalg.lstsq(np.column_stack(cols), e, rcond=None)
     b = coef[1:4]
     a = np.array([[coef[4], coef[7], coef[8]], [coef[7], coef[5], coef[9]], [coef[8], coef[9], coef[6]]])
-    best = pose.copy()
-    try:
-        wvals = np.linalg.eigvalsh(a)
-        if wvals.min() > 0:
-            du = -np.linalg.solve(a, b)
-            du = np.clip(du, -1.0, 1.0)
-            best = pose + du * steps
-        else:
-            best = cand[int(np.argmin(e))].copy()
-    except np.linalg.LinAlgError:
+    # Newton step where the fitted quadratic is a bowl; otherwise the best sample.
+    du = solve_sym3(sym3(a), (-float(b[0]), -float(b[1]), -float(b[2])))
+    if du is not None and np.linalg.eigvalsh(a).min() > 0:
+        best = pose + np.clip(np.array(du), -1.0, 1.0) * steps
+    else:
         best = cand[int(np.argmin(e))].copy()
     hess = a / np.outer(steps, steps)
     return best, hess, 27
@@ -362,13 +354,10 @@ def _finish(
     if hess is None:
         _, hess, ev = _quadratic_refine(field, pts_all, pose, steps, cap)
         evaluations += ev
-    try:
-        w = np.linalg.eigvalsh(hess)
-        if w.min() > 0 and n_in >= 3:
-            cov = 2.0 * sigma2 / n_in * np.linalg.inv(hess)
-            cov = 0.5 * (cov + cov.T)
-    except np.linalg.LinAlgError:
-        pass
+    hess_inv = inv_sym3(hess, rel_tol=0.0) if n_in >= 3 else None
+    if hess_inv is not None and np.linalg.eigvalsh(hess).min() > 0:
+        cov = 2.0 * sigma2 / n_in * hess_inv
+        cov = 0.5 * (cov + cov.T)
     prof = _profiles(field, pts_all, pose, cap)
     evaluations += 63
     return AlignResult(
@@ -488,11 +477,9 @@ def sgd(
             for it in range(iters):
                 rate = lr * (0.1 ** (it / max(iters - 1, 1)))
                 sel = rng.integers(0, n, size=min(batch, n))
-                p = pts[sel]
-                c, s = math.cos(pose[2]), math.sin(pose[2])
-                wx = c * p[:, 0] - s * p[:, 1] + pose[0]
-                wy = s * p[:, 0] + c * p[:, 1] + pose[1]
-                nrm, off, has = field.lines(np.column_stack([wx, wy]))
+                world = transform_points(pose, pts[sel])
+                wx, wy = world[:, 0], world[:, 1]
+                nrm, off, has = field.lines(world)
                 r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
                 use = has & (np.abs(r) < cap)
                 evals += 1
@@ -523,23 +510,6 @@ def sgd(
     surf = np.asarray(traj, dtype=np.float64) if traj else None
     return _finish(field, pts, subsample(pts, 192), pose, np.array([0.004, 0.004, math.radians(0.05)]),
                    caps[-1], "sgd", evals, surf, refine=False)
-
-
-def _solve_sym3(
-    a: float, b: float, c: float, d: float, e: float, f: float, g0: float, g1: float, g2: float
-) -> FloatArray | None:
-    """Solve [[a b c] [b d e] [c e f]] x = g in plain floats (np.linalg.solve costs more than
-    the whole Gauss–Newton iteration at this size)."""
-    A = d * f - e * e
-    B = c * e - b * f
-    C = b * e - c * d
-    det = a * A + b * B + c * C
-    if not math.isfinite(det) or abs(det) < 1e-18:
-        return None
-    D = a * f - c * c
-    E = b * c - a * e
-    F = a * d - b * b
-    return np.array([A * g0 + B * g1 + C * g2, B * g0 + D * g1 + E * g2, C * g0 + E * g1 + F * g2]) / det
 
 
 def gauss_newton(
@@ -585,10 +555,10 @@ def gauss_newton(
         rr, jx, jy = r[use], nx_[use], ny_[use]
         rms = float(np.sqrt(np.dot(rr, rr) / k))
         jt = jy * rx[use] - jx * ry[use]
-        d = _solve_sym3(
-            float(np.dot(jx, jx)) + 1e-6, float(np.dot(jx, jy)), float(np.dot(jx, jt)),
-            float(np.dot(jy, jy)) + 1e-6, float(np.dot(jy, jt)), float(np.dot(jt, jt)) + 1e-6,
-            -float(np.dot(jx, rr)), -float(np.dot(jy, rr)), -float(np.dot(jt, rr)),
+        d = solve_sym3(
+            (float(np.dot(jx, jx)) + 1e-6, float(np.dot(jx, jy)), float(np.dot(jx, jt)),
+             float(np.dot(jy, jy)) + 1e-6, float(np.dot(jy, jt)), float(np.dot(jt, jt)) + 1e-6),
+            (-float(np.dot(jx, rr)), -float(np.dot(jy, rr)), -float(np.dot(jt, rr))),
         )
         if d is None:
             break

@@ -1,0 +1,79 @@
+"""The SE(2) exponential and logarithm of a constant body twist ξ = (vx, vy, ω).
+
+A sensor moving with body twist ξ for t seconds ends at exp(t·ξ) relative to where it
+started; the logarithm is the twist that moves one pose to another in a given time. The
+scalar functions are on the tracker's per-frame hot path, so they use plain floats.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from roompose.core.types import FloatArray
+
+
+def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """exp(t·ξ) for each time t (n,): returns (x, y, theta) arrays (vectorised)."""
+    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
+    th = w * t
+    # V(θ)·v with the series form near θ = 0 to stay exact and finite.
+    small = abs(w) * float(np.max(np.abs(t), initial=0.0)) < 1e-6
+    if small:
+        a = t
+        b = 0.5 * w * t * t
+    else:
+        a = np.sin(th) / w
+        b = (1.0 - np.cos(th)) / w
+    x = a * vx - b * vy
+    y = b * vx + a * vy
+    return x, y, th
+
+
+def log_se2(rel: FloatArray) -> FloatArray:
+    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
+    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
+    if abs(th) < 1e-9:
+        return np.array([x, y, th])
+    a = math.sin(th) / th
+    b = (1.0 - math.cos(th)) / th
+    det = a * a + b * b
+    vx = (a * x + b * y) / det
+    vy = (-b * x + a * y) / det
+    return np.array([vx, vy, th])
+
+
+def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
+    """Constant body twist that moves pose a to pose b in dt seconds: log(a⁻¹ ⊕ b) / dt.
+
+    Written out in scalars (the tracker's hot path) instead of ``log_se2(between(a, b))``.
+    """
+    if dt <= 0:
+        return np.zeros(3)
+    ax, ay, ath = a.tolist()
+    bx, by, bth = b.tolist()
+    ca, sa = math.cos(ath), math.sin(ath)
+    dx, dy = bx - ax, by - ay
+    x, y = ca * dx + sa * dy, -sa * dx + ca * dy
+    th = math.remainder(bth - ath, 2.0 * math.pi)
+    if abs(th) < 1e-9:
+        return np.array([x / dt, y / dt, th / dt])
+    p = math.sin(th) / th
+    q = (1.0 - math.cos(th)) / th
+    det = p * p + q * q
+    return np.array([(p * x + q * y) / det / dt, (-q * x + p * y) / det / dt, th / dt])
+
+
+def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
+    """pose ⊕ exp(dt·twist), written out in scalars (the tracker's hot path)."""
+    vx, vy, w = twist.tolist()
+    th = w * dt
+    if abs(th) < 1e-9:
+        a, b = dt, 0.5 * w * dt * dt
+    else:
+        a, b = math.sin(th) / w, (1.0 - math.cos(th)) / w
+    lx, ly = a * vx - b * vy, b * vx + a * vy
+    px, py, pth = pose.tolist()
+    c, s = math.cos(pth), math.sin(pth)
+    return np.array([px + c * lx - s * ly, py + s * lx + c * ly, math.remainder(pth + th, 2.0 * math.pi)])

@@ -106,6 +106,148 @@ def _select_points(pts: FloatArray, max_range: float, n_points: int) -> FloatArr
     return keep
 
 
+@dataclass(frozen=True, slots=True)
+class _Blocks:
+    """Search blocks: rotation index and lower-left cell (x, y) of each, all (k,) int64."""
+
+    t: NDArray[np.int64]
+    x: NDArray[np.int64]
+    y: NDArray[np.int64]
+
+    def __getitem__(self, sel: NDArray[np.intp] | NDArray[np.bool_] | slice) -> _Blocks:
+        return _Blocks(self.t[sel], self.x[sel], self.y[sel])
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass(frozen=True, slots=True)
+class _Scorer:
+    """Scores blocks of one search: the rotated points' flat offsets into the padded grids."""
+
+    grids: ScoreGrids
+    offs: NDArray[np.int32]  # (n_theta, n) flat cell offset of every point per rotation
+    ix1: int  # exclusive end of the translation box (cells)
+    iy1: int
+
+    def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
+        """Summed level-``level`` score of every block (an upper bound below level 0)."""
+        grid = self.grids.levels[level].reshape(-1)
+        W = self.grids.width
+        out = np.empty(len(b), dtype=np.int64)
+        chunk = max(1, 1_500_000 // int(self.offs.shape[1]))
+        for a in range(0, len(b), chunk):
+            e = a + chunk
+            idx = self.offs[b.t[a:e]] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
+            out[a:e] = grid.take(idx).sum(axis=1, dtype=np.int64)
+        return out
+
+    def children(self, b: _Blocks, half: int) -> _Blocks:
+        """The four half-size blocks of every block that lie inside the translation box."""
+        t4 = np.repeat(b.t, 4)
+        x4 = np.repeat(b.x, 4) + np.tile(np.array([0, half, 0, half]), len(b))
+        y4 = np.repeat(b.y, 4) + np.tile(np.array([0, 0, half, half]), len(b))
+        ok = (x4 < self.ix1) & (y4 < self.iy1)
+        return _Blocks(t4[ok], x4[ok], y4[ok])
+
+
+def _window(grids: ScoreGrids, region: tuple[float, float, float, float] | None) -> tuple[int, int, int, int]:
+    """Translation box in cells (ix0, iy0, ix1, iy1): the room's, cut to ``region`` (m)."""
+    res = grids.res
+    ix0, iy0, ix1, iy1 = grids.box
+    if region is not None:
+        ix0 = max(ix0, math.floor((region[0] - grids.origin[0]) / res))
+        iy0 = max(iy0, math.floor((region[1] - grids.origin[1]) / res))
+        ix1 = min(ix1, math.ceil((region[2] - grids.origin[0]) / res) + 1)
+        iy1 = min(iy1, math.ceil((region[3] - grids.origin[1]) / res) + 1)
+    return ix0, iy0, ix1, iy1
+
+
+def _rotations(sel: FloatArray, res: float, theta_center: float, theta_halfwidth: float,
+               theta_step: float | None) -> FloatArray:
+    """Headings to enumerate (rad): the 90th-percentile point moves about one cell per step."""
+    r = np.hypot(sel[:, 0], sel[:, 1])
+    r90 = float(np.percentile(r, 90)) if sel.shape[0] else 1.0
+    step = theta_step or float(np.clip(res / max(r90, 0.5), math.radians(0.25), math.radians(3.0)))
+    if theta_halfwidth >= math.pi - 1e-9:
+        return np.arange(-math.pi, math.pi, step)
+    m = max(1, math.ceil(theta_halfwidth / step))
+    out: FloatArray = np.asarray(theta_center + step * np.arange(-m, m + 1), dtype=np.float64)
+    return out
+
+
+def _offsets(sel: FloatArray, thetas: FloatArray, res: float, width: int) -> NDArray[np.int32]:
+    """Flat grid offsets (n_theta, n) of the points (n, 2) turned by every heading."""
+    # All rotations at once as one outer product: this batch is the search's flat kernel, so
+    # the rotation is written here rather than one geom.rotate_points call per heading.
+    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
+    # The +0.5 centres the translation in its cell.
+    ox = np.floor((c * sel[:, 0] - s * sel[:, 1]) / res + 0.5).astype(np.int64)
+    oy = np.floor((s * sel[:, 0] + c * sel[:, 1]) / res + 0.5).astype(np.int64)
+    return (oy * width + ox).astype(np.int32)  # int32 halves the gather traffic
+
+
+def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64]) -> int:
+    """Greedy descent from the best few top blocks: the first lower bound of the best score."""
+    best_lb = 0
+    for k in np.argsort(-scores)[:4]:
+        b = blocks[k : k + 1]
+        for lv in range(top, 0, -1):
+            b = sc.children(b, 1 << (lv - 1))
+            s1 = sc.score(lv - 1, b)
+            j = int(np.argmax(s1))
+            b = b[j : j + 1]
+            if lv == 1:
+                best_lb = max(best_lb, int(s1[j]))
+    return best_lb
+
+
+def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64],
+                      keep: float, max_blocks: int) -> tuple[_Blocks, NDArray[np.int64]]:
+    """Level by level down to single cells, pruning blocks bounded below ``keep`` x the best."""
+    best_lb = _first_bound(sc, top, blocks, scores)
+    for lv in range(top, 0, -1):
+        alive = scores >= keep * best_lb
+        blocks, scores = blocks[alive], scores[alive]
+        if len(blocks) > max_blocks:
+            # Bounded work: keep the most promising blocks (the search becomes approximate).
+            part = np.argpartition(-scores, max_blocks)[:max_blocks]
+            blocks, scores = blocks[part], scores[part]
+        blocks = sc.children(blocks, 1 << (lv - 1))
+        scores = sc.score(lv - 1, blocks)
+        if lv == 1 and scores.shape[0]:
+            best_lb = max(best_lb, int(scores.max()))
+    if scores.shape[0] == 0:
+        return blocks, scores
+    alive = scores >= keep * best_lb
+    blocks, scores = blocks[alive], scores[alive]
+    order = np.argsort(-scores)
+    return blocks[order], scores[order]
+
+
+def _distinct(grids: ScoreGrids, thetas: FloatArray, leaves: _Blocks, scores: NDArray[np.int64],
+              n: int, max_candidates: int) -> list[Candidate]:
+    """Non-maximum suppression of the sorted leaves: distinct solutions are > 0.5 m or > 10°
+    apart."""
+    res = grids.res
+    px = grids.origin[0] + (leaves.x + 0.5) * res
+    py = grids.origin[1] + (leaves.y + 0.5) * res
+    th = thetas[leaves.t]
+    out: list[Candidate] = []
+    taken = np.zeros(scores.shape[0], dtype=bool)
+    for i in range(min(scores.shape[0], 2000)):
+        if taken[i]:
+            continue
+        pose = np.array([px[i], py[i], float(th[i])])
+        out.append(Candidate(pose, float(scores[i]) / (255.0 * n)))
+        if len(out) >= max_candidates:
+            break
+        dth = np.abs(np.remainder(th - th[i] + math.pi, 2 * math.pi) - math.pi)
+        near = (np.hypot(px - px[i], py - py[i]) < 0.5) & (dth < math.radians(10.0))
+        taken |= near
+    return out
+
+
 def search(
     grids: ScoreGrids,
     pts: FloatArray,
@@ -128,104 +270,21 @@ def search(
     n = sel.shape[0]
     if n < 5:
         return []
-    res, W = grids.res, grids.width
-    ix0, iy0, ix1, iy1 = grids.box
-    if region is not None:
-        ix0 = max(ix0, math.floor((region[0] - grids.origin[0]) / res))
-        iy0 = max(iy0, math.floor((region[1] - grids.origin[1]) / res))
-        ix1 = min(ix1, math.ceil((region[2] - grids.origin[0]) / res) + 1)
-        iy1 = min(iy1, math.ceil((region[3] - grids.origin[1]) / res) + 1)
+    ix0, iy0, ix1, iy1 = _window(grids, region)
     if ix1 <= ix0 or iy1 <= iy0:
         return []
-    # Rotation step: the 90th-percentile point moves by about one cell per step.
-    r = np.hypot(sel[:, 0], sel[:, 1])
-    r90 = float(np.percentile(r, 90)) if n else 1.0
-    step = theta_step or float(np.clip(res / max(r90, 0.5), math.radians(0.25), math.radians(3.0)))
-    if theta_halfwidth >= math.pi - 1e-9:
-        thetas = np.arange(-math.pi, math.pi, step)
-    else:
-        m = max(1, math.ceil(theta_halfwidth / step))
-        thetas = theta_center + step * np.arange(-m, m + 1)
-    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
-    # Point offsets in cells for every rotation, as flat offsets into the padded grids. The
-    # +0.5 centres the translation in its cell.
-    ox = np.floor((c * sel[:, 0] - s * sel[:, 1]) / res + 0.5).astype(np.int64)
-    oy = np.floor((s * sel[:, 0] + c * sel[:, 1]) / res + 0.5).astype(np.int64)
-    offs = (oy * W + ox).astype(np.int32)  # (n_theta, n); int32 halves the gather traffic
-    depth = len(grids.levels) - 1
+    thetas = _rotations(sel, grids.res, theta_center, theta_halfwidth, theta_step)
+    sc = _Scorer(grids, _offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
     # The coarsest level actually useful for this box.
     span = max(ix1 - ix0, iy1 - iy0)
-    top = min(depth, max(0, math.ceil(math.log2(max(span, 1)))))
+    top = min(len(grids.levels) - 1, max(0, math.ceil(math.log2(max(span, 1)))))
     sz = 1 << top
     bx = np.arange(ix0, ix1, sz, dtype=np.int64)
     by = np.arange(iy0, iy1, sz, dtype=np.int64)
-    ti = np.repeat(np.arange(len(thetas)), len(bx) * len(by))
-    cx = np.tile(np.repeat(bx, len(by)), len(thetas))
-    cy = np.tile(np.tile(by, len(bx)), len(thetas))
-
-    def score(level: int, t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64]) -> NDArray[np.int64]:
-        grid = grids.levels[level].reshape(-1)
-        out = np.empty(t.shape[0], dtype=np.int64)
-        chunk = max(1, 1_500_000 // n)
-        for a in range(0, t.shape[0], chunk):
-            b = a + chunk
-            idx = offs[t[a:b]] + (y[a:b] * W + x[a:b]).astype(np.int32)[:, None]
-            out[a:b] = grid.take(idx).sum(axis=1, dtype=np.int64)
-        return out
-
-    def children(
-        t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], half: int
-    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-        t4 = np.repeat(t, 4)
-        x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), t.shape[0])
-        y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), t.shape[0])
-        ok = (x4 < ix1) & (y4 < iy1)
-        return t4[ok], x4[ok], y4[ok]
-
-    sc = score(top, ti, cx, cy)
-    # Greedy descent from the best few top blocks gives the first lower bound.
-    order = np.argsort(-sc)[:4]
-    best_lb = 0
-    for k in order:
-        t1, x1, y1 = ti[k : k + 1], cx[k : k + 1], cy[k : k + 1]
-        for lv in range(top, 0, -1):
-            t1, x1, y1 = children(t1, x1, y1, 1 << (lv - 1))
-            s1 = score(lv - 1, t1, x1, y1)
-            j = int(np.argmax(s1))
-            t1, x1, y1 = t1[j : j + 1], x1[j : j + 1], y1[j : j + 1]
-            if lv == 1:
-                best_lb = max(best_lb, int(s1[j]))
-    for lv in range(top, 0, -1):
-        alive = sc >= keep * best_lb
-        ti, cx, cy, sc = ti[alive], cx[alive], cy[alive], sc[alive]
-        if ti.shape[0] > max_blocks:
-            # Bounded work: keep the most promising blocks (the search becomes approximate).
-            part = np.argpartition(-sc, max_blocks)[:max_blocks]
-            ti, cx, cy, sc = ti[part], cx[part], cy[part], sc[part]
-        ti, cx, cy = children(ti, cx, cy, 1 << (lv - 1))
-        sc = score(lv - 1, ti, cx, cy)
-        if lv == 1 and sc.shape[0]:
-            best_lb = max(best_lb, int(sc.max()))
-    if sc.shape[0] == 0:
+    blocks = _Blocks(np.repeat(np.arange(len(thetas)), len(bx) * len(by)),
+                     np.tile(np.repeat(bx, len(by)), len(thetas)),
+                     np.tile(np.tile(by, len(bx)), len(thetas)))
+    leaves, scores = _branch_and_bound(sc, top, blocks, sc.score(top, blocks), keep, max_blocks)
+    if scores.shape[0] == 0:
         return []
-    alive = sc >= keep * best_lb
-    ti, cx, cy, sc = ti[alive], cx[alive], cy[alive], sc[alive]
-    order = np.argsort(-sc)
-    ti, cx, cy, sc = ti[order], cx[order], cy[order], sc[order]
-    px = grids.origin[0] + (cx + 0.5) * res
-    py = grids.origin[1] + (cy + 0.5) * res
-    th = thetas[ti]
-    out: list[Candidate] = []
-    taken = np.zeros(sc.shape[0], dtype=bool)
-    # Non-maximum suppression: distinct solutions are > 0.5 m or > 10° apart.
-    for i in range(min(sc.shape[0], 2000)):
-        if taken[i]:
-            continue
-        pose = np.array([px[i], py[i], float(thetas[ti[i]])])
-        out.append(Candidate(pose, float(sc[i]) / (255.0 * n)))
-        if len(out) >= max_candidates:
-            break
-        dth = np.abs(np.remainder(th - th[i] + math.pi, 2 * math.pi) - math.pi)
-        near = (np.hypot(px - px[i], py - py[i]) < 0.5) & (dth < math.radians(10.0))
-        taken |= near
-    return out
+    return _distinct(grids, thetas, leaves, scores, n, max_candidates)

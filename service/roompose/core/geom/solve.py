@@ -46,12 +46,12 @@ def solve_sym3(
     A, B, C, D, E, F, det = _adjugate(h)
     if not _regular(h, det, rel_tol):
         return None
-    k = 1.0 / det
     g0, g1, g2 = g
+    # Divided, not multiplied by 1/det: one rounding per component instead of two.
     return (
-        k * (A * g0 + B * g1 + C * g2),
-        k * (B * g0 + D * g1 + E * g2),
-        k * (C * g0 + E * g1 + F * g2),
+        (A * g0 + B * g1 + C * g2) / det,
+        (B * g0 + D * g1 + E * g2) / det,
+        (C * g0 + E * g1 + F * g2) / det,
     )
 
 

@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 
+from roompose.core.geom.se2 import between
 from roompose.core.types import FloatArray
 
 
@@ -45,24 +46,11 @@ def log_se2(rel: FloatArray) -> FloatArray:
 
 
 def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
-    """Constant body twist that moves pose a to pose b in dt seconds: log(a⁻¹ ⊕ b) / dt.
-
-    Written out in scalars (the tracker's hot path) instead of ``log_se2(between(a, b))``.
-    """
+    """Constant body twist (3,) that moves pose a to pose b in dt seconds: log(a⁻¹ ⊕ b) / dt."""
     if dt <= 0:
         return np.zeros(3)
-    ax, ay, ath = a.tolist()
-    bx, by, bth = b.tolist()
-    ca, sa = math.cos(ath), math.sin(ath)
-    dx, dy = bx - ax, by - ay
-    x, y = ca * dx + sa * dy, -sa * dx + ca * dy
-    th = math.remainder(bth - ath, 2.0 * math.pi)
-    if abs(th) < 1e-9:
-        return np.array([x / dt, y / dt, th / dt])
-    p = math.sin(th) / th
-    q = (1.0 - math.cos(th)) / th
-    det = p * p + q * q
-    return np.array([(p * x + q * y) / det / dt, (-q * x + p * y) / det / dt, th / dt])
+    out: FloatArray = log_se2(between(a, b)) / dt
+    return out
 
 
 def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:

@@ -182,7 +182,7 @@ def free_space(frames: list[Frame], poses: FloatArray, tw: FloatArray, good: NDA
         if not good[k]:
             continue
         f = frames[k]
-        xy = deskew(f.xy[f.steep][::4], f.times[f.steep][::4], tw[k])
+        xy = deskew(f.xy[f.steep][::4], f.times[f.steep][::4], tw[k], series=False)
         r = np.hypot(xy[:, 0], xy[:, 1])
         if len(r) == 0:
             continue

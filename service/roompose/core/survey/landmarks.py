@@ -137,7 +137,7 @@ def _detect_world(frames: list[Frame], poses: FloatArray, tw: FloatArray, which:
     cands, worlds = [], []
     for k in which:
         f = frames[k]
-        xy = deskew(f.xy, f.times, tw[k])[f.cmask]
+        xy = deskew(f.xy, f.times, tw[k], series=False)[f.cmask]
         c = corner_mod.detect(xy, circular=f.circular)
         pos = np.where(np.isnan(c.refined), c.peak, c.refined)
         cands.append(c)

@@ -71,7 +71,7 @@ def _aggregate(frames: list[Frame], est: FloatArray, good: NDArray[np.bool_], re
     the frames' twists (n, 3) and all those returns (k, 2) in the survey frame."""
     n = len(frames)
     tw = velocities(frames, est)
-    worlds = [transform_points(est[k], deskew(f.xy[f.steep], f.times[f.steep], tw[k])) if good[k]
+    worlds = [transform_points(est[k], deskew(f.xy[f.steep], f.times[f.steep], tw[k], series=False)) if good[k]
               else np.zeros((0, 2)) for k, f in enumerate(frames)]
     world = np.vstack(worlds)
     fid = np.repeat(np.arange(n), [len(w) for w in worlds]).astype(np.int64)

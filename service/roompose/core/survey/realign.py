@@ -24,7 +24,7 @@ def _reference(frames: list[Frame], poses: FloatArray, tw: FloatArray, good: NDA
                res: float) -> tuple[align.ReferenceField, FloatArray]:
     """The reference field of all well-aligned frames and its points (m, 2)."""
     # Every other return of every frame builds the reference; all of them would only cost time.
-    world = np.vstack([transform_points(poses[k], deskew(f.xy[f.steep][::2], f.times[f.steep][::2], tw[k]))
+    world = np.vstack([transform_points(poses[k], deskew(f.xy[f.steep][::2], f.times[f.steep][::2], tw[k], series=False))
                        for k, f in enumerate(frames) if good[k]])
     return align.build_field(world, res=res, margin=1.0), world
 
@@ -59,7 +59,7 @@ def realign(
     cnt = 0
     unit = unit_grid(9)
     for k, f in enumerate(frames):
-        pts = align.subsample(deskew(f.xy, f.times, tw[k]), max_points)
+        pts = align.subsample(deskew(f.xy, f.times, tw[k], series=False), max_points)
         p, rms, ratio = _fit(fld, pts, poses[k], unit)
         if ratio >= 0.3 and math.isfinite(rms):
             out[k] = p

@@ -41,9 +41,9 @@ def _seed_twist(frames: list[Frame], pose0: FloatArray, max_points: int) -> Floa
     dt1 = max((frames[1].stamp_ms - frames[0].stamp_ms) / 1000.0, 1e-3)
     p1 = pose0.copy()
     for _ in range(4):
-        ref = transform_points(pose0, align.subsample(deskew(frames[0].xy, frames[0].times, tw0), max_points))
+        ref = transform_points(pose0, align.subsample(deskew(frames[0].xy, frames[0].times, tw0, series=False), max_points))
         f0 = align.build_field(ref, res=0.04, margin=2.0)
-        pts1 = align.subsample(deskew(frames[1].xy, frames[1].times, tw0), max_points)
+        pts1 = align.subsample(deskew(frames[1].xy, frames[1].times, tw0, series=False), max_points)
         p1, _, ratio = align.gauss_newton(f0, pts1, p1, iters=10, caps=(0.3, 0.15, 0.08, 0.05))
         if ratio < 0.3 or dt1 > 1.0:
             return np.zeros(3)
@@ -84,7 +84,7 @@ def _align_frame(
 ) -> tuple[FloatArray, FloatArray]:
     """Frame f's pose (3,) and its de-skewed points (n, 2), given the previous pose ``last``."""
     pred = compose(last, tw * dt)
-    full = deskew(f.xy, f.times, tw)
+    full = deskew(f.xy, f.times, tw, series=False)
     pts = align.subsample(full, max_points)
     start = _search(fld, pts, last, pred, dt, unit)
     pose, _, ratio = align.gauss_newton(fld, pts, start, iters=6, caps=(0.2, 0.1, 0.05))
@@ -94,7 +94,7 @@ def _align_frame(
         if ratio < 0.3 or dt > 1.0:
             break
         tw = 0.5 * (tw + twist_between(last, pose, dt))
-        full = deskew(f.xy, f.times, tw)
+        full = deskew(f.xy, f.times, tw, series=False)
         pts = align.subsample(full, max_points)
         pose, _, ratio = align.gauss_newton(fld, pts, pose, iters=3, caps=(0.05,))
     if ratio < 0.3:
@@ -113,7 +113,7 @@ def align_sequential(
     poses[0] = pose0
     tw0 = _seed_twist(frames, pose0, max_points)
     # The reference keeps every return: thinned frames make noisy normals.
-    world: list[FloatArray] = [transform_points(pose0, deskew(frames[0].xy, frames[0].times, tw0))]
+    world: list[FloatArray] = [transform_points(pose0, deskew(frames[0].xy, frames[0].times, tw0, series=False))]
     fld = align.build_field(world[0], res=0.04, margin=2.0)
     since = 0
     last = 0

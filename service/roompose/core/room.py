@@ -272,10 +272,8 @@ def check_freeform(value: Any, path: str) -> None:
             raise _fail(p, "must be plain JSON")
 
 
-def parse_room(doc: Any) -> Room:
-    """Validate a decoded JSON room document and return a :class:`Room`."""
-    if not isinstance(doc, Mapping):
-        raise _fail("$", "a room document must be a JSON object")
+def _parse_name(doc: Mapping[str, Any]) -> str:
+    """The top-level keys, the format and the name."""
     unknown = sorted(set(doc) - _TOP_KEYS)
     if unknown:
         raise _fail(f"$.{unknown[0]}", "unknown key")
@@ -285,10 +283,13 @@ def parse_room(doc: Any) -> Room:
     if not isinstance(name, str) or not name.strip() or len(name) > 200:
         raise _fail("$.name", "must be a non-empty string of at most 200 characters")
     _check_text(name, "$.name")
+    return name
 
+
+def _parse_walls(walls: Any) -> tuple[list[FloatArray], list[FloatArray]]:
+    """Polygons and polylines of ``walls`` (their shape; the polygons' geometry comes later)."""
     polygons: list[FloatArray] = []
     polylines: list[FloatArray] = []
-    walls = doc.get("walls", [])
     if not isinstance(walls, list):
         raise _fail("$.walls", "must be a list")
     _check_counts(walls)
@@ -300,96 +301,101 @@ def parse_room(doc: Any) -> Room:
             polylines.append(_xy_list(item["polyline"], f"{path}.polyline", 2))
         else:
             polygons.append(_xy_list(item, path, 3))
+    return polygons, polylines
 
-    landmarks: list[Landmark] = []
-    raw_lms = doc.get("landmarks", [])
+
+def _parse_landmark(lm: Any, path: str, seen: set[str]) -> Landmark:
+    if not isinstance(lm, Mapping):
+        raise _fail(path, "must be an object")
+    extra = sorted(set(lm) - {"id", "kind", "x", "y"})
+    if extra:
+        raise _fail(f"{path}.{extra[0]}", "unknown key")
+    lid = lm.get("id")
+    if not isinstance(lid, str) or not lid or len(lid) > MAX_ID_CHARS:
+        raise _fail(f"{path}.id", f"must be a non-empty string of at most {MAX_ID_CHARS} characters")
+    _check_text(lid, f"{path}.id")
+    if lid in seen:
+        raise _fail(f"{path}.id", f"duplicate landmark id {lid!r}")
+    seen.add(lid)
+    kind = lm.get("kind")
+    if kind not in LANDMARK_KINDS:
+        raise _fail(f"{path}.kind", f"must be one of {', '.join(LANDMARK_KINDS)}")
+    return Landmark(lid, str(kind), _number(lm.get("x"), f"{path}.x"), _number(lm.get("y"), f"{path}.y"))
+
+
+def _parse_landmarks(raw_lms: Any) -> list[Landmark]:
     if not isinstance(raw_lms, list):
         raise _fail("$.landmarks", "must be a list")
     if len(raw_lms) > MAX_LANDMARKS:
         raise _fail("$.landmarks", f"at most {MAX_LANDMARKS} landmarks (limit landmarks)")
     seen: set[str] = set()
-    for i, lm in enumerate(raw_lms):
-        path = f"$.landmarks[{i}]"
-        if not isinstance(lm, Mapping):
-            raise _fail(path, "must be an object")
-        extra = sorted(set(lm) - {"id", "kind", "x", "y"})
-        if extra:
-            raise _fail(f"{path}.{extra[0]}", "unknown key")
-        lid = lm.get("id")
-        if not isinstance(lid, str) or not lid or len(lid) > MAX_ID_CHARS:
-            raise _fail(f"{path}.id", f"must be a non-empty string of at most {MAX_ID_CHARS} characters")
-        _check_text(lid, f"{path}.id")
-        if lid in seen:
-            raise _fail(f"{path}.id", f"duplicate landmark id {lid!r}")
-        seen.add(lid)
-        kind = lm.get("kind")
-        if kind not in LANDMARK_KINDS:
-            raise _fail(f"{path}.kind", f"must be one of {', '.join(LANDMARK_KINDS)}")
-        landmarks.append(
-            Landmark(lid, str(kind), _number(lm.get("x"), f"{path}.x"), _number(lm.get("y"), f"{path}.y"))
+    return [_parse_landmark(lm, f"$.landmarks[{i}]", seen) for i, lm in enumerate(raw_lms)]
+
+
+def _parse_points(raw_pts: Any) -> FloatArray | None:
+    """The survey points (m, 3) [x, y, sigma], or None when the document has none."""
+    if raw_pts is None:
+        return None
+    if not isinstance(raw_pts, list):
+        raise _fail("$.points", "must be a list of [x, y, sigma]")
+    if len(raw_pts) > MAX_POINTS:
+        raise _fail("$.points", f"at most {MAX_POINTS} points (limit points)")
+    try:
+        # numpy would read true/false as 1/0 and "1.5" as 1.5: only JSON numbers pass.
+        kinds = set(map(type, itertools.chain.from_iterable(raw_pts)))
+        if not kinds <= {int, float}:
+            raise TypeError("non-numbers in points")
+        arr = (
+            np.asarray(raw_pts, dtype=np.float64).reshape(len(raw_pts), -1)
+            if raw_pts
+            else np.zeros((0, 3), dtype=np.float64)
         )
+    except (TypeError, ValueError, OverflowError):
+        arr = None
+    if arr is None or (len(raw_pts) and arr.shape[1] != 3):
+        # Find the first bad entry to name it precisely.
+        for i, p in enumerate(raw_pts):
+            if not isinstance(p, list) or len(p) != 3:
+                raise _fail(f"$.points[{i}]", "must be [x, y, sigma]")
+            for k in range(3):
+                _number(p[k], f"$.points[{i}][{k}]")
+        raise _fail("$.points", "must be a list of [x, y, sigma]")
+    arr = arr.reshape(-1, 3)
+    bad = ~np.isfinite(arr) | (np.abs(arr) > MAX_EXTENT_M)
+    if bad.any():
+        i, k = (int(v) for v in np.argwhere(bad)[0])
+        raise _fail(f"$.points[{i}][{k}]", "must be finite and within the extent limit")
+    if (arr[:, 2] < 0).any():
+        i = int(np.argmax(arr[:, 2] < 0))
+        raise _fail(f"$.points[{i}][2]", "sigma must be >= 0")
+    return arr
 
-    points: FloatArray | None = None
-    raw_pts = doc.get("points")
-    if raw_pts is not None:
-        if not isinstance(raw_pts, list):
-            raise _fail("$.points", "must be a list of [x, y, sigma]")
-        if len(raw_pts) > MAX_POINTS:
-            raise _fail("$.points", f"at most {MAX_POINTS} points (limit points)")
-        try:
-            # numpy would read true/false as 1/0 and "1.5" as 1.5: only JSON numbers pass.
-            kinds = set(map(type, itertools.chain.from_iterable(raw_pts)))
-            if not kinds <= {int, float}:
-                raise TypeError("non-numbers in points")
-            arr = (
-                np.asarray(raw_pts, dtype=np.float64).reshape(len(raw_pts), -1)
-                if raw_pts
-                else np.zeros((0, 3), dtype=np.float64)
-            )
-        except (TypeError, ValueError, OverflowError):
-            arr = None
-        if arr is None or (len(raw_pts) and arr.shape[1] != 3):
-            # Find the first bad entry to name it precisely.
-            for i, p in enumerate(raw_pts):
-                if not isinstance(p, list) or len(p) != 3:
-                    raise _fail(f"$.points[{i}]", "must be [x, y, sigma]")
-                for k in range(3):
-                    _number(p[k], f"$.points[{i}][{k}]")
-            raise _fail("$.points", "must be a list of [x, y, sigma]")
-        arr = arr.reshape(-1, 3)
-        bad = ~np.isfinite(arr) | (np.abs(arr) > MAX_EXTENT_M)
-        if bad.any():
-            i, k = (int(v) for v in np.argwhere(bad)[0])
-            raise _fail(f"$.points[{i}][{k}]", "must be finite and within the extent limit")
-        if (arr[:, 2] < 0).any():
-            i = int(np.argmax(arr[:, 2] < 0))
-            raise _fail(f"$.points[{i}][2]", "sigma must be >= 0")
-        points = arr
 
+def _check_wall_extent(polygons: list[FloatArray], polylines: list[FloatArray],
+                       points: FloatArray | None) -> None:
+    """Walls or points at all; a bounded total wall length; walls in two directions."""
     if not polygons and not polylines and (points is None or len(points) == 0):
         raise _fail("$", "a room needs walls or points")
-    if polygons or polylines:
-        segs = [np.diff(np.vstack([p, p[:1]]), axis=0) for p in polygons]
-        segs += [np.diff(line, axis=0) for line in polylines]
-        length = float(sum(np.hypot(d[:, 0], d[:, 1]).sum() for d in segs))
-        if length > MAX_WALL_LENGTH_M:
-            raise _fail(
-                "$.walls",
-                f"total wall length {length:.0f} m exceeds {MAX_WALL_LENGTH_M:g} m (limit wall_length)",
-            )
-        if points is None or len(points) < 3:
-            # Walls on one line (or one point) constrain no pose: every frame would be `lost`.
-            allv = np.vstack([*polygons, *polylines])
-            spread = np.linalg.svd(allv - allv.mean(axis=0), compute_uv=False)
-            if len(spread) < 2 or spread[-1] < 1e-3:
-                raise _fail("$.walls", "the walls are collinear; a room needs walls in two directions")
-    # The costliest check last, once every count and length limit has passed.
-    pi = 0
-    for i, item in enumerate(walls):
-        if not isinstance(item, Mapping):
-            polygons[pi] = _check_polygon(polygons[pi], f"$.walls[{i}]")
-            pi += 1
+    if not (polygons or polylines):
+        return
+    segs = [np.diff(np.vstack([p, p[:1]]), axis=0) for p in polygons]
+    segs += [np.diff(line, axis=0) for line in polylines]
+    length = float(sum(np.hypot(d[:, 0], d[:, 1]).sum() for d in segs))
+    if length > MAX_WALL_LENGTH_M:
+        raise _fail(
+            "$.walls",
+            f"total wall length {length:.0f} m exceeds {MAX_WALL_LENGTH_M:g} m (limit wall_length)",
+        )
+    if points is None or len(points) < 3:
+        # Walls on one line (or one point) constrain no pose: every frame would be `lost`.
+        allv = np.vstack([*polygons, *polylines])
+        spread = np.linalg.svd(allv - allv.mean(axis=0), compute_uv=False)
+        if len(spread) < 2 or spread[-1] < 1e-3:
+            raise _fail("$.walls", "the walls are collinear; a room needs walls in two directions")
 
+
+def _parse_freeform(doc: Mapping[str, Any]) -> tuple[Mapping[str, Any] | None, Mapping[str, Any]]:
+    """``corner_model`` and ``meta``: free-form JSON objects within the nesting and size limits."""
     corner_model = doc.get("corner_model")
     if corner_model is not None and not isinstance(corner_model, Mapping):
         raise _fail("$.corner_model", "must be an object of plain arrays")
@@ -399,7 +405,26 @@ def parse_room(doc: Any) -> Room:
     if not isinstance(meta, Mapping):
         raise _fail("$.meta", "must be an object")
     check_freeform(meta, "$.meta")
+    return corner_model, meta
 
+
+def parse_room(doc: Any) -> Room:
+    """Validate a decoded JSON room document and return a :class:`Room`."""
+    if not isinstance(doc, Mapping):
+        raise _fail("$", "a room document must be a JSON object")
+    name = _parse_name(doc)
+    walls = doc.get("walls", [])
+    polygons, polylines = _parse_walls(walls)
+    landmarks = _parse_landmarks(doc.get("landmarks", []))
+    points = _parse_points(doc.get("points"))
+    _check_wall_extent(polygons, polylines, points)
+    # The costliest check last, once every count and length limit has passed.
+    pi = 0
+    for i, item in enumerate(walls):
+        if not isinstance(item, Mapping):
+            polygons[pi] = _check_polygon(polygons[pi], f"$.walls[{i}]")
+            pi += 1
+    corner_model, meta = _parse_freeform(doc)
     room = Room(
         name=name,
         polygons=tuple(polygons),

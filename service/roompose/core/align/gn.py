@@ -16,8 +16,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from roompose.core.deskew import deskew
 from roompose.core.fields import RoomField
-from roompose.core.geom import inv_sym3, solve_sym3
+from roompose.core.geom import inv_sym3, solve_sym3, transform_points
 from roompose.core.types import FloatArray
 
 #: Smallest |cos(incidence)| used in the noise model: grazing beams are not trusted beyond it.
@@ -157,13 +158,142 @@ def _linearise(
 
 
 def _inside(field: RoomField, px: FloatArray, py: FloatArray, pose: FloatArray, lim: float) -> np.ndarray:
-    """Points at least ``lim`` inside the field's grid at ``pose``."""
+    """Points (n,) at least ``lim`` inside the field's grid at ``pose``."""
     hh, ww = field.shape
-    c0, s0 = math.cos(pose[2]), math.sin(pose[2])
-    gx = c0 * px - s0 * py + (pose[0] - field.origin[0])
-    gy = s0 * px + c0 * py + (pose[1] - field.origin[1])
+    g = transform_points(pose, np.column_stack([px, py]))
+    gx = g[:, 0] - field.origin[0]
+    gy = g[:, 1] - field.origin[1]
     inside: np.ndarray = (gx > lim) & (gx < ww * field.res - lim) & (gy > lim) & (gy < hh * field.res - lim)
     return inside
+
+
+@dataclass(slots=True)
+class _Points:
+    """The fit's points as contiguous per-coordinate arrays (n,); they shrink when points
+    leave the field's grid."""
+
+    px: FloatArray
+    py: FloatArray
+    ranges: FloatArray
+    ir2: FloatArray | None  # 1 / range², with incidence weights
+    times: FloatArray | None  # s after the stamp, for the motion sensitivity
+
+    @property
+    def n(self) -> int:
+        return int(self.px.shape[0])
+
+    def keep_inside(self, field: RoomField, pose: FloatArray, lim: float) -> None:
+        keep = _inside(field, self.px, self.py, pose, lim)
+        self.px, self.py, self.ranges = self.px[keep], self.py[keep], self.ranges[keep]
+        self.ir2 = self.ir2[keep] if self.ir2 is not None else None
+        self.times = self.times[keep] if self.times is not None else None
+
+
+@dataclass(slots=True)
+class _Pass:
+    """One linearisation: [H | g] (3x4), G (4, n), weights and the statistics' inputs."""
+
+    m: FloatArray
+    G: FloatArray
+    u: FloatArray
+    rx: FloatArray
+    ry: FloatArray
+    mt: FloatArray | None
+
+
+def _failed(pose: FloatArray, n_points: int, it: int, n_left: int) -> FitResult:
+    """No fit: ``n_points`` given, ``n_left`` of them still on the grid (none matched)."""
+    z = np.zeros((3, 3))
+    return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n_points, 0, math.inf, it, False,
+                     np.zeros(n_left, dtype=bool))
+
+
+def _needs_check(field: RoomField, pose: FloatArray, ranges: FloatArray, lim: float) -> bool:
+    """Whether the scan, at ``pose``, may reach beyond the field's grid (and ``lim`` more)."""
+    hh, ww = field.shape
+    reach = float(ranges.max()) + lim
+    ox, oy = pose[0] - field.origin[0], pose[1] - field.origin[1]
+    return bool(ox - reach < 0 or oy - reach < 0 or ox + reach > ww * field.res or oy + reach > hh * field.res)
+
+
+def _coarse_step(n: int, opt: FitOptions) -> int:
+    return n // opt.coarse_points if n > 2 * opt.coarse_points else 1
+
+
+def _iterate(
+    field: RoomField, P: _Points, pose: FloatArray, opt: FitOptions, scale: float,
+    prior: tuple[FloatArray, FloatArray] | None, check: bool, lim: float,
+) -> tuple[_Pass | None, int, bool]:
+    """The annealed Gauss–Newton loop (moves ``pose`` in place). Returns the last pass (None
+    when too few points stay on the grid), the iteration count and whether it converged."""
+    step = _coarse_step(P.n, opt)
+    converged = False
+    # A good prior (tracking) starts straight on every point at the final scale.
+    fine = step == 1 or scale <= 1.5 * opt.scale_final
+    if fine:
+        scale = opt.scale_final
+    it = 0
+    last = _Pass(np.zeros((4, 0)), np.zeros((4, 0)), np.zeros(0), np.zeros(0), np.zeros(0), None)
+    while it < opt.max_iterations:
+        if fine or step == 1:
+            px, py, ir2, tt = P.px, P.py, P.ir2, P.times
+        else:
+            px, py = P.px[::step], P.py[::step]
+            ir2 = P.ir2[::step] if P.ir2 is not None else None
+            tt = None
+        try:
+            last = _Pass(*_linearise(field, px, py, pose, 1.0 / scale, ir2, tt, check))
+        except _Outside:
+            P.keep_inside(field, pose, lim)
+            if P.n < 3:
+                return None, it, False
+            step = _coarse_step(P.n, opt)
+            continue
+        it += 1
+        if prior is not None:
+            last.m = _with_prior(last.m, pose, prior, opt.sigma_range**2 * (px.shape[0] / P.n))
+        d = _step(last.m)
+        if d is None:
+            break
+        pose[0] += d[0]
+        pose[1] += d[1]
+        pose[2] += d[2]
+        small = abs(d[0]) + abs(d[1]) < opt.tol_xy and abs(d[2]) < opt.tol_theta
+        at_final = scale <= opt.scale_final * 1.0001
+        if fine and at_final and it == 1 and abs(d[0]) + abs(d[1]) < opt.one_step_xy \
+                and abs(d[2]) < opt.one_step_theta:
+            # Tracking from a good prediction: the problem is linear to well below the noise
+            # over a step this small, so the step is the solution. Move the residuals with it
+            # (e += J·d) and take the statistics from this pass instead of another one.
+            last.G[3] += np.array(d) @ last.G[0:3]
+            converged = True
+            break
+        if fine and at_final and (small or (abs(d[0]) + abs(d[1]) < 10 * opt.tol_xy
+                                             and abs(d[2]) < 10 * opt.tol_theta)):
+            # Gauss–Newton converges quadratically here: the remaining step is far below noise.
+            converged = True
+            break
+        if not fine and at_final and abs(d[0]) + abs(d[1]) < 2e-3 and abs(d[2]) < 2e-4:
+            fine = True
+        scale = max(opt.scale_final, scale * 0.5)
+    return last, it, converged
+
+
+def _final_pass(
+    field: RoomField, P: _Points, pose: FloatArray, opt: FitOptions,
+    prior: tuple[FloatArray, FloatArray] | None, check: bool,
+) -> _Pass:
+    """A pass on every point at the final scale, for the statistics."""
+    while True:
+        try:
+            last = _Pass(*_linearise(field, P.px, P.py, pose, 1.0 / opt.scale_final, P.ir2, P.times, check))
+            break
+        except _Outside:
+            P.keep_inside(field, pose, 0.0)
+            check = False
+    if prior is not None:
+        last.m = _with_prior(last.m, pose, prior, opt.sigma_range**2)
+    return last
 
 
 def fit(
@@ -188,103 +318,31 @@ def fit(
     """
     opt = options or FitOptions()
     pose = np.asarray(init, dtype=np.float64).copy()
-    n = int(pts.shape[0])
-    z = np.zeros((3, 3))
-    if n < 3 or field.features.shape[0] == 0:
-        return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n, 0, math.inf, 0, False,
-                         np.zeros(n, dtype=bool))
+    n_total = int(pts.shape[0])  # points beyond the field's grid count as unmatched
+    if n_total < 3 or field.features.shape[0] == 0:
+        return _failed(pose, n_total, 0, n_total)
+    if ranges is None:
+        ranges = np.hypot(pts[:, 0], pts[:, 1])
     # Points that leave the field's grid are dropped (with a margin to spare for the motion
     # of the fit) and count as unmatched. A sensor far from the grid's border needs no check;
     # otherwise each pass checks its grid indices and the points are masked only when needed.
-    if ranges is None:
-        ranges = np.hypot(pts[:, 0], pts[:, 1])
-    hh, ww = field.shape
     lim = 1.0
-    reach = float(ranges.max()) + lim
-    ox, oy = pose[0] - field.origin[0], pose[1] - field.origin[1]
-    n_total = n  # points beyond the field's grid count as unmatched
-    check = ox - reach < 0 or oy - reach < 0 or ox + reach > ww * field.res or oy + reach > hh * field.res
-    px_all = np.ascontiguousarray(pts[:, 0])
-    py_all = np.ascontiguousarray(pts[:, 1])
-    ir2_all = 1.0 / np.maximum(ranges, 1e-3) ** 2 if opt.incidence_weights else None
-    step = n // opt.coarse_points if n > 2 * opt.coarse_points else 1
+    check = _needs_check(field, pose, ranges, lim)
+    P = _Points(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), ranges,
+                1.0 / np.maximum(ranges, 1e-3) ** 2 if opt.incidence_weights else None, times)
     scale = max(scale_start if scale_start is not None else opt.scale_start, opt.scale_final)
-    converged = False
-    # A good prior (tracking) starts straight on every point at the final scale.
-    fine = step == 1 or scale <= 1.5 * opt.scale_final
-    if fine:
-        scale = opt.scale_final
-    it = 0
-    m = G = np.zeros((4, 0))
-    u = rx = ry = np.zeros(0)
-    mt: FloatArray | None = None
-    while it < opt.max_iterations:
-        if fine or step == 1:
-            px, py, ir2, tt = px_all, py_all, ir2_all, times
-        else:
-            px, py = px_all[::step], py_all[::step]
-            ir2 = ir2_all[::step] if ir2_all is not None else None
-            tt = None
-        try:
-            m, G, u, rx, ry, mt = _linearise(field, px, py, pose, 1.0 / scale, ir2, tt, check)
-        except _Outside:
-            keep = _inside(field, px_all, py_all, pose, lim)
-            px_all, py_all, ranges = px_all[keep], py_all[keep], ranges[keep]
-            ir2_all = ir2_all[keep] if ir2_all is not None else None
-            times = times[keep] if times is not None else None
-            n = int(px_all.shape[0])
-            if n < 3:
-                return FitResult(pose, np.full((3, 3), np.inf), z, z, 0.0, n_total, 0, math.inf, it,
-                                 False, np.zeros(n, dtype=bool))
-            step = n // opt.coarse_points if n > 2 * opt.coarse_points else 1
-            continue
-        it += 1
-        if prior is not None:
-            m = _with_prior(m, pose, prior, opt.sigma_range**2 * (px.shape[0] / n))
-        d = _step(m)
-        if d is None:
-            break
-        pose[0] += d[0]
-        pose[1] += d[1]
-        pose[2] += d[2]
-        small = abs(d[0]) + abs(d[1]) < opt.tol_xy and abs(d[2]) < opt.tol_theta
-        at_final = scale <= opt.scale_final * 1.0001
-        if fine and at_final and it == 1 and abs(d[0]) + abs(d[1]) < opt.one_step_xy \
-                and abs(d[2]) < opt.one_step_theta:
-            # Tracking from a good prediction: the problem is linear to well below the noise
-            # over a step this small, so the step is the solution. Move the residuals with it
-            # (e += J·d) and take the statistics from this pass instead of another one.
-            G[3] += np.array(d) @ G[0:3]
-            converged = True
-            break
-        if fine and at_final and (small or (abs(d[0]) + abs(d[1]) < 10 * opt.tol_xy
-                                             and abs(d[2]) < 10 * opt.tol_theta)):
-            # Gauss–Newton converges quadratically here: the remaining step is far below noise.
-            converged = True
-            break
-        if not fine and at_final and abs(d[0]) + abs(d[1]) < 2e-3 and abs(d[2]) < 2e-4:
-            fine = True
-        scale = max(opt.scale_final, scale * 0.5)
+    last, it, converged = _iterate(field, P, pose, opt, scale, prior, check, lim)
+    if last is None:
+        return _failed(pose, n_total, it, P.n)
     pose[2] = math.remainder(pose[2], 2.0 * math.pi)
-    if not converged or int(G.shape[1]) != n or (times is not None and mt is None):
-        while True:
-            try:
-                m, G, u, rx, ry, mt = _linearise(field, px_all, py_all, pose, 1.0 / opt.scale_final,
-                                                 ir2_all, times, check)
-                break
-            except _Outside:
-                keep = _inside(field, px_all, py_all, pose, 0.0)
-                px_all, py_all, ranges = px_all[keep], py_all[keep], ranges[keep]
-                ir2_all = ir2_all[keep] if ir2_all is not None else None
-                times = times[keep] if times is not None else None
-                check = False
-        if prior is not None:
-            m = _with_prior(m, pose, prior, opt.sigma_range**2)
-    res, Hi = _statistics(m, G, u, rx, ry, ranges, pose, opt, it, converged, prior, n_total)
-    if mt is not None and Hi is not None:
+    if not converged or int(last.G.shape[1]) != P.n or (P.times is not None and last.mt is None):
+        last = _final_pass(field, P, pose, opt, prior, check)
+    res, Hi = _statistics(last.m, last.G, last.u, last.rx, last.ry, P.ranges, pose, opt, it, converged,
+                          prior, n_total)
+    if last.mt is not None and Hi is not None:
         # A world twist error δ displaces point i by t_i·(δv + δω × r_i): t_i times its own
         # pose Jacobian, so the fitted pose moves by -H⁻¹ Σ w t J Jᵀ δ.
-        res.motion_sensitivity = Hi @ mt
+        res.motion_sensitivity = Hi @ last.mt
     return res
 
 
@@ -370,6 +428,72 @@ def _statistics(
     ), Hi
 
 
+def _twist_rows(G: FloatArray, pose: FloatArray, times: FloatArray) -> FloatArray:
+    """Rows (7, m): the pose Jacobian, the twist Jacobian (t times the normal in the sensor
+    frame, Rᵀ n, and t·de/dθ) and the residual, so one product gives H and g."""
+    # Rᵀn is written out on the pass's rows (this runs every iteration of the joint fit).
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    J = np.empty((7, G.shape[1]))
+    J[0:3] = G[0:3]
+    np.multiply(G[0], c, out=J[3])
+    J[3] += s * G[1]
+    np.multiply(G[1], c, out=J[4])
+    J[4] -= s * G[0]
+    J[3:5] *= times
+    np.multiply(G[2], times, out=J[5])
+    J[6] = G[3]
+    return J
+
+
+def _twist_information(
+    field: RoomField, pts: FloatArray, times: FloatArray, pose: FloatArray, xi: FloatArray,
+    scale: float, reg: FloatArray, opt: FitOptions, prior: tuple[FloatArray, FloatArray] | None,
+) -> FloatArray:
+    """The joint 6x6 information of every point of the scan (once the loop ran out on the
+    subsample)."""
+    q = deskew(pts, times, xi)
+    _, G, u, _, _, _ = _linearise(field, np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
+                                  pose, 1.0 / scale)
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    J = np.vstack([G[0:3], times * (c * G[0] + s * G[1]), times * (c * G[1] - s * G[0]), times * G[2]])
+    H: FloatArray = (J * u) @ J.T
+    H[3:, 3:] += np.diag(reg)
+    if prior is not None:
+        H[0:3, 0:3] += prior[1] * opt.sigma_range**2
+    return H
+
+
+def _twist_step(
+    field: RoomField, pk: FloatArray, tk: FloatArray, pose: FloatArray, xi: FloatArray,
+    xi0: FloatArray, scale: float, k: int, reg: FloatArray, opt: FitOptions,
+    prior: tuple[FloatArray, FloatArray] | None,
+) -> tuple[FloatArray, FloatArray | None]:
+    """One joint iteration on points ``pk`` (m, 2) at ``tk`` (m,), every k-th of the scan:
+    the 6x6 H and the step (None if H is singular)."""
+    q = deskew(pk, tk, xi)
+    px = np.ascontiguousarray(q[:, 0])
+    py = np.ascontiguousarray(q[:, 1])
+    ir2 = 1.0 / np.maximum(px * px + py * py, 1e-6) if opt.incidence_weights else None
+    _, G, u, _, _, _ = _linearise(field, px, py, pose, 1.0 / scale, ir2)
+    J = _twist_rows(G, pose, tk)
+    Hg = (J[0:6] * u) @ J.T
+    H = Hg[:, 0:6]
+    g = Hg[:, 6]
+    # Priors keep their weight relative to the data when it is subsampled.
+    H[3:, 3:] += np.diag(reg / k)
+    g[3:] += reg / k * (xi - xi0)
+    if prior is not None:
+        pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2 / k)
+        H[0:3, 0:3] += pm[:, 0:3]
+        g[0:3] += pm[:, 3]
+    try:
+        # Six parameters: beyond the 3x3 solver; LAPACK, with a whisker of damping.
+        d = np.asarray(-np.linalg.solve(H + 1e-12 * np.eye(6), g), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return H, None
+    return H, d
+
+
 def fit_with_twist(
     field: RoomField,
     pts: FloatArray,
@@ -392,8 +516,6 @@ def fit_with_twist(
     Returns the final pose fit (on the de-skewed points), the twist and its covariance (3x3),
     so the caller can test whether the scan shows motion at all.
     """
-    from roompose.core.deskew import deskew
-
     opt = options or FitOptions()
     pose = np.asarray(init, dtype=np.float64).copy()
     xi = np.zeros(3) if twist is None else np.asarray(twist, dtype=np.float64).copy()
@@ -409,44 +531,14 @@ def fit_with_twist(
     # covariance below is the full scan's).
     sub = step > 1
     full_done = 0
-    eye6 = 1e-12 * np.eye(6)
     pts_sub = np.ascontiguousarray(pts[::step])
     times_sub = np.ascontiguousarray(times[::step])
     for _ in range(iterations):
         at_final = scale <= opt.scale_final * 1.0001
         k = step if sub else 1
         pk, tk = (pts_sub, times_sub) if sub else (pts, times)
-        q = deskew(pk, tk, xi)
-        px = np.ascontiguousarray(q[:, 0])
-        py = np.ascontiguousarray(q[:, 1])
-        ir2 = 1.0 / np.maximum(px * px + py * py, 1e-6) if opt.incidence_weights else None
-        _, G, u, _, _, _ = _linearise(field, px, py, pose, 1.0 / scale, ir2)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        # Rows: the pose Jacobian, the twist Jacobian (t times the normal in the sensor frame,
-        # Rᵀ n, and t·de/dθ), the residual; one product gives H and g.
-        m = px.shape[0]
-        J = np.empty((7, m))
-        J[0:3] = G[0:3]
-        np.multiply(G[0], c, out=J[3])
-        J[3] += s * G[1]
-        np.multiply(G[1], c, out=J[4])
-        J[4] -= s * G[0]
-        J[3:5] *= tk
-        np.multiply(G[2], tk, out=J[5])
-        J[6] = G[3]
-        Hg = (J[0:6] * u) @ J.T
-        H = Hg[:, 0:6]
-        g = Hg[:, 6]
-        # Priors keep their weight relative to the data when it is subsampled.
-        H[3:, 3:] += np.diag(reg / k)
-        g[3:] += reg / k * (xi - xi0)
-        if prior is not None:
-            pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2 / k)
-            H[0:3, 0:3] += pm[:, 0:3]
-            g[0:3] += pm[:, 3]
-        try:
-            d = -np.linalg.solve(H + eye6, g)
-        except np.linalg.LinAlgError:
+        H, d = _twist_step(field, pk, tk, pose, xi, xi0, scale, k, reg, opt, prior)
+        if d is None:
             break
         pose += d[0:3]
         xi += d[3:6]
@@ -461,15 +553,7 @@ def fit_with_twist(
         scale = max(opt.scale_final, scale * 0.7)
     if full_done == 0 and step > 1:
         # Out of iterations on the subsample: the twist covariance needs the full scan's H.
-        q = deskew(pts, times, xi)
-        _, G, u, _, _, _ = _linearise(field, np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
-                                      pose, 1.0 / scale)
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        J = np.vstack([G[0:3], times * (c * G[0] + s * G[1]), times * (c * G[1] - s * G[0]), times * G[2]])
-        H = (J * u) @ J.T
-        H[3:, 3:] += np.diag(reg)
-        if prior is not None:
-            H[0:3, 0:3] += prior[1] * opt.sigma_range**2
+        H = _twist_information(field, pts, times, pose, xi, scale, reg, opt, prior)
     q = deskew(pts, times, xi)
     res = fit(field, q, pose, opt, scale_start=opt.scale_final, prior=prior)
     try:

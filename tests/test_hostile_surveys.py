@@ -1,10 +1,16 @@
-"""Finished surveys do not pile up in memory (issue 13, item 10): after
-``SurveyManager.KEEP_FINISHED_S`` only the stored record answers, with the same state."""
+"""Survey builds under pressure (issue 13, item 10 and the builder half of item 4): finished
+surveys do not pile up in memory (after ``SurveyManager.KEEP_FINISHED_S`` only the stored
+record answers, with the same state), at most ``MAX_BUILDS`` builders run at once, and a hung
+builder is killed by its deadline and fails its survey with the reason."""
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+
 import httpx
-from tests.helpers.service import running_server, sqlite_url, wait_for
+from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
 
 from roompose.settings import Settings
 
@@ -29,3 +35,89 @@ async def test_finished_surveys_are_pruned_and_still_answer(tmp_path) -> None:
         for sid in ids:
             r = await c.get(f"/api/v1/surveys/{sid}")
             assert r.status_code == 200 and r.json()["state"] == "cancelled", r.text
+
+
+#: A builder silent this long is killed. Long enough that a live build of a few frames on a
+#: loaded 2-core machine (spawn, imports, alignment) always reports within it.
+BUILDER_DEADLINE_S = 5.0
+
+
+async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -> None:
+    """Three surveys finished at once: two build, the third waits (`queued`, no process) while
+    the two builders are stopped (SIGSTOP); the deadline kills both, their surveys fail with
+    the reason, the service answers throughout, and the queued build then runs to `done`."""
+    async with contextlib.AsyncExitStack() as stack:
+        emus = {f"s{k}": await stack.enter_async_context(emulated_sensor("paper", seed=k))
+                for k in range(3)}
+        settings = Settings(
+            database={"url": sqlite_url(tmp_path)},
+            sensors=[{"id": s, "host": "127.0.0.1", "port": e.address[1]} for s, e in emus.items()],
+            pipeline={"workers": 1, "builder_deadline_s": BUILDER_DEADLINE_S},
+        )
+        url, app = await stack.enter_async_context(running_server(settings))
+        c = await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=30))
+        mgr = app.state.service.surveys
+        assert mgr.MAX_BUILDS == 2
+        ids = []
+        for s in emus:
+            r = await c.post("/api/v1/surveys", json={"sensor": s, "name": f"cap-{s}"})
+            assert r.status_code == 201, r.text
+            ids.append(r.json()["id"])
+
+        async def recorded() -> bool:
+            views = [(await c.get(f"/api/v1/surveys/{i}")).json() for i in ids]
+            return all(v["frames"] >= 12 for v in views)
+
+        await wait_for(recorded, timeout=60, interval=0.2)
+        for sid in ids:
+            r = await c.post(f"/api/v1/surveys/{sid}/finish")
+            assert r.status_code == 202, r.text
+
+        def started() -> list[str]:
+            return [i for i in ids if mgr._active[i].process is not None]
+
+        await wait_for(lambda: len(started()) >= 2, timeout=30)
+        hung = started()
+        assert len(hung) == 2, f"{len(hung)} builders started at once; the cap is 2"
+        pids = [mgr._active[i].process.pid for i in hung]
+        for pid in pids:
+            os.kill(pid, signal.SIGSTOP)
+        try:
+            (queued,) = set(ids) - set(hung)
+            view = (await c.get(f"/api/v1/surveys/{queued}")).json()
+            assert view["state"] == "building" and view["stage"] == "queued", view
+
+            async def failed() -> bool:
+                # The service answers while its builders hang.
+                assert (await c.get("/livez")).status_code == 200
+                views = [(await c.get(f"/api/v1/surveys/{i}")).json() for i in hung]
+                return all(v["state"] == "failed" for v in views)
+
+            await wait_for(failed, timeout=BUILDER_DEADLINE_S * 4, interval=0.2)
+        finally:
+            for pid in pids:
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGCONT)
+        for sid in hung:
+            view = (await c.get(f"/api/v1/surveys/{sid}")).json()
+            assert "sent nothing" in view["error"] and "stopped" in view["error"], view
+        await wait_for(lambda: not any(_alive(p) for p in pids), timeout=10)
+        # The hung builders' slots are free again: the queued survey builds to the end.
+
+        async def finished() -> dict | None:
+            v = (await c.get(f"/api/v1/surveys/{queued}")).json()
+            return v if v["state"] in ("done", "failed") else None
+
+        done = await wait_for(finished, timeout=120, interval=0.3)
+        assert done["state"] == "done", done
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A killed child stays a zombie until reaped; /proc tells a zombie from a live process.
+    with contextlib.suppress(OSError), open(f"/proc/{pid}/stat") as f:
+        return f.read().split(")")[-1].split()[0] != "Z"
+    return False

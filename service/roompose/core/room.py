@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from roompose.core.polycross import first_proper_crossing
 from roompose.core.types import FloatArray
 from roompose.errors import RoomValidationError
 
@@ -124,60 +125,6 @@ def _xy_list(v: Any, path: str, min_len: int) -> FloatArray:
     return out
 
 
-def _first_crossing(poly: FloatArray) -> tuple[int, int] | None:
-    """Two edges of the closed polygon that properly cross, or None.
-
-    Edges are sorted by their left end; a block of edges is only compared with the edges that
-    start left of the block's right end (sweep-style pruning), and each comparison is
-    vectorised. Touching or collinear edges do not count (as before), so adjacent edges, which
-    share a vertex, never match.
-    """
-    n = len(poly)
-    a0 = poly
-    a1 = np.roll(poly, -1, axis=0)
-    xmin = np.minimum(a0[:, 0], a1[:, 0])
-    xmax = np.maximum(a0[:, 0], a1[:, 0])
-    ymin = np.minimum(a0[:, 1], a1[:, 1])
-    ymax = np.maximum(a0[:, 1], a1[:, 1])
-    order = np.argsort(xmin, kind="stable")
-    sx = xmin[order]
-    block = 256
-    for s0 in range(0, n, block):
-        rows = order[s0 : s0 + block]
-        stop = int(np.searchsorted(sx, xmax[rows].max(), side="right"))
-        if stop <= s0 + 1:
-            continue
-        cols = order[s0 + 1 : stop]
-        # Pair (r, c) only once: c later than r in the sorted order.
-        later = (np.arange(s0 + 1, stop)[None, :] > np.arange(s0, s0 + len(rows))[:, None])
-        ov = (
-            later
-            & (xmin[cols][None, :] <= xmax[rows][:, None])
-            & (ymin[cols][None, :] <= ymax[rows][:, None])
-            & (ymax[cols][None, :] >= ymin[rows][:, None])
-        )
-        ri, ci = np.nonzero(ov)
-        if not len(ri):
-            continue
-        i, j = rows[ri], cols[ci]
-        p0, p1, q0, q1 = a0[i], a1[i], a0[j], a1[j]
-
-        def orient(p: FloatArray, q: FloatArray, r: FloatArray) -> FloatArray:
-            out: FloatArray = (q[:, 0] - p[:, 0]) * (r[:, 1] - p[:, 1]) - (q[:, 1] - p[:, 1]) * (
-                r[:, 0] - p[:, 0]
-            )
-            return out
-
-        d1, d2 = orient(q0, q1, p0), orient(q0, q1, p1)
-        d3, d4 = orient(p0, p1, q0), orient(p0, p1, q1)
-        hit = np.nonzero((d1 * d2 < 0) & (d3 * d4 < 0))[0]
-        if len(hit):
-            k = int(hit[0])
-            lo, hi = sorted((int(i[k]), int(j[k])))
-            return lo, hi
-    return None
-
-
 def _check_polygon(poly: FloatArray, path: str) -> FloatArray:
     if len(poly) > 1 and np.allclose(poly[0], poly[-1]):
         poly = poly[:-1]  # a closing vertex repeated is accepted and dropped
@@ -188,7 +135,7 @@ def _check_polygon(poly: FloatArray, path: str) -> FloatArray:
     area = 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
     if area < MIN_POLYGON_AREA_M2:
         raise _fail(path, f"polygon has (almost) zero area ({area:.3g} m²); collinear vertices?")
-    hit = _first_crossing(poly)
+    hit = first_proper_crossing(poly)
     if hit is not None:
         raise _fail(path, f"polygon self-intersects (edges {hit[0]} and {hit[1]})")
     return poly

@@ -16,7 +16,8 @@ elsewhere; hinted around the last pose first, then global) → ``lost`` (after `
 failed relocalizations; global search continues). A relocalized pose is only reported as
 ``tracking`` once the next frame tracks from it. In a room whose symmetry the scan cannot
 break (no marker, corners or reflectors that tell the twins apart) the estimate is flagged
-``ambiguous`` instead of guessing.
+``ambiguous`` instead of guessing. These rules live in ``core.track_state``: this module
+computes each frame's evidence and hands it to ``track_state.transition``.
 
 Prediction: from wheel odometry when the caller passes the vehicle's cumulative odometry pose
 with each scan (``update(scan, odom=...)``; ``roompose.core.motion``), else constant velocity
@@ -24,14 +25,17 @@ from the previous poses. With odometry the fit's prior is the odometry's predict
 corridor's unobserved direction follows the wheels and its variance grows frame by frame.
 
 Poses are the vehicle's at the scan's ``stamp_ms`` (beam 0); internally everything is the
-sensor's pose, converted with the mounting transform ``mount`` (default identity).
+sensor's pose (``T_room_sensor``, (3,) x m, y m, θ rad), converted with the mounting transform
+``mount`` (``T_vehicle_sensor``, default identity). Options: ``core.localizer_options``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -39,87 +43,50 @@ from roompose.core.align import correlative, gn
 from roompose.core.align.gn import inv3
 from roompose.core.deskew import advance, deskew, twist_between
 from roompose.core.fields import RoomField, build_field, room_symmetries
-from roompose.core.motion import MotionNoise, predict_from_odometry
+from roompose.core.localizer_options import LocalizerOptions
+from roompose.core.motion import predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
 from roompose.core.se2 import compose, inverse
+from roompose.core.track_state import (
+    Ambiguous,
+    Blind,
+    Coasted,
+    Event,
+    Fitted,
+    InitialPose,
+    NoRoom,
+    NotFound,
+    OdometryChecked,
+    Rejected,
+    Relocalized,
+    Track,
+    TrackState,
+    Transition,
+    may_coast,
+    status_without_pose,
+    transition,
+)
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, PoseStatus, Scan, wrap_angle
 from roompose.core.uncertainty import crlb, degeneracy, major_position_std, quality, safe_inverse
+from roompose.errors import ConfigError
+
+__all__ = ["Localizer", "LocalizerOptions"]
+
+# Regularisation of a singular covariance's inverse (numerical, not a tuning choice).
+_PINV_EPS = 1e-18
+
+_Fit = tuple[gn.FitResult, FloatArray]  # a fit and the twist (3,) its scan was de-skewed with
+_Prior = tuple[FloatArray, FloatArray]  # a prior pose (3,) and its information (3, 3)
 
 
 @dataclass(frozen=True, slots=True)
-class LocalizerOptions:
-    sigma_range: float = 0.012
-    mount: tuple[float, float, float] = (0.0, 0.0, 0.0)  # sensor pose in the vehicle frame
-    field_res: float = 0.01  # finest nearest-feature grid (coarsened for big rooms)
-    reflector_radius: float = 0.0  # > 0: reflector landmarks are posts of this radius
-    deskew: bool = True
-    min_matched: float = 0.45  # share of points on walls for a tracked frame
-    reloc_min_matched: float = 0.55  # ... and for accepting a global solution
-    max_jump_xy: float = 0.5  # m a fit may move away from the prediction
-    max_jump_theta: float = math.radians(15.0)
-    bad_frames: int = 2  # failed fits in a row before relocalizing
-    lost_after: int = 4  # failed relocalizations in a row before reporting lost
-    hint_radius: float = 10.0  # m searched around the last pose / a device hint first
-    # Twin solutions closer than this many matched points (or this share) are ambiguous: in an
-    # exactly symmetric room the twins differ by noise only (a few points), while a marker or a
-    # corner seen by one of them and not the other moves a dozen or more.
-    ambiguity_points: int = 6
-    ambiguity_margin: float = 0.004
-    track_scale: float = 0.08  # Tukey start scale when tracking (m)
-    accel_sigma: float = 2.0  # m/s² of unmodelled acceleration (prediction noise)
-    alpha_sigma: float = 6.0  # rad/s² (prediction noise)
-    model_sigma_xy: float = 0.00018  # m: floor for unmodelled error per frame (room, footprint)
-    model_sigma_theta: float = 0.00003  # rad
-    reloc_points: int = 100
-    max_velocity: float = 4.0  # m/s; faster implied motion is treated as a glitch
-    surprise_xy: float = 0.025  # m: a fit this far from the prediction re-estimates the twist
-    surprise_theta: float = math.radians(0.6)
-    max_predict_dt: float = 0.6  # s: frames further apart are searched, not predicted
-    search_speed: float = 0.6  # m/s assumed when searching after a gap
-    search_turn_rate: float = 0.6  # rad/s assumed when searching after a gap
-    sparse_min_matched: float = 0.6  # matched share needed after a gap
-    surprise_radius: float = 0.3  # m searched around the prediction after a surprise
-    surprise_halfwidth: float = math.radians(15.0)
-    motion_noise: MotionNoise = field(default_factory=MotionNoise)  # odometry noise (AMCL α₁–α₅)
-    max_odometry_dt: float = 60.0  # s: odometry bridges gaps up to this long (sparse logs)
-    # A fitted pose whose position std along its weakest axis exceeds this is not vouched for
-    # (``coasting``): the scan left that direction to the prediction (a corridor).
-    max_tracking_std_m: float = 0.1
-    # Unconfirmed frames carried by odometry before relocalizing, while the predicted position
-    # std stays below ``max_coast_std_m`` (without odometry: ``bad_frames``).
-    odometry_coast_frames: int = 8
-    max_coast_std_m: float = 0.3
-    # A prediction looser than this (m, rad) also seeds the fit from a correlative search.
-    seed_std_m: float = 0.04
-    seed_std_rad: float = math.radians(4.0)
-    # Without a motion model (no odometry, no clock, a gap) a pose is unique only when no other
-    # pose within reach matches within this share of the points.
-    rival_margin: float = 0.05
-    odometry_gate_chi2: float = 30.0  # χ²(3) at 1 - 1e-6: fit vs odometry prediction
-    initial_speed_sigma: float = 1.0  # m/s: velocity std of a fresh track (no odometry)
-    # Share of points on walls for a fit the odometry agrees with. Lower it for sites with much
-    # unmapped clutter: on the edmonton log 0.3 tracks 95.9 % of the scans instead of 77.6 %,
-    # but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md).
-    odometry_min_matched: float = 0.45
-    odometry_kidnap_radius_m: float = 1.0  # with odometry, same-frame relocalization reaches this far
+class _SearchArea:
+    """Where a correlative search looks (``correlative.search``'s defaults: everywhere)."""
 
-
-@dataclass
-class _Track:
-    pose: FloatArray  # sensor pose at stamp
-    cov: FloatArray
-    stamp_ms: int
-    twist: FloatArray = field(default_factory=lambda: np.zeros(3))
-    confirmed: bool = False
-    matched: float = 1.0  # matched share of the last fitted frame
-    odom: Pose2D | None = None  # the vehicle's cumulative odometry pose at stamp
-    vouched: bool = False  # the pose was reported ``tracking``
-    rivals: tuple[FloatArray, ...] = ()  # other poses that explained the last scan as well
-    doubtful: bool = False  # carried by prediction, or a twin was as good: the pose may be wrong
-    # World-frame velocity variance (2x2, (m/s)²) of the constant-velocity model: large for a
-    # fresh track, small along directions the scans observe, growing along those they do not.
-    vel_var: FloatArray | None = None
+    region: tuple[float, float, float, float] | None = None  # xmin, ymin, xmax, ymax (m)
+    theta_center: float = 0.0
+    theta_halfwidth: float = math.pi
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -138,72 +105,90 @@ def _inv3_general(a: FloatArray) -> FloatArray:
     return out
 
 
-class Localizer:
-    """``roompose.core.methods.FrameLocalizer`` for the default method."""
+def _wrap(d: FloatArray) -> FloatArray:
+    """A pose difference (3,) with its heading wrapped to (−π, π]."""
+    out = d.copy()
+    out[2] = math.remainder(float(out[2]), 2 * math.pi)
+    return out
 
-    def __init__(self, room: Room, **options: object) -> None:
+
+def _mahalanobis2(d: FloatArray, cov: FloatArray) -> float:
+    info = inv3(cov)
+    if info is None:
+        info = safe_inverse(cov, _PINV_EPS)
+    return float(d @ info @ d)
+
+
+def _box(center: FloatArray, r: float) -> tuple[float, float, float, float]:
+    return (center[0] - r, center[1] - r, center[0] + r, center[1] + r)
+
+
+def _position_std(cov: FloatArray) -> float:
+    """The larger of the x and y std (m) of a (3, 3) covariance."""
+    return math.sqrt(max(float(cov[0, 0]), float(cov[1, 1])))
+
+
+class Localizer:
+    """``roompose.core.methods.FrameLocalizer`` for the default method.
+
+    ``Localizer(room, options=LocalizerOptions(...))`` or ``Localizer(room, **flat_options)``
+    (``LocalizerOptions.from_mapping``: flat names or group blocks).
+    """
+
+    def __init__(self, room: Room, options: LocalizerOptions | None = None, **flat: Any) -> None:
         self.room = room
-        self.options = LocalizerOptions(**options)  # type: ignore[arg-type]
-        self.field: RoomField = build_field(
-            room, res=self.options.field_res, reflector_radius=self.options.reflector_radius
-        )
+        if options is not None and flat:
+            raise ConfigError("pass the localizer options as LocalizerOptions or as names, not both")
+        self.options = options if options is not None else LocalizerOptions.from_mapping(flat)
+        o = self.options
+        self.field: RoomField = build_field(room, res=o.grid.field_res,
+                                            reflector_radius=o.grid.reflector_radius)
         # Big rooms repeat themselves (rack aisles): the global search there uses farther
         # returns (cross aisles, outer walls tell the rows apart), more blocks and candidates.
         xmin, ymin, xmax, ymax = room.bounds()
-        big = (xmax - xmin) * (ymax - ymin) > 2000.0
+        big = (xmax - xmin) * (ymax - ymin) > o.grid.big_room_m2
         self.grids = (
-            correlative.build_score_grids(self.field, max_range=70.0 if big else 30.0)
+            correlative.build_score_grids(
+                self.field, max_range=o.grid.big_search_range_m if big else o.grid.search_range_m)
             if not self.field.empty else None
         )
         # Turns that map the room onto itself: their twins are reported, never guessed between.
         self.symmetries = room_symmetries(room, self.field)
-        self._fit_opt = gn.FitOptions(sigma_range=self.options.sigma_range)
-        self._mount = np.asarray(self.options.mount, dtype=np.float64)
+        self._fit_opt = gn.FitOptions(sigma_range=o.sensor.sigma_range)
+        self._mount = np.asarray(o.sensor.mount, dtype=np.float64)  # T_vehicle_sensor
         self._mount_inv = inverse(self._mount)
         self._mounted = bool(np.any(self._mount != 0.0))
-        o = self.options
-        self._floor = np.diag([o.model_sigma_xy**2, o.model_sigma_xy**2, o.model_sigma_theta**2])
+        t = o.tracking
+        self._floor = np.diag([t.model_sigma_xy**2, t.model_sigma_xy**2, t.model_sigma_theta**2])
         self._table: BeamTable | None = None
-        self._blocks = 30_000 if big else 3_000
-        self._candidates = 16 if big else 4
+        self._blocks = o.grid.big_search_blocks if big else o.grid.search_blocks
+        self._candidates = o.grid.big_search_candidates if big else o.grid.search_candidates
         self.reset()
 
     # -- FrameLocalizer -------------------------------------------------------------------
     def reset(self) -> None:
-        self._track: _Track | None = None
-        self._prior: tuple[FloatArray, float, float] | None = None
-        self._bad = 0
-        self._fails = 0
-        self._ever = False
-        self._last_known: FloatArray | None = None  # hint for relocalization after a loss
-        self._last_stamp: int | None = None
-        self._odom: Pose2D | None = None  # the current frame's odometry pose, if any
-        self._odom_disagree = 0  # frames in a row whose fit the odometry contradicted
-        # This frame's prediction (pose, covariance) and relocalized fit (fit, twist), if any.
-        self._last_pred: tuple[FloatArray, FloatArray] | None = None
-        self._reloc_fit: tuple[gn.FitResult, FloatArray] | None = None
-        self._reloc_stamp = 0
-        self._by_odometry = False  # the current frame's prediction came from odometry
-        self._rejected: str | None = None  # why the current frame's tracking fit was rejected
+        self._state = TrackState()
+        self._new_frame(None)
 
     def set_initial_pose(
         self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
     ) -> None:
-        sensor = compose(np.array([x, y, theta], dtype=np.float64), self._mount)
-        self._prior = (sensor, float(sigma_xy), float(sigma_theta))
-        self._track = None
-        self._bad = 0
-        self._fails = 0
+        T_room_sensor = compose(np.array([x, y, theta], dtype=np.float64), self._mount)
+        self._state = dataclasses.replace(
+            self._state, initial=InitialPose(T_room_sensor, float(sigma_xy), float(sigma_theta)),
+            track=None, unconfirmed_frames=0, failed_searches=0)
+
+    @property
+    def state(self) -> TrackState:
+        """What the tracker remembers between frames (read only)."""
+        return self._state
 
     def update(self, scan: Scan, odom: Pose2D | None = None) -> PoseEstimate:
         """Localize one frame. ``odom``: the vehicle's cumulative odometry pose at
         ``scan.stamp_ms`` (any odometry frame, consistent from call to call), or None."""
         t0 = time.perf_counter()
-        self._odom = odom if odom is not None and all(
-            math.isfinite(v) for v in (odom.x, odom.y, odom.theta)) else None
-        self._by_odometry = False
-        self._last_pred = None
-        self._reloc_fit = None
+        self._new_frame(odom if odom is not None and all(
+            math.isfinite(v) for v in (odom.x, odom.y, odom.theta)) else None)
         try:
             est = self._update(scan)
         except (ValueError, FloatingPointError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
@@ -213,134 +198,163 @@ class Localizer:
         if self._by_odometry:
             est.extras["odometry"] = 1.0
             # Reported so an operator sees wheels and scans parting ways (slip, a bad mount).
-            est.extras["odometry_disagree_frames"] = float(self._odom_disagree)
-        self._last_stamp = scan.stamp_ms
+            est.extras["odometry_disagree_frames"] = float(self._state.odometry_disagreements)
         return est
 
-    # -- internals ------------------------------------------------------------------------
-    def _vehicle(self, sensor_pose: FloatArray) -> Pose2D:
+    # -- state ----------------------------------------------------------------------------
+    def _new_frame(self, odom: Pose2D | None) -> None:
+        """Reset what one frame computes on its way (not state: nothing of it outlives it)."""
+        self._odom = odom  # this frame's odometry pose, if any
+        self._by_odometry = False  # this frame's prediction came from odometry
+        self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
+        self._reloc_fit: _Fit | None = None  # this frame's relocalized fit
+        self._rejected: str | None = None  # why this frame's tracking fit was rejected
+
+    def _apply(self, event: Event) -> Transition:
+        out = transition(self._state, event, self.options.integrity)
+        self._state = out.state
+        return out
+
+    def _track(self) -> Track:
+        tr = self._state.track
+        assert tr is not None
+        return tr
+
+    def _vehicle(self, T_room_sensor: FloatArray) -> Pose2D:
         if self._mounted:
-            return Pose2D.from_array(compose(sensor_pose, self._mount_inv))
-        x, y, th = sensor_pose.tolist()
+            return Pose2D.from_array(compose(T_room_sensor, self._mount_inv))
+        x, y, th = T_room_sensor.tolist()
         return Pose2D(x, y, wrap_angle(th))
 
-    def _status_without_pose(self) -> PoseStatus:
-        if self._fails >= self.options.lost_after:
-            return "lost"
-        return "relocalizing" if self._ever else "initializing"
-
+    # -- per frame ------------------------------------------------------------------------
     def _update(self, scan: Scan) -> PoseEstimate:
         stamp = scan.stamp_ms
         if self.field.empty:
-            self._fails += 1
-            return PoseEstimate(None, None, "lost", stamp_ms=stamp, reason="room has no walls or points")
+            out = self._apply(NoRoom())
+            assert out.status is not None
+            return PoseEstimate(None, None, out.status, stamp_ms=stamp, reason="room has no walls or points")
         if self._table is None or not self._table.matches(scan):
             self._table = BeamTable.for_scan(scan)
         fp = prefilter(scan, table=self._table)
-        if fp.xy.shape[0] < 20:
+        if fp.xy.shape[0] < self.options.sensor.min_returns:
             return self._no_fit(stamp, f"too few valid returns ({fp.xy.shape[0]})")
-        if self._track is not None:
+        if self._state.track is not None:
             est = self._track_frame(scan, fp)
             if est is not None:
                 return est
-            # The scan does not fit the prediction. If it fits the room well near the last
-            # pose (a kidnap, a wheel slip, a wrong initial pose), take that on this frame.
-            last = self._track
-            rejected = self._rejected
-            found = self._relocalize(scan, fp, hinted_only=True)
-            if found.pose is not None and not found.ambiguous and (
-                    self._by_odometry or found.matched_ratio >= self.options.sparse_min_matched):
-                confirmed = self._confirm_relocalized(last)
-                if confirmed is not None:
-                    return confirmed
-                self._keep_velocity(last)
-                found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
-                return found
-            if self._may_coast(stamp):
-                return self._coast(stamp, f"frame rejected: {self._rejected or 'no fit'}")
+            return self._after_rejected_fit(scan, fp)
         return self._relocalize(scan, fp)
 
-    def _confirm_relocalized(self, last: _Track | None) -> PoseEstimate | None:
+    def _after_rejected_fit(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate:
+        """The scan does not fit the prediction. If it fits the room well near the last pose (a
+        kidnap, a wheel slip, a wrong initial pose), take that on this frame; else coast while
+        allowed, then search the room."""
+        last = self._state.track
+        rejected = self._rejected
+        found = self._relocalize(scan, fp, hinted_only=True)
+        if found.pose is not None and not found.ambiguous and (
+                self._by_odometry or found.matched_ratio >= self.options.search.sparse_min_matched):
+            confirmed = self._confirm_relocalized(last, scan.stamp_ms)
+            if confirmed is not None:
+                return confirmed
+            self._keep_velocity(last)
+            found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
+            return found
+        if self._may_coast(scan.stamp_ms):
+            return self._coast(scan.stamp_ms, f"frame rejected: {self._rejected or 'no fit'}")
+        return self._relocalize(scan, fp)
+
+    def _confirm_relocalized(self, last: Track | None, stamp: int) -> PoseEstimate | None:
         """A same-frame relocalization that passes the tracking validation against the
         prediction (odometry only) is a tracking fit found from a better start: report it so."""
         fit, pred = self._reloc_fit, self._last_pred
         if fit is None or pred is None or last is None or not self._by_odometry:
             return None
         res, twist = fit
-        jump = self._wrap(res.pose - pred[0])
-        pstd = math.sqrt(max(float(pred[1][0, 0]), float(pred[1][1, 1])))
+        jump = _wrap(res.pose - pred[0])
+        pstd = _position_std(pred[1])
         if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2]))) is not None:
             return None
-        return self._accept_fit(res, self._reloc_stamp, twist)
+        return self._accept_fit(res, stamp, twist)
 
-    def _keep_velocity(self, last: _Track | None) -> None:
+    def _keep_velocity(self, last: Track | None) -> None:
         """A pose found near the last one also tells the velocity: without it the next frame
         would be predicted at a standstill and miss again (fast robots, sparse logs)."""
-        tr = self._track
-        if last is None or tr is None or np.any(tr.twist != 0.0):
+        tr = self._state.track
+        if last is None or tr is None or np.any(tr.twist_sensor != 0.0):
             return
         dt = (tr.stamp_ms - last.stamp_ms) / 1000.0
-        if 0.0 < dt <= self.options.max_predict_dt:
-            tw = twist_between(last.pose, tr.pose, dt)
-            if math.hypot(float(tw[0]), float(tw[1])) <= self.options.max_velocity:
-                tr.twist = tw
+        if 0.0 < dt <= self.options.prediction.max_predict_dt:
+            tw = twist_between(last.T_room_sensor, tr.T_room_sensor, dt)
+            if math.hypot(float(tw[0]), float(tw[1])) <= self.options.prediction.max_velocity:
+                self._state = dataclasses.replace(
+                    self._state, track=dataclasses.replace(tr, twist_sensor=tw))
 
     def _may_coast(self, stamp: int) -> bool:
         """Whether an unconfirmed frame may still be carried by the prediction."""
-        if self._track is None:
-            return False
-        if self._bad < self.options.bad_frames:
-            return True
-        if self._odom is None or self._track.odom is None:
-            return False
-        _, pcov, _, _ = self._predict(stamp)
-        std = major_position_std(pcov)
-        return self._bad < self.options.odometry_coast_frames and std <= self.options.max_coast_std_m
+        tr = self._state.track
+        carries = tr is not None and self._odom is not None and tr.odom is not None
+        std = major_position_std(self._predict(stamp)[1]) if carries else math.inf
+        return may_coast(self._state, self.options.integrity, carries, std)
 
     def _no_fit(self, stamp: int, reason: str) -> PoseEstimate:
-        if self._track is not None:
-            self._bad += 1
+        if self._state.track is not None:
+            self._apply(Blind(reason))
             if self._may_coast(stamp):
                 return self._coast(stamp, reason)
-            self._track = None
-        self._fails += 1
-        return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp, reason=reason)
+        out = self._apply(NotFound())
+        assert out.status is not None
+        return PoseEstimate(None, None, out.status, stamp_ms=stamp, reason=reason)
 
+    def _coast(self, stamp: int, reason: str) -> PoseEstimate:
+        pred, pcov, twist, dt = self._predict(stamp)
+        tr = self._track()
+        # After a gap the last fitted pose stays the anchor, so the next search widens.
+        carried = (Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched_share, self._odom, doubtful=True)
+                   if dt <= self.options.prediction.max_predict_dt or self._by_odometry else None)
+        out = self._apply(Coasted(carried))
+        assert out.status is not None
+        return PoseEstimate(self._vehicle(pred), pcov, out.status, quality=0.0, stamp_ms=stamp, reason=reason)
+
+    # -- prediction -----------------------------------------------------------------------
     def _predict(self, stamp: int) -> tuple[FloatArray, FloatArray, FloatArray, float]:
-        """Predicted sensor pose (3,), its covariance (3x3), the de-skew twist (3,) and dt (s)."""
-        tr = self._track
-        assert tr is not None
+        """Predicted ``T_room_sensor`` (3,), its covariance (3, 3), the de-skew twist (3,) and
+        dt (s) since the track's stamp."""
+        tr = self._track()
+        p = self.options.prediction
         dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
-        if self._odom is not None and tr.odom is not None and dt <= self.options.max_odometry_dt:
-            pred, cov = predict_from_odometry(tr.pose, tr.cov, tr.odom, self._odom, self._mount,
-                                              self.options.motion_noise)
+        if self._odom is not None and tr.odom is not None and dt <= p.max_odometry_dt:
+            pred, cov = predict_from_odometry(tr.T_room_sensor, tr.cov, tr.odom, self._odom, self._mount,
+                                              p.motion_noise)
             self._by_odometry = True
-            twist = twist_between(tr.pose, pred, dt) if 0.0 < dt <= 0.5 else np.zeros(3)
+            twist = twist_between(tr.T_room_sensor, pred, dt) if 0.0 < dt <= p.max_twist_dt else np.zeros(3)
             return pred, cov, twist, dt
-        twist = np.zeros(3) if dt > 1.0 else tr.twist
-        pred = advance(tr.pose, twist, dt)
+        twist = np.zeros(3) if dt > p.max_velocity_dt else tr.twist_sensor
+        pred = advance(tr.T_room_sensor, twist, dt)
         # Unmodelled acceleration over dt grows the prediction's covariance, and so does what
         # is not known of the velocity (along a corridor: all of it).
-        qa = (0.5 * self.options.accel_sigma * dt * dt) ** 2 + 1e-8
-        qw = (0.5 * self.options.alpha_sigma * dt * dt) ** 2 + 1e-10
+        qa = (0.5 * p.accel_sigma * dt * dt) ** 2 + p.min_position_noise_m2
+        qw = (0.5 * p.alpha_sigma * dt * dt) ** 2 + p.min_heading_noise_rad2
         cov = tr.cov.copy()
         cov[0, 0] += qa
         cov[1, 1] += qa
         cov[2, 2] += qw
-        if dt <= 1.0:
+        if dt <= p.max_velocity_dt:
             cov[:2, :2] += self._vel_var(tr) * (dt * dt)
         return pred, cov, twist, dt
 
-    def _vel_var(self, tr: _Track) -> FloatArray:
+    def _vel_var(self, tr: Track) -> FloatArray:
+        """(2, 2) room-frame velocity variance ((m/s)²) of the track."""
         if tr.vel_var is not None:
             return tr.vel_var
-        v = self.options.initial_speed_sigma
+        v = self.options.prediction.initial_speed_sigma
         return np.diag([v * v, v * v])
 
-    def _update_vel_var(self, tr: _Track, pcov: FloatArray, post: FloatArray, dt: float) -> FloatArray:
+    def _update_vel_var(self, tr: Track, pcov: FloatArray, post: FloatArray, dt: float) -> FloatArray:
         """The velocity variance after a fit: known where the fit pinned the position (finite
         differences of two pinned poses), unchanged where the prior carried it."""
-        if not 0.0 < dt <= 1.0:
+        p = self.options.prediction
+        if not 0.0 < dt <= p.max_velocity_dt:
             return self._vel_var(tr)
         pinv = inv3(pcov)
         if pinv is None:
@@ -349,33 +363,144 @@ class Localizer:
         gain = np.eye(2) - (post @ pinv)[:2, :2]
         keep = np.eye(2) - gain
         measured = (post[:2, :2] + tr.cov[:2, :2]) / (dt * dt)
-        acc = (self.options.accel_sigma * dt) ** 2
+        acc = (p.accel_sigma * dt) ** 2
         out: FloatArray = keep @ self._vel_var(tr) @ keep.T + gain @ measured @ gain.T + acc * np.eye(2)
         return 0.5 * (out + out.T)
 
-    def _fit_deskewed(
-        self,
-        fp: FilteredPoints,
-        init: FloatArray,
-        twist: FloatArray,
-        scale: float,
-        prior: tuple[FloatArray, FloatArray] | None,
-    ) -> gn.FitResult:
+    # -- tracking -------------------------------------------------------------------------
+    def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
+        """Fit the frame from the prediction; None when the fit is rejected (``_rejected``)."""
+        tr = self._track()
+        pred, pcov, twist, dt = self._predict(scan.stamp_ms)
+        self._last_pred = (pred, pcov)
+        if not self._by_odometry and (dt > self.options.prediction.max_predict_dt
+                                      or scan.stamp_ms <= tr.stamp_ms):
+            # A gap, or a source without a usable clock (stamps that do not advance: some
+            # logs print them with five digits): the motion since the last pose is unknown.
+            return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
+        pstd = _position_std(pcov)
+        pstd_th = math.sqrt(float(pcov[2, 2]))
+        res = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
+        jump = _wrap(res.pose - pred)
+        joint_twist: FloatArray | None = None
+        t = self.options.tracking
+        if self.options.sensor.deskew and scan.duration() > 0 and (
+            not res.converged
+            or math.hypot(jump[0], jump[1]) > t.surprise_xy
+            or abs(jump[2]) > t.surprise_theta
+        ):
+            best = self._surprise_fit(fp, tr, pred, twist, dt)
+            if best is not None and best[0].matched_ratio >= res.matched_ratio - t.joint_keep_share:
+                res, joint_twist = best
+                jump = _wrap(res.pose - pred)
+        self._rejected = self._validate(res, jump, pcov, pstd, pstd_th)
+        if self._rejected is not None:
+            self._apply(Rejected(self._rejected))
+            return None
+        tw = joint_twist if joint_twist is not None else self._fitted_twist(tr, res, dt)
+        vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
+        # A young track whose last frame was carried by the prediction has no fitted frame
+        # behind this one: it stays unconfirmed whatever this fit matches.
+        return self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed,
+                                unconfirmed=not tr.confirmed and tr.doubtful, vel_var=vel_var)
+
+    def _fit_from_prediction(self, fp: FilteredPoints, tr: Track, pred: FloatArray, pcov: FloatArray,
+                             twist: FloatArray, dt: float) -> gn.FitResult:
+        """The tracking fit with the prediction as its prior, seeded by a search when the
+        prediction is loose, its pose made consistent with the twist it implies."""
+        t = self.options.tracking
+        pinv = inv3(pcov)
+        prior = (pred, pinv if pinv is not None else safe_inverse(pcov, _PINV_EPS))
+        pstd = _position_std(pcov)
+        pstd_th = math.sqrt(float(pcov[2, 2]))
+        # The robust fit's basin is about its start scale: a loose prediction (odometry over
+        # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
+        scale = max(t.track_scale, min(t.max_track_scale_m, t.track_scale_sigmas * pstd))
+        res = self._fit_deskewed(fp, pred, twist, scale, prior)
+        if self.grids is not None and (pstd > t.seed_std_m or pstd_th > t.seed_std_rad):
+            res = self._seeded_fit(fp, pred, pcov, prior, res)
+        if self.options.sensor.deskew and 0.0 < dt <= self.options.prediction.max_twist_dt \
+                and res.motion_sensitivity is not None:
+            used = twist if self._moving(twist, fp) else np.zeros(3)
+            res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
+        return res
+
+    def _fitted_twist(self, tr: Track, res: gn.FitResult, dt: float) -> FloatArray:
+        """The body twist (3,) from the last pose to the fit, shrunk by its own noise."""
+        if not 0 < dt <= self.options.prediction.max_twist_dt:
+            return np.zeros(3)
+        vx, vy, w = twist_between(tr.T_room_sensor, res.pose, dt).tolist()
+        if math.hypot(vx, vy) > self.options.prediction.max_velocity:
+            vx = vy = w = 0.0
+        # Shrink the finite-difference twist by its own noise (Wiener): poses a few tenths
+        # of a millimetre apart would otherwise feed their noise back through the de-skew.
+        (cxx, _, _), (_, cyy, _), (_, _, ctt) = res.covariance.tolist()
+        var_v = 2.0 * (cxx + cyy) / (dt * dt)
+        var_w = 2.0 * ctt / (dt * dt)
+        v2 = vx * vx + vy * vy
+        w2 = w * w
+        if math.isfinite(var_v) and math.isfinite(var_w):
+            kv = v2 / (v2 + var_v) if v2 > 0 else 0.0
+            vx, vy = vx * kv, vy * kv
+            w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
+        return np.array([vx, vy, w])
+
+    def _surprise_fit(self, fp: FilteredPoints, tr: Track, pred: FloatArray, twist: FloatArray,
+                      dt: float) -> _Fit | None:
+        """The motion changed within the scan (start of a turn, braking): the predicted twist
+        is wrong, so fit the pose and the twist jointly from the prediction."""
+        t = self.options.tracking
+        hyps = [(pred, twist)]
+        if abs(twist[2]) > t.turn_hypothesis_rate:
+            # ... or the turn has just ended: also try the motion without it. (Without a turn
+            # this hypothesis would repeat the first one.)
+            still = np.array([twist[0], twist[1], 0.0])
+            hyps.append((advance(tr.T_room_sensor, still, dt), still))
+        best = self._joint_fits(fp, hyps, None)
+        if self.grids is not None and (best is None or best[0].matched_ratio < t.joint_retry_share * tr.matched_share):
+            # Still worse than the last frame: a heading error of a few degrees is outside the
+            # fit's basin, and a small correlative search around the prediction finds the basin
+            # again.
+            cands = correlative.search(
+                self.grids, deskew(fp.xy, fp.times, twist), region=_box(pred, t.surprise_radius),
+                theta_center=float(pred[2]), theta_halfwidth=t.surprise_halfwidth,
+                n_points=self.options.search.reloc_points, max_candidates=t.surprise_candidates,
+            )
+            best = self._joint_fits(fp, [(c.pose, twist) for c in cands], best)
+        return best
+
+    def _joint_fits(self, fp: FilteredPoints, hyps: list[tuple[FloatArray, FloatArray]],
+                    best: _Fit | None) -> _Fit | None:
+        """Joint pose+twist fits from each (pose (3,), twist (3,)) hypothesis; the best so far."""
+        t = self.options.tracking
+        for init, tw0 in hyps:
+            jres, jtw, _ = gn.fit_with_twist(
+                self.field, fp.xy, fp.times, init, tw0, self._fit_opt, t.joint_scale_m,
+                twist_sigma=t.joint_twist_sigma, twist_prior=tw0, iterations=t.joint_iterations,
+            )
+            if best is None or jres.matched_ratio > best[0].matched_ratio + t.joint_better_share:
+                best = (jres, jtw)
+        return best
+
+    def _fit_deskewed(self, fp: FilteredPoints, init: FloatArray, twist: FloatArray, scale: float,
+                      prior: _Prior | None) -> gn.FitResult:
         # Below 1 mm of motion over the scan (at 5 m) the points are fitted as measured: the
         # closed-form pose/twist consistency step, which models the de-skew to first order,
         # then accounts for the whole motion (the caller passes it a zero de-skew twist).
-        pts = deskew(fp.xy, fp.times, twist) if self.options.deskew and self._moving(twist, fp) else fp.xy
+        on = self.options.sensor.deskew
+        pts = deskew(fp.xy, fp.times, twist) if on and self._moving(twist, fp) else fp.xy
         return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale, ranges=fp.ranges,
-                      prior=prior, times=fp.times if self.options.deskew else None)
+                      prior=prior, times=fp.times if on else None)
 
-    @staticmethod
-    def _moving(twist: FloatArray, fp: FilteredPoints) -> bool:
+    def _moving(self, twist: FloatArray, fp: FilteredPoints) -> bool:
+        """Whether the scan moves by more than ``still_motion_m`` (at ``still_lever_m``)."""
+        s = self.options.sensor
         vx, vy, w = twist.tolist()
-        return bool((math.hypot(vx, vy) + 5.0 * abs(w)) * float(fp.times[-1]) > 1e-3)
+        return bool((math.hypot(vx, vy) + s.still_lever_m * abs(w)) * float(fp.times[-1]) > s.still_motion_m)
 
     @staticmethod
     def _consistent_pose(
-        res: gn.FitResult, tr: _Track, twist: FloatArray, dt: float
+        res: gn.FitResult, tr: Track, twist: FloatArray, dt: float
     ) -> tuple[FloatArray, FloatArray]:
         """Make the fitted pose agree with the twist it implies (closed-form de-skew refinement).
 
@@ -390,7 +515,7 @@ class Localizer:
         p0 = res.pose
         # Scalar math on the 3-vectors: a numpy call per 3x3 operation costs more than the work.
         c, s = math.cos(float(p0[2])), math.sin(float(p0[2]))
-        fb = twist_between(tr.pose, p0, dt).tolist()
+        fb = twist_between(tr.T_room_sensor, p0, dt).tolist()
         tb = twist.tolist()
         # World-frame twist difference f(p0) - f0 (the rotation is the same for both).
         dvx, dvy = fb[0] - tb[0], fb[1] - tb[1]
@@ -406,131 +531,30 @@ class Localizer:
         cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
         return p, 0.5 * (cov + cov.T)
 
-    def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
-        tr = self._track
-        assert tr is not None
-        pred, pcov, twist, dt = self._predict(scan.stamp_ms)
-        self._last_pred = (pred, pcov)
-        if not self._by_odometry and (dt > self.options.max_predict_dt or scan.stamp_ms <= tr.stamp_ms):
-            # A gap, or a source without a usable clock (stamps that do not advance: some
-            # logs print them with five digits): the motion since the last pose is unknown.
-            return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
-        pinv = inv3(pcov)
-        prior = (pred, pinv if pinv is not None else safe_inverse(pcov, 1e-18))
-        pstd = math.sqrt(max(float(pcov[0, 0]), float(pcov[1, 1])))
-        pstd_th = math.sqrt(float(pcov[2, 2]))
-        # The robust fit's basin is about its start scale: a loose prediction (odometry over
-        # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
-        scale = max(self.options.track_scale, min(0.5, 2.5 * pstd))
-        res = self._fit_deskewed(fp, pred, twist, scale, prior)
-        if self.grids is not None and (pstd > self.options.seed_std_m
-                                       or pstd_th > self.options.seed_std_rad):
-            res = self._seeded_fit(fp, pred, pcov, twist, prior, res)
-        if self.options.deskew and 0.0 < dt <= 0.5 and res.motion_sensitivity is not None:
-            used = twist if self._moving(twist, fp) else np.zeros(3)
-            res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
-        jump = res.pose - pred
-        jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
-        joint_twist: FloatArray | None = None
-        if self.options.deskew and scan.duration() > 0 and (
-            not res.converged
-            or math.hypot(jump[0], jump[1]) > self.options.surprise_xy
-            or abs(jump[2]) > self.options.surprise_theta
-        ):
-            # The motion changed within the scan (start of a turn, braking): the predicted
-            # twist is wrong, so fit the pose and the twist jointly from here.
-            hyps = [(pred, twist)]
-            if abs(twist[2]) > 0.1:
-                # ... or the turn has just ended: also try the motion without it. (Without a
-                # turn this hypothesis would repeat the first one.)
-                still = np.array([twist[0], twist[1], 0.0])
-                hyps.append((advance(tr.pose, still, dt), still))
-            best: tuple[gn.FitResult, FloatArray] | None = None
-
-            def joint(hs: list[tuple[FloatArray, FloatArray]]) -> None:
-                nonlocal best
-                for init, tw0 in hs:
-                    jres, jtw, _ = gn.fit_with_twist(
-                        self.field, fp.xy, fp.times, init, tw0, self._fit_opt, 0.3,
-                        twist_sigma=(2.0, 2.0), twist_prior=tw0, iterations=24,
-                    )
-                    if best is None or jres.matched_ratio > best[0].matched_ratio + 0.002:
-                        best = (jres, jtw)
-
-            joint(hyps)
-            if self.grids is not None and (best is None or best[0].matched_ratio < 0.97 * tr.matched):
-                # Still worse than the last frame: a heading error of a few degrees is outside
-                # the fit's basin, and a small correlative search around the prediction finds
-                # the basin again.
-                r = self.options.surprise_radius
-                pts = deskew(fp.xy, fp.times, twist)
-                joint([(c.pose, twist) for c in correlative.search(
-                    self.grids, pts, region=(pred[0] - r, pred[1] - r, pred[0] + r, pred[1] + r),
-                    theta_center=float(pred[2]), theta_halfwidth=self.options.surprise_halfwidth,
-                    n_points=self.options.reloc_points, max_candidates=2,
-                )])
-            if best is not None and best[0].matched_ratio >= res.matched_ratio - 0.01:
-                res, joint_twist = best
-                jump = res.pose - pred
-                jump[2] = math.remainder(float(jump[2]), 2 * math.pi)
-        self._rejected = self._validate(res, jump, pcov, pstd, pstd_th)
-        if self._rejected is not None:
-            self._bad += 1
-            return None
-        tw = np.zeros(3)
-        if joint_twist is not None:
-            tw = joint_twist
-        elif 0 < dt <= 0.5:
-            vx, vy, w = twist_between(tr.pose, res.pose, dt).tolist()
-            if math.hypot(vx, vy) > self.options.max_velocity:
-                vx = vy = w = 0.0
-            # Shrink the finite-difference twist by its own noise (Wiener): poses a few tenths
-            # of a millimetre apart would otherwise feed their noise back through the de-skew.
-            (cxx, _, _), (_, cyy, _), (_, _, ctt) = res.covariance.tolist()
-            var_v = 2.0 * (cxx + cyy) / (dt * dt)
-            var_w = 2.0 * ctt / (dt * dt)
-            v2 = vx * vx + vy * vy
-            w2 = w * w
-            if math.isfinite(var_v) and math.isfinite(var_w):
-                kv = v2 / (v2 + var_v) if v2 > 0 else 0.0
-                vx, vy = vx * kv, vy * kv
-                w *= w2 / (w2 + var_w) if w2 > 0 else 0.0
-            tw = np.array([vx, vy, w])
-        vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
-        # A young track whose last frame was carried by the prediction has no fitted frame
-        # behind this one: it stays unconfirmed whatever this fit matches.
-        est = self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed,
-                               unconfirmed=not tr.confirmed and tr.doubtful)
-        if self._track is not None:
-            self._track.vel_var = vel_var
-        return est
-
     def _validate(self, res: gn.FitResult, jump: FloatArray, pcov: FloatArray, pstd: float,
                   pstd_th: float) -> str | None:
         """Why a tracking fit is not accepted (None: it is)."""
-        o = self.options
+        v = self.options.validation
         if not math.isfinite(float(res.covariance.sum())):
             return "the fit has no finite covariance"
         # With odometry the fit is also held to the odometry's prediction (below), so a view
         # that is mostly unmapped (pallets, an open door) may still confirm the pose.
-        floor = o.odometry_min_matched if self._by_odometry else o.min_matched
+        floor = v.odometry_min_matched if self._by_odometry else v.min_matched
         if res.matched_ratio < floor:
             return f"only {res.matched_ratio:.0%} of the points lie on the room"
-        if math.hypot(jump[0], jump[1]) > max(o.max_jump_xy, 3.0 * pstd) or abs(jump[2]) > max(
-                o.max_jump_theta, 3.0 * pstd_th):
+        if math.hypot(jump[0], jump[1]) > max(v.max_jump_xy, v.jump_sigmas * pstd) or abs(jump[2]) > max(
+                v.max_jump_theta, v.jump_sigmas * pstd_th):
             return "the fit jumped away from the prediction"
-        if self._by_odometry and self._mahalanobis2(jump, pcov + res.covariance) > o.odometry_gate_chi2:
-            # Odometry knows where the vehicle can be: the fit must agree with its prediction.
-            self._odom_disagree += 1
-            return "the fit disagrees with the odometry"
         if self._by_odometry:
-            self._odom_disagree = 0
+            # Odometry knows where the vehicle can be: the fit must agree with its prediction.
+            agrees = not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
+            self._apply(OdometryChecked(agrees))
+            if not agrees:
+                return "the fit disagrees with the odometry"
         return None
 
-    def _seeded_fit(
-        self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, twist: FloatArray,
-        prior: tuple[FloatArray, FloatArray], res: gn.FitResult,
-    ) -> gn.FitResult:
+    def _seeded_fit(self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, prior: _Prior,
+                    res: gn.FitResult) -> gn.FitResult:
         """With a loose prediction, also fit from the best correlative matches within 3σ of it.
 
         The fits all carry the prediction's prior; each is scored by its matched points less
@@ -538,76 +562,41 @@ class Localizer:
         unit per matched point), so a look-alike 4σ away must explain ~8 more points to win.
         """
         assert self.grids is not None
-        o = self.options
-        r = min(o.hint_radius, max(0.1, 3.0 * math.sqrt(max(float(pcov[0, 0]), float(pcov[1, 1])))))
-        hw = min(math.pi, max(math.radians(2.0), 3.0 * math.sqrt(float(pcov[2, 2]))))
+        t = self.options.tracking
+        r = min(self.options.search.hint_radius, max(t.seed_min_radius_m, t.seed_sigmas * _position_std(pcov)))
+        hw = min(math.pi, max(t.seed_min_halfwidth, t.seed_sigmas * math.sqrt(float(pcov[2, 2]))))
         cands = correlative.search(
-            self.grids, fp.xy, region=(pred[0] - r, pred[1] - r, pred[0] + r, pred[1] + r),
-            theta_center=float(pred[2]), theta_halfwidth=hw, n_points=o.reloc_points,
-            max_candidates=3, max_blocks=3_000,
+            self.grids, fp.xy, region=_box(pred, r), theta_center=float(pred[2]), theta_halfwidth=hw,
+            n_points=self.options.search.reloc_points, max_candidates=t.seed_candidates,
+            max_blocks=self.options.grid.search_blocks,
         )
-        def score(f: gn.FitResult) -> float:
-            return f.n_matched - 0.5 * self._mahalanobis2(self._wrap(f.pose - pred), pcov)
-
-        best, best_score = res, score(res)
+        best, best_score = res, self._seed_score(res, pred, pcov)
         for c in cands:
-            if math.hypot(*(c.pose[:2] - res.pose[:2])) < 0.02:
+            if math.hypot(*(c.pose[:2] - res.pose[:2])) < t.seed_same_m:
                 continue
-            f = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=0.1, ranges=fp.ranges,
-                       prior=prior)
-            sc = score(f)
+            f = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=t.seed_scale_m,
+                       ranges=fp.ranges, prior=prior)
+            sc = self._seed_score(f, pred, pcov)
             if sc > best_score:
                 best, best_score = f, sc
         return best
 
     @staticmethod
-    def _wrap(d: FloatArray) -> FloatArray:
-        out = d.copy()
-        out[2] = math.remainder(float(out[2]), 2 * math.pi)
-        return out
+    def _seed_score(f: gn.FitResult, pred: FloatArray, pcov: FloatArray) -> float:
+        return f.n_matched - 0.5 * _mahalanobis2(_wrap(f.pose - pred), pcov)
 
-    @staticmethod
-    def _mahalanobis2(d: FloatArray, cov: FloatArray) -> float:
-        info = inv3(cov)
-        if info is None:
-            info = safe_inverse(cov, 1e-18)
-        return float(d @ info @ d)
-
-    def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray,
-                    young: bool = False, unconfirmed: bool = False) -> PoseEstimate:
-        """A validated tracking fit becomes the track; ``tracking`` only if it pins the position.
-
-        ``young``: the track starts from a relocalization this fit is the first to follow. A
-        prediction from a relocalized pose agrees with the next scan by construction in
-        self-similar places, so the fit must also match as well as a relocalization must.
-        """
+    def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray, young: bool = False,
+                    unconfirmed: bool = False, vel_var: FloatArray | None = None,
+                    rival: FloatArray | None = None, after_doubt: bool = False) -> PoseEstimate:
+        """A validated fit becomes the track; ``track_state`` decides what it is reported as."""
         sc = self._sensor_cov(res)
-        weakest = major_position_std(sc)
-        self._fails = 0
-        if young and (unconfirmed or res.matched_ratio < self.options.reloc_min_matched):
-            est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
-                "the relocalized pose is not confirmed: "
-                + ("the last frame was not fitted" if unconfirmed
-                   else f"the scan matches {res.matched_ratio:.0%}")))
+        out = self._apply(Fitted(res.pose, sc, stamp, twist, res.matched_ratio, major_position_std(sc),
+                                 self._odom, young, unconfirmed, vel_var, rival, after_doubt))
+        assert out.status is not None and out.state.track is not None
+        cov = out.state.track.cov.copy() if rival is not None else sc.copy()
+        est = self._estimate(res, stamp, out.status, cov=cov, reason=out.reason)
+        if out.status == "coasting":
             est.quality = 0.0
-            # Still unconfirmed: the next frame is held to the same bar.
-            self._track = _Track(res.pose.copy(), sc, stamp, twist, False, res.matched_ratio,
-                                 self._odom, False)
-            self._last_known = res.pose.copy()
-            return est
-        if weakest > self.options.max_tracking_std_m:
-            # Fitted, but the scan pinned only some directions (a corridor, one wall): the
-            # position along the rest is the prediction's, so the frame is not vouched for.
-            est = self._estimate(res, stamp, "coasting", cov=sc.copy(), reason=(
-                f"the scan leaves the position uncertain to {weakest:.2f} m along its weakest axis"))
-            est.quality = 0.0
-        else:
-            self._bad = 0
-            est = self._estimate(res, stamp, "tracking", cov=sc.copy())
-        self._track = _Track(res.pose.copy(), sc, stamp, twist, True, res.matched_ratio, self._odom,
-                             est.status == "tracking")
-        self._last_known = res.pose.copy()
-        self._ever = True
         return est
 
     def _track_sparse(self, scan: Scan, fp: FilteredPoints, dt: float) -> PoseEstimate | None:
@@ -617,91 +606,69 @@ class Localizer:
         have reached (``search_speed`` x dt) is searched, and the candidate that fits best and
         lies nearest to the last pose is taken.
         """
-        tr = self._track
-        assert tr is not None and self.grids is not None
-        o = self.options
-        # The reach: where the vehicle can have gone, widened by how unsure the last pose is
-        # (after an ambiguous frame the twins' spread is in its covariance). Beyond the hint
-        # radius the whole room is searched, so a "unique" pose is unique in the room.
-        anchor_std = math.sqrt(max(float(tr.cov[0, 0]), float(tr.cov[1, 1]))) if tr.doubtful else 0.0
-        r = min(o.hint_radius, 0.3 + o.search_speed * dt) + 3.0 * anchor_std
-        hw = min(math.pi, 0.3 + o.search_turn_rate * dt
-                 + (3.0 * math.sqrt(float(tr.cov[2, 2])) if tr.doubtful else 0.0))
-        p = tr.pose
-        region = (p[0] - r, p[1] - r, p[0] + r, p[1] + r) if r <= o.hint_radius else None
-        cands = correlative.search(
-            self.grids, fp.xy, region=region,
-            theta_center=float(p[2]), theta_halfwidth=hw if region is not None else math.pi,
-            n_points=max(o.reloc_points, 250), keep=0.85, max_candidates=10,
-            max_blocks=3_000 if region is not None else self._blocks,
-        )
-        scored: list[tuple[float, gn.FitResult]] = []
-        # The last frame's twins are followed too: the rival check must see them again.
-        starts = [c.pose for c in cands] + list(tr.rivals)
-        for start in starts:
-            res = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=0.3, ranges=fp.ranges)
-            d = math.hypot(*(res.pose[:2] - p[:2]))
-            dth = abs(math.remainder(float(res.pose[2] - p[2]), 2 * math.pi))
-            if (region is not None and d > r + 0.5) or not np.all(np.isfinite(res.covariance)):
-                continue
-            # Near-ties go to the candidate nearer the last pose.
-            scored.append((res.matched_ratio - 0.005 * d - 0.01 * dth, res))
-        scored.sort(key=lambda sr: -sr[0])
+        tr = self._track()
+        s = self.options.search
+        scored = self._sparse_fits(fp, tr, dt)
         best = scored[0][1] if scored else None
         # Without a motion prior a wrong place can fit a partly unmapped view: ask for more.
-        if best is None or best.matched_ratio < max(o.min_matched, o.sparse_min_matched):
-            self._bad += 1
+        if best is None or best.matched_ratio < max(self.options.validation.min_matched, s.sparse_min_matched):
             self._rejected = "no pose within reach explains the scan"
+            self._apply(Rejected(self._rejected))
             return None
         rival = self._rival(best, [f for _, f in scored[1:]])
         if rival is not None:
-            # Another pose within reach explains the scan as well (a corridor's repeating
-            # doors): without a motion prior nothing tells them apart, so the nearer one is
-            # kept and the spread between them goes into the covariance.
-            spread = self._wrap(rival.pose - best.pose)
-            est = self._accept_fit(best, scan.stamp_ms, np.zeros(3))
-            assert est.covariance is not None and self._track is not None
-            self._track.cov = self._track.cov + np.outer(spread, spread)
-            self._track.rivals = (rival.pose.copy(),)
-            self._track.doubtful = True
-            est.covariance = self._track.cov.copy()
-            est.status, est.quality = "coasting", 0.0
-            est.reason = (f"another pose {math.hypot(spread[0], spread[1]):.2f} m away explains "
-                          "the scan as well")
-            return est
+            return self._accept_fit(best, scan.stamp_ms, np.zeros(3), rival=rival.pose)
         if tr.doubtful:
-            # Found from a pose that was itself in doubt: a search result like a relocalized
-            # one, vouched for once the next frame confirms it.
-            est = self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True)
-            if est.status == "tracking":
-                est.status, est.reason = "relocalizing", "found again after an unconfirmed frame"
-                assert self._track is not None
-                self._track.confirmed = self._track.vouched = False
-            return est
+            return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True, after_doubt=True)
         return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=not tr.confirmed)
 
+    def _sparse_fits(self, fp: FilteredPoints, tr: Track, dt: float) -> list[tuple[float, gn.FitResult]]:
+        """Fits from the candidates within reach of the last pose, best score first."""
+        assert self.grids is not None
+        s = self.options.search
+        # The reach: where the vehicle can have gone, widened by how unsure the last pose is
+        # (after an ambiguous frame the twins' spread is in its covariance). Beyond the hint
+        # radius the whole room is searched, so a "unique" pose is unique in the room.
+        anchor_std = _position_std(tr.cov) if tr.doubtful else 0.0
+        r = min(s.hint_radius, s.sparse_base_m + s.search_speed * dt) + s.sparse_anchor_sigmas * anchor_std
+        hw = min(math.pi, s.sparse_base_rad + s.search_turn_rate * dt
+                 + (s.sparse_anchor_sigmas * math.sqrt(float(tr.cov[2, 2])) if tr.doubtful else 0.0))
+        p = tr.T_room_sensor
+        region = _box(p, r) if r <= s.hint_radius else None
+        cands = correlative.search(
+            self.grids, fp.xy, region=region,
+            theta_center=float(p[2]), theta_halfwidth=hw if region is not None else math.pi,
+            n_points=max(s.reloc_points, s.sparse_points), keep=s.sparse_keep,
+            max_candidates=s.sparse_candidates,
+            max_blocks=self.options.grid.search_blocks if region is not None else self._blocks,
+        )
+        scored: list[tuple[float, gn.FitResult]] = []
+        # The last frame's twins are followed too: the rival check must see them again.
+        for start in [c.pose for c in cands] + list(tr.rivals):
+            res = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=s.hint_scale_m, ranges=fp.ranges)
+            d = math.hypot(*(res.pose[:2] - p[:2]))
+            dth = abs(math.remainder(float(res.pose[2] - p[2]), 2 * math.pi))
+            if (region is not None and d > r + s.sparse_slack_m) or not np.all(np.isfinite(res.covariance)):
+                continue
+            # Near-ties go to the candidate nearer the last pose.
+            scored.append((res.matched_ratio - s.sparse_tie_per_m * d - s.sparse_tie_per_rad * dth, res))
+        scored.sort(key=lambda sr: -sr[0])
+        return scored
+
+    def _distinct(self, a: FloatArray, b: FloatArray) -> bool:
+        """Whether two poses (3,) are different solutions, not one solution twice."""
+        s = self.options.search
+        dth = abs(math.remainder(float(a[2] - b[2]), 2 * math.pi))
+        return math.hypot(*(a[:2] - b[:2])) > s.distinct_xy_m or dth > s.distinct_theta
+
     def _rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
-        """A distinct pose (> 0.3 m or 5° away) that matches about as many points as ``best``."""
-        o = self.options
-        tol = max(o.ambiguity_points, o.rival_margin * best.n_points)
+        """A distinct pose that matches about as many points as ``best``."""
+        s = self.options.search
+        tol = max(s.ambiguity_points, s.rival_margin * best.n_points)
         for f in others:
-            dd = self._wrap(f.pose - best.pose)
-            if (math.hypot(dd[0], dd[1]) > 0.3 or abs(dd[2]) > math.radians(5)) and \
-                    f.n_matched >= best.n_matched - tol:
+            if self._distinct(f.pose, best.pose) and f.n_matched >= best.n_matched - tol:
                 return f
         return None
-
-    def _coast(self, stamp: int, reason: str) -> PoseEstimate:
-        pred, pcov, twist, dt = self._predict(stamp)
-        tr = self._track
-        assert tr is not None
-        if dt <= self.options.max_predict_dt or self._by_odometry:
-            self._track = _Track(pred, pcov, stamp, twist, tr.confirmed, tr.matched, self._odom,
-                                 doubtful=True)
-        # After a gap the last fitted pose stays the anchor, so the next search widens.
-        return PoseEstimate(
-            self._vehicle(pred), pcov, "coasting", quality=0.0, stamp_ms=stamp, reason=reason
-        )
 
     def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
         cov: FloatArray = res.covariance + self._floor
@@ -736,7 +703,8 @@ class Localizer:
         return est
 
     # -- global relocalization ------------------------------------------------------------
-    def _reflector_matches(self, scan: Scan, pose: FloatArray) -> int:
+    def _reflector_matches(self, scan: Scan, T_room_sensor: FloatArray) -> int:
+        """How many of the device's reflector observations lie on a room landmark."""
         lms = self.room.reflectors()
         if not scan.reflectors or not lms:
             return 0
@@ -749,12 +717,13 @@ class Localizer:
         if not obs:
             return 0
         o = np.asarray(obs)
+        pose = T_room_sensor
         c, s = math.cos(pose[2]), math.sin(pose[2])
         wx = c * o[:, 0] - s * o[:, 1] + pose[0]
         wy = s * o[:, 0] + c * o[:, 1] + pose[1]
         L = np.array([[lm.x, lm.y] for lm in lms])
         d = np.hypot(wx[:, None] - L[None, :, 0], wy[:, None] - L[None, :, 1]).min(axis=1)
-        return int((d < 0.25).sum())
+        return int((d < self.options.search.reflector_match_m).sum())
 
     def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
         """Search the room for the scan's pose: near the prior and hints first, then everywhere.
@@ -762,163 +731,179 @@ class Localizer:
         ``hinted_only``: the track's frame just failed; search only around the prediction and
         the hints (no global search) and leave the track untouched when nothing is found.
         """
-        stamp = scan.stamp_ms
         assert self.grids is not None
-        pts = fp.xy
-        fits: list[tuple[gn.FitResult, FloatArray]] = []
+        ini = self._state.initial
+        # The operator's pose also constrains what the room cannot (a long aisle).
+        prior = None if ini is None else (ini.T_room_sensor, np.diag(
+            [ini.sigma_xy_m**-2, ini.sigma_xy_m**-2, ini.sigma_theta_rad**-2]))
+        fits, searches = self._initial_pose_attempts(scan, fp, prior)
+        hint_fits, hint_searches = self._hint_attempts(scan, fp, prior, hinted_only)
+        fits += hint_fits
+        searches += hint_searches
+        if not hinted_only:
+            searches.append(_SearchArea())
+        near = None if ini is None else ini.T_room_sensor
+        return self._relocalized(scan, self._search(scan, fp, fits, searches, near, prior), hinted_only)
 
-        prior_fit: tuple[FloatArray, FloatArray] | None = None
-        if self._prior is not None:
-            # The operator's pose also constrains what the room cannot (a long aisle).
-            pp, psxy, psth = self._prior
-            prior_fit = (pp, np.diag([psxy**-2, psxy**-2, psth**-2]))
+    def _refine(self, scan: Scan, fp: FilteredPoints, init: FloatArray, scale: float,
+                prior: _Prior | None) -> _Fit:
+        """A search result's fit. The motion is unknown here: fit the pose and the twist during
+        the scan jointly, and keep the twist only when the scan shows it (a standing vehicle's
+        twist is noise)."""
+        if not self.options.sensor.deskew or scan.duration() <= 0.0:
+            return gn.fit(self.field, fp.xy, init, self._fit_opt, scale_start=scale,
+                          ranges=fp.ranges, prior=prior), np.zeros(3)
+        res, tw, tcov = gn.fit_with_twist(self.field, fp.xy, fp.times, init, None, self._fit_opt,
+                                          scale, prior=prior)
+        # A single scan pins the twist to a few cm/s only: keep it when it is significant.
+        try:
+            chi2 = float(tw @ np.linalg.solve(tcov, tw))
+        except np.linalg.LinAlgError:
+            chi2 = 0.0
+        if not chi2 > self.options.search.twist_chi2:
+            res = gn.fit(self.field, fp.xy, res.pose, self._fit_opt,
+                         scale_start=self._fit_opt.scale_final, ranges=fp.ranges, prior=prior)
+            tw = np.zeros(3)
+        return res, tw
 
-        def refine(init: FloatArray, scale: float) -> tuple[gn.FitResult, FloatArray]:
-            # The motion is unknown here: fit the pose and the twist during the scan jointly,
-            # and keep the twist only when the scan shows it (a standing vehicle's twist is noise).
-            if not self.options.deskew or scan.duration() <= 0.0:
-                return gn.fit(self.field, pts, init, self._fit_opt, scale_start=scale,
-                              ranges=fp.ranges, prior=prior_fit), np.zeros(3)
-            res, tw, tcov = gn.fit_with_twist(self.field, pts, fp.times, init, None, self._fit_opt,
-                                              scale, prior=prior_fit)
-            # A single scan pins the twist to a few cm/s only: keep it when it is significant.
-            try:
-                chi2 = float(tw @ np.linalg.solve(tcov, tw))
-            except np.linalg.LinAlgError:
-                chi2 = 0.0
-            if not chi2 > 25.0:
-                res = gn.fit(self.field, pts, res.pose, self._fit_opt,
-                             scale_start=self._fit_opt.scale_final, ranges=fp.ranges, prior=prior_fit)
-                tw = np.zeros(3)
-            return res, tw
+    def _initial_pose_attempts(self, scan: Scan, fp: FilteredPoints,
+                               prior: _Prior | None) -> tuple[list[_Fit], list[_SearchArea]]:
+        """A tight initial pose is fitted; every initial pose is searched within 3σ."""
+        ini = self._state.initial
+        if ini is None:
+            return [], []
+        s = self.options.search
+        p, sxy, sth = ini.T_room_sensor, ini.sigma_xy_m, ini.sigma_theta_rad
+        fits = []
+        if sxy <= s.prior_fit_xy_m and sth <= s.prior_fit_theta:
+            fits.append(self._refine(scan, fp, p, max(s.prior_fit_min_scale_m, s.prior_sigmas * sxy), prior))
+        r = min(max(s.prior_sigmas * sxy, s.prior_min_radius_m), s.hint_radius)
+        area = _SearchArea(_box(p, r), float(p[2]), min(math.pi, max(s.prior_sigmas * sth, s.prior_min_halfwidth)))
+        return fits, [area]
 
-        near_prior: FloatArray | None = None
-        searches: list[dict[str, object]] = []
-        if self._prior is not None:
-            p, sxy, sth = self._prior
-            near_prior = p
-            if sxy <= 0.05 and sth <= math.radians(3):
-                fits.append(refine(p, max(0.08, 3 * sxy)))
-            r = min(max(3 * sxy, 0.3), self.options.hint_radius)
-            searches.append(dict(region=(p[0] - r, p[1] - r, p[0] + r, p[1] + r),
-                                 theta_center=float(p[2]), theta_halfwidth=min(math.pi, max(3 * sth, 0.1))))
+    def _hint_attempts(self, scan: Scan, fp: FilteredPoints, prior: _Prior | None,
+                       hinted_only: bool) -> tuple[list[_Fit], list[_SearchArea]]:
+        """The device's reflector pose and the track's (or last known) pose, fitted and searched
+        around (±``hint_radius``; with odometry after a rejected fit, where the wheels reach)."""
         hints: list[FloatArray] = []
         if scan.device_pose is not None:
             dp = scan.device_pose
             hints.append(compose(np.array([dp.x, dp.y, dp.theta]), self._mount))
-        if self._track is not None:
-            hints.append(self._predict(stamp)[0] if hinted_only else self._track.pose)
-        elif self._last_known is not None:
-            hints.append(self._last_known)
-        r = self.options.hint_radius
-        turn: dict[str, float] = {}
+        tr = self._state.track
+        if tr is not None:
+            hints.append(self._predict(scan.stamp_ms)[0] if hinted_only else tr.T_room_sensor)
+        elif self._state.last_known is not None:
+            hints.append(self._state.last_known)
+        s = self.options.search
+        r = s.hint_radius
+        theta_center, halfwidth = 0.0, math.pi
         if hinted_only and self._by_odometry and self._last_pred is not None:
             # The wheels bound where the vehicle can be: a slip of a metre or five of the
             # prediction's σ, not a teleport. A scan that fits only far away (a self-similar
             # place seen from a mostly unmapped spot) coasts on the odometry instead; a real
             # kidnap is found by the full search once coasting runs out.
             pc = self._last_pred[1]
-            r = min(r, max(self.options.odometry_kidnap_radius_m,
-                           5.0 * math.sqrt(max(float(pc[0, 0]), float(pc[1, 1])))))
+            r = min(r, max(s.odometry_kidnap_radius_m, s.odometry_kidnap_sigmas * _position_std(pc)))
             # ... and the heading too: a wrong heading turns every later odometry step the
             # wrong way, and the next prediction then agrees with a wrong fit.
-            turn = {"theta_center": float(self._last_pred[0][2]),
-                    "theta_halfwidth": min(math.pi, max(math.radians(15.0),
-                                                        5.0 * math.sqrt(float(pc[2, 2]))))}
-        for h in hints:
-            fits.append(refine(h, 0.3))
-            searches.append(dict(region=(h[0] - r, h[1] - r, h[0] + r, h[1] + r), **turn))
-        if not hinted_only:
-            searches.append({})
-        best = self._pick(fits, pts, scan, near_prior)
+            theta_center = float(self._last_pred[0][2])
+            halfwidth = min(math.pi, max(s.odometry_kidnap_halfwidth,
+                                         s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
+        fits = [self._refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
+        return fits, [_SearchArea(_box(h, r), theta_center, halfwidth) for h in hints]
+
+    def _search(self, scan: Scan, fp: FilteredPoints, fits: list[_Fit], searches: list[_SearchArea],
+                near: FloatArray | None, prior: _Prior | None) -> tuple[_Fit, bool] | None:
+        """Run the searches in order until a pose is unambiguous; the best fit and whether it
+        is ambiguous, or None."""
+        assert self.grids is not None
+        s = self.options.search
+        best = self._pick(fits, fp.xy, scan, near)
         searched_region = False
-        for kw in searches:
+        for area in searches:
             # Done when unambiguous; an ambiguity found near a hint is not resolved by
             # searching the whole room, so it is reported as it is.
             if best is not None and (not best[1] or searched_region):
                 break
-            searched_region = searched_region or "region" in kw
-            region = kw.get("region")
-            small = isinstance(region, tuple) and (region[2] - region[0]) * (region[3] - region[1]) <= 1000.0
+            region = area.region
+            searched_region = searched_region or region is not None
+            small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
+                <= self.options.grid.small_region_m2
             cands = correlative.search(
-                self.grids, pts, n_points=self.options.reloc_points,
-                max_blocks=3_000 if small else self._blocks,
-                max_candidates=self._candidates, **kw,  # type: ignore[arg-type]
+                self.grids, fp.xy, region=region, theta_center=area.theta_center,
+                theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
+                max_blocks=self.options.grid.search_blocks if small else self._blocks,
+                max_candidates=self._candidates,
             )
             # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
-            quick = [gn.fit(self.field, pts, c.pose, self._fit_opt, scale_start=0.3, ranges=fp.ranges,
-                            prior=prior_fit) for c in cands]
+            quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
+                            ranges=fp.ranges, prior=prior) for c in cands]
             quick.sort(key=lambda f: -f.n_matched)
-            for q in quick[:3]:
-                fits.append(refine(q.pose, 0.1))
-            best = self._pick(fits, pts, scan, near_prior)
+            fits += [self._refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
+            best = self._pick(fits, fp.xy, scan, near)
+        return best
+
+    def _relocalized(self, scan: Scan, best: tuple[_Fit, bool] | None, hinted_only: bool) -> PoseEstimate:
+        """The search's outcome as an estimate and a transition of the track state."""
+        stamp = scan.stamp_ms
         if best is None or (hinted_only and best[1]):
             if hinted_only:
-                return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
-                                    ambiguous=best is not None)
-            self._track = None
-            self._fails += 1
-            return PoseEstimate(None, None, self._status_without_pose(), stamp_ms=stamp,
+                # Nothing decided: the caller coasts or searches the whole room.
+                return PoseEstimate(None, None, status_without_pose(self._state, self.options.integrity),
+                                    stamp_ms=stamp, ambiguous=best is not None)
+            out = self._apply(NotFound())
+            assert out.status is not None
+            return PoseEstimate(None, None, out.status, stamp_ms=stamp,
                                 reason="no pose in the room explains the scan")
         (res, twist), ambiguous = best
-        self._reloc_fit, self._reloc_stamp = (res, twist), stamp
+        self._reloc_fit = (res, twist)
         if ambiguous:
-            status: PoseStatus = "relocalizing" if self._ever else "initializing"
-            return self._estimate(res, stamp, status, ambiguous=True,
+            out = self._apply(Ambiguous())
+            assert out.status is not None
+            return self._estimate(res, stamp, out.status, ambiguous=True,
                                   reason="ambiguous: the room's symmetry is not broken by the scan")
-        was_ever = self._ever
-        self._fails = 0
-        self._bad = 0
-        self._prior = None
-        self._track = _Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False,
-                             res.matched_ratio, self._odom)
-        self._ever = True
-        status = "relocalizing" if was_ever else "initializing"
-        self._last_known = res.pose.copy()
-        return self._estimate(res, stamp, status, reason="global relocalization")
+        out = self._apply(Relocalized(Track(res.pose.copy(), self._sensor_cov(res), stamp, twist, False,
+                                            res.matched_ratio, self._odom)))
+        assert out.status is not None
+        return self._estimate(res, stamp, out.status, reason="global relocalization")
 
-    def _pick(
-        self,
-        fits: list[tuple[gn.FitResult, FloatArray]],
-        pts: FloatArray,
-        scan: Scan,
-        near: FloatArray | None,
-    ) -> tuple[tuple[gn.FitResult, FloatArray], bool] | None:
-        pairs = [ft for ft in fits if ft[0].matched_ratio >= self.options.reloc_min_matched
+    def _pick(self, fits: list[_Fit], pts: FloatArray, scan: Scan, near: FloatArray | None,
+              ) -> tuple[_Fit, bool] | None:
+        """The best fit that matches enough, and whether a distinct twin matches as well."""
+        s = self.options.search
+        pairs = [ft for ft in fits if ft[0].matched_ratio >= self.options.integrity.reloc_min_matched
                  and bool(np.all(np.isfinite(ft[0].covariance)))]
         if not pairs:
             return None
         pairs.sort(key=lambda ft: -ft[0].matched_ratio)
         best = pairs[0][0]
-
-        def distinct(f: gn.FitResult) -> bool:
-            dth = abs(math.remainder(float(f.pose[2] - best.pose[2]), 2 * math.pi))
-            return math.hypot(*(f.pose[:2] - best.pose[:2])) > 0.3 or dth > math.radians(5)
-
         group = [pairs[0]] + [
             ft for ft in pairs[1:]
-            if best.n_matched - ft[0].n_matched
-            < max(self.options.ambiguity_points, self.options.ambiguity_margin * best.n_points)
-            and distinct(ft[0])
+            if best.n_matched - ft[0].n_matched < max(s.ambiguity_points, s.ambiguity_margin * best.n_points)
+            and self._distinct(ft[0].pose, best.pose)
         ]
         # A symmetric room's twins fit exactly as well even when the search did not visit them.
         for sym in self.symmetries:
             twin = compose(sym, best.pose)
-            if all(math.hypot(*(twin[:2] - ft[0].pose[:2])) > 0.3 for ft in group):
-                tres = gn.fit(self.field, pts, twin, self._fit_opt,
-                              scale_start=self._fit_opt.scale_final)
+            if all(math.hypot(*(twin[:2] - ft[0].pose[:2])) > s.distinct_xy_m for ft in group):
+                tres = gn.fit(self.field, pts, twin, self._fit_opt, scale_start=self._fit_opt.scale_final)
                 group.append((tres, pairs[0][1]))
         if len(group) == 1:
             return pairs[0], False
-        # Symmetry breakers: the device's reflectors, then the prior.
+        return self._break_tie(group, scan, near, pairs[0])
+
+    def _break_tie(self, group: list[_Fit], scan: Scan, near: FloatArray | None,
+                   first: _Fit) -> tuple[_Fit, bool]:
+        """Symmetry breakers: the device's reflectors, then the prior; else ambiguous."""
+        s = self.options.search
         refl = [self._reflector_matches(scan, ft[0].pose) for ft in group]
         if max(refl) > 0 and refl.count(max(refl)) == 1:
             return group[int(np.argmax(refl))], False
         if near is not None:
             d = [math.hypot(*(ft[0].pose[:2] - near[:2]))
-                 + 2.0 * abs(math.remainder(float(ft[0].pose[2] - near[2]), 2 * math.pi))
+                 + s.prior_tie_m_per_rad * abs(math.remainder(float(ft[0].pose[2] - near[2]), 2 * math.pi))
                  for ft in group]
             order = np.argsort(d)
-            if d[order[0]] < 0.5 * d[order[1]]:
+            if d[order[0]] < s.prior_tie_ratio * d[order[1]]:
                 return group[int(order[0])], False
-        return pairs[0], True
+        return first, True

@@ -37,7 +37,12 @@ class FrameLocalizer(Protocol):
 
 
 def make_localizer(room: Room, method: str = "default", **options: Any) -> FrameLocalizer:
-    """Build a localizer for ``room``. Imports lazily so each method's cost is paid on use."""
+    """Build a localizer for ``room``. Imports lazily so each method's cost is paid on use.
+
+    ``options`` are the method's own: for ``default`` the flat names or group blocks of
+    ``roompose.core.localizer_options.LocalizerOptions`` (unknown names raise ``ConfigError``),
+    or ``options=LocalizerOptions(...)``.
+    """
     factory: Callable[..., FrameLocalizer]
     if method == "default":
         from roompose.core.localizer import Localizer

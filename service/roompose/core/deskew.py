@@ -17,88 +17,53 @@ import numpy as np
 from roompose.core.types import FloatArray
 
 
-def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """exp(t·ξ) for each time t (n,): returns (x, y, theta) arrays (vectorised)."""
-    vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
-    th = w * t
-    # V(θ)·v with the series form near θ = 0 to stay exact and finite.
-    small = abs(w) * float(np.max(np.abs(t), initial=0.0)) < 1e-6
-    if small:
-        a = t
-        b = 0.5 * w * t * t
+def _deskew_exact(pts: FloatArray, times: FloatArray, vx: float, vy: float, w: float) -> FloatArray:
+    """exp(t·ξ) ⊕ p with sin and cos evaluated at every point (any turn rate)."""
+    a = w * times
+    c, s = np.cos(a), np.sin(a)
+    if abs(w) < 1e-9:
+        tx, ty = vx * times, vy * times
     else:
-        a = np.sin(th) / w
-        b = (1.0 - np.cos(th)) / w
-    x = a * vx - b * vy
-    y = b * vx + a * vy
-    return x, y, th
+        # The SE(2) exponential's translation: V(a)·v·t with V = [[sin a, −(1−cos a)],
+        # [1−cos a, sin a]] / a, i.e. (sin a·v − (1−cos a)·v⊥) / ω.
+        tx = (s * vx - (1.0 - c) * vy) / w
+        ty = ((1.0 - c) * vx + s * vy) / w
+    out = np.empty_like(pts)
+    out[:, 0] = c * pts[:, 0] - s * pts[:, 1] + tx
+    out[:, 1] = s * pts[:, 0] + c * pts[:, 1] + ty
+    return out
 
 
-def log_se2(rel: FloatArray) -> FloatArray:
-    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
-    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
-    if abs(th) < 1e-9:
-        return np.array([x, y, th])
-    a = math.sin(th) / th
-    b = (1.0 - math.cos(th)) / th
-    det = a * a + b * b
-    vx = (a * x + b * y) / det
-    vy = (-b * x + a * y) / det
-    return np.array([vx, vy, th])
+def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray, *, series: bool = True) -> FloatArray:
+    """Map sensor-frame points (n, 2) measured at ``times`` (n,) (s after the stamp) into the
+    stamp's frame, given the sensor's constant body twist (3,): exp(t·ξ) ⊕ p per point.
 
-
-def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
-    """Constant body twist that moves pose a to pose b in dt seconds (scalar math: hot path)."""
-    if dt <= 0:
-        return np.zeros(3)
-    ax, ay, ath = a.tolist()
-    bx, by, bth = b.tolist()
-    ca, sa = math.cos(ath), math.sin(ath)
-    dx, dy = bx - ax, by - ay
-    x, y = ca * dx + sa * dy, -sa * dx + ca * dy
-    th = math.remainder(bth - ath, 2.0 * math.pi)
-    if abs(th) < 1e-9:
-        return np.array([x / dt, y / dt, th / dt])
-    p = math.sin(th) / th
-    q = (1.0 - math.cos(th)) / th
-    det = p * p + q * q
-    return np.array([(p * x + q * y) / det / dt, (-q * x + p * y) / det / dt, th / dt])
-
-
-def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
-    """pose ⊕ exp(dt·twist) (scalar math: hot path)."""
-    vx, vy, w = twist.tolist()
-    th = w * dt
-    if abs(th) < 1e-9:
-        a, b = dt, 0.5 * w * dt * dt
-    else:
-        a, b = math.sin(th) / w, (1.0 - math.cos(th)) / w
-    lx, ly = a * vx - b * vy, b * vx + a * vy
-    px, py, pth = pose.tolist()
-    c, s = math.cos(pth), math.sin(pth)
-    return np.array([px + c * lx - s * ly, py + s * lx + c * ly, math.remainder(pth + th, 2.0 * math.pi)])
-
-
-def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
-    """Map sensor-frame points measured at ``times`` (s after the stamp) into the stamp's frame.
+    This is the SE(2) exponential of ``core.geom.twist`` fused with the point transform: the
+    per-frame hot path of the tracker, kept flat for speed.
 
     Within one revolution |ω·t| stays small (7.5° at 60°/s), so sin and cos come from their
     Taylor series (error < 1e-9), which is several times cheaper than the transcendental calls.
     While turning, exp(t·ξ) ⊕ p is a rotation by ω·t about the instantaneous centre of rotation
     κ = i·v/ω (points as complex numbers), so the map is ``E·(p − κ) + κ`` with E = e^{iωt}:
     three complex operations instead of a dozen real ones for the translation part.
+
+    ``series=False`` evaluates sin and cos at every point instead. The survey uses it: its
+    frame-to-frame alignment magnifies differences in the last bits into millimetres of the
+    reference room, and the exact form keeps a recording's survey building the same room.
     """
     vx, vy, w = float(twist[0]), float(twist[1]), float(twist[2])
     if vx == 0.0 and vy == 0.0 and w == 0.0:
         return pts
     n = pts.shape[0]
+    tmax = float(times[-1]) if n else 0.0
+    if not series or abs(w) * tmax >= 0.5:
+        return _deskew_exact(pts, times, vx, vy, w)
     th = w * times
     th2 = th * th
-    tmax = float(times[-1]) if n else 0.0
     # κ is far away for a nearly straight drive: beyond 1e5 m its rounding (1e-11 m) would
     # still be harmless, but the translation form below is then the better conditioned one.
     centre = abs(w) * 1e5 > math.hypot(vx, vy)
-    if centre and abs(w) * tmax < 0.5 and pts.flags.c_contiguous and pts.dtype == np.float64:
+    if centre and pts.flags.c_contiguous and pts.dtype == np.float64:
         E = np.empty(n, dtype=np.complex128)
         er, ei = E.real, E.imag
         # cos θ = 1 - θ²(1/2 - θ²(1/24 - θ²(1/720 - θ²/40320))), sin θ likewise (to θ⁷).
@@ -123,19 +88,14 @@ def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray) -> FloatArray:
         E += kappa
         out: FloatArray = E.view(np.float64).reshape(n, 2)
         return out
-    if abs(w) * tmax < 0.5:
-        # sin θ / θ and (1 - cos θ) / θ² as series, so a = sin θ / ω and b = (1 - cos θ) / ω
-        # stay finite for ω → 0.
-        sinc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0))
-        cosc = 0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 / 40320.0))
-        s = th * sinc
-        c = 1.0 - th2 * cosc
-        a = times * sinc
-        b = (w * times) * times * cosc
-    else:
-        s, c = np.sin(th), np.cos(th)
-        a = s / w
-        b = (1.0 - c) / w
+    # sin θ / θ and (1 - cos θ) / θ² as series, so a = sin θ / ω and b = (1 - cos θ) / ω
+    # stay finite for ω → 0.
+    sinc = 1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0))
+    cosc = 0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 / 40320.0))
+    s = th * sinc
+    c = 1.0 - th2 * cosc
+    a = times * sinc
+    b = (w * times) * times * cosc
     px, py = pts[:, 0], pts[:, 1]
     res = np.empty_like(pts)
     res[:, 0] = c * px - s * py + (a * vx - b * vy)

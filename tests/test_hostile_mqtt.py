@@ -43,7 +43,8 @@ async def test_mqtt_init_position_limits_rooms_and_rate(broker: Broker, tmp_path
         base_url=url, timeout=30
     ) as http:
         svc = app.state.service
-        await wait_for(lambda: svc.mqtt is not None and svc.mqtt.status()["connected"], 30)
+        bridge = svc.outputs["mqtt"].bridge
+        await wait_for(lambda: bridge.status()["connected"], 30)
         assert (await http.post("/api/v1/rooms", json=box_room("other"))).status_code == 201
         pipe = svc.pipelines[SENSOR]
         await wait_for(lambda: pipe.counters.localized > 8, 60)
@@ -53,23 +54,23 @@ async def test_mqtt_init_position_limits_rooms_and_rate(broker: Broker, tmp_path
             await c.publish(TOPIC, init_msg("a1", 0.0, 0.0, 0.0, "other"), qos=1)
             # |x| = 10^6 was accepted over MQTT while HTTP stops at 1000.
             await c.publish(TOPIC, init_msg("a2", 1e6, 0.0, 0.0, None), qos=1)
-            await wait_for(lambda: svc.mqtt.init_failures >= 2, 20)
+            await wait_for(lambda: bridge.init_failures >= 2, 20)
             assert pipe.room.ref == room0
-            failed = {a.action_id: a for a in svc.mqtt.vehicles[SENSOR].action_states
+            failed = {a.action_id: a for a in bridge.vehicles[SENSOR].action_states
                       if a.status == "FAILED"}
             assert "configured" in failed["a1"].description, failed
             assert "1000" in failed["a2"].description, failed
 
             # A flood: 3 000 in a burst stalled the sensor for 2.3 s before.
-            n0, applied0 = pipe.counters.localized, svc.mqtt.init_positions
+            n0, applied0 = pipe.counters.localized, bridge.init_positions
             t0 = time.monotonic()
             for k in range(3000):
                 await c.publish(TOPIC, init_msg(f"f{k}", 0.0, 0.0, 0.0, None), qos=0)
-            await wait_for(lambda: svc.mqtt.received >= 3000, 30)
+            await wait_for(lambda: bridge.received >= 3000, 30)
             await asyncio.sleep(1.0)
-            applied = svc.mqtt.init_positions - applied0
-            assert svc.mqtt.rate_limited >= 2900 and applied <= 60, (applied, svc.mqtt.rate_limited)
-            assert svc.mqtt.status()["init_rate_limited"] == svc.mqtt.rate_limited
+            applied = bridge.init_positions - applied0
+            assert bridge.rate_limited >= 2900 and applied <= 60, (applied, bridge.rate_limited)
+            assert bridge.status()["init_rate_limited"] == bridge.rate_limited
             # The sensor kept localizing through the flood.
             rate = (pipe.counters.localized - n0) / (time.monotonic() - t0)
             assert rate > 4, rate

@@ -14,7 +14,7 @@ import yaml
 from roompose.core.types import DevicePose, Pose2D, PoseEstimate
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
-from roompose.posemsg import pose_message
+from roompose.poses import pose_message
 
 DOC_PATH = Path(__file__).resolve().parents[1] / "openapi" / "asyncapi.yaml"
 SETTINGS = MqttSettings()
@@ -45,7 +45,9 @@ def _poses(n: int) -> list[dict]:
         )
         dev = DevicePose(1.0, 2.0, 0.1, 3) if i % 3 == 0 else None
         out.append(
-            pose_message(est, sensor="fl-07", seq=i, stamp=1.8e9 + i / 8, room_id="a@1", device=dev)
+            pose_message(
+                est, sensor="fl-07", seq=i, stamp=1.8e9 + i / 8, room_id="a@1", device=dev
+            ).to_json()
         )
     return out
 

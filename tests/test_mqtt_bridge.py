@@ -21,8 +21,7 @@ from roompose.core.types import Pose2D, PoseEstimate
 from roompose.mqtt.bridge import MqttBridge
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 from roompose.mqtt.payloads import InitPosition
-from roompose.posemsg import pose_message
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus, PoseMessage, pose_message
 
 broker = mqtt_helpers.broker
 auth_broker = mqtt_helpers.auth_broker
@@ -61,7 +60,7 @@ class Producer:
             )
             msg = pose_message(est, sensor=s, seq=self.seq, stamp=time.time(), room_id="hall-a@1")
             self.bus.publish(msg)
-            self.sent[s].append(msg)
+            self.sent[s].append(msg.to_json())
         self.seq += 1
 
     async def run(self, n: int) -> None:
@@ -233,7 +232,7 @@ async def test_broker_restart_mid_stream(broker: Broker) -> None:
     async def other_consumer() -> None:
         with bus.subscribe() as sub:
             async for m in sub:
-                rest_view.append(m["seq"])
+                rest_view.append(m.seq)
 
     other = asyncio.create_task(other_consumer())
     feeding = asyncio.create_task(prod.run(10_000))
@@ -393,7 +392,12 @@ async def test_publishers_and_prefixes_follow_the_settings(broker: Broker) -> No
     try:
         async with Collector(broker.port, ["#"]) as col:
             prod = Producer(bus, ["fl-07"])
-            bus.publish({"sensor": "fl-07", "x": float("nan")})  # not from pose_message: skipped
+            # not from pose_message (NaN not mapped to null): its payload fails and is skipped
+            bus.publish(PoseMessage(
+                sensor="fl-07", seq=0, stamp="", sensor_ts_ms=0, x=float("nan"), y=0.0,
+                theta=0.0, covariance=None, quality=0.0, status="lost", room_id=None,
+                matched_ratio=0.0, latency_ms=None,
+            ))
             await asyncio.sleep(0.05)  # let the bridge read it before a newer pose replaces it
             await prod.run(8)
             await col.wait_for(lambda: len(col.on("site7/rp/fl-07/pose")) >= 8)

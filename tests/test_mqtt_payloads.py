@@ -17,7 +17,7 @@ from pydantic import ValidationError
 from roompose.core.types import Pose2D, PoseEstimate
 from roompose.mqtt import payloads as P
 from roompose.mqtt.config import MqttSettings, Vda5050Identity, resolve_identity
-from roompose.posemsg import pose_message
+from roompose.poses import pose_message
 
 ISO_MS_Z = re.compile(r"^\d{4}-\d{2}-\d{2}T\d{2}:\d{2}:\d{2}\.\d{3}Z$")
 SETTINGS = MqttSettings(url="mqtt://127.0.0.1:1883")
@@ -41,7 +41,7 @@ def _pose(rng: np.random.Generator, status: str = "tracking") -> dict:
     )
     return pose_message(
         est, sensor="fl-07", seq=1, stamp=1.8e9 + rng.uniform(0, 1e6), room_id="hall-a@3"
-    )
+    ).to_json()
 
 
 def test_visualization_validates_and_carries_the_pose(shared_dir) -> None:

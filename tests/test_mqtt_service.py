@@ -79,7 +79,7 @@ async def test_service_visualization_and_init_position(
             httpx.AsyncClient(base_url=url, timeout=30) as http,
             Collector(broker.port, [f"{BASE}/#", f"roompose/{SENSOR}/#"]) as col,
         ):
-            await wait_for(lambda: svc.mqtt is not None and svc.mqtt.status()["connected"], 30)
+            await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["connected"], 30)
             await wait_retained(broker.port, f"roompose/{SENSOR}/status", b"online")
             ready = (await http.get("/readyz")).json()
             assert ready["mqtt"]["connected"] is True
@@ -118,7 +118,7 @@ async def test_service_visualization_and_init_position(
             assert matched and all(m == rest_by_seq[m["seq"]] for m in matched)
 
             # --- kidnap: initPosition into another stored room (the wrong map) ...
-            emu = svc.emulators[0]
+            emu = app.state.system.emulators[0]
             room_ref = hist[-1]["room_id"]
             r = await http.post("/api/v1/rooms", json=box_room("hall-b"))
             assert r.status_code == 201, r.text
@@ -134,8 +134,8 @@ async def test_service_visualization_and_init_position(
             assert s["active_room"] == other_ref
 
             # ... then initPosition back into the right room at the vehicle's true pose
-            latest = svc.pipelines[SENSOR].last_good or hist[-1]
-            t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
+            good = svc.pipelines[SENSOR].last_good
+            t = emu.truth_for_stamp(good.sensor_ts_ms if good else int(hist[-1]["sensor_ts_ms"]))
             t_sent = time.monotonic()
             await _send_init(broker.port, t.x, t.y, t.theta, room_ref.split("@")[0], "kid-2")
 
@@ -147,7 +147,7 @@ async def test_service_visualization_and_init_position(
                 return math.hypot(m["x"] - tr.x, m["y"] - tr.y) < 0.15
 
             await wait_for(relocated, 15)
-            st = svc.mqtt.status()
+            st = svc.outputs["mqtt"].bridge.status()
             assert st["init_positions"] == 2 and st["init_failures"] == 0
             # and MQTT tells the controller the same: the right map, initialized
             await col.wait_for(
@@ -185,7 +185,7 @@ async def test_service_with_unreachable_broker_keeps_serving(tmp_path, caplog) -
     ):
         svc = app.state.service
         await wait_for(
-            lambda: svc.mqtt is not None and svc.mqtt.status()["connect_failures"] >= 2, 30
+            lambda: svc.outputs["mqtt"].bridge.status()["connect_failures"] >= 2, 30
         )
 
         async def posing() -> bool:

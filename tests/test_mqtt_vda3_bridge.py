@@ -13,9 +13,10 @@ import jsonschema
 from tests.helpers import mqtt as mqtt_helpers
 from tests.helpers.mqtt import Broker, Collector, wait_retained
 
+from roompose.core.types import PoseStatus
 from roompose.mqtt.bridge import MqttBridge
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus, PoseMessage
 
 broker = mqtt_helpers.broker
 
@@ -29,23 +30,23 @@ POS = {"fl-07": "agvPosition", "fl-08": "mobileRobotPosition"}
 FLAG = {"fl-07": "positionInitialized", "fl-08": "localized"}
 
 
-def _pose(sensor: str, seq: int, status: str) -> dict[str, Any]:
+def _pose(sensor: str, seq: int, status: PoseStatus) -> PoseMessage:
     have = status != "lost"
-    return {
-        "sensor": sensor,
-        "seq": seq,
-        "stamp": f"2026-12-15T08:00:{seq // 8 % 60:02d}.{seq % 8 * 125:03d}Z",
-        "sensor_ts_ms": seq * 125,
-        "x": 1.0 + 0.01 * seq if have else None,
-        "y": 2.0 if have else None,
-        "theta": 0.5 if have else None,
-        "covariance": [[1e-4, 0, 0], [0, 1e-4, 0], [0, 0, 1e-5]] if have else None,
-        "quality": 0.9 if status == "tracking" else 0.1,
-        "status": status,
-        "room_id": "hall-a@2",
-        "matched_ratio": 0.8,
-        "latency_ms": 2.0,
-    }
+    return PoseMessage(
+        sensor=sensor,
+        seq=seq,
+        stamp=f"2026-12-15T08:00:{seq // 8 % 60:02d}.{seq % 8 * 125:03d}Z",
+        sensor_ts_ms=seq * 125,
+        x=1.0 + 0.01 * seq if have else None,
+        y=2.0 if have else None,
+        theta=0.5 if have else None,
+        covariance=((1e-4, 0, 0), (0, 1e-4, 0), (0, 0, 1e-5)) if have else None,
+        quality=0.9 if status == "tracking" else 0.1,
+        status=status,
+        room_id="hall-a@2",
+        matched_ratio=0.8,
+        latency_ms=2.0,
+    )
 
 
 def _has_error(st: dict[str, Any]) -> bool:

@@ -189,7 +189,7 @@ async def vehicle(
             ):
                 svc = app.state.service
                 fleet = Fleet(broker.port, version, base, col, val)
-                await wait_for(lambda: svc.mqtt is not None and svc.mqtt.status()["connected"], 30)
+                await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["connected"], 30)
                 yield svc, http, fleet, col, emu, maps_url
                 # every message on the vehicle's topics meets the official schema
                 for _, topic, raw, _retain in col.messages:
@@ -290,7 +290,8 @@ async def test_map_lifecycle_and_initialize_position(
         assert _maps(st)[("hall-b", "1")] == "ENABLED" and _maps(st)[("paper", "1")] == "DISABLED"
         assert st["lastNodeId"] == "n1"
         latest = svc.pipelines["fl-07"].latest
-        t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
+        assert latest is not None
+        t = emu.truth_for_stamp(latest.sensor_ts_ms)
         n_vis = len(col.json_on(f"{base}/visualization"))
         st = await fleet.run(_act(v["init"], "i2", x=t.x, y=t.y, theta=t.theta, mapId="paper",
                                   lastNodeId="n2"))
@@ -313,7 +314,7 @@ async def test_map_lifecycle_and_initialize_position(
         st = await fleet.run(_act("deleteMap", "x3", mapId="hall-b", mapVersion="1"))
         assert fleet.status_of(st, "x3")["actionStatus"] == "FAILED"
         assert _errors(st) == ["UNKNOWN_MAP_ID"]
-        assert svc.mqtt.status()["map_failures"] == len(cases) + 3
+        assert svc.outputs["mqtt"].bridge.status()["map_failures"] == len(cases) + 3
 
         assert {tp.rsplit("/", 1)[1] for _, tp, _, _ in col.messages} >= {
             "state", "visualization", "connection", "instantActions"
@@ -364,7 +365,8 @@ async def test_lost_gives_fatal_localization_error_and_back(
         # --- back: the right map, at the true pose, in one message (the initialization names
         # the map, so it runs after the enable; the download of a third map first delays both)
         latest = svc.pipelines["fl-07"].latest
-        t = emu.truth_for_stamp(int(latest["sensor_ts_ms"]))
+        assert latest is not None
+        t = emu.truth_for_stamp(latest.sensor_ts_ms)
         await fleet.send(
             _act("downloadMap", "d9", mapId="paper-copy", mapVersion="1",
                  mapDownloadLink=f"{maps_url}/paper.json"),

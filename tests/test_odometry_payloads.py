@@ -13,7 +13,7 @@ import yaml
 from roompose.mqtt.bridge import MqttBridge
 from roompose.mqtt.config import MqttSettings
 from roompose.odomsg import OdometryInput, describe_error, parse_odometry_json
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus
 
 DOC = yaml.safe_load(
     (Path(__file__).resolve().parents[1] / "openapi" / "asyncapi.yaml").read_text()

@@ -11,7 +11,7 @@ import time
 import pytest
 from tests.helpers.service import wait_for
 
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import ActiveRoom, Frame, SensorPipeline
 from roompose.runtime.ring import Ring, RingClosed
@@ -85,7 +85,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
             stamps = [m["sensor_ts_ms"] for m in p.history_messages()]
             assert stamps == [f.scan.stamp_ms for f in frames[p.id]], "frames must stay in order"
             assert [m["seq"] for m in p.history_messages()] == list(range(1, 13))
-            assert p.latest is not None and p.latest["room_id"] == "paper@1"
+            assert p.latest is not None and p.latest.room_id == "paper@1"
         assert bus.published == 48 and sub.replaced > 0  # nobody read: latest-value only
 
         # A burst into a small ring: the oldest are dropped and counted, the newest localized.

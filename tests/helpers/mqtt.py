@@ -330,8 +330,7 @@ async def bridge_main(url: str, spec: str) -> None:
     from roompose.core.types import Pose2D, PoseEstimate
     from roompose.mqtt.bridge import MqttBridge
     from roompose.mqtt.config import MqttSettings, Vda5050Identity
-    from roompose.posemsg import pose_message
-    from roompose.runtime.bus import PoseBus
+    from roompose.poses import PoseBus, pose_message
 
     sensors = dict(item.split(":", 1) for item in spec.split(","))
     bus = PoseBus()

@@ -117,13 +117,15 @@ async def wait_for(pred: Any, timeout: float = 20.0, interval: float = 0.05) -> 
 async def running_server(settings: Any, **app_kwargs: Any) -> AsyncIterator[tuple[str, Any]]:
     """The app under a real uvicorn server on a loopback port, in this event loop.
 
-    Yields (base_url, app); the lifespan (service start/stop) runs exactly as in production.
+    Yields (base_url, app); the lifespan enters ``roompose serve``'s composition exactly as in
+    production (``app.state.system`` is the running system, ``app.state.service`` its service).
     """
     import uvicorn
 
     from roompose.api.app import create_app
+    from roompose.commands.serve import compose
 
-    app = create_app(settings, **app_kwargs)
+    app = create_app(settings, running=lambda: compose(settings, **app_kwargs))
     sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     sock.bind(("127.0.0.1", 0))
     port = sock.getsockname()[1]

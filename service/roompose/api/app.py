@@ -1,19 +1,21 @@
 """FastAPI app factory: lifespan (one TaskGroup for every task), errors as JSON, limits, CORS.
 
-``create_app(settings)`` builds the app without starting anything; the lifespan starts the
-:class:`roompose.runtime.service.Service` and stops it on shutdown.
+``create_app(settings, running=...)`` builds the app without starting anything. ``running``
+is the composition (``roompose serve``'s ``compose``): the lifespan enters it, which starts
+the :class:`roompose.runtime.service.Service` and its other inputs and outputs in the
+TaskGroup the composition owns, and leaves it on shutdown. Without it (the OpenAPI dump) the
+app serves no service and every service route answers 503.
 """
 
 from __future__ import annotations
 
-import asyncio
 import json
 import logging
 import time
-from collections.abc import AsyncIterator
-from contextlib import asynccontextmanager
+from collections.abc import AsyncIterator, Callable
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 from fastapi import FastAPI, Request
 from fastapi.exceptions import RequestValidationError
@@ -32,7 +34,7 @@ from roompose.errors import (
     RoomposeError,
     RoomValidationError,
 )
-from roompose.runtime.service import Service, SourceFactory, sensor_client_factory
+from roompose.runtime.service import Service
 from roompose.settings import Settings
 
 log = logging.getLogger("roompose.api")
@@ -147,7 +149,11 @@ class PosesFastPath:
             return
         key = (svc.bus.published, int(time.monotonic() * 20))
         if key != self._key:
-            out = [m for m in (p.current_pose() for p in svc.pipelines.values()) if m is not None]
+            out = [
+                m.to_json()
+                for m in (p.current_pose() for p in svc.pipelines.values())
+                if m is not None
+            ]
             self._body = json.dumps(out, separators=(",", ":")).encode()
             self._key = key
         await send(
@@ -163,23 +169,29 @@ class PosesFastPath:
         await send({"type": "http.response.body", "body": self._body})
 
 
-def create_app(
-    settings: Settings | None = None,
-    *,
-    source_factory: SourceFactory | None = sensor_client_factory,
-) -> FastAPI:
+class Running(Protocol):
+    """What the composition hands the HTTP adapter: the running service."""
+
+    @property
+    def service(self) -> Service: ...
+
+
+#: Enters the composition (starts everything) and leaves it (stops everything).
+Composition = Callable[[], AbstractAsyncContextManager[Running]]
+
+
+def create_app(settings: Settings | None = None, *, running: Composition | None = None) -> FastAPI:
     settings = settings or Settings()
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        svc = Service(settings, source_factory=source_factory)
-        app.state.service = svc
-        async with asyncio.TaskGroup() as tg:
-            await svc.start(tg)
-            try:
-                yield
-            finally:
-                await svc.stop()
+        if running is None:
+            yield
+            return
+        async with running() as system:
+            app.state.system = system
+            app.state.service = system.service
+            yield
 
     app = FastAPI(
         title="roompose",
@@ -197,6 +209,7 @@ def create_app(
     )
     app.state.settings = settings
     app.state.service = None
+    app.state.system = None
 
     @app.exception_handler(RoomValidationError)
     async def _room_invalid(_: Request, exc: RoomValidationError) -> JSONResponse:

@@ -24,7 +24,9 @@ async def livez() -> Health:
 )
 async def readyz(request: Request) -> JSONResponse:
     svc = request.app.state.service
-    body = {"ready": False, "sensors": {}, "mqtt": None} if svc is None else svc.readiness()
+    # ``mqtt`` is null when no MQTT output is composed (the documented Readiness shape)
+    body = {"ready": False, "sensors": {}} if svc is None else svc.readiness()
+    body.setdefault("mqtt", None)
     return JSONResponse(body, status_code=200 if body["ready"] else 503)
 
 

@@ -7,7 +7,6 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PoseStatusName = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
 
 
@@ -17,36 +16,6 @@ class ErrorOut(BaseModel):
     path: str | None = Field(
         default=None, description="JSON path of the offending value (room validation)."
     )
-
-
-class DeviceOut(BaseModel):
-    x: float | None
-    y: float | None
-    theta: float | None
-    reflectors_used: int | None = None
-
-
-class PoseMessage(BaseModel):
-    """The pose message of design.md (also on the WebSocket and MQTT)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    sensor: str
-    seq: int
-    stamp: str = Field(description="UTC ISO 8601 with `Z`: the instant of the scan's start.")
-    sensor_ts_ms: int = Field(description="Device clock (ms) of the scan's first beam.")
-    x: float | None = Field(description="Vehicle x in the room frame (m).")
-    y: float | None = Field(description="Vehicle y in the room frame (m).")
-    theta: float | None = Field(description="Vehicle heading (rad, (-pi, pi]).")
-    covariance: list[list[float | None]] | None = Field(
-        description="3x3 covariance over (x, y, theta), SI units."
-    )
-    quality: float
-    status: PoseStatusName
-    room_id: str | None = Field(description="Active room as `ID@VERSION`.")
-    matched_ratio: float
-    latency_ms: float | None = Field(description="Telegram received to pose on the bus (ms).")
-    device: DeviceOut | None = None
 
 
 class OdometryStatusOut(BaseModel):

@@ -17,12 +17,12 @@ from roompose.api.schemas import (
     ErrorOut,
     InitialPoseIn,
     InitialPoseOut,
-    PoseMessage,
     RoomActivateIn,
     SensorOut,
 )
 from roompose.errors import InputError
 from roompose.odomsg import OdometryIn, OdometryOut
+from roompose.poses import PoseMessage
 from roompose.runtime.service import Service
 
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
@@ -32,7 +32,7 @@ _404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut, "description":
 
 
 def _json(body: Any) -> Response:
-    # Poses are plain JSON-ready dicts already: skip response-model validation on the hot path.
+    # Built from the typed values directly: skip response-model validation on the hot path.
     return Response(json.dumps(body, separators=(",", ":")), media_type="application/json")
 
 
@@ -54,7 +54,7 @@ async def latest_poses(svc: Svc) -> Response:
     for p in svc.pipelines.values():
         m = p.current_pose()
         if m is not None:
-            out.append(m)
+            out.append(m.to_json())
     return _json(out)
 
 
@@ -68,7 +68,7 @@ async def latest_pose(sensor_id: SensorId, svc: Svc) -> Response:
     m = svc.pipeline(sensor_id).current_pose()
     if m is None:
         raise HTTPException(404, f"sensor {sensor_id!r} has no pose yet")
-    return _json(m)
+    return _json(m.to_json())
 
 
 _PAGE_HEADERS: dict[str, Any] = {

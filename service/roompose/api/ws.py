@@ -37,7 +37,7 @@ async def pose_stream(
 
     async def pump() -> None:
         async for msg in sub:
-            await ws.send_text(json.dumps(msg, separators=(",", ":")))
+            await ws.send_text(json.dumps(msg.to_json(), separators=(",", ":")))
 
     async def drain() -> None:
         # Reading notices the client going away; anything it sends is ignored.
@@ -51,7 +51,7 @@ async def pose_stream(
             if sensor is None or p.id == sensor:
                 m = p.current_pose()
                 if m is not None:
-                    await ws.send_text(json.dumps(m, separators=(",", ":")))
+                    await ws.send_text(json.dumps(m.to_json(), separators=(",", ":")))
         tasks = [asyncio.create_task(pump()), asyncio.create_task(drain())]
         _done, pending = await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
         for t in pending:

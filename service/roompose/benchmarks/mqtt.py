@@ -75,8 +75,7 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
     from roompose.core.types import Pose2D, PoseEstimate
     from roompose.mqtt.bridge import MqttBridge
     from roompose.mqtt.config import MqttSettings, Vda5050Identity
-    from roompose.posemsg import pose_message
-    from roompose.runtime.bus import PoseBus
+    from roompose.poses import PoseBus, pose_message
 
     sensors = [f"s{i:02d}" for i in range(SENSORS)]
     serial_of = {s: f"SN-{s}" for s in sensors}
@@ -144,7 +143,7 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
                 est, sensor=s, seq=k, stamp=base_wall + k * period + i * 1e-3, room_id="bench@1"
             )
             if k >= WARMUP_TICKS:
-                sent_at[(s, msg["stamp"])] = time.monotonic()
+                sent_at[(s, msg.stamp)] = time.monotonic()
                 offered += 2
             bus.publish(msg)
     elapsed_offer = time.monotonic() - measured_from

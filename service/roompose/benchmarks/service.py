@@ -138,6 +138,7 @@ async def _run_level(
     import uvicorn
 
     from roompose.api.app import create_app
+    from roompose.commands.serve import compose
     from roompose.settings import DatabaseSettings, PipelineSettings, SensorSettings, Settings
     from roompose.sim import builtin_doc
     from roompose.store import RoomStore
@@ -157,7 +158,7 @@ async def _run_level(
             ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0"))
         ),
     )
-    app = create_app(settings)
+    app = create_app(settings, running=lambda: compose(settings))
     port = _free_port()
     cfg = uvicorn.Config(app, host="127.0.0.1", port=port, log_level="error", access_log=False,
                          lifespan="on")

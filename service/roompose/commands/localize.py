@@ -11,13 +11,13 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TextIO
 
 from roompose.commands.progress import Progress
 from roompose.core.methods import METHODS, make_localizer
 from roompose.core.room import Room, parse_room
 from roompose.errors import InputError
-from roompose.posemsg import pose_message
+from roompose.poses import pose_message
 
 HELP = "localize every frame of a recording against a room"
 
@@ -95,11 +95,11 @@ def run(args: argparse.Namespace) -> int:
             t0 = time.perf_counter()
             est = loc.update(scan) if odom is None else loc.update(scan, odom=odom)
             latency = 1000.0 * (time.perf_counter() - t0)
-            msg: dict[str, Any] = pose_message(
+            msg = pose_message(
                 est, sensor=args.sensor, seq=seq, stamp=scan.stamp_ms / 1000.0,
                 room_id=room.name, latency_ms=latency, device=scan.device_pose,
             )
-            out.write(json.dumps(msg, separators=(",", ":")) + "\n")
+            out.write(json.dumps(msg.to_json(), separators=(",", ":")) + "\n")
             n += 1
             counts[est.status] = counts.get(est.status, 0) + 1
             progress.update(_progress_line(n, progress.elapsed(), counts))

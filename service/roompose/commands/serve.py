@@ -1,5 +1,9 @@
 """``roompose serve [--config FILE]``: the localization service (HTTP, WebSocket, MQTT).
 
+This is the composition root: :func:`compose` builds the service, its inputs (sensor
+sessions, the demo emulator) and its outputs (MQTT) and runs them in one TaskGroup it owns;
+the HTTP adapter enters it from its lifespan. Adding an input or output is one line here.
+
 With no config file and no sensors configured it runs the embedded demo: the built-in emulated
 NAV-350 driving through the paper's hall (served on a loopback port and read through a real
 sensor session), the hall's room pre-loaded, SQLite under ./data, HTTP on 127.0.0.1:8350.
@@ -9,13 +13,19 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import ipaddress
 import logging
 import os
 import socket
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
 
 from roompose.errors import ConfigError, RoomposeError
-from roompose.settings import Settings, load_settings
+from roompose.runtime.emulator import NavEmulator
+from roompose.runtime.ports import Output
+from roompose.runtime.service import SeedRoom, Service, SourceFactory, sensor_client_factory
+from roompose.settings import SensorSettings, Settings, load_settings
 
 HELP = "run the localization service (HTTP, WebSocket, MQTT)"
 log = logging.getLogger("roompose.serve")
@@ -66,6 +76,81 @@ def is_loopback(host: str) -> bool:
         return ipaddress.ip_address(host.strip("[]")).is_loopback
     except ValueError:
         return False
+
+
+DEMO_SENSOR = "demo"
+DEMO_ROOM = "paper"
+#: Seconds each output gets to stop before the service itself stops.
+OUTPUT_STOP_S = 10.0
+
+
+@dataclass
+class Running:
+    """The composed system while it runs: the service, its outputs, the demo emulators."""
+
+    service: Service
+    outputs: list[Output] = field(default_factory=list)
+    emulators: list[NavEmulator] = field(default_factory=list)
+
+
+def outputs_for(settings: Settings, svc: Service) -> list[Output]:
+    """The configured outputs (a ROS 2 or OPC UA output is one more line here)."""
+    outs: list[Output] = []
+    if settings.mqtt is not None:
+        from roompose.mqtt.output import MqttOutput
+
+        outs.append(MqttOutput(settings.mqtt, svc))
+    return outs
+
+
+async def _start_demo(stack: contextlib.AsyncExitStack) -> tuple[NavEmulator, SensorSettings, SeedRoom]:
+    """The built-in emulated NAV-350 driving through the paper's hall, on loopback TCP."""
+    from roompose.sim import DriveTrajectory, builtin_doc, builtin_room
+
+    room = builtin_room(DEMO_ROOM)
+    emu = NavEmulator(room, DriveTrajectory.through_room(room), seed=7)
+    host, port = await emu.start("127.0.0.1", 0)
+
+    async def stop() -> None:
+        with contextlib.suppress(Exception):
+            await asyncio.wait_for(emu.stop(), 5)
+
+    stack.push_async_callback(stop)
+    cfg = SensorSettings(id=DEMO_SENSOR, host=host, port=port, dialect="auto")
+    return emu, cfg, SeedRoom(DEMO_SENSOR, DEMO_ROOM, builtin_doc(DEMO_ROOM))
+
+
+@contextlib.asynccontextmanager
+async def compose(
+    settings: Settings, *, source_factory: SourceFactory | None = sensor_client_factory
+) -> AsyncIterator[Running]:
+    """Start the service with its inputs and outputs in one TaskGroup; stop them on exit
+    (outputs first, then the service: sensors to standby, workers and store closed)."""
+    async with contextlib.AsyncExitStack() as stack:
+        emulators: list[NavEmulator] = []
+        seeds: list[SeedRoom] = []
+        if not settings.sensors and settings.emulate:
+            emu, cfg, seed = await _start_demo(stack)
+            emulators.append(emu)
+            seeds.append(seed)
+            settings = settings.model_copy(update={"sensors": [cfg]})
+        svc = Service(settings, source_factory=source_factory, seed_rooms=seeds)
+        async with asyncio.TaskGroup() as tg:
+            await svc.start(tg)
+            outputs = outputs_for(settings, svc)
+            tasks: list[asyncio.Task[None]] = []
+            try:
+                for out in outputs:
+                    svc.add_output(out)
+                    await out.start()
+                    tasks.append(tg.create_task(out.run(), name=f"output:{out.name}"))
+                yield Running(svc, outputs, emulators)
+            finally:
+                for t in tasks:
+                    t.cancel()
+                if tasks:
+                    await asyncio.wait(tasks, timeout=OUTPUT_STOP_S)
+                await svc.stop()
 
 
 class StartupError(RoomposeError):
@@ -149,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
         raise
     if not settings.sensors and not settings.emulate:
         log.warning("no sensors configured and emulate is off: serving rooms and surveys only")
-    app = create_app(settings)
+    app = create_app(settings, running=lambda: compose(settings))
     port = sock.getsockname()[1]
     log.info("roompose on http://%s:%d/", settings.http.host, port)
     config = uvicorn.Config(

@@ -24,7 +24,6 @@ import math
 import random
 import ssl
 import time
-from collections import OrderedDict
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -39,7 +38,7 @@ from roompose.mqtt.initresults import InitResult, InitWatch
 from roompose.mqtt.mapactions import MapActionRunner, MapHandler
 from roompose.mqtt.vda import VdaVehicle
 from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
-from roompose.runtime.bus import PoseBus
+from roompose.poses import Mailbox, PoseBus, Subscription
 
 log = logging.getLogger("roompose.mqtt")
 
@@ -69,45 +68,6 @@ class _Out:
     ref_state_topic: str | None = None
     #: the topic when the outbox key is not the topic (a message that must not be superseded)
     topic: str | None = None
-
-
-class _Outbox:
-    """Bounded, latest value per topic, oldest-first draining."""
-
-    def __init__(self, maxlen: int) -> None:
-        self._items: OrderedDict[str, _Out] = OrderedDict()
-        self._maxlen = maxlen
-        self._event = asyncio.Event()
-        self.dropped = 0
-
-    def put(self, topic: str, out: _Out) -> None:
-        if topic in self._items:
-            # A newer value supersedes the unsent one: that one is dropped.
-            del self._items[topic]
-            self.dropped += 1
-        elif len(self._items) >= self._maxlen:
-            self._items.popitem(last=False)
-            self.dropped += 1
-        self._items[topic] = out
-        self._event.set()
-
-    def put_back(self, topic: str, out: _Out) -> None:
-        """Return an unsent message to the front unless a newer one has arrived."""
-        if topic in self._items:
-            self.dropped += 1
-            return
-        self._items[topic] = out
-        self._items.move_to_end(topic, last=False)
-        self._event.set()
-
-    async def get(self) -> tuple[str, _Out]:
-        while not self._items:
-            self._event.clear()
-            await self._event.wait()
-        return self._items.popitem(last=False)
-
-    def __len__(self) -> int:
-        return len(self._items)
 
 
 def _describe(exc: BaseException) -> str:
@@ -182,7 +142,8 @@ class MqttBridge:
         self.odometry_malformed = 0
         self._odometry_error_logged = -math.inf
         self._clock = clock
-        self._outbox = _Outbox(settings.queue_size)
+        #: latest value per topic, oldest first; a newer message supersedes an unsent one
+        self._outbox: Mailbox[str, _Out] = Mailbox(settings.queue_size)
         self._header_ids: dict[str, int] = {}
         self._last_vis: dict[str, float] = {}
         self._last_state: dict[str, float] = {}
@@ -206,7 +167,7 @@ class MqttBridge:
         self._init_bucket: dict[str, tuple[float, float]] = {}
         self.received = 0
         self._logged: dict[str, tuple[str, float]] = {}
-        self._sub: Any = None
+        self._sub: Subscription | None = None
         self.payload_errors = 0
         self._payload_error_logged = -math.inf
 
@@ -267,10 +228,11 @@ class MqttBridge:
 
     # --- pose bus → outbox ------------------------------------------------------------
 
-    async def _consume(self, sub: Any) -> None:
+    async def _consume(self, sub: Subscription) -> None:
         async for msg in sub:
             try:
-                self._enqueue_pose(msg)
+                # the MQTT payloads are built from the wire form, as the pose topic sends it
+                self._enqueue_pose(msg.to_json())
             except Exception:  # a bad message must not stop the bridge (nor flood the log)
                 self.payload_errors += 1
                 now = time.monotonic()

@@ -1,7 +1,7 @@
 """Prometheus metrics of one service instance (its own registry, so apps in tests don't clash).
 
 Histograms are observed as poses are produced; counters that other objects already keep
-(sensor reconnects, ring drops, MQTT) are read at scrape time by a collector, so there is one
+(sensor reconnects, ring drops, each output's) are read at scrape time by a collector, so there is one
 source of truth for each number.
 """
 
@@ -13,6 +13,8 @@ from typing import Any
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
+
+from roompose.runtime.ports import OutputStatus
 
 LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 
@@ -64,14 +66,14 @@ class _LiveCollector(Collector):
         restarts = CounterMetricFamily("roompose_worker_restarts", "Worker processes restarted")
         restarts.add_metric([], float(snap.get("worker_restarts", 0)))
         yield restarts
-        mqtt = snap.get("mqtt")
-        if mqtt:
-            up = GaugeMetricFamily("roompose_mqtt_connected", "1 while connected to the broker")
-            up.add_metric([], 1.0 if mqtt.get("connected") else 0.0)
+        outputs: dict[str, OutputStatus] = snap.get("outputs", {})
+        for name, st in outputs.items():
+            up = GaugeMetricFamily(f"roompose_{name}_connected", f"1 while the {name} output is up")
+            up.add_metric([], 1.0 if st.connected else 0.0)
             yield up
-            for key in ("published", "dropped", "reconnects", "publish_errors"):
-                c = CounterMetricFamily(f"roompose_mqtt_{key}", f"MQTT bridge: {key}")
-                c.add_metric([], float(mqtt.get(key, 0) or 0))
+            for key, value in st.counters.items():
+                c = CounterMetricFamily(f"roompose_{name}_{key}", f"{name} output: {key}")
+                c.add_metric([], float(value))
                 yield c
 
 

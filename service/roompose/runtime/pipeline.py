@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import secrets
 import time
 from collections import deque
@@ -29,9 +28,8 @@ from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.posemsg import pose_message
+from roompose.poses import PoseBus, PoseMessage, iso_utc, pose_message
 from roompose.runtime import workers as W
-from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.ring import Ring, RingClosed
 from roompose.runtime.speedfeed import SpeedFeed
@@ -166,9 +164,9 @@ class SensorPipeline:
         #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency)
         #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
-        self.latest: dict[str, Any] | None = None
+        self.latest: PoseMessage | None = None
         self.latest_mono = 0.0
-        self.last_good: dict[str, Any] | None = None
+        self.last_good: PoseMessage | None = None
         self.room: ActiveRoom | None = None
         self.counters = PipelineCounters()
         self.seq = 0
@@ -345,7 +343,7 @@ class SensorPipeline:
         self.latest = msg
         self.latest_mono = time.monotonic()
         self.history.append(
-            (self.seq, msg["stamp"], json.dumps(msg, separators=(",", ":")).encode())
+            (self.seq, msg.stamp, json.dumps(msg.to_json(), separators=(",", ":")).encode())
         )
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
@@ -359,12 +357,12 @@ class SensorPipeline:
 
     # --- views ---------------------------------------------------------------------------
 
-    def current_pose(self) -> dict[str, Any] | None:
+    def current_pose(self) -> PoseMessage | None:
         """The latest pose; marked ``stale`` once it is older than ``stale_after_s``."""
         if self.latest is None:
             return None
         if time.monotonic() - self.latest_mono > self.opts.stale_after_s:
-            return {**self.latest, "status": "stale"}
+            return self.latest.with_status("stale")
         return self.latest
 
     def poses_page(
@@ -392,7 +390,7 @@ class SensorPipeline:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
             try:
-                iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+                iso = iso_utc(since)
             except OverflowError:
                 # 0001-01-01T00:00+14:00 (or 9999-12-31T23:59-14:00) has no UTC datetime: it is
                 # before (after) every stamp, so the answer is everything (nothing).
@@ -451,7 +449,7 @@ class SensorPipeline:
             "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
             "active_room": self.room.ref if self.room else None,
             "resumed_from": list(self.resumed_from) if self.resumed_from else None,
-            "status": latest["status"] if latest else None,
+            "status": latest.status if latest else None,
             "poses_by_status": dict(self.counters.by_status),
             "odometry": self.odom_counters.as_dict(),
             "last_pose_age_s": (
@@ -507,13 +505,3 @@ def parse_cursor(text: str) -> tuple[str, int]:
     if not dot or not epoch or not seq.isdigit() or len(seq) > 18:
         raise InputError(f"after: {text!r} is not a cursor from a previous page")
     return epoch, int(seq)
-
-
-def finite_pose(msg: dict[str, Any] | None) -> tuple[float, float, float] | None:
-    if msg is None:
-        return None
-    vals = (msg.get("x"), msg.get("y"), msg.get("theta"))
-    if any(v is None or not math.isfinite(v) for v in vals):
-        return None
-    return (float(vals[0]), float(vals[1]), float(vals[2]))  # type: ignore[arg-type]
-

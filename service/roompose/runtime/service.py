@@ -1,9 +1,13 @@
-"""The service object: store, worker pool, sensor pipelines, surveys, MQTT — one TaskGroup.
+"""The service object: store, worker pool, sensor pipelines, surveys — and the control port.
 
-:meth:`Service.start` is called by the FastAPI lifespan with the lifespan's TaskGroup; every
-long-running task (sensor sessions, processing loops, the pose saver, the MQTT bridge) is
-created in it. :meth:`Service.stop` cancels them in order (sensors first, so they go to
-standby), then closes the workers and the store; nothing waits unbounded.
+:meth:`Service.start` is called by the composition (``roompose serve``) with the TaskGroup it
+owns; every long-running task of the service (sensor sessions, processing loops, the pose
+saver) is created in it. :meth:`Service.stop` cancels them (sensors go to standby), then
+closes the workers and the store; nothing waits unbounded.
+
+The service knows no adapter: inputs call its :class:`~roompose.runtime.ports.ControlPort`
+methods, outputs are registered with :meth:`Service.add_output` and asked for their status
+generically by :meth:`readiness` and :meth:`snapshot`.
 """
 
 from __future__ import annotations
@@ -11,15 +15,15 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import (
     RESUME_SIGMA_THETA,
@@ -27,8 +31,8 @@ from roompose.runtime.pipeline import (
     ActiveRoom,
     FrameSource,
     SensorPipeline,
-    finite_pose,
 )
+from roompose.runtime.ports import Output, SensorHealth
 from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
 from roompose.settings import SensorSettings, Settings
@@ -36,8 +40,6 @@ from roompose.store import RoomStore, split_room_ref
 
 log = logging.getLogger("roompose.service")
 
-DEMO_SENSOR = "demo"
-DEMO_ROOM = "paper"
 SourceFactory = Callable[[SensorSettings, Callable[[Any], None]], FrameSource]
 
 
@@ -53,15 +55,28 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
     return client
 
 
+@dataclass(frozen=True, slots=True)
+class SeedRoom:
+    """A room document stored (if absent) at start and forced active for ``sensor``
+    (the built-in demo's hall)."""
+
+    sensor: str
+    room_id: str
+    document: dict[str, Any]
+    source: str = "builtin"
+
+
 class Service:
     def __init__(
         self,
         settings: Settings,
         *,
         source_factory: SourceFactory | None = sensor_client_factory,
+        seed_rooms: Sequence[SeedRoom] = (),
     ) -> None:
         self.settings = settings
         self.source_factory = source_factory
+        self.seed_rooms = tuple(seed_rooms)
         self.store = RoomStore(settings.database.url)
         self.bus = PoseBus()
         self.metrics = Metrics()
@@ -70,14 +85,21 @@ class Service:
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
-        self.mqtt: Any = None
-        self.emulators: list[Any] = []
+        #: the outputs the composition runs beside the service, by name (readiness, metrics)
+        self.outputs: dict[str, Output] = {}
         self.ws_clients = 0
         self.started_mono = time.monotonic()
         self.ready_event = asyncio.Event()
-        self._tasks: list[asyncio.Task[Any]] = []
-        self._mqtt_task: asyncio.Task[Any] | None = None
+        self._tasks: list[asyncio.Task[None]] = []
+        #: the ``seq`` of each sensor's last good pose already saved to the store
+        self._saved_seq: dict[str, int] = {}
         self.metrics.attach(self.snapshot)
+
+    def add_output(self, output: Output) -> None:
+        """Register an output so readiness and metrics include it (the composition runs it)."""
+        if output.name in self.outputs:
+            raise ValueError(f"an output named {output.name!r} is registered already")
+        self.outputs[output.name] = output
 
     # --- start / stop ---------------------------------------------------------------------
 
@@ -87,10 +109,17 @@ class Service:
             await self.store.abandon_open_surveys()
             await self.pool.start()
             sensors = list(self.settings.sensors)
-            demo_room: str | None = None
-            if not sensors and self.settings.emulate:
-                cfg, demo_room = await self._start_demo()
-                sensors = [cfg]
+            forced: dict[str, str] = {}
+            for seed in self.seed_rooms:
+                stored = await self.store.ensure_room(
+                    seed.document, room_id=seed.room_id, source=seed.source
+                )
+                forced[seed.sensor] = stored.ref
+            # a seeded sensor's configured room is the seeded version (mqtt.init_position_rooms)
+            sensors = [
+                c.model_copy(update={"room": forced[c.id]}) if c.id in forced else c
+                for c in sensors
+            ]
             for cfg in sensors:
                 self.pipelines[cfg.id] = SensorPipeline(
                     cfg,
@@ -108,33 +137,15 @@ class Service:
             )
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
-                await self._restore(cfg, demo_room if cfg.id == DEMO_SENSOR else None)
+                await self._restore(cfg, forced.get(cfg.id))
             for p in self.pipelines.values():
                 self._tasks.append(tg.create_task(p.process_forever(), name=f"process:{p.id}"))
                 self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
             self._tasks.append(tg.create_task(self._housekeeping(), name="housekeeping"))
-            if self.settings.mqtt is not None:
-                self._mqtt_task = tg.create_task(self._run_mqtt(), name="mqtt")
         except BaseException:
             await self._close_resources()
             raise
         self.ready_event.set()
-
-    async def _start_demo(self) -> tuple[SensorSettings, str]:
-        """The built-in emulated NAV-350 driving through the paper's hall, on loopback TCP."""
-        from roompose.runtime.emulator import NavEmulator
-        from roompose.sim import DriveTrajectory, builtin_doc, builtin_room
-
-        room = builtin_room(DEMO_ROOM)
-        emu = NavEmulator(room, DriveTrajectory.through_room(room), seed=7)
-        host, port = await emu.start("127.0.0.1", 0)
-        self.emulators.append(emu)
-        stored = await self.store.ensure_room(
-            builtin_doc(DEMO_ROOM), room_id=DEMO_ROOM, source="builtin"
-        )
-        ref = stored.ref
-        cfg = SensorSettings(id=DEMO_SENSOR, host=host, port=port, dialect="auto", room=ref)
-        return cfg, ref
 
     async def _restore(self, cfg: SensorSettings, forced_ref: str | None) -> None:
         """Activate the configured / stored room and resume from the last good pose."""
@@ -166,7 +177,7 @@ class Service:
         """Cancel every task (sensors go to standby in their own cleanup), then close."""
         for p in self.pipelines.values():
             p.close()
-        tasks = [*self._tasks, *([self._mqtt_task] if self._mqtt_task else [])]
+        tasks = list(self._tasks)
         for t in tasks:
             t.cancel()
         if tasks:
@@ -185,9 +196,6 @@ class Service:
         if self.surveys is not None:
             with contextlib.suppress(Exception):
                 await self.surveys.close()
-        for emu in self.emulators:
-            with contextlib.suppress(Exception):
-                await asyncio.wait_for(emu.stop(), 5)
         with contextlib.suppress(Exception):
             await self.pool.close()
         with contextlib.suppress(Exception):
@@ -213,33 +221,16 @@ class Service:
     async def _save_poses(self) -> None:
         for p in self.pipelines.values():
             msg = p.last_good
-            pose = finite_pose(msg)
-            if pose is None or msg is None or getattr(p, "_saved_seq", None) == msg["seq"]:
+            pose = None if msg is None else msg.position()
+            if pose is None or msg is None or self._saved_seq.get(p.id) == msg.seq:
                 continue
             try:
-                await self.store.save_pose(p.id, *pose, msg.get("room_id"), datetime.now(UTC))
-                p._saved_seq = msg["seq"]  # type: ignore[attr-defined]
+                await self.store.save_pose(p.id, *pose, msg.room_id, datetime.now(UTC))
+                self._saved_seq[p.id] = msg.seq
             except Exception:
                 log.exception("sensor %s: could not save the last good pose", p.id)
 
-    async def _run_mqtt(self) -> None:
-        from roompose.mqtt.bridge import MqttBridge
-        from roompose.runtime.mapdist import MapDistribution
-
-        assert self.settings.mqtt is not None
-        self.mqtt = MqttBridge(
-            self.settings.mqtt,
-            self.bus,
-            {p.id: p.cfg.vda5050 for p in self.pipelines.values()},
-            on_init_position=self._mqtt_init_position,
-            room_id_for=self._room_ref,
-            on_odometry=self.feed_odometry,
-            maps=MapDistribution(self),
-            sensor_health=self.sensor_health,
-        )
-        await self.mqtt.run()
-
-    def sensor_health(self, sensor: str) -> str:
+    def sensor_health(self, sensor: str) -> SensorHealth:
         """``online`` / ``stale`` (connected, no pose for ``stale_after_s``) / ``offline``
         (no device session). ``online`` until the sensor's first pose: nothing to retract."""
         p = self.pipelines.get(sensor)
@@ -251,34 +242,7 @@ class Service:
             return "stale"
         return "online"
 
-    def _room_ref(self, sensor: str) -> str | None:
-        p = self.pipelines.get(sensor)
-        return p.room.ref if p is not None and p.room is not None else None
-
-    async def _mqtt_init_position(self, sensor: str, init: Any) -> None:
-        x, y, theta = float(init.x), float(init.y), float(init.theta)
-        # The limits of POST /sensors/{id}/initial-pose: MQTT is not a way around them.
-        if not all(math.isfinite(v) for v in (x, y, theta)) or max(abs(x), abs(y)) > 1000:
-            raise InputError("initPosition x and y must be finite and within ±1000 m")
-        if abs(theta) > 100:
-            raise InputError("initPosition theta must be within ±100 rad")
-        map_id = getattr(init, "map_id", None) or getattr(init, "mapId", None)
-        if map_id:
-            p = self.pipelines.get(sensor)
-            if p is not None and (p.room is None or map_id not in (p.room.ref, p.room.room_id)):
-                mqtt = self.settings.mqtt
-                if mqtt is not None and mqtt.init_position_rooms == "configured":
-                    allowed = p.cfg.room
-                    if not allowed or str(map_id) not in (allowed, split_room_ref(allowed)[0]):
-                        raise InputError(
-                            f"initPosition may not switch {sensor} to {map_id!r}: "
-                            "mqtt.init_position_rooms is 'configured' "
-                            f"(its configured room is {allowed or 'none'})"
-                        )
-                await self.activate_room(sensor, str(map_id))
-        await self.set_initial_pose(sensor, x, y, theta)
-
-    # --- operations used by the API and MQTT ---------------------------------------------
+    # --- the control port (runtime.ports.ControlPort), used by every input --------------
 
     def pipeline(self, sensor: str) -> SensorPipeline:
         p = self.pipelines.get(sensor)
@@ -311,12 +275,16 @@ class Service:
         """
         return self.pipeline(sensor).feed_odometry(samples)
 
+    def active_room(self, sensor: str) -> str | None:
+        p = self.pipelines.get(sensor)
+        return p.room.ref if p is not None and p.room is not None else None
+
     def snapshot(self) -> dict[str, Any]:
         return {
             "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
             "ws_clients": self.ws_clients,
             "worker_restarts": self.pool.restarts,
-            "mqtt": self.mqtt.status() if self.mqtt is not None else None,
+            "outputs": {name: out.status() for name, out in self.outputs.items()},
         }
 
     def readiness(self) -> dict[str, Any]:
@@ -328,9 +296,10 @@ class Service:
             ok = ok and r
         store = {"ready": self.store.healthy, "reason": self.store.health_reason}
         ok = ok and self.store.healthy
-        mqtt = None
-        if self.settings.mqtt is not None:
-            st = self.mqtt.status() if self.mqtt is not None else {"connected": False}
-            mqtt = {"connected": bool(st.get("connected")), "last_error": st.get("last_error")}
-            ok = ok and bool(mqtt["connected"])
-        return {"ready": ok, "sensors": checks, "mqtt": mqtt, "store": store}
+        body: dict[str, Any] = {"ready": ok, "sensors": checks, "store": store}
+        for name, out in self.outputs.items():
+            st = out.status()
+            body[name] = {"connected": st.connected, "last_error": st.last_error}
+            ok = ok and st.connected
+        body["ready"] = ok
+        return body

@@ -6,50 +6,47 @@ most the newest message per sensor, and an older unread one is replaced (and cou
 
 from __future__ import annotations
 
-import asyncio
 from collections.abc import AsyncIterator
-from typing import Any
+
+from roompose.poses.mailbox import Mailbox, MailboxClosed
+from roompose.poses.message import PoseMessage
 
 
 class Subscription:
-    """Latest-value mailbox. Iterate it to receive messages in publish order per sensor."""
+    """One subscriber's mailbox. Iterate it to receive messages in publish order per sensor."""
 
     def __init__(self, bus: PoseBus, sensor: str | None) -> None:
         self._bus = bus
         self.sensor = sensor
-        self._latest: dict[str, dict[str, Any]] = {}
-        self._event = asyncio.Event()
-        self.replaced = 0
-        self.closed = False
+        self._box: Mailbox[str, PoseMessage] = Mailbox()
 
-    def _offer(self, msg: dict[str, Any]) -> None:
-        key = str(msg.get("sensor"))
-        if self.sensor is not None and key != self.sensor:
-            return
-        if key in self._latest:
-            self.replaced += 1
-        self._latest[key] = msg
-        self._event.set()
+    @property
+    def replaced(self) -> int:
+        return self._box.superseded
 
-    async def get(self) -> dict[str, Any]:
+    @property
+    def closed(self) -> bool:
+        return self._box.closed
+
+    def _offer(self, msg: PoseMessage) -> None:
+        if self.sensor is None or msg.sensor == self.sensor:
+            self._box.put(msg.sensor, msg)
+
+    async def get(self) -> PoseMessage:
         """Wait for and return the oldest pending sensor's newest message."""
-        while not self._latest:
-            if self.closed:
-                raise StopAsyncIteration
-            self._event.clear()
-            await self._event.wait()
-        key = next(iter(self._latest))
-        return self._latest.pop(key)
+        try:
+            return (await self._box.get())[1]
+        except MailboxClosed:
+            raise StopAsyncIteration from None
 
     def close(self) -> None:
-        self.closed = True
         self._bus._unsubscribe(self)
-        self._event.set()
+        self._box.close()
 
-    def __aiter__(self) -> AsyncIterator[dict[str, Any]]:
+    def __aiter__(self) -> AsyncIterator[PoseMessage]:
         return self
 
-    async def __anext__(self) -> dict[str, Any]:
+    async def __anext__(self) -> PoseMessage:
         return await self.get()
 
     def __enter__(self) -> Subscription:
@@ -60,7 +57,7 @@ class Subscription:
 
 
 class PoseBus:
-    """Publish pose messages (dicts, see :mod:`roompose.posemsg`) to any number of subscribers."""
+    """Publish :class:`PoseMessage` values to any number of subscribers."""
 
     def __init__(self) -> None:
         self._subs: list[Subscription] = []
@@ -75,7 +72,7 @@ class PoseBus:
         if sub in self._subs:
             self._subs.remove(sub)
 
-    def publish(self, msg: dict[str, Any]) -> None:
+    def publish(self, msg: PoseMessage) -> None:
         """Non-blocking; call from the event loop thread."""
         self.published += 1
         for sub in list(self._subs):

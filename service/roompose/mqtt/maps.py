@@ -1,4 +1,4 @@
-"""VDA 5050 map distribution on the room store (the bridge's ``MapHandler``).
+"""VDA 5050 map distribution on the room store: the MQTT bridge's ``MapHandler``.
 
 A VDA 5050 map is a stored room version: ``mapId`` = room id, ``mapVersion`` = its version,
 kept in the store as ``mapId@mapVersion``. ``downloadMap`` validates exactly as

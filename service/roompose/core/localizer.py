@@ -40,14 +40,14 @@ from typing import Any
 import numpy as np
 
 from roompose.core.align import correlative, gn
-from roompose.core.align.gn import inv3
-from roompose.core.deskew import advance, deskew, twist_between
+from roompose.core.deskew import deskew
 from roompose.core.fields import RoomField, build_field, room_symmetries
+from roompose.core.geom import advance, compose, inverse, twist_between
+from roompose.core.geom import inv_sym3 as inv3
 from roompose.core.localizer_options import LocalizerOptions
 from roompose.core.motion import predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
-from roompose.core.se2 import compose, inverse
 from roompose.core.track_state import (
     Ambiguous,
     Blind,

@@ -123,3 +123,57 @@ def test_serve_without_config_is_the_emulated_demo(tmp_path: Path) -> None:
     cfg = _write(tmp_path, "c.yaml", "http: {port: 8360}\n")
     assert resolve_settings(str(cfg)).emulate is False
     assert resolve_settings(None, port=9999).http.port == 9999
+
+
+LOCALIZER_YAML = """
+localizer:
+  method: default
+  options: {min_returns: 30, tracking: {joint_twist_sigma: [0.5, 0.5, 0.5]}}
+session: {request_timeout_s: 4.5, backoff_cap_s: 30}
+sensors:
+  - {id: a, host: 10.0.0.7}
+  - {id: b, host: 10.0.0.8, session: {request_timeout_s: 1.5}}
+"""
+
+
+def test_localizer_and_session_blocks_reach_the_workers_and_clients(tmp_path: Path) -> None:
+    from roompose.runtime import workers
+    from roompose.runtime.service import sensor_client_factory
+    from roompose.sim import builtin_doc
+
+    s = load_settings(_write(tmp_path, "loc.yaml", LOCALIZER_YAML))
+    assert s.localizer.options["min_returns"] == 30
+    a, b = s.sensors
+    assert s.session_of(a).request_timeout_s == 4.5 and s.session_of(a).backoff_cap_s == 30
+    assert s.session_of(b).request_timeout_s == 1.5 and s.session_of(b).backoff_cap_s == 10
+    client = sensor_client_factory(a.model_copy(update={"session": s.session_of(a)}), print)
+    cfg = client.config  # type: ignore[attr-defined]
+    assert cfg.request_timeout == 4.5 and cfg.backoff_cap == 30
+    # the worker builds its localizers with the options (in this process: the worker's calls)
+    workers.w_init(s.localizer.method, s.localizer.options)
+    try:
+        assert workers.w_load_room("a", "c0", builtin_doc("paper"))
+        opts = workers._SLOTS["a"].localizer.options
+        assert opts.sensor.min_returns == 30 and opts.tracking.joint_twist_sigma == (0.5, 0.5, 0.5)
+    finally:
+        workers.w_unload("a")
+        workers._PROTOTYPES.clear()
+        workers.w_init("default")
+    # another file read after it shares nothing with it (no module-level file path any more)
+    assert load_settings(_write(tmp_path, "plain.yaml", "emulate: true\n")).localizer.options == {}
+
+
+@pytest.mark.parametrize(
+    ("text", "named"),
+    [
+        ("localizer: {options: {min_retruns: 30}}\n", "min_retruns"),
+        ("localizer: {options: {tracking: {nope: 1}}}\n", "tracking.nope"),
+        ("localizer: {method: sgd, options: {samplez: 10}}\n", "samplez"),
+        ("localizer: {options: {mount: [0, 0, 0]}}\n", "sensors[].mounting"),
+        ("localizer: {metod: sgd}\n", "localizer.metod"),
+        ("session: {request_timeout: 2}\n", "session.request_timeout"),
+    ],
+)
+def test_bad_localizer_and_session_keys_fail_at_start(tmp_path: Path, text: str, named: str) -> None:
+    with pytest.raises(ConfigError, match=named.replace("[", r"\[").replace("]", r"\]")):
+        load_settings(_write(tmp_path, "bad.yaml", text))

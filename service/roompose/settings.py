@@ -89,6 +89,81 @@ class MountingSettings(_Strict):
     )
 
 
+class SessionSettings(_Strict):
+    """Timeouts and pacing of the NAV-350 session (``runtime.sensor.SensorConfig``)."""
+
+    request_timeout_s: float = Field(
+        default=2.0, gt=0, le=60, description="An answer to a request must come within this."
+    )
+    mode_change_timeout_s: float = Field(
+        default=10.0, gt=0, le=300,
+        description="Answer time of a mode change (a real device loads its layout, starts "
+        "the motor).",
+    )
+    connect_timeout_s: float = Field(default=3.0, gt=0, le=60, description="TCP connect timeout.")
+    probe_timeout_s: float = Field(
+        default=1.0, gt=0, le=60, description="Answer time of the dialect probe (`auto`)."
+    )
+    backoff_base_s: float = Field(
+        default=0.5, gt=0, le=60, description="First reconnect delay (doubles, jittered)."
+    )
+    backoff_cap_s: float = Field(default=10.0, gt=0, le=600, description="Longest reconnect delay.")
+    standby_timeout_s: float = Field(
+        default=1.0, gt=0, le=60, description="Time given to the standby request on shutdown."
+    )
+    speed_interval_s: float = Field(
+        default=0.125, ge=0, le=10,
+        description="Least time between two `mNPOSSetSpeed` requests (odometry forwarding).",
+    )
+
+
+#: Localizer options that are per-sensor settings, not localizer options.
+_SENSOR_OWNED_OPTIONS = {"mount": "sensors[].mounting", "sensor_id": "sensors[].id"}
+
+
+class LocalizerSettings(_Strict):
+    """The localizer every worker builds: ``make_localizer(room, method, **options)``."""
+
+    method: Literal["default", "bruteforce", "montecarlo", "sgd"] = Field(
+        default="default", description="`default`, or one of the paper's methods."
+    )
+    options: dict[str, Any] = Field(
+        default_factory=dict,
+        description="The method's own options (for `default`: the flat names or group blocks "
+        "of `LocalizerOptions`, docs/localizer.md); unknown names are an error at start-up.",
+    )
+
+    @model_validator(mode="after")
+    def _check_options(self) -> LocalizerSettings:
+        for key, where in _SENSOR_OWNED_OPTIONS.items():
+            if key in self.options:
+                raise ValueError(f"{key!r} is a per-sensor setting ({where}), not a localizer option")
+        if not self.options:
+            return self
+        try:
+            _dry_run(self.method, self.options)
+        except (ConfigError, ValueError, TypeError) as exc:
+            raise ValueError(str(exc)) from None
+        return self
+
+
+def _dry_run(method: str, options: dict[str, Any]) -> None:
+    """Build the configured localizer once so bad options fail at start, not in a worker."""
+    if method == "default":
+        from roompose.core.localizer_options import LocalizerOptions
+
+        LocalizerOptions.from_mapping(options)
+        return
+    from roompose.core.methods import make_localizer
+    from roompose.core.room import parse_room
+
+    # the paper's methods check their options before building anything for the room; a
+    # 2 m square keeps the rest cheap
+    tiny = {"format": "roompose.room/1", "name": "check",
+            "walls": [[[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]]}
+    make_localizer(parse_room(tiny), method, **options)
+
+
 class SensorSettings(_Strict):
     id: str = Field(description="Sensor id (one per vehicle), used in URLs and topics.")
     host: str = Field(description="Address of the NAV-350 (or an emulator / replayer).")
@@ -110,6 +185,9 @@ class SensorSettings(_Strict):
         default=True,
         description="Run the NAV-350 in navigation mode (4) and poll mNPOSGetData, so its own "
         "reflector pose is reported as `device`; false = landmark-detection mode (3), scans only.",
+    )
+    session: SessionSettings | None = Field(
+        default=None, description="This sensor's session timeouts; absent = the top-level `session`."
     )
 
     @field_validator("id")
@@ -186,6 +264,13 @@ class Settings(BaseSettings):
     pipeline: PipelineSettings = Field(
         default_factory=PipelineSettings, description="Worker pool, buffers and history."
     )
+    localizer: LocalizerSettings = Field(
+        default_factory=LocalizerSettings, description="Localizer method and options."
+    )
+    session: SessionSettings = Field(
+        default_factory=SessionSettings,
+        description="NAV-350 session timeouts of every sensor without its own `session`.",
+    )
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Settings:
@@ -196,6 +281,9 @@ class Settings(BaseSettings):
             seen.add(s.id)
         return self
 
+    def session_of(self, sensor: SensorSettings) -> SessionSettings:
+        return sensor.session if sensor.session is not None else self.session
+
     @classmethod
     def settings_customise_sources(
         cls,
@@ -205,21 +293,29 @@ class Settings(BaseSettings):
         dotenv_settings: PydanticBaseSettingsSource,
         file_secret_settings: PydanticBaseSettingsSource,
     ) -> tuple[PydanticBaseSettingsSource, ...]:
-        path = _CONFIG_FILE.get("path")
+        # the file named by load_settings, below the env vars (see _from_file)
         sources: list[PydanticBaseSettingsSource] = [init_settings, env_settings]
-        if path is not None:
-            if path.suffix.lower() == ".toml":
-                sources.append(TomlConfigSettingsSource(settings_cls, toml_file=path))
-            else:
-                sources.append(YamlConfigSettingsSource(settings_cls, yaml_file=path))
+        if settings_cls.model_config.get("toml_file"):
+            sources.append(TomlConfigSettingsSource(settings_cls))
+        elif settings_cls.model_config.get("yaml_file"):
+            sources.append(YamlConfigSettingsSource(settings_cls))
         return tuple(sources)
 
     def effective_workers(self) -> int:
         return self.pipeline.workers or max(1, os.cpu_count() or 1)
 
 
-# The file source needs the path at class level; load_settings sets it for one call.
-_CONFIG_FILE: dict[str, Path | None] = {"path": None}
+def _from_file(path: Path | None) -> type[Settings]:
+    """``Settings`` reading ``path`` too. pydantic-settings takes a file source's path from
+    the class's config, so one call's file is a one-off subclass (no shared state)."""
+    if path is None:
+        return Settings
+    config = SettingsConfigDict(**Settings.model_config)
+    if path.suffix.lower() == ".toml":
+        config["toml_file"] = path
+    else:
+        config["yaml_file"] = path
+    return type("Settings", (Settings,), {"model_config": config, "__module__": __name__})
 
 
 def _unknown_env_keys() -> list[str]:
@@ -257,15 +353,12 @@ def load_settings(config: str | Path | None = None, **overrides: Any) -> Setting
     bad = _unknown_env_keys()
     if bad:
         raise ConfigError(f"{bad[0]}: unknown setting")
-    _CONFIG_FILE["path"] = path
     try:
-        return Settings(**overrides)
+        return _from_file(path)(**overrides)
     except ValidationError as exc:
         raise ConfigError(f"invalid settings: {_format_error(exc)}") from None
     except (ValueError, OSError, yaml.YAMLError) as exc:  # YAML / TOML syntax errors
         raise ConfigError(f"cannot read {path}: {exc}") from None
-    finally:
-        _CONFIG_FILE["path"] = None
 
 
 __all__ = [
@@ -273,9 +366,11 @@ __all__ = [
     "AuthSettings",
     "DatabaseSettings",
     "HttpSettings",
+    "LocalizerSettings",
     "MountingSettings",
     "PipelineSettings",
     "SensorSettings",
+    "SessionSettings",
     "Settings",
     "load_settings",
 ]

@@ -35,7 +35,7 @@ from roompose.runtime.pipeline import (
 from roompose.runtime.ports import Output, SensorHealth
 from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
-from roompose.settings import SensorSettings, Settings
+from roompose.settings import SensorSettings, SessionSettings, Settings
 from roompose.store import RoomStore, split_room_ref
 
 log = logging.getLogger("roompose.service")
@@ -47,9 +47,18 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
     """A real NAV-350 session over TCP (:class:`roompose.runtime.sensor.SensorClient`)."""
     from roompose.runtime.sensor import SensorClient, SensorConfig
 
+    ss = cfg.session or SessionSettings()
     sc = SensorConfig(
         host=cfg.host, port=cfg.port, dialect=cfg.dialect, use_device_pose=cfg.use_device_pose,
         name=cfg.id,
+        request_timeout=ss.request_timeout_s,
+        mode_change_timeout=ss.mode_change_timeout_s,
+        connect_timeout=ss.connect_timeout_s,
+        probe_timeout=ss.probe_timeout_s,
+        backoff_base=ss.backoff_base_s,
+        backoff_cap=ss.backoff_cap_s,
+        standby_timeout=ss.standby_timeout_s,
+        speed_interval_s=ss.speed_interval_s,
     )
     client: FrameSource = SensorClient(sc, on_frame)
     return client
@@ -81,7 +90,10 @@ class Service:
         self.bus = PoseBus()
         self.metrics = Metrics()
         self.pool = WorkerPool(
-            settings.effective_workers(), call_deadline_s=settings.pipeline.worker_deadline_s
+            settings.effective_workers(),
+            method=settings.localizer.method,
+            options=settings.localizer.options,
+            call_deadline_s=settings.pipeline.worker_deadline_s,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
@@ -115,9 +127,13 @@ class Service:
                     seed.document, room_id=seed.room_id, source=seed.source
                 )
                 forced[seed.sensor] = stored.ref
-            # a seeded sensor's configured room is the seeded version (mqtt.init_position_rooms)
+            # a seeded sensor's configured room is the seeded version (mqtt.init_position_rooms);
+            # every sensor carries its effective session settings to its client
             sensors = [
-                c.model_copy(update={"room": forced[c.id]}) if c.id in forced else c
+                c.model_copy(update={
+                    "session": self.settings.session_of(c),
+                    **({"room": forced[c.id]} if c.id in forced else {}),
+                })
                 for c in sensors
             ]
             for cfg in sensors:

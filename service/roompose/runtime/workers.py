@@ -128,10 +128,14 @@ _SLOTS: dict[str, _SensorSlot] = {}
 _PROTOTYPES: OrderedDict[tuple[str, tuple[float, float, float]], Any] = OrderedDict()
 _MAX_PROTOTYPES = 8
 _METHOD = {"name": "default"}
+#: ``settings.localizer.options``, passed to every ``make_localizer`` of this worker
+_OPTIONS: dict[str, Any] = {}
 
 
-def w_init(method: str) -> None:
+def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     _METHOD["name"] = method
+    _OPTIONS.clear()
+    _OPTIONS.update(options or {})
     die_with_parent()
     # Ctrl-C / SIGTERM reach the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -163,7 +167,7 @@ def w_load_room(
     if proto is None:
         if doc is None:
             return False
-        opts: dict[str, Any] = {}
+        opts: dict[str, Any] = dict(_OPTIONS)
         if any(key[1]):
             opts["mount"] = key[1]
         proto = make_localizer(parse_room(doc), _METHOD["name"], **opts)
@@ -252,11 +256,13 @@ class WorkerPool:
         n: int,
         *,
         method: str = "default",
+        options: dict[str, Any] | None = None,
         call_deadline_s: float = 2.0,
         load_deadline_s: float = 60.0,
     ) -> None:
         self.n = max(1, n)
         self.method = method
+        self.options = dict(options or {})
         self.call_deadline_s = call_deadline_s
         self.load_deadline_s = load_deadline_s
         self._ctx = mp.get_context("spawn")  # never fork a process that runs an event loop
@@ -274,7 +280,7 @@ class WorkerPool:
 
     def _make(self, i: int) -> ProcessPoolExecutor:
         ex = ProcessPoolExecutor(
-            max_workers=1, mp_context=self._ctx, initializer=w_init, initargs=(self.method,)
+            max_workers=1, mp_context=self._ctx, initializer=w_init, initargs=(self.method, self.options)
         )
         self._execs[i] = ex
         return ex

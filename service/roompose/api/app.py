@@ -262,10 +262,11 @@ def create_app(
         log.exception("unhandled error", exc_info=exc)
         return error_response(500, "internal_error", "internal error; see the service log")
 
-    from roompose.api import health, rooms, sensors, surveys, ws
+    from roompose.api import health, rooms, scans, sensors, surveys, ws
 
     app.include_router(health.router)
     app.include_router(sensors.router, prefix=PREFIX)
+    app.include_router(scans.router, prefix=PREFIX)
     app.include_router(rooms.router, prefix=PREFIX)
     app.include_router(surveys.router, prefix=PREFIX)
     app.include_router(ws.router, prefix=PREFIX)

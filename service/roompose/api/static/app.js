@@ -5,11 +5,15 @@ const API = "/api/v1";
 const $ = (id) => document.getElementById(id);
 const state = {
   sensors: [], sensor: null, roomRef: null, room: null, poses: {}, trail: [],
-  count: 0, ws: null, survey: null, rooms: [],
+  count: 0, ws: null, survey: null, rooms: [], scan: null,
   // pan / zoom of the map (canvas pixels); reset by double-click
   view: { zoom: 1, panX: 0, panY: 0 },
 };
 const DEG = 180 / Math.PI;
+const SCAN_COLOUR = "#d6336c";
+// The latest scan is fetched for the chosen sensor only, this often at most (it changes
+// once per pose, 8 Hz); the service keeps scans only for sensors someone asks for.
+const SCAN_POLL_MS = 250;
 const STATUS_COLOUR = {
   tracking: "#2e6db4", coasting: "#c9a227", relocalizing: "#d9731a", initializing: "#d9731a",
   lost: "#b3423a", stale: "#b3423a",
@@ -178,6 +182,14 @@ function draw() {
   g.fillStyle = "#1d2330"; g.font = "bold 12px system-ui, sans-serif";
   g.fillText("x →", c.width - 34, Y(0) - 4);
   g.fillText("↑ y", X(0) + 4, 14);
+  // The chosen sensor's latest scan, only in the room it was localized in; under the walls,
+  // so a scan that fits shows as a halo around them and the walls stay visible.
+  const scan = state.scan && state.scan.sensor === state.sensor && state.scan.room_id === state.roomRef
+    ? state.scan : null;
+  if (scan) {
+    g.fillStyle = SCAN_COLOUR;
+    for (const q of scan.points) g.fillRect(X(q[0]) - 1.5, Y(q[1]) - 1.5, 3, 3);
+  }
   if (state.room) {
     g.strokeStyle = "#1d2330"; g.lineWidth = 2;
     for (const w of state.room.walls || []) {
@@ -240,6 +252,7 @@ function draw() {
   const ds = document.body.dataset;
   ds.drawn = String(state.count); ds.gridStep = String(step); ds.zoom = String(v.zoom);
   ds.ellipse = ellipse ? "1" : "0"; ds.seq = p && p.seq !== undefined ? String(p.seq) : "";
+  ds.scanPoints = scan ? String(scan.points.length) : "0"; ds.scanSeq = scan ? String(scan.seq) : "";
 }
 
 // Pan (drag) and zoom (wheel, about the cursor); double-click fits the room again.
@@ -303,6 +316,19 @@ function connect() {
 }
 
 function frame() { draw(); requestAnimationFrame(frame); }
+
+async function pollScan() {
+  try {
+    if (state.sensor && state.roomRef && !document.hidden) {
+      state.scan = await call("GET", `/sensors/${encodeURIComponent(state.sensor)}/scan?max_points=1440`);
+    } else {
+      state.scan = null;
+    }
+  } catch (e) {
+    state.scan = null; // 404 while the sensor has no positioned pose: nothing to draw
+  }
+  setTimeout(pollScan, SCAN_POLL_MS);
+}
 
 // ---------------------------------------------------------------- controls
 function act(fn) {
@@ -387,4 +413,5 @@ async function poll() {
 connect();
 act(refreshRooms)();
 poll();
+pollScan();
 requestAnimationFrame(frame);

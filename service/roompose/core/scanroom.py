@@ -7,9 +7,9 @@ import math
 
 import numpy as np
 
-from roompose.core.deskew import deskew, twist_between
+from roompose.core.deskew import deskew
+from roompose.core.geom import compose, transform_points, twist_between
 from roompose.core.scanpoints import scan_to_points
-from roompose.core.se2 import compose, transform_points
 from roompose.core.types import FloatArray, Scan
 
 #: Poses further apart than this say nothing about the motion during one revolution.

@@ -13,12 +13,12 @@ import collections
 import json
 import time
 from dataclasses import dataclass, replace
-from typing import Any
 
 import numpy as np
 
 from roompose.core.scanroom import scan_in_room
 from roompose.core.types import FloatArray, Scan
+from roompose.poses import PoseMessage
 from roompose.runtime.pipeline import Frame, SensorPipeline
 
 #: Seconds a sensor stays watched after its last scan request.
@@ -78,25 +78,24 @@ class ScanWatch:
         w = self._watch(sensor)
         p = self.pipelines[sensor]
         msg = p.current_pose()
-        if msg is None or msg.get("x") is None or msg.get("room_id") is None:
+        pos = msg.position() if msg is not None else None
+        if msg is None or pos is None or msg.room_id is None:
             return None
         hit = w.cache.get(max_points)
-        if hit is not None and hit.seq == msg["seq"]:
-            return hit if hit.status == msg["status"] else _restatus(hit, str(msg["status"]))
-        ts = int(msg["sensor_ts_ms"])
-        scan = next((s for s in reversed(w.scans) if s.stamp_ms == ts), None)
+        if hit is not None and hit.seq == msg.seq:
+            return hit if hit.status == msg.status else _restatus(hit, msg.status)
+        scan = next((s for s in reversed(w.scans) if s.stamp_ms == msg.sensor_ts_ms), None)
         if scan is None:
             return None
-        pose = np.array([msg["x"], msg["y"], msg["theta"]], dtype=np.float64)
+        pose = np.array(pos, dtype=np.float64)
         mount = np.asarray(p.mount, dtype=np.float64)
         prev, dt_s = _previous_pose(p, msg)
         pts, T_room_sensor, n, step = scan_in_room(
             scan, pose, mount, max_points, prev_T_room_vehicle=prev, prev_dt_s=dt_s
         )
         out = RoomScan(
-            sensor=sensor, seq=int(msg["seq"]), stamp=str(msg["stamp"]), sensor_ts_ms=ts,
-            room_id=str(msg["room_id"]), status=str(msg["status"]),
-            T_room_vehicle=(float(pose[0]), float(pose[1]), float(pose[2])),
+            sensor=sensor, seq=msg.seq, stamp=msg.stamp, sensor_ts_ms=msg.sensor_ts_ms,
+            room_id=msg.room_id, status=msg.status, T_room_vehicle=pos,
             T_room_sensor=(float(T_room_sensor[0]), float(T_room_sensor[1]), float(T_room_sensor[2])),
             points=pts, returns=n, decimation=step,
         )
@@ -114,16 +113,17 @@ class ScanWatch:
             await asyncio.sleep(0.02)
 
 
-def _previous_pose(p: SensorPipeline, msg: dict[str, Any]) -> tuple[FloatArray | None, float]:
+def _previous_pose(p: SensorPipeline, msg: PoseMessage) -> tuple[FloatArray | None, float]:
     """The pose before ``msg`` in the pipeline's history, in the same room, and the seconds
     between the two scans (device clock): what the scan's motion is estimated from."""
     for seq, _stamp, raw in reversed(p.history):
-        if seq >= msg["seq"]:
+        if seq >= msg.seq:
             continue
+        # History rows are the serialised wire form (see SensorPipeline.history).
         prev = json.loads(raw)
-        if prev.get("x") is None or prev.get("room_id") != msg["room_id"]:
+        if prev.get("x") is None or prev.get("room_id") != msg.room_id:
             return None, 0.0
-        dt_s = (int(msg["sensor_ts_ms"]) - int(prev["sensor_ts_ms"])) / 1000.0
+        dt_s = (msg.sensor_ts_ms - int(prev["sensor_ts_ms"])) / 1000.0
         return np.array([prev["x"], prev["y"], prev["theta"]], dtype=np.float64), dt_s
     return None, 0.0
 

@@ -8,8 +8,18 @@ function, then runs, for every mutant, only the tests that reached the mutated f
 (selection by coverage). Afterwards the kill ratio per package and every surviving mutant are
 printed, and a JSON summary is written to ``build/mutate/summary.json``.
 
-Usage: ``python scripts/mutate.py [PACKAGE ...] [--minutes N] [--jobs N]``
-(PACKAGE: nav350, core, store, api/auth; default: all four).
+The selected tests run fastest first (a small pytest plugin, ``_mutate_order``, sorts them by
+the durations mutmut measured): most mutants are killed by some quick exact-value test, and
+mutmut stops at the first failure. A run cut by the time cap can be continued with
+``--resume`` (same scratch project, same sources and tests: only the mutants not checked yet).
+After new tests are written, ``--recheck`` lays out a fresh scratch project from the working
+tree and runs only the previous run's survivors and untested mutants; the other verdicts are
+kept (an added test cannot un-kill a mutant). Each package's entry in ``summary.json`` is
+replaced, the others' kept.
+
+Usage: ``python scripts/mutate.py [PACKAGE ...] [--minutes N] [--jobs N] [--resume | --recheck]``
+(PACKAGE: nav350, core, store, api/auth, or a single module such as core/room; default: the four
+packages).
 """
 
 from __future__ import annotations
@@ -56,10 +66,46 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
 }
 
 _RESULT = re.compile(r"^\s+(\S+): (.+)$")
+KILLED = ("killed", "timeout", "caught by type check", "segfault")
+
+#: Loaded through PYTEST_PLUGINS (not a command-line option, so that mutmut's cache key of the
+#: pytest arguments, and with it the verdicts of a resumed run, stay as they are).
+_ORDER_PLUGIN = '''"""make mutate: run the selected tests fastest first (durations measured by mutmut)."""
+import json
+from pathlib import Path
+
+_DUR = None
 
 
-def _scratch(name: str, mutate: list[str], tests: list[str]) -> Path:
+def pytest_collection_modifyitems(session, config, items):
+    global _DUR
+    if _DUR is None:
+        try:
+            _DUR = json.loads(Path("mutmut-stats.json").read_text())["duration_by_test"]
+        except (OSError, ValueError, KeyError):
+            return
+    items.sort(key=lambda it: _DUR.get(it.nodeid, float("inf")))
+'''
+
+
+def _targets(name: str) -> tuple[list[str], list[str]]:
+    """Files to mutate and tests of a package, or of one module of it (``core/room``)."""
+    if name in PACKAGES:
+        return PACKAGES[name]
+    pkg, _, mod = name.rpartition("/")
+    if pkg in PACKAGES and (ROOT / "service" / "roompose" / pkg / f"{mod}.py").is_file():
+        return [f"src/roompose/{pkg}/{mod}.py"], PACKAGES[pkg][1]
+    raise SystemExit(f"unknown package or module {name!r}; one of {sorted(PACKAGES)} or PKG/MODULE")
+
+
+def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = False) -> Path:
     d = BUILD / name.replace("/", "-")
+    if resume:
+        if not (d / "mutants").is_dir():
+            raise SystemExit(f"nothing to resume in {d.relative_to(ROOT)}")
+        (d / "plugins").mkdir(exist_ok=True)
+        (d / "plugins" / "_mutate_order.py").write_text(_ORDER_PLUGIN)
+        return d
     if d.exists():
         shutil.rmtree(d)
     d.mkdir(parents=True)
@@ -89,6 +135,8 @@ def _scratch(name: str, mutate: list[str], tests: list[str]) -> Path:
     (d / "pyproject.toml").write_text(base + "\n".join(lines) + "\n")
     # The mutated copy must be what `import roompose` finds (it precedes the editable install).
     (d / "mutants" / "src").mkdir(parents=True)
+    (d / "plugins").mkdir()
+    (d / "plugins" / "_mutate_order.py").write_text(_ORDER_PLUGIN)
     return d
 
 
@@ -105,16 +153,28 @@ def _results(d: Path, env: dict[str, str]) -> dict[str, str]:
     return got
 
 
-def run_package(name: str, minutes: float, jobs: int) -> dict[str, object]:
-    mutate, tests = PACKAGES[name]
-    d = _scratch(name, mutate, tests)
-    env = {**os.environ, "PYTHONPATH": str(d / "mutants" / "src"), "NO_COLOR": "1"}
+def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
+                previous: dict[str, object] | None = None) -> dict[str, object]:
+    """Run (or resume, or recheck against ``previous``) one package; its summary entry."""
+    mutate, tests = _targets(name)
+    recheck = previous is not None
+    d = _scratch(name, mutate, tests, resume=resume)
+    env = {**os.environ, "NO_COLOR": "1", "PYTEST_PLUGINS": "_mutate_order",
+           "PYTHONPATH": os.pathsep.join([str(d / "mutants" / "src"), str(d / "plugins")])}
     env.pop("MUTANT_UNDER_TEST", None)
+    names: list[str] = []
+    if previous is not None:
+        names = [*previous["survived"], *previous["no_tests"]]  # type: ignore[misc]
+        if not names:
+            return previous
     t0 = time.monotonic()
-    log = (d / "mutmut.log").open("w")
+    log = (d / "mutmut.log").open("a" if resume else "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs)],
+        [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *names],
         cwd=d, env=env, stdout=log, stderr=subprocess.STDOUT,
+        # A job started in the background by a shell inherits SIGINT ignored; mutmut must get
+        # it back, or the interrupt at the time cap would not stop it.
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
     )
     capped = False
     try:
@@ -130,57 +190,86 @@ def run_package(name: str, minutes: float, jobs: int) -> dict[str, object]:
             proc.wait()
     log.close()
     res = _results(d, env)
-    killed = sorted(k for k, v in res.items() if v in ("killed", "timeout", "caught by type check",
-                                                       "segfault"))
+    if previous is not None:
+        # Keep every verdict of the previous run but those rechecked now.
+        old: dict[str, str] = {k: "killed" for k in previous["killed_names"]}  # type: ignore[attr-defined]
+        old.update({k: "not checked" for k in previous["not_done"]})  # type: ignore[attr-defined]
+        old.update({k: "survived" for k in previous["survived"]})  # type: ignore[attr-defined]
+        old.update({k: "no tests" for k in previous["no_tests"]})  # type: ignore[attr-defined]
+        old.update({k: v for k, v in res.items() if k in set(names) and v != "not checked"})
+        res = old
+    killed = sorted(k for k, v in res.items() if v in KILLED)
     survived = sorted(k for k, v in res.items() if v == "survived")
     untested = sorted(k for k, v in res.items() if v == "no tests")
-    other = sorted(f"{k} ({v})" for k, v in res.items()
-                   if k not in set(killed) | set(survived) | set(untested))
+    other = sorted(k for k in res if k not in set(killed) | set(survived) | set(untested))
     checked = len(killed) + len(survived) + len(untested)
     return {
         "package": name,
+        "mode": "recheck" if recheck else "resume" if resume else "run",
         "seconds": round(time.monotonic() - t0),
         "capped": capped,
         "exit_code": proc.returncode,
         "mutants": len(res),
+        "checked": checked,
         "killed": len(killed),
         "survived": survived,
         "no_tests": untested,
         "not_done": other,
         "kill_ratio": round(len(killed) / checked, 4) if checked else None,
+        "killed_names": killed,
         "log": str((d / "mutmut.log").relative_to(ROOT)),
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("packages", nargs="*", default=list(PACKAGES), choices=list(PACKAGES))
+    ap.add_argument("packages", nargs="*", default=list(PACKAGES),
+                    help=f"packages ({', '.join(PACKAGES)}) or modules (core/room)")
     ap.add_argument("--minutes", type=float, default=30.0,
                     help="time cap for all packages together (default 30)")
     ap.add_argument("--jobs", type=int, default=2, help="mutants tested in parallel (default 2)")
+    mode = ap.add_mutually_exclusive_group()
+    mode.add_argument("--resume", action="store_true",
+                      help="continue a capped run in its scratch project (mutants not checked yet)")
+    mode.add_argument("--recheck", action="store_true",
+                      help="fresh scratch project; rerun only the last run's survivors")
     args = ap.parse_args(argv)
+    for name in args.packages:
+        _targets(name)
     try:
         import mutmut  # noqa: F401
     except ImportError:
         print("mutmut is not installed: pip install -e '.[mutate]'", file=sys.stderr)
         return 2
     BUILD.mkdir(parents=True, exist_ok=True)
-    summary = []
+    path = BUILD / "summary.json"
+    kept: dict[str, dict[str, object]] = {}
+    if path.exists():
+        kept = {str(e["package"]): e for e in json.loads(path.read_text())}
     deadline = time.monotonic() + args.minutes * 60
     for i, name in enumerate(args.packages):
         left = (deadline - time.monotonic()) / 60
         share = left / (len(args.packages) - i)
-        r = run_package(name, share, args.jobs)
-        summary.append(r)
-        ratio = "n/a" if r["kill_ratio"] is None else f"{100 * float(r['kill_ratio']):.1f} %"
-        print(f"{name}: {r['killed']} killed of {r['killed'] + len(r['survived']) + len(r['no_tests'])}"  # type: ignore[operator]
-              f" checked ({r['mutants']} mutants) → kill ratio {ratio} in {r['seconds']} s"
-              + ("  [time cap hit: the rest not checked]" if r["capped"] else ""))
+        previous = None
+        if args.recheck:
+            if name not in kept:
+                raise SystemExit(f"no previous run of {name} in {path.relative_to(ROOT)}")
+            previous = kept[name]
+            if "killed_names" not in previous:
+                raise SystemExit(f"the last run of {name} predates --recheck; run it again")
+        r = run_package(name, share, args.jobs, resume=args.resume, previous=previous)
+        kept[name] = r
+        # Written after every package: a later package's failure keeps the earlier figures.
+        path.write_text(json.dumps(list(kept.values()), indent=2) + "\n")
+        ratio = "n/a" if r["kill_ratio"] is None else f"{100 * float(r['kill_ratio']):.1f} %"  # type: ignore[arg-type]
+        print(f"{name}: {r['killed']} killed of {r['checked']} checked ({r['mutants']} mutants,"
+              f" {len(r['not_done'])} not checked) → kill ratio {ratio}"  # type: ignore[arg-type]
+              f" [{r['mode']}, {r['seconds']} s]"
+              + ("  [time cap hit: the rest not checked; --resume continues]" if r["capped"] else ""))
         for k in r["survived"]:  # type: ignore[attr-defined]
             print(f"    survived  {k}")
         for k in r["no_tests"]:  # type: ignore[attr-defined]
             print(f"    no tests  {k}")
-    (BUILD / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"details: python -m mutmut show NAME, run inside {BUILD.relative_to(ROOT)}/<package>")
     return 0
 

@@ -433,3 +433,232 @@ def test_speed_request_si_round_trip_and_clamp() -> None:
     nav350.encode(fast, "B")
     with pytest.raises(ValueError, match="finite"):
         nav350.speed_request(float("nan"), 0.0, 0.0, 0)
+
+
+# ------------------------------------------- every field named when it is missing
+# A layout, field by field, as PROTOCOL.md lists it: (field name the decoder must report, kind,
+# count). kind: a reader width, "f32", "name5", "str" (u16 length + bytes, count = its length)
+# or "arr:<width>" (count values). Cutting the telegram at every field boundary (CoLa A: after
+# every token; CoLa B: at every byte) must name exactly that field, with its exact offsets.
+_W = {"u8": 1, "u16": 2, "u32": 4, "i16": 2, "i32": 4, "f32": 4, "name5": 5}
+_R0 = "reflector 0"
+
+
+def _channel_fields(name: str, label: str, kind: str, n: int, with_ts: bool) -> list[tuple]:
+    return [
+        (f"{label} name", "name5", 1), (f"{name} scaleFactor", "f32", 1),
+        (f"{name} scaleOffset", "f32", 1), (f"{name} startAngle", "i32", 1),
+        (f"{name} angleRes", "u16", 1),
+        *([(f"{name} timestampStart", "u32", 1)] if with_ts else []),
+        (f"{name} numData", "u16", 1), (f"{name} data", f"arr:{kind}", n),
+    ]
+
+
+POSE_ANSWER_FIELDS = [
+    ("version", "u16", 1), ("errorCode", "u8", 1), ("wait", "u8", 1), ("mask", "u8", 1),
+    ("poseDataValid", "u16", 1), ("x", "i32", 1), ("y", "i32", 1), ("phi", "u32", 1),
+    ("optPoseDataValid", "u16", 1), ("outputMode", "u8", 1), ("timestamp", "u32", 1),
+    ("meanDev", "i32", 1), ("navMode", "u8", 1), ("infoState", "u32", 1),
+    ("quantUsedReflectors", "u8", 1), ("landmarkDataValid", "u16", 1),
+    ("landmarkFilter", "u8", 1), ("numReflectors", "u16", 1),
+    (f"{_R0} cartesianValid", "u16", 1), (f"{_R0} x", "i32", 1), (f"{_R0} y", "i32", 1),
+    (f"{_R0} polarValid", "u16", 1), (f"{_R0} dist", "u32", 1), (f"{_R0} phi", "u32", 1),
+    (f"{_R0} optValid", "u16", 1), (f"{_R0} localID", "u16", 1),
+    (f"{_R0} globalID", "u16", 1), (f"{_R0} type", "u8", 1), (f"{_R0} subType", "u16", 1),
+    (f"{_R0} quality", "u16", 1), (f"{_R0} timestamp", "u32", 1), (f"{_R0} size", "u16", 1),
+    (f"{_R0} hitCount", "u16", 1), (f"{_R0} meanEcho", "u16", 1),
+    (f"{_R0} startIndex", "u16", 1), (f"{_R0} endIndex", "u16", 1),
+    ("scanDataValid", "u16", 1),
+    *_channel_fields("DIST1", "scan channel", "u32", 3, True),
+    *_channel_fields("ANGL1", "scan channel", "u32", 3, True),
+    ("remissionDataValid", "u16", 1),
+    *_channel_fields("RSSI1", "remission channel", "u16", 3, True),
+]
+FULL_POSE_ANSWER = nav350.PoseDataAnswer(
+    version=1, error_code=0, wait=1, mask=2,
+    pose=nav350.PoseData(12345, -6789, 45000),
+    pose_opt=nav350.PoseOptData(1, 0x12D687, 12, 1, 0, 3),
+    landmarks=nav350.LandmarkData(1, (nav350.Reflector(
+        (4330, 2500), (5000, 30000),
+        nav350.ReflectorOptData(0, 11, 1, 2, 100, 0x12D64E, 80, 5, 1000, 118, 122)),)),
+    dist=nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 0x12D644, np.array([5000, 5000, 0], np.uint32)),
+    angl=nav350.Channel("ANGL1", 1.0, 0.0, 0, 250, 0x12D644, np.array([0, 250, 500], np.uint32)),
+    rssi=nav350.Channel("RSSI1", 1.0, 0.0, 0, 250, 0x12D644, np.array([200, 200, 0], np.uint32)),
+)
+LMD_FIELDS = [
+    ("version", "u16", 1), ("device number", "u16", 1), ("serial number", "u32", 1),
+    ("device status high", "u8", 1), ("device status low", "u8", 1),
+    ("telegram counter", "u16", 1), ("scan counter", "u16", 1),
+    ("time since start", "u32", 1), ("time of transmission", "u32", 1),
+    ("input status high", "u8", 1), ("input status low", "u8", 1),
+    ("output status high", "u8", 1), ("output status low", "u8", 1),
+    ("reserved high", "u8", 1), ("reserved low", "u8", 1),
+    ("scan frequency", "u32", 1), ("measurement frequency", "u32", 1),
+    ("encoder count", "u16", 1), ("encoder 0 position", "u32", 1), ("encoder 0 speed", "u16", 1),
+    ("16-bit channel count", "u16", 1), *_channel_fields("DIST1", "16-bit channel", "u16", 2, False),
+    ("8-bit channel count", "u16", 1), *_channel_fields("RSSI1", "8-bit channel", "u8", 2, False),
+]
+FULL_LMD = nav350.ScanDataTelegram(
+    1, 7, 0x1234567, 0x0102, 9, 10, 1_000_000, 1_000_500, 0x0304, 0x0506, 0x0708, 5000, 30_000,
+    ((0x10000, 3),),
+    (nav350.Channel("DIST1", 1.0, 0.0, -450_000, 5000, 0, np.array([1000, 0], np.uint32)),),
+    (nav350.Channel("RSSI1", 1.0, 0.0, -450_000, 5000, 0, np.array([9, 200], np.uint32)),),
+    b"",
+)
+FIELD_LAYOUTS: list[tuple[nav350.Message, list[tuple]]] = [
+    (FULL_POSE_ANSWER, POSE_ANSWER_FIELDS),
+    (FULL_LMD, LMD_FIELDS),
+    (nav350.SetAccessModeRequest(3, 0xF4724744), [("level", "u8", 1), ("password", "u32", 1)]),
+    (nav350.ChangeStateRequest(4), [("mode", "u8", 1)]),
+    (nav350.GetPoseDataRequest(1, 2), [("wait", "u8", 1), ("mask", "u8", 1)]),
+    (nav350.GetLandmarkDataRequest(0, 1), [("wait", "u8", 1), ("mask", "u8", 1)]),
+    (nav350.SetPoseRequest(1000, -2000, 45000), [("x", "i32", 1), ("y", "i32", 1), ("phi", "i32", 1)]),
+    (nav350.SetSpeedRequest(1500, -20, -45000, 7, 1),
+     [("vx", "i16", 1), ("vy", "i16", 1), ("omega", "i32", 1), ("timestamp", "u32", 1),
+      ("coordBase", "u8", 1)]),
+    (nav350.SetAccessModeAnswer(1), [("success", "u8", 1)]),
+    (nav350.ChangeStateAnswer(0, 4), [("errorCode", "u8", 1), ("mode", "u8", 1)]),
+    (nav350.SetSpeedAnswer(0), [("errorCode", "u8", 1)]),
+    (nav350.DeviceStateAnswer(2), [("state", "u8", 1)]),
+    (nav350.DeviceIdentAnswer("NAV350", "V1.2"), [("device name", "str", 6), ("version", "str", 4)]),
+    (nav350.EventRequest("mNPOSPoseData", 1), [("enable", "u8", 1)]),
+    (nav350.EventAck("mNPOSPoseData", 0), [("enable", "u8", 1)]),
+    (nav350.WriteVariableRequest("NLMDLandmarkDataFormat", (0, 1, 1)),
+     [(f"NLMDLandmarkDataFormat value {i}", "u8", 1) for i in range(3)]),
+    (nav350.ErrorAnswer(3), [("sFA code", "u16", 1)]),
+]
+
+
+def _expected_cuts_a(fields: list[tuple]) -> list[str]:
+    """The error of the CoLa A telegram cut after 0, 1, 2, … tokens."""
+    out = []
+    for name, kind, n in fields:
+        if kind == "str":
+            out += [f"missing token for {name} length", f"{name} length {n} exceeds the telegram"]
+        elif kind.startswith("arr:"):
+            out += [f"count {n} of {name} exceeds the telegram ({j} tokens left)" for j in range(n)]
+        else:
+            out.append(f"missing token for {name}")
+    return out
+
+
+def _expected_cuts_b(fields: list[tuple]) -> list[str]:
+    """The error of the CoLa B telegram cut after 0, 1, 2, … argument bytes."""
+    out: list[str] = []
+
+    def short(name: str, w: int) -> None:
+        p = len(out)
+        out.extend(f"telegram too short for {name}: need {w} bytes at offset {p}, {k} left"
+                   for k in range(w))
+
+    for name, kind, n in fields:
+        if kind == "str":
+            short(f"{name} length", 2)
+            short(name, n)
+        elif kind.startswith("arr:"):
+            total = n * _W[kind[4:]]
+            out += [f"count {n} of {name} exceeds the telegram ({k} bytes left)"
+                    for k in range(total)]
+        else:
+            short(name, _W[kind])
+    return out
+
+
+@pytest.mark.parametrize(("msg", "fields"), FIELD_LAYOUTS,
+                         ids=[type(m).__name__ for m, _ in FIELD_LAYOUTS])
+def test_every_field_is_named_when_the_telegram_stops_before_it(
+    msg: nav350.Message, fields: list[tuple]
+) -> None:
+    """Mutation survivors (docs/testing.md): a reader given the wrong field name
+    (``r.uint("u16", None)``, ``"XXversionXX"``), a wrong offset or a wrong count of what is
+    left decoded every good telegram alike; only a cut telegram's error text shows it."""
+    for dialect, expected in (("A", _expected_cuts_a(fields)), ("B", _expected_cuts_b(fields))):
+        payload = nav350.encode_payload(msg, dialect)  # type: ignore[arg-type]
+        args = nav350.split_header(payload, dialect)[2]  # type: ignore[arg-type]
+        head = payload[: len(payload) - len(args)]
+        assert nav350.decode_payload(payload, dialect) == msg  # type: ignore[arg-type]
+        if dialect == "A":
+            toks = args.split(b" ")
+            assert len(toks) == len(expected), (dialect, toks)
+            cuts = [head + b" ".join(toks[:i]) for i in range(len(toks))]
+        else:
+            assert len(args) == len(expected), (dialect, args)
+            cuts = [head + args[:i] for i in range(len(args))]
+        got = []
+        for cut in cuts:
+            with pytest.raises(DecodeError) as ei:
+                nav350.decode_payload(cut, dialect)  # type: ignore[arg-type]
+            got.append(str(ei.value))
+        assert got == expected, dialect
+        if not isinstance(msg, nav350.ScanDataTelegram):  # LMDscandata keeps a free tail
+            what = "sFA" if isinstance(msg, nav350.ErrorAnswer) else (
+                f"{nav350.msg_cmd(msg)} {nav350.msg_name(msg)}")
+            extra, unit = (b" 0 0", "tokens") if dialect == "A" else (b"\x00\x00", "bytes")
+            with pytest.raises(DecodeError) as ei:
+                nav350.decode_payload(payload + extra, dialect)  # type: ignore[arg-type]
+            assert str(ei.value) == f"2 unexpected trailing {unit} after {what}"
+
+
+def test_speed_request_every_argument_and_exact_refusal() -> None:
+    """Mutation survivors in ``speed_request``: ``coord_base`` dropped (the default 0 stood in),
+    vy scaled by 1001 (−0.25 m/s rounds alike) and the refusal's text replaced ("finite" still
+    matched)."""
+    req = nav350.speed_request(0.5, 1.0, 0.0, 9, coord_base=nav350.COORD_BASE_WORLD)
+    assert (req.vx, req.vy, req.omega, req.timestamp, req.coord_base) == (500, 1000, 0, 9, 1)
+    for bad in ((float("inf"), 0.0, 0.0), (0.0, float("nan"), 0.0), (0.0, 0.0, float("-inf"))):
+        with pytest.raises(ValueError) as ei:
+            nav350.speed_request(*bad, 0)
+        assert str(ei.value) == "speed must be finite"
+
+
+def test_cola_b_string_length_is_unsigned() -> None:
+    """Mutation survivor: the CoLa B string length packed as ``>h`` (signed). A string of
+    32 768 bytes (well inside the 1 MiB frame limit) must still encode and come back."""
+    ident = nav350.DeviceIdentAnswer("N" * 32_768, "V1")
+    payload = nav350.encode_payload(ident, "B")
+    assert payload[len(b"sRA DeviceIdent "):][:2] == b"\x80\x00"
+    assert nav350.decode(nav350.frame_one(nav350.frame(payload, "B"))) == ident
+
+
+def test_is_pose_answer_payload_exact_prefixes() -> None:
+    """Mutation survivors (reached by no nav350 test): either prefix dropped, lower- or
+    upper-cased. Both answers, in both dialects, are pose answers; near misses are not."""
+    for msg in (nav350.PoseDataAnswer(command="mNPOSGetData"),
+                nav350.PoseDataAnswer(command="mNLMDGetData")):
+        for d in DIALECTS:
+            assert nav350.is_pose_answer_payload(nav350.encode_payload(msg, d)) is True  # type: ignore[arg-type]
+    for other in (b"sMN mNPOSGetData 1 2", b"sAN mNPOSSetSpeed 0", b"san mnposgetdata 1",
+                  b"SAN MNLMDGETDATA 1", b"sAN mNLMDGetDat", b""):
+        assert nav350.is_pose_answer_payload(other) is False, other
+
+
+def test_readers_done_and_rest() -> None:
+    """Mutation survivors (reached by no nav350 test): ``done()`` as ``>`` (a reader exactly at
+    its end is done), and ``rest()`` leaving the position inside the arguments."""
+    from roompose.nav350.wire import BinReader, TokenReader
+
+    b = BinReader(b"\x07")
+    assert b.done() is False and b.uint("u8", "v") == 7 and b.done() is True
+    a = TokenReader(b"7 ")  # a trailing separator before ETX
+    assert a.uint("u8", "v") == 7 and a.done() is True
+    for r in (TokenReader(b"1 2 3"), BinReader(b"\x01\x02\x03")):
+        r.uint("u8", "v")
+        assert r.rest() in (b"2 3", b"\x02\x03")
+        assert r.done() is True and r.rest() == b""
+        r.finish("x")  # nothing is left after rest(): no trailing-token error
+
+
+def test_distinct_channels_hash_apart() -> None:
+    """Mutation survivor: ``Channel.__hash__`` returning one constant (every channel in one
+    hash bucket). Equal channels hash alike, channels differing in name, start, step or length
+    do not."""
+    base = nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 0, np.zeros(3, np.uint32))
+    same = nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 0, np.zeros(3, np.uint32))
+    assert base == same and hash(base) == hash(same)
+    others = [
+        nav350.Channel("RSSI1", 1.0, 0.0, 0, 250, 0, np.zeros(3, np.uint32)),
+        nav350.Channel("DIST1", 1.0, 0.0, 5, 250, 0, np.zeros(3, np.uint32)),
+        nav350.Channel("DIST1", 1.0, 0.0, 0, 500, 0, np.zeros(3, np.uint32)),
+        nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 0, np.zeros(4, np.uint32)),
+    ]
+    assert len({hash(c) for c in [base, *others]}) == 5

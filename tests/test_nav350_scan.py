@@ -187,3 +187,35 @@ def test_cola_a_framer_counts_every_byte_it_throws_away() -> None:
     f.reset()
     assert f.buffered == 0 and f.counters() == before
     assert f.feed(ok) == [out[0]]
+
+
+def test_lmd_scan_lowest_frequency_still_times_the_beams() -> None:
+    """Mutation survivor: ``scan_frequency > 1`` for ``> 0`` passed, since only 0 and 2500 were
+    tried. 1 (0.01 Hz, the smallest the field can say) is a frequency, not "unknown"."""
+    s = nav350.to_scan(_lmd((_ch("DIST1", [1], res=5000, ts=0),), freq=1))
+    assert s.time_increment == pytest.approx(100.0 * 0.5 / 360.0)
+
+
+def test_reset_starts_a_new_resync_count_for_garbage() -> None:
+    """Mutation survivor: ``reset()`` leaving the framer "in garbage" passed. Garbage after a
+    reset (a reconnect) is a new hunt for a frame start and must count as one more resync."""
+    ok = b"\x02sFA 1\x03"
+    f = Framer("A")
+    assert f.feed(b"zz") == [] and (f.resyncs, f.skipped_bytes) == (1, 2)
+    f.reset()
+    assert f.feed(b"yy" + ok)[0].payload == b"sFA 1"
+    assert (f.resyncs, f.skipped_bytes, f.frames) == (2, 4, 1)
+
+
+def test_offset_of_exactly_one_is_applied() -> None:
+    """Mutation survivor: ``scale_offset != 1.0`` for ``!= 0.0`` passed (only offset 4 was
+    tried). With factor 1, an offset of exactly 1 mm must still be added."""
+    r = nav350.to_scan(PoseDataAnswer(dist=_ch("DIST1", [1000], offset=1.0))).ranges
+    assert r[0] == pytest.approx(1.001)
+
+
+def test_a_message_without_scan_is_named_in_the_refusal() -> None:
+    """Mutation survivors: the "carries no scan" error with no text, or naming ``NoneType``."""
+    with pytest.raises(DecodeError) as ei:
+        nav350.to_scan(nav350.ErrorAnswer(1))  # type: ignore[arg-type]
+    assert str(ei.value) == "ErrorAnswer carries no scan"

@@ -10,9 +10,10 @@ from datetime import UTC, datetime
 import pytest
 from tests.helpers.service import box_room, database_url, sqlite_url
 
-from roompose.errors import Conflict, NotFound, RoomValidationError
+from roompose.errors import Conflict, InputError, NotFound, RoomValidationError
 from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
 from roompose.store import schema as t
+from roompose.store.db import one_line
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -208,3 +209,90 @@ def test_slug_and_refs() -> None:
     assert room_slug("  Hall A / North ") == "hall-a-north"
     assert split_room_ref("hall-a@3") == ("hall-a", 3)
     assert split_room_ref("hall-a") == ("hall-a", None)
+
+
+def test_room_refs_at_their_bounds() -> None:
+    """Mutation survivors in ``split_room_ref``: ``len(ver) <= 11``, ``1 < int(ver)``,
+    ``< MAX_VERSION``, ``partition`` for ``rpartition``, ``or`` for ``and`` and the error text
+    all passed with only ``hall-a@3`` tried."""
+    assert split_room_ref("a@1") == ("a", 1)
+    assert split_room_ref("a@2147483647") == ("a", 2**31 - 1)
+    assert split_room_ref("a@0000000007") == ("a", 7)  # 10 digits
+    assert split_room_ref("map@site@2") == ("map@site", 2)  # the last @ splits
+    for bad in ("a@0", "a@2147483648", "a@00000000001", "a@", "a@x", "a@-1", "a@\u0663", "a@+1"):
+        with pytest.raises(InputError) as ei:
+            split_room_ref(bad)
+        assert str(ei.value) == (
+            f"bad room reference {bad!r}; use ID or ID@VERSION (1..2147483647)"), bad
+
+
+def test_one_line_driver_errors() -> None:
+    """Mutation survivors (reached by no store test): the one-line form of a driver error for
+    ``/readyz`` — whitespace folded, the driver's own error preferred, cut at 200 characters,
+    the type's name when there is no text."""
+    assert one_line(ValueError("bad\n   thing\there")) == "ValueError: bad thing here"
+    assert one_line(ValueError()) == "ValueError: ValueError"
+    assert one_line(OSError("x" * 300)) == "OSError: " + "x" * 200
+
+    class Wrapped(Exception):
+        orig = ConnectionRefusedError("refused  by\nserver")
+
+    assert one_line(Wrapped("SQL text and a help link")) == "Wrapped: refused by server"
+
+
+async def test_check_and_ping_report_health_and_recreate_a_dropped_schema(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``check``/``ping`` — a working store is
+    healthy "ok"; dropped tables are recreated (and the data with them is gone, not invented);
+    a closed store is unhealthy with the reason, and ``ping`` says False instead of raising."""
+    assert await store.ping() is True
+    assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    await store.put_room(box_room("hall-a"))
+    async with store.engine.begin() as conn:
+        await conn.run_sync(t.metadata.drop_all)
+    assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    assert await store.schema_version() == t.SCHEMA_VERSION
+    assert await store.list_rooms() == []
+    await store.close()
+    assert await store.ping() is False
+    assert await store.check() is False
+    assert (store.healthy, store.health_reason) == (
+        False, "database unavailable: StoreError: the store is not open")
+    # reopened, the same database is healthy again
+    await store.open()
+    assert await store.check() is True and store.health_reason == "ok"
+
+
+async def test_ensure_room_reuses_any_version_with_the_same_document(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``ensure_room`` must find an older
+    version with the same checksum, store a new version only for a new document, and create
+    the room when it does not exist."""
+    a = await store.ensure_room(box_room("Hall A"), room_id="map-1", source="vda5050")
+    assert (a.id, a.version, a.source) == ("map-1", 1, "vda5050")
+    b = await store.ensure_room(box_room("Hall A", w=12.0), room_id="map-1", source="vda5050")
+    assert b.version == 2
+    again = await store.ensure_room(box_room("Hall A"), room_id="map-1", source="other")
+    assert (again.version, again.checksum, again.source) == (1, a.checksum, "vda5050")
+    assert [v.version for v in await store.room_versions("map-1")] == [1, 2]
+    assert a.checksum in store.cache and "0" * 64 not in store.cache
+
+
+async def test_list_surveys_newest_first_with_filters(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``list_surveys`` ordering (newest first,
+    id breaking ties), its sensor and state filters and its limit."""
+    when = [datetime(2026, 12, 1, h, tzinfo=UTC) for h in (8, 9, 10)]
+    s = [await store.create_survey(sensor, name)
+         for sensor, name in (("fl-07", "a"), ("fl-08", "b"), ("fl-07", "c"))]
+    for rec, at in zip(s, when, strict=True):
+        await store.update_survey(rec.id, created=at)
+    await store.update_survey(s[0].id, state="failed", error="boom")
+    assert [r.id for r in await store.list_surveys()] == [s[2].id, s[1].id, s[0].id]
+    assert [r.id for r in await store.list_surveys(sensor="fl-07")] == [s[2].id, s[0].id]
+    assert [r.id for r in await store.list_surveys(states=("failed",))] == [s[0].id]
+    assert [r.id for r in await store.list_surveys(sensor="fl-08", states=("failed",))] == []
+    assert [r.id for r in await store.list_surveys(limit=1)] == [s[2].id]
+    got = (await store.list_surveys(states=("failed",)))[0]
+    assert (got.sensor, got.name, got.error, got.created) == ("fl-07", "a", "boom", when[0])
+    # the same instant: the larger id comes first
+    await store.update_survey(s[1].id, created=when[2])
+    ids = sorted([s[1].id, s[2].id], reverse=True)
+    assert [r.id for r in await store.list_surveys(limit=2)] == ids

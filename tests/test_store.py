@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import re
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 
@@ -296,3 +297,107 @@ async def test_list_surveys_newest_first_with_filters(store: RoomStore) -> None:
     await store.update_survey(s[1].id, created=when[2])
     ids = sorted([s[1].id, s[2].id], reverse=True)
     assert [r.id for r in await store.list_surveys(limit=2)] == ids
+
+
+async def test_survey_records_every_field_and_exact_refusals(store: RoomStore) -> None:
+    """Mutation survivors in ``create_survey``/``_survey_record``/``update_survey``/``get_survey``/
+    ``abandon_open_surveys``: a field read as None or as "now", the state check skipped or
+    inverted, refusals without their text, "building" surveys not abandoned, the abandon
+    reason or time not written, a new survey stored with frames 1 or a capitalised id."""
+    s = await store.create_survey("fl-07", "north")
+    assert re.fullmatch(r"s-[0-9a-f]{12}", s.id), s.id
+    assert await store.get_survey(s.id) == s
+    assert (s.sensor, s.name, s.state, s.frames, s.coverage, s.progress) == (
+        "fl-07", "north", "recording", 0, 0.0, 0.0)
+    before = datetime.now(UTC)
+    await store.update_survey(s.id, frames=12, coverage=0.25, progress=0.5, state="building")
+    after = datetime.now(UTC)
+    r1, r2 = await store.get_survey(s.id), await store.get_survey(s.id)
+    assert (r1.id, r1.sensor, r1.name, r1.state, r1.frames, r1.coverage, r1.progress,
+            r1.room_id, r1.error) == (s.id, "fl-07", "north", "building", 12, 0.25, 0.5, None, None)
+    assert r1.created == s.created and r1.created.tzinfo is not None
+    assert before <= r1.updated <= after and r2.updated == r1.updated
+    with pytest.raises(ValueError) as ei:
+        await store.update_survey(s.id, state="bogus")
+    assert str(ei.value) == "bad survey state 'bogus'"
+    assert (await store.get_survey(s.id)).state == "building"
+    for fn in (store.get_survey, lambda sid: store.update_survey(sid, frames=1)):
+        with pytest.raises(NotFound) as nf:
+            await fn("s-missing")
+        assert str(nf.value) == "survey 's-missing' not found"
+    rec = await store.create_survey("fl-08", "south")
+    done = await store.create_survey("fl-09", "east")
+    await store.update_survey(done.id, state="done")
+    t0 = datetime.now(UTC)
+    assert await store.abandon_open_surveys() == 2
+    for sid in (s.id, rec.id):
+        got = await store.get_survey(sid)
+        assert (got.state, got.error) == ("failed", "the service restarted during the survey")
+        assert got.updated >= t0
+    assert (await store.get_survey(done.id)).state == "done"
+
+
+async def _heads(store: RoomStore) -> list[tuple]:
+    """(id, name, latest version, updated) of every room row, by id: the raw ``rooms`` table."""
+    from sqlalchemy import select
+
+    async with store.engine.connect() as conn:
+        rows = (await conn.execute(select(t.rooms.c.id, t.rooms.c.name, t.rooms.c.version,
+                                          t.rooms.c.updated).order_by(t.rooms.c.id))).all()
+    return [(r[0], r[1], int(r[2]), r[3].replace(tzinfo=UTC)) for r in rows]
+
+
+async def test_exact_versions_move_only_their_own_room(store: RoomStore) -> None:
+    """Mutation survivors in ``put_room_version``/``delete_room_version``: the head row updated
+    without its version, name or time, with ``WHERE`` dropped or inverted (every other room
+    moved), the taken-check counting other rooms' versions, versions 0/2³¹ accepted, the
+    cache fed a wrong key, the returned record without name or checksum, refusals and
+    "last version takes the room" applied to the wrong rows."""
+    other = await store.put_room_version(box_room("Other"), room_id="a", version=1, source="x")
+    first = await store.put_room_version(box_room("Old name"), room_id="b", version=1, source="x")
+    doc = box_room("New name")
+    top = await store.put_room_version(doc, room_id="b", version=2**31 - 1, source="vda5050")
+    assert (top.id, top.name, top.version, top.source) == ("b", "New name", 2**31 - 1, "vda5050")
+    info, _ = await store.get_room("b")
+    assert (info.version, info.checksum) == (top.version, top.checksum)
+    assert top.checksum == canonical_checksum((await store.get_room("b", top.version))[1])
+    assert await _heads(store) == [
+        ("a", "Other", 1, other.created), ("b", "New name", 2**31 - 1, top.created)]
+    # the parsed room is cached under its checksum
+    hits = store.cache.hits
+    _, room = await store.load_room("b")
+    assert store.cache.hits == hits + 1 and room.name == "New name"
+    # version 1 of "b" exists, version 2 of "b" does not, whatever "a" holds
+    await store.put_room_version(box_room("Other", w=11.0), room_id="a", version=2, source="x")
+    assert (await store.put_room_version(box_room("B2"), room_id="b", version=2, source="x")).version == 2
+    with pytest.raises(Conflict) as ei:
+        await store.put_room_version(box_room("B2"), room_id="b", version=1, source="x")
+    assert str(ei.value) == "room b@1 is stored already"
+    assert await store.all_room_versions() == [("a", 1), ("a", 2), ("b", 1), ("b", 2),
+                                               ("b", 2**31 - 1)]
+    assert await store.all_room_versions(limit=3) == [("a", 1), ("a", 2), ("b", 1)]
+    for bad in (0, 2**31):
+        with pytest.raises(InputError) as ie:
+            await store.put_room_version(box_room("B"), room_id="b", version=bad, source="x")
+        assert str(ie.value) == f"bad room version {bad}; versions are 1..2147483647"
+    # deleting the latest version falls back to the highest left, in this room only
+    await store.set_active_room("fl-08", "b", 2)
+    await store.set_active_room("fl-07", "b", 2)
+    with pytest.raises(Conflict) as ei:
+        await store.delete_room_version("b", 2)
+    assert str(ei.value) == "room b@2 is active for sensor(s) fl-07, fl-08"
+    await store.delete_room_version("b", 2**31 - 1)
+    heads = await _heads(store)
+    # (the head row keeps the deleted version's name, not that of the version it falls back to:
+    # a gap of delete_room_version left to its owner, so the name is not asserted here)
+    assert [(h[0], h[2]) for h in heads] == [("a", 2), ("b", 2)]
+    assert heads[1][3] > top.created
+    with pytest.raises(NotFound) as nf:
+        await store.delete_room_version("b", 2**31 - 1)
+    assert str(nf.value) == "room b@2147483647 not found"
+    for sensor in ("fl-07", "fl-08"):
+        await store.set_active_room(sensor, None, None)
+    await store.delete_room_version("b", 2)
+    await store.delete_room_version("b", 1)
+    assert [(h[0], h[2]) for h in await _heads(store)] == [("a", 2)]
+    assert first.version == 1

@@ -53,14 +53,17 @@ def requires(need: Role) -> Any:
 
 
 def ws_allowed(ws: WebSocket) -> bool:
-    """WebSockets from browsers cannot set headers: accept ``?token=`` as well."""
+    """Any valid token may open a WebSocket.
+
+    Browsers cannot set headers on a WebSocket and send ``?token=`` instead; the browser guard
+    (:func:`roompose.api.guard.scrub_token`, installed on every app) has moved it into the
+    ``Authorization`` header before the route runs, so the header is the only place to look.
+    """
     tokens = ws.app.state.settings.auth.tokens
     if not tokens:
         return True
-    token = ws.query_params.get("token")
     auth = ws.headers.get("authorization", "")
-    if auth.lower().startswith("bearer "):
-        token = auth[7:].strip()
+    token = auth[7:].strip() if auth.lower().startswith("bearer ") else None
     return role_of(tokens, token) is not None
 
 

@@ -258,8 +258,11 @@ def main(argv: list[str] | None = None) -> int:
             if "killed_names" not in previous:
                 raise SystemExit(f"the last run of {name} predates --recheck; run it again")
         r = run_package(name, share, args.jobs, resume=args.resume, previous=previous)
+        # Written after every package, over the file as it is now (another run of another
+        # package may have written it meanwhile): a later failure keeps the earlier figures.
+        if path.exists():
+            kept = {str(e["package"]): e for e in json.loads(path.read_text())}
         kept[name] = r
-        # Written after every package: a later package's failure keeps the earlier figures.
         path.write_text(json.dumps(list(kept.values()), indent=2) + "\n")
         ratio = "n/a" if r["kill_ratio"] is None else f"{100 * float(r['kill_ratio']):.1f} %"  # type: ignore[arg-type]
         print(f"{name}: {r['killed']} killed of {r['checked']} checked ({r['mutants']} mutants,"

@@ -35,6 +35,10 @@ class DeviceError(RoomposeError):
         self.code = code
 
 
+class FenceLost(RoomposeError):
+    """This instance no longer holds the sensor's lease: the session must not send anything."""
+
+
 class SensorTimeout(RoomposeError):
     """A request to the sensor got no answer in time."""
 

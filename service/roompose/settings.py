@@ -21,6 +21,7 @@ from pydantic_settings import (
     YamlConfigSettingsSource,
 )
 
+from roompose.cluster.config import ClusterSettings
 from roompose.errors import ConfigError
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 
@@ -186,6 +187,17 @@ class Settings(BaseSettings):
     pipeline: PipelineSettings = Field(
         default_factory=PipelineSettings, description="Worker pool, buffers and history."
     )
+    cluster: ClusterSettings | None = Field(
+        default=None,
+        description="Several instances sharing one PostgreSQL database (docs/scaling.md); "
+        "absent = this instance polls every configured sensor itself.",
+    )
+
+    @model_validator(mode="after")
+    def _cluster_needs_postgresql(self) -> Settings:
+        if self.cluster is not None and not self.database.url.startswith("postgresql"):
+            raise ValueError("cluster needs database.url on PostgreSQL (leases live there)")
+        return self
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Settings:
@@ -271,6 +283,7 @@ def load_settings(config: str | Path | None = None, **overrides: Any) -> Setting
 __all__ = [
     "DEFAULT_DB_URL",
     "AuthSettings",
+    "ClusterSettings",
     "DatabaseSettings",
     "HttpSettings",
     "MountingSettings",

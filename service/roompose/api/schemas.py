@@ -85,6 +85,10 @@ class SensorOut(BaseModel):
     odometry: OdometryStatusOut | None = Field(
         default=None, description="Odometry input counters (docs/odometry.md)."
     )
+    owner: str | None = Field(
+        default=None,
+        description="Instance polling this sensor (`cluster.instance_id`); null without a cluster.",
+    )
 
 
 def _finite(v: float) -> float:

@@ -149,8 +149,14 @@ def run(args: argparse.Namespace) -> int:
         raise
     if not settings.sensors and not settings.emulate:
         log.warning("no sensors configured and emulate is off: serving rooms and surveys only")
-    app = create_app(settings)
     port = sock.getsockname()[1]
+    if settings.cluster is not None and settings.cluster.advertise_url is None:
+        # Port 0 is known only now; other instances forward commands to this address.
+        url = f"http://{settings.http.host}:{port}"
+        settings = settings.model_copy(
+            update={"cluster": settings.cluster.model_copy(update={"advertise_url": url})}
+        )
+    app = create_app(settings)
     log.info("roompose on http://%s:%d/", settings.http.host, port)
     config = uvicorn.Config(
         app,

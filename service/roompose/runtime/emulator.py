@@ -87,6 +87,28 @@ class _Conn:
     faulty: bool = True
     dialect: Dialect | None = None
     sent: list[int] = field(default_factory=list)
+    opened: float = 0.0
+    first_request: float | None = None
+    last_request: float | None = None
+    requests: int = 0
+    closed: float | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SessionSpan:
+    """One client connection the emulator served, in its monotonic clock (seconds).
+
+    ``first_request``..``last_request`` is when the client actually talked to the device:
+    two spans of one device overlapping there means two sessions at once.
+    """
+
+    index: int
+    peer: str
+    opened: float
+    closed: float | None
+    first_request: float | None
+    last_request: float | None
+    requests: int
 
 
 def _mm(v: float) -> int:
@@ -217,6 +239,7 @@ class NavEmulator:
         #: for its own pose: the simulated trajectory is the truth).
         self.speeds_received = 0
         self.last_speed: nav350.SetSpeedRequest | None = None
+        self._sessions: list[_Conn] = []
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self, host: str = "127.0.0.1", port: int = 2111) -> tuple[str, int]:
@@ -264,6 +287,14 @@ class NavEmulator:
 
     async def __aexit__(self, *exc: object) -> None:
         await self.stop()
+
+    def sessions(self) -> list[SessionSpan]:
+        """Every connection served so far, oldest first (open ones have ``closed`` None)."""
+        return [
+            SessionSpan(c.index, c.peer, c.opened, c.closed, c.first_request, c.last_request,
+                        c.requests)
+            for c in self._sessions
+        ]
 
     # ------------------------------------------------------------------ clock and frames
     def _now_k(self) -> float:
@@ -337,7 +368,9 @@ class NavEmulator:
         self._conns += 1
         self.connections_seen += 1
         lim = self.faults.connections
-        conn = _Conn(peer=str(peer), index=self._conns, faulty=lim is None or self._conns <= lim)
+        conn = _Conn(peer=str(peer), index=self._conns, faulty=lim is None or self._conns <= lim,
+                     opened=time.monotonic())
+        self._sessions.append(conn)
         framer = nav350.Framer(dialect=dialect)
         log.debug("client %s connected (#%d)", peer, conn.index)
         try:
@@ -346,6 +379,11 @@ class NavEmulator:
                 if not data:
                     break
                 for tel in framer.feed(data):
+                    now = time.monotonic()
+                    if conn.first_request is None:
+                        conn.first_request = now
+                    conn.last_request = now
+                    conn.requests += 1
                     conn.dialect = tel.dialect
                     if not await self._handle(tel, conn, reader, writer):
                         return
@@ -354,6 +392,7 @@ class NavEmulator:
         except Exception:  # one broken session must not take the device down
             log.exception("emulator: session with %s failed", peer)
         finally:
+            conn.closed = time.monotonic()
             writer.close()
             with contextlib.suppress(Exception):
                 await writer.wait_closed()

@@ -174,6 +174,8 @@ class SensorPipeline:
         self.seq = 0
         self.resumed_from: tuple[float, float, float] | None = None
         self.frame_taps: list[Callable[[str, Frame], None]] = []
+        #: The instance polling this sensor (several instances on one database); None alone.
+        self.owner: str | None = None
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
         self.odometry = OdometryBuffer()
@@ -357,6 +359,17 @@ class SensorPipeline:
         self.bus.publish(msg)
         return latency_s
 
+    def adopt_remote(self, msg: dict[str, Any], age_s: float) -> None:
+        """Take a pose another instance published for this sensor as the latest, so REST and
+        the WebSocket answer for it here too; ``age_s`` old on arrival. Not put into the
+        history: its cursors number this instance's own poses (the owner serves its history).
+        """
+        self.latest = msg
+        self.latest_mono = time.monotonic() - max(0.0, age_s)
+        if msg.get("status") == "tracking":
+            self.last_good = msg
+        self.bus.publish(msg)
+
     # --- views ---------------------------------------------------------------------------
 
     def current_pose(self) -> dict[str, Any] | None:
@@ -450,6 +463,7 @@ class SensorPipeline:
             "errors": self.counters.errors,
             "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
             "active_room": self.room.ref if self.room else None,
+            "owner": self.owner,
             "resumed_from": list(self.resumed_from) if self.resumed_from else None,
             "status": latest["status"] if latest else None,
             "poses_by_status": dict(self.counters.by_status),

@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from roompose.core.types import Scan
-from roompose.errors import DecodeError, DeviceError, ProtocolError, SensorTimeout
+from roompose.errors import DecodeError, DeviceError, FenceLost, ProtocolError, SensorTimeout
 from roompose.nav350 import (
     MODE_LANDMARK,
     MODE_NAVIGATION,
@@ -181,8 +181,12 @@ class SensorClient:
         on_telegram: Callable[[Telegram], None] | None = None,
         on_sent: Callable[[bytes], None] | None = None,
         rng: random.Random | None = None,
+        may_send: Callable[[], bool] | None = None,
     ) -> None:
         self.config = config
+        #: Fencing (several instances): checked before every connect and every request, so a
+        #: session whose lease may have passed to another instance never reaches the device.
+        self.may_send = may_send
         self.on_frame = on_frame
         self.on_telegram = on_telegram
         self.on_sent = on_sent
@@ -242,7 +246,7 @@ class SensorClient:
                     raise
                 except TimeoutError:
                     self._fail(f"no connection within {self.config.connect_timeout:g} s")
-                except (SensorTimeout, DeviceError, _Closed) as exc:
+                except (SensorTimeout, DeviceError, FenceLost, _Closed) as exc:
                     self._fail(str(exc))
                 except (OSError, ProtocolError) as exc:
                     self._fail(f"{type(exc).__name__}: {exc}")
@@ -281,8 +285,13 @@ class SensorClient:
         if conn is not None:
             conn.writer.close()
 
+    def _check_fence(self) -> None:
+        if self.may_send is not None and not self.may_send():
+            raise FenceLost(f"sensor {self.config.label}: lease not held; not sending")
+
     async def _session(self) -> None:
         c = self.config
+        self._check_fence()
         # asyncio.timeout, not wait_for: Python 3.11's wait_for drops a cancellation that
         # arrives as the connection completes, and the session then ran on after shutdown.
         async with asyncio.timeout(c.connect_timeout):
@@ -437,6 +446,7 @@ class SensorClient:
 
     # ------------------------------------------------------------------- I/O
     async def _send(self, conn: _Conn, msg: Message) -> None:
+        self._check_fence()
         data = encode(msg, conn.dialect)
         conn.writer.write(data)
         if self.on_sent is not None and isinstance(msg, SetSpeedRequest):

@@ -15,7 +15,7 @@ import math
 import time
 from collections.abc import Callable
 from datetime import UTC, datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
@@ -33,6 +33,9 @@ from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
 from roompose.settings import SensorSettings, Settings
 from roompose.store import RoomStore, split_room_ref
+
+if TYPE_CHECKING:
+    from roompose.cluster.node import ClusterNode
 
 log = logging.getLogger("roompose.service")
 
@@ -77,6 +80,8 @@ class Service:
         self.ready_event = asyncio.Event()
         self._tasks: list[asyncio.Task[Any]] = []
         self._mqtt_task: asyncio.Task[Any] | None = None
+        #: Several instances on one PostgreSQL (settings.cluster): sessions run while leased.
+        self.cluster: ClusterNode | None = None
         self.metrics.attach(self.snapshot)
 
     # --- start / stop ---------------------------------------------------------------------
@@ -84,7 +89,9 @@ class Service:
     async def start(self, tg: asyncio.TaskGroup) -> None:
         await self.store.open()
         try:
-            await self.store.abandon_open_surveys()
+            if self.settings.cluster is None:
+                # With several instances an open survey may be another instance's.
+                await self.store.abandon_open_surveys()
             await self.pool.start()
             sensors = list(self.settings.sensors)
             demo_room: str | None = None
@@ -109,9 +116,17 @@ class Service:
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
                 await self._restore(cfg, demo_room if cfg.id == DEMO_SENSOR else None)
+            if self.settings.cluster is not None:
+                from roompose.cluster.node import ClusterNode
+
+                c, h = self.settings.cluster, self.settings.http
+                self.cluster = ClusterNode(self, c, c.advertise_url or f"http://{h.host}:{h.port}")
             for p in self.pipelines.values():
                 self._tasks.append(tg.create_task(p.process_forever(), name=f"process:{p.id}"))
-                self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+                if self.cluster is None:
+                    self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+            if self.cluster is not None:
+                await self.cluster.start(tg)
             self._tasks.append(tg.create_task(self._housekeeping(), name="housekeeping"))
             if self.settings.mqtt is not None:
                 self._mqtt_task = tg.create_task(self._run_mqtt(), name="mqtt")
@@ -164,6 +179,8 @@ class Service:
 
     async def stop(self) -> None:
         """Cancel every task (sensors go to standby in their own cleanup), then close."""
+        if self.cluster is not None:
+            await self.cluster.stop()
         for p in self.pipelines.values():
             p.close()
         tasks = [*self._tasks, *([self._mqtt_task] if self._mqtt_task else [])]
@@ -212,6 +229,8 @@ class Service:
 
     async def _save_poses(self) -> None:
         for p in self.pipelines.values():
+            if self.cluster is not None and not self.cluster.ownership.owns(p.id):
+                continue  # the owner saves it; a shared copy here may be older
             msg = p.last_good
             pose = finite_pose(msg)
             if pose is None or msg is None or getattr(p, "_saved_seq", None) == msg["seq"]:
@@ -317,12 +336,15 @@ class Service:
             "ws_clients": self.ws_clients,
             "worker_restarts": self.pool.restarts,
             "mqtt": self.mqtt.status() if self.mqtt is not None else None,
+            "cluster": self.cluster.status() if self.cluster is not None else None,
         }
 
     def readiness(self) -> dict[str, Any]:
         checks: dict[str, Any] = {}
         ok: bool = self.ready_event.is_set()
         for sid, p in self.pipelines.items():
+            if self.cluster is not None and not self.cluster.ownership.owns(sid):
+                continue  # another instance polls it
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
             ok = ok and r

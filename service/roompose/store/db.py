@@ -18,7 +18,7 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import delete, event, func, insert, select, update
+from sqlalchemy import delete, event, func, insert, select, text, update
 from sqlalchemy.engine import make_url
 from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.ext.asyncio import AsyncConnection, AsyncEngine, create_async_engine
@@ -31,6 +31,8 @@ from roompose.store.cache import RoomCache
 SURVEY_STATES = ("recording", "building", "done", "failed", "cancelled")
 _SLUG = re.compile(r"[^a-z0-9_.-]+")
 MAX_VERSION = 2**31 - 1
+#: pg_advisory_xact_lock key serialising schema creation (any constant unique to roompose).
+SCHEMA_LOCK_KEY = 0x524F4F4D504F5345 - 2**63
 
 
 log = logging.getLogger("roompose.store")
@@ -224,6 +226,9 @@ class RoomStore:
     async def _ensure_schema(self) -> None:
         """Create the tables that are missing (all of them in a new or dropped database)."""
         async with self.engine.begin() as conn:
+            if conn.dialect.name == "postgresql":
+                # Instances starting together on an empty database would race on CREATE TABLE.
+                await conn.execute(text("SELECT pg_advisory_xact_lock(:k)"), {"k": SCHEMA_LOCK_KEY})
             await conn.run_sync(t.metadata.create_all)
             row = (
                 await conn.execute(select(t.meta.c.value).where(t.meta.c.key == "schema_version"))
@@ -586,7 +591,15 @@ class RoomStore:
             update(t.sensor_state).where(t.sensor_state.c.sensor == sensor).values(**values)
         )
         if res.rowcount == 0:
-            await conn.execute(insert(t.sensor_state).values(sensor=sensor, **values))
+            try:
+                # A savepoint: another instance may insert the same sensor's row between the
+                # update and this insert (several instances starting on one database).
+                async with conn.begin_nested():
+                    await conn.execute(insert(t.sensor_state).values(sensor=sensor, **values))
+            except IntegrityError:
+                await conn.execute(
+                    update(t.sensor_state).where(t.sensor_state.c.sensor == sensor).values(**values)
+                )
 
     async def set_active_room(self, sensor: str, room_id: str | None, version: int | None) -> None:
         async with self.engine.begin() as conn:

@@ -1,0 +1,144 @@
+"""The lease loop: heartbeat, place, release, renew, acquire — and start or stop sessions.
+
+The loop is the only writer of :attr:`Ownership.held`. A sensor session is started only
+after its lease is held and stopped *before* its lease is released; a lease that could not
+be renewed is dropped locally as soon as its local deadline passes, even when the database is
+unreachable (the session's own fence check has stopped sending by then anyway).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import time
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol
+
+from roompose.cluster.leases import Instance, Lease, LeaseStore
+from roompose.cluster.placement import place
+
+log = logging.getLogger("roompose.cluster")
+
+
+class SessionHook(Protocol):
+    """What ownership changes do to the service: start or stop one sensor's session."""
+
+    async def start_session(self, sensor: str, fence: int) -> None: ...
+
+    async def stop_session(self, sensor: str) -> None: ...
+
+    def owners_seen(self, owners: Mapping[str, str]) -> None: ...
+
+
+class Ownership:
+    def __init__(self, leases: LeaseStore, sensors: Sequence[str], hook: SessionHook, *,
+                 every_s: float) -> None:
+        self.leases = leases
+        self.me = leases.me
+        self.sensors = tuple(sensors)
+        self.hook = hook
+        self.every_s = every_s
+        self.held: dict[str, Lease] = {}
+        self.live: tuple[Instance, ...] = ()
+        self.owners: dict[str, str] = {}
+        self.ticks = 0
+        self.failures = 0
+        self.last_error: str | None = None
+        self.last_ok_mono: float | None = None
+
+    # --- queries (any task) -------------------------------------------------------------
+
+    def owns(self, sensor: str) -> bool:
+        lease = self.held.get(sensor)
+        return lease is not None and lease.valid()
+
+    def fence(self, sensor: str) -> Callable[[], bool]:
+        """The check a sensor session makes before every connect and request."""
+        return lambda: self.owns(sensor)
+
+    def owner_of(self, sensor: str) -> str | None:
+        if self.owns(sensor):
+            return self.me
+        return self.owners.get(sensor)
+
+    def url_of(self, instance: str) -> str | None:
+        for i in self.live:
+            if i.id == instance:
+                return i.url
+        return None
+
+    # --- the loop ------------------------------------------------------------------------
+
+    async def run(self) -> None:
+        try:
+            while True:
+                await self.step()
+                await asyncio.sleep(self.every_s)
+        finally:
+            for sensor in list(self.held):
+                await self.hook.stop_session(sensor)
+
+    async def step(self) -> None:
+        """One round; never raises for a database failure (it is retried next round)."""
+        await self._drop_expired()
+        want = self._wanted()
+        for sensor in [s for s in self.held if s not in want]:
+            # Stop first, then release: the next owner may connect the moment it is released.
+            lease = self.held.pop(sensor)
+            await self.hook.stop_session(sensor)
+            try:
+                await self.leases.release(lease)
+            except Exception as exc:  # it then expires on its own
+                self._failed(exc)
+            log.info("sensor %s: handed over (fence %d)", sensor, lease.fence)
+        try:
+            res = await self.leases.tick(self.held, [s for s in want if s not in self.held])
+        except Exception as exc:
+            self._failed(exc)
+            await self._drop_expired()
+            return
+        self.ticks += 1
+        self.last_ok_mono = time.monotonic()
+        self.live, self.owners = res.live, dict(res.owners)
+        for sensor in [s for s in self.held if s not in res.held]:
+            self.held.pop(sensor)
+            log.warning("sensor %s: lease lost; session stopped", sensor)
+            await self.hook.stop_session(sensor)
+        for sensor, lease in res.held.items():
+            new = sensor not in self.held
+            self.held[sensor] = lease
+            if new:
+                log.info("sensor %s: acquired (fence %d)", sensor, lease.fence)
+                await self.hook.start_session(sensor, lease.fence)
+        self.hook.owners_seen(self.owners)
+        if not self.held and self.live and not want:
+            # Joined a moment ago: place again at once with ourselves in the live list.
+            want = self._wanted()
+            if want:
+                await self.step()
+
+    def _wanted(self) -> set[str]:
+        ids = [i.id for i in self.live]
+        if self.me not in ids:
+            return set()
+        return {s for s, i in place(self.sensors, ids).items() if i == self.me}
+
+    async def _drop_expired(self) -> None:
+        now = time.monotonic()
+        for sensor in [s for s, lease in self.held.items() if not lease.valid(now)]:
+            self.held.pop(sensor)
+            log.warning("sensor %s: lease not renewed in time; session stopped", sensor)
+            await self.hook.stop_session(sensor)
+
+    def _failed(self, exc: BaseException) -> None:
+        self.failures += 1
+        self.last_error = f"{type(exc).__name__}: {' '.join(str(exc).split())[:200]}"
+        log.warning("cluster: lease round failed: %s", self.last_error)
+
+    async def leave(self) -> None:
+        """Orderly shutdown: stop every session, then release the leases at once."""
+        leases = list(self.held.values())
+        self.held.clear()
+        for lease in leases:
+            await self.hook.stop_session(lease.sensor)
+        await self.leases.leave(leases)

@@ -22,6 +22,26 @@ services:
       postgres: {condition: service_healthy}
       mosquitto: {condition: service_healthy}
       emulator: {condition: service_started}
+  roompose-cluster:
+    # Three instances sharing the sensors (leases in PostgreSQL, docs/scaling.md):
+    #   docker compose -f deploy/docker-compose.yml --profile cluster up -d --scale roompose=0
+    # Each replica's HTTP port is published on 8351-8353 (any of them answers for every sensor).
+    profiles: ["cluster"]
+    build: ..
+    restart: unless-stopped
+    deploy: {replicas: 3}
+    ports: ["${ROOMPOSE_PUBLISH:-127.0.0.1}:8351-8353:8350"]
+    environment:
+      ROOMPOSE_DATABASE__URL: postgresql+asyncpg://roompose:${POSTGRES_PASSWORD:-roompose}@postgres/roompose
+      ROOMPOSE_MQTT__URL: mqtt://mosquitto:1883
+      ROOMPOSE_AUTH__TOKENS: ${ROOMPOSE_AUTH__TOKENS:?set ROOMPOSE_AUTH__TOKENS to a JSON object of secret -> operator|viewer}
+      ROOMPOSE_CLUSTER__LEASE_S: "3.0"
+    volumes: ["./config.compose.yaml:/etc/roompose/config.yaml:ro"]
+    command: ["serve", "--config", "/etc/roompose/config.yaml"]
+    depends_on:
+      postgres: {condition: service_healthy}
+      mosquitto: {condition: service_healthy}
+      emulator: {condition: service_started}
   emulator:
     # Replace with your NAV-350s in config.compose.yaml (sensors[].host), then remove it.
     build: ..

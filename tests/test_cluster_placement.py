@@ -62,3 +62,15 @@ def test_leave_and_join_move_close_to_the_minimum(seed: int) -> None:
     assert len(took) >= n // (k + 1) - 1
     # Nothing moves between the old instances beyond the overflow of the smaller cap.
     assert len(moved(before, joined) - took) <= math.ceil(n / (k + 1))
+
+
+def test_notify_payloads_stay_under_the_postgresql_limit_and_round_trip() -> None:
+    from roompose.cluster.poseshare import pack, unpack
+
+    msgs = [{"sensor": f"fl-{k:03d}", "seq": k, "pad": "x" * 400} for k in range(60)]
+    payloads = pack("inst-a", msgs, 1234.5)
+    assert len(payloads) > 1
+    assert all(len(p.encode()) < 8000 for p in payloads)
+    back = [unpack(p) for p in payloads]
+    assert {(o, t) for o, t, _ in back} == {("inst-a", 1234.5)}
+    assert [m for _, _, ms in back for m in ms] == msgs

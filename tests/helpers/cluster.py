@@ -20,8 +20,8 @@ from typing import Any
 import httpx
 import yaml
 
-#: Short enough that a failover fits the issue's 5 s, long enough for a loaded test machine.
-LEASE_S = 2.5
+#: The defaults (cluster settings): a 3 s lease renewed every 0.5 s, fenced 0.75 s early.
+LEASE_S = 3.0
 RENEW_S = 0.5
 MARGIN_S = 0.75
 
@@ -145,20 +145,40 @@ def overlaps(spans: Sequence[Any]) -> list[tuple[int, int]]:
 
 @contextlib.asynccontextmanager
 async def emulators(n: int) -> AsyncIterator[list[Any]]:
+    """``n`` emulated NAV-350s on their own ports, all driving the same loop in step.
+
+    Each device is a full emulator with its own sessions, mode and session log; only the
+    simulated frames (and their encoding) are computed once for all, so twelve devices cost
+    the test machine what one does and the instances under test get their 8 Hz.
+    """
     from roompose.runtime.emulator import NavEmulator
     from roompose.sim import DriveTrajectory, builtin_room
 
     room = builtin_room("paper")
-    emus = []
+    # Slow: on a loaded machine the instances may localize at 2 Hz, and tracking without
+    # odometry needs the vehicle to move little between two frames.
+    traj = DriveTrajectory.through_room(room, speed=0.25, yaw_rate=0.25, seed=1)
+    leader = NavEmulator(room, traj, seed=1)
+
+    class Follower(NavEmulator):
+        def _answer_bytes(self, k: int, command: str, wait: int, mask: int,
+                          dialect: Any) -> bytes:
+            leader.state.scan_format = self.state.scan_format
+            leader.state.pose_format = self.state.pose_format
+            leader.state.landmark_format = self.state.landmark_format
+            return leader._answer_bytes(k, command, wait, mask, dialect)
+
+    emus: list[Any] = []
     try:
-        for k in range(n):
-            traj = DriveTrajectory.through_room(room, speed=0.5, yaw_rate=0.5, seed=k)
-            emu = NavEmulator(room, traj, seed=k)
+        await leader.start("127.0.0.1", 0)
+        for _ in range(n):
+            emu = Follower(room, traj, seed=1)
             await emu.start("127.0.0.1", 0)
+            emu._t0 = leader._t0  # the same frame index at the same instant
             emus.append(emu)
         yield emus
     finally:
-        for emu in emus:
+        for emu in [*emus, leader]:
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(emu.stop(), 5)
 

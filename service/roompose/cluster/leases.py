@@ -97,7 +97,7 @@ _ACQUIRE = text(
     "VALUES (:sensor, :me, 1, now() + make_interval(secs => :lease)) "
     "ON CONFLICT (sensor) DO UPDATE SET owner = EXCLUDED.owner, fence = l.fence + 1, "
     "expires_at = EXCLUDED.expires_at "
-    "WHERE l.owner IS NULL OR l.expires_at <= now() "
+    "WHERE l.owner IS NULL OR l.expires_at <= now() OR l.owner = EXCLUDED.owner "
     "RETURNING fence"
 )
 _RELEASE = text(

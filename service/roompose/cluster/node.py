@@ -69,19 +69,26 @@ class ClusterNode:
     # --- the service hook -----------------------------------------------------------------
 
     async def start_session(self, sensor: str, fence: int) -> None:
+        """Returns at once: loading the room into a worker can take seconds under load, and
+        the lease loop must keep renewing meanwhile."""
         p = self.service.pipelines[sensor]
+        p.owner = self.me
+        assert self._tg is not None
+        self._sessions[sensor] = self._tg.create_task(self._session(p), name=f"sensor:{sensor}")
+        self.sessions_started += 1
+
+    async def _session(self, p: SensorPipeline) -> None:
         try:
             await self._resume(p)
+        except asyncio.CancelledError:
+            raise
         except Exception:
-            log.exception("sensor %s: could not resume from the stored state", sensor)
+            log.exception("sensor %s: could not resume from the stored state", p.id)
         c = p.cfg
         sc = SensorConfig(host=c.host, port=c.port, dialect=c.dialect,
                           use_device_pose=c.use_device_pose, name=c.id)
-        p.source = SensorClient(sc, p.on_frame, may_send=self.ownership.fence(sensor))
-        p.owner = self.me
-        assert self._tg is not None
-        self._sessions[sensor] = self._tg.create_task(p.run_source(), name=f"sensor:{sensor}")
-        self.sessions_started += 1
+        p.source = SensorClient(sc, p.on_frame, may_send=self.ownership.fence(p.id))
+        await p.run_source()
 
     async def stop_session(self, sensor: str) -> None:
         task = self._sessions.pop(sensor, None)
@@ -125,7 +132,12 @@ class ClusterNode:
             if best is None or stamp > best[0]:
                 best = (stamp, pose)
         initial = None if best is None else (*best[1], RESUME_SIGMA_XY, RESUME_SIGMA_THETA)
-        await p.set_room(room, initial=initial)
+        if room is p.room and initial is not None:
+            # The room is loaded already (every instance loads every sensor's room at start):
+            # only the prior changes, which spares a room load in the worker on failover.
+            await p.set_initial_pose(*initial)
+        else:
+            await p.set_room(room, initial=initial)
         if best is not None:
             p.resumed_from = best[1]
 

@@ -72,8 +72,9 @@ class Ownership:
     async def run(self) -> None:
         try:
             while True:
+                t0 = time.monotonic()
                 await self.step()
-                await asyncio.sleep(self.every_s)
+                await asyncio.sleep(max(0.05, self.every_s - (time.monotonic() - t0)))
         finally:
             for sensor in list(self.held):
                 await self.hook.stop_session(sensor)

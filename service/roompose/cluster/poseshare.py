@@ -32,10 +32,11 @@ def asyncpg_dsn(sqlalchemy_url: str) -> str:
     return url.render_as_string(hide_password=False)
 
 
-def pack(owner: str, messages: list[dict[str, Any]]) -> list[str]:
-    """Pose messages as NOTIFY payloads ``{"o": owner, "m": [msg, ...]}``, each < 8000 bytes."""
+def pack(owner: str, messages: list[dict[str, Any]], sent_wall: float) -> list[str]:
+    """Pose messages as NOTIFY payloads ``{"o": owner, "t": sent, "m": [msg, ...]}``, each
+    under 8000 bytes; ``t`` is the owner's wall clock when it sent them."""
     out: list[str] = []
-    head = json.dumps(owner)
+    head = f'{json.dumps(owner)},"t":{sent_wall:.6f}'
     batch: list[str] = []
     size = 0
     for m in messages:
@@ -52,9 +53,10 @@ def pack(owner: str, messages: list[dict[str, Any]]) -> list[str]:
     return out
 
 
-def unpack(payload: str) -> tuple[str, list[dict[str, Any]]]:
+def unpack(payload: str) -> tuple[str, float, list[dict[str, Any]]]:
+    """(owner, its send time, messages) of a payload made by :func:`pack`."""
     doc = json.loads(payload)
-    return str(doc["o"]), [m for m in doc["m"] if isinstance(m, dict)]
+    return str(doc["o"]), float(doc["t"]), [m for m in doc["m"] if isinstance(m, dict)]
 
 
 def age_s(msg: dict[str, Any], now_wall: float) -> float:
@@ -70,7 +72,7 @@ class PoseShare:
     """Send own poses, receive the others'. ``adopt(owner, msg, age_s)`` is called per pose."""
 
     def __init__(self, url: str, me: str, adopt: Callable[[str, dict[str, Any], float], None],
-                 *, flush_every_s: float = 0.02) -> None:
+                 *, flush_every_s: float = 0.0) -> None:
         self.dsn = asyncpg_dsn(url)
         self.me = me
         self.adopt = adopt
@@ -89,16 +91,18 @@ class PoseShare:
 
     def _on_notify(self, _conn: Any, _pid: int, _channel: str, payload: str) -> None:
         try:
-            owner, msgs = unpack(payload)
+            owner, sent, msgs = unpack(payload)
         except (ValueError, KeyError, TypeError):
             return
         if owner == self.me:
             return
-        now = time.time()
+        # Age since the owner published it (the owner's own "age" counts from then too), not
+        # since the scan: a pose is as fresh here as there, plus the transit.
+        transit = max(0.0, time.time() - sent)
         for m in msgs:
             self.received += 1
             try:
-                self.adopt(owner, m, age_s(m, now))
+                self.adopt(owner, m, transit)
             except Exception:
                 log.exception("cluster: could not adopt a pose from %s", owner)
 
@@ -117,7 +121,7 @@ class PoseShare:
                     self._wake.clear()
                     await asyncio.sleep(self.flush_every_s)
                     msgs, self._pending = list(self._pending.values()), {}
-                    for payload in pack(self.me, msgs):
+                    for payload in pack(self.me, msgs, time.time()):
                         await conn.execute("SELECT pg_notify($1, $2)", CHANNEL, payload)
                     self.sent += len(msgs)
             except asyncio.CancelledError:

@@ -244,9 +244,18 @@ class SensorClient:
                     await self._session()
                 except asyncio.CancelledError:
                     raise
+                except FenceLost as exc:
+                    # Local and usually brief (a late lease renewal): no backoff ladder, just
+                    # wait until the lease is confirmed again, then reconnect at once.
+                    self._fail(str(exc))
+                    self._close()
+                    self.state = "backoff"
+                    while self.may_send is not None and not self.may_send():
+                        await asyncio.sleep(0.1)
+                    continue
                 except TimeoutError:
                     self._fail(f"no connection within {self.config.connect_timeout:g} s")
-                except (SensorTimeout, DeviceError, FenceLost, _Closed) as exc:
+                except (SensorTimeout, DeviceError, _Closed) as exc:
                     self._fail(str(exc))
                 except (OSError, ProtocolError) as exc:
                     self._fail(f"{type(exc).__name__}: {exc}")
@@ -287,7 +296,7 @@ class SensorClient:
 
     def _check_fence(self) -> None:
         if self.may_send is not None and not self.may_send():
-            raise FenceLost(f"sensor {self.config.label}: lease not held; not sending")
+            raise FenceLost("lease not held (another instance may own it): not sending")
 
     async def _session(self) -> None:
         c = self.config

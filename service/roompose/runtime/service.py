@@ -264,7 +264,8 @@ class Service:
         p = self.pipelines.get(sensor)
         if p is None or p.latest is None:
             return "online"
-        if not p.connected():
+        remote = self.cluster is not None and not self.cluster.ownership.owns(sensor)
+        if not remote and not p.connected():
             return "offline"
         if time.monotonic() - p.latest_mono > self.settings.pipeline.stale_after_s:
             return "stale"

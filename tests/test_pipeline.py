@@ -14,26 +14,10 @@ from tests.helpers.service import wait_for
 from roompose.poses import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import ActiveRoom, Frame, SensorPipeline
-from roompose.runtime.ring import Ring, RingClosed
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
 from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
 from roompose.store import canonical_checksum
-
-
-async def test_ring_drops_oldest_and_counts() -> None:
-    ring: Ring[int] = Ring(3)
-    for i in range(7):
-        ring.put(i)
-    assert (ring.pushed, ring.dropped, len(ring)) == (7, 4, 3)
-    assert [await ring.get() for _ in range(3)] == [4, 5, 6]
-    getter = asyncio.create_task(ring.get())
-    await asyncio.sleep(0)
-    ring.put(9)
-    assert await getter == 9
-    ring.close()
-    with pytest.raises(RingClosed):
-        await ring.get()
 
 
 def test_scan_packing_roundtrip() -> None:

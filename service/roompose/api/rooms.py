@@ -13,6 +13,7 @@ from roompose.api.schemas import ErrorOut, RoomInfo, RoomOut
 from roompose.core.roomjson import decode_room_json
 from roompose.core.roomschema import room_json_schema
 from roompose.errors import InputError
+from roompose.poses import iso_utc
 from roompose.runtime.service import Service
 from roompose.store import StoredRoom, split_room_ref
 
@@ -81,7 +82,7 @@ def _info(svc: Service, r: StoredRoom) -> dict[str, Any]:
         "name": r.name,
         "version": r.version,
         "checksum": r.checksum,
-        "created": r.created.isoformat().replace("+00:00", "Z"),
+        "created": iso_utc(r.created, precision="us"),
         "source": r.source,
         "active_for": _active_for(svc, r.id),
     }

@@ -21,7 +21,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import random
 import ssl
 import time
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
@@ -39,6 +38,7 @@ from roompose.mqtt.mapactions import MapActionRunner, MapHandler
 from roompose.mqtt.vda import VdaVehicle
 from roompose.odomsg import OdometryFeedResult, OdometryInput, describe_error, parse_odometry_json
 from roompose.poses import Mailbox, PoseBus, Subscription
+from roompose.runtime.retry import Backoff
 
 log = logging.getLogger("roompose.mqtt")
 
@@ -412,8 +412,7 @@ class MqttBridge:
                 # broker that accepts and drops us at once must not be hammered.
                 if connected_at is not None and time.monotonic() - connected_at > s.reconnect_max_s:
                     attempt = 0
-                delay = min(s.reconnect_max_s, s.reconnect_min_s * (2.0 ** min(attempt, 16)))
-                delay *= random.uniform(0.5, 1.0)
+                delay = Backoff(s.reconnect_min_s, s.reconnect_max_s).delay(attempt)
                 attempt += 1
                 self._note_error(where, exc, delay)
                 if primary:

@@ -10,7 +10,6 @@ import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from typing import Any
 
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
@@ -23,6 +22,7 @@ from roompose.mqtt.vda_common import (
     position,
     wrap_pi,
 )
+from roompose.poses import iso_utc
 
 STATUS_ONLINE = b"online"
 STATUS_OFFLINE = b"offline"
@@ -73,7 +73,7 @@ def sensor_topics(settings: MqttSettings, sensor: str, ident: Vda5050Identity,
 
 def iso_utc_ms(t: float) -> str:
     """UTC ISO 8601 with milliseconds and ``Z`` (the VDA 5050 timestamp format)."""
-    return datetime.fromtimestamp(t, UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+    return iso_utc(t)
 
 
 def _num(v: Any) -> float | None:

@@ -9,9 +9,10 @@ from typing import Literal
 def iso_utc(t: float | datetime, *, precision: Literal["ms", "us"] = "ms") -> str:
     """UTC ISO 8601 with a ``Z`` suffix; ``t`` is UNIX seconds or an aware datetime.
 
-    Pose stamps and VDA 5050 headers carry milliseconds; stored records (rooms, surveys)
-    keep the database's microseconds, so a client can compare them with what it stored.
+    ``ms`` (pose stamps, VDA 5050 headers): always three decimals. ``us`` (stored records:
+    rooms, surveys): the database's microseconds, left out when zero (``isoformat``).
     """
     d = datetime.fromtimestamp(t, UTC) if isinstance(t, (int, float)) else t.astimezone(UTC)
-    text = d.strftime("%Y-%m-%dT%H:%M:%S.%f")
-    return (text[:-3] if precision == "ms" else text) + "Z"
+    if precision == "us":
+        return d.replace(tzinfo=None).isoformat() + "Z"
+    return d.strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"

@@ -28,16 +28,18 @@ from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.poses import PoseBus, PoseMessage, iso_utc, pose_message
+from roompose.poses import Mailbox, MailboxClosed, PoseBus, PoseMessage, iso_utc, pose_message
 from roompose.runtime import workers as W
 from roompose.runtime.metrics import Metrics
-from roompose.runtime.ring import Ring, RingClosed
+from roompose.runtime.retry import Backoff
 from roompose.runtime.speedfeed import SpeedFeed
 from roompose.settings import PipelineSettings, SensorSettings
 
 log = logging.getLogger("roompose.pipeline")
 
 #: A resumed pose is trusted this much (the vehicle may have been pushed while we were down).
+#: Restart delay of a session task that crashed (a bug, not a lost connection).
+SESSION_RESTART = Backoff(base_s=0.5, cap_s=10.0)
 RESUME_SIGMA_XY = 0.5
 RESUME_SIGMA_THETA = 0.35
 
@@ -154,7 +156,8 @@ class SensorPipeline:
         self.bus = bus
         self.metrics = metrics
         self.opts = opts
-        self.ring: Ring[Frame] = Ring(opts.ring_size)
+        #: frames by arrival number: bounded, drop-oldest (counted), never blocks the sensor
+        self.ring: Mailbox[int, Frame] = Mailbox(opts.ring_size)
         #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
         #: dict, so a full history costs little memory and is served without re-encoding.
         self.history: deque[tuple[int, str, bytes]] = deque(maxlen=opts.history)
@@ -199,7 +202,7 @@ class SensorPipeline:
                 tap(self.id, f)
             except Exception:  # a broken tap (survey recorder) must not stop tracking
                 log.exception("frame tap failed for %s", self.id)
-        self.ring.put(f)
+        self.ring.put(self.counters.frames, f)
 
     def feed_odometry(self, samples: list[OdometryInput]) -> OdometryFeedResult:
         """Odometry samples into the buffer (event-loop thread, never blocks); counted."""
@@ -292,8 +295,8 @@ class SensorPipeline:
     async def process_forever(self) -> None:
         while True:
             try:
-                frame = await self.ring.get()
-            except RingClosed:
+                _n, frame = await self.ring.get()
+            except MailboxClosed:
                 return
             try:
                 async with self._lock:
@@ -473,7 +476,7 @@ class SensorPipeline:
         if self.source is None:
             await asyncio.Event().wait()
             return
-        backoff = 0.5
+        attempt = 0
         while True:
             try:
                 await self.source.run()
@@ -482,8 +485,8 @@ class SensorPipeline:
                 raise
             except Exception:
                 log.exception("sensor %s: session task failed; restarting", self.id)
-                await asyncio.sleep(backoff)
-                backoff = min(backoff * 2, 10.0)
+                await asyncio.sleep(SESSION_RESTART.delay(attempt))
+                attempt += 1
 
     def close(self) -> None:
         self.ring.close()

@@ -63,6 +63,7 @@ from roompose.nav350 import (
     split_header,
     to_scan,
 )
+from roompose.runtime.retry import Backoff
 
 log = logging.getLogger(__name__)
 
@@ -265,9 +266,7 @@ class SensorClient:
     # ----------------------------------------------------------------- session
     def _backoff(self, attempt: int) -> float:
         c = self.config
-        ceiling = min(c.backoff_cap, c.backoff_base * (2.0 ** min(attempt, 30)))
-        # Jitter in [ceiling/2, ceiling]: spread reconnect storms, keep a minimum pause.
-        return ceiling * (0.5 + 0.5 * self._rng.random())
+        return Backoff(c.backoff_base, c.backoff_cap).delay(attempt, self._rng)
 
     def _fail(self, reason: str) -> None:
         self.last_error = reason

@@ -16,14 +16,22 @@ import multiprocessing as mp
 import signal
 import time
 from dataclasses import dataclass, field
+from datetime import datetime
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import TYPE_CHECKING, Any, Literal
 
 from roompose.errors import Conflict, InputError, NotFound
+from roompose.poses import iso_utc
 from roompose.runtime import workers as W
 from roompose.runtime.orphan import die_with_parent
 from roompose.runtime.pipeline import Frame, SensorPipeline
 from roompose.store import RoomStore
+
+if TYPE_CHECKING:
+    from roompose.core.survey.stage import Stage
+
+    #: A build's stage: waiting for a builder slot, then the survey's own stages.
+    BuildStage = Stage | Literal["queued"]
 
 log = logging.getLogger("roompose.surveys")
 
@@ -39,17 +47,15 @@ def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> N
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops (kills) the builder
     try:
         from roompose.core.room import room_to_doc
-        from roompose.core.survey import build_reference_room
+        from roompose.core.survey import STAGES, SurveyProgress, build_reference_room
 
         scans = [W.unpack_scan(p) for p in packed]
 
-        stages = ("aligning", "realigning", "aggregating", "labelling", "training", "done")
-
-        def progress(p: Any) -> None:
+        def progress(p: SurveyProgress) -> None:
             # Stage share plus the share of frames done in it: a monotone 0..1 for the operator.
-            k = stages.index(p.stage) if p.stage in stages else 0
+            k = STAGES.index(p.stage)
             within = p.frames_aligned / p.frames_total if p.frames_total else 0.0
-            frac = (k + min(1.0, within)) / len(stages)
+            frac = (k + min(1.0, within)) / len(STAGES)
             with contextlib.suppress(Exception):
                 conn.send(("progress", (frac, float(p.coverage), str(p.stage))))
 
@@ -78,7 +84,7 @@ class _Survey:
     task: asyncio.Task[None] | None = None
     was_connected: bool = False
     built_coverage: float | None = None
-    stage: str | None = None
+    stage: BuildStage | None = None
 
 
 class SurveyManager:
@@ -325,8 +331,8 @@ class SurveyManager:
                 await t
 
 
-def _iso(d: Any) -> str:
-    return str(d.isoformat()).replace("+00:00", "Z")
+def _iso(d: datetime) -> str:
+    return iso_utc(d, precision="us")
 
 
 def _recv(conn: Connection, timeout: float) -> tuple[str, Any]:

@@ -21,5 +21,14 @@ reference room (pure; no I/O). One module per phase, run in order by :mod:`.pipe
 
 from roompose.core.survey.aggregate import aggregate
 from roompose.core.survey.pipeline import SurveyProgress, SurveyResult, build_reference_room, survey
+from roompose.core.survey.stage import STAGES, Stage
 
-__all__ = ["SurveyProgress", "SurveyResult", "aggregate", "build_reference_room", "survey"]
+__all__ = [
+    "STAGES",
+    "Stage",
+    "SurveyProgress",
+    "SurveyResult",
+    "aggregate",
+    "build_reference_room",
+    "survey",
+]

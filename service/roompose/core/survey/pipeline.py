@@ -26,6 +26,7 @@ from roompose.core.survey.frames import (
 from roompose.core.survey.landmarks import Labelled, label_corners, polygons
 from roompose.core.survey.realign import realign
 from roompose.core.survey.sequential import Report, align_sequential
+from roompose.core.survey.stage import Stage
 from roompose.core.survey.standard import standard_frame
 from roompose.core.types import FloatArray, Pose2D, Scan
 from roompose.errors import RoomValidationError, SurveyError
@@ -35,7 +36,7 @@ from roompose.errors import RoomValidationError, SurveyError
 class SurveyProgress:
     """Reported through the ``progress`` callback."""
 
-    stage: str  # aligning | realigning | aggregating | labelling | training | done
+    stage: Stage
     frames_aligned: int
     frames_total: int
     coverage: float  # boundary seen so far relative to its bounding-box perimeter, 0..1
@@ -122,7 +123,7 @@ def survey(
         raise SurveyError(f"too few usable frames ({len(frames)} of {total}); a survey needs at least 3")
     n = len(frames)
 
-    def report(stage: str, k: int, world: FloatArray) -> None:
+    def report(stage: Stage, k: int, world: FloatArray) -> None:
         if progress is not None:
             progress(SurveyProgress(stage, k, n, coverage(world)))
 

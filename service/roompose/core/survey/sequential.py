@@ -16,9 +16,10 @@ from roompose.core.align import paper as align
 from roompose.core.deskew import deskew
 from roompose.core.geom import compose, transform_points, twist_between
 from roompose.core.survey.frames import Frame
+from roompose.core.survey.stage import Stage
 from roompose.core.types import FloatArray, wrap_angle
 
-Report = Callable[[str, int, FloatArray], None]
+Report = Callable[[Stage, int, FloatArray], None]
 
 
 def unit_grid(k: int) -> FloatArray:

@@ -89,6 +89,10 @@ def _linearise(
 
     With ``check`` a point outside the grid raises ``_Outside`` (four reductions, cheaper than
     masking every point up front); without it the caller guarantees every point is inside.
+
+    A flat numeric kernel, kept flat for speed: the rotation is written inline (in-place
+    products on the coordinate rows) instead of a ``geom.transform_points`` call, because the
+    Jacobian needs the rotated points without the translation and every temporary counts.
     """
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rx = c * px
@@ -454,6 +458,7 @@ def _twist_information(
     q = deskew(pts, times, xi)
     _, G, u, _, _, _ = _linearise(field, np.ascontiguousarray(q[:, 0]), np.ascontiguousarray(q[:, 1]),
                                   pose, 1.0 / scale)
+    # Rᵀn on the pass's rows, as in _twist_rows.
     c, s = math.cos(pose[2]), math.sin(pose[2])
     J = np.vstack([G[0:3], times * (c * G[0] + s * G[1]), times * (c * G[1] - s * G[0]), times * G[2]])
     H: FloatArray = (J * u) @ J.T

@@ -46,6 +46,12 @@ class ReferenceField:
 
     ``table`` is (h·w, 3) float32 of ``nx, ny, c``: the residual of a world point p in that cell
     is ``|nx·px + ny·py − c|``. Far cells store ``n = 0, c = −distance``.
+
+    Not ``fields.RoomField`` on purpose: the paper's error is defined on the line *of the
+    cell* (a moment-averaged tangent per occupied cell, float32 so the brute force's
+    262,144-pose gather stays memory-light), while the tracker's field keeps one exact
+    feature per wall segment or survey point and indexes it. Both estimate normals with
+    ``geom.scatter_normals``.
     """
 
     table: NDArray[np.float32]
@@ -230,6 +236,8 @@ def pose_errors(
     ox, oy = np.float32(field.origin[0]), np.float32(field.origin[1])
     for s in range(0, len(poses), step):
         pc = poses[s : s + step]
+        # Every pose of the chunk at once, in float32: the brute force's flat kernel, so the
+        # batch rotation is an outer product here, not a geom call per pose.
         c = np.cos(pc[:, 2]).astype(np.float32)[:, None]
         si = np.sin(pc[:, 2]).astype(np.float32)[:, None]
         wx = c * px - si * py + pc[:, 0:1].astype(np.float32)
@@ -522,7 +530,14 @@ def gauss_newton(
 ) -> tuple[FloatArray, float, float]:
     """Point-to-line Gauss–Newton on the field (used by the survey's frame-to-reference
     alignment and to polish candidates). Returns pose, RMS residual of the inliers and the
-    inlier ratio."""
+    inlier ratio.
+
+    Not the tracker's ``gn.fit`` on purpose: this one minimises the paper's truncated error
+    (hard caps, unit weights) on the paper's per-cell tangent lines, and the survey's result
+    depends on it to the last bit; ``gn.fit`` is Tukey-weighted on ``fields.RoomField``'s
+    exact features (circles for reflectors, priors, covariance). They share the geometry
+    (``core.geom``) and the 3x3 solver.
+    """
     pose = np.asarray(start, dtype=np.float64).copy()
     n = len(pts)
     if n < 3:
@@ -535,6 +550,8 @@ def gauss_newton(
     tab = field.table
     for it in range(iters):
         cap = caps[min(it, len(caps) - 1)]
+        # A flat kernel: the Jacobian needs the rotated points before the translation, so the
+        # rotation is written inline rather than through geom.transform_points.
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rx = c * px - s * py
         ry = s * px + c * py

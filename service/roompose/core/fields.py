@@ -146,6 +146,72 @@ def _choose_res(bounds: tuple[float, float, float, float], margin: float, res: f
     return max(res, math.sqrt(w * h / MAX_CELLS))
 
 
+@dataclass(frozen=True)
+class _Features:
+    """Features (m, 4), an anchor per feature (m, 2), and wall samples (k, 2) with the feature
+    each belongs to (k,), from which the nearest-feature grid is drawn."""
+
+    feats: FloatArray
+    anchors: FloatArray
+    samples: FloatArray
+    labels: NDArray[np.int32]
+
+
+def _point_features(points: FloatArray) -> _Features:
+    """One feature per survey point [x, y, sigma]: point-to-plane to its estimated normal."""
+    pts = points[:, :2].astype(np.float64)
+    n = point_normals(pts)
+    feats = np.column_stack([n, (n * pts).sum(axis=1), points[:, 2]])
+    return _Features(feats, pts, pts, np.arange(len(pts), dtype=np.int32))
+
+
+def _wall_features(seg: FloatArray, res: float) -> _Features:
+    """One feature per drawn segment, each sampled at half a cell so no wall cell is skipped."""
+    if not len(seg):
+        return _Features(np.zeros((0, 4)), np.zeros((0, 2)), np.zeros((0, 2)), np.zeros(0, dtype=np.int32))
+    feats, anchors = _segment_features(seg)
+    keep = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) > 1e-9
+    s = seg[keep]
+    length = np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])
+    counts = np.maximum(2, np.ceil(length / (0.5 * res)).astype(np.int64) + 1)
+    sid = np.repeat(np.arange(len(s)), counts)
+    starts = np.cumsum(counts) - counts
+    u = (np.arange(counts.sum()) - np.repeat(starts, counts)) / np.repeat(counts - 1, counts)
+    samples = s[sid, 0:2] + u[:, None] * (s[sid, 2:4] - s[sid, 0:2])
+    return _Features(feats, anchors, samples, sid.astype(np.int32))
+
+
+def _with_posts(f: _Features, room: Room, radius: float) -> tuple[_Features, int]:
+    """Reflector posts (circles of ``radius``) appended after the lines; and where they start
+    (-1 without posts)."""
+    refl = room.reflectors() if radius > 0 else ()
+    if not refl:
+        return f, -1
+    n_lines = int(f.feats.shape[0])
+    cxy = np.array([[lm.x, lm.y] for lm in refl])
+    circ = np.column_stack([cxy, np.full(len(refl), radius), np.zeros(len(refl))])
+    a = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
+    ring = (cxy[:, None, :] + radius * np.stack([np.cos(a), np.sin(a)], axis=1)[None])
+    labels = np.concatenate([f.labels, n_lines + np.repeat(np.arange(len(refl)), len(a))]).astype(np.int32)
+    return _Features(np.vstack([f.feats, circ]), np.vstack([f.anchors, cxy]),
+                     np.vstack([f.samples, ring.reshape(-1, 2)]), labels), n_lines
+
+
+def _nearest_grid(f: _Features, x0: float, y0: float, res: float, h: int, w: int,
+                  ) -> tuple[NDArray[np.int32], FloatArray]:
+    """Nearest feature per cell (h, w) and the distance to the nearest wall sample (h, w, m),
+    from one Euclidean distance transform of the samples' cells."""
+    label_img = np.full((h, w), -1, dtype=np.int32)
+    ix = np.clip(((f.samples[:, 0] - x0) / res).astype(np.intp), 0, w - 1)
+    iy = np.clip(((f.samples[:, 1] - y0) / res).astype(np.intp), 0, h - 1)
+    label_img[iy, ix] = f.labels
+    dist, (ny_, nx_) = ndimage.distance_transform_edt(
+        label_img < 0, return_distances=True, return_indices=True
+    )
+    nearest: NDArray[np.int32] = label_img[ny_, nx_].astype(np.int32)
+    return nearest, dist * res
+
+
 def build_field(
     room: Room,
     res: float = 0.05,
@@ -161,24 +227,17 @@ def build_field(
     seg = room.segments()
     has_points = room.points is not None and len(room.points) >= 3
     from_points = has_points if use_points is None else (use_points and has_points)
-    if from_points:
-        assert room.points is not None
-        pts = room.points[:, :2].astype(np.float64)
-        n = point_normals(pts)
-        feats = np.column_stack([n, (n * pts).sum(axis=1), room.points[:, 2]])
-        anchors = pts
-        samples = pts
-        labels = np.arange(len(pts), dtype=np.int32)
-    else:
-        feats, anchors = _segment_features(seg) if len(seg) else (np.zeros((0, 4)), np.zeros((0, 2)))
-        samples = np.zeros((0, 2))
-        labels = np.zeros(0, dtype=np.int32)
     bounds = room.bounds()
     res = _choose_res(bounds, margin, res)
     x0, y0 = bounds[0] - margin, bounds[1] - margin
     w = max(1, math.ceil((bounds[2] - bounds[0] + 2 * margin) / res))
     h = max(1, math.ceil((bounds[3] - bounds[1] + 2 * margin) / res))
-    if feats.shape[0] == 0:
+    if from_points:
+        assert room.points is not None
+        f = _point_features(room.points)
+    else:
+        f = _wall_features(seg, res)
+    if f.feats.shape[0] == 0:
         return RoomField(
             features=np.zeros((0, 4)),
             nearest=np.zeros((1, 1), dtype=np.int32),
@@ -189,45 +248,16 @@ def build_field(
             anchors=np.zeros((0, 2)),
             segments=seg,
         )
-    if not from_points:
-        # Sample every segment at half a cell so no wall cell is skipped.
-        keep = np.hypot(seg[:, 2] - seg[:, 0], seg[:, 3] - seg[:, 1]) > 1e-9
-        s = seg[keep]
-        length = np.hypot(s[:, 2] - s[:, 0], s[:, 3] - s[:, 1])
-        counts = np.maximum(2, np.ceil(length / (0.5 * res)).astype(np.int64) + 1)
-        sid = np.repeat(np.arange(len(s)), counts)
-        starts = np.cumsum(counts) - counts
-        u = (np.arange(counts.sum()) - np.repeat(starts, counts)) / np.repeat(counts - 1, counts)
-        samples = s[sid, 0:2] + u[:, None] * (s[sid, 2:4] - s[sid, 0:2])
-        labels = sid.astype(np.int32)
-    n_lines = -1
-    refl = room.reflectors() if reflector_radius > 0 else ()
-    if refl:
-        n_lines = int(feats.shape[0])
-        cxy = np.array([[lm.x, lm.y] for lm in refl])
-        circ = np.column_stack([cxy, np.full(len(refl), reflector_radius), np.zeros(len(refl))])
-        feats = np.vstack([feats, circ])
-        anchors = np.vstack([anchors, cxy])
-        a = np.linspace(0.0, 2.0 * math.pi, 24, endpoint=False)
-        ring = (cxy[:, None, :] + reflector_radius * np.stack([np.cos(a), np.sin(a)], axis=1)[None])
-        samples = np.vstack([samples, ring.reshape(-1, 2)])
-        labels = np.concatenate([labels, n_lines + np.repeat(np.arange(len(refl)), len(a))]).astype(np.int32)
-    label_img = np.full((h, w), -1, dtype=np.int32)
-    ix = np.clip(((samples[:, 0] - x0) / res).astype(np.intp), 0, w - 1)
-    iy = np.clip(((samples[:, 1] - y0) / res).astype(np.intp), 0, h - 1)
-    label_img[iy, ix] = labels
-    dist, (ny_, nx_) = ndimage.distance_transform_edt(
-        label_img < 0, return_distances=True, return_indices=True
-    )
-    nearest = label_img[ny_, nx_].astype(np.int32)
+    f, n_lines = _with_posts(f, room, reflector_radius)
+    nearest, dist_m = _nearest_grid(f, x0, y0, res, h, w)
     return RoomField(
-        features=np.ascontiguousarray(feats, dtype=np.float64),
+        features=np.ascontiguousarray(f.feats, dtype=np.float64),
         nearest=nearest,
-        dist=(dist * res).astype(np.float32),
+        dist=dist_m.astype(np.float32),
         origin=(x0, y0),
         res=res,
         from_points=from_points,
-        anchors=anchors,
+        anchors=f.anchors,
         segments=seg,
         n_lines=n_lines,
     )

@@ -26,6 +26,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from roompose.core.geom import fit_se2, rotate_points, transform_points
 from roompose.core.room import Room
@@ -159,6 +160,88 @@ def _translations(
     return out
 
 
+_Hypothesis = tuple[FloatArray, int, float]  # pose (3,), corners matched, mean residual (m)
+
+
+def _rectilinear_hypotheses(c: FloatArray, ref: FloatArray, fdir: float, direction: float,
+                            tol: float) -> list[_Hypothesis]:
+    """Headings from the dominant wall direction (four turns), translations from corners."""
+    hyps: list[_Hypothesis] = []
+    base = direction - fdir
+    for q in range(4):
+        th = wrap_angle(base + q * math.pi / 2)
+        rc = rotate_points(th, c)
+        for tr, cnt, mis in _translations(rc, ref, tol):
+            hyps.append((np.array([tr[0], tr[1], th]), cnt, mis))
+    return hyps
+
+
+def _pair_hypotheses(c: FloatArray, ref: FloatArray, tol: float) -> list[_Hypothesis]:
+    """Heading hypotheses from pairs of corners with matching separations."""
+    hyps: list[_Hypothesis] = []
+    k = len(c)
+    for i1 in range(k):
+        for i2 in range(i1 + 1, k):
+            dc = float(np.hypot(*(c[i2] - c[i1])))
+            dr = np.hypot(ref[:, None, 0] - ref[None, :, 0], ref[:, None, 1] - ref[None, :, 1])
+            for j1, j2 in np.argwhere(np.abs(dr - dc) < tol / 2):
+                if j1 == j2:
+                    continue
+                p = fit_se2(c[[i1, i2]], ref[[j1, j2]])
+                rc = rotate_points(float(p[2]), c)
+                for tr, cnt, mis in _translations(rc, ref, tol, keep=1):
+                    if cnt >= 3:
+                        hyps.append((np.array([tr[0], tr[1], float(p[2])]), cnt, mis))
+            if len(hyps) > 200:
+                break
+    return hyps
+
+
+def _marker_hits(poses: FloatArray, mk: FloatArray, room_markers: FloatArray) -> NDArray[np.bool_]:
+    """Per candidate pose (P, 3): a seen marker (m, 2, sensor frame) lands on a room marker."""
+    hit = np.zeros(len(poses), dtype=bool)
+    if len(mk) and len(room_markers):
+        for q, p in enumerate(poses):
+            w = transform_points(p, mk)
+            d = np.hypot(w[:, None, 0] - room_markers[None, :, 0], w[:, None, 1] - room_markers[None, :, 1])
+            hit[q] = bool((d < 0.4).any())
+    return hit
+
+
+def _choose(hyps: list[_Hypothesis], score: Scorer | None, mk: FloatArray, geometry: RoomGeometry,
+            k: int) -> GeometricPose:
+    """The best hypothesis by score (a consistently placed marker overrides a close one), and
+    whether a distinct runner-up makes it ambiguous."""
+    poses = np.array([h[0] for h in hyps])
+    inl = np.array([h[1] for h in hyps], dtype=np.float64)
+    res = np.array([h[2] for h in hyps])
+    # Candidates matching clearly fewer corners than the best are dropped before scoring.
+    keep = inl >= inl.max() - 1
+    poses, inl, res = poses[keep], inl[keep], res[keep]
+    sc = np.asarray(score(poses), dtype=np.float64) if score is not None else res
+    marker_hit = _marker_hits(poses, mk, geometry.markers)
+    order = np.lexsort((sc, -inl)) if score is None else np.argsort(sc)
+    if marker_hit.any() and not marker_hit[order[0]]:
+        # A marker seen and placed consistently by one candidate overrides a close score.
+        alt = order[marker_hit[order]][0]
+        if score is None or sc[alt] < 1.25 * sc[order[0]] + 0.002:
+            order = np.concatenate([[alt], order[order != alt]])
+    best = int(order[0])
+    cands = np.column_stack([poses, inl, sc])
+    ambiguous = False
+    if len(order) > 1:
+        second = int(order[1])
+        dp = poses[second] - poses[best]
+        far = math.hypot(dp[0], dp[1]) > 0.3 or abs(wrap_angle(float(dp[2]))) > 0.2
+        close = sc[second] <= 1.05 * sc[best] + 1e-4
+        ambiguous = bool(far and close and not marker_hit[best])
+    if ambiguous and len(geometry.markers) and not marker_hit.any():
+        return GeometricPose(None, "no marker: symmetric placements cannot be told apart", k,
+                             int(inl[best]), True, False, float(sc[best]), cands)
+    return GeometricPose(poses[best].copy(), None, k, int(inl[best]), ambiguous,
+                         bool(marker_hit[best]), float(sc[best]), cands)
+
+
 def geometric_pose(
     corners: FloatArray,
     arm_dirs: FloatArray,
@@ -181,69 +264,15 @@ def geometric_pose(
     if len(ref) < 2:
         return _fail("the room has fewer than 2 reference corners", k)
     mk = np.zeros((0, 2)) if markers is None else np.asarray(markers, dtype=np.float64).reshape(-1, 2)
-
-    hyps: list[tuple[FloatArray, int, float]] = []
     if geometry.rectilinear:
         # Long arms are the walls; a recess's short arms are less sure of their direction.
         fdir, share = dominant_direction(np.asarray(arm_dirs), arm_weights)
         if share < consistency:
             return _fail(f"inconsistent walls: only {share:.0%} of the wall lines are "
                          "parallel or perpendicular", k)
-        base = geometry.direction - fdir
-        for q in range(4):
-            th = wrap_angle(base + q * math.pi / 2)
-            rc = rotate_points(th, c)
-            for tr, cnt, mis in _translations(rc, ref, tol):
-                hyps.append((np.array([tr[0], tr[1], th]), cnt, mis))
+        hyps = _rectilinear_hypotheses(c, ref, fdir, geometry.direction, tol)
     else:
-        # Heading hypotheses from pairs of corners with matching separations.
-        for i1 in range(k):
-            for i2 in range(i1 + 1, k):
-                dc = float(np.hypot(*(c[i2] - c[i1])))
-                dr = np.hypot(ref[:, None, 0] - ref[None, :, 0], ref[:, None, 1] - ref[None, :, 1])
-                for j1, j2 in np.argwhere(np.abs(dr - dc) < tol / 2):
-                    if j1 == j2:
-                        continue
-                    p = fit_se2(c[[i1, i2]], ref[[j1, j2]])
-                    rc = rotate_points(float(p[2]), c)
-                    for tr, cnt, mis in _translations(rc, ref, tol, keep=1):
-                        if cnt >= 3:
-                            hyps.append((np.array([tr[0], tr[1], float(p[2])]), cnt, mis))
-                if len(hyps) > 200:
-                    break
+        hyps = _pair_hypotheses(c, ref, tol)
     if not hyps:
         return _fail("the corners match no placement in the room", k)
-
-    poses = np.array([h[0] for h in hyps])
-    inl = np.array([h[1] for h in hyps], dtype=np.float64)
-    res = np.array([h[2] for h in hyps])
-    # Candidates matching clearly fewer corners than the best are dropped before scoring.
-    keep = inl >= inl.max() - 1
-    poses, inl, res = poses[keep], inl[keep], res[keep]
-    sc = np.asarray(score(poses), dtype=np.float64) if score is not None else res
-    marker_hit = np.zeros(len(poses), dtype=bool)
-    if len(mk) and len(geometry.markers):
-        for q, p in enumerate(poses):
-            w = transform_points(p, mk)
-            d = np.hypot(w[:, None, 0] - geometry.markers[None, :, 0], w[:, None, 1] - geometry.markers[None, :, 1])
-            marker_hit[q] = bool((d < 0.4).any())
-    order = np.lexsort((sc, -inl)) if score is None else np.argsort(sc)
-    if marker_hit.any() and not marker_hit[order[0]]:
-        # A marker seen and placed consistently by one candidate overrides a close score.
-        alt = order[marker_hit[order]][0]
-        if score is None or sc[alt] < 1.25 * sc[order[0]] + 0.002:
-            order = np.concatenate([[alt], order[order != alt]])
-    best = int(order[0])
-    cands = np.column_stack([poses, inl, sc])
-    ambiguous = False
-    if len(order) > 1:
-        second = int(order[1])
-        dp = poses[second] - poses[best]
-        far = math.hypot(dp[0], dp[1]) > 0.3 or abs(wrap_angle(float(dp[2]))) > 0.2
-        close = sc[second] <= 1.05 * sc[best] + 1e-4
-        ambiguous = bool(far and close and not marker_hit[best])
-    if ambiguous and len(geometry.markers) and not marker_hit.any():
-        return GeometricPose(None, "no marker: symmetric placements cannot be told apart", k,
-                             int(inl[best]), True, False, float(sc[best]), cands)
-    return GeometricPose(poses[best].copy(), None, k, int(inl[best]), ambiguous,
-                         bool(marker_hit[best]), float(sc[best]), cands)
+    return _choose(hyps, score, mk, geometry, k)

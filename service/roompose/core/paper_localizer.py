@@ -17,12 +17,19 @@ import math
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from roompose.core import corners as corner_mod
 from roompose.core.align import paper as align
 from roompose.core.filters import RoomStats, filter_points, room_stats
 from roompose.core.geom import compose, compose_jacobian_left, inverse
-from roompose.core.geometric import RoomGeometry, Scorer, geometric_pose, room_geometry
+from roompose.core.geometric import (
+    GeometricPose,
+    RoomGeometry,
+    Scorer,
+    geometric_pose,
+    room_geometry,
+)
 from roompose.core.room import Room
 from roompose.core.scanpoints import scan_to_points
 from roompose.core.types import FloatArray, Pose2D, PoseEstimate, Scan
@@ -130,6 +137,27 @@ class PaperLocalizer:
 
         return score
 
+    def _labels(self, cands: corner_mod.Candidates) -> tuple[NDArray[np.int64], bool]:
+        """Corner labels of the candidates, and whether the rule test had to help the MLP."""
+        labels = corner_mod.classify(cands, self.model)
+        if self.model is not None and int((labels != corner_mod.NONE).sum()) < 3:
+            # The network was trained on one drive; where it finds too few corners (a part of
+            # the room the survey saw only from afar), the rule test adds its corners.
+            rule = corner_mod.classify(cands, None)
+            return np.where(labels == corner_mod.NONE, rule, labels), True
+        return labels, False
+
+    def _start(self, geo_pose: FloatArray | None, score: Scorer) -> FloatArray | None:
+        """Where the optimiser starts: the geometric pose, or the last pose if it scores
+        clearly better (or there is no geometric pose)."""
+        if geo_pose is None:
+            return None if self._prior is None else self._prior.copy()
+        if self._prior is not None:
+            s = score(np.vstack([geo_pose, self._prior]))
+            if s[1] < s[0] * 0.9:
+                return self._prior.copy()
+        return geo_pose
+
     def _update(self, scan: Scan) -> PoseEstimate:
         self._frames += 1
         stamp = int(scan.stamp_ms)
@@ -141,42 +169,32 @@ class PaperLocalizer:
         if len(pts) < MIN_POINTS:
             return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
                                 reason=f"no usable frame: {len(pts)} valid points", extras=extras)
-        cpts = sp.xy[filt.corner_mask]
         # Beam order is angle order: the last point neighbours the first on a full revolution,
         # whatever was filtered out in between (the boundary splits at gaps anyway).
-        cands = corner_mod.detect(cpts, circular=circular)
-        labels = corner_mod.classify(cands, self.model)
-        fallback = False
-        if self.model is not None and int((labels != corner_mod.NONE).sum()) < 3:
-            # The network was trained on one drive; where it finds too few corners (a part of
-            # the room the survey saw only from afar), the rule test adds its corners.
-            rule = corner_mod.classify(cands, None)
-            labels = np.where(labels == corner_mod.NONE, rule, labels)
-            fallback = True
-        is_c = labels == corner_mod.CORNER
+        cands = corner_mod.detect(sp.xy[filt.corner_mask], circular=circular)
+        labels, fallback = self._labels(cands)
         is_m = labels == corner_mod.MARKER
         # Marker corners are corners of the room too; the marker class also tells the walls apart.
-        use = is_c | is_m
+        use = (labels == corner_mod.CORNER) | is_m
         score = self._score(pts)
         geo = geometric_pose(cands.refined[use], cands.arm_dir[use], self.geometry, score=score,
                              markers=cands.refined[is_m], arm_weights=cands.arm_len[use])
         extras.update(corners=float(use.sum()), peaks=float(cands.n), rule_fallback=float(fallback),
                       marker_seen=float(geo.marker_seen), people_points=float(filt.removed.get("foreground", 0)))
-        start = geo.pose
-        reason = geo.reason
-        if start is None and self._prior is not None:
-            start = self._prior.copy()
-        elif start is not None and self._prior is not None:
-            s = score(np.vstack([start, self._prior]))
-            if s[1] < s[0] * 0.9:
-                start = self._prior.copy()
+        start = self._start(geo.pose, score)
         if start is None:
             return PoseEstimate(None, None, "lost", stamp_ms=stamp, method=self.method,
-                                reason=f"no geometric pose: {reason}", extras=extras)
+                                reason=f"no geometric pose: {geo.reason}", extras=extras)
         start = self._guard(pts, start, extras)
         res = self._optimise(pts, start)
         geo_err = math.sqrt(float(align.pose_errors(self.field, pts, start[None, :], self.cap)[0]))
         extras.update(error=res.error, geometric_error=geo_err, evaluations=float(res.evaluations))
+        return self._estimate(res, geo, geo_err, pts, start, stamp, extras)
+
+    def _estimate(self, res: align.AlignResult, geo: GeometricPose, geo_err: float, pts: FloatArray,
+                  start: FloatArray, stamp: int, extras: dict[str, float]) -> PoseEstimate:
+        """The frame's estimate: the optimiser's pose if it fits, else the geometric pose if
+        that holds up, else lost."""
         good = res.inlier_ratio >= MIN_INLIERS and res.error <= MAX_ERROR and not res.at_edge
         if good and res.error <= 1.02 * geo_err + 2e-4:
             self._prior = res.pose.copy()
@@ -196,6 +214,7 @@ class PaperLocalizer:
                 stamp_ms=stamp, method=self.method, reason="optimiser found nothing better than the "
                 "geometric pose", ambiguous=geo.ambiguous, extras=extras,
             )
+        reason = geo.reason
         return PoseEstimate(
             None, None, "lost", stamp_ms=stamp, method=self.method, matched_ratio=res.inlier_ratio,
             reason=(f"alignment failed: {res.inlier_ratio:.0%} of points on the room, error "

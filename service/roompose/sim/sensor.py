@@ -133,6 +133,78 @@ class _Caster:
         return RayHits(dist, prim, cos), kind
 
 
+@dataclass(slots=True)
+class _Beams:
+    """Per beam (n,): range, primitive hit, cosine of incidence, hit kind, mixed pixel."""
+
+    r: FloatArray
+    prim: np.ndarray
+    cos: FloatArray
+    kind: np.ndarray
+    mixed: np.ndarray
+
+
+def _footprint(caster: _Caster, b: _Beams, ang: FloatArray, dirs: FloatArray, origins: FloatArray,
+               true_r: FloatArray, model: SensorModel) -> np.ndarray:
+    """Beams whose cone straddles a depth jump: recast as sub-rays across the footprint and
+    blended (mixed pixels) or first echo; updates ``b`` and returns the sub-rays' primitives."""
+    cand = _jump_candidates(true_r, model)
+    if not len(cand):
+        return np.zeros(0, dtype=np.int64)
+    k = model.sub_rays
+    o = (np.arange(k) + 0.5) / k * 2.0 - 1.0  # lateral position across the cone, -1..1
+    c_rep = np.repeat(cand, k)
+    o_rep = np.tile(o, len(cand))
+    a = ang[c_rep] + o_rep * (0.5 * model.divergence)
+    d = np.column_stack([np.cos(a), np.sin(a)])
+    normal = np.column_stack([-dirs[c_rep, 1], dirs[c_rep, 0]])
+    org = origins[c_rep] + normal * (o_rep * 0.5 * model.aperture)[:, None]
+    sh, sk = caster.cast(org, d, c_rep)
+    sd = sh.dist.reshape(len(cand), k)
+    sk2 = sk.reshape(len(cand), k)
+    scos = sh.cos_inc.reshape(len(cand), k)
+    sprim = sh.prim.reshape(len(cand), k)
+    sub_prims = sprim[np.isfinite(sd)]
+    fin = np.isfinite(sd)
+    any_hit = fin.any(axis=1)
+    w = np.where(fin, _reflectivity(sk2) * np.maximum(scos, 0.05), 0.0)
+    dmax = np.where(fin, sd, -np.inf).max(axis=1)
+    dmin = np.where(fin, sd, np.inf).min(axis=1)
+    spread = np.where(any_hit, dmax - dmin, 0.0)
+    # A straddle needs two surfaces: one plane seen at grazing incidence spreads the
+    # sub-ray ranges too, but it is not a depth jump.
+    two = (np.where(fin, sprim, -1).max(axis=1)
+           != np.where(fin, sprim, np.iinfo(np.int64).max).min(axis=1))
+    straddle = (~fin.all(axis=1) & any_hit) | (
+        two & (spread > 0.05 + 0.01 * np.where(any_hit, dmin, 0.0)))
+    strongest = np.argmax(w, axis=1)
+    rows = np.arange(len(cand))
+    if model.mixed_pixels:
+        blend = (w * np.where(fin, sd, 0.0)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
+    else:
+        blend = dmin  # first echo
+    b.r[cand] = np.where(any_hit, blend, np.inf)
+    b.prim[cand] = np.where(any_hit, sprim[rows, strongest], -1)
+    b.cos[cand] = np.where(any_hit, scos[rows, strongest], 0.0)
+    b.kind = b.kind.copy()
+    b.kind[cand] = np.where(any_hit, sk2[rows, strongest], HIT_NONE)
+    b.mixed[cand] = straddle & any_hit
+    return sub_prims
+
+
+def _device_pose(poses: FloatArray, n_refl: int, model: SensorModel, rng: np.random.Generator) -> DevicePose:
+    """The NAV-350's own reflector pose: the true pose at beam 0 with its noise."""
+    e = rng.normal(0.0, 1.0, 3)
+    return DevicePose(
+        x=float(poses[0, 0] + model.device_pose_sigma_xy * e[0]),
+        y=float(poses[0, 1] + model.device_pose_sigma_xy * e[1]),
+        theta=float(math.remainder(poses[0, 2] + model.device_pose_sigma_theta * e[2], 2 * math.pi)),
+        reflectors_used=n_refl,
+        mean_deviation=model.device_pose_sigma_xy,
+        nav_mode=1,
+    )
+
+
 def measure(scene: Scene, poses: FloatArray, model: SensorModel, rng: np.random.Generator,
             people: FloatArray | None = None) -> Measurement:
     """Simulate one revolution. ``poses`` (beams, 3) is the sensor pose at each beam's time;
@@ -145,87 +217,35 @@ def measure(scene: Scene, poses: FloatArray, model: SensorModel, rng: np.random.
     caster = _Caster(scene, people)
     hits, kind = caster.cast(origins, dirs, idx)
     true_r = hits.dist
-    rng_r = true_r.copy()
-    prim = hits.prim.copy()
-    cos = hits.cos_inc.copy()
-    mixed = np.zeros(n, dtype=bool)
+    b = _Beams(true_r.copy(), hits.prim.copy(), hits.cos_inc.copy(), kind, np.zeros(n, dtype=bool))
     sub_prims = np.zeros(0, dtype=np.int64)
-
     if model.footprint and model.sub_rays > 1:
-        cand = _jump_candidates(true_r, model)
-        if len(cand):
-            k = model.sub_rays
-            o = (np.arange(k) + 0.5) / k * 2.0 - 1.0  # lateral position across the cone, -1..1
-            c_rep = np.repeat(cand, k)
-            o_rep = np.tile(o, len(cand))
-            a = ang[c_rep] + o_rep * (0.5 * model.divergence)
-            d = np.column_stack([np.cos(a), np.sin(a)])
-            normal = np.column_stack([-dirs[c_rep, 1], dirs[c_rep, 0]])
-            org = origins[c_rep] + normal * (o_rep * 0.5 * model.aperture)[:, None]
-            sh, sk = caster.cast(org, d, c_rep)
-            sd = sh.dist.reshape(len(cand), k)
-            sk2 = sk.reshape(len(cand), k)
-            scos = sh.cos_inc.reshape(len(cand), k)
-            sprim = sh.prim.reshape(len(cand), k)
-            sub_prims = sprim[np.isfinite(sd)]
-            fin = np.isfinite(sd)
-            any_hit = fin.any(axis=1)
-            w = np.where(fin, _reflectivity(sk2) * np.maximum(scos, 0.05), 0.0)
-            dmax = np.where(fin, sd, -np.inf).max(axis=1)
-            dmin = np.where(fin, sd, np.inf).min(axis=1)
-            spread = np.where(any_hit, dmax - dmin, 0.0)
-            # A straddle needs two surfaces: one plane seen at grazing incidence spreads the
-            # sub-ray ranges too, but it is not a depth jump.
-            two = (np.where(fin, sprim, -1).max(axis=1)
-                   != np.where(fin, sprim, np.iinfo(np.int64).max).min(axis=1))
-            straddle = (~fin.all(axis=1) & any_hit) | (
-                two & (spread > 0.05 + 0.01 * np.where(any_hit, dmin, 0.0)))
-            strongest = np.argmax(w, axis=1)
-            rows = np.arange(len(cand))
-            if model.mixed_pixels:
-                blend = (w * np.where(fin, sd, 0.0)).sum(axis=1) / np.maximum(w.sum(axis=1), 1e-300)
-            else:
-                blend = dmin  # first echo
-            new_r = np.where(any_hit, blend, np.inf)
-            rng_r[cand] = new_r
-            prim[cand] = np.where(any_hit, sprim[rows, strongest], -1)
-            cos[cand] = np.where(any_hit, scos[rows, strongest], 0.0)
-            kind = kind.copy()
-            kind[cand] = np.where(any_hit, sk2[rows, strongest], HIT_NONE)
-            mixed[cand] = straddle & any_hit
+        sub_prims = _footprint(caster, b, ang, dirs, origins, true_r, model)
 
     # Noise, bias, dropouts and the device's range window.
     bias = rng.normal(0.0, model.bias_sigma) if model.bias_sigma > 0 else 0.0
     noise = rng.normal(0.0, model.range_sigma, n) if model.range_sigma > 0 else np.zeros(n)
-    meas = rng_r + bias + noise
+    meas = b.r + bias + noise
     drop = rng.random(n) < model.dropout if model.dropout > 0 else np.zeros(n, dtype=bool)
     valid = np.isfinite(meas) & (meas >= model.min_range) & (meas <= model.max_range) & ~drop
     if model.quantize:
         # Whole millimetres, scaled exactly as a decoder scales them back (bit-identical).
         meas = np.round(meas * 1000.0) * 1e-3
     ranges = np.where(valid, meas, np.nan)
-    kind = np.where(valid, kind, HIT_NONE)
+    kind = np.where(valid, b.kind, HIT_NONE)
 
     # RSSI: reflectivity x incidence, falling with distance; a little speckle.
     with np.errstate(invalid="ignore"):
-        base = _reflectivity(kind) * (0.3 + 0.7 * cos) * 400.0 / (1.0 + 0.08 * np.nan_to_num(ranges))
+        base = _reflectivity(kind) * (0.3 + 0.7 * b.cos) * 400.0 / (1.0 + 0.08 * np.nan_to_num(ranges))
     rssi = np.where(valid, np.clip(np.round(base * rng.normal(1.0, 0.03, n)), 1, 65535), 0.0)
 
     refl: tuple[ReflectorObservation, ...] = ()
     dev: DevicePose | None = None
     if model.reflector_obs and caster.r:
-        refl = _reflector_observations(scene, poses, prim, true_r, sub_prims, caster.m, model, rng)
+        refl = _reflector_observations(scene, poses, b.prim, true_r, sub_prims, caster.m, model, rng)
         if len(refl) >= 3:
-            e = rng.normal(0.0, 1.0, 3)
-            dev = DevicePose(
-                x=float(poses[0, 0] + model.device_pose_sigma_xy * e[0]),
-                y=float(poses[0, 1] + model.device_pose_sigma_xy * e[1]),
-                theta=float(math.remainder(poses[0, 2] + model.device_pose_sigma_theta * e[2], 2 * math.pi)),
-                reflectors_used=len(refl),
-                mean_deviation=model.device_pose_sigma_xy,
-                nav_mode=1,
-            )
-    return Measurement(ranges, rssi, true_r, mixed, kind, refl, dev)
+            dev = _device_pose(poses, len(refl), model, rng)
+    return Measurement(ranges, rssi, true_r, b.mixed, kind, refl, dev)
 
 
 def _jump_candidates(r: FloatArray, model: SensorModel) -> np.ndarray:

@@ -271,10 +271,64 @@ def _refine_at(
     return p, (r1, r2), (len1, len2), dirs, (len(left), len(right)), (inc[0], inc[1])
 
 
+@dataclass(frozen=True)
+class _Peak:
+    """One curvature peak's refined corner (NaN if none), arms and feature row."""
+
+    refined: FloatArray  # (2,)
+    arm_dir: FloatArray  # (2,) rad, NaN without arms
+    arm_len: FloatArray  # (2,) m
+    features: FloatArray  # (N_FEATURES,)
+
+
+def _peak(b: Boundary, i: int, all_pk: NDArray[np.intp], kap: dict[float, FloatArray],
+          params: CornerParams) -> _Peak:
+    """Refine the corner at boundary index i and compute its classifier features."""
+    main = kap[params.scale]
+    # Neighbouring peaks bound each other's arms (a wall between two corners).
+    same = all_pk[(b.seg[all_pk] == b.seg[i])]
+    before = same[same < i]
+    after = same[same > i]
+    prev_arc = float(b.arc[before[-1]]) if len(before) else -math.inf
+    next_arc = float(b.arc[after[0]]) if len(after) else math.inf
+    p, rms, lens, dirs, _cnts, inc = _refine_at(b, i, prev_arc, next_arc, params)
+    lmax = max(params.arm_length, params.arm_rel * float(np.hypot(*b.xy[i])))
+    # Distance to the nearest break along the arc.
+    s, e = int(b.seg_start[i]), int(b.seg_end[i])
+    to_break = min(float(b.arc[i] - b.arc[s]), float(b.arc[e] - b.arc[i]), 1.0)
+    at_break = bool(b.near_side[s] and (b.arc[i] - b.arc[s]) < params.scale) or bool(
+        b.near_side[e] and (b.arc[e] - b.arc[i]) < params.scale
+    )
+    refined = np.full(2, np.nan)
+    arm_dir = np.full(2, np.nan)
+    arm_len = np.zeros(2)
+    shift = 1.0
+    ok = 0.0
+    ang = 0.0
+    if p is not None and float(np.hypot(*(p - b.xy[i]))) < 0.25:
+        refined[:] = p
+        shift = float(np.hypot(*(p - b.xy[i])))
+        ok = 1.0
+    if not math.isnan(dirs[0]):
+        arm_dir[:] = dirs
+        arm_len[:] = lens
+        dd = abs(dirs[0] - dirs[1]) % math.pi
+        ang = min(dd, math.pi - dd)
+    k05 = abs(float(np.nan_to_num(kap[0.05][i], nan=0.0)))
+    k20 = abs(float(np.nan_to_num(kap[0.20][i], nan=0.0)))
+    feats = np.array([
+        k05, abs(main[i]), k20,
+        math.copysign(1.0, main[i]), min(lens) / lmax, min(rms), max(rms),
+        min(min(lens), 0.6), min(max(lens), 0.6), ang,
+        shift, to_break, float(at_break), min(inc), ok,
+    ], dtype=np.float64)
+    return _Peak(refined, arm_dir, arm_len, feats)
+
+
 def detect(
     xy: FloatArray, params: CornerParams = CornerParams(), *, circular: bool = False
 ) -> Candidates:
-    """Curvature peaks of beam-ordered points with features and refined corners.
+    """Curvature peaks of beam-ordered points (n, 2) with features and refined corners.
 
     ``circular``: the scan covers a full revolution, so the last point is followed by the first.
     """
@@ -287,54 +341,14 @@ def detect(
     b = boundary(ext, params)
     kap = {s: curvature(b, s) for s in (0.05, params.scale, 0.20)}
     main = kap[params.scale]
-    peaks = find_peak_indices(main, b, params)
-    peaks = peaks[(peaks >= pad) & (peaks < pad + n)]
+    all_pk = find_peak_indices(main, b, params)
+    peaks = all_pk[(all_pk >= pad) & (all_pk < pad + n)]
     if len(peaks) == 0:
         return empty_candidates()
-    # Neighbouring peaks bound each other's arms (a wall between two corners).
-    all_pk = find_peak_indices(main, b, params)
-    k = len(peaks)
-    k05 = np.abs(np.nan_to_num(kap[0.05], nan=0.0))
-    k20 = np.abs(np.nan_to_num(kap[0.20], nan=0.0))
-    refined = np.full((k, 2), np.nan)
-    arm_dir = np.full((k, 2), np.nan)
-    arm_len = np.zeros((k, 2))
-    feats = np.zeros((k, N_FEATURES))
-    # Distance to the nearest break along the arc.
-    for q, i in enumerate(peaks):
-        i = int(i)
-        same = all_pk[(b.seg[all_pk] == b.seg[i])]
-        before = same[same < i]
-        after = same[same > i]
-        prev_arc = float(b.arc[before[-1]]) if len(before) else -math.inf
-        next_arc = float(b.arc[after[0]]) if len(after) else math.inf
-        p, rms, lens, dirs, _cnts, inc = _refine_at(b, i, prev_arc, next_arc, params)
-        lmax = max(params.arm_length, params.arm_rel * float(np.hypot(*b.xy[i])))
-        s, e = int(b.seg_start[i]), int(b.seg_end[i])
-        to_break = min(float(b.arc[i] - b.arc[s]), float(b.arc[e] - b.arc[i]), 1.0)
-        at_break = bool(b.near_side[s] and (b.arc[i] - b.arc[s]) < params.scale) or bool(
-            b.near_side[e] and (b.arc[e] - b.arc[i]) < params.scale
-        )
-        shift = 1.0
-        ok = 0.0
-        ang = 0.0
-        if p is not None and float(np.hypot(*(p - b.xy[i]))) < 0.25:
-            refined[q] = p
-            shift = float(np.hypot(*(p - b.xy[i])))
-            ok = 1.0
-        if not math.isnan(dirs[0]):
-            arm_dir[q] = dirs
-            arm_len[q] = lens
-            dd = abs(dirs[0] - dirs[1]) % math.pi
-            ang = min(dd, math.pi - dd)
-        feats[q] = [
-            k05[i], abs(main[i]), k20[i],
-            math.copysign(1.0, main[i]), min(lens) / lmax, min(rms), max(rms),
-            min(min(lens), 0.6), min(max(lens), 0.6), ang,
-            shift, to_break, float(at_break), min(inc), ok,
-        ]
-    return Candidates(peaks - pad, b.xy[peaks].copy(), refined, main[peaks].copy(), arm_dir, feats,
-                      arm_len)
+    per = [_peak(b, int(i), all_pk, kap, params) for i in peaks]
+    return Candidates(peaks - pad, b.xy[peaks].copy(), np.array([q.refined for q in per]),
+                      main[peaks].copy(), np.array([q.arm_dir for q in per]),
+                      np.array([q.features for q in per]), np.array([q.arm_len for q in per]))
 
 
 # --------------------------------------------------------------------------------------------

@@ -136,6 +136,8 @@ def cast_segments_sparse(origins: FloatArray, dirs: FloatArray, segs: FloatArray
     by the spread of the origins. Rays are sorted by direction angle; each segment is tested
     only against the rays inside its interval. A warehouse row is then tested against the few
     hundred beams that point at it instead of all of them.
+
+    A flat numeric kernel (the simulator's hot path), kept in one piece for speed.
     """
     n, m = len(origins), len(segs)
     if m == 0 or n == 0:

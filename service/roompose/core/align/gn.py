@@ -380,6 +380,11 @@ def _statistics(
     prior: tuple[FloatArray, FloatArray] | None = None,
     n_total: int | None = None,
 ) -> tuple[FitResult, FloatArray | None]:
+    """The fit's covariance, bound and residual statistics from the last pass, and H⁻¹.
+
+    A flat numeric kernel, kept flat for speed: three weighted products share one matrix
+    product with [J; e], so the steps are not separate functions.
+    """
     n = G.shape[1]
     e = G[3]
     J = G[0:3]

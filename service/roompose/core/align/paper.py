@@ -447,6 +447,30 @@ def montecarlo(
                    len(poses), surf)
 
 
+def _sgd_step(field: ReferenceField, p: FloatArray, pose: FloatArray, rotation: bool, rate: float,
+              cap: float) -> float | None:
+    """One preconditioned gradient step on a minibatch (m, 2), in rotation or in space (moves
+    ``pose`` in place); the |mean residual| of its inliers, or None when fewer than 3."""
+    world = transform_points(pose, p)
+    wx, wy = world[:, 0], world[:, 1]
+    nrm, off, has = field.lines(world)
+    r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
+    use = has & (np.abs(r) < cap)
+    if use.sum() < 3:
+        return None
+    r, nx_, ny_ = r[use], nrm[use, 0], nrm[use, 1]
+    if rotation:
+        # d(world)/dθ = (−(wy − ty), wx − tx)
+        jt = nx_ * (-(wy[use] - pose[1])) + ny_ * (wx[use] - pose[0])
+        g = float((r * jt).mean())
+        pose[2] -= rate * g / max(float((jt * jt).mean()), 1e-9)
+    else:
+        gx, gy = float((r * nx_).mean()), float((r * ny_).mean())
+        pose[0] -= rate * gx / max(float((nx_ * nx_).mean()), 1e-3)
+        pose[1] -= rate * gy / max(float((ny_ * ny_).mean()), 1e-3)
+    return abs(float(r.mean()))
+
+
 def sgd(
     field: ReferenceField,
     pts: FloatArray,
@@ -485,30 +509,15 @@ def sgd(
             for it in range(iters):
                 rate = lr * (0.1 ** (it / max(iters - 1, 1)))
                 sel = rng.integers(0, n, size=min(batch, n))
-                world = transform_points(pose, pts[sel])
-                wx, wy = world[:, 0], world[:, 1]
-                nrm, off, has = field.lines(world)
-                r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
-                use = has & (np.abs(r) < cap)
                 evals += 1
-                if use.sum() < 3:
+                r_mean = _sgd_step(field, pts[sel], pose, stage == "rot", rate, cap)
+                if r_mean is None:
                     continue
-                r, nx_, ny_ = r[use], nrm[use, 0], nrm[use, 1]
-                if stage == "rot":
-                    # d(world)/dθ = (−(wy − ty), wx − tx)
-                    jt = nx_ * (-(wy[use] - pose[1])) + ny_ * (wx[use] - pose[0])
-                    g = float((r * jt).mean())
-                    pose[2] -= rate * g / max(float((jt * jt).mean()), 1e-9)
-                else:
-                    gx, gy = float((r * nx_).mean()), float((r * ny_).mean())
-                    pose[0] -= rate * gx / max(float((nx_ * nx_).mean()), 1e-3)
-                    pose[1] -= rate * gy / max(float((ny_ * ny_).mean()), 1e-3)
-                traj.append([pose[0], pose[1], pose[2], abs(float(r.mean()))])
+                traj.append([pose[0], pose[1], pose[2], r_mean])
                 if rd == rounds - 1 and it >= iters // 2:
                     # Polyak averaging over the second half of the last round's stages: the
                     # minibatch noise of single iterates averages out.
-                    k = 2 if stage == "rot" else 0
-                    for q in ((k,) if stage == "rot" else (0, 1)):
+                    for q in ((2,) if stage == "rot" else (0, 1)):
                         avg_sum[q] += pose[q]
                         avg_n[q] += 1
     for q in range(3):

@@ -1,8 +1,8 @@
 """The SE(2) exponential and logarithm of a constant body twist ξ = (vx, vy, ω).
 
 A sensor moving with body twist ξ for t seconds ends at exp(t·ξ) relative to where it
-started; the logarithm is the twist that moves one pose to another in a given time. The
-scalar functions are on the tracker's per-frame hot path, so they use plain floats.
+started; the logarithm is the twist that moves one pose to another in a given time.
+``advance`` is on the tracker's per-frame hot path, so it is written out in plain floats.
 """
 
 from __future__ import annotations

@@ -43,7 +43,7 @@ async def test_mqtt_init_position_limits_rooms_and_rate(broker: Broker, tmp_path
         base_url=url, timeout=30
     ) as http:
         svc = app.state.service
-        bridge = svc.outputs["mqtt"].bridge
+        bridge = svc.adapters["mqtt"].bridge
         await wait_for(lambda: bridge.status()["connected"], 30)
         assert (await http.post("/api/v1/rooms", json=box_room("other"))).status_code == 201
         pipe = svc.pipelines[SENSOR]

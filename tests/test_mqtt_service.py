@@ -79,7 +79,7 @@ async def test_service_visualization_and_init_position(
             httpx.AsyncClient(base_url=url, timeout=30) as http,
             Collector(broker.port, [f"{BASE}/#", f"roompose/{SENSOR}/#"]) as col,
         ):
-            await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["connected"], 30)
+            await wait_for(lambda: svc.adapters["mqtt"].bridge.status()["connected"], 30)
             await wait_retained(broker.port, f"roompose/{SENSOR}/status", b"online")
             ready = (await http.get("/readyz")).json()
             assert ready["mqtt"]["connected"] is True
@@ -147,7 +147,7 @@ async def test_service_visualization_and_init_position(
                 return math.hypot(m["x"] - tr.x, m["y"] - tr.y) < 0.15
 
             await wait_for(relocated, 15)
-            st = svc.outputs["mqtt"].bridge.status()
+            st = svc.adapters["mqtt"].bridge.status()
             assert st["init_positions"] == 2 and st["init_failures"] == 0
             # and MQTT tells the controller the same: the right map, initialized
             await col.wait_for(
@@ -185,7 +185,7 @@ async def test_service_with_unreachable_broker_keeps_serving(tmp_path, caplog) -
     ):
         svc = app.state.service
         await wait_for(
-            lambda: svc.outputs["mqtt"].bridge.status()["connect_failures"] >= 2, 30
+            lambda: svc.adapters["mqtt"].bridge.status()["connect_failures"] >= 2, 30
         )
 
         async def posing() -> bool:

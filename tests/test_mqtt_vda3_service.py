@@ -189,7 +189,7 @@ async def vehicle(
             ):
                 svc = app.state.service
                 fleet = Fleet(broker.port, version, base, col, val)
-                await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["connected"], 30)
+                await wait_for(lambda: svc.adapters["mqtt"].bridge.status()["connected"], 30)
                 yield svc, http, fleet, col, emu, maps_url
                 # every message on the vehicle's topics meets the official schema
                 for _, topic, raw, _retain in col.messages:
@@ -314,7 +314,7 @@ async def test_map_lifecycle_and_initialize_position(
         st = await fleet.run(_act("deleteMap", "x3", mapId="hall-b", mapVersion="1"))
         assert fleet.status_of(st, "x3")["actionStatus"] == "FAILED"
         assert _errors(st) == ["UNKNOWN_MAP_ID"]
-        assert svc.outputs["mqtt"].bridge.status()["map_failures"] == len(cases) + 3
+        assert svc.adapters["mqtt"].bridge.status()["map_failures"] == len(cases) + 3
 
         assert {tp.rsplit("/", 1)[1] for _, tp, _, _ in col.messages} >= {
             "state", "visualization", "connection", "instantActions"

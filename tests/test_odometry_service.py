@@ -178,7 +178,7 @@ async def test_mqtt_odometry_end_to_end(broker: Broker, tmp_path) -> None:
             svc = app.state.service
             r = await http.post("/api/v1/rooms", json=builtin_doc("paper"))
             await http.put(f"/api/v1/sensors/{SENSOR}/room", json={"room_id": r.json()["id"]})
-            await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["connected"], 30)
+            await wait_for(lambda: svc.adapters["mqtt"].bridge.status()["connected"], 30)
             latest = await _tracking(http, SENSOR)
             samples = _truth_samples(emu, int(latest["sensor_ts_ms"]), 5.0)
             topic = f"roompose/{SENSOR}/odometry"
@@ -193,12 +193,12 @@ async def test_mqtt_odometry_end_to_end(broker: Broker, tmp_path) -> None:
                 await c.publish(topic, json.dumps(bad), qos=1)
 
             pipe = svc.pipelines[SENSOR]
-            await wait_for(lambda: svc.outputs["mqtt"].bridge.status()["odometry_malformed"] >= 2, 10)
+            await wait_for(lambda: svc.adapters["mqtt"].bridge.status()["odometry_malformed"] >= 2, 10)
             await wait_for(lambda: sum(pipe.odom_counters.rejected.values()) >= 1, 10)
             st = (await http.get(f"/api/v1/sensors/{SENSOR}")).json()
             assert st["odometry"]["accepted"] == len(samples)
             assert sum(st["odometry"]["rejected"].values()) == 1
-            mq = svc.outputs["mqtt"].bridge.status()
+            mq = svc.adapters["mqtt"].bridge.status()
             assert mq["odometry_messages"] == 1 + (len(samples) - 60) + 3
             assert mq["odometry_malformed"] == 2
             await wait_for(lambda: pipe.odom_counters.frames_with_odometry >= 8, 20)

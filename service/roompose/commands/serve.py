@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 from roompose.errors import ConfigError, RoomposeError
 from roompose.runtime.emulator import NavEmulator
-from roompose.runtime.ports import Output
+from roompose.runtime.ports import Input, Output
 from roompose.runtime.service import SeedRoom, Service, SourceFactory, sensor_client_factory
 from roompose.settings import SensorSettings, Settings, load_settings
 
@@ -80,27 +80,28 @@ def is_loopback(host: str) -> bool:
 
 DEMO_SENSOR = "demo"
 DEMO_ROOM = "paper"
-#: Seconds each output gets to stop before the service itself stops.
+#: Seconds the adapters get to stop before the service itself stops.
 OUTPUT_STOP_S = 10.0
 
 
 @dataclass
 class Running:
-    """The composed system while it runs: the service, its outputs, the demo emulators."""
+    """The composed system while it runs: the service, its adapters, the demo emulators."""
 
     service: Service
-    outputs: list[Output] = field(default_factory=list)
+    adapters: list[Input | Output] = field(default_factory=list)
     emulators: list[NavEmulator] = field(default_factory=list)
 
 
-def outputs_for(settings: Settings, svc: Service) -> list[Output]:
-    """The configured outputs (a ROS 2 or OPC UA output is one more line here)."""
-    outs: list[Output] = []
+def adapters_for(settings: Settings, svc: Service) -> list[Input | Output]:
+    """The configured adapters with tasks of their own: one line each (a ROS 2 output, an
+    odometry input from a CAN bus would be the next lines; see docs/architecture.md)."""
+    adapters: list[Input | Output] = []
     if settings.mqtt is not None:
         from roompose.mqtt.output import MqttOutput
 
-        outs.append(MqttOutput(settings.mqtt, svc))
-    return outs
+        adapters.append(MqttOutput(settings.mqtt, svc))
+    return adapters
 
 
 async def _start_demo(stack: contextlib.AsyncExitStack) -> tuple[NavEmulator, SensorSettings, SeedRoom]:
@@ -125,7 +126,7 @@ async def compose(
     settings: Settings, *, source_factory: SourceFactory | None = sensor_client_factory
 ) -> AsyncIterator[Running]:
     """Start the service with its inputs and outputs in one TaskGroup; stop them on exit
-    (outputs first, then the service: sensors to standby, workers and store closed)."""
+    (the adapters first, then the service: sensors to standby, workers and store closed)."""
     async with contextlib.AsyncExitStack() as stack:
         emulators: list[NavEmulator] = []
         seeds: list[SeedRoom] = []
@@ -137,14 +138,14 @@ async def compose(
         svc = Service(settings, source_factory=source_factory, seed_rooms=seeds)
         async with asyncio.TaskGroup() as tg:
             await svc.start(tg)
-            outputs = outputs_for(settings, svc)
+            adapters = adapters_for(settings, svc)
             tasks: list[asyncio.Task[None]] = []
             try:
-                for out in outputs:
-                    svc.add_output(out)
-                    await out.start()
-                    tasks.append(tg.create_task(out.run(), name=f"output:{out.name}"))
-                yield Running(svc, outputs, emulators)
+                for a in adapters:
+                    svc.add_adapter(a)
+                    await a.start()
+                    tasks.append(tg.create_task(a.run(), name=f"adapter:{a.name}"))
+                yield Running(svc, adapters, emulators)
             finally:
                 for t in tasks:
                     t.cancel()

@@ -1,6 +1,6 @@
 """The MQTT output: the bridge wired to the service's control port and pose bus.
 
-``roompose serve`` composes it when ``mqtt:`` is configured (``Service.add_output`` plus one
+``roompose serve`` composes it when ``mqtt:`` is configured (``Service.add_adapter`` plus one
 task in its TaskGroup); the runtime knows it only as a :class:`~roompose.runtime.ports.Output`.
 """
 

@@ -66,13 +66,13 @@ class _LiveCollector(Collector):
         restarts = CounterMetricFamily("roompose_worker_restarts", "Worker processes restarted")
         restarts.add_metric([], float(snap.get("worker_restarts", 0)))
         yield restarts
-        outputs: dict[str, OutputStatus] = snap.get("outputs", {})
-        for name, st in outputs.items():
-            up = GaugeMetricFamily(f"roompose_{name}_connected", f"1 while the {name} output is up")
+        adapters: dict[str, OutputStatus] = snap.get("adapters", {})
+        for name, st in adapters.items():
+            up = GaugeMetricFamily(f"roompose_{name}_connected", f"1 while the {name} adapter is up")
             up.add_metric([], 1.0 if st.connected else 0.0)
             yield up
             for key, value in st.counters.items():
-                c = CounterMetricFamily(f"roompose_{name}_{key}", f"{name} output: {key}")
+                c = CounterMetricFamily(f"roompose_{name}_{key}", f"{name}: {key}")
                 c.add_metric([], float(value))
                 yield c
 

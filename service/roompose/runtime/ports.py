@@ -5,7 +5,9 @@
   REST, MQTT and any future adapter call these and nothing else that changes state.
 * :class:`Output` — what the composition (``roompose serve``) runs beside the service: an
   adapter that reads the pose bus and reports its health generically, so ``/readyz`` and
-  ``/metrics`` need no branch per output.
+  ``/metrics`` need no branch per output. An :data:`Input` that runs a task of its own
+  (odometry from a CAN bus, a ROS 2 subscription) has the same shape and calls the
+  :class:`ControlPort`; both are registered with ``Service.add_adapter``.
 
 Nothing in ``runtime/`` imports an adapter; adapters import these protocols.
 """
@@ -50,6 +52,10 @@ class Output(Protocol):
         ...
 
     def status(self) -> OutputStatus: ...
+
+
+#: An input adapter with a task of its own: composed, run and asked for status like an output.
+Input = Output
 
 
 class ControlPort(Protocol):

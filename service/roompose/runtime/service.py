@@ -6,7 +6,8 @@ saver) is created in it. :meth:`Service.stop` cancels them (sensors go to standb
 closes the workers and the store; nothing waits unbounded.
 
 The service knows no adapter: inputs call its :class:`~roompose.runtime.ports.ControlPort`
-methods, outputs are registered with :meth:`Service.add_output` and asked for their status
+methods; adapters with tasks of their own (outputs, some inputs) are registered with
+:meth:`Service.add_adapter` and asked for their status
 generically by :meth:`readiness` and :meth:`snapshot`.
 """
 
@@ -98,7 +99,7 @@ class Service:
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
         #: the outputs the composition runs beside the service, by name (readiness, metrics)
-        self.outputs: dict[str, Output] = {}
+        self.adapters: dict[str, Output] = {}
         self.ws_clients = 0
         self.started_mono = time.monotonic()
         self.ready_event = asyncio.Event()
@@ -107,11 +108,11 @@ class Service:
         self._saved_seq: dict[str, int] = {}
         self.metrics.attach(self.snapshot)
 
-    def add_output(self, output: Output) -> None:
-        """Register an output so readiness and metrics include it (the composition runs it)."""
-        if output.name in self.outputs:
-            raise ValueError(f"an output named {output.name!r} is registered already")
-        self.outputs[output.name] = output
+    def add_adapter(self, adapter: Output) -> None:
+        """Register an adapter so readiness and metrics include it (the composition runs it)."""
+        if adapter.name in self.adapters:
+            raise ValueError(f"an adapter named {adapter.name!r} is registered already")
+        self.adapters[adapter.name] = adapter
 
     # --- start / stop ---------------------------------------------------------------------
 
@@ -300,7 +301,7 @@ class Service:
             "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
             "ws_clients": self.ws_clients,
             "worker_restarts": self.pool.restarts,
-            "outputs": {name: out.status() for name, out in self.outputs.items()},
+            "adapters": {name: a.status() for name, a in self.adapters.items()},
         }
 
     def readiness(self) -> dict[str, Any]:
@@ -313,7 +314,7 @@ class Service:
         store = {"ready": self.store.healthy, "reason": self.store.health_reason}
         ok = ok and self.store.healthy
         body: dict[str, Any] = {"ready": ok, "sensors": checks, "store": store}
-        for name, out in self.outputs.items():
+        for name, out in self.adapters.items():
             st = out.status()
             body[name] = {"connected": st.connected, "last_error": st.last_error}
             ok = ok and st.connected

@@ -107,6 +107,23 @@ def test_prediction_follows_the_odometry_through_the_mount() -> None:
     assert np.all(np.linalg.eigvalsh(cov) > 0)
 
 
+def test_the_increment_noise_lies_along_the_vehicles_travel_whatever_the_mount() -> None:
+    """The bug this catches: the mount's rotation of the noise was the identity (the Jacobian
+    was taken at the origin), so a sensor mounted sideways got the travel noise across the
+    vehicle's path instead of along it."""
+    noise = MotionNoise(alpha1=0.0, alpha2=0.0, alpha3=0.01, alpha4=0.0, alpha5=0.0,
+                        floor_xy_m=1e-4, floor_theta_rad=1e-4)
+    odom_a, odom_b = Pose2D(0.0, 0.0, 0.0), Pose2D(2.0, 0.0, 0.0)  # 2 m straight ahead
+    T_room_vehicle = np.array([0.0, 0.0, 0.0])  # the vehicle drives along the room's x
+    for mount_theta in (0.0, math.pi / 2, -0.7):
+        mount = np.array([0.0, 0.0, mount_theta])
+        T_room_sensor = compose(T_room_vehicle, mount)
+        _, cov = predict_from_odometry(T_room_sensor, np.zeros((3, 3)), odom_a, odom_b, mount, noise)
+        # 5 % of 2 m along the travel (room x), only the floor across it.
+        np.testing.assert_allclose(cov[0, 0], 0.01 * 4.0 + 1e-8, rtol=1e-9)
+        np.testing.assert_allclose(cov[1, 1], 1e-8, rtol=1e-6, atol=1e-12)
+
+
 def _corridor_run(with_odometry: bool) -> list[tuple[str, float, float, float, float]]:
     """A vehicle drives 5 m along a featureless 200 m corridor at 1 m/s; per frame: status,
     x error, y error, heading error, and the covariance's x variance."""

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roompose.core.geom import compose, inverse
+from roompose.core.geom import compose, compose_jacobian_left, compose_jacobian_right, inverse
 from roompose.core.types import FloatArray, Pose2D
 
 
@@ -34,15 +34,6 @@ class MotionNoise:
 def odometry_increment(odom_prev: Pose2D, odom_now: Pose2D) -> FloatArray:
     """The vehicle's motion (3,) between two cumulative odometry poses, in the earlier frame."""
     return compose(inverse(odom_prev.as_array()), odom_now.as_array())
-
-
-def _compose_jacobians(a: FloatArray, b: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """∂(a ⊕ b)/∂a and ∂(a ⊕ b)/∂b (3x3 each)."""
-    c, s = math.cos(float(a[2])), math.sin(float(a[2]))
-    bx, by = float(b[0]), float(b[1])
-    ja = np.array([[1.0, 0.0, -s * bx - c * by], [0.0, 1.0, c * bx - s * by], [0.0, 0.0, 1.0]])
-    jb = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return ja, jb
 
 
 def increment_covariance(delta_vehicle: FloatArray, noise: MotionNoise) -> FloatArray:
@@ -78,11 +69,11 @@ def predict_from_odometry(
     # Sensor-frame increment: T_sensor_vehicle ⊕ δ ⊕ T_vehicle_sensor.
     delta_sensor = compose(compose(inverse(T_vehicle_sensor), delta_vehicle), T_vehicle_sensor)
     pred = compose(T_room_sensor, delta_sensor)
-    ja, jb = _compose_jacobians(T_room_sensor, delta_sensor)
+    ja, jb = compose_jacobian_left(T_room_sensor, delta_sensor), compose_jacobian_right(T_room_sensor)
     q = increment_covariance(delta_vehicle, noise)
     # The mount turns the increment's frame; its lever arm on the noise is neglected (the
     # floor covers it for mounts of a metre or less).
-    r = _compose_jacobians(np.zeros(3), np.array([0.0, 0.0, -float(T_vehicle_sensor[2])]))[1]
+    r = compose_jacobian_right(np.array([0.0, 0.0, -float(T_vehicle_sensor[2])]))
     q_sensor = r @ q @ r.T
     cov = ja @ cov_room_sensor @ ja.T + jb @ q_sensor @ jb.T
     return pred, 0.5 * (cov + cov.T)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from roompose.core.geom import advance
+from roompose.core.geom import advance, between
 from roompose.core.types import Pose2D, wrap_angle
 
 #: Reasons a sample is rejected (keys of ``OdometryBuffer.rejected``).
@@ -114,10 +114,8 @@ class OdometryBuffer:
                     return self._reject(REJECT_JUMP)
                 if gap_ms > 0:
                     # The vehicle-frame velocity, for the device (mNPOSSetSpeed) and for status.
-                    c, s = math.cos(prev[2]), math.sin(prev[2])
-                    dx, dy = p[0] - prev[0], p[1] - prev[1]
-                    self._twist = ((c * dx + s * dy) / dt, (-s * dx + c * dy) / dt,
-                                   math.remainder(p[2] - prev[2], 2 * math.pi) / dt)
+                    dx, dy, dth = between(np.array(prev), np.array(p)).tolist()
+                    self._twist = (dx / dt, dy / dt, math.remainder(dth, 2 * math.pi) / dt)
             self._last_input_pose = p
             self._append(sample.stamp_ms, (p[0], p[1], wrap_angle(p[2])), gap_ms)
         else:

@@ -78,6 +78,12 @@ def compose_jacobian_left(a: FloatArray, b: FloatArray) -> FloatArray:
     return np.array([[1.0, 0.0, -s * bx - c * by], [0.0, 1.0, c * bx - s * by], [0.0, 0.0, 1.0]])
 
 
+def compose_jacobian_right(a: FloatArray) -> FloatArray:
+    """∂(a ⊕ b)/∂b (3x3): the right operand's motion turned by a's heading."""
+    c, s = math.cos(float(a[2])), math.sin(float(a[2]))
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
 def fit_se2(src: FloatArray, dst: FloatArray, weights: FloatArray | None = None) -> FloatArray:
     """Least-squares rigid transform mapping ``src`` (N, 2) onto ``dst`` (N, 2) (Kabsch / Umeyama)."""
     w = np.ones(src.shape[0]) if weights is None else np.asarray(weights, dtype=np.float64)

@@ -18,44 +18,6 @@ class ErrorOut(BaseModel):
     )
 
 
-class OdometryStatusOut(BaseModel):
-    accepted: int = Field(description="Samples taken into the sensor's odometry buffer.")
-    rejected: dict[str, int] = Field(description="Rejected samples by reason, since start.")
-    frames_with_odometry: int = Field(description="Frames localized with odometry.")
-    frames_without_odometry: int = Field(
-        description="Frames localized after odometry started whose stamp it did not cover."
-    )
-    last_stamp_ms: int | None = Field(description="Sensor-clock stamp of the newest sample.")
-    speeds_forwarded: int = Field(description="Velocities handed on to the NAV-350.")
-
-
-class SensorOut(BaseModel):
-    model_config = ConfigDict(extra="allow")
-
-    id: str
-    host: str
-    port: int
-    dialect: str
-    connected: bool
-    connection: dict[str, Any] = Field(description="Sensor session state and counters.")
-    mode: Any = Field(default=None, description="Device operating mode when known.")
-    frames: int
-    localized: int
-    drops: int
-    errors: int
-    reconnects: int
-    active_room: str | None
-    resumed_from: list[float] | None = Field(
-        default=None, description="The stored last good pose tracking resumed from at start."
-    )
-    status: str | None = Field(description="Status of the latest pose.")
-    poses_by_status: dict[str, int]
-    last_pose_age_s: float | None
-    odometry: OdometryStatusOut | None = Field(
-        default=None, description="Odometry input counters (docs/odometry.md)."
-    )
-
-
 def _finite(v: float) -> float:
     if not math.isfinite(v):
         raise ValueError("must be finite")

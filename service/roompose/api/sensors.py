@@ -18,11 +18,10 @@ from roompose.api.schemas import (
     InitialPoseIn,
     InitialPoseOut,
     RoomActivateIn,
-    SensorOut,
 )
 from roompose.errors import InputError
 from roompose.odomsg import OdometryIn, OdometryOut
-from roompose.poses import PoseMessage
+from roompose.poses import PoseMessage, SensorStatus
 from roompose.runtime.service import Service
 
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
@@ -36,14 +35,14 @@ def _json(body: Any) -> Response:
     return Response(json.dumps(body, separators=(",", ":")), media_type="application/json")
 
 
-@router.get("/sensors", response_model=list[SensorOut], summary="All configured sensors")
+@router.get("/sensors", response_model=list[SensorStatus], summary="All configured sensors")
 async def list_sensors(svc: Svc) -> Response:
-    return _json([p.status() for p in svc.pipelines.values()])
+    return _json([p.status().to_json() for p in svc.pipelines.values()])
 
 
-@router.get("/sensors/{sensor_id}", response_model=SensorOut, responses=_404)
+@router.get("/sensors/{sensor_id}", response_model=SensorStatus, responses=_404)
 async def get_sensor(sensor_id: SensorId, svc: Svc) -> Response:
-    return _json(svc.pipeline(sensor_id).status())
+    return _json(svc.pipeline(sensor_id).status().to_json())
 
 
 @router.get(

@@ -7,14 +7,17 @@ the schema annotations), so every adapter (HTTP, MQTT, a future ROS 2 bridge) sh
 from roompose.poses.bus import PoseBus, Subscription
 from roompose.poses.mailbox import Mailbox, MailboxClosed
 from roompose.poses.message import DeviceOut, PoseMessage, pose_message
+from roompose.poses.status import OdometryStatus, SensorStatus
 from roompose.poses.timefmt import iso_utc
 
 __all__ = [
     "DeviceOut",
     "Mailbox",
     "MailboxClosed",
+    "OdometryStatus",
     "PoseBus",
     "PoseMessage",
+    "SensorStatus",
     "Subscription",
     "iso_utc",
     "pose_message",

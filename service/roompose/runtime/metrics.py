@@ -7,25 +7,37 @@ source of truth for each number.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 from prometheus_client import CollectorRegistry, Counter, Histogram, generate_latest
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily
 from prometheus_client.registry import Collector
 
+from roompose.poses import SensorStatus
 from roompose.runtime.ports import OutputStatus
 
 LATENCY_BUCKETS = (0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5)
 
 
+@dataclass(frozen=True, slots=True)
+class Snapshot:
+    """The live numbers a scrape reads (each object keeps its own; this only collects)."""
+
+    sensors: Mapping[str, SensorStatus]
+    ws_clients: int
+    worker_restarts: int
+    adapters: Mapping[str, OutputStatus]
+
+
 class _LiveCollector(Collector):
-    def __init__(self, snapshot: Callable[[], dict[str, Any]]) -> None:
+    def __init__(self, snapshot: Callable[[], Snapshot]) -> None:
         self._snapshot = snapshot
 
     def collect(self) -> Iterable[Any]:
         snap = self._snapshot()
-        sensors: dict[str, dict[str, Any]] = snap.get("sensors", {})
+        sensors = snap.sensors
         frames = CounterMetricFamily(
             "roompose_frames", "Frames received from the sensor", labels=["sensor"]
         )
@@ -50,24 +62,23 @@ class _LiveCollector(Collector):
             "roompose_odometry_frames", "Frames localized with odometry", labels=["sensor"]
         )
         for sid, s in sensors.items():
-            frames.add_metric([sid], float(s.get("frames", 0)))
-            drops.add_metric([sid], float(s.get("drops", 0)))
-            reconnects.add_metric([sid], float(s.get("reconnects", 0)))
-            connected.add_metric([sid], 1.0 if s.get("connected") else 0.0)
-            odom = s.get("odometry") or {}
-            odom_ok.add_metric([sid], float(odom.get("accepted", 0)))
-            odom_frames.add_metric([sid], float(odom.get("frames_with_odometry", 0)))
-            for reason, n in (odom.get("rejected") or {}).items():
+            frames.add_metric([sid], float(s.frames))
+            drops.add_metric([sid], float(s.drops))
+            reconnects.add_metric([sid], float(s.reconnects))
+            connected.add_metric([sid], 1.0 if s.connected else 0.0)
+            odom = s.odometry
+            odom_ok.add_metric([sid], float(odom.accepted if odom else 0))
+            odom_frames.add_metric([sid], float(odom.frames_with_odometry if odom else 0))
+            for reason, n in (odom.rejected if odom else {}).items():
                 odom_bad.add_metric([sid, str(reason)], float(n))
         yield from (frames, drops, reconnects, connected, odom_ok, odom_bad, odom_frames)
         ws = GaugeMetricFamily("roompose_ws_clients", "Open WebSocket pose streams")
-        ws.add_metric([], float(snap.get("ws_clients", 0)))
+        ws.add_metric([], float(snap.ws_clients))
         yield ws
         restarts = CounterMetricFamily("roompose_worker_restarts", "Worker processes restarted")
-        restarts.add_metric([], float(snap.get("worker_restarts", 0)))
+        restarts.add_metric([], float(snap.worker_restarts))
         yield restarts
-        adapters: dict[str, OutputStatus] = snap.get("adapters", {})
-        for name, st in adapters.items():
+        for name, st in snap.adapters.items():
             up = GaugeMetricFamily(f"roompose_{name}_connected", f"1 while the {name} adapter is up")
             up.add_metric([], 1.0 if st.connected else 0.0)
             yield up
@@ -98,7 +109,7 @@ class Metrics:
             "roompose_poses", "Poses produced, by status", ["sensor", "status"], registry=self.registry
         )
 
-    def attach(self, snapshot: Callable[[], dict[str, Any]]) -> None:
+    def attach(self, snapshot: Callable[[], Snapshot]) -> None:
         self.registry.register(_LiveCollector(snapshot))
 
     def render(self) -> bytes:

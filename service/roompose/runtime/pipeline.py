@@ -28,7 +28,16 @@ from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.poses import Mailbox, MailboxClosed, PoseBus, PoseMessage, iso_utc, pose_message
+from roompose.poses import (
+    Mailbox,
+    MailboxClosed,
+    OdometryStatus,
+    PoseBus,
+    PoseMessage,
+    SensorStatus,
+    iso_utc,
+    pose_message,
+)
 from roompose.runtime import workers as W
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.retry import Backoff
@@ -75,15 +84,15 @@ class OdometryCounters:
     last_stamp_ms: int | None = None
     speeds_forwarded: int = 0
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "accepted": self.accepted,
-            "rejected": dict(self.rejected),
-            "frames_with_odometry": self.frames_with_odometry,
-            "frames_without_odometry": self.frames_without_odometry,
-            "last_stamp_ms": self.last_stamp_ms,
-            "speeds_forwarded": self.speeds_forwarded,
-        }
+    def snapshot(self) -> OdometryStatus:
+        return OdometryStatus(
+            accepted=self.accepted,
+            rejected=dict(self.rejected),
+            frames_with_odometry=self.frames_with_odometry,
+            frames_without_odometry=self.frames_without_odometry,
+            last_stamp_ms=self.last_stamp_ms,
+            speeds_forwarded=self.speeds_forwarded,
+        )
 
 
 @dataclass(slots=True)
@@ -434,31 +443,31 @@ class SensorPipeline:
             return bool(st["connected"])
         return str(st.get("state", "")).lower() in ("connected", "streaming", "measuring", "polling")
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> SensorStatus:
         src = self.source_status()
         latest = self.current_pose()
-        return {
-            "id": self.id,
-            "host": self.cfg.host,
-            "port": self.cfg.port,
-            "dialect": self.cfg.dialect,
-            "connected": self.connected(),
-            "connection": src,
-            "mode": src.get("mode"),
-            "frames": self.counters.frames,
-            "localized": self.counters.localized,
-            "drops": self.ring.dropped,
-            "errors": self.counters.errors,
-            "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
-            "active_room": self.room.ref if self.room else None,
-            "resumed_from": list(self.resumed_from) if self.resumed_from else None,
-            "status": latest.status if latest else None,
-            "poses_by_status": dict(self.counters.by_status),
-            "odometry": self.odom_counters.as_dict(),
-            "last_pose_age_s": (
+        return SensorStatus(
+            id=self.id,
+            host=self.cfg.host,
+            port=self.cfg.port,
+            dialect=self.cfg.dialect,
+            connected=self.connected(),
+            connection=src,
+            mode=src.get("mode"),
+            frames=self.counters.frames,
+            localized=self.counters.localized,
+            drops=self.ring.dropped,
+            errors=self.counters.errors,
+            reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),
+            active_room=self.room.ref if self.room else None,
+            resumed_from=self.resumed_from or None,
+            status=latest.status if latest else None,
+            poses_by_status=dict(self.counters.by_status),
+            odometry=self.odom_counters.snapshot(),
+            last_pose_age_s=(
                 None if latest is None else round(time.monotonic() - self.latest_mono, 3)
             ),
-        }
+        )
 
     def ready(self) -> tuple[bool, str]:
         if not self.connected():

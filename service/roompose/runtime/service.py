@@ -25,7 +25,7 @@ from typing import Any
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.poses import PoseBus
-from roompose.runtime.metrics import Metrics
+from roompose.runtime.metrics import Metrics, Snapshot
 from roompose.runtime.pipeline import (
     RESUME_SIGMA_THETA,
     RESUME_SIGMA_XY,
@@ -296,13 +296,13 @@ class Service:
         p = self.pipelines.get(sensor)
         return p.room.ref if p is not None and p.room is not None else None
 
-    def snapshot(self) -> dict[str, Any]:
-        return {
-            "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
-            "ws_clients": self.ws_clients,
-            "worker_restarts": self.pool.restarts,
-            "adapters": {name: a.status() for name, a in self.adapters.items()},
-        }
+    def snapshot(self) -> Snapshot:
+        return Snapshot(
+            sensors={sid: p.status() for sid, p in self.pipelines.items()},
+            ws_clients=self.ws_clients,
+            worker_restarts=self.pool.restarts,
+            adapters={name: a.status() for name, a in self.adapters.items()},
+        )
 
     def readiness(self) -> dict[str, Any]:
         checks: dict[str, Any] = {}

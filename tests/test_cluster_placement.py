@@ -74,3 +74,21 @@ def test_notify_payloads_stay_under_the_postgresql_limit_and_round_trip() -> Non
     back = [unpack(p) for p in payloads]
     assert {(o, t) for o, t, _ in back} == {("inst-a", 1234.5)}
     assert [m for _, _, ms in back for m in ms] == msgs
+
+
+def test_a_shared_pose_is_the_same_message_on_the_other_side() -> None:
+    import json
+
+    from roompose.poses import DeviceOut, PoseMessage
+
+    msg = PoseMessage(
+        sensor="fl-07", seq=12, stamp="2026-12-13T08:00:00.125Z", sensor_ts_ms=1234567,
+        x=1.2345, y=-0.5, theta=0.1234,
+        covariance=((1e-6, 0.0, 0.0), (0.0, 1e-6, 0.0), (0.0, 0.0, None)),
+        quality=0.97, status="tracking", room_id="hall-a@3", matched_ratio=0.93,
+        latency_ms=None, reason="why", degenerate=True,
+        device=DeviceOut(1.236, -0.498, 0.1231, 4),
+    )
+    assert PoseMessage.from_json(json.loads(json.dumps(msg.to_json()))) == msg
+    with pytest.raises(ValueError):
+        PoseMessage.from_json({**msg.to_json(), "status": "bogus"})

@@ -11,29 +11,13 @@ import time
 import pytest
 from tests.helpers.service import wait_for
 
-from roompose.runtime.bus import PoseBus
+from roompose.poses import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import ActiveRoom, Frame, SensorPipeline
-from roompose.runtime.ring import Ring, RingClosed
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
 from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
 from roompose.store import canonical_checksum
-
-
-async def test_ring_drops_oldest_and_counts() -> None:
-    ring: Ring[int] = Ring(3)
-    for i in range(7):
-        ring.put(i)
-    assert (ring.pushed, ring.dropped, len(ring)) == (7, 4, 3)
-    assert [await ring.get() for _ in range(3)] == [4, 5, 6]
-    getter = asyncio.create_task(ring.get())
-    await asyncio.sleep(0)
-    ring.put(9)
-    assert await getter == 9
-    ring.close()
-    with pytest.raises(RingClosed):
-        await ring.get()
 
 
 def test_scan_packing_roundtrip() -> None:
@@ -85,7 +69,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
             stamps = [m["sensor_ts_ms"] for m in p.history_messages()]
             assert stamps == [f.scan.stamp_ms for f in frames[p.id]], "frames must stay in order"
             assert [m["seq"] for m in p.history_messages()] == list(range(1, 13))
-            assert p.latest is not None and p.latest["room_id"] == "paper@1"
+            assert p.latest is not None and p.latest.room_id == "paper@1"
         assert bus.published == 48 and sub.replaced > 0  # nobody read: latest-value only
 
         # A burst into a small ring: the oldest are dropped and counted, the newest localized.

@@ -7,7 +7,6 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-PoseStatusName = Literal["initializing", "tracking", "coasting", "relocalizing", "lost", "stale"]
 SurveyState = Literal["recording", "building", "done", "failed", "cancelled"]
 
 
@@ -16,78 +15,6 @@ class ErrorOut(BaseModel):
     detail: str = Field(description="Human-readable reason.")
     path: str | None = Field(
         default=None, description="JSON path of the offending value (room validation)."
-    )
-
-
-class DeviceOut(BaseModel):
-    x: float | None
-    y: float | None
-    theta: float | None
-    reflectors_used: int | None = None
-
-
-class PoseMessage(BaseModel):
-    """The pose message of design.md (also on the WebSocket and MQTT)."""
-
-    model_config = ConfigDict(extra="allow")
-
-    sensor: str
-    seq: int
-    stamp: str = Field(description="UTC ISO 8601 with `Z`: the instant of the scan's start.")
-    sensor_ts_ms: int = Field(description="Device clock (ms) of the scan's first beam.")
-    x: float | None = Field(description="Vehicle x in the room frame (m).")
-    y: float | None = Field(description="Vehicle y in the room frame (m).")
-    theta: float | None = Field(description="Vehicle heading (rad, (-pi, pi]).")
-    covariance: list[list[float | None]] | None = Field(
-        description="3x3 covariance over (x, y, theta), SI units."
-    )
-    quality: float
-    status: PoseStatusName
-    room_id: str | None = Field(description="Active room as `ID@VERSION`.")
-    matched_ratio: float
-    latency_ms: float | None = Field(description="Telegram received to pose on the bus (ms).")
-    device: DeviceOut | None = None
-
-
-class OdometryStatusOut(BaseModel):
-    accepted: int = Field(description="Samples taken into the sensor's odometry buffer.")
-    rejected: dict[str, int] = Field(description="Rejected samples by reason, since start.")
-    frames_with_odometry: int = Field(description="Frames localized with odometry.")
-    frames_without_odometry: int = Field(
-        description="Frames localized after odometry started whose stamp it did not cover."
-    )
-    last_stamp_ms: int | None = Field(description="Sensor-clock stamp of the newest sample.")
-    speeds_forwarded: int = Field(description="Velocities handed on to the NAV-350.")
-
-
-class SensorOut(BaseModel):
-    model_config = ConfigDict(extra="allow")
-
-    id: str
-    host: str
-    port: int
-    dialect: str
-    connected: bool
-    connection: dict[str, Any] = Field(description="Sensor session state and counters.")
-    mode: Any = Field(default=None, description="Device operating mode when known.")
-    frames: int
-    localized: int
-    drops: int
-    errors: int
-    reconnects: int
-    active_room: str | None
-    resumed_from: list[float] | None = Field(
-        default=None, description="The stored last good pose tracking resumed from at start."
-    )
-    status: str | None = Field(description="Status of the latest pose.")
-    poses_by_status: dict[str, int]
-    last_pose_age_s: float | None
-    odometry: OdometryStatusOut | None = Field(
-        default=None, description="Odometry input counters (docs/odometry.md)."
-    )
-    owner: str | None = Field(
-        default=None,
-        description="Instance polling this sensor (`cluster.instance_id`); null without a cluster.",
     )
 
 

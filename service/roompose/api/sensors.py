@@ -17,12 +17,11 @@ from roompose.api.schemas import (
     ErrorOut,
     InitialPoseIn,
     InitialPoseOut,
-    PoseMessage,
     RoomActivateIn,
-    SensorOut,
 )
 from roompose.errors import InputError
 from roompose.odomsg import OdometryIn, OdometryOut
+from roompose.poses import PoseMessage, SensorStatus
 from roompose.runtime.service import Service
 
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
@@ -32,18 +31,18 @@ _404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut, "description":
 
 
 def _json(body: Any) -> Response:
-    # Poses are plain JSON-ready dicts already: skip response-model validation on the hot path.
+    # Built from the typed values directly: skip response-model validation on the hot path.
     return Response(json.dumps(body, separators=(",", ":")), media_type="application/json")
 
 
-@router.get("/sensors", response_model=list[SensorOut], summary="All configured sensors")
+@router.get("/sensors", response_model=list[SensorStatus], summary="All configured sensors")
 async def list_sensors(svc: Svc) -> Response:
-    return _json([p.status() for p in svc.pipelines.values()])
+    return _json([p.status().to_json() for p in svc.pipelines.values()])
 
 
-@router.get("/sensors/{sensor_id}", response_model=SensorOut, responses=_404)
+@router.get("/sensors/{sensor_id}", response_model=SensorStatus, responses=_404)
 async def get_sensor(sensor_id: SensorId, svc: Svc) -> Response:
-    return _json(svc.pipeline(sensor_id).status())
+    return _json(svc.pipeline(sensor_id).status().to_json())
 
 
 @router.get(
@@ -54,7 +53,7 @@ async def latest_poses(svc: Svc) -> Response:
     for p in svc.pipelines.values():
         m = p.current_pose()
         if m is not None:
-            out.append(m)
+            out.append(m.to_json())
     return _json(out)
 
 
@@ -68,7 +67,7 @@ async def latest_pose(sensor_id: SensorId, svc: Svc) -> Response:
     m = svc.pipeline(sensor_id).current_pose()
     if m is None:
         raise HTTPException(404, f"sensor {sensor_id!r} has no pose yet")
-    return _json(m)
+    return _json(m.to_json())
 
 
 _PAGE_HEADERS: dict[str, Any] = {

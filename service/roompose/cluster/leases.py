@@ -22,7 +22,8 @@ from sqlalchemy import (
     bindparam,
     text,
 )
-from sqlalchemy.ext.asyncio import AsyncEngine
+from sqlalchemy.exc import DBAPIError
+from sqlalchemy.ext.asyncio import AsyncConnection, AsyncEngine
 
 from roompose.store.db import SCHEMA_LOCK_KEY
 
@@ -135,7 +136,10 @@ class LeaseStore:
         t0 = time.monotonic()
         until = t0 + self.lease_s - self.margin_s
         got: dict[str, Lease] = {}
+        # Own rows only: nobody else locks them unless they have expired, so a frozen instance
+        # holding locks elsewhere cannot delay this instance's renewals.
         async with self.engine.begin() as conn:
+            await self._guard(conn)
             await conn.execute(_HEARTBEAT, {"me": self.me, "url": self.url, "ttl": self.lease_s})
             if held:
                 rows = await conn.execute(
@@ -144,18 +148,41 @@ class LeaseStore:
                 for sensor, fence in rows:
                     if held[sensor].fence == int(fence):
                         got[sensor] = Lease(sensor, int(fence), until)
-            for sensor in want:
-                if sensor in got:
-                    continue
-                fence = await conn.scalar(
-                    _ACQUIRE, {"sensor": sensor, "me": self.me, "lease": self.lease_s}
-                )
-                if fence is not None:
-                    got[sensor] = Lease(sensor, int(fence), until)
             live = tuple(Instance(i, u) for i, u in await conn.execute(_LIVE))
             owners = {s: o for s, o in await conn.execute(_OWNERS)}
-            await conn.execute(_FORGET)
+        for sensor in want:
+            if sensor in got:
+                continue
+            # One short transaction each: a row still locked by a frozen previous owner (its
+            # transaction open when it stopped) fails this one acquisition, not the round.
+            t1 = time.monotonic()
+            try:
+                async with self.engine.begin() as conn:
+                    await self._guard(conn)
+                    fence = await conn.scalar(
+                        _ACQUIRE, {"sensor": sensor, "me": self.me, "lease": self.lease_s}
+                    )
+            except DBAPIError:
+                continue
+            if fence is not None:
+                got[sensor] = Lease(sensor, int(fence), t1 + self.lease_s - self.margin_s)
+                owners[sensor] = self.me
+        try:
+            async with self.engine.begin() as conn:
+                await self._guard(conn)
+                await conn.execute(_FORGET)
+        except DBAPIError:
+            pass
         return TickResult(live, got, owners)
+
+    async def _guard(self, conn: AsyncConnection) -> None:
+        """Bound every lease transaction: wait at most a fraction of the lease for a row lock,
+        and let the server end this session if this process freezes inside the transaction
+        (which releases its locks, so the others are not blocked for as long as it sleeps)."""
+        ms = int(self.lease_s * 1000 / 3)
+        await conn.execute(text(f"SET LOCAL lock_timeout = {ms}"))
+        await conn.execute(text(f"SET LOCAL statement_timeout = {2 * ms}"))
+        await conn.execute(text(f"SET LOCAL idle_in_transaction_session_timeout = {ms}"))
 
     async def release(self, lease: Lease) -> None:
         """Give a sensor up at once (its session has already stopped), so the next owner

@@ -18,12 +18,8 @@ from roompose.cluster.leases import LeaseStore
 from roompose.cluster.ownership import Ownership
 from roompose.cluster.poseshare import PoseShare, age_s
 from roompose.errors import NotFound
-from roompose.runtime.pipeline import (
-    RESUME_SIGMA_THETA,
-    RESUME_SIGMA_XY,
-    ActiveRoom,
-    finite_pose,
-)
+from roompose.poses import PoseMessage
+from roompose.runtime.pipeline import RESUME_SIGMA_THETA, RESUME_SIGMA_XY, ActiveRoom
 from roompose.runtime.sensor import SensorClient, SensorConfig
 
 if TYPE_CHECKING:
@@ -125,8 +121,8 @@ class ClusterNode:
         if rec is not None and rec.pose is not None and rec.pose_room == room.ref:
             best = (rec.pose_stamp.timestamp() if rec.pose_stamp else 0.0, rec.pose)
         shared = p.last_good
-        pose = finite_pose(shared)
-        if shared is not None and pose is not None and shared.get("room_id") == room.ref:
+        pose = None if shared is None else shared.position()
+        if shared is not None and pose is not None and shared.room_id == room.ref:
             now = time.time()
             stamp = now - age_s(shared, now)
             if best is None or stamp > best[0]:
@@ -141,8 +137,8 @@ class ClusterNode:
         if best is not None:
             p.resumed_from = best[1]
 
-    def _adopt(self, owner: str, msg: dict[str, Any], age_s: float) -> None:
-        p = self.service.pipelines.get(str(msg.get("sensor")))
+    def _adopt(self, owner: str, msg: PoseMessage, age_s: float) -> None:
+        p = self.service.pipelines.get(msg.sensor)
         if p is None or self.ownership.owns(p.id):
             return
         p.owner = owner
@@ -151,7 +147,7 @@ class ClusterNode:
     async def _forward_own(self) -> None:
         with self.service.bus.subscribe() as sub:
             async for msg in sub:
-                if self.ownership.owns(str(msg.get("sensor"))):
+                if self.ownership.owns(msg.sensor):
                     self.share.offer(msg)
 
     # --- views ----------------------------------------------------------------------------

@@ -20,6 +20,8 @@ from typing import Any
 
 from sqlalchemy.engine import make_url
 
+from roompose.poses import PoseMessage
+
 log = logging.getLogger("roompose.cluster")
 
 CHANNEL = "roompose_poses"
@@ -59,11 +61,11 @@ def unpack(payload: str) -> tuple[str, float, list[dict[str, Any]]]:
     return str(doc["o"]), float(doc["t"]), [m for m in doc["m"] if isinstance(m, dict)]
 
 
-def age_s(msg: dict[str, Any], now_wall: float) -> float:
+def age_s(msg: PoseMessage, now_wall: float) -> float:
     """How old a pose message is by its ``stamp`` (0 when unparsable)."""
     try:
-        stamp = datetime.fromisoformat(str(msg["stamp"]).replace("Z", "+00:00"))
-    except (KeyError, ValueError):
+        stamp = datetime.fromisoformat(msg.stamp.replace("Z", "+00:00"))
+    except ValueError:
         return 0.0
     return max(0.0, now_wall - stamp.timestamp())
 
@@ -71,7 +73,7 @@ def age_s(msg: dict[str, Any], now_wall: float) -> float:
 class PoseShare:
     """Send own poses, receive the others'. ``adopt(owner, msg, age_s)`` is called per pose."""
 
-    def __init__(self, url: str, me: str, adopt: Callable[[str, dict[str, Any], float], None],
+    def __init__(self, url: str, me: str, adopt: Callable[[str, PoseMessage, float], None],
                  *, flush_every_s: float = 0.0) -> None:
         self.dsn = asyncpg_dsn(url)
         self.me = me
@@ -84,9 +86,9 @@ class PoseShare:
         self.connected = False
         self.last_error: str | None = None
 
-    def offer(self, msg: dict[str, Any]) -> None:
+    def offer(self, msg: PoseMessage) -> None:
         """Queue a pose of a sensor this instance owns (never blocks; newest per sensor)."""
-        self._pending[str(msg.get("sensor"))] = msg
+        self._pending[msg.sensor] = msg.to_json()
         self._wake.set()
 
     def _on_notify(self, _conn: Any, _pid: int, _channel: str, payload: str) -> None:
@@ -102,7 +104,7 @@ class PoseShare:
         for m in msgs:
             self.received += 1
             try:
-                self.adopt(owner, m, transit)
+                self.adopt(owner, PoseMessage.from_json(m), transit)
             except Exception:
                 log.exception("cluster: could not adopt a pose from %s", owner)
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
 import secrets
 import time
 from collections import deque
@@ -29,17 +28,27 @@ from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.posemsg import pose_message
+from roompose.poses import (
+    Mailbox,
+    MailboxClosed,
+    OdometryStatus,
+    PoseBus,
+    PoseMessage,
+    SensorStatus,
+    iso_utc,
+    pose_message,
+)
 from roompose.runtime import workers as W
-from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
-from roompose.runtime.ring import Ring, RingClosed
+from roompose.runtime.retry import Backoff
 from roompose.runtime.speedfeed import SpeedFeed
 from roompose.settings import PipelineSettings, SensorSettings
 
 log = logging.getLogger("roompose.pipeline")
 
 #: A resumed pose is trusted this much (the vehicle may have been pushed while we were down).
+#: Restart delay of a session task that crashed (a bug, not a lost connection).
+SESSION_RESTART = Backoff(base_s=0.5, cap_s=10.0)
 RESUME_SIGMA_XY = 0.5
 RESUME_SIGMA_THETA = 0.35
 
@@ -75,15 +84,15 @@ class OdometryCounters:
     last_stamp_ms: int | None = None
     speeds_forwarded: int = 0
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "accepted": self.accepted,
-            "rejected": dict(self.rejected),
-            "frames_with_odometry": self.frames_with_odometry,
-            "frames_without_odometry": self.frames_without_odometry,
-            "last_stamp_ms": self.last_stamp_ms,
-            "speeds_forwarded": self.speeds_forwarded,
-        }
+    def snapshot(self) -> OdometryStatus:
+        return OdometryStatus(
+            accepted=self.accepted,
+            rejected=dict(self.rejected),
+            frames_with_odometry=self.frames_with_odometry,
+            frames_without_odometry=self.frames_without_odometry,
+            last_stamp_ms=self.last_stamp_ms,
+            speeds_forwarded=self.speeds_forwarded,
+        )
 
 
 @dataclass(slots=True)
@@ -156,7 +165,8 @@ class SensorPipeline:
         self.bus = bus
         self.metrics = metrics
         self.opts = opts
-        self.ring: Ring[Frame] = Ring(opts.ring_size)
+        #: frames by arrival number: bounded, drop-oldest (counted), never blocks the sensor
+        self.ring: Mailbox[int, Frame] = Mailbox(opts.ring_size)
         #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
         #: dict, so a full history costs little memory and is served without re-encoding.
         self.history: deque[tuple[int, str, bytes]] = deque(maxlen=opts.history)
@@ -166,9 +176,9 @@ class SensorPipeline:
         #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency)
         #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
-        self.latest: dict[str, Any] | None = None
+        self.latest: PoseMessage | None = None
         self.latest_mono = 0.0
-        self.last_good: dict[str, Any] | None = None
+        self.last_good: PoseMessage | None = None
         self.room: ActiveRoom | None = None
         self.counters = PipelineCounters()
         self.seq = 0
@@ -203,7 +213,7 @@ class SensorPipeline:
                 tap(self.id, f)
             except Exception:  # a broken tap (survey recorder) must not stop tracking
                 log.exception("frame tap failed for %s", self.id)
-        self.ring.put(f)
+        self.ring.put(self.counters.frames, f)
 
     def feed_odometry(self, samples: list[OdometryInput]) -> OdometryFeedResult:
         """Odometry samples into the buffer (event-loop thread, never blocks); counted."""
@@ -296,8 +306,8 @@ class SensorPipeline:
     async def process_forever(self) -> None:
         while True:
             try:
-                frame = await self.ring.get()
-            except RingClosed:
+                _n, frame = await self.ring.get()
+            except MailboxClosed:
                 return
             try:
                 async with self._lock:
@@ -347,7 +357,7 @@ class SensorPipeline:
         self.latest = msg
         self.latest_mono = time.monotonic()
         self.history.append(
-            (self.seq, msg["stamp"], json.dumps(msg, separators=(",", ":")).encode())
+            (self.seq, msg.stamp, json.dumps(msg.to_json(), separators=(",", ":")).encode())
         )
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
@@ -359,25 +369,25 @@ class SensorPipeline:
         self.bus.publish(msg)
         return latency_s
 
-    def adopt_remote(self, msg: dict[str, Any], age_s: float) -> None:
+    def adopt_remote(self, msg: PoseMessage, age_s: float) -> None:
         """Take a pose another instance published for this sensor as the latest, so REST and
         the WebSocket answer for it here too; ``age_s`` old on arrival. Not put into the
         history: its cursors number this instance's own poses (the owner serves its history).
         """
         self.latest = msg
         self.latest_mono = time.monotonic() - max(0.0, age_s)
-        if msg.get("status") == "tracking":
+        if msg.status == "tracking":
             self.last_good = msg
         self.bus.publish(msg)
 
     # --- views ---------------------------------------------------------------------------
 
-    def current_pose(self) -> dict[str, Any] | None:
+    def current_pose(self) -> PoseMessage | None:
         """The latest pose; marked ``stale`` once it is older than ``stale_after_s``."""
         if self.latest is None:
             return None
         if time.monotonic() - self.latest_mono > self.opts.stale_after_s:
-            return {**self.latest, "status": "stale"}
+            return self.latest.with_status("stale")
         return self.latest
 
     def poses_page(
@@ -405,7 +415,7 @@ class SensorPipeline:
             if since.tzinfo is None:
                 since = since.replace(tzinfo=UTC)  # the API speaks UTC
             try:
-                iso = since.astimezone(UTC).strftime("%Y-%m-%dT%H:%M:%S.%f")[:-3] + "Z"
+                iso = iso_utc(since)
             except OverflowError:
                 # 0001-01-01T00:00+14:00 (or 9999-12-31T23:59-14:00) has no UTC datetime: it is
                 # before (after) every stamp, so the answer is everything (nothing).
@@ -446,32 +456,32 @@ class SensorPipeline:
             return bool(st["connected"])
         return str(st.get("state", "")).lower() in ("connected", "streaming", "measuring", "polling")
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> SensorStatus:
         src = self.source_status()
         latest = self.current_pose()
-        return {
-            "id": self.id,
-            "host": self.cfg.host,
-            "port": self.cfg.port,
-            "dialect": self.cfg.dialect,
-            "connected": self.connected(),
-            "connection": src,
-            "mode": src.get("mode"),
-            "frames": self.counters.frames,
-            "localized": self.counters.localized,
-            "drops": self.ring.dropped,
-            "errors": self.counters.errors,
-            "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
-            "active_room": self.room.ref if self.room else None,
-            "owner": self.owner,
-            "resumed_from": list(self.resumed_from) if self.resumed_from else None,
-            "status": latest["status"] if latest else None,
-            "poses_by_status": dict(self.counters.by_status),
-            "odometry": self.odom_counters.as_dict(),
-            "last_pose_age_s": (
+        return SensorStatus(
+            id=self.id,
+            host=self.cfg.host,
+            port=self.cfg.port,
+            dialect=self.cfg.dialect,
+            connected=self.connected(),
+            connection=src,
+            mode=src.get("mode"),
+            frames=self.counters.frames,
+            localized=self.counters.localized,
+            drops=self.ring.dropped,
+            errors=self.counters.errors,
+            reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),
+            active_room=self.room.ref if self.room else None,
+            owner=self.owner,
+            resumed_from=self.resumed_from or None,
+            status=latest.status if latest else None,
+            poses_by_status=dict(self.counters.by_status),
+            odometry=self.odom_counters.snapshot(),
+            last_pose_age_s=(
                 None if latest is None else round(time.monotonic() - self.latest_mono, 3)
             ),
-        }
+        )
 
     def ready(self) -> tuple[bool, str]:
         if not self.connected():
@@ -489,7 +499,7 @@ class SensorPipeline:
         if self.source is None:
             await asyncio.Event().wait()
             return
-        backoff = 0.5
+        attempt = 0
         while True:
             try:
                 await self.source.run()
@@ -498,8 +508,8 @@ class SensorPipeline:
                 raise
             except Exception:
                 log.exception("sensor %s: session task failed; restarting", self.id)
-                await asyncio.sleep(backoff)
-                backoff = min(backoff * 2, 10.0)
+                await asyncio.sleep(SESSION_RESTART.delay(attempt))
+                attempt += 1
 
     def close(self) -> None:
         self.ring.close()
@@ -521,13 +531,3 @@ def parse_cursor(text: str) -> tuple[str, int]:
     if not dot or not epoch or not seq.isdigit() or len(seq) > 18:
         raise InputError(f"after: {text!r} is not a cursor from a previous page")
     return epoch, int(seq)
-
-
-def finite_pose(msg: dict[str, Any] | None) -> tuple[float, float, float] | None:
-    if msg is None:
-        return None
-    vals = (msg.get("x"), msg.get("y"), msg.get("theta"))
-    if any(v is None or not math.isfinite(v) for v in vals):
-        return None
-    return (float(vals[0]), float(vals[1]), float(vals[2]))  # type: ignore[arg-type]
-

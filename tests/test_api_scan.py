@@ -3,6 +3,8 @@ frame, lies on the room's walls; it is decimated on request, 404 without a local
 
 from __future__ import annotations
 
+import asyncio
+
 import httpx
 import numpy as np
 from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
@@ -49,6 +51,9 @@ async def test_latest_scan_lies_on_the_walls_of_the_room(tmp_path) -> None:
                     return None
                 return r.json()
 
+            # The first poses after activation are the localizer converging: sample after.
+            await wait_for(tracked_scan, timeout=60, interval=0.2)
+            await asyncio.sleep(1.0)
             dists = []
             for _ in range(5):
                 scan = await wait_for(tracked_scan, timeout=60, interval=0.2)
@@ -61,7 +66,7 @@ async def test_latest_scan_lies_on_the_walls_of_the_room(tmp_path) -> None:
                 dists.append(wall_distance(pts, segs))
             d = np.concatenate(dists)
             # Within the localizer's error and the emulator's range noise of the walls: measured
-            # median 8 mm, 90th percentile 23 mm; without the de-skew 14 / 91 mm.
+            # median 7-9 mm, 90th percentile 19-37 mm (load 12); without the de-skew 14 / 79 mm.
             assert np.median(d) < 0.03, np.median(d)
             assert np.percentile(d, 90) < 0.05, np.percentile(d, 90)
 

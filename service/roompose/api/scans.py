@@ -17,8 +17,8 @@ from roompose.runtime.service import Service
 router = APIRouter(tags=["sensors"], dependencies=[auth.viewer])
 Svc = Annotated[Service, Depends(service)]
 SensorId = Annotated[str, Path(min_length=1, max_length=64, description="Sensor id")]
-#: A first request waits this long for a scan to pair with a pose (one frame is 125 ms).
-FIRST_WAIT_S = 0.6
+#: A first request waits this long for a scan and the pose after it (two frames, 250 ms).
+FIRST_WAIT_S = 1.0
 
 
 class PoseOut(BaseModel):
@@ -29,7 +29,7 @@ class PoseOut(BaseModel):
 
 class ScanOut(BaseModel):
     sensor: str
-    seq: int = Field(description="`seq` of the pose this scan was localized to")
+    seq: int = Field(description="`seq` of the pose this scan was localized to (one before the latest)")
     stamp: str = Field(description="UTC ISO 8601 of the scan (as in the pose message)")
     sensor_ts_ms: int = Field(description="Device clock of the scan's start")
     room_id: str = Field(description="The room (`ID@VERSION`) whose frame the points are in")
@@ -39,7 +39,7 @@ class ScanOut(BaseModel):
     points: list[tuple[float, float]] = Field(
         description="Valid returns in the room frame, metres (mm resolution), evenly "
         "decimated to at most `max_points`, de-skewed by the motion between this pose and "
-        "the previous one"
+        "the next one (the pose at the scan's end)"
     )
     returns: int = Field(description="Valid returns in the scan before decimation")
     decimation: int = Field(description="Every `decimation`-th return is in `points`")
@@ -58,10 +58,12 @@ def _watch(request: Request, svc: Service) -> ScanWatch:
     response_model=ScanOut,
     summary="The latest localized scan, in the room frame",
     description=(
-        "The scan behind the sensor's latest pose, mapped into the room frame by that pose. "
+        "The scan before the sensor's latest pose, mapped into the room frame by its own pose "
+        "and de-skewed by the motion up to the latest pose (so it is one frame, 125 ms, "
+        "behind). "
         f"Only sensors asked for in the last {WATCH_S:g} s keep their scans, so the first "
         "request may wait one frame; poll it (a few times a second at most: it changes once "
-        "per pose). 404 while the sensor has no positioned pose."
+        "per pose). 404 until the sensor has two positioned poses in its room."
     ),
     responses={404: {"model": ErrorOut, "description": "Unknown sensor, or no localized scan yet"}},
 )

@@ -6,6 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Path, Query
 from fastapi.responses import JSONResponse
+from pydantic import BaseModel, Field
 
 from roompose.api import auth
 from roompose.api.deps import service
@@ -18,6 +19,23 @@ Svc = Annotated[Service, Depends(service)]
 SurveyId = Annotated[str, Path(min_length=1, max_length=64, description="Survey id")]
 _409: dict[int | str, dict[str, Any]] = {409: {"model": ErrorOut, "description": "Not allowed in the survey's state"}}
 _404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorOut, "description": "Unknown survey"}}
+
+
+class SurveyCoverageOut(BaseModel):
+    survey: str
+    sensor: str
+    state: SurveyState
+    room_id: str | None = Field(
+        description="The room (`ID@VERSION`) whose frame `drive` is in: the sensor's active room "
+        "while recording (null when it localizes in none), the built room once `done`"
+    )
+    drive: list[tuple[float, float]] = Field(
+        description="Where the vehicle drove, metres: while recording its poses every 0.1 m, "
+        "once built the aligned pose of every usable frame; at most 2000 points, evenly "
+        "decimated. Kept in memory for 10 minutes after the survey ends: empty for a "
+        "survey only the store still knows"
+    )
+    result: str | None = Field(description="The built room (`ID@VERSION`) once `done`")
 
 
 def _mgr(svc: Service) -> SurveyManager:
@@ -57,6 +75,16 @@ async def list_surveys(
 @router.get("/surveys/{survey_id}", response_model=SurveyOut, responses=_404)
 async def get_survey(survey_id: SurveyId, svc: Svc) -> dict[str, Any]:
     return await _mgr(svc).get(survey_id)
+
+
+@router.get(
+    "/surveys/{survey_id}/coverage",
+    response_model=SurveyCoverageOut,
+    summary="Where the survey drove (for the map); what it saw is the built room's `points`",
+    responses=_404,
+)
+async def survey_coverage(survey_id: SurveyId, svc: Svc) -> dict[str, Any]:
+    return await _mgr(svc).coverage(survey_id)
 
 
 @router.post(

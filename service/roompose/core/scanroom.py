@@ -22,15 +22,16 @@ def scan_in_room(
     T_vehicle_sensor: FloatArray,
     max_points: int,
     *,
-    prev_T_room_vehicle: FloatArray | None = None,
-    prev_dt_s: float = 0.0,
+    T_room_vehicle_next: FloatArray | None = None,
+    next_dt_s: float = 0.0,
 ) -> tuple[FloatArray, FloatArray, int, int]:
     """The valid returns of ``scan`` mapped into the room frame, evenly decimated.
 
     Poses are (3,) arrays (x m, y m, theta rad); ``T_room_vehicle`` is the pose at the scan's
-    start (``stamp_ms``). With the previous pose ``prev_dt_s`` seconds earlier the returns are
-    de-skewed by the constant twist between the two (a turning forklift smears an undistorted
-    scan by decimetres); without it every beam uses the start pose.
+    start (``stamp_ms``). With the pose of the following scan, ``next_dt_s`` seconds later
+    (whose start is this scan's end), the returns are de-skewed by the constant twist between
+    the two: the motion during exactly this revolution (a turning forklift smears an
+    undistorted scan by decimetres). Without it every beam uses the start pose.
 
     Returns (points (k, 2) in metres with k ≤ ``max_points``, ``T_room_sensor`` (3,), the
     number of valid returns, the decimation step).
@@ -41,7 +42,7 @@ def scan_in_room(
     mount = np.asarray(T_vehicle_sensor, np.float64)
     T_room_sensor = compose(np.asarray(T_room_vehicle, np.float64), mount)
     xy = np.ascontiguousarray(sp.xy[::step])
-    if prev_T_room_vehicle is not None and 0.0 < prev_dt_s <= MAX_TWIST_DT_S:
-        prev_sensor = compose(np.asarray(prev_T_room_vehicle, np.float64), mount)
-        xy = deskew(xy, sp.times[::step], twist_between(prev_sensor, T_room_sensor, prev_dt_s))
+    if T_room_vehicle_next is not None and 0.0 < next_dt_s <= MAX_TWIST_DT_S:
+        next_sensor = compose(np.asarray(T_room_vehicle_next, np.float64), mount)
+        xy = deskew(xy, sp.times[::step], twist_between(T_room_sensor, next_sensor, next_dt_s))
     return transform_points(T_room_sensor, xy), T_room_sensor, n, step

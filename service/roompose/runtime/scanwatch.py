@@ -2,8 +2,9 @@
 
 A frame tap on each pipeline remembers the last few scans, but only within
 ``WATCH_S`` of the last request for that sensor: a sensor nobody looks at costs one clock
-read per frame. A request pairs the sensor's latest pose with the scan it was computed from
-(same ``sensor_ts_ms``) and maps that scan into the room frame once per pose.
+read per frame. A request takes the scan before the latest pose, maps it into the room frame by its own
+pose, de-skewed by the motion up to the latest pose (the pose at that scan's end), once per
+pose however often it is asked.
 """
 
 from __future__ import annotations
@@ -12,7 +13,8 @@ import asyncio
 import collections
 import json
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -42,6 +44,7 @@ class RoomScan:
     points: FloatArray
     returns: int
     decimation: int
+    seq_after: int  # the pose that followed (gave the motion during the scan)
 
 
 class _Watch:
@@ -73,31 +76,37 @@ class ScanWatch:
         return w
 
     def latest(self, sensor: str, max_points: int) -> RoomScan | None:
-        """The sensor's latest pose with its scan in the room frame, or None (no pose with a
-        position yet, or its scan arrived before the sensor was watched)."""
+        """The scan before the sensor's latest pose, in the room frame by its own pose, or
+        None (fewer than two positioned poses in one room yet, or the scan arrived before the
+        sensor was watched). One frame behind on purpose: the pose that follows a scan is the
+        pose at its end, so the motion during it is known, not extrapolated."""
         w = self._watch(sensor)
         p = self.pipelines[sensor]
         msg = p.current_pose()
-        pos = msg.position() if msg is not None else None
-        if msg is None or pos is None or msg.room_id is None:
+        end = msg.position() if msg is not None else None
+        if msg is None or end is None or msg.room_id is None:
             return None
         hit = w.cache.get(max_points)
-        if hit is not None and hit.seq == msg.seq:
-            return hit if hit.status == msg.status else _restatus(hit, msg.status)
-        scan = next((s for s in reversed(w.scans) if s.stamp_ms == msg.sensor_ts_ms), None)
+        if hit is not None and hit.seq_after == msg.seq:
+            return hit
+        prev = _previous(p, msg)
+        if prev is None:
+            return None
+        scan = next((s for s in reversed(w.scans) if s.stamp_ms == int(prev["sensor_ts_ms"])), None)
         if scan is None:
             return None
-        pose = np.array(pos, dtype=np.float64)
-        mount = np.asarray(p.mount, dtype=np.float64)
-        prev, dt_s = _previous_pose(p, msg)
+        pose = (float(prev["x"]), float(prev["y"]), float(prev["theta"]))
         pts, T_room_sensor, n, step = scan_in_room(
-            scan, pose, mount, max_points, prev_T_room_vehicle=prev, prev_dt_s=dt_s
+            scan, np.array(pose), np.asarray(p.mount, dtype=np.float64), max_points,
+            T_room_vehicle_next=np.array(end),
+            next_dt_s=(msg.sensor_ts_ms - scan.stamp_ms) / 1000.0,
         )
         out = RoomScan(
-            sensor=sensor, seq=msg.seq, stamp=msg.stamp, sensor_ts_ms=msg.sensor_ts_ms,
-            room_id=msg.room_id, status=msg.status, T_room_vehicle=pos,
+            sensor=sensor, seq=int(prev["seq"]), stamp=str(prev["stamp"]),
+            sensor_ts_ms=scan.stamp_ms, room_id=msg.room_id, status=str(prev["status"]),
+            T_room_vehicle=pose,
             T_room_sensor=(float(T_room_sensor[0]), float(T_room_sensor[1]), float(T_room_sensor[2])),
-            points=pts, returns=n, decimation=step,
+            points=pts, returns=n, decimation=step, seq_after=msg.seq,
         )
         w.cache[max_points] = out
         return out
@@ -113,21 +122,14 @@ class ScanWatch:
             await asyncio.sleep(0.02)
 
 
-def _previous_pose(p: SensorPipeline, msg: PoseMessage) -> tuple[FloatArray | None, float]:
-    """The pose before ``msg`` in the pipeline's history, in the same room, and the seconds
-    between the two scans (device clock): what the scan's motion is estimated from."""
+def _previous(p: SensorPipeline, msg: PoseMessage) -> dict[str, Any] | None:
+    """The positioned pose before ``msg`` in the pipeline's history, in the same room (the
+    history rows are the serialised wire form, see ``SensorPipeline.history``)."""
     for seq, _stamp, raw in reversed(p.history):
         if seq >= msg.seq:
             continue
-        # History rows are the serialised wire form (see SensorPipeline.history).
-        prev = json.loads(raw)
-        if prev.get("x") is None or prev.get("room_id") != msg.room_id:
-            return None, 0.0
-        dt_s = (msg.sensor_ts_ms - int(prev["sensor_ts_ms"])) / 1000.0
-        return np.array([prev["x"], prev["y"], prev["theta"]], dtype=np.float64), dt_s
-    return None, 0.0
-
-
-def _restatus(r: RoomScan, status: str) -> RoomScan:
-    # The same pose turned stale: answer with its current status, not the cached one.
-    return replace(r, status=status)
+        prev: dict[str, Any] = json.loads(raw)
+        if prev.get("x") is None or prev.get("theta") is None or prev.get("room_id") != msg.room_id:
+            return None
+        return prev
+    return None

@@ -39,7 +39,7 @@ def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> N
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops (kills) the builder
     try:
         from roompose.core.room import room_to_doc
-        from roompose.core.survey import build_reference_room
+        from roompose.core.survey import survey
 
         scans = [W.unpack_scan(p) for p in packed]
 
@@ -53,13 +53,26 @@ def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> N
             with contextlib.suppress(Exception):
                 conn.send(("progress", (frac, float(p.coverage), str(p.stage))))
 
-        room = build_reference_room(scans, name, progress=progress)
-        conn.send(("done", room_to_doc(room)))
+        result = survey(scans, name, progress=progress)
+        conn.send(("done", (room_to_doc(result.room), drive_path(result.poses[:, :2]))))
     except BaseException as exc:
         with contextlib.suppress(Exception):
             conn.send(("error", f"{type(exc).__name__}: {exc}"))
     finally:
         conn.close()
+
+
+#: Points of a survey's drive path kept for the map (decimated beyond).
+MAX_DRIVE_POINTS = 2_000
+#: A live drive point is kept once the vehicle has moved this far from the last one.
+DRIVE_STEP_M = 0.1
+
+
+def drive_path(xy: Any) -> list[tuple[float, float]]:
+    """(n, 2) positions → at most ``MAX_DRIVE_POINTS`` of them, evenly spaced, mm resolution."""
+    n = len(xy)
+    step = max(1, -(-n // MAX_DRIVE_POINTS))
+    return [(round(float(x), 3), round(float(y), 3)) for x, y in xy[::step]]
 
 
 @dataclass
@@ -79,6 +92,11 @@ class _Survey:
     was_connected: bool = False
     built_coverage: float | None = None
     stage: str | None = None
+    #: Where the vehicle drove, and the room (``ID@VERSION``) whose frame that is: while
+    #: recording, the sensor's own poses in its active room (empty without one); once built,
+    #: the builder's frame poses in the new room.
+    drive: list[tuple[float, float]] = field(default_factory=list)
+    drive_room: str | None = None
 
 
 class SurveyManager:
@@ -117,6 +135,22 @@ class SurveyManager:
             s.frames.append(W.pack_scan(frame.scan))
             s.n_frames += 1
             s.was_connected = True
+            self._track_drive(s)
+
+    def _track_drive(self, s: _Survey) -> None:
+        msg = self.pipelines[s.sensor].current_pose()
+        pos = msg.position() if msg is not None else None
+        if msg is None or pos is None or msg.room_id is None or msg.status == "stale":
+            return
+        if s.drive_room != msg.room_id:  # first pose, or the sensor switched rooms
+            s.drive, s.drive_room = [], msg.room_id
+        if len(s.drive) >= MAX_DRIVE_POINTS:
+            return
+        if s.drive:
+            lx, ly = s.drive[-1]
+            if (pos[0] - lx) ** 2 + (pos[1] - ly) ** 2 < DRIVE_STEP_M**2:
+                return
+        s.drive.append((round(pos[0], 3), round(pos[1], 3)))
 
     #: Seconds a finished survey stays in memory (its full live view) before only the stored
     #: record answers: without this, every survey ever run stayed in ``_active``.
@@ -217,6 +251,16 @@ class SurveyManager:
             ),
         }
 
+    async def coverage(self, survey_id: str) -> dict[str, Any]:
+        """Where the survey drove, in the frame of ``room_id`` (see :class:`_Survey`)."""
+        s = self._live(survey_id)
+        if s is not None:
+            return {"survey": s.id, "sensor": s.sensor, "state": s.state,
+                    "room_id": s.drive_room, "drive": s.drive, "result": s.room_id}
+        rec = await self.store.get_survey(survey_id)  # pruned: the path is gone, the room stays
+        return {"survey": rec.id, "sensor": rec.sensor, "state": rec.state,
+                "room_id": None, "drive": [], "result": rec.room_id}
+
     async def finish(self, survey_id: str) -> dict[str, Any]:
         s = self._live(survey_id)
         if s is None:
@@ -267,6 +311,7 @@ class SurveyManager:
         proc.start()
         send.close()
         doc: dict[str, Any] | None = None
+        drive: list[tuple[float, float]] = []
         try:
             while True:
                 try:
@@ -286,7 +331,7 @@ class SurveyManager:
                     s.stage = stage
                     continue
                 if kind == "done":
-                    doc = value
+                    doc, drive = value
                 else:
                     s.error = str(value)
                 break
@@ -303,6 +348,7 @@ class SurveyManager:
             try:
                 stored = await self.store.finish_survey_with_room(s.id, doc)
                 s.room_id = stored.ref
+                s.drive, s.drive_room = drive, stored.ref
                 s.state = "done"
                 s.progress = 1.0
             except Exception as exc:

@@ -6,6 +6,8 @@ const $ = (id) => document.getElementById(id);
 const state = {
   sensors: [], sensor: null, roomRef: null, room: null, poses: {}, trail: [],
   count: 0, ws: null, survey: null, rooms: [], scan: null,
+  // the shown survey's drive path, and its built room while the sensor has no room to draw
+  coverage: null, preview: null,
   // pan / zoom of the map (canvas pixels); reset by double-click
   view: { zoom: 1, panX: 0, panY: 0 },
 };
@@ -14,6 +16,8 @@ const SCAN_COLOUR = "#d6336c";
 // The latest scan is fetched for the chosen sensor only, this often at most (it changes
 // once per pose, 8 Hz); the service keeps scans only for sensors someone asks for.
 const SCAN_POLL_MS = 250;
+const DRIVE_COLOUR = "#2f9e44";
+const RESULT_COLOUR = "#8ccf7e";
 const STATUS_COLOUR = {
   tracking: "#2e6db4", coasting: "#c9a227", relocalizing: "#d9731a", initializing: "#d9731a",
   lost: "#b3423a", stale: "#b3423a",
@@ -137,6 +141,10 @@ function bounds() {
     for (const w of state.room.walls || []) pts.push(...(Array.isArray(w) ? w : w.polyline));
     for (const p of state.room.points || []) pts.push(p);
   }
+  else if (state.preview) {
+    for (const p of state.preview.doc.points || []) pts.push(p);
+    for (const p of state.coverage ? state.coverage.drive : []) pts.push(p);
+  }
   for (const p of state.trail) pts.push(p);
   if (!pts.length) return [-5, -5, 5, 5];
   let [x0, y0, x1, y1] = [Infinity, Infinity, -Infinity, -Infinity];
@@ -190,6 +198,21 @@ function draw() {
     g.fillStyle = SCAN_COLOUR;
     for (const q of scan.points) g.fillRect(X(q[0]) - 1.5, Y(q[1]) - 1.5, 3, 3);
   }
+  // A finished survey's room, while the sensor has none: what the survey saw.
+  const preview = !state.room && state.preview ? state.preview : null;
+  if (preview) {
+    g.fillStyle = RESULT_COLOUR;
+    for (const q of preview.doc.points || []) g.fillRect(X(q[0]) - 1, Y(q[1]) - 1, 2, 2);
+  }
+  // Where the shown survey drove, in the frame the map is drawn in (else not at all).
+  const cov = state.coverage;
+  const frameRef = state.room ? state.roomRef : (preview ? preview.ref : null);
+  const drive = cov && frameRef && cov.room_id === frameRef ? cov.drive : [];
+  if (drive.length) {
+    g.strokeStyle = DRIVE_COLOUR; g.lineWidth = 3; g.lineJoin = "round"; g.beginPath();
+    drive.forEach((q, i) => (i ? g.lineTo(X(q[0]), Y(q[1])) : g.moveTo(X(q[0]), Y(q[1]))));
+    g.stroke();
+  }
   if (state.room) {
     g.strokeStyle = "#1d2330"; g.lineWidth = 2;
     for (const w of state.room.walls || []) {
@@ -207,9 +230,12 @@ function draw() {
   g.strokeStyle = "rgba(46,109,180,.45)"; g.lineWidth = 1.5; g.beginPath();
   state.trail.forEach((p, i) => (i ? g.lineTo(X(p[0]), Y(p[1])) : g.moveTo(X(p[0]), Y(p[1]))));
   g.stroke();
-  let ellipse = false;
+  let ellipse = false, posesDrawn = 0;
   for (const [id, p] of Object.entries(state.poses)) {
     if (p.x === null || p.x === undefined) continue;
+    // A pose is a position in its own room: drawn only over that room.
+    if (frameRef && p.room_id !== frameRef) continue;
+    posesDrawn += 1;
     const mine = id === state.sensor;
     const colour = mine ? (STATUS_COLOUR[p.status] || "#b3423a") : "#9aa3b5";
     const cov = p.covariance;
@@ -253,6 +279,7 @@ function draw() {
   ds.drawn = String(state.count); ds.gridStep = String(step); ds.zoom = String(v.zoom);
   ds.ellipse = ellipse ? "1" : "0"; ds.seq = p && p.seq !== undefined ? String(p.seq) : "";
   ds.scanPoints = scan ? String(scan.points.length) : "0"; ds.scanSeq = scan ? String(scan.seq) : "";
+  ds.surveyDrive = String(drive.length); ds.posesDrawn = String(posesDrawn); ds.preview = preview ? preview.ref : "";
 }
 
 // Pan (drag) and zoom (wheel, about the cursor); double-click fits the room again.
@@ -339,6 +366,7 @@ function act(fn) {
 
 $("sensor").addEventListener("change", act(async () => {
   state.sensor = $("sensor").value; state.trail = []; state.roomRef = undefined;
+  showSurvey(null); state.coverage = null; state.preview = null;
   await refreshSensors();
 }));
 
@@ -394,6 +422,20 @@ $("survey-cancel").addEventListener("click", act(async () => {
   showSurvey(await call("POST", `/surveys/${state.survey.id}/cancel`));
 }));
 
+// The shown survey's drive; once it is built, its room as a preview if the sensor has none.
+async function refreshCoverage() {
+  const s = state.survey;
+  if (!s || s.sensor !== state.sensor) { state.coverage = null; state.preview = null; return; }
+  state.coverage = await call("GET", `/surveys/${encodeURIComponent(s.id)}/coverage`);
+  const ref = state.coverage.result;
+  if (ref && ![...$("room-select").options].some((o) => o.value === ref)) await refreshRooms();
+  if (ref && !state.roomRef && (!state.preview || state.preview.ref !== ref)) {
+    state.preview = { ref, doc: await call("GET", `/rooms/${encodeURIComponent(ref)}/document`) };
+  } else if (!ref || state.roomRef) {
+    state.preview = null;
+  }
+}
+
 async function poll() {
   try {
     await refreshSensors();
@@ -401,11 +443,11 @@ async function poll() {
       showSurvey(await call("GET", `/surveys/${state.survey.id}`));
       if (state.survey.state === "done") await refreshRooms();
     } else if (state.sensor) {
-      // A survey started elsewhere (another tab, the REST API) for this sensor.
-      const open = await call("GET",
-        `/surveys?sensor=${encodeURIComponent(state.sensor)}&state=recording&state=building&limit=1`);
-      if (open.length) showSurvey(open[0]);
+      // The sensor's newest survey, also one started elsewhere (another tab, the REST API).
+      const newest = await call("GET", `/surveys?sensor=${encodeURIComponent(state.sensor)}&limit=1`);
+      if (newest.length) showSurvey(newest[0]);
     }
+    await refreshCoverage();
   } catch (e) { say(e.message); }
   setTimeout(poll, 1000);
 }

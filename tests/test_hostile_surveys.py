@@ -38,8 +38,9 @@ async def test_finished_surveys_are_pruned_and_still_answer(tmp_path) -> None:
 
 
 #: A builder silent this long is killed. Long enough that a live build of a few frames on a
-#: loaded 2-core machine (spawn, imports, alignment) always reports within it.
-BUILDER_DEADLINE_S = 5.0
+#: loaded 2-core machine (spawn, imports, alignment) reports within it: 5 s was too short at
+#: load average 15.
+BUILDER_DEADLINE_S = 12.0
 
 
 async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -> None:
@@ -58,23 +59,11 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
         c = await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=30))
         mgr = app.state.service.surveys
         assert mgr.MAX_BUILDS == 2
-        ids = []
-        for s in emus:
-            r = await c.post("/api/v1/surveys", json={"sensor": s, "name": f"cap-{s}"})
-            assert r.status_code == 201, r.text
-            ids.append(r.json()["id"])
-
-        async def recorded() -> bool:
-            views = [(await c.get(f"/api/v1/surveys/{i}")).json() for i in ids]
-            return all(v["frames"] >= 12 for v in views)
-
-        await wait_for(recorded, timeout=60, interval=0.2)
-        for sid in ids:
-            r = await c.post(f"/api/v1/surveys/{sid}/finish")
-            assert r.status_code == 202, r.text
+        ids = [await record_and_finish(c, s, f"cap-{s}", 12) for s in emus]
 
         def started() -> list[str]:
-            return [i for i in ids if mgr._active[i].process is not None]
+            # A builder counts once it is a process (start() runs in a thread).
+            return [i for i in ids if getattr(mgr._active[i].process, "pid", None) is not None]
 
         await wait_for(lambda: len(started()) >= 2, timeout=30)
         hung = started()
@@ -109,7 +98,28 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
             return v if v["state"] in ("done", "failed") else None
 
         done = await wait_for(finished, timeout=120, interval=0.3)
-        assert done["state"] == "done", done
+        assert done["state"] == "done", done["error"]
+
+
+async def record_and_finish(c: httpx.AsyncClient, sensor: str, name: str, frames: int) -> str:
+    """Record ``frames`` frames and finish; the survey id. A survey whose sensor reconnected
+    while recording fails by design (one continuous drive); on a loaded machine an emulated
+    session can time out, so such a survey is recorded again (up to three times)."""
+    for _ in range(3):
+        r = await c.post("/api/v1/surveys", json={"sensor": sensor, "name": name})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+
+        async def recorded(sid: str = sid) -> dict | None:
+            v = (await c.get(f"/api/v1/surveys/{sid}")).json()
+            return v if v["frames"] >= frames or v["state"] != "recording" else None
+
+        await wait_for(recorded, timeout=60, interval=0.2)
+        r = await c.post(f"/api/v1/surveys/{sid}/finish")
+        if r.status_code == 202:
+            return sid
+        assert "disconnected" in (await c.get(f"/api/v1/surveys/{sid}")).json()["error"], r.text
+    raise AssertionError(f"{sensor}: three surveys in a row lost their sensor")
 
 
 def _alive(pid: int) -> bool:

@@ -12,6 +12,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
+from tests.test_hostile_surveys import record_and_finish
 from tests.test_webpage import browser
 from tests.test_webpage_operator import _shot, _shots_dir
 
@@ -42,25 +43,15 @@ async def test_survey_drive_and_result_are_drawn(tmp_path: Path) -> None:
             pipeline={"workers": 1},
         )
         url, _app = await stack.enter_async_context(running_server(settings))
-        # Idle connections dropped before the server's 5 s keep-alive ends, so a request never
-        # races the server closing the connection it reuses.
-        c = await stack.enter_async_context(httpx.AsyncClient(
-            base_url=url, timeout=30, limits=httpx.Limits(keepalive_expiry=1.0)))
+        c = await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=30))
         assert (await c.post("/api/v1/rooms", json=builtin_doc("paper"))).status_code == 201
         assert (await c.put("/api/v1/sensors/fl-a/room", json={"room_id": "paper@1"})).status_code == 200
-        # fl-b has no room: its survey is of a new hall; it records and builds meanwhile.
-        r = await c.post("/api/v1/surveys", json={"sensor": "fl-b", "name": "new-hall"})
-        assert r.status_code == 201, r.text
-        new_sid = r.json()["id"]
         await wait_for(lambda: _pose_tracking(c, "fl-a"), timeout=60, interval=0.2)
         r = await c.post("/api/v1/surveys", json={"sensor": "fl-a", "name": "re-survey"})
+        assert r.status_code == 201, r.text
         live_sid = r.json()["id"]
-
-        async def frames(sid: str) -> bool:
-            return bool((await c.get(f"/api/v1/surveys/{sid}")).json()["frames"] >= SURVEY_FRAMES)
-
-        await wait_for(lambda: frames(new_sid), timeout=60, interval=0.2)
-        assert (await c.post(f"/api/v1/surveys/{new_sid}/finish")).status_code == 202
+        # fl-b has no room: its survey is of a new hall; it records and builds meanwhile.
+        new_sid = await record_and_finish(c, "fl-b", "new-hall", SURVEY_FRAMES)
 
         # The live survey's drive, in the active room's frame, inside the hall.
         cov = (await c.get(f"/api/v1/surveys/{live_sid}/coverage")).json()

@@ -308,8 +308,17 @@ class SurveyManager:
         recv, send = self._ctx.Pipe(duplex=False)
         proc = self._ctx.Process(target=_build_main, args=(send, packed, s.name), daemon=True)
         s.process = proc
-        proc.start()
-        send.close()
+        # Not on the event loop: a spawned child gets its arguments (every recorded scan, up to
+        # tens of MB) through a pipe that start() writes until the new interpreter has read
+        # them, which under load stalled every request and sensor session for seconds.
+        try:
+            await asyncio.to_thread(proc.start)
+        except asyncio.CancelledError:  # cancelled while starting: do not leave it running
+            with contextlib.suppress(Exception):
+                proc.kill()
+            raise
+        finally:
+            send.close()
         doc: dict[str, Any] | None = None
         drive: list[tuple[float, float]] = []
         try:

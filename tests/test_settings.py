@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from pathlib import Path
 
 import pytest
@@ -142,6 +143,7 @@ def test_localizer_and_session_blocks_reach_the_workers_and_clients(tmp_path: Pa
     from roompose.sim import builtin_doc
 
     s = load_settings(_write(tmp_path, "loc.yaml", LOCALIZER_YAML))
+    assert type(s) is Settings and pickle.loads(pickle.dumps(s)) == s  # a plain, shippable value
     assert s.localizer.options["min_returns"] == 30
     a, b = s.sensors
     assert s.session_of(a).request_timeout_s == 4.5 and s.session_of(a).backoff_cap_s == 30

@@ -354,11 +354,18 @@ def load_settings(config: str | Path | None = None, **overrides: Any) -> Setting
     if bad:
         raise ConfigError(f"{bad[0]}: unknown setting")
     try:
-        return _from_file(path)(**overrides)
+        loaded = _from_file(path)(**overrides)
     except ValidationError as exc:
         raise ConfigError(f"invalid settings: {_format_error(exc)}") from None
     except (ValueError, OSError, yaml.YAMLError) as exc:  # YAML / TOML syntax errors
         raise ConfigError(f"cannot read {path}: {exc}") from None
+    if type(loaded) is Settings:
+        return loaded
+    # validated already: hand out a plain Settings (picklable, the same type for every caller)
+    return Settings.model_construct(
+        _fields_set=loaded.model_fields_set,
+        **{name: getattr(loaded, name) for name in Settings.model_fields},
+    )
 
 
 __all__ = [

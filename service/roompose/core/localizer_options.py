@@ -274,6 +274,11 @@ class SearchOptions:
     """σ of the odometry's prediction the same-frame relocalization reaches."""
     odometry_kidnap_halfwidth: float = math.radians(15.0)
     """rad: smallest heading half-width of that search."""
+    matched_drop_ratio: float = 0.75
+    """Without odometry, a tracked fit matching less than this × the last frame's matched share
+    is checked against a search of the same frame (a kidnap whose fit slid into a look-alike
+    basin nearby); people and clutter also cut the share, so the fit stands unless the search
+    finds a distinct pose matching ``rival_margin`` more."""
 
 
 _GROUPS: dict[str, type[Any]] = {

@@ -149,7 +149,11 @@ class Relocalized:
 
 @dataclass(frozen=True, slots=True)
 class Ambiguous:
-    """A search found twins it cannot tell apart: reported, no track started."""
+    """A search found twins it cannot tell apart: reported, no track started (``drop_track``:
+    the old track, whose frames already failed, is no evidence any more and is given up; its
+    pose stays ``last_known``)."""
+
+    drop_track: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -225,7 +229,8 @@ def transition(state: TrackState, event: Event, rules: IntegrityRules) -> Transi
     if isinstance(event, Relocalized):
         return Transition(_relocalized(state, event.track), searching_status(state))
     if isinstance(event, Ambiguous):
-        return Transition(state, searching_status(state))
+        nxt = dataclasses.replace(state, track=None) if event.drop_track else state
+        return Transition(nxt, searching_status(state))
     if isinstance(event, NotFound):
         nxt = dataclasses.replace(state, failed_searches=state.failed_searches + 1,
                                   track=None if event.drop_track else state.track)

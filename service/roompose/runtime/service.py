@@ -6,7 +6,8 @@ saver) is created in it. :meth:`Service.stop` cancels them (sensors go to standb
 closes the workers and the store; nothing waits unbounded.
 
 The service knows no adapter: inputs call its :class:`~roompose.runtime.ports.ControlPort`
-methods, outputs are registered with :meth:`Service.add_output` and asked for their status
+methods; adapters with tasks of their own (outputs, some inputs) are registered with
+:meth:`Service.add_adapter` and asked for their status
 generically by :meth:`readiness` and :meth:`snapshot`.
 """
 
@@ -24,7 +25,7 @@ from typing import Any
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.poses import PoseBus
-from roompose.runtime.metrics import Metrics
+from roompose.runtime.metrics import Metrics, Snapshot
 from roompose.runtime.pipeline import (
     RESUME_SIGMA_THETA,
     RESUME_SIGMA_XY,
@@ -35,7 +36,7 @@ from roompose.runtime.pipeline import (
 from roompose.runtime.ports import Output, SensorHealth
 from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
-from roompose.settings import SensorSettings, Settings
+from roompose.settings import SensorSettings, SessionSettings, Settings
 from roompose.store import RoomStore, split_room_ref
 
 log = logging.getLogger("roompose.service")
@@ -47,9 +48,18 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
     """A real NAV-350 session over TCP (:class:`roompose.runtime.sensor.SensorClient`)."""
     from roompose.runtime.sensor import SensorClient, SensorConfig
 
+    ss = cfg.session or SessionSettings()
     sc = SensorConfig(
         host=cfg.host, port=cfg.port, dialect=cfg.dialect, use_device_pose=cfg.use_device_pose,
         name=cfg.id,
+        request_timeout=ss.request_timeout_s,
+        mode_change_timeout=ss.mode_change_timeout_s,
+        connect_timeout=ss.connect_timeout_s,
+        probe_timeout=ss.probe_timeout_s,
+        backoff_base=ss.backoff_base_s,
+        backoff_cap=ss.backoff_cap_s,
+        standby_timeout=ss.standby_timeout_s,
+        speed_interval_s=ss.speed_interval_s,
     )
     client: FrameSource = SensorClient(sc, on_frame)
     return client
@@ -81,12 +91,15 @@ class Service:
         self.bus = PoseBus()
         self.metrics = Metrics()
         self.pool = WorkerPool(
-            settings.effective_workers(), call_deadline_s=settings.pipeline.worker_deadline_s
+            settings.effective_workers(),
+            method=settings.localizer.method,
+            options=settings.localizer.options,
+            call_deadline_s=settings.pipeline.worker_deadline_s,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
         #: the outputs the composition runs beside the service, by name (readiness, metrics)
-        self.outputs: dict[str, Output] = {}
+        self.adapters: dict[str, Output] = {}
         self.ws_clients = 0
         self.started_mono = time.monotonic()
         self.ready_event = asyncio.Event()
@@ -95,11 +108,11 @@ class Service:
         self._saved_seq: dict[str, int] = {}
         self.metrics.attach(self.snapshot)
 
-    def add_output(self, output: Output) -> None:
-        """Register an output so readiness and metrics include it (the composition runs it)."""
-        if output.name in self.outputs:
-            raise ValueError(f"an output named {output.name!r} is registered already")
-        self.outputs[output.name] = output
+    def add_adapter(self, adapter: Output) -> None:
+        """Register an adapter so readiness and metrics include it (the composition runs it)."""
+        if adapter.name in self.adapters:
+            raise ValueError(f"an adapter named {adapter.name!r} is registered already")
+        self.adapters[adapter.name] = adapter
 
     # --- start / stop ---------------------------------------------------------------------
 
@@ -115,9 +128,13 @@ class Service:
                     seed.document, room_id=seed.room_id, source=seed.source
                 )
                 forced[seed.sensor] = stored.ref
-            # a seeded sensor's configured room is the seeded version (mqtt.init_position_rooms)
+            # a seeded sensor's configured room is the seeded version (mqtt.init_position_rooms);
+            # every sensor carries its effective session settings to its client
             sensors = [
-                c.model_copy(update={"room": forced[c.id]}) if c.id in forced else c
+                c.model_copy(update={
+                    "session": self.settings.session_of(c),
+                    **({"room": forced[c.id]} if c.id in forced else {}),
+                })
                 for c in sensors
             ]
             for cfg in sensors:
@@ -279,13 +296,13 @@ class Service:
         p = self.pipelines.get(sensor)
         return p.room.ref if p is not None and p.room is not None else None
 
-    def snapshot(self) -> dict[str, Any]:
-        return {
-            "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
-            "ws_clients": self.ws_clients,
-            "worker_restarts": self.pool.restarts,
-            "outputs": {name: out.status() for name, out in self.outputs.items()},
-        }
+    def snapshot(self) -> Snapshot:
+        return Snapshot(
+            sensors={sid: p.status() for sid, p in self.pipelines.items()},
+            ws_clients=self.ws_clients,
+            worker_restarts=self.pool.restarts,
+            adapters={name: a.status() for name, a in self.adapters.items()},
+        )
 
     def readiness(self) -> dict[str, Any]:
         checks: dict[str, Any] = {}
@@ -297,7 +314,7 @@ class Service:
         store = {"ready": self.store.healthy, "reason": self.store.health_reason}
         ok = ok and self.store.healthy
         body: dict[str, Any] = {"ready": ok, "sensors": checks, "store": store}
-        for name, out in self.outputs.items():
+        for name, out in self.adapters.items():
             st = out.status()
             body[name] = {"connected": st.connected, "last_error": st.last_error}
             ok = ok and st.connected

@@ -46,6 +46,12 @@ class ReferenceField:
 
     ``table`` is (h·w, 3) float32 of ``nx, ny, c``: the residual of a world point p in that cell
     is ``|nx·px + ny·py − c|``. Far cells store ``n = 0, c = −distance``.
+
+    Not ``fields.RoomField`` on purpose: the paper's error is defined on the line *of the
+    cell* (a moment-averaged tangent per occupied cell, float32 so the brute force's
+    262,144-pose gather stays memory-light), while the tracker's field keeps one exact
+    feature per wall segment or survey point and indexes it. Both estimate normals with
+    ``geom.scatter_normals``.
     """
 
     table: NDArray[np.float32]
@@ -230,6 +236,8 @@ def pose_errors(
     ox, oy = np.float32(field.origin[0]), np.float32(field.origin[1])
     for s in range(0, len(poses), step):
         pc = poses[s : s + step]
+        # Every pose of the chunk at once, in float32: the brute force's flat kernel, so the
+        # batch rotation is an outer product here, not a geom call per pose.
         c = np.cos(pc[:, 2]).astype(np.float32)[:, None]
         si = np.sin(pc[:, 2]).astype(np.float32)[:, None]
         wx = c * px - si * py + pc[:, 0:1].astype(np.float32)
@@ -439,6 +447,30 @@ def montecarlo(
                    len(poses), surf)
 
 
+def _sgd_step(field: ReferenceField, p: FloatArray, pose: FloatArray, rotation: bool, rate: float,
+              cap: float) -> float | None:
+    """One preconditioned gradient step on a minibatch (m, 2), in rotation or in space (moves
+    ``pose`` in place); the |mean residual| of its inliers, or None when fewer than 3."""
+    world = transform_points(pose, p)
+    wx, wy = world[:, 0], world[:, 1]
+    nrm, off, has = field.lines(world)
+    r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
+    use = has & (np.abs(r) < cap)
+    if use.sum() < 3:
+        return None
+    r, nx_, ny_ = r[use], nrm[use, 0], nrm[use, 1]
+    if rotation:
+        # d(world)/dθ = (−(wy − ty), wx − tx)
+        jt = nx_ * (-(wy[use] - pose[1])) + ny_ * (wx[use] - pose[0])
+        g = float((r * jt).mean())
+        pose[2] -= rate * g / max(float((jt * jt).mean()), 1e-9)
+    else:
+        gx, gy = float((r * nx_).mean()), float((r * ny_).mean())
+        pose[0] -= rate * gx / max(float((nx_ * nx_).mean()), 1e-3)
+        pose[1] -= rate * gy / max(float((ny_ * ny_).mean()), 1e-3)
+    return abs(float(r.mean()))
+
+
 def sgd(
     field: ReferenceField,
     pts: FloatArray,
@@ -477,30 +509,15 @@ def sgd(
             for it in range(iters):
                 rate = lr * (0.1 ** (it / max(iters - 1, 1)))
                 sel = rng.integers(0, n, size=min(batch, n))
-                world = transform_points(pose, pts[sel])
-                wx, wy = world[:, 0], world[:, 1]
-                nrm, off, has = field.lines(world)
-                r = nrm[:, 0] * wx + nrm[:, 1] * wy - off
-                use = has & (np.abs(r) < cap)
                 evals += 1
-                if use.sum() < 3:
+                r_mean = _sgd_step(field, pts[sel], pose, stage == "rot", rate, cap)
+                if r_mean is None:
                     continue
-                r, nx_, ny_ = r[use], nrm[use, 0], nrm[use, 1]
-                if stage == "rot":
-                    # d(world)/dθ = (−(wy − ty), wx − tx)
-                    jt = nx_ * (-(wy[use] - pose[1])) + ny_ * (wx[use] - pose[0])
-                    g = float((r * jt).mean())
-                    pose[2] -= rate * g / max(float((jt * jt).mean()), 1e-9)
-                else:
-                    gx, gy = float((r * nx_).mean()), float((r * ny_).mean())
-                    pose[0] -= rate * gx / max(float((nx_ * nx_).mean()), 1e-3)
-                    pose[1] -= rate * gy / max(float((ny_ * ny_).mean()), 1e-3)
-                traj.append([pose[0], pose[1], pose[2], abs(float(r.mean()))])
+                traj.append([pose[0], pose[1], pose[2], r_mean])
                 if rd == rounds - 1 and it >= iters // 2:
                     # Polyak averaging over the second half of the last round's stages: the
                     # minibatch noise of single iterates averages out.
-                    k = 2 if stage == "rot" else 0
-                    for q in ((k,) if stage == "rot" else (0, 1)):
+                    for q in ((2,) if stage == "rot" else (0, 1)):
                         avg_sum[q] += pose[q]
                         avg_n[q] += 1
     for q in range(3):
@@ -522,7 +539,14 @@ def gauss_newton(
 ) -> tuple[FloatArray, float, float]:
     """Point-to-line Gauss–Newton on the field (used by the survey's frame-to-reference
     alignment and to polish candidates). Returns pose, RMS residual of the inliers and the
-    inlier ratio."""
+    inlier ratio.
+
+    Not the tracker's ``gn.fit`` on purpose: this one minimises the paper's truncated error
+    (hard caps, unit weights) on the paper's per-cell tangent lines, and the survey's result
+    depends on it to the last bit; ``gn.fit`` is Tukey-weighted on ``fields.RoomField``'s
+    exact features (circles for reflectors, priors, covariance). They share the geometry
+    (``core.geom``) and the 3x3 solver.
+    """
     pose = np.asarray(start, dtype=np.float64).copy()
     n = len(pts)
     if n < 3:
@@ -535,6 +559,8 @@ def gauss_newton(
     tab = field.table
     for it in range(iters):
         cap = caps[min(it, len(caps) - 1)]
+        # A flat kernel: the Jacobian needs the rotated points before the translation, so the
+        # rotation is written inline rather than through geom.transform_points.
         c, s = math.cos(pose[2]), math.sin(pose[2])
         rx = c * px - s * py
         ry = s * px + c * py

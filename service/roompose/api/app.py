@@ -211,6 +211,16 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
     app.state.service = None
     app.state.system = None
 
+    _install_error_handlers(app)
+    _install_routes(app)
+    _install_middleware(app, settings)
+    _install_openapi(app)
+    return app
+
+
+def _install_error_handlers(app: FastAPI) -> None:
+    """Every error answers ``{error, detail}`` with its status (docs/service.md)."""
+
     @app.exception_handler(RoomValidationError)
     async def _room_invalid(_: Request, exc: RoomValidationError) -> JSONResponse:
         return error_response(422, "invalid_room", str(exc), path=exc.path)
@@ -275,6 +285,8 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
         log.exception("unhandled error", exc_info=exc)
         return error_response(500, "internal_error", "internal error; see the service log")
 
+
+def _install_routes(app: FastAPI) -> None:
     from roompose.api import health, rooms, scans, sensors, surveys, ws
 
     app.include_router(health.router)
@@ -291,6 +303,8 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
     _mount_swagger_ui(app)
 
+
+def _install_middleware(app: FastAPI, settings: Settings) -> None:
     if settings.http.cors_origins:
         app.add_middleware(
             CORSMiddleware,
@@ -304,6 +318,9 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
     app.add_middleware(BrowserGuard, settings=settings)
     app.add_middleware(PosesFastPath, fastapi_app=app)
 
+
+def _install_openapi(app: FastAPI) -> None:
+    """The generated schema, with the shape of validation errors documented."""
     default_openapi = app.openapi
 
     def openapi() -> dict[str, Any]:
@@ -312,7 +329,6 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
         return app.openapi_schema  # type: ignore[return-value]
 
     app.openapi = openapi  # type: ignore[method-assign]
-    return app
 
 
 def _mount_swagger_ui(app: FastAPI) -> None:

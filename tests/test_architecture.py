@@ -30,6 +30,8 @@ FORBIDDEN: dict[str, set[str]] = {
     "mqtt": {"api", "commands", "benchmarks", "cli"},
     "settings": {"api", "runtime", "store", "commands", "benchmarks", "cli"},
     "odomsg": {"api", "mqtt", "runtime", "store", "commands", "benchmarks", "cli"},
+    # The cluster layer wires runtime sessions to leases; it is no adapter.
+    "cluster": {"api", "mqtt", "commands", "benchmarks", "cli"},
 }
 #: The settings' MQTT block is its schema module (pure pydantic), the one upward edge.
 EXCEPTIONS = {("settings", "roompose.mqtt.config"), ("settings", "roompose.mqtt")}

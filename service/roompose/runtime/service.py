@@ -6,7 +6,8 @@ saver) is created in it. :meth:`Service.stop` cancels them (sensors go to standb
 closes the workers and the store; nothing waits unbounded.
 
 The service knows no adapter: inputs call its :class:`~roompose.runtime.ports.ControlPort`
-methods, outputs are registered with :meth:`Service.add_output` and asked for their status
+methods; adapters with tasks of their own (outputs, some inputs) are registered with
+:meth:`Service.add_adapter` and asked for their status
 generically by :meth:`readiness` and :meth:`snapshot`.
 """
 
@@ -19,12 +20,12 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.poses import PoseBus
-from roompose.runtime.metrics import Metrics
+from roompose.runtime.metrics import Metrics, Snapshot
 from roompose.runtime.pipeline import (
     RESUME_SIGMA_THETA,
     RESUME_SIGMA_XY,
@@ -37,6 +38,9 @@ from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
 from roompose.settings import SensorSettings, SessionSettings, Settings
 from roompose.store import RoomStore, split_room_ref
+
+if TYPE_CHECKING:
+    from roompose.cluster.node import ClusterNode
 
 log = logging.getLogger("roompose.service")
 
@@ -98,27 +102,31 @@ class Service:
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None
         #: the outputs the composition runs beside the service, by name (readiness, metrics)
-        self.outputs: dict[str, Output] = {}
+        self.adapters: dict[str, Output] = {}
         self.ws_clients = 0
         self.started_mono = time.monotonic()
         self.ready_event = asyncio.Event()
         self._tasks: list[asyncio.Task[None]] = []
         #: the ``seq`` of each sensor's last good pose already saved to the store
         self._saved_seq: dict[str, int] = {}
+        #: Several instances on one PostgreSQL (settings.cluster): sessions run while leased.
+        self.cluster: ClusterNode | None = None
         self.metrics.attach(self.snapshot)
 
-    def add_output(self, output: Output) -> None:
-        """Register an output so readiness and metrics include it (the composition runs it)."""
-        if output.name in self.outputs:
-            raise ValueError(f"an output named {output.name!r} is registered already")
-        self.outputs[output.name] = output
+    def add_adapter(self, adapter: Output) -> None:
+        """Register an adapter so readiness and metrics include it (the composition runs it)."""
+        if adapter.name in self.adapters:
+            raise ValueError(f"an adapter named {adapter.name!r} is registered already")
+        self.adapters[adapter.name] = adapter
 
     # --- start / stop ---------------------------------------------------------------------
 
     async def start(self, tg: asyncio.TaskGroup) -> None:
         await self.store.open()
         try:
-            await self.store.abandon_open_surveys()
+            if self.settings.cluster is None:
+                # With several instances an open survey may be another instance's.
+                await self.store.abandon_open_surveys()
             await self.pool.start()
             sensors = list(self.settings.sensors)
             forced: dict[str, str] = {}
@@ -154,9 +162,17 @@ class Service:
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
                 await self._restore(cfg, forced.get(cfg.id))
+            if self.settings.cluster is not None:
+                from roompose.cluster.node import ClusterNode
+
+                c, h = self.settings.cluster, self.settings.http
+                self.cluster = ClusterNode(self, c, c.advertise_url or f"http://{h.host}:{h.port}")
             for p in self.pipelines.values():
                 self._tasks.append(tg.create_task(p.process_forever(), name=f"process:{p.id}"))
-                self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+                if self.cluster is None:
+                    self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+            if self.cluster is not None:
+                await self.cluster.start(tg)
             self._tasks.append(tg.create_task(self._housekeeping(), name="housekeeping"))
         except BaseException:
             await self._close_resources()
@@ -191,6 +207,8 @@ class Service:
 
     async def stop(self) -> None:
         """Cancel every task (sensors go to standby in their own cleanup), then close."""
+        if self.cluster is not None:
+            await self.cluster.stop()
         for p in self.pipelines.values():
             p.close()
         tasks = list(self._tasks)
@@ -236,6 +254,8 @@ class Service:
 
     async def _save_poses(self) -> None:
         for p in self.pipelines.values():
+            if self.cluster is not None and not self.cluster.ownership.owns(p.id):
+                continue  # the owner saves it; a shared copy here may be older
             msg = p.last_good
             pose = None if msg is None else msg.position()
             if pose is None or msg is None or self._saved_seq.get(p.id) == msg.seq:
@@ -252,7 +272,8 @@ class Service:
         p = self.pipelines.get(sensor)
         if p is None or p.latest is None:
             return "online"
-        if not p.connected():
+        remote = self.cluster is not None and not self.cluster.ownership.owns(sensor)
+        if not remote and not p.connected():
             return "offline"
         if time.monotonic() - p.latest_mono > self.settings.pipeline.stale_after_s:
             return "stale"
@@ -295,25 +316,29 @@ class Service:
         p = self.pipelines.get(sensor)
         return p.room.ref if p is not None and p.room is not None else None
 
-    def snapshot(self) -> dict[str, Any]:
-        return {
-            "sensors": {sid: p.status() for sid, p in self.pipelines.items()},
-            "ws_clients": self.ws_clients,
-            "worker_restarts": self.pool.restarts,
-            "outputs": {name: out.status() for name, out in self.outputs.items()},
-        }
+    def snapshot(self) -> Snapshot:
+        return Snapshot(
+            sensors={sid: p.status() for sid, p in self.pipelines.items()},
+            ws_clients=self.ws_clients,
+            worker_restarts=self.pool.restarts,
+            adapters={name: a.status() for name, a in self.adapters.items()},
+        )
 
     def readiness(self) -> dict[str, Any]:
         checks: dict[str, Any] = {}
         ok: bool = self.ready_event.is_set()
         for sid, p in self.pipelines.items():
+            if self.cluster is not None and not self.cluster.ownership.owns(sid):
+                continue  # another instance polls it
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
             ok = ok and r
         store = {"ready": self.store.healthy, "reason": self.store.health_reason}
         ok = ok and self.store.healthy
         body: dict[str, Any] = {"ready": ok, "sensors": checks, "store": store}
-        for name, out in self.outputs.items():
+        if self.cluster is not None:
+            body["cluster"] = self.cluster.status()
+        for name, out in self.adapters.items():
             st = out.status()
             body[name] = {"connected": st.connected, "last_error": st.last_error}
             ok = ok and st.connected

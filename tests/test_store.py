@@ -401,3 +401,93 @@ async def test_exact_versions_move_only_their_own_room(store: RoomStore) -> None
     await store.delete_room_version("b", 1)
     assert [(h[0], h[2]) for h in await _heads(store)] == [("a", 2)]
     assert first.version == 1
+
+
+async def test_listings_return_the_stored_records_whole(store: RoomStore) -> None:
+    """Mutation survivors in ``list_rooms``/``room_versions``/``load_room``/``delete_room`` and
+    the cache: a column read as None or from its neighbour, ``ORDER BY`` or the join condition
+    dropped, the requested version ignored, the parsed room not cached (or cached under a wrong
+    key), hits and misses miscounted, ``delete_room`` deleting every room's versions, refusals
+    without their text. Each listing must return the very records the writes returned."""
+    z1 = await store.put_room(box_room("zeta"), source="survey")
+    a1 = await store.put_room(box_room("alpha"))
+    doc2 = box_room("alpha", w=12.0)
+    a2 = await store.put_room(doc2, source="vda5050")
+    v5 = await store.put_room_version(box_room("m"), room_id="m", version=5, source="x")
+    v2 = await store.put_room_version(box_room("m", w=9.0), room_id="m", version=2, source="x")
+    assert await store.list_rooms() == [a2, v5, z1]
+    assert await store.room_versions("alpha") == [a1, a2]
+    assert await store.room_versions("m") == [v2, v5]
+    assert (await store.get_room("alpha", 1))[0] == a1
+    with pytest.raises(NotFound) as nf:
+        await store.room_versions("nope")
+    assert str(nf.value) == "room 'nope' not found"
+    # another instance: an empty cache, filled by load_room under each document's checksum
+    other = RoomStore(store.url)
+    await other.open()
+    try:
+        info, room = await other.load_room("alpha", 1)
+        assert info == a1 and room.name == "alpha"
+        assert (other.cache.hits, other.cache.misses) == (0, 1)
+        info2, room2 = await other.load_room("alpha")
+        assert info2 == a2 and (other.cache.hits, other.cache.misses) == (0, 2)
+        assert (await other.load_room("alpha", 1))[1] is room
+        assert (await other.load_room("alpha"))[1] is room2
+        assert (other.cache.hits, other.cache.misses) == (2, 2)
+        assert a1.checksum in other.cache and a2.checksum in other.cache
+    finally:
+        await other.close()
+    # delete_room: refusals with their text, and only this room's rows go
+    for sensor in ("fl-08", "fl-07"):
+        await store.set_active_room(sensor, "alpha", 2)
+    with pytest.raises(Conflict) as cf:
+        await store.delete_room("alpha")
+    assert str(cf.value) == "room 'alpha' is active for sensor(s) fl-07, fl-08"
+    with pytest.raises(NotFound) as nf:
+        await store.set_active_room("fl-07", "alpha", 5)  # "m" has a 5, "alpha" has not
+    assert str(nf.value) == "room alpha@5 not found"
+    assert await store.release_sensors_except(["fl-07"]) == 1
+    rec = await store.sensor_record("fl-08")
+    assert rec is not None and (rec.sensor, rec.room_id, rec.room_version) == ("fl-08", None, None)
+    await store.set_active_room("fl-07", None, None)
+    await store.delete_room("alpha")
+    assert await store.all_room_versions() == [("m", 2), ("m", 5), ("zeta", 1)]
+    with pytest.raises(NotFound) as nf:
+        await store.delete_room("alpha")
+    assert str(nf.value) == "room 'alpha' not found"
+
+
+async def test_sensor_records_field_by_field(store: RoomStore) -> None:
+    """Mutation survivors in ``save_pose``/``sensor_record``/``release_sensors_except``/
+    ``schema_version``: the pose's room reference not stored or read, the sensor name read as
+    None, "no pose" as ``""``, the release keeping the room version or the old update time, a
+    missing version row reported as 1."""
+    from sqlalchemy import delete, select
+
+    r = await store.put_room(box_room("hall-a"))
+    assert await store.sensor_record("fl-07") is None
+    await store.set_active_room("fl-07", r.id, r.version)
+    rec = await store.sensor_record("fl-07")
+    assert rec is not None
+    assert (rec.sensor, rec.room_id, rec.room_version, rec.pose, rec.pose_room, rec.pose_stamp) == (
+        "fl-07", "hall-a", 1, None, None, None)
+    stamp = datetime(2026, 12, 13, 8, 0, 0, tzinfo=UTC)
+    await store.save_pose("fl-07", 1.5, -2.0, 0.25, "hall-a@1", stamp)
+    rec = await store.sensor_record("fl-07")
+    assert rec is not None and (rec.pose, rec.pose_room, rec.pose_stamp) == (
+        (1.5, -2.0, 0.25), "hall-a@1", stamp)
+
+    async def updated() -> datetime:
+        async with store.engine.connect() as conn:
+            got = await conn.scalar(select(t.sensor_state.c.updated))
+        assert got is not None
+        return got.replace(tzinfo=UTC)
+
+    before = await updated()
+    assert await store.release_sensors_except([]) == 1
+    rec = await store.sensor_record("fl-07")
+    assert rec is not None and (rec.room_id, rec.room_version) == (None, None)
+    assert await updated() > before
+    async with store.engine.begin() as conn:
+        await conn.execute(delete(t.meta))
+    assert await store.schema_version() == 0

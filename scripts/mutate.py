@@ -13,8 +13,9 @@ the durations mutmut measured): most mutants are killed by some quick exact-valu
 mutmut stops at the first failure. A run cut by the time cap can be continued with
 ``--resume`` (same scratch project, same sources and tests: only the mutants not checked yet).
 After new tests are written, ``--recheck`` lays out a fresh scratch project from the working
-tree and runs only the previous run's survivors and untested mutants; the other verdicts are
-kept (an added test cannot un-kill a mutant). Each package's entry in ``summary.json`` is
+tree (``build/mutate/<package>-recheck/``) and runs only the previous run's survivors and
+untested mutants; the other verdicts are kept (an added test cannot un-kill a mutant), and the
+run's own scratch project stays for a later ``--resume``. Each package's entry in ``summary.json`` is
 replaced, the others' kept.
 
 Usage: ``python scripts/mutate.py [PACKAGE ...] [--minutes N] [--jobs N] [--resume | --recheck]``
@@ -98,8 +99,10 @@ def _targets(name: str) -> tuple[list[str], list[str]]:
     raise SystemExit(f"unknown package or module {name!r}; one of {sorted(PACKAGES)} or PKG/MODULE")
 
 
-def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = False) -> Path:
-    d = BUILD / name.replace("/", "-")
+def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = False,
+             recheck: bool = False) -> Path:
+    # A recheck gets a scratch project of its own: the run's project stays for --resume.
+    d = BUILD / (name.replace("/", "-") + ("-recheck" if recheck else ""))
     if resume:
         if not (d / "mutants").is_dir():
             raise SystemExit(f"nothing to resume in {d.relative_to(ROOT)}")
@@ -158,7 +161,7 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
     """Run (or resume, or recheck against ``previous``) one package; its summary entry."""
     mutate, tests = _targets(name)
     recheck = previous is not None
-    d = _scratch(name, mutate, tests, resume=resume)
+    d = _scratch(name, mutate, tests, resume=resume, recheck=recheck)
     env = {**os.environ, "NO_COLOR": "1", "PYTEST_PLUGINS": "_mutate_order",
            "PYTHONPATH": os.pathsep.join([str(d / "mutants" / "src"), str(d / "plugins")])}
     env.pop("MUTANT_UNDER_TEST", None)

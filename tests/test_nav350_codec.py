@@ -662,3 +662,13 @@ def test_distinct_channels_hash_apart() -> None:
         nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 0, np.zeros(4, np.uint32)),
     ]
     assert len({hash(c) for c in [base, *others]}) == 5
+
+
+def test_decoded_channels_hold_uint32() -> None:
+    """Mutation survivor: the CoLa B array reader returning float64 (``astype(None)``); values
+    compare equal, but the channels are declared uint32 (and twice the memory otherwise)."""
+    for d in DIALECTS:
+        back = nav350.decode_payload(nav350.encode_payload(FULL_POSE_ANSWER, d), d)  # type: ignore[arg-type]
+        assert isinstance(back, nav350.PoseDataAnswer)
+        for ch in (back.dist, back.angl, back.rssi):
+            assert ch is not None and ch.data.dtype == np.uint32, (d, ch)

@@ -47,12 +47,15 @@ openapi: $(STAMP)
 	$(BIN)/python -m roompose.api.openapi_dump openapi/openapi.json
 
 # Mutation testing of nav350/, core/, store/ and api/auth (docs/testing.md; not part of `make test`).
-# MUTATE=nav350 (or "store api/auth") limits it; MUTATE_MINUTES caps the time (default 30).
+# MUTATE=nav350 (or "store api/auth", or a module: core/room) limits it; MUTATE_MINUTES caps
+# the time (default 30); MUTATE_FLAGS=--resume continues a capped run, --recheck reruns the
+# last run's survivors against the current tests.
 MUTATE ?=
 MUTATE_MINUTES ?= 30
+MUTATE_FLAGS ?=
 mutate: $(STAMP) system-deps
 	$(BIN)/python -c "import mutmut" 2>/dev/null || $(BIN)/python -m pip install --quiet 'mutmut>=3.8,<4'
-	$(BIN)/python scripts/mutate.py $(MUTATE) --minutes $(MUTATE_MINUTES)
+	$(BIN)/python scripts/mutate.py $(MUTATE) --minutes $(MUTATE_MINUTES) $(MUTATE_FLAGS)
 
 # Refresh the lock after changing a dependency range in pyproject.toml.
 lock: $(STAMP)

@@ -13,8 +13,8 @@ the durations mutmut measured): most mutants are killed by some quick exact-valu
 mutmut stops at the first failure. A run cut by the time cap can be continued with
 ``--resume`` (same scratch project, same sources and tests: only the mutants not checked yet).
 After new tests are written, ``--recheck`` lays out a fresh scratch project from the working
-tree (``build/mutate/<package>-recheck/``) and runs only the previous run's survivors and
-untested mutants; the other verdicts are kept (an added test cannot un-kill a mutant), and the
+tree (``build/mutate/<package>-recheck/``) and runs only the previous run's survivors, untested
+mutants and the mutants its time cap left unchecked; the other verdicts are kept (an added test cannot un-kill a mutant), and the
 run's own scratch project stays for a later ``--resume``. Each package's entry in ``summary.json`` is
 replaced, the others' kept.
 
@@ -167,7 +167,9 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
     env.pop("MUTANT_UNDER_TEST", None)
     names: list[str] = []
     if previous is not None:
-        names = [*previous["survived"], *previous["no_tests"]]  # type: ignore[misc]
+        # Survivors and untested mutants first in the list; then the ones the last run's time
+        # cap left unchecked (mutmut orders them by expected time anyway).
+        names = [*previous["survived"], *previous["no_tests"], *previous["not_done"]]  # type: ignore[misc]
         if not names:
             return previous
     t0 = time.monotonic()
@@ -235,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--resume", action="store_true",
                       help="continue a capped run in its scratch project (mutants not checked yet)")
     mode.add_argument("--recheck", action="store_true",
-                      help="fresh scratch project; rerun only the last run's survivors")
+                      help="fresh scratch project; rerun only the last run's survivors (and unchecked)")
     args = ap.parse_args(argv)
     for name in args.packages:
         _targets(name)

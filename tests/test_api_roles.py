@@ -153,6 +153,10 @@ async def test_websocket_needs_a_valid_token_of_either_role(server) -> None:
     assert await _ws_close_code(ws) == 4401
     assert await _ws_close_code(ws + "?token=not-a-token") == 4401
     assert await _ws_close_code(ws, additional_headers=WRONG) == 4401
+    # Only a bearer token counts: another scheme whose text after 7 characters is a valid token
+    # is refused (mutation survivor: the scheme check of ws_allowed replaced by "always").
+    basic = {"Authorization": "Basic  op-secret"}
+    assert await _ws_close_code(ws + "?sensor=nope", additional_headers=basic) == 4401
     # A valid token gets past the check: an unknown sensor is then 4404, not 4401.
     assert await _ws_close_code(ws + "?sensor=nope&token=view-secret") == 4404
     assert await _ws_close_code(ws + "?sensor=nope", additional_headers=OP) == 4404

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import hashlib
+import logging
 import re
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
@@ -241,16 +243,22 @@ def test_one_line_driver_errors() -> None:
     assert one_line(Wrapped("SQL text and a help link")) == "Wrapped: refused by server"
 
 
-async def test_check_and_ping_report_health_and_recreate_a_dropped_schema(store: RoomStore) -> None:
+async def test_check_and_ping_report_health_and_recreate_a_dropped_schema(
+    store: RoomStore, caplog: pytest.LogCaptureFixture
+) -> None:
     """Mutation survivors (reached by no store test): ``check``/``ping`` — a working store is
-    healthy "ok"; dropped tables are recreated (and the data with them is gone, not invented);
+    healthy "ok" and its probe recreates nothing (a probe query that always fails would "recreate"
+    on every call, with a warning); dropped tables are recreated (and the data with them is gone, not invented);
     a closed store is unhealthy with the reason, and ``ping`` says False instead of raising."""
+    caplog.set_level(logging.WARNING, logger="roompose.store")
     assert await store.ping() is True
     assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    assert caplog.messages == []  # the probe finds the schema: nothing recreated
     await store.put_room(box_room("hall-a"))
     async with store.engine.begin() as conn:
         await conn.run_sync(t.metadata.drop_all)
     assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    assert caplog.messages == ["store: the schema was missing and has been recreated"]
     assert await store.schema_version() == t.SCHEMA_VERSION
     assert await store.list_rooms() == []
     await store.close()
@@ -293,10 +301,12 @@ async def test_list_surveys_newest_first_with_filters(store: RoomStore) -> None:
     assert [r.id for r in await store.list_surveys(limit=1)] == [s[2].id]
     got = (await store.list_surveys(states=("failed",)))[0]
     assert (got.sensor, got.name, got.error, got.created) == ("fl-07", "a", "boom", when[0])
-    # the same instant: the larger id comes first
-    await store.update_survey(s[1].id, created=when[2])
-    ids = sorted([s[1].id, s[2].id], reverse=True)
-    assert [r.id for r in await store.list_surveys(limit=2)] == ids
+    # the same instant: the larger id comes first (five ties, random ids)
+    tied = [s[1], s[2]] + [await store.create_survey("fl-09", f"t{i}") for i in range(3)]
+    for rec in tied:
+        await store.update_survey(rec.id, created=when[2])
+    ids = sorted((r.id for r in tied), reverse=True)
+    assert [r.id for r in await store.list_surveys(limit=5)] == ids
 
 
 async def test_survey_records_every_field_and_exact_refusals(store: RoomStore) -> None:
@@ -491,3 +501,38 @@ async def test_sensor_records_field_by_field(store: RoomStore) -> None:
     async with store.engine.begin() as conn:
         await conn.execute(delete(t.meta))
     assert await store.schema_version() == 0
+
+
+def test_room_slug_folds_strips_cuts_and_digests() -> None:
+    """Mutation survivors in ``room_slug``: accents not ignored, ``-``/``.`` not stripped, the
+    120-character cut moved, an id of only ``_`` kept, the digest of a name with nothing left
+    computed from something else, cut at 13 or losing ``surrogatepass``."""
+    assert room_slug("Café Süd") == "cafe-sud"
+    assert room_slug("-.Hall.-") == "hall"
+    assert room_slug("a" * 130) == "a" * 120
+    for name in ("房间", "_", "\ud800"):  # the last: a lone surrogate
+        digest = hashlib.sha256(name.strip().encode("utf-8", "surrogatepass")).hexdigest()[:12]
+        assert room_slug(name) == f"room-{digest}", name
+
+
+async def test_put_room_name_clash_rename_and_exact_misses(store: RoomStore) -> None:
+    """Mutation survivors in ``put_room``/``get_room``/``abandon_open_surveys``: the clash of
+    two names on one id not refused (or refused for an explicit id), the head row keeping the
+    old name or time, refusals without their text, "nothing abandoned" reported as 1."""
+    a = await store.put_room(box_room("Hall A"))
+    with pytest.raises(Conflict) as cf:
+        await store.put_room(box_room("hall a"))
+    assert str(cf.value) == (
+        "the name 'hall a' maps to room id 'hall-a', which the room named 'Hall A' already "
+        "uses; upload under that exact name to add a version, or choose a distinct name")
+    renamed = await store.put_room(box_room("Renamed"), room_id="hall-a")
+    assert (renamed.id, renamed.version, renamed.name) == ("hall-a", 2, "Renamed")
+    assert await _heads(store) == [("hall-a", "Renamed", 2, renamed.created)]
+    assert renamed.created > a.created
+    with pytest.raises(NotFound) as nf:
+        await store.get_room("nope")
+    assert str(nf.value) == "room 'nope' not found"
+    with pytest.raises(NotFound) as nf:
+        await store.get_room("hall-a", 9)
+    assert str(nf.value) == "room 'hall-a' has no version 9"
+    assert await store.abandon_open_surveys() == 0

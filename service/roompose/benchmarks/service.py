@@ -6,9 +6,18 @@
 - The service is the real app under uvicorn (uvloop + httptools when installed) with real
   SensorClients over loopback TCP, the worker pool and a SQLite store.
 - Latency is the pose message's ``latency_ms``: telegram received → pose on the bus.
-- ``GET /api/v1/poses`` throughput is measured with ``wrk`` on loopback while 16 sensors
-  stream; without wrk an httpx loader is used and the result says so.
-- CPU is the service process plus its workers (from /proc); RSS likewise.
+- ``GET /api/v1/poses`` throughput is measured while 64 sensors stream, with and without
+  bearer tokens configured, by a keep-alive HTTP/1.1 loader in a second process (raw asyncio
+  streams: an httpx client would measure itself on two cores).
+- The kidnapped case: one sensor's room is a different hall, so it relocalizes every frame;
+  the other sensors' p99 is compared with the same level without it.
+- CPU is the service process plus its workers (from /proc); RSS likewise. CPU per frame is
+  that CPU over the poses published in the window.
+- ``--profile``: one more level of 32 sensors with cProfile in the service's main thread and
+  in every worker, the self time of each function booked to a stage (decode, IPC, localize,
+  message build, JSON, bus, store, HTTP, metrics, event loop) and scaled to the threads' real
+  CPU from /proc (cProfile slows what it watches; the shares are what it is for). Time in the
+  main process's other threads (executor feeder/result threads, decode threads) is its own row.
 """
 
 from __future__ import annotations
@@ -19,7 +28,6 @@ import json
 import multiprocessing as mp
 import os
 import re
-import shutil
 import socket
 import tempfile
 import time
@@ -31,6 +39,9 @@ import numpy as np
 
 SENSOR_PERIOD_S = 0.125
 WARMUP_S = 4.0
+#: The kidnapped sensor's room: a different hall, so no pose of the paper hall's drive fits.
+WRONG_ROOM = "warehouse"
+OPERATOR_TOKEN = "bench-operator-token"
 
 
 # ---------------------------------------------------------------------------------------
@@ -132,25 +143,37 @@ def _free_port() -> int:
 async def _run_level(
     n_sensors: int, seconds: float, emu_ports: list[int], first: tuple[float, float, float],
     db_dir: Path, *, http_seconds: float = 0.0, sample_rss_every: float = 0.0,
-    warmup: float = WARMUP_S,
+    warmup: float = WARMUP_S, kidnapped: int = 0, tokens: bool = False, profile: bool = False,
 ) -> dict[str, Any]:
+    """One load level. ``kidnapped`` sensors (the first ones) get the wrong room; ``tokens``
+    configures bearer tokens (the HTTP loader sends a viewer token)."""
     import httpx
     import uvicorn
 
     from roompose.api.app import create_app
-    from roompose.settings import DatabaseSettings, PipelineSettings, SensorSettings, Settings
+    from roompose.settings import (
+        AuthSettings,
+        DatabaseSettings,
+        PipelineSettings,
+        SensorSettings,
+        Settings,
+    )
     from roompose.sim import builtin_doc
     from roompose.store import RoomStore
 
-    db = f"sqlite+aiosqlite:///{db_dir / f'bench-{n_sensors}.db'}"
+    db = f"sqlite+aiosqlite:///{db_dir / f'bench-{n_sensors}-{kidnapped}-{tokens}.db'}"
     store = RoomStore(db)
     await store.open()
     stored = await store.ensure_room(builtin_doc("paper"), room_id="paper", source="builtin")
+    wrong = await store.ensure_room(builtin_doc(WRONG_ROOM), room_id=WRONG_ROOM, source="builtin")
     await store.close()
+    token = "bench-viewer-token" if tokens else None
     settings = Settings(
         database=DatabaseSettings(url=db),
+        auth=AuthSettings(tokens={token: "viewer", OPERATOR_TOKEN: "operator"} if token else {}),
         sensors=[
-            SensorSettings(id=f"s{i:02d}", host="127.0.0.1", port=emu_ports[i], room=stored.ref)
+            SensorSettings(id=_sid(i), host="127.0.0.1", port=emu_ports[i],
+                           room=(wrong if i < kidnapped else stored).ref)
             for i in range(n_sensors)
         ],
         pipeline=PipelineSettings(
@@ -171,21 +194,26 @@ async def _run_level(
     me = os.getpid()
     base = f"http://127.0.0.1:{port}"
     out: dict[str, Any] = {"sensors": n_sensors, "seconds": seconds}
+    if kidnapped:
+        out["kidnapped"] = kidnapped
+    headers = {"Authorization": f"Bearer {OPERATOR_TOKEN}"} if token else {}
     try:
-        async with httpx.AsyncClient(base_url=base, timeout=30) as c:
-            for i in range(n_sensors):
-                await c.post(f"/api/v1/sensors/s{i:02d}/initial-pose",
-                             json={"x": first[0], "y": first[1], "theta": first[2]})
+        async with httpx.AsyncClient(base_url=base, timeout=30, headers=headers) as c:
+            for i in range(kidnapped, n_sensors):
+                r = await c.post(f"/api/v1/sensors/{_sid(i)}/initial-pose",
+                                 json={"x": first[0], "y": first[1], "theta": first[2]})
+                r.raise_for_status()
         await asyncio.sleep(warmup)
         drops0 = {sid: p.ring.dropped for sid, p in svc.pipelines.items()}
         frames0 = {sid: p.counters.frames for sid, p in svc.pipelines.items()}
         seq0 = {sid: p.seq for sid, p in svc.pipelines.items()}
         pids = [me, *svc.pool.pids()]
         cpu0 = sum(_proc_cpu_s(p) for p in pids)
+        prof = await _Profiler.start(svc.pool) if profile else None
         t0 = time.monotonic()
         rss_samples: list[tuple[float, float]] = []
         if http_seconds > 0:
-            out["http"] = await _http_load(base + "/api/v1/poses", http_seconds)
+            out["http"] = await _http_load(port, "/api/v1/poses", http_seconds, token)
         while time.monotonic() - t0 < seconds:
             await asyncio.sleep(min(1.0, max(0.05, seconds - (time.monotonic() - t0))))
             if sample_rss_every and (not rss_samples or time.monotonic() - rss_samples[-1][0]
@@ -195,6 +223,8 @@ async def _run_level(
                 )
         wall = time.monotonic() - t0
         cpu = sum(_proc_cpu_s(p) for p in [me, *svc.pool.pids()]) - cpu0
+        if prof is not None:
+            out["profile"] = await prof.stop()
         statuses: dict[str, int] = {}
         tim = [t for sid, p in svc.pipelines.items() for t in p.timings if t[0] > seq0[sid]]
         if tim:
@@ -207,6 +237,16 @@ async def _run_level(
             for k, v in p.counters.by_status.items():
                 statuses[k] = statuses.get(k, 0) + v
         lat = [1000.0 * t[4] for t in tim]
+        if kidnapped:
+            good = {_sid(i) for i in range(kidnapped, n_sensors)}
+            others = [1000.0 * t[4] for sid, p in svc.pipelines.items() if sid in good
+                      for t in p.timings if t[0] > seq0[sid]]
+            kid = [1000.0 * t[3] for sid, p in svc.pipelines.items() if sid not in good
+                   for t in p.timings if t[0] > seq0[sid]]
+            if others:
+                out["others_latency_ms_p99"] = round(float(np.percentile(others, 99)), 2)
+            if kid:
+                out["kidnapped_compute_ms_p50"] = round(float(np.percentile(kid, 50)), 2)
         frames = sum(p.counters.frames - frames0[sid] for sid, p in svc.pipelines.items())
         drops = sum(p.ring.dropped - drops0[sid] for sid, p in svc.pipelines.items())
         arr = np.asarray(lat) if lat else np.zeros(1)
@@ -221,9 +261,13 @@ async def _run_level(
             latency_ms_max=round(float(arr.max()), 2),
             statuses=statuses,
             cpu_percent=round(100.0 * cpu / wall, 1),
+            cpu_ms_per_frame=round(1000.0 * cpu / max(len(lat), 1), 3),
             rss_mb=round(sum(_proc_rss_mb(p) for p in [me, *svc.pool.pids()]), 1),
             workers=svc.pool.n,
+            late_drops=sum(_late(p) for p in svc.pipelines.values()),
         )
+        if prof is not None and "profile" in out:
+            out["profile"] = _profile_table(out["profile"], len(lat))
         if rss_samples:
             out["rss_samples"] = [(round(t, 1), round(r, 1)) for t, r in rss_samples]
     finally:
@@ -233,81 +277,279 @@ async def _run_level(
     return out
 
 
-async def _http_load(url: str, seconds: float) -> dict[str, Any]:
-    wrk = shutil.which("wrk")
-    if wrk:
-        proc = await asyncio.create_subprocess_exec(
-            wrk, "-t1", "-c32", f"-d{max(1, int(seconds))}s", "--latency", url,
-            stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
-        )
-        text = (await proc.communicate())[0].decode()
-        m = re.search(r"Requests/sec:\s+([\d.]+)", text)
-        non2xx = re.search(r"Non-2xx or 3xx responses:\s+(\d+)", text)
-        p50 = re.search(r"50%\s+([\d.]+)(\w+)", text)
-        return {
-            "tool": "wrk -t1 -c32",
-            "requests_per_s": float(m.group(1)) if m else None,
-            "non_2xx": int(non2xx.group(1)) if non2xx else 0,
-            "p50": f"{p50.group(1)}{p50.group(2)}" if p50 else None,
-        }
-    import httpx
+def _late(p: Any) -> int:
+    return int(getattr(p.counters, "late", 0))
 
-    done = 0
-    end = time.monotonic() + seconds
 
-    async def worker(c: httpx.AsyncClient) -> None:
-        nonlocal done
-        while time.monotonic() < end:
-            r = await c.get(url)
-            done += r.status_code == 200
+def _sid(i: int) -> str:
+    return f"s{i:03d}"
 
-    async with httpx.AsyncClient(limits=httpx.Limits(max_connections=16)) as c:
+
+def _loader_main(conn: Connection, port: int, path: str, seconds: float, token: str | None,
+                 connections: int) -> None:
+    """Keep-alive GETs on ``connections`` sockets for ``seconds``; sends (ok, other, wall)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    auth = f"Authorization: Bearer {token}\r\n" if token else ""
+    req = f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\n{auth}\r\n".encode()
+    counts = {"ok": 0, "other": 0}
+
+    async def one(end: float) -> None:
+        reader, writer = await asyncio.open_connection("127.0.0.1", port)
+        try:
+            while time.monotonic() < end:
+                writer.write(req)
+                head = await reader.readuntil(b"\r\n\r\n")
+                m = re.search(rb"(?i)content-length:\s*(\d+)", head)
+                await reader.readexactly(int(m.group(1)) if m else 0)
+                counts["ok" if head.startswith(b"HTTP/1.1 200") else "other"] += 1
+        finally:
+            writer.close()
+
+    async def main() -> float:
         t0 = time.monotonic()
-        await asyncio.gather(*(worker(c) for _ in range(16)))
-        wall = time.monotonic() - t0
-    return {"tool": "httpx (wrk not installed)", "requests_per_s": round(done / wall, 1)}
+        await asyncio.gather(*(one(t0 + seconds) for _ in range(connections)))
+        return time.monotonic() - t0
+
+    try:
+        import uvloop
+
+        wall = uvloop.run(main())
+    except ImportError:
+        wall = asyncio.run(main())
+    conn.send((counts["ok"], counts["other"], wall))
+
+
+async def _http_load(port: int, path: str, seconds: float, token: str | None) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    conns = 16
+    proc = ctx.Process(target=_loader_main, args=(child, port, path, seconds, token, conns),
+                       daemon=True)
+    proc.start()
+    try:
+        ok, other, wall = await asyncio.to_thread(_recv, parent, seconds + 60)
+    finally:
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+    return {
+        "tool": f"keep-alive asyncio loader, 1 process, {conns} connections",
+        "tokens": token is not None,
+        "requests_per_s": round(ok / wall, 1),
+        "non_2xx": other,
+    }
+
+
+def _recv(conn: Connection, timeout: float) -> Any:
+    if not conn.poll(timeout):
+        raise RuntimeError("the HTTP loader did not report")
+    return conn.recv()
+
+
+# ---------------------------------------------------------------------------------------
+# Profile: cProfile self time by stage, scaled to the real CPU of the profiled threads
+
+#: (stage, substrings of a code object's file name); first match wins.
+STAGES: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("bench harness", ("roompose/benchmarks/", "cProfile", "profile.py")),
+    ("decode", ("roompose/nav350/", "roompose/runtime/sensor.py", "roompose/runtime/ring.py")),
+    ("localize", ("roompose/core/",)),
+    ("IPC", ("roompose/runtime/workers.py", "multiprocessing/", "concurrent/futures/",
+             "pickle", "copyreg")),
+    ("message build", ("roompose/posemsg.py", "roompose/runtime/pipeline.py", "roompose/poses/")),
+    ("JSON", ("json/", "orjson")),
+    ("bus", ("roompose/runtime/bus.py",)),
+    ("store", ("roompose/store/", "sqlalchemy/", "aiosqlite/", "sqlite3/")),
+    ("metrics", ("prometheus_client/", "roompose/runtime/metrics.py")),
+    ("HTTP", ("fastapi/", "starlette/", "uvicorn/", "httptools/", "h11/", "pydantic",
+              "roompose/api/", "anyio/")),
+    ("event loop", ("asyncio/", "uvloop/", "selectors.py", "socket.py", "threading.py")),
+)
+#: Built-in functions (file ``~``) named like these are their own stage wherever called.
+BUILTIN_STAGES = (("pickle", "IPC"), ("_json", "JSON"), ("json", "JSON"),
+                  ("recv", "IPC"), ("send", "IPC"), ("poll", "event loop"),
+                  ("select", "event loop"), ("epoll", "event loop"))
+
+StatKey = tuple[str, int, str]
+
+
+def _stage_of_code(key: StatKey) -> str:
+    path = key[0].replace("\\", "/")
+    for stage, parts in STAGES:
+        if any(part in path for part in parts):
+            return stage
+    return "other"
+
+
+def _booked(stats: dict[StatKey, tuple[Any, ...]]) -> dict[str, float]:
+    """Self time per stage; a built-in's time goes to its caller's stage (numpy called by the
+    localizer is localizing) unless the built-in names its own stage (pickle, json)."""
+    out: dict[str, float] = {}
+    for key, (_cc, _nc, tt, _ct, callers) in stats.items():
+        if key[0] != "~":
+            st = _stage_of_code(key)
+            out[st] = out.get(st, 0.0) + tt
+            continue
+        named = next((st for word, st in BUILTIN_STAGES if word in key[2]), None)
+        if named is not None or not callers:
+            st = named or "other"
+            out[st] = out.get(st, 0.0) + tt
+            continue
+        for caller, cstats in callers.items():
+            st = _stage_of_code(caller) if caller[0] != "~" else "other"
+            out[st] = out.get(st, 0.0) + float(cstats[2])
+    return out
+
+
+def _thread_cpu_s(pid: int) -> tuple[float, float]:
+    """(main thread, all other threads) CPU seconds of ``pid``."""
+    main = other = 0.0
+    tck = os.sysconf("SC_CLK_TCK")
+    with contextlib.suppress(OSError):
+        for task in Path(f"/proc/{pid}/task").iterdir():
+            try:
+                f = (task / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            s = (int(f[11]) + int(f[12])) / tck
+            if int(task.name) == pid:
+                main += s
+            else:
+                other += s
+    return main, other
+
+
+class _Profiler:
+    """cProfile in this process's main thread and in each worker for one window."""
+
+    def __init__(self, pool: Any) -> None:
+        import cProfile
+
+        self.pool = pool
+        # Thread CPU time, not wall time: a thread blocked in a read costs nothing.
+        self.prof = cProfile.Profile(time.thread_time_ns, 1e-9)
+        self.me = os.getpid()
+        self.wpids = list(pool.pids())
+        self.cpu0 = {p: _thread_cpu_s(p) for p in [self.me, *self.wpids]}
+
+    @classmethod
+    async def start(cls, pool: Any) -> _Profiler:
+        from roompose.runtime.workers import w_profile_start
+
+        for i in range(pool.n):
+            await pool.call_worker(i, w_profile_start)
+        self = cls(pool)
+        self.prof.enable()
+        return self
+
+    async def stop(self) -> dict[str, Any]:
+        from roompose.runtime.workers import w_profile_stop
+
+        self.prof.disable()
+        worker_stats = [await self.pool.call_worker(i, w_profile_stop) for i in range(self.pool.n)]
+        cpu1 = {p: _thread_cpu_s(p) for p in [self.me, *self.wpids]}
+        d = {p: (cpu1[p][0] - self.cpu0[p][0], cpu1[p][1] - self.cpu0[p][1]) for p in cpu1}
+        self.prof.create_stats()
+        main = _booked(self.prof.stats)
+        workers: dict[str, float] = {}
+        for st in worker_stats:
+            for k, v in _booked(st).items():
+                workers[k] = workers.get(k, 0.0) + v
+        return {
+            "main_booked_s": main,
+            "workers_booked_s": workers,
+            "main_thread_cpu_s": d[self.me][0],
+            "main_other_threads_cpu_s": d[self.me][1],
+            "workers_cpu_s": sum(d[p][0] + d[p][1] for p in self.wpids),
+        }
+
+
+def _profile_table(raw: dict[str, Any], poses: int) -> dict[str, Any]:
+    """Per stage: µs of real CPU per pose, the booked self time scaled to the thread's CPU."""
+    n = max(poses, 1)
+    rows: list[dict[str, Any]] = []
+    for where, booked, cpu in (
+        ("service main thread", raw["main_booked_s"], raw["main_thread_cpu_s"]),
+        ("workers", raw["workers_booked_s"], raw["workers_cpu_s"]),
+    ):
+        total = sum(v for k, v in booked.items() if k != "bench harness") or 1.0
+        for stage, v in sorted(booked.items(), key=lambda kv: -kv[1]):
+            if stage == "bench harness":
+                continue
+            rows.append({"process": where, "stage": stage,
+                         "share": round(v / total, 3),
+                         "us_per_frame": round(1e6 * cpu * v / total / n, 1)})
+    rows.append({"process": "service other threads", "stage": "executor / decode threads",
+                 "share": 1.0,
+                 "us_per_frame": round(1e6 * raw["main_other_threads_cpu_s"] / n, 1)})
+    return {"rows": rows, "poses": poses,
+            "cpu_ms_per_frame": round(1e3 * (raw["main_thread_cpu_s"]
+                                              + raw["main_other_threads_cpu_s"]
+                                              + raw["workers_cpu_s"]) / n, 3)}
 
 
 # ---------------------------------------------------------------------------------------
 
 
-async def _main(quick: bool, soak_s: float) -> dict[str, Any]:
+async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
     if quick:
         # One short level with the HTTP load inside it: a smoke run of a few seconds.
         levels: list[int] = []
-        seconds, http_s, warmup, http_n = 2.0, 2.0, 1.5, 2
+        seconds, http_s, warmup, http_n, kid_n = 2.0, 2.0, 1.5, 2, 2
     else:
         levels = [int(x) for x in os.environ.get(
-            "ROOMPOSE_BENCH_LEVELS", "8,16,24,32").split(",") if x.strip()]
-        seconds, http_s, warmup, http_n = 30.0, 10.0, WARMUP_S, 16
+            "ROOMPOSE_BENCH_LEVELS", "32,64,128").split(",") if x.strip()]
+        seconds, http_s, warmup, http_n, kid_n = 20.0, 8.0, WARMUP_S, 64, 32
     longest = max(seconds + warmup + http_s, soak_s + warmup) + 5
-    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max([*levels, http_n]))
+    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S),
+                          n=max([*levels, http_n, kid_n]))
     port, first = await asyncio.to_thread(emu.start)
-    results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count()}
+    results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count(),
+                               "load_before": _loadavg()}
     try:
         with tempfile.TemporaryDirectory() as d:
             for n in levels:
                 results["levels"].append(
                     await _run_level(n, seconds, port, first, Path(d), warmup=warmup)
                 )
+            results["kidnapped"] = await _run_level(kid_n, seconds, port, first, Path(d),
+                                                    warmup=warmup, kidnapped=1)
             results["http"] = await _run_level(http_n, http_s, port, first, Path(d),
                                                http_seconds=http_s, warmup=warmup)
+            results["http_tokens"] = await _run_level(http_n, http_s, port, first, Path(d),
+                                                      http_seconds=http_s, warmup=warmup,
+                                                      tokens=True)
             if quick:
                 results["levels"].append(results["http"])
+            if profile:
+                results["profile"] = await _run_level(kid_n, seconds, port, first, Path(d),
+                                                      warmup=warmup, profile=True)
             if soak_s > 0:
                 results["soak"] = await _run_level(16, soak_s, port, first, Path(d),
                                                    sample_rss_every=30.0, warmup=warmup)
     finally:
         await asyncio.to_thread(emu.stop)
-    ok = [lv for lv in results["levels"] if lv["drops"] == 0 and lv["latency_ms_p50"] <= 5.0
-          and lv["latency_ms_p99"] <= 20.0]
+    ok = [lv for lv in results["levels"] if lv["drops"] == 0 and lv["late_drops"] == 0
+          and lv["latency_ms_p50"] <= 5.0 and lv["latency_ms_p99"] <= 20.0]
     results["max_sensors_meeting_target"] = max((lv["sensors"] for lv in ok), default=0)
+    results["load_after"] = _loadavg()
     return results
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """``quick``: 2 sensors for a few seconds (HTTP load included). Full: 8..32 sensors for 30 s each, the
-    HTTP load at 16 sensors; a 10-minute RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600."""
+def _loadavg() -> str:
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "unknown"
+
+
+def run(quick: bool = False, profile: bool = False) -> dict[str, Any]:
+    """``quick``: 2 sensors for a few seconds (HTTP load included). Full: 32, 64, 128 sensors
+    (``ROOMPOSE_BENCH_LEVELS``) for 20 s each, a kidnapped sensor among 32, the HTTP load at 64
+    sensors with and without tokens; ``profile`` adds a profiled 32-sensor level; a 10-minute
+    RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600."""
     soak = float(os.environ.get("ROOMPOSE_BENCH_SOAK_S", "0") or 0)
     runner_kw: dict[str, Any] = {}
     try:
@@ -317,16 +559,20 @@ def run(quick: bool = False) -> dict[str, Any]:
     except ImportError:
         pass
     with asyncio.Runner(**runner_kw) as r:
-        return r.run(_main(quick, soak))
+        return r.run(_main(quick, soak, profile))
 
 
 def table(result: dict[str, Any]) -> str:
-    rows = ["sensors  frames/s (expected)  drops  p50 ms  p99 ms  max ms  CPU %  RSS MB"]
+    rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
+            f"({result.get('cpus')} CPUs, shared with whatever else runs)",
+            "sensors  frames/s (expected)  drops  late  p50 ms  p99 ms  max ms  CPU %  "
+            "CPU ms/frame  RSS MB"]
     for lv in result.get("levels", []):
         rows.append(
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
-            f"{lv['drops']:>5}  {lv['latency_ms_p50']:>6}  {lv['latency_ms_p99']:>6}  "
-            f"{lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  {lv['rss_mb']:>6}"
+            f"{lv['drops']:>5}  {lv.get('late_drops', 0):>4}  {lv['latency_ms_p50']:>6}  "
+            f"{lv['latency_ms_p99']:>6}  {lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  "
+            f"{lv.get('cpu_ms_per_frame', '-'):>12}  {lv['rss_mb']:>6}"
         )
     if result.get("quick"):
         # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.
@@ -335,13 +581,32 @@ def table(result: dict[str, Any]) -> str:
     else:
         rows.append(f"max sensors with p50<=5 ms, p99<=20 ms, no drops: "
                     f"{result.get('max_sensors_meeting_target')}")
-    h = result.get("http", {})
-    if h.get("http"):
-        hh = h["http"]
-        rows.append(f"GET /api/v1/poses with {h['sensors']} sensors streaming: "
-                    f"{hh.get('requests_per_s')} req/s ({hh.get('tool')}, p50 {hh.get('p50')}, "
-                    f"non-2xx {hh.get('non_2xx', 0)}); pipeline p99 {h['latency_ms_p99']} ms, "
-                    f"drops {h['drops']}")
+    k = result.get("kidnapped")
+    if k:
+        base = next((lv for lv in result.get("levels", []) if lv["sensors"] == k["sensors"]), None)
+        rows.append(
+            f"kidnapped: 1 of {k['sensors']} sensors in the wrong room (compute p50 "
+            f"{k.get('kidnapped_compute_ms_p50')} ms): the others' p99 "
+            f"{k.get('others_latency_ms_p99')} ms"
+            + (f" vs {base['latency_ms_p99']} ms without it" if base else "")
+            + f"; drops {k['drops']}, late {k.get('late_drops', 0)}"
+        )
+    for key in ("http", "http_tokens"):
+        h = result.get(key, {})
+        if h.get("http"):
+            hh = h["http"]
+            rows.append(f"GET /api/v1/poses with {h['sensors']} sensors streaming, tokens "
+                        f"{'on' if hh.get('tokens') else 'off'}: {hh.get('requests_per_s')} "
+                        f"req/s ({hh.get('tool')}, non-2xx {hh.get('non_2xx', 0)}); pipeline "
+                        f"p99 {h['latency_ms_p99']} ms, drops {h['drops']}")
+    prof = (result.get("profile") or {}).get("profile")
+    if prof:
+        rows.append(f"profile, {result['profile']['sensors']} sensors ({prof['poses']} poses, {prof['cpu_ms_per_frame']} ms "
+                    "CPU per frame while profiled):")
+        rows.append("  process                 stage               share   µs/frame")
+        for r in prof["rows"]:
+            rows.append(f"  {r['process']:<22}  {r['stage']:<18}  {r['share']:>5.3f}  "
+                        f"{r['us_per_frame']:>8}")
     s = result.get("soak")
     if s and s.get("rss_samples"):
         rss = [r for _t, r in s["rss_samples"]]

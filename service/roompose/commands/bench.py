@@ -38,6 +38,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--quick", action="store_true", help="small sizes, for a smoke run")
     p.add_argument(
+        "--profile",
+        action="store_true",
+        help="service area: add a 32-sensor level with a per-stage CPU profile of the service "
+        "and its workers",
+    )
+    p.add_argument(
         "--output-dir", default="bench/results", help="where the JSON results go (default bench/results)"
     )
 
@@ -69,7 +75,10 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         try:
             mod = importlib.import_module(f"roompose.benchmarks.{area}")
-            result = mod.run(quick=bool(args.quick))
+            kw: dict[str, Any] = {"quick": bool(args.quick)}
+            if getattr(args, "profile", False) and area == "service":
+                kw["profile"] = True
+            result = mod.run(**kw)
         except Exception as exc:  # a broken area must not hide the others' figures
             failures += 1
             print(f"{area}: FAILED: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)

@@ -144,6 +144,29 @@ def w_ping() -> int:
     return os.getpid()
 
 
+_PROFILER: list[Any] = []
+
+
+def w_profile_start() -> None:
+    """Benchmark helper: cProfile this worker's thread until :func:`w_profile_stop`."""
+    import cProfile
+
+    prof = cProfile.Profile(time.thread_time_ns, 1e-9)  # CPU, not wall: waiting is free
+    _PROFILER[:] = [prof]
+    prof.enable()
+
+
+def w_profile_stop() -> dict[Any, Any]:
+    """The pstats table since :func:`w_profile_start` ({(file, line, name): (cc, nc, tt, ct,
+    callers)}), plain values so it pickles."""
+    if not _PROFILER:
+        return {}
+    prof = _PROFILER.pop()
+    prof.disable()
+    prof.create_stats()
+    return dict(prof.stats)
+
+
 def w_load_room(
     sensor: str,
     checksum: str,

@@ -44,8 +44,8 @@ async def test_stopped_worker_is_replaced_and_its_sensor_resumes(tmp_path) -> No
                            timeout=60)
             victim = pool.worker_of("fl-a")
             assert pool.worker_of("fl-b") != victim, "the sensors should sit on two workers"
-            ex = pool._execs[victim]
-            pid = next(iter(ex._processes))
+            pid = pool.pid_of(victim)
+            assert pid is not None
             before = svc.pipelines["fl-a"].counters.localized
             t0 = time.monotonic()
             os.kill(pid, signal.SIGSTOP)

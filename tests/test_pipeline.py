@@ -1,5 +1,6 @@
-"""The runtime pipeline without sockets: ring buffer, pinned worker processes, ordering, drops,
-worker crash recovery and shutdown. (Sockets are covered end to end in test_service_e2e.)"""
+"""The runtime pipeline without sensor sockets: ring buffer, pinned worker processes, ordering,
+drops, late frames, the search lane, worker crash recovery and shutdown. (Sensor sockets are
+covered end to end in test_service_e2e.)"""
 
 from __future__ import annotations
 
@@ -7,14 +8,18 @@ import asyncio
 import os
 import signal
 import time
+from dataclasses import replace
 
+import numpy as np
 import pytest
 from tests.helpers.service import wait_for
 
+from roompose.runtime import workers as W
 from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
-from roompose.runtime.pipeline import ActiveRoom, Frame, SensorPipeline
+from roompose.runtime.pipeline import ActiveRoom, SensorPipeline
 from roompose.runtime.ring import Ring, RingClosed
+from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
 from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
@@ -47,17 +52,26 @@ def test_scan_packing_roundtrip() -> None:
     assert len(back.reflectors) == len(f.scan.reflectors)
 
 
-def _frames(n: int, seed: int) -> list[Frame]:
+def _frames(n: int, seed: int) -> list[ReceivedFrame]:
     room = builtin_room("paper")
     sim = simulate_frames(room, DriveTrajectory.through_room(room, speed=0.5, seed=seed), n, seed=seed)
-    return [Frame(s.scan, time.time(), time.monotonic()) for s in sim]
+    return [ReceivedFrame(s.scan, time.time(), time.monotonic()) for s in sim]
 
 
-def _pipeline(sid: str, pool: WorkerPool, bus: PoseBus, ring: int = 64) -> SensorPipeline:
+def _fresh(frames: list[ReceivedFrame]) -> list[ReceivedFrame]:
+    """The same scans as if received now (a test's frames must not be past their deadline)."""
+    return [ReceivedFrame(f.scan, time.time(), time.monotonic()) for f in frames]
+
+
+def _pipeline(
+    sid: str, pool: WorkerPool, bus: PoseBus, ring: int = 64, **opts: float
+) -> SensorPipeline:
     return SensorPipeline(
         SensorSettings(id=sid, host="127.0.0.1"),
         pool=pool, bus=bus, metrics=Metrics(),
-        opts=PipelineSettings(ring_size=ring), source_factory=None,
+        # Frames queued behind a sensor's earlier frames in a slow test run must not be late.
+        opts=PipelineSettings(ring_size=ring, **{"frame_deadline_s": 60.0, **opts}),
+        source_factory=None,
     )
 
 
@@ -66,7 +80,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
     room = ActiveRoom("paper", 1, canonical_checksum(doc), doc)
     pool = WorkerPool(2)
     pids = await pool.start()
-    assert len(set(pids)) == 2 and os.getpid() not in pids
+    assert len(set(pids)) == 3 and os.getpid() not in pids  # two tracking workers, one lane
     bus = PoseBus()
     pipes = [_pipeline(f"s{i}", pool, bus) for i in range(4)]
     # Four sensors spread over two workers, two each, each pinned for good.
@@ -77,6 +91,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
     sub = bus.subscribe()
     try:
         frames = {p.id: _frames(12, seed=i) for i, p in enumerate(pipes)}
+        frames = {k: _fresh(v) for k, v in frames.items()}
         for k in range(12):
             for p in pipes:
                 p.on_frame(frames[p.id][k])
@@ -91,7 +106,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
         # A burst into a small ring: the oldest are dropped and counted, the newest localized.
         small = _pipeline("burst", pool, bus, ring=2)
         await small.set_room(room)
-        burst = _frames(10, seed=7)
+        burst = _fresh(_frames(10, seed=7))
         for f in burst:
             small.on_frame(f)
         t = asyncio.create_task(small.process_forever())
@@ -105,12 +120,12 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
         victim = pool.pin("s0")
         before = set(pool.pids())
         os.kill(pids[victim], signal.SIGKILL)
-        more = _frames(20, seed=11)
+        more = _fresh(_frames(20, seed=11))
         for f in more[:3]:
             pipes[0].on_frame(f)
         await wait_for(lambda: pool.restarts == 1, timeout=30)
         for f in more[3:]:
-            pipes[0].on_frame(f)
+            pipes[0].on_frame(_fresh([f])[0])
             await asyncio.sleep(0.02)
         await wait_for(lambda: pipes[0].counters.localized > 12, timeout=60)
         assert set(pool.pids()) != before
@@ -125,3 +140,103 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
     for pid in procs:
         with pytest.raises(ProcessLookupError):
             os.kill(pid, 0)
+
+
+async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
+    doc = builtin_doc("paper")
+    room = ActiveRoom("paper", 1, canonical_checksum(doc), doc)
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    p = _pipeline("late", pool, PoseBus(), frame_deadline_s=0.25)
+    try:
+        await p.set_room(room)
+        f0, f1 = _frames(2, seed=3)
+        # Received a second ago: past the 0.25 s deadline before its turn comes.
+        p.on_frame(ReceivedFrame(f0.scan, time.time() - 1.0, time.monotonic() - 1.0))
+        p.on_frame(ReceivedFrame(f1.scan, time.time(), time.monotonic()))
+        task = asyncio.create_task(p.process_forever())
+        await wait_for(lambda: p.counters.localized == 1, timeout=30)
+        task.cancel()
+        assert p.counters.late == 1 and p.status()["late"] == 1
+        assert [m["sensor_ts_ms"] for m in p.history_messages()] == [f1.scan.stamp_ms]
+        assert 'roompose_frames_late_total{sensor="late"} 1.0' in p.metrics.render().decode()
+    finally:
+        await pool.close()
+
+
+async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
+    """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
+    search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
+    pinned with it is ever queued behind one of its searches; a tracking sensor moved to the
+    lane and back keeps its track (its state travels)."""
+    paper = builtin_doc("paper")
+    pool = WorkerPool(1)
+    await pool.start()
+    assert pool.lane == 1
+    bus = PoseBus()
+    kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
+    assert pool.pin("kid") == pool.pin("good") == 0
+    # Which worker runs each frame, and whether a search of "kid" was in flight there.
+    calls: list[tuple[str, int, bool]] = []
+    in_flight: dict[int, int] = {0: 0, 1: 0}
+    real = pool.call_worker
+
+    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
+        if not isinstance(req, W.Localize):
+            return await real(i, req, timeout=timeout)
+        calls.append((req.sensor, i, in_flight[i] > 0))
+        in_flight[i] += req.sensor == "kid"
+        try:
+            return await real(i, req, timeout=timeout)
+        finally:
+            in_flight[i] -= req.sensor == "kid"
+
+    pool.call_worker = spy  # type: ignore[method-assign]
+    tasks = []
+    try:
+        await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        await good.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        gf = _frames(10, seed=5)
+        first = gf[0]
+        await good.set_initial_pose(*_truth(first))
+        tasks = [asyncio.create_task(p.process_forever()) for p in (kid, good)]
+        rng = np.random.default_rng(9)
+        kf = [ReceivedFrame(replace(f.scan, ranges=rng.uniform(0.5, 12.0, f.scan.n)), 0.0, 0.0)
+              for f in _frames(6, seed=9)]
+        kid.on_frame(_fresh(kf[:1])[0])
+        await wait_for(lambda: kid.counters.localized == 1, timeout=60)
+        for a, b in zip(_fresh(kf[1:]), _fresh(gf[:5]), strict=True):
+            kid.on_frame(a)
+            good.on_frame(b)
+            await asyncio.sleep(0.01)
+        await wait_for(lambda: kid.counters.localized == 6 and good.counters.localized == 5,
+                       timeout=60)
+        assert kid.latest is not None and kid.latest["status"] != "tracking"
+        assert pool.searching("kid") and not pool.searching("good")
+        kid_workers = [i for s, i, _ in calls if s == "kid"]
+        assert kid_workers[0] == 0 and set(kid_workers[1:]) == {1}, kid_workers
+        good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
+        assert good_calls == [(0, False)] * 5, good_calls
+        assert good.latest is not None and good.latest["status"] == "tracking"
+
+        # The state travels: to the lane and back, and the next frame is still tracked.
+        assert await pool.move_lane("good", True, paper) and pool.worker_of("good") == 1
+        assert await pool.move_lane("good", False, paper) and pool.worker_of("good") == 0
+        good._generation = pool.generation[0]
+        good.on_frame(_fresh(gf[5:6])[0])
+        await wait_for(lambda: good.counters.localized == 6, timeout=60)
+        assert good.latest is not None and good.latest["status"] == "tracking"
+        assert pool.moves >= 3
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await pool.close()
+
+
+def _truth(f: ReceivedFrame) -> tuple[float, float, float]:
+    room = builtin_room("paper")
+    sim = simulate_frames(room, DriveTrajectory.through_room(room, speed=0.5, seed=5), 1, seed=5)
+    t = sim[0].truth_start
+    assert sim[0].scan.stamp_ms == f.scan.stamp_ms
+    return (t.x, t.y, t.theta)

@@ -79,3 +79,11 @@ class MapActionError(RoomposeError):
     def __init__(self, error_type: str, message: str) -> None:
         super().__init__(message)
         self.error_type = error_type
+
+
+class WorkerError(RoomposeError):
+    """A localizer worker could not do what it was asked (the reason names the exception)."""
+
+
+class WorkerGone(WorkerError):
+    """The worker process died or missed its deadline; its sensors must reload their rooms."""

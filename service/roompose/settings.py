@@ -152,6 +152,20 @@ class PipelineSettings(_Strict):
         description="A worker call (one frame) that takes longer means the worker is hung: it "
         "is killed and replaced and its sensors move to the other workers.",
     )
+    frame_deadline_s: float = Field(
+        default=0.25,
+        gt=0,
+        le=60,
+        description="A frame that has waited this long for its turn is dropped and counted "
+        "(`late` in `GET /sensors/{id}`, `roompose_frames_late_total`), not localized: its "
+        "pose would be older than two scan periods.",
+    )
+    search_lane: bool = Field(
+        default=True,
+        description="One more worker process for sensors without a track (global searches: "
+        "kidnapped, lost, wrong room), so their slow frames do not delay the tracking frames "
+        "of the sensors pinned with them.",
+    )
     builder_deadline_s: float = Field(
         default=600.0,
         gt=0,

@@ -263,7 +263,7 @@ async def _run_level(
             cpu_percent=round(100.0 * cpu / wall, 1),
             cpu_ms_per_frame=round(1000.0 * cpu / max(len(lat), 1), 3),
             rss_mb=round(sum(_proc_rss_mb(p) for p in [me, *svc.pool.pids()]), 1),
-            workers=svc.pool.n,
+            workers=_n_workers(svc.pool),
             late_drops=sum(_late(p) for p in svc.pipelines.values()),
         )
         if prof is not None and "profile" in out:
@@ -421,6 +421,10 @@ def _thread_cpu_s(pid: int) -> tuple[float, float]:
     return main, other
 
 
+def _n_workers(pool: Any) -> int:
+    return int(getattr(pool, "total", pool.n))  # tracking workers plus the search lane
+
+
 class _Profiler:
     """cProfile in this process's main thread and in each worker for one window."""
 
@@ -436,19 +440,20 @@ class _Profiler:
 
     @classmethod
     async def start(cls, pool: Any) -> _Profiler:
-        from roompose.runtime.workers import w_profile_start
+        from roompose.runtime.workers import ProfileStart
 
-        for i in range(pool.n):
-            await pool.call_worker(i, w_profile_start)
+        for i in range(_n_workers(pool)):
+            await pool.call_worker(i, ProfileStart())
         self = cls(pool)
         self.prof.enable()
         return self
 
     async def stop(self) -> dict[str, Any]:
-        from roompose.runtime.workers import w_profile_stop
+        from roompose.runtime.workers import ProfileStop
 
         self.prof.disable()
-        worker_stats = [await self.pool.call_worker(i, w_profile_stop) for i in range(self.pool.n)]
+        worker_stats = [await self.pool.call_worker(i, ProfileStop())
+                        for i in range(_n_workers(self.pool))]
         cpu1 = {p: _thread_cpu_s(p) for p in [self.me, *self.wpids]}
         d = {p: (cpu1[p][0] - self.cpu0[p][0], cpu1[p][1] - self.cpu0[p][1]) for p in cpu1}
         self.prof.create_stats()

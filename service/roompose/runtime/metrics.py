@@ -92,6 +92,12 @@ class Metrics:
             buckets=LATENCY_BUCKETS,
             registry=self.registry,
         )
+        self.late = Counter(
+            "roompose_frames_late",
+            "Frames dropped because they waited past pipeline.frame_deadline_s",
+            ["sensor"],
+            registry=self.registry,
+        )
         self.poses = Counter(
             "roompose_poses", "Poses produced, by status", ["sensor", "status"], registry=self.registry
         )

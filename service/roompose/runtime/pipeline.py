@@ -4,6 +4,12 @@ The sensor callback only pushes into the ring (never waits). The processing task
 frame at a time, so frames of a sensor are localized in order; a room switch or an initial
 pose takes the same lock, so it lands *between* two frames.
 
+A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
+dropped and counted (``late``), not localized: its pose would be older than anyone wants. A
+frame that follows a pose-less estimate (the next frame is a global search) goes to the
+worker pool's search lane, with the sensor's localizer state; two tracked frames in a row
+bring it back to its tracking worker.
+
 Odometry (REST / MQTT through ``Service.feed_odometry``) goes into the sensor's
 :class:`~roompose.core.odometry.OdometryBuffer` here, on the event loop, and each frame ships
 only the interpolated pose at its stamp to the worker (three floats): the buffer stays
@@ -25,7 +31,7 @@ from datetime import UTC, datetime
 from typing import Any, Protocol, runtime_checkable
 
 from roompose.core.odometry import OdometryBuffer, OdometrySample
-from roompose.core.types import Pose2D, PoseEstimate, Scan
+from roompose.core.types import Pose2D, PoseEstimate
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
@@ -34,6 +40,7 @@ from roompose.runtime import workers as W
 from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.ring import Ring, RingClosed
+from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.speedfeed import SpeedFeed
 from roompose.settings import PipelineSettings, SensorSettings
 
@@ -87,16 +94,6 @@ class OdometryCounters:
 
 
 @dataclass(slots=True)
-class Frame:
-    """A received frame as the pipeline sees it (mirrors ``ReceivedFrame``)."""
-
-    scan: Scan
-    received_at: float
-    received_mono: float
-    nbytes: int = 0
-
-
-@dataclass(slots=True)
 class ActiveRoom:
     room_id: str
     version: int
@@ -114,6 +111,8 @@ class PipelineCounters:
     localized: int = 0
     no_room: int = 0
     errors: int = 0
+    #: frames dropped because they waited past ``frame_deadline_s``
+    late: int = 0
     by_status: dict[str, int] = field(default_factory=dict)
 
 
@@ -156,7 +155,7 @@ class SensorPipeline:
         self.bus = bus
         self.metrics = metrics
         self.opts = opts
-        self.ring: Ring[Frame] = Ring(opts.ring_size)
+        self.ring: Ring[ReceivedFrame] = Ring(opts.ring_size)
         #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
         #: dict, so a full history costs little memory and is served without re-encoding.
         self.history: deque[tuple[int, str, bytes]] = deque(maxlen=opts.history)
@@ -167,41 +166,44 @@ class SensorPipeline:
         #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
         self.latest: dict[str, Any] | None = None
+        #: ``latest`` as JSON, encoded once per pose (the same bytes go into the history).
+        self.latest_json: bytes | None = None
         self.latest_mono = 0.0
         self.last_good: dict[str, Any] | None = None
         self.room: ActiveRoom | None = None
         self.counters = PipelineCounters()
         self.seq = 0
         self.resumed_from: tuple[float, float, float] | None = None
-        self.frame_taps: list[Callable[[str, Frame], None]] = []
+        self.frame_taps: list[Callable[[str, ReceivedFrame], None]] = []
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
         self.odometry = OdometryBuffer()
         self.odom_counters = OdometryCounters()
         self._speed_feed = SpeedFeed()
         self._generation = -1
+        #: tracked frames in a row (a sensor in the search lane goes back after two)
+        self._tracked_run = 0
+        #: the last estimate had no pose: the next frame is a global search
+        self._needs_search = False
         self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
         self._compute_obs = metrics.compute.labels(cfg.id)
+        self._status_obs: dict[str, Any] = {}
         self.source: FrameSource | None = (
             source_factory(cfg, self.on_frame) if source_factory is not None else None
         )
 
     # --- input ------------------------------------------------------------------------
 
-    def on_frame(self, frame: Any) -> None:
+    def on_frame(self, frame: ReceivedFrame) -> None:
         """Sensor callback (event-loop thread). Never blocks."""
-        f = frame if isinstance(frame, Frame) else Frame(
-            frame.scan, float(frame.received_at), float(frame.received_mono),
-            int(getattr(frame, "nbytes", 0)),
-        )
         self.counters.frames += 1
         for tap in self.frame_taps:
             try:
-                tap(self.id, f)
+                tap(self.id, frame)
             except Exception:  # a broken tap (survey recorder) must not stop tracking
                 log.exception("frame tap failed for %s", self.id)
-        self.ring.put(f)
+        self.ring.put(frame)
 
     def feed_odometry(self, samples: list[OdometryInput]) -> OdometryFeedResult:
         """Odometry samples into the buffer (event-loop thread, never blocks); counted."""
@@ -253,20 +255,26 @@ class SensorPipeline:
         room = self.room
         if room is None:
             return False
-        gen = self.pool.generation[self.pool.pin(self.id)]
+        gen = self.pool.generation[self.pool.worker_of(self.id)]
         if gen != self._generation:
-            await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc, self.mount)
-            self._generation = gen
+            await self._load(room)
         return True
+
+    async def _load(self, room: ActiveRoom) -> None:
+        """A fresh localizer on the sensor's tracking worker (it leaves the search lane)."""
+        self.pool.forget(self.id)
+        self._needs_search = False
+        await self.pool.call(self.id, W.LoadRoom(self.id, room.checksum, room.doc, self.mount))
+        self._generation = self.pool.generation[self.pool.worker_of(self.id)]
 
     async def set_room(self, room: ActiveRoom | None, *, initial: tuple[float, ...] | None = None) -> None:
         """Switch room between two frames; the track restarts (or from ``initial``)."""
         async with self._lock:
             if room is None:
-                await self.pool.call(self.id, W.w_unload)
+                await self.pool.call(self.id, W.Unload(self.id))
+                self.pool.forget(self.id)
             else:
-                await self.pool.call(self.id, W.w_load_room, room.checksum, room.doc, self.mount)
-                self._generation = self.pool.generation[self.pool.pin(self.id)]
+                await self._load(room)
             self.room = room
             self.last_good = None
             if room is not None and initial is not None:
@@ -285,8 +293,11 @@ class SensorPipeline:
     ) -> bool:
         await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
+        self._needs_search = False
         return bool(
-            await self.pool.call(self.id, W.w_initial_pose, x, y, theta, sigma_xy, sigma_theta)
+            await self.pool.call(
+                self.id, W.InitialPose(self.id, x, y, theta, sigma_xy, sigma_theta)
+            )
         )
 
     # --- processing ----------------------------------------------------------------------
@@ -297,6 +308,10 @@ class SensorPipeline:
                 frame = await self.ring.get()
             except RingClosed:
                 return
+            if time.monotonic() - frame.received_mono > self.opts.frame_deadline_s:
+                self.counters.late += 1
+                self.metrics.late.labels(self.id).inc()
+                continue
             try:
                 async with self._lock:
                     await self._process(frame)
@@ -308,9 +323,27 @@ class SensorPipeline:
                 self.counters.errors += 1
                 log.exception("sensor %s: frame failed", self.id)
 
-    async def _process(self, frame: Frame) -> None:
+    async def _route(self) -> None:
+        """The search lane for a frame that will search, the tracking worker otherwise."""
+        pool = self.pool
+        if pool.lane is None or self.room is None:
+            return
+        there = pool.searching(self.id)
+        go = self._needs_search if not there else self._tracked_run < 2
+        if go == there:
+            return
+        gen_ok = self._generation == pool.generation[pool.worker_of(self.id)]
+        if not gen_ok or not await pool.move_lane(self.id, go, self.room.doc):
+            self._generation = -1  # the state did not follow: reload where it is now
+            return
+        self._generation = pool.generation[pool.worker_of(self.id)]
+
+    async def _process(self, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
+            return
+        await self._route()
+        if not await self._ensure_loaded():
             return
         odom = self.odometry.pose_at(frame.scan.stamp_ms)
         if odom is not None:
@@ -319,16 +352,21 @@ class SensorPipeline:
             self.odom_counters.frames_without_odometry += 1
         packed_odom = None if odom is None else (odom.x, odom.y, odom.theta)
         t0 = time.monotonic()
-        res = await self.pool.call(self.id, W.w_localize, W.pack_scan(frame.scan), packed_odom)
+        res = await self.pool.call(
+            self.id, W.Localize(self.id, W.ScanWire.of(frame.scan), packed_odom)
+        )
         t1 = time.monotonic()
-        if res is None:  # the worker lost the room (restart); reload on the next frame
+        if not isinstance(res, W.LocalizeReply):
+            # the worker lost the room (restart); reload on the next frame
             self._generation = -1
             return
-        est, compute_s = W.unpack_estimate(res)
+        est, compute_s = res.estimate, res.compute_s
+        self._needs_search = est.pose is None
+        self._tracked_run = self._tracked_run + 1 if est.status == "tracking" else 0
         latency_s = self._publish(frame, est, compute_s)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, compute_s, latency_s))
 
-    def _publish(self, frame: Frame, est: PoseEstimate, compute_s: float) -> float:
+    def _publish(self, frame: ReceivedFrame, est: PoseEstimate, compute_s: float) -> float:
         self.seq += 1
         stamp = self._clock.wall(frame.scan.stamp_ms, frame.received_at, frame.scan.duration())
         latency_s = time.monotonic() - frame.received_mono
@@ -344,16 +382,18 @@ class SensorPipeline:
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
-        self.history.append(
-            (self.seq, msg["stamp"], json.dumps(msg, separators=(",", ":")).encode())
-        )
+        self.latest_json = json.dumps(msg, separators=(",", ":")).encode()
+        self.history.append((self.seq, msg["stamp"], self.latest_json))
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
         self.counters.localized += 1
         self.counters.by_status[est.status] = self.counters.by_status.get(est.status, 0) + 1
         self._lat_obs.observe(latency_s)
         self._compute_obs.observe(compute_s)
-        self.metrics.poses.labels(self.id, est.status).inc()
+        obs = self._status_obs.get(est.status)
+        if obs is None:
+            obs = self._status_obs[est.status] = self.metrics.poses.labels(self.id, est.status)
+        obs.inc()
         self.bus.publish(msg)
         return latency_s
 
@@ -447,6 +487,7 @@ class SensorPipeline:
             "frames": self.counters.frames,
             "localized": self.counters.localized,
             "drops": self.ring.dropped,
+            "late": self.counters.late,
             "errors": self.counters.errors,
             "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
             "active_room": self.room.ref if self.room else None,

@@ -119,7 +119,7 @@ class ReceivedFrame:
     scan: Scan
     received_at: float
     received_mono: float
-    nbytes: int
+    nbytes: int = 0
     error_code: int = 0
 
 

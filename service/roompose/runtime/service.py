@@ -66,7 +66,9 @@ class Service:
         self.bus = PoseBus()
         self.metrics = Metrics()
         self.pool = WorkerPool(
-            settings.effective_workers(), call_deadline_s=settings.pipeline.worker_deadline_s
+            settings.effective_workers(),
+            call_deadline_s=settings.pipeline.worker_deadline_s,
+            search_lane=settings.pipeline.search_lane,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None

@@ -22,7 +22,8 @@ from typing import Any
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.runtime import workers as W
 from roompose.runtime.orphan import die_with_parent
-from roompose.runtime.pipeline import Frame, SensorPipeline
+from roompose.runtime.pipeline import SensorPipeline
+from roompose.runtime.sensor import ReceivedFrame
 from roompose.store import RoomStore
 
 log = logging.getLogger("roompose.surveys")
@@ -33,7 +34,7 @@ RECOMMENDED_FRAMES = 640
 MIN_FRAMES = 8
 
 
-def _build_main(conn: Connection, packed: list[tuple[Any, ...]], name: str) -> None:
+def _build_main(conn: Connection, packed: list[W.ScanWire], name: str) -> None:
     """Survey-builder process: scans in, progress messages and a room document out."""
     die_with_parent()
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent stops (kills) the builder
@@ -69,7 +70,7 @@ class _Survey:
     name: str
     state: str = "recording"
     #: Recorded scans, packed (float32 ranges) as they arrive: half the memory of Scans.
-    frames: list[tuple[Any, ...]] = field(default_factory=list)
+    frames: list[W.ScanWire] = field(default_factory=list)
     n_frames: int = 0  # recorded; kept when the scans are released
     progress: float = 0.0
     room_id: str | None = None
@@ -108,7 +109,7 @@ class SurveyManager:
 
     # --- recording ------------------------------------------------------------------------
 
-    def _tap(self, sensor: str, frame: Frame) -> None:
+    def _tap(self, sensor: str, frame: ReceivedFrame) -> None:
         sid = self._by_sensor.get(sensor)
         if sid is None:
             return

@@ -1,8 +1,15 @@
-"""The localizer worker pool: one single-process executor per core, sensors pinned to one.
+"""The localizer worker pool: one process per core, sensors pinned to one, plus a search lane.
 
 Pinning keeps a sensor's localizer state (its track) inside one process and its frames in
-order; the event loop only ships compact arrays (float32 ranges, a few scalars) across the
-boundary and gets a compact tuple back. The functions prefixed ``w_`` run in the workers.
+order. A sensor that has no track (its next frame is a global search: kidnapped, lost, in the
+wrong room) moves to the extra *search lane* process with its state, and back once it tracks
+again, so its 15-50 ms searches never queue in front of the tracking frames of the sensors
+pinned with it; the OS time-slices the search lane against the tracking workers.
+
+Transport: one socket pair per worker, driven by the event loop (no executor threads). Every
+message is a frozen dataclass in an :class:`Envelope`, packed and unpacked by :func:`pack` /
+:func:`unpack` only; the framing is :class:`multiprocessing.connection.Connection`'s (4-byte
+big-endian length), which the worker side uses directly. Scans travel as float32 ranges.
 """
 
 from __future__ import annotations
@@ -10,22 +17,28 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import copy
+import itertools
 import logging
 import multiprocessing as mp
 import os
+import pickle
 import signal
+import socket
+import struct
 import time
 from collections import OrderedDict
-from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
+from multiprocessing.connection import Connection
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation, Scan
+from roompose.errors import WorkerError, WorkerGone
 from roompose.runtime.orphan import die_with_parent
+
+__all__ = ["WorkerError", "WorkerGone", "WorkerPool"]
 
 log = logging.getLogger("roompose.workers")
 
@@ -33,101 +46,207 @@ log = logging.getLogger("roompose.workers")
 # Wire format between the event loop and the workers
 
 
-def pack_scan(scan: Scan) -> tuple[Any, ...]:
-    """A Scan as plain values; ranges as float32 (sub-0.1 mm at 250 m), half the bytes."""
-    rssi = None if scan.rssi is None else np.asarray(scan.rssi, dtype=np.float32)
-    dev = None
-    if scan.device_pose is not None:
-        d = scan.device_pose
-        dev = (d.x, d.y, d.theta, d.reflectors_used, d.mean_deviation, d.nav_mode, d.timestamp_ms)
-    refl = tuple(
-        (r.x, r.y, r.distance, r.bearing, r.global_id, r.local_id, r.quality, r.size)
-        for r in scan.reflectors
-    )
-    return (
-        np.asarray(scan.ranges, dtype=np.float32),
-        scan.angle_start,
-        scan.angle_step,
-        scan.stamp_ms,
-        scan.time_increment,
-        scan.range_min,
-        scan.range_max,
-        rssi,
-        dev,
-        refl,
-    )
+@dataclass(frozen=True, slots=True)
+class ScanWire:
+    """A :class:`Scan` on the wire: ranges and RSSI as float32 (sub-0.1 mm at 250 m), half
+    the bytes of float64."""
+
+    ranges_m: NDArray[np.float32]
+    angle_start: float
+    angle_step: float
+    stamp_ms: int
+    time_increment: float
+    range_min: float
+    range_max: float
+    rssi: NDArray[np.float32] | None
+    device_pose: DevicePose | None
+    reflectors: tuple[ReflectorObservation, ...]
+
+    @classmethod
+    def of(cls, scan: Scan) -> ScanWire:
+        return cls(
+            np.asarray(scan.ranges, dtype=np.float32),
+            scan.angle_start,
+            scan.angle_step,
+            scan.stamp_ms,
+            scan.time_increment,
+            scan.range_min,
+            scan.range_max,
+            None if scan.rssi is None else np.asarray(scan.rssi, dtype=np.float32),
+            scan.device_pose,
+            tuple(scan.reflectors),
+        )
+
+    def to_scan(self) -> Scan:
+        return Scan(
+            ranges=np.asarray(self.ranges_m, dtype=np.float64),
+            angle_start=float(self.angle_start),
+            angle_step=float(self.angle_step),
+            stamp_ms=int(self.stamp_ms),
+            time_increment=float(self.time_increment),
+            range_min=float(self.range_min),
+            range_max=float(self.range_max),
+            rssi=None if self.rssi is None else np.asarray(self.rssi, dtype=np.float64),
+            device_pose=self.device_pose,
+            reflectors=self.reflectors,
+        )
 
 
-def unpack_scan(p: tuple[Any, ...]) -> Scan:
-    ranges, a0, da, stamp, dt, rmin, rmax, rssi, dev, refl = p
-    return Scan(
-        ranges=np.asarray(ranges, dtype=np.float64),
-        angle_start=float(a0),
-        angle_step=float(da),
-        stamp_ms=int(stamp),
-        time_increment=float(dt),
-        range_min=float(rmin),
-        range_max=float(rmax),
-        rssi=None if rssi is None else np.asarray(rssi, dtype=np.float64),
-        device_pose=None if dev is None else DevicePose(*dev),
-        reflectors=tuple(ReflectorObservation(*r) for r in refl),
-    )
+def pack_scan(scan: Scan) -> ScanWire:
+    """The compact form a survey keeps and a worker receives."""
+    return ScanWire.of(scan)
 
 
-def pack_estimate(est: PoseEstimate, compute_s: float) -> tuple[Any, ...]:
-    pose = None if est.pose is None else (est.pose.x, est.pose.y, est.pose.theta)
-    cov = None if est.covariance is None else np.asarray(est.covariance, dtype=np.float64).tolist()
-    return (
-        pose,
-        cov,
-        est.status,
-        float(est.quality),
-        float(est.matched_ratio),
-        int(est.stamp_ms),
-        est.reason,
-        bool(est.degenerate),
-        bool(est.ambiguous),
-        est.method,
-        int(est.iterations),
-        compute_s,
-    )
+def unpack_scan(wire: ScanWire) -> Scan:
+    return wire.to_scan()
 
 
-def unpack_estimate(p: tuple[Any, ...]) -> tuple[PoseEstimate, float]:
-    pose, cov, status, q, mr, stamp, reason, degen, amb, method, iters, compute_s = p
-    est = PoseEstimate(
-        pose=None if pose is None else Pose2D(*pose),
-        covariance=None if cov is None else np.asarray(cov, dtype=np.float64),
-        status=status,
-        quality=q,
-        matched_ratio=mr,
-        stamp_ms=stamp,
-        reason=reason,
-        degenerate=degen,
-        ambiguous=amb,
-        method=method,
-        iterations=iters,
-    )
-    return est, float(compute_s)
+Mount = tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Ping:
+    """Answered with the worker's pid once it has imported the numeric core."""
+
+
+@dataclass(frozen=True, slots=True)
+class LoadRoom:
+    """A fresh localizer for ``sensor`` in room ``checksum``; ``doc`` is needed on a cache
+    miss (the answer is False then)."""
+
+    sensor: str
+    checksum: str
+    doc: dict[str, Any] | None
+    mount: Mount = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class Unload:
+    sensor: str
+
+
+@dataclass(frozen=True, slots=True)
+class InitialPose:
+    sensor: str
+    x: float
+    y: float
+    theta: float
+    sigma_xy: float
+    sigma_theta: float
+
+
+@dataclass(frozen=True, slots=True)
+class ResetTrack:
+    sensor: str
+
+
+@dataclass(frozen=True, slots=True)
+class Localize:
+    """One frame; ``odom`` is the cumulative odometry pose (x, y, theta) at its stamp."""
+
+    sensor: str
+    scan: ScanWire
+    odom: tuple[float, float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class LocalizeReply:
+    estimate: PoseEstimate
+    compute_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class TrackState:
+    """A sensor's localizer state without its room: the attributes that differ from the
+    room's prototype (the track, counters, the beam table), so it moves between processes."""
+
+    checksum: str
+    mount: Mount
+    attrs: dict[str, Any]
+
+
+@dataclass(frozen=True, slots=True)
+class ExportTrack:
+    """Take ``sensor`` out of this worker; the answer is its :class:`TrackState` (or None)."""
+
+    sensor: str
+
+
+@dataclass(frozen=True, slots=True)
+class ImportTrack:
+    """Put ``sensor`` here with ``state``; ``doc`` needed on a room cache miss (else False)."""
+
+    sensor: str
+    state: TrackState
+    doc: dict[str, Any] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class ProfileStart:
+    """Benchmark helper: cProfile (thread CPU time) this worker until :class:`ProfileStop`."""
+
+
+@dataclass(frozen=True, slots=True)
+class ProfileStop:
+    """Answered with the pstats table since :class:`ProfileStart`."""
+
+
+Request = (
+    Ping | LoadRoom | Unload | InitialPose | ResetTrack | Localize | ExportTrack | ImportTrack
+    | ProfileStart | ProfileStop
+)
+
+
+@dataclass(frozen=True, slots=True)
+class Failed:
+    """The handler raised; the text names the exception."""
+
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    call_id: int
+    body: Any
+
+
+def pack(env: Envelope) -> bytes:
+    return pickle.dumps(env, protocol=pickle.HIGHEST_PROTOCOL)
+
+
+def unpack(data: bytes) -> Envelope:
+    env = pickle.loads(data)
+    if not isinstance(env, Envelope):
+        raise WorkerError(f"not a worker message: {type(env).__name__}")
+    return env
+
+
+_HEADER = struct.Struct("!i")  # multiprocessing.connection's length prefix
+
+
+def _frame(payload: bytes) -> bytes:
+    return _HEADER.pack(len(payload)) + payload
 
 
 # ----------------------------------------------------------------------------------------
-# Worker-process side: per-process state of the sensors pinned here
+# Worker-process side: per-process state of the sensors here
 
 
 @dataclass
 class _SensorSlot:
     localizer: Any
     checksum: str
+    mount: Mount
 
 
 _SLOTS: dict[str, _SensorSlot] = {}
 #: Localizers with their room's precomputed fields, by (room checksum, mounting). A sensor gets
 #: a shallow copy with its own track (``reset``): the fields are read-only and shared, so 32
 #: sensors in one hall cost one set of fields, and switching back to a room costs nothing.
-_PROTOTYPES: OrderedDict[tuple[str, tuple[float, float, float]], Any] = OrderedDict()
+_PROTOTYPES: OrderedDict[tuple[str, Mount], Any] = OrderedDict()
 _MAX_PROTOTYPES = 8
 _METHOD = {"name": "default"}
+_PROFILER: list[Any] = []
 
 
 def w_init(method: str) -> None:
@@ -140,43 +259,7 @@ def w_init(method: str) -> None:
     import roompose.core.methods  # noqa: F401
 
 
-def w_ping() -> int:
-    return os.getpid()
-
-
-_PROFILER: list[Any] = []
-
-
-def w_profile_start() -> None:
-    """Benchmark helper: cProfile this worker's thread until :func:`w_profile_stop`."""
-    import cProfile
-
-    prof = cProfile.Profile(time.thread_time_ns, 1e-9)  # CPU, not wall: waiting is free
-    _PROFILER[:] = [prof]
-    prof.enable()
-
-
-def w_profile_stop() -> dict[Any, Any]:
-    """The pstats table since :func:`w_profile_start` ({(file, line, name): (cc, nc, tt, ct,
-    callers)}), plain values so it pickles."""
-    if not _PROFILER:
-        return {}
-    prof = _PROFILER.pop()
-    prof.disable()
-    prof.create_stats()
-    return dict(prof.stats)
-
-
-def w_load_room(
-    sensor: str,
-    checksum: str,
-    doc: dict[str, Any] | None,
-    mount: tuple[float, float, float] = (0.0, 0.0, 0.0),
-) -> bool:
-    """Give ``sensor`` a fresh localizer for the room ``checksum``; doc needed on a cache miss.
-
-    Returns False when the worker does not know the room and no document was sent.
-    """
+def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any | None:
     from roompose.core.methods import make_localizer
     from roompose.core.room import parse_room
 
@@ -185,82 +268,181 @@ def w_load_room(
     proto = _PROTOTYPES.get(key)
     if proto is None:
         if doc is None:
-            return False
+            return None
         opts: dict[str, Any] = {}
-        if any(key[1]):
-            opts["mount"] = key[1]
+        if any(m):
+            opts["mount"] = m
         proto = make_localizer(parse_room(doc), _METHOD["name"], **opts)
         _PROTOTYPES[key] = proto
         while len(_PROTOTYPES) > _MAX_PROTOTYPES:
             _PROTOTYPES.popitem(last=False)
     else:
         _PROTOTYPES.move_to_end(key)
+    return proto
+
+
+def _load_room(req: LoadRoom) -> bool:
+    proto = _prototype(req.checksum, req.doc, req.mount)
+    if proto is None:
+        return False
     loc = copy.copy(proto)
     loc.reset()
-    _SLOTS[sensor] = _SensorSlot(loc, checksum)
+    _SLOTS[req.sensor] = _SensorSlot(loc, req.checksum, req.mount)
     return True
 
 
-def w_unload(sensor: str) -> None:
-    _SLOTS.pop(sensor, None)
+def _export(req: ExportTrack) -> TrackState | None:
+    slot = _SLOTS.pop(req.sensor, None)
+    if slot is None:
+        return None
+    proto = _PROTOTYPES.get((slot.checksum, slot.mount))
+    own = getattr(slot.localizer, "__dict__", None)
+    if proto is None or own is None:
+        return TrackState(slot.checksum, slot.mount, {})  # the destination starts afresh
+    shared = vars(proto)
+    attrs = {k: v for k, v in own.items() if k not in shared or shared[k] is not v}
+    return TrackState(slot.checksum, slot.mount, attrs)
 
 
-def w_initial_pose(
-    sensor: str, x: float, y: float, theta: float, sigma_xy: float, sigma_theta: float
-) -> bool:
-    slot = _SLOTS.get(sensor)
+def _import(req: ImportTrack) -> bool:
+    st = req.state
+    proto = _prototype(st.checksum, req.doc, st.mount)
+    if proto is None:
+        return False
+    loc = copy.copy(proto)
+    loc.reset()
+    if st.attrs and hasattr(loc, "__dict__"):
+        loc.__dict__.update(st.attrs)
+    _SLOTS[req.sensor] = _SensorSlot(loc, st.checksum, st.mount)
+    return True
+
+
+def _localize(req: Localize) -> LocalizeReply | None:
+    slot = _SLOTS.get(req.sensor)
+    if slot is None:
+        return None
+    t0 = time.perf_counter()
+    scan = req.scan.to_scan()
+    est = (
+        slot.localizer.update(scan)
+        if req.odom is None
+        else slot.localizer.update(scan, odom=Pose2D(*req.odom))
+    )
+    return LocalizeReply(est, time.perf_counter() - t0)
+
+
+def _initial_pose(req: InitialPose) -> bool:
+    slot = _SLOTS.get(req.sensor)
     if slot is None:
         return False
-    slot.localizer.set_initial_pose(x, y, theta, sigma_xy, sigma_theta)
+    slot.localizer.set_initial_pose(req.x, req.y, req.theta, req.sigma_xy, req.sigma_theta)
     return True
 
 
-def w_reset(sensor: str) -> bool:
-    slot = _SLOTS.get(sensor)
+def _reset(req: ResetTrack) -> bool:
+    slot = _SLOTS.get(req.sensor)
     if slot is None:
         return False
     slot.localizer.reset()
     return True
 
 
-def w_localize(
-    sensor: str,
-    packed: tuple[Any, ...],
-    odom: tuple[float, float, float] | None = None,
-) -> tuple[Any, ...] | None:
-    """One frame through the sensor's localizer; None when the sensor has no room here.
+def _profile_start(_req: ProfileStart) -> None:
+    import cProfile
 
-    ``odom`` is the cumulative odometry pose (x, y, theta) at the scan's stamp, if known.
-    """
-    slot = _SLOTS.get(sensor)
-    if slot is None:
+    prof = cProfile.Profile(time.thread_time_ns, 1e-9)  # CPU, not wall: waiting is free
+    _PROFILER[:] = [prof]
+    prof.enable()
+
+
+def _profile_stop(_req: ProfileStop) -> dict[Any, Any]:
+    if not _PROFILER:
+        return {}
+    prof = _PROFILER.pop()
+    prof.disable()
+    prof.create_stats()
+    return dict(prof.stats)
+
+
+def handle(req: Any) -> Any:
+    """One request in this process (also callable in-process, e.g. by tests)."""
+    if isinstance(req, Localize):
+        return _localize(req)
+    if isinstance(req, Ping):
+        return os.getpid()
+    if isinstance(req, LoadRoom):
+        return _load_room(req)
+    if isinstance(req, Unload):
+        _SLOTS.pop(req.sensor, None)
         return None
-    t0 = time.perf_counter()
-    scan = unpack_scan(packed)
-    est = (
-        slot.localizer.update(scan)
-        if odom is None
-        else slot.localizer.update(scan, odom=Pose2D(*odom))
-    )
-    return pack_estimate(est, time.perf_counter() - t0)
+    if isinstance(req, InitialPose):
+        return _initial_pose(req)
+    if isinstance(req, ResetTrack):
+        return _reset(req)
+    if isinstance(req, ExportTrack):
+        return _export(req)
+    if isinstance(req, ImportTrack):
+        return _import(req)
+    if isinstance(req, ProfileStart):
+        return _profile_start(req)
+    if isinstance(req, ProfileStop):
+        return _profile_stop(req)
+    raise WorkerError(f"unknown request {type(req).__name__}")
 
 
-def w_localize_timed(sensor: str, packed: tuple[Any, ...], queued_wall: float) -> tuple[Any, ...]:
-    """Benchmark helper: time spent waiting in the executor queue plus the result."""
-    start = time.time()
-    return (start - queued_wall, w_localize(sensor, packed))
+def worker_main(conn: Connection, method: str) -> None:
+    """The worker process: requests in order, one answer each, until the parent hangs up."""
+    w_init(method)
+    while True:
+        try:
+            data = conn.recv_bytes()
+        except (EOFError, OSError):
+            return
+        env = unpack(data)
+        try:
+            out = handle(env.body)
+        except Exception as exc:  # the caller gets the reason; the worker goes on
+            out = Failed(f"{type(exc).__name__}: {exc}")
+        conn.send_bytes(pack(Envelope(env.call_id, out)))
 
 
 # ----------------------------------------------------------------------------------------
 # Event-loop side
 
 
-class WorkerGone(Exception):
-    """The worker process died; its sensors must reload their rooms."""
+class _Worker:
+    """One worker process and the event loop's end of its socket."""
+
+    def __init__(self, proc: Any, sock: socket.socket) -> None:
+        self.proc = proc
+        self.sock = sock
+        self.reader: asyncio.StreamReader | None = None
+        self.writer: asyncio.StreamWriter | None = None
+        self.pending: dict[int, asyncio.Future[Any]] = {}
+        self.task: asyncio.Task[None] | None = None
+        self.dead = False
+
+    async def connect(self) -> None:
+        self.reader, self.writer = await asyncio.open_unix_connection(sock=self.sock)
+
+    def fail_all(self, exc: BaseException) -> None:
+        self.dead = True
+        for fut in self.pending.values():
+            if not fut.done():
+                fut.set_exception(exc)
+        self.pending.clear()
+
+    def kill(self) -> None:
+        with contextlib.suppress(Exception):
+            self.proc.kill()  # SIGKILL also ends a SIGSTOPped process
+        if self.writer is not None:
+            with contextlib.suppress(Exception):
+                self.writer.close()
 
 
 class WorkerPool:
-    """``n`` single-process executors; :meth:`pin` assigns a sensor to the least-loaded one.
+    """``n`` tracking workers (:meth:`pin` assigns a sensor to the least-loaded one) and, with
+    ``search_lane``, one more process for sensors that have no track (:meth:`move_lane`).
 
     Every call has a deadline (``call_deadline_s``; room loads ``load_deadline_s``, spawning
     ``START_DEADLINE_S``). A worker that misses one is hung (stopped, deadlocked, swapping):
@@ -277,42 +459,79 @@ class WorkerPool:
         method: str = "default",
         call_deadline_s: float = 2.0,
         load_deadline_s: float = 60.0,
+        search_lane: bool = True,
     ) -> None:
         self.n = max(1, n)
+        self.search_lane = search_lane
+        #: Index of the search-lane process (None without one).
+        self.lane: int | None = self.n if search_lane else None
+        self.total = self.n + (1 if search_lane else 0)
         self.method = method
         self.call_deadline_s = call_deadline_s
         self.load_deadline_s = load_deadline_s
         self._ctx = mp.get_context("spawn")  # never fork a process that runs an event loop
-        self._execs: list[ProcessPoolExecutor | None] = [None] * self.n
+        self._workers: list[_Worker | None] = [None] * self.total
         self._pins: dict[str, int] = {}
+        self._searching: set[str] = set()
         #: Per worker, a value no other worker (or earlier process of this one) ever had: a
         #: sensor compares it with the one it loaded its room under, also after a re-pin.
-        self.generation = list(range(self.n))
-        self._next_gen = self.n
+        self.generation = list(range(self.total))
+        self._next_gen = self.total
         self._warming: set[int] = set()
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._ids = itertools.count(1)
         self.restarts = 0
         self.hung = 0
+        self.moves = 0
         self.closed = False
 
-    def _make(self, i: int) -> ProcessPoolExecutor:
-        ex = ProcessPoolExecutor(
-            max_workers=1, mp_context=self._ctx, initializer=w_init, initargs=(self.method,)
+    async def _make(self, i: int) -> _Worker:
+        parent, child = self._ctx.Pipe(duplex=True)  # a Unix socket pair
+        proc = self._ctx.Process(
+            target=worker_main, args=(child, self.method), daemon=True, name=f"roompose-w{i}"
         )
-        self._execs[i] = ex
-        return ex
+        proc.start()
+        child.close()
+        sock = socket.socket(fileno=os.dup(parent.fileno()))
+        parent.close()
+        sock.setblocking(False)
+        w = _Worker(proc, sock)
+        await w.connect()
+        w.task = asyncio.get_running_loop().create_task(self._read(i, w))
+        self._workers[i] = w
+        return w
+
+    async def _read(self, i: int, w: _Worker) -> None:
+        assert w.reader is not None
+        try:
+            while True:
+                head = await w.reader.readexactly(4)
+                (size,) = _HEADER.unpack(head)
+                if size == -1:  # a >2 GB message (Connection's long form)
+                    (size,) = struct.unpack("!Q", await w.reader.readexactly(8))
+                env = unpack(await w.reader.readexactly(size))
+                fut = w.pending.pop(env.call_id, None)
+                if fut is not None and not fut.done():
+                    fut.set_result(env.body)
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            w.fail_all(WorkerGone(f"worker {i} died"))
+            self._replace(i, w, "died")
 
     async def start(self) -> list[int]:
         """Spawn every worker and wait until each has imported the numeric core."""
-        for i in range(self.n):
-            self._make(i)
+        for i in range(self.total):
+            await self._make(i)
         return list(
             await asyncio.gather(
-                *(self.call_worker(i, w_ping, timeout=self.START_DEADLINE_S) for i in range(self.n))
+                *(self.call_worker(i, Ping(), timeout=self.START_DEADLINE_S)
+                  for i in range(self.total))
             )
         )
 
     def pin(self, sensor: str) -> int:
+        """The tracking worker of ``sensor`` (assigned on first use, least-loaded)."""
         if sensor not in self._pins:
             load = [0] * self.n
             for w in self._pins.values():
@@ -323,90 +542,130 @@ class WorkerPool:
         return self._pins[sensor]
 
     def worker_of(self, sensor: str) -> int:
+        """Where ``sensor``'s frames go now: the search lane while it searches, else its pin."""
+        if self.lane is not None and sensor in self._searching:
+            return self.lane
         return self.pin(sensor)
 
-    def _deadline(self, fn: Callable[..., Any]) -> float:
-        return self.load_deadline_s if fn is w_load_room else self.call_deadline_s
+    def searching(self, sensor: str) -> bool:
+        return sensor in self._searching
 
-    def _replace(self, i: int, ex: ProcessPoolExecutor, why: str) -> None:
-        """Kill worker ``i`` (if ``ex`` is still it) and start a fresh one in the background."""
-        if self._execs[i] is not ex or self.closed:
+    def forget(self, sensor: str) -> None:
+        """``sensor`` holds no state anywhere any more (a room switch): back to its pin."""
+        self._searching.discard(sensor)
+
+    async def move_lane(self, sensor: str, search: bool, doc: dict[str, Any] | None) -> bool:
+        """Move ``sensor`` with its localizer state to the search lane (``search``) or back to
+        its tracking worker. False when its state could not follow (the caller reloads)."""
+        if self.lane is None or search == (sensor in self._searching):
+            return True
+        src = self.worker_of(sensor)
+        state = await self.call_worker(src, ExportTrack(sensor))
+        if search:
+            self._searching.add(sensor)
+        else:
+            self._searching.discard(sensor)
+        if not isinstance(state, TrackState):
+            return False
+        dst = self.worker_of(sensor)
+        ok = await self.call_worker(dst, ImportTrack(sensor, state))
+        if not ok:
+            ok = await self.call_worker(dst, ImportTrack(sensor, state, doc), timeout=self.load_deadline_s)
+        self.moves += 1
+        return bool(ok)
+
+    def _deadline(self, req: Any) -> float:
+        return self.load_deadline_s if isinstance(req, LoadRoom) else self.call_deadline_s
+
+    def _replace(self, i: int, w: _Worker, why: str) -> None:
+        """Kill worker ``i`` (if ``w`` is still it) and start a fresh one in the background."""
+        if self._workers[i] is not w or self.closed:
             return
         log.error("worker %d %s; replacing it", i, why)
-        for proc in list((getattr(ex, "_processes", None) or {}).values()):
-            with contextlib.suppress(Exception):
-                proc.kill()  # SIGKILL also ends a SIGSTOPped process
-        ex.shutdown(wait=False, cancel_futures=True)
+        w.kill()
+        w.fail_all(WorkerGone(f"worker {i} {why}"))
+        self._workers[i] = None
         self.restarts += 1
         self.generation[i] = self._next_gen
         self._next_gen += 1
-        for sensor in [s for s, w in self._pins.items() if w == i]:
+        for sensor in [s for s, k in self._pins.items() if k == i]:
             del self._pins[sensor]
-        new = self._make(i)
+        if i == self.lane:
+            self._searching.clear()  # they reload on their tracking workers
         self._warming.add(i)
-        task = asyncio.get_running_loop().create_task(self._warm(i, new))
+        task = asyncio.get_running_loop().create_task(self._warm(i))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _warm(self, i: int, ex: ProcessPoolExecutor) -> None:
+    async def _warm(self, i: int) -> None:
         try:
-            await asyncio.wait_for(
-                asyncio.wrap_future(ex.submit(w_ping)), timeout=self.START_DEADLINE_S
-            )
+            w = await self._make(i)
+            await self._call(i, w, Ping(), self.START_DEADLINE_S)
         except Exception:
             log.error("replacement worker %d did not start", i)
-            return
         finally:
             self._warming.discard(i)
 
-    async def call_worker(
-        self, i: int, fn: Callable[..., Any], *args: Any, timeout: float | None = None
-    ) -> Any:
-        if self.closed:
-            raise WorkerGone("the worker pool is shut down")
-        ex = self._execs[i] or self._make(i)
-        loop = asyncio.get_running_loop()
+    async def _call(self, i: int, w: _Worker, req: Any, timeout: float) -> Any:
+        assert w.writer is not None
+        fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
+        cid = next(self._ids)
+        w.pending[cid] = fut
         try:
-            # submit() itself raises BrokenProcessPool once the process is known dead.
-            fut = ex.submit(fn, *args)
-            return await asyncio.wait_for(
-                asyncio.wrap_future(fut, loop=loop), timeout=timeout or self._deadline(fn)
-            )
-        except BrokenProcessPool:
-            # Replace the dead process once; the callers reload their rooms (generation bump).
-            self._replace(i, ex, "died")
-            raise WorkerGone(f"worker {i} died") from None
+            w.writer.write(_frame(pack(Envelope(cid, req))))
+            out = await asyncio.wait_for(fut, timeout=timeout)
         except TimeoutError:
             self.hung += 1
-            self._replace(i, ex, f"missed its {timeout or self._deadline(fn):g} s deadline")
+            self._replace(i, w, f"missed its {timeout:g} s deadline")
             raise WorkerGone(f"worker {i} missed its deadline") from None
+        finally:
+            w.pending.pop(cid, None)
+        if isinstance(out, Failed):
+            raise WorkerError(f"worker {i}: {out.error}")
+        return out
 
-    async def call(self, sensor: str, fn: Callable[..., Any], *args: Any) -> Any:
-        return await self.call_worker(self.pin(sensor), fn, sensor, *args)
+    async def call_worker(self, i: int, req: Any, *, timeout: float | None = None) -> Any:
+        if self.closed:
+            raise WorkerGone("the worker pool is shut down")
+        w = self._workers[i]
+        if w is None or w.dead:
+            if i in self._warming:
+                raise WorkerGone(f"worker {i} is starting")
+            w = await self._make(i)
+        return await self._call(i, w, req, timeout or self._deadline(req))
+
+    async def call(self, sensor: str, req: Any) -> Any:
+        """``req`` on the worker that holds ``sensor`` now."""
+        return await self.call_worker(self.worker_of(sensor), req)
+
+    def pid_of(self, i: int) -> int | None:
+        w = self._workers[i]
+        return None if w is None else w.proc.pid
 
     def pids(self) -> list[int]:
-        out: list[int] = []
-        for ex in self._execs:
-            procs = getattr(ex, "_processes", None) or {}
-            out.extend(int(p) for p in procs)
-        return out
+        return [int(w.proc.pid) for w in self._workers if w is not None and w.proc.pid]
 
     async def close(self) -> None:
         self.closed = True
         for task in list(self._tasks):
             task.cancel()
-        execs = [ex for ex in self._execs if ex is not None]
-        self._execs = [None] * self.n
-        procs = [p for ex in execs for p in list((getattr(ex, "_processes", None) or {}).values())]
-        for ex in execs:
-            ex.shutdown(wait=False, cancel_futures=True)
+        workers = [w for w in self._workers if w is not None]
+        self._workers = [None] * self.total
+        for w in workers:
+            if w.task is not None:
+                w.task.cancel()
+            w.fail_all(WorkerGone("the worker pool is shut down"))
+            if w.writer is not None:
+                with contextlib.suppress(Exception):
+                    w.writer.close()  # EOF: the worker's loop ends after its current frame
 
         # Join in a thread: an in-flight frame finishes (milliseconds) or the process is killed.
         def _join() -> None:
-            for p in procs:
-                p.join(timeout=5)
-                if p.is_alive():
-                    p.kill()
+            for w in workers:
+                w.proc.join(timeout=5)
+                if w.proc.is_alive():
+                    w.proc.kill()
+                    w.proc.join(timeout=5)
 
         with contextlib.suppress(Exception):
             await asyncio.to_thread(_join)

@@ -73,6 +73,10 @@ class SensorOut(BaseModel):
     frames: int
     localized: int
     drops: int
+    late: int = Field(
+        default=0,
+        description="Frames dropped because they waited past `pipeline.frame_deadline_s`.",
+    )
     errors: int
     reconnects: int
     active_room: str | None

@@ -50,12 +50,9 @@ async def get_sensor(sensor_id: SensorId, svc: Svc) -> Response:
     "/poses", response_model=list[PoseMessage], summary="Latest pose of every sensor that has one"
 )
 async def latest_poses(svc: Svc) -> Response:
-    out = []
-    for p in svc.pipelines.values():
-        m = p.current_pose()
-        if m is not None:
-            out.append(m)
-    return _json(out)
+    # Each pose's JSON was encoded once when it was produced: join, do not re-encode.
+    parts = [b for p in svc.pipelines.values() if (b := p.current_pose_json()) is not None]
+    return Response(b"[" + b",".join(parts) + b"]", media_type="application/json")
 
 
 @router.get(

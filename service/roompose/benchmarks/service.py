@@ -440,19 +440,19 @@ class _Profiler:
 
     @classmethod
     async def start(cls, pool: Any) -> _Profiler:
-        from roompose.runtime.workers import ProfileStart
+        from roompose.runtime import workers as W
 
         for i in range(_n_workers(pool)):
-            await pool.call_worker(i, ProfileStart())
+            await pool.call_worker(i, W.ProfileStart())
         self = cls(pool)
         self.prof.enable()
         return self
 
     async def stop(self) -> dict[str, Any]:
-        from roompose.runtime.workers import ProfileStop
+        from roompose.runtime import workers as W
 
         self.prof.disable()
-        worker_stats = [await self.pool.call_worker(i, ProfileStop())
+        worker_stats = [await self.pool.call_worker(i, W.ProfileStop())
                         for i in range(_n_workers(self.pool))]
         cpu1 = {p: _thread_cpu_s(p) for p in [self.me, *self.wpids]}
         d = {p: (cpu1[p][0] - self.cpu0[p][0], cpu1[p][1] - self.cpu0[p][1]) for p in cpu1}
@@ -515,28 +515,29 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
                                "load_before": _loadavg()}
     try:
         with tempfile.TemporaryDirectory() as d:
+            async def level(n: int, secs: float, **kw: Any) -> dict[str, Any]:
+                # A level that breaks (a 128-sensor level on a saturated machine) is a
+                # figure too; it must not take the other levels' figures with it.
+                try:
+                    return await _run_level(n, secs, port, first, Path(d), warmup=warmup, **kw)
+                except Exception as exc:
+                    return {"sensors": n, "error": f"{type(exc).__name__}: {exc}"}
+
             for n in levels:
-                results["levels"].append(
-                    await _run_level(n, seconds, port, first, Path(d), warmup=warmup)
-                )
-            results["kidnapped"] = await _run_level(kid_n, seconds, port, first, Path(d),
-                                                    warmup=warmup, kidnapped=1)
-            results["http"] = await _run_level(http_n, http_s, port, first, Path(d),
-                                               http_seconds=http_s, warmup=warmup)
-            results["http_tokens"] = await _run_level(http_n, http_s, port, first, Path(d),
-                                                      http_seconds=http_s, warmup=warmup,
-                                                      tokens=True)
+                results["levels"].append(await level(n, seconds))
+            results["kidnapped"] = await level(kid_n, seconds, kidnapped=1)
+            results["http"] = await level(http_n, http_s, http_seconds=http_s)
+            results["http_tokens"] = await level(http_n, http_s, http_seconds=http_s, tokens=True)
             if quick:
                 results["levels"].append(results["http"])
             if profile:
-                results["profile"] = await _run_level(kid_n, seconds, port, first, Path(d),
-                                                      warmup=warmup, profile=True)
+                results["profile"] = await level(kid_n, seconds, profile=True)
             if soak_s > 0:
-                results["soak"] = await _run_level(16, soak_s, port, first, Path(d),
-                                                   sample_rss_every=30.0, warmup=warmup)
+                results["soak"] = await level(16, soak_s, sample_rss_every=30.0)
     finally:
         await asyncio.to_thread(emu.stop)
-    ok = [lv for lv in results["levels"] if lv["drops"] == 0 and lv["late_drops"] == 0
+    ok = [lv for lv in results["levels"] if "error" not in lv and lv["drops"] == 0
+          and lv["late_drops"] == 0
           and lv["latency_ms_p50"] <= 5.0 and lv["latency_ms_p99"] <= 20.0]
     results["max_sensors_meeting_target"] = max((lv["sensors"] for lv in ok), default=0)
     results["load_after"] = _loadavg()
@@ -573,6 +574,9 @@ def table(result: dict[str, Any]) -> str:
             "sensors  frames/s (expected)  drops  late  p50 ms  p99 ms  max ms  CPU %  "
             "CPU ms/frame  RSS MB"]
     for lv in result.get("levels", []):
+        if "error" in lv:
+            rows.append(f"{lv['sensors']:>7}  failed: {lv['error']}")
+            continue
         rows.append(
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
             f"{lv['drops']:>5}  {lv.get('late_drops', 0):>4}  {lv['latency_ms_p50']:>6}  "
@@ -587,8 +591,11 @@ def table(result: dict[str, Any]) -> str:
         rows.append(f"max sensors with p50<=5 ms, p99<=20 ms, no drops: "
                     f"{result.get('max_sensors_meeting_target')}")
     k = result.get("kidnapped")
-    if k:
-        base = next((lv for lv in result.get("levels", []) if lv["sensors"] == k["sensors"]), None)
+    if k and "error" in k:
+        rows.append(f"kidnapped: failed: {k['error']}")
+    elif k:
+        base = next((lv for lv in result.get("levels", [])
+                     if lv["sensors"] == k["sensors"] and "error" not in lv), None)
         rows.append(
             f"kidnapped: 1 of {k['sensors']} sensors in the wrong room (compute p50 "
             f"{k.get('kidnapped_compute_ms_p50')} ms): the others' p99 "
@@ -598,7 +605,9 @@ def table(result: dict[str, Any]) -> str:
         )
     for key in ("http", "http_tokens"):
         h = result.get(key, {})
-        if h.get("http"):
+        if "error" in h:
+            rows.append(f"{key}: failed: {h['error']}")
+        elif h.get("http"):
             hh = h["http"]
             rows.append(f"GET /api/v1/poses with {h['sensors']} sensors streaming, tokens "
                         f"{'on' if hh.get('tokens') else 'off'}: {hh.get('requests_per_s')} "

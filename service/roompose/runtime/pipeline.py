@@ -407,6 +407,15 @@ class SensorPipeline:
             return {**self.latest, "status": "stale"}
         return self.latest
 
+    def current_pose_json(self) -> bytes | None:
+        """:meth:`current_pose` as JSON; the bytes encoded when the pose was made unless it is
+        stale by now."""
+        if self.latest is None or self.latest_json is None:
+            return None
+        if time.monotonic() - self.latest_mono > self.opts.stale_after_s:
+            return json.dumps({**self.latest, "status": "stale"}, separators=(",", ":")).encode()
+        return self.latest_json
+
     def poses_page(
         self, *, since: datetime | None = None, after: str | None = None, limit: int = 100
     ) -> HistoryPage:

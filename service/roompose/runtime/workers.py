@@ -156,7 +156,7 @@ class LocalizeReply:
 
 
 @dataclass(frozen=True, slots=True)
-class TrackState:
+class LocalizerState:
     """A sensor's localizer state without its room: the attributes that differ from the
     room's prototype (the track, counters, the beam table), so it moves between processes."""
 
@@ -167,7 +167,7 @@ class TrackState:
 
 @dataclass(frozen=True, slots=True)
 class ExportTrack:
-    """Take ``sensor`` out of this worker; the answer is its :class:`TrackState` (or None)."""
+    """Take ``sensor`` out of this worker; the answer is its :class:`LocalizerState` (or None)."""
 
     sensor: str
 
@@ -177,7 +177,7 @@ class ImportTrack:
     """Put ``sensor`` here with ``state``; ``doc`` needed on a room cache miss (else False)."""
 
     sensor: str
-    state: TrackState
+    state: LocalizerState
     doc: dict[str, Any] | None = None
 
 
@@ -291,17 +291,17 @@ def _load_room(req: LoadRoom) -> bool:
     return True
 
 
-def _export(req: ExportTrack) -> TrackState | None:
+def _export(req: ExportTrack) -> LocalizerState | None:
     slot = _SLOTS.pop(req.sensor, None)
     if slot is None:
         return None
     proto = _PROTOTYPES.get((slot.checksum, slot.mount))
     own = getattr(slot.localizer, "__dict__", None)
     if proto is None or own is None:
-        return TrackState(slot.checksum, slot.mount, {})  # the destination starts afresh
+        return LocalizerState(slot.checksum, slot.mount, {})  # the destination starts afresh
     shared = vars(proto)
     attrs = {k: v for k, v in own.items() if k not in shared or shared[k] is not v}
-    return TrackState(slot.checksum, slot.mount, attrs)
+    return LocalizerState(slot.checksum, slot.mount, attrs)
 
 
 def _import(req: ImportTrack) -> bool:
@@ -565,7 +565,7 @@ class WorkerPool:
             self._searching.add(sensor)
         else:
             self._searching.discard(sensor)
-        if not isinstance(state, TrackState):
+        if not isinstance(state, LocalizerState):
             return False
         dst = self.worker_of(sensor)
         ok = await self.call_worker(dst, ImportTrack(sensor, state))

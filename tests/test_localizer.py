@@ -218,14 +218,9 @@ def test_a_coasted_frame_is_never_vouched_for(paper: Room, paper_loc: Localizer)
     assert np.all(np.linalg.eigvalsh(est.covariance - last.covariance) >= -1e-15)
 
 
-@pytest.mark.parametrize("scene", [
-    "paper",
-    # Open (issue 11): in the racks a look-alike aisle within the 10 m hint radius passes for
-    # the new location. Searching the whole room on that frame fixed it here but sent an
-    # occluded frame of the 400-frame drive benchmark to the paper hall's turned twin, so that
-    # change was not kept; remove the mark once a fix holds on both.
-    pytest.param("racks", marks=pytest.mark.xfail(strict=True, reason="issue 11: open")),
-])
+# The racks hold a look-alike aisle a few metres from several test poses: a kidnap there must be
+# searched over the whole room, not settled near the old pose.
+@pytest.mark.parametrize("scene", ["paper", "pillars", "racks"])
 def test_a_new_location_every_few_frames_is_found_on_its_first_frame(scene: str) -> None:
     """Static hold-out data with a new location every 4 frames (issue 11): the first frame at
     each location is relocalized on that frame, and no frame is reported ``tracking`` more than
@@ -244,3 +239,25 @@ def test_a_new_location_every_few_frames_is_found_on_its_first_frame(scene: str)
         wrong += est.status == "tracking" and err > 0.05
     assert first_found == 8
     assert wrong == 0
+
+
+def test_with_odometry_a_same_frame_relocalization_stays_inside_the_wheel_bound(paper: Room) -> None:
+    """The wheels say the vehicle stood still; the scan comes from 1.3 m away diagonally (a
+    slip the wheels cannot have missed, or a look-alike view). The same-frame search reaches
+    max(1 m, 5σ) of the prediction, and so must its answer: the frame coasts on the odometry
+    instead of relocalizing at the far pose (the search box's corner reaches 1.41 m)."""
+    from roompose.core.types import Pose2D
+
+    a = np.array([-2.0, 1.0, 0.3])
+    b = a + np.array([0.92, 0.92, 0.0])
+    frames = simulate_frames(paper, StaticTrajectory(np.array([a, b]), frames_per_pose=4), seed=5)
+    loc = Localizer(paper)
+    loc.set_initial_pose(float(a[0]), float(a[1]), float(a[2]), 0.05, 0.05)
+    still = Pose2D(0.0, 0.0, 0.0)
+    out = [loc.update(fr.scan, odom=still) for fr in frames]
+    assert [e.status for e in out[1:4]] == ["tracking"] * 3
+    first_at_b = out[4]
+    assert first_at_b.status != "tracking"
+    if first_at_b.pose is not None:
+        d = math.hypot(first_at_b.pose.x - a[0], first_at_b.pose.y - a[1])
+        assert d <= 1.0 + 1e-6, (first_at_b.status, d)

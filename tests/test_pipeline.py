@@ -14,31 +14,15 @@ import numpy as np
 import pytest
 from tests.helpers.service import wait_for
 
+from roompose.poses import PoseBus
 from roompose.runtime import workers as W
-from roompose.runtime.bus import PoseBus
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import ActiveRoom, SensorPipeline
-from roompose.runtime.ring import Ring, RingClosed
 from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
 from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
 from roompose.store import canonical_checksum
-
-
-async def test_ring_drops_oldest_and_counts() -> None:
-    ring: Ring[int] = Ring(3)
-    for i in range(7):
-        ring.put(i)
-    assert (ring.pushed, ring.dropped, len(ring)) == (7, 4, 3)
-    assert [await ring.get() for _ in range(3)] == [4, 5, 6]
-    getter = asyncio.create_task(ring.get())
-    await asyncio.sleep(0)
-    ring.put(9)
-    assert await getter == 9
-    ring.close()
-    with pytest.raises(RingClosed):
-        await ring.get()
 
 
 def test_scan_packing_roundtrip() -> None:
@@ -100,7 +84,7 @@ async def test_pinned_workers_order_drops_crash_and_shutdown() -> None:
             stamps = [m["sensor_ts_ms"] for m in p.history_messages()]
             assert stamps == [f.scan.stamp_ms for f in frames[p.id]], "frames must stay in order"
             assert [m["seq"] for m in p.history_messages()] == list(range(1, 13))
-            assert p.latest is not None and p.latest["room_id"] == "paper@1"
+            assert p.latest is not None and p.latest.room_id == "paper@1"
         assert bus.published == 48 and sub.replaced > 0  # nobody read: latest-value only
 
         # A burst into a small ring: the oldest are dropped and counted, the newest localized.
@@ -211,13 +195,13 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
             await asyncio.sleep(0.01)
         await wait_for(lambda: kid.counters.localized == 6 and good.counters.localized == 5,
                        timeout=60)
-        assert kid.latest is not None and kid.latest["status"] != "tracking"
+        assert kid.latest is not None and kid.latest.status != "tracking"
         assert pool.searching("kid") and not pool.searching("good")
         kid_workers = [i for s, i, _ in calls if s == "kid"]
         assert kid_workers[0] == 0 and set(kid_workers[1:]) == {1}, kid_workers
         good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
         assert good_calls == [(0, False)] * 5, good_calls
-        assert good.latest is not None and good.latest["status"] == "tracking"
+        assert good.latest is not None and good.latest.status == "tracking"
 
         # The state travels: to the lane and back, and the next frame is still tracked.
         assert await pool.move_lane("good", True, paper) and pool.worker_of("good") == 1
@@ -225,7 +209,7 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         good._generation = pool.generation[0]
         good.on_frame(_fresh(gf[5:6])[0])
         await wait_for(lambda: good.counters.localized == 6, timeout=60)
-        assert good.latest is not None and good.latest["status"] == "tracking"
+        assert good.latest is not None and good.latest.status == "tracking"
         assert pool.moves >= 3
     finally:
         for t in tasks:

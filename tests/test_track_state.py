@@ -142,6 +142,18 @@ def test_an_ambiguous_search_starts_no_track() -> None:
     assert out.status == "initializing" and out.state == TrackState()
 
 
+def test_an_ambiguous_search_after_failed_frames_drops_the_stale_track_when_asked() -> None:
+    # Without odometry the localizer asks: the stale prediction must not seed the next frame's
+    # "tracking" fit (the racks hold-out kidnap); its pose stays a hint.
+    last = np.array([1.0, 2.0, 0.3])
+    state = _tracking_state(unconfirmed_frames=3, last_known=last)
+    kept = transition(state, Ambiguous(), RULES)
+    assert kept.state.track is state.track and kept.status == "relocalizing"
+    dropped = transition(state, Ambiguous(drop_track=True), RULES)
+    assert dropped.state.track is None and dropped.status == "relocalizing"
+    assert dropped.state.last_known is last
+
+
 def test_a_rival_pose_makes_the_frame_coasting_with_the_spread_in_the_covariance() -> None:
     rival = np.array([1.01, 3.5, 0.3])
     out = transition(_tracking_state(), _fit(rival=rival), RULES)

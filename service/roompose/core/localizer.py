@@ -40,14 +40,14 @@ from typing import Any
 import numpy as np
 
 from roompose.core.align import correlative, gn
-from roompose.core.align.gn import inv3
-from roompose.core.deskew import advance, deskew, twist_between
+from roompose.core.deskew import deskew
 from roompose.core.fields import RoomField, build_field, room_symmetries
+from roompose.core.geom import advance, compose, inverse, twist_between
+from roompose.core.geom import inv_sym3 as inv3
 from roompose.core.localizer_options import LocalizerOptions
 from roompose.core.motion import predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
-from roompose.core.se2 import compose, inverse
 from roompose.core.track_state import (
     Ambiguous,
     Blind,
@@ -239,10 +239,14 @@ class Localizer:
         if fp.xy.shape[0] < self.options.sensor.min_returns:
             return self._no_fit(stamp, f"too few valid returns ({fp.xy.shape[0]})")
         if self._state.track is not None:
+            last_matched = self._track().matched_share
             est = self._track_frame(scan, fp)
-            if est is not None:
-                return est
-            return self._after_rejected_fit(scan, fp)
+            if est is None:
+                return self._after_rejected_fit(scan, fp)
+            if not self._by_odometry and \
+                    est.matched_ratio < self.options.search.matched_drop_ratio * last_matched:
+                return self._better_elsewhere(scan, fp, est)
+            return est
         return self._relocalize(scan, fp)
 
     def _after_rejected_fit(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate:
@@ -263,6 +267,23 @@ class Localizer:
         if self._may_coast(scan.stamp_ms):
             return self._coast(scan.stamp_ms, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)
+
+    def _better_elsewhere(self, scan: Scan, fp: FilteredPoints, est: PoseEstimate) -> PoseEstimate:
+        """A tracked fit that lost much of the last frame's match: the frame is searched, and a
+        distinct pose matching clearly more of the points (``rival_margin``) replaces the fit
+        (a kidnap whose fit slid into a look-alike basin nearby); otherwise the fit stands."""
+        kept = self._state
+        assert est.pose is not None
+        found = self._relocalize(scan, fp, hinted_only=True)
+        if found.pose is not None and not found.ambiguous \
+                and found.matched_ratio > est.matched_ratio + self.options.search.rival_margin \
+                and math.hypot(found.pose.x - est.pose.x, found.pose.y - est.pose.y) \
+                > self.options.search.distinct_xy_m:
+            found.reason = (f"relocalized: the tracked fit matched {est.matched_ratio:.0%}, "
+                            f"this pose {found.matched_ratio:.0%}")
+            return found
+        self._state = kept
+        return est
 
     def _confirm_relocalized(self, last: Track | None, stamp: int) -> PoseEstimate | None:
         """A same-frame relocalization that passes the tracking validation against the
@@ -380,7 +401,7 @@ class Localizer:
             return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
         pstd = _position_std(pcov)
         pstd_th = math.sqrt(float(pcov[2, 2]))
-        res = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
+        res, searched = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
         jump = _wrap(res.pose - pred)
         joint_twist: FloatArray | None = None
         t = self.options.tracking
@@ -400,14 +421,20 @@ class Localizer:
         tw = joint_twist if joint_twist is not None else self._fitted_twist(tr, res, dt)
         vel_var = None if self._by_odometry else self._update_vel_var(tr, pcov, res.covariance, dt)
         # A young track whose last frame was carried by the prediction has no fitted frame
-        # behind this one: it stays unconfirmed whatever this fit matches.
-        return self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed,
-                                unconfirmed=not tr.confirmed and tr.doubtful, vel_var=vel_var)
+        # behind this one: it stays unconfirmed whatever this fit matches. So is a fit that a
+        # search moved out of the prediction's basin right after a frame the scan did not
+        # confirm, unless odometry vouches for the prediction: nothing fitted supports that
+        # basin yet (a dropout, then a look-alike 0.2 m off in the drive benchmark).
+        from_search = searched and tr.doubtful and not self._by_odometry
+        return self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed or from_search,
+                                unconfirmed=(not tr.confirmed and tr.doubtful) or from_search,
+                                vel_var=vel_var)
 
     def _fit_from_prediction(self, fp: FilteredPoints, tr: Track, pred: FloatArray, pcov: FloatArray,
-                             twist: FloatArray, dt: float) -> gn.FitResult:
+                             twist: FloatArray, dt: float) -> tuple[gn.FitResult, bool]:
         """The tracking fit with the prediction as its prior, seeded by a search when the
-        prediction is loose, its pose made consistent with the twist it implies."""
+        prediction is loose, its pose made consistent with the twist it implies; and whether
+        the search moved it to another basin than the prediction's."""
         t = self.options.tracking
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, _PINV_EPS))
@@ -417,13 +444,16 @@ class Localizer:
         # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
         scale = max(t.track_scale, min(t.max_track_scale_m, t.track_scale_sigmas * pstd))
         res = self._fit_deskewed(fp, pred, twist, scale, prior)
+        searched = False
         if self.grids is not None and (pstd > t.seed_std_m or pstd_th > t.seed_std_rad):
+            plain = res
             res = self._seeded_fit(fp, pred, pcov, prior, res)
+            searched = res is not plain
         if self.options.sensor.deskew and 0.0 < dt <= self.options.prediction.max_twist_dt \
                 and res.motion_sensitivity is not None:
             used = twist if self._moving(twist, fp) else np.zeros(3)
             res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
-        return res
+        return res, searched
 
     def _fitted_twist(self, tr: Track, res: gn.FitResult, dt: float) -> FloatArray:
         """The body twist (3,) from the last pose to the fit, shrunk by its own noise."""
@@ -743,7 +773,57 @@ class Localizer:
         if not hinted_only:
             searches.append(_SearchArea())
         near = None if ini is None else ini.T_room_sensor
-        return self._relocalized(scan, self._search(scan, fp, fits, searches, near, prior), hinted_only)
+        best = self._search(scan, fp, fits, searches, near, prior)
+        if hinted_only and not self._by_odometry and best is not None and not best[1] \
+                and self._beyond_reach(scan, best[0][0].pose):
+            # Nothing bounds the motion but the clock: a pose the vehicle cannot have driven to
+            # since the last fit is a kidnap, and the hint radius says nothing about where a
+            # kidnapped vehicle is. So the whole room competes; a look-alike place near the old
+            # pose wins only if it is the best in the room, and is ambiguous if it ties.
+            self._search_area(scan, fp, fits, _SearchArea(), prior)
+            best = self._pick(fits, fp.xy, scan, near)
+        bound = self._wheel_bound() if hinted_only else None
+        if best is not None and bound is not None:
+            # The bound holds for the answer, not only for the search window: the box's corners
+            # and the refinement reach past it (1.8 m off a 1.3 m bound on the orebro log).
+            centre, reach_m, halfwidth = bound
+            d = _wrap(best[0][0].pose - centre)
+            if math.hypot(d[0], d[1]) > reach_m or abs(d[2]) > halfwidth:
+                best = None
+        return self._relocalized(scan, best, hinted_only)
+
+    def _beyond_reach(self, scan: Scan, T_room_sensor: FloatArray) -> bool:
+        """Whether a pose (3,) lies farther from the prediction and the device's own pose than
+        the vehicle can have moved since the track's last fit (``sparse_base_m`` +
+        ``search_speed`` × dt)."""
+        tr = self._state.track
+        if tr is None:
+            return False
+        s = self.options.search
+        dt = max(0.0, (scan.stamp_ms - tr.stamp_ms) / 1000.0)
+        reach_m = s.sparse_base_m + s.search_speed * dt
+        hints = [self._predict(scan.stamp_ms)[0]]
+        if scan.device_pose is not None:
+            dp = scan.device_pose
+            hints.append(compose(np.array([dp.x, dp.y, dp.theta]), self._mount))
+        return all(math.hypot(*(T_room_sensor[:2] - h[:2])) > reach_m for h in hints)
+
+    def _wheel_bound(self) -> tuple[FloatArray, float, float] | None:
+        """Where the wheels say the vehicle is after a rejected fit: the prediction (3,), the
+        reach in m and the heading half-width in rad (None without odometry). A slip of a metre
+        or five of the prediction's σ, not a teleport; a real kidnap is found by the full search
+        once coasting runs out."""
+        if not self._by_odometry or self._last_pred is None:
+            return None
+        s = self.options.search
+        pred, pc = self._last_pred
+        reach_m = min(s.hint_radius, max(s.odometry_kidnap_radius_m,
+                                         s.odometry_kidnap_sigmas * _position_std(pc)))
+        # ... and the heading too: a wrong heading turns every later odometry step the wrong
+        # way, and the next prediction then agrees with a wrong fit.
+        halfwidth = min(math.pi, max(s.odometry_kidnap_halfwidth,
+                                     s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
+        return pred, reach_m, halfwidth
 
     def _refine(self, scan: Scan, fp: FilteredPoints, init: FloatArray, scale: float,
                 prior: _Prior | None) -> _Fit:
@@ -797,18 +877,11 @@ class Localizer:
         s = self.options.search
         r = s.hint_radius
         theta_center, halfwidth = 0.0, math.pi
-        if hinted_only and self._by_odometry and self._last_pred is not None:
-            # The wheels bound where the vehicle can be: a slip of a metre or five of the
-            # prediction's σ, not a teleport. A scan that fits only far away (a self-similar
-            # place seen from a mostly unmapped spot) coasts on the odometry instead; a real
-            # kidnap is found by the full search once coasting runs out.
-            pc = self._last_pred[1]
-            r = min(r, max(s.odometry_kidnap_radius_m, s.odometry_kidnap_sigmas * _position_std(pc)))
-            # ... and the heading too: a wrong heading turns every later odometry step the
-            # wrong way, and the next prediction then agrees with a wrong fit.
-            theta_center = float(self._last_pred[0][2])
-            halfwidth = min(math.pi, max(s.odometry_kidnap_halfwidth,
-                                         s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
+        bound = self._wheel_bound() if hinted_only else None
+        if bound is not None:
+            # A scan that fits only far away (a self-similar place seen from a mostly unmapped
+            # spot) coasts on the odometry instead.
+            r, theta_center, halfwidth = bound[1], float(bound[0][2]), bound[2]
         fits = [self._refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
         return fits, [_SearchArea(_box(h, r), theta_center, halfwidth) for h in hints]
 
@@ -817,7 +890,6 @@ class Localizer:
         """Run the searches in order until a pose is unambiguous; the best fit and whether it
         is ambiguous, or None."""
         assert self.grids is not None
-        s = self.options.search
         best = self._pick(fits, fp.xy, scan, near)
         searched_region = False
         for area in searches:
@@ -825,23 +897,30 @@ class Localizer:
             # searching the whole room, so it is reported as it is.
             if best is not None and (not best[1] or searched_region):
                 break
-            region = area.region
-            searched_region = searched_region or region is not None
-            small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
-                <= self.options.grid.small_region_m2
-            cands = correlative.search(
-                self.grids, fp.xy, region=region, theta_center=area.theta_center,
-                theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
-                max_blocks=self.options.grid.search_blocks if small else self._blocks,
-                max_candidates=self._candidates,
-            )
-            # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
-            quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
-                            ranges=fp.ranges, prior=prior) for c in cands]
-            quick.sort(key=lambda f: -f.n_matched)
-            fits += [self._refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
+            searched_region = searched_region or area.region is not None
+            self._search_area(scan, fp, fits, area, prior)
             best = self._pick(fits, fp.xy, scan, near)
         return best
+
+    def _search_area(self, scan: Scan, fp: FilteredPoints, fits: list[_Fit], area: _SearchArea,
+                     prior: _Prior | None) -> None:
+        """One correlative search of ``area``; its best candidates' fits are added to ``fits``."""
+        assert self.grids is not None
+        s = self.options.search
+        region = area.region
+        small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
+            <= self.options.grid.small_region_m2
+        cands = correlative.search(
+            self.grids, fp.xy, region=region, theta_center=area.theta_center,
+            theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
+            max_blocks=self.options.grid.search_blocks if small else self._blocks,
+            max_candidates=self._candidates,
+        )
+        # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
+        quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
+                        ranges=fp.ranges, prior=prior) for c in cands]
+        quick.sort(key=lambda f: -f.n_matched)
+        fits += [self._refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
 
     def _relocalized(self, scan: Scan, best: tuple[_Fit, bool] | None, hinted_only: bool) -> PoseEstimate:
         """The search's outcome as an estimate and a transition of the track state."""
@@ -858,7 +937,9 @@ class Localizer:
         (res, twist), ambiguous = best
         self._reloc_fit = (res, twist)
         if ambiguous:
-            out = self._apply(Ambiguous())
+            # Without odometry the old track, whose frames already failed, would let the next
+            # scan's fit near it pass for a continued track; with odometry it is evidence.
+            out = self._apply(Ambiguous(drop_track=not self._by_odometry))
             assert out.status is not None
             return self._estimate(res, stamp, out.status, ambiguous=True,
                                   reason="ambiguous: the room's symmetry is not broken by the scan")

@@ -246,11 +246,15 @@ _SLOTS: dict[str, _SensorSlot] = {}
 _PROTOTYPES: OrderedDict[tuple[str, Mount], Any] = OrderedDict()
 _MAX_PROTOTYPES = 8
 _METHOD = {"name": "default"}
+#: ``settings.localizer.options``, passed to every ``make_localizer`` of this worker
+_OPTIONS: dict[str, Any] = {}
 _PROFILER: list[Any] = []
 
 
-def w_init(method: str) -> None:
+def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     _METHOD["name"] = method
+    _OPTIONS.clear()
+    _OPTIONS.update(options or {})
     die_with_parent()
     # Ctrl-C / SIGTERM reach the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -269,7 +273,7 @@ def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any |
     if proto is None:
         if doc is None:
             return None
-        opts: dict[str, Any] = {}
+        opts: dict[str, Any] = dict(_OPTIONS)
         if any(m):
             opts["mount"] = m
         proto = make_localizer(parse_room(doc), _METHOD["name"], **opts)
@@ -390,9 +394,9 @@ def handle(req: Any) -> Any:
     raise WorkerError(f"unknown request {type(req).__name__}")
 
 
-def worker_main(conn: Connection, method: str) -> None:
+def worker_main(conn: Connection, method: str, options: dict[str, Any]) -> None:
     """The worker process: requests in order, one answer each, until the parent hangs up."""
-    w_init(method)
+    w_init(method, options)
     while True:
         try:
             data = conn.recv_bytes()
@@ -457,6 +461,7 @@ class WorkerPool:
         n: int,
         *,
         method: str = "default",
+        options: dict[str, Any] | None = None,
         call_deadline_s: float = 2.0,
         load_deadline_s: float = 60.0,
         search_lane: bool = True,
@@ -467,6 +472,7 @@ class WorkerPool:
         self.lane: int | None = self.n if search_lane else None
         self.total = self.n + (1 if search_lane else 0)
         self.method = method
+        self.options = dict(options or {})
         self.call_deadline_s = call_deadline_s
         self.load_deadline_s = load_deadline_s
         self._ctx = mp.get_context("spawn")  # never fork a process that runs an event loop
@@ -488,7 +494,10 @@ class WorkerPool:
     async def _make(self, i: int) -> _Worker:
         parent, child = self._ctx.Pipe(duplex=True)  # a Unix socket pair
         proc = self._ctx.Process(
-            target=worker_main, args=(child, self.method), daemon=True, name=f"roompose-w{i}"
+            target=worker_main,
+            args=(child, self.method, self.options),
+            daemon=True,
+            name=f"roompose-w{i}",
         )
         proc.start()
         child.close()

@@ -422,16 +422,20 @@ class _Worker:
         self.sock = sock
         self.reader: asyncio.StreamReader | None = None
         self.writer: asyncio.StreamWriter | None = None
-        self.pending: dict[int, asyncio.Future[Any]] = {}
+        #: calls in the order sent, which is the order the worker runs them
+        self.pending: dict[int, tuple[asyncio.Future[Any], float]] = {}
         self.task: asyncio.Task[None] | None = None
         self.dead = False
+        #: when the worker last answered (or got work while idle): a worker with calls
+        #: pending and no answer for longer than the running call's deadline is hung
+        self.progress_mono = time.monotonic()
 
     async def connect(self) -> None:
         self.reader, self.writer = await asyncio.open_unix_connection(sock=self.sock)
 
     def fail_all(self, exc: BaseException) -> None:
         self.dead = True
-        for fut in self.pending.values():
+        for fut, _ in self.pending.values():
             if not fut.done():
                 fut.set_exception(exc)
         self.pending.clear()
@@ -449,9 +453,12 @@ class WorkerPool:
     ``search_lane``, one more process for sensors that have no track (:meth:`move_lane`).
 
     Every call has a deadline (``call_deadline_s``; room loads ``load_deadline_s``, spawning
-    ``START_DEADLINE_S``). A worker that misses one is hung (stopped, deadlocked, swapping):
-    it is killed and replaced, its sensors are re-pinned to the live workers and reload their
-    rooms there on their next frame, so they resume without waiting for the new process.
+    ``START_DEADLINE_S``) counted from when the worker could start it (its previous answer),
+    not from when it was queued: a busy worker on a loaded machine answers late but keeps
+    answering. One that runs a call past its deadline is hung (stopped, deadlocked,
+    swapping): it is killed and replaced, its sensors are re-pinned to the live workers and
+    reload their rooms there on their next frame, so they resume without waiting for the new
+    process.
     """
 
     START_DEADLINE_S = 120.0
@@ -484,7 +491,9 @@ class WorkerPool:
         self.generation = list(range(self.total))
         self._next_gen = self.total
         self._warming: set[int] = set()
+        self._making: dict[int, asyncio.Task[_Worker]] = {}
         self._tasks: set[asyncio.Task[Any]] = set()
+        self._watchdog: asyncio.Task[None] | None = None
         self._ids = itertools.count(1)
         self.restarts = 0
         self.hung = 0
@@ -519,9 +528,10 @@ class WorkerPool:
                 if size == -1:  # a >2 GB message (Connection's long form)
                     (size,) = struct.unpack("!Q", await w.reader.readexactly(8))
                 env = unpack(await w.reader.readexactly(size))
-                fut = w.pending.pop(env.call_id, None)
-                if fut is not None and not fut.done():
-                    fut.set_result(env.body)
+                w.progress_mono = time.monotonic()
+                entry = w.pending.pop(env.call_id, None)
+                if entry is not None and not entry[0].done():
+                    entry[0].set_result(env.body)
         except asyncio.CancelledError:
             raise
         except Exception:
@@ -532,6 +542,7 @@ class WorkerPool:
         """Spawn every worker and wait until each has imported the numeric core."""
         for i in range(self.total):
             await self._make(i)
+        self._watchdog = asyncio.get_running_loop().create_task(self._watch())
         return list(
             await asyncio.gather(
                 *(self.call_worker(i, Ping(), timeout=self.START_DEADLINE_S)
@@ -584,7 +595,24 @@ class WorkerPool:
         return bool(ok)
 
     def _deadline(self, req: Any) -> float:
-        return self.load_deadline_s if isinstance(req, LoadRoom) else self.call_deadline_s
+        if isinstance(req, Ping):
+            return self.START_DEADLINE_S
+        if isinstance(req, LoadRoom | ImportTrack) and (req.doc is not None):
+            return self.load_deadline_s
+        return self.call_deadline_s
+
+    async def _watch(self) -> None:
+        """Every 50 ms: a worker whose running call (its oldest) is past its deadline is hung."""
+        while not self.closed:
+            await asyncio.sleep(0.05)
+            now = time.monotonic()
+            for i, w in enumerate(self._workers):
+                if w is None or w.dead or not w.pending:
+                    continue
+                _fut, deadline = next(iter(w.pending.values()))
+                if now - w.progress_mono > deadline:
+                    self.hung += 1
+                    self._replace(i, w, f"missed its {deadline:g} s deadline")
 
     def _replace(self, i: int, w: _Worker, why: str) -> None:
         """Kill worker ``i`` (if ``w`` is still it) and start a fresh one in the background."""
@@ -602,31 +630,37 @@ class WorkerPool:
         if i == self.lane:
             self._searching.clear()  # they reload on their tracking workers
         self._warming.add(i)
-        task = asyncio.get_running_loop().create_task(self._warm(i))
+        loop = asyncio.get_running_loop()
+        making = loop.create_task(self._make(i))
+        self._making[i] = making
+        task = loop.create_task(self._warm(i, making))
         self._tasks.add(task)
         task.add_done_callback(self._tasks.discard)
 
-    async def _warm(self, i: int) -> None:
+    async def _warm(self, i: int, making: asyncio.Task[_Worker]) -> None:
         try:
-            w = await self._make(i)
-            await self._call(i, w, Ping(), self.START_DEADLINE_S)
+            w = await making
+            await self._call(i, w, Ping())
         except Exception:
             log.error("replacement worker %d did not start", i)
         finally:
+            if self._making.get(i) is making:
+                del self._making[i]
             self._warming.discard(i)
 
-    async def _call(self, i: int, w: _Worker, req: Any, timeout: float) -> Any:
+    async def _call(self, i: int, w: _Worker, req: Any, timeout: float | None = None) -> Any:
+        """``req`` on worker ``w``; the watchdog enforces the deadline (see the class doc)."""
         assert w.writer is not None
+        if w.dead:
+            raise WorkerGone(f"worker {i} died")
         fut: asyncio.Future[Any] = asyncio.get_running_loop().create_future()
         cid = next(self._ids)
-        w.pending[cid] = fut
+        if not w.pending:
+            w.progress_mono = time.monotonic()  # idle until now: its clock starts here
+        w.pending[cid] = (fut, timeout or self._deadline(req))
         try:
             w.writer.write(_frame(pack(Envelope(cid, req))))
-            out = await asyncio.wait_for(fut, timeout=timeout)
-        except TimeoutError:
-            self.hung += 1
-            self._replace(i, w, f"missed its {timeout:g} s deadline")
-            raise WorkerGone(f"worker {i} missed its deadline") from None
+            out = await fut
         finally:
             w.pending.pop(cid, None)
         if isinstance(out, Failed):
@@ -638,10 +672,14 @@ class WorkerPool:
             raise WorkerGone("the worker pool is shut down")
         w = self._workers[i]
         if w is None or w.dead:
-            if i in self._warming:
-                raise WorkerGone(f"worker {i} is starting")
-            w = await self._make(i)
-        return await self._call(i, w, req, timeout or self._deadline(req))
+            making = self._making.get(i)
+            if making is None or (making.done() and i not in self._warming):
+                making = self._making[i] = asyncio.get_running_loop().create_task(self._make(i))
+            try:
+                w = await making
+            except Exception:
+                raise WorkerGone(f"worker {i} could not be started") from None
+        return await self._call(i, w, req, timeout)
 
     async def call(self, sensor: str, req: Any) -> Any:
         """``req`` on the worker that holds ``sensor`` now."""
@@ -656,7 +694,9 @@ class WorkerPool:
 
     async def close(self) -> None:
         self.closed = True
-        for task in list(self._tasks):
+        if self._watchdog is not None:
+            self._watchdog.cancel()
+        for task in [*self._tasks, *self._making.values()]:
             task.cancel()
         workers = [w for w in self._workers if w is not None]
         self._workers = [None] * self.total

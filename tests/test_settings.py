@@ -152,11 +152,11 @@ def test_localizer_and_session_blocks_reach_the_workers_and_clients(tmp_path: Pa
     # the worker builds its localizers with the options (in this process: the worker's calls)
     workers.w_init(s.localizer.method, s.localizer.options)
     try:
-        assert workers.w_load_room("a", "c0", builtin_doc("paper"))
+        assert workers.handle(workers.LoadRoom("a", "c0", builtin_doc("paper")))
         opts = workers._SLOTS["a"].localizer.options
         assert opts.sensor.min_returns == 30 and opts.tracking.joint_twist_sigma == (0.5, 0.5, 0.5)
     finally:
-        workers.w_unload("a")
+        workers.handle(workers.Unload("a"))
         workers._PROTOTYPES.clear()
         workers.w_init("default")
     # another file read after it shares nothing with it (no module-level file path any more)

@@ -407,7 +407,10 @@ def worker_main(conn: Connection, method: str, options: dict[str, Any]) -> None:
             out = handle(env.body)
         except Exception as exc:  # the caller gets the reason; the worker goes on
             out = Failed(f"{type(exc).__name__}: {exc}")
-        conn.send_bytes(pack(Envelope(env.call_id, out)))
+        try:
+            conn.send_bytes(pack(Envelope(env.call_id, out)))
+        except OSError:  # the parent hung up (shutdown) while this call ran
+            return
 
 
 # ----------------------------------------------------------------------------------------

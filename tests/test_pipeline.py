@@ -141,7 +141,7 @@ async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
         task = asyncio.create_task(p.process_forever())
         await wait_for(lambda: p.counters.localized == 1, timeout=30)
         task.cancel()
-        assert p.counters.late == 1 and p.status()["late"] == 1
+        assert p.counters.late == 1 and p.status().late == 1
         assert [m["sensor_ts_ms"] for m in p.history_messages()] == [f1.scan.stamp_ms]
         assert 'roompose_frames_late_total{sensor="late"} 1.0' in p.metrics.render().decode()
     finally:

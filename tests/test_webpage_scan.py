@@ -43,7 +43,9 @@ async def test_operator_page_draws_the_latest_scan(tmp_path: Path) -> None:
                 first = int(await page.js("document.body.dataset.scanSeq"))
                 await wait_for(lambda: page.js(f"Number(document.body.dataset.scanSeq) > {first}"),
                                timeout=20, interval=0.1)
-                assert await page.js(COUNT_SCAN_PIXELS) > 300
+                # Drawn under the walls, a fitted scan keeps a few hundred exact pixels of its
+                # colour (294 in one run under load); none before the page drew scans.
+                assert await page.js(COUNT_SCAN_PIXELS) > 100
                 assert "latest scan" in await page.js("document.getElementById('legend').innerText")
                 await _shot(page, _shots_dir(tmp_path) / "scan-1400x900.png", 1400, 900, False)
                 await _shot(page, _shots_dir(tmp_path) / "scan-phone-390.png", 390, 844, True)

@@ -9,8 +9,9 @@ NaN/inf never leave the service: non-finite numbers become ``None`` (JSON ``null
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
-from typing import Annotated, Any
+from typing import Annotated, Any, cast, get_args
 
 from pydantic import Field
 
@@ -106,6 +107,40 @@ class PoseMessage:
         if self.device is not None:
             msg["device"] = self.device.to_json()
         return msg
+
+    @classmethod
+    def from_json(cls, d: Mapping[str, Any]) -> PoseMessage:
+        """The inverse of :meth:`to_json` (a pose another instance sent); raises KeyError,
+        TypeError or ValueError on a document that is not one."""
+        cov = d["covariance"]
+        dev = d.get("device")
+        status = str(d["status"])
+        if status not in _STATUSES:
+            raise ValueError(f"unknown status {status!r}")
+        return cls(
+            sensor=str(d["sensor"]), seq=int(d["seq"]), stamp=str(d["stamp"]),
+            sensor_ts_ms=int(d["sensor_ts_ms"]),
+            x=_opt_float(d["x"]), y=_opt_float(d["y"]), theta=_opt_float(d["theta"]),
+            covariance=None if cov is None else tuple(
+                tuple(_opt_float(v) for v in row) for row in cov
+            ),
+            quality=float(d["quality"]), status=cast(PoseStatus, status),
+            room_id=None if d["room_id"] is None else str(d["room_id"]),
+            matched_ratio=float(d["matched_ratio"]), latency_ms=_opt_float(d["latency_ms"]),
+            reason=d.get("reason"), degenerate=bool(d.get("degenerate", False)),
+            ambiguous=bool(d.get("ambiguous", False)),
+            device=None if dev is None else DeviceOut(
+                _opt_float(dev["x"]), _opt_float(dev["y"]), _opt_float(dev["theta"]),
+                None if dev.get("reflectors_used") is None else int(dev["reflectors_used"]),
+            ),
+        )
+
+
+_STATUSES = frozenset(get_args(PoseStatus))
+
+
+def _opt_float(v: Any) -> float | None:
+    return None if v is None else float(v)
 
 
 def _finite(v: float | None, nd: int = 6) -> float | None:

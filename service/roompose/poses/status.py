@@ -73,6 +73,11 @@ class SensorStatus:
         OdometryStatus | None, Field(description="Odometry input counters (docs/odometry.md).")
     ]
     last_pose_age_s: float | None
+    owner: Annotated[
+        str | None,
+        Field(description="Instance polling this sensor (`cluster.instance_id`); null without "
+              "a cluster."),
+    ] = None
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -95,4 +100,5 @@ class SensorStatus:
             "poses_by_status": dict(self.poses_by_status),
             "odometry": None if self.odometry is None else self.odometry.to_json(),
             "last_pose_age_s": self.last_pose_age_s,
+            "owner": self.owner,
         }

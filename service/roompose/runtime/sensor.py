@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from roompose.core.types import Scan
-from roompose.errors import DecodeError, DeviceError, ProtocolError, SensorTimeout
+from roompose.errors import DecodeError, DeviceError, FenceLost, ProtocolError, SensorTimeout
 from roompose.nav350 import (
     MODE_LANDMARK,
     MODE_NAVIGATION,
@@ -182,8 +182,12 @@ class SensorClient:
         on_telegram: Callable[[Telegram], None] | None = None,
         on_sent: Callable[[bytes], None] | None = None,
         rng: random.Random | None = None,
+        may_send: Callable[[], bool] | None = None,
     ) -> None:
         self.config = config
+        #: Fencing (several instances): checked before every connect and every request, so a
+        #: session whose lease may have passed to another instance never reaches the device.
+        self.may_send = may_send
         self.on_frame = on_frame
         self.on_telegram = on_telegram
         self.on_sent = on_sent
@@ -241,6 +245,15 @@ class SensorClient:
                     await self._session()
                 except asyncio.CancelledError:
                     raise
+                except FenceLost as exc:
+                    # Local and usually brief (a late lease renewal): no backoff ladder, just
+                    # wait until the lease is confirmed again, then reconnect at once.
+                    self._fail(str(exc))
+                    self._close()
+                    self.state = "backoff"
+                    while self.may_send is not None and not self.may_send():
+                        await asyncio.sleep(0.1)
+                    continue
                 except TimeoutError:
                     self._fail(f"no connection within {self.config.connect_timeout:g} s")
                 except (SensorTimeout, DeviceError, _Closed) as exc:
@@ -280,8 +293,13 @@ class SensorClient:
         if conn is not None:
             conn.writer.close()
 
+    def _check_fence(self) -> None:
+        if self.may_send is not None and not self.may_send():
+            raise FenceLost("lease not held (another instance may own it): not sending")
+
     async def _session(self) -> None:
         c = self.config
+        self._check_fence()
         # asyncio.timeout, not wait_for: Python 3.11's wait_for drops a cancellation that
         # arrives as the connection completes, and the session then ran on after shutdown.
         async with asyncio.timeout(c.connect_timeout):
@@ -436,6 +454,7 @@ class SensorClient:
 
     # ------------------------------------------------------------------- I/O
     async def _send(self, conn: _Conn, msg: Message) -> None:
+        self._check_fence()
         data = encode(msg, conn.dialect)
         conn.writer.write(data)
         if self.on_sent is not None and isinstance(msg, SetSpeedRequest):

@@ -20,7 +20,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
@@ -38,6 +38,9 @@ from roompose.runtime.surveys import SurveyManager
 from roompose.runtime.workers import WorkerPool
 from roompose.settings import SensorSettings, SessionSettings, Settings
 from roompose.store import RoomStore, split_room_ref
+
+if TYPE_CHECKING:
+    from roompose.cluster.node import ClusterNode
 
 log = logging.getLogger("roompose.service")
 
@@ -107,6 +110,8 @@ class Service:
         self._tasks: list[asyncio.Task[None]] = []
         #: the ``seq`` of each sensor's last good pose already saved to the store
         self._saved_seq: dict[str, int] = {}
+        #: Several instances on one PostgreSQL (settings.cluster): sessions run while leased.
+        self.cluster: ClusterNode | None = None
         self.metrics.attach(self.snapshot)
 
     def add_adapter(self, adapter: Output) -> None:
@@ -120,7 +125,9 @@ class Service:
     async def start(self, tg: asyncio.TaskGroup) -> None:
         await self.store.open()
         try:
-            await self.store.abandon_open_surveys()
+            if self.settings.cluster is None:
+                # With several instances an open survey may be another instance's.
+                await self.store.abandon_open_surveys()
             await self.pool.start()
             sensors = list(self.settings.sensors)
             forced: dict[str, str] = {}
@@ -156,9 +163,17 @@ class Service:
             await self.store.release_sensors_except([c.id for c in sensors])
             for cfg in sensors:
                 await self._restore(cfg, forced.get(cfg.id))
+            if self.settings.cluster is not None:
+                from roompose.cluster.node import ClusterNode
+
+                c, h = self.settings.cluster, self.settings.http
+                self.cluster = ClusterNode(self, c, c.advertise_url or f"http://{h.host}:{h.port}")
             for p in self.pipelines.values():
                 self._tasks.append(tg.create_task(p.process_forever(), name=f"process:{p.id}"))
-                self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+                if self.cluster is None:
+                    self._tasks.append(tg.create_task(p.run_source(), name=f"sensor:{p.id}"))
+            if self.cluster is not None:
+                await self.cluster.start(tg)
             self._tasks.append(tg.create_task(self._housekeeping(), name="housekeeping"))
         except BaseException:
             await self._close_resources()
@@ -193,6 +208,8 @@ class Service:
 
     async def stop(self) -> None:
         """Cancel every task (sensors go to standby in their own cleanup), then close."""
+        if self.cluster is not None:
+            await self.cluster.stop()
         for p in self.pipelines.values():
             p.close()
         tasks = list(self._tasks)
@@ -238,6 +255,8 @@ class Service:
 
     async def _save_poses(self) -> None:
         for p in self.pipelines.values():
+            if self.cluster is not None and not self.cluster.ownership.owns(p.id):
+                continue  # the owner saves it; a shared copy here may be older
             msg = p.last_good
             pose = None if msg is None else msg.position()
             if pose is None or msg is None or self._saved_seq.get(p.id) == msg.seq:
@@ -254,7 +273,8 @@ class Service:
         p = self.pipelines.get(sensor)
         if p is None or p.latest is None:
             return "online"
-        if not p.connected():
+        remote = self.cluster is not None and not self.cluster.ownership.owns(sensor)
+        if not remote and not p.connected():
             return "offline"
         if time.monotonic() - p.latest_mono > self.settings.pipeline.stale_after_s:
             return "stale"
@@ -309,12 +329,16 @@ class Service:
         checks: dict[str, Any] = {}
         ok: bool = self.ready_event.is_set()
         for sid, p in self.pipelines.items():
+            if self.cluster is not None and not self.cluster.ownership.owns(sid):
+                continue  # another instance polls it
             r, why = p.ready()
             checks[sid] = {"ready": r, "reason": why}
             ok = ok and r
         store = {"ready": self.store.healthy, "reason": self.store.health_reason}
         ok = ok and self.store.healthy
         body: dict[str, Any] = {"ready": ok, "sensors": checks, "store": store}
+        if self.cluster is not None:
+            body["cluster"] = self.cluster.status()
         for name, out in self.adapters.items():
             st = out.status()
             body[name] = {"connected": st.connected, "last_error": st.last_error}

@@ -34,7 +34,6 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -42,11 +41,12 @@ import numpy as np
 from roompose.core.align import correlative, gn
 from roompose.core.align.gn import inv3
 from roompose.core.deskew import advance, deskew, twist_between
-from roompose.core.fields import RoomField, build_field, room_symmetries
+from roompose.core.fields import RoomField, build_field
 from roompose.core.localizer_options import LocalizerOptions
 from roompose.core.motion import predict_from_odometry
 from roompose.core.prefilter import BeamTable, FilteredPoints, prefilter
 from roompose.core.room import Room
+from roompose.core.room_search import Fit, Prior, RoomSearch, SearchArea, box_around, position_std
 from roompose.core.se2 import compose, inverse
 from roompose.core.track_state import (
     Ambiguous,
@@ -76,17 +76,7 @@ __all__ = ["Localizer", "LocalizerOptions"]
 # Regularisation of a singular covariance's inverse (numerical, not a tuning choice).
 _PINV_EPS = 1e-18
 
-_Fit = tuple[gn.FitResult, FloatArray]  # a fit and the twist (3,) its scan was de-skewed with
-_Prior = tuple[FloatArray, FloatArray]  # a prior pose (3,) and its information (3, 3)
 
-
-@dataclass(frozen=True, slots=True)
-class _SearchArea:
-    """Where a correlative search looks (``correlative.search``'s defaults: everywhere)."""
-
-    region: tuple[float, float, float, float] | None = None  # xmin, ymin, xmax, ymax (m)
-    theta_center: float = 0.0
-    theta_halfwidth: float = math.pi
 
 
 def _inv3_general(a: FloatArray) -> FloatArray:
@@ -119,15 +109,6 @@ def _mahalanobis2(d: FloatArray, cov: FloatArray) -> float:
     return float(d @ info @ d)
 
 
-def _box(center: FloatArray, r: float) -> tuple[float, float, float, float]:
-    return (center[0] - r, center[1] - r, center[0] + r, center[1] + r)
-
-
-def _position_std(cov: FloatArray) -> float:
-    """The larger of the x and y std (m) of a (3, 3) covariance."""
-    return math.sqrt(max(float(cov[0, 0]), float(cov[1, 1])))
-
-
 class Localizer:
     """``roompose.core.methods.FrameLocalizer`` for the default method.
 
@@ -143,26 +124,15 @@ class Localizer:
         o = self.options
         self.field: RoomField = build_field(room, res=o.grid.field_res,
                                             reflector_radius=o.grid.reflector_radius)
-        # Big rooms repeat themselves (rack aisles): the global search there uses farther
-        # returns (cross aisles, outer walls tell the rows apart), more blocks and candidates.
-        xmin, ymin, xmax, ymax = room.bounds()
-        big = (xmax - xmin) * (ymax - ymin) > o.grid.big_room_m2
-        self.grids = (
-            correlative.build_score_grids(
-                self.field, max_range=o.grid.big_search_range_m if big else o.grid.search_range_m)
-            if not self.field.empty else None
-        )
-        # Turns that map the room onto itself: their twins are reported, never guessed between.
-        self.symmetries = room_symmetries(room, self.field)
         self._fit_opt = gn.FitOptions(sigma_range=o.sensor.sigma_range)
+        self.room_search = RoomSearch(room, self.field, o, self._fit_opt)
+        self.grids = self.room_search.grids
         self._mount = np.asarray(o.sensor.mount, dtype=np.float64)  # T_vehicle_sensor
         self._mount_inv = inverse(self._mount)
         self._mounted = bool(np.any(self._mount != 0.0))
         t = o.tracking
         self._floor = np.diag([t.model_sigma_xy**2, t.model_sigma_xy**2, t.model_sigma_theta**2])
         self._table: BeamTable | None = None
-        self._blocks = o.grid.big_search_blocks if big else o.grid.search_blocks
-        self._candidates = o.grid.big_search_candidates if big else o.grid.search_candidates
         self.reset()
 
     # -- FrameLocalizer -------------------------------------------------------------------
@@ -207,7 +177,7 @@ class Localizer:
         self._odom = odom  # this frame's odometry pose, if any
         self._by_odometry = False  # this frame's prediction came from odometry
         self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
-        self._reloc_fit: _Fit | None = None  # this frame's relocalized fit
+        self._reloc_fit: Fit | None = None  # this frame's relocalized fit
         self._rejected: str | None = None  # why this frame's tracking fit was rejected
 
     def _apply(self, event: Event) -> Transition:
@@ -272,7 +242,7 @@ class Localizer:
             return None
         res, twist = fit
         jump = _wrap(res.pose - pred[0])
-        pstd = _position_std(pred[1])
+        pstd = position_std(pred[1])
         if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2]))) is not None:
             return None
         return self._accept_fit(res, stamp, twist)
@@ -378,7 +348,7 @@ class Localizer:
             # A gap, or a source without a usable clock (stamps that do not advance: some
             # logs print them with five digits): the motion since the last pose is unknown.
             return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
-        pstd = _position_std(pcov)
+        pstd = position_std(pcov)
         pstd_th = math.sqrt(float(pcov[2, 2]))
         res = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
         jump = _wrap(res.pose - pred)
@@ -411,7 +381,7 @@ class Localizer:
         t = self.options.tracking
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, _PINV_EPS))
-        pstd = _position_std(pcov)
+        pstd = position_std(pcov)
         pstd_th = math.sqrt(float(pcov[2, 2]))
         # The robust fit's basin is about its start scale: a loose prediction (odometry over
         # metres, a gap) starts wider, or the fit locks onto the nearest look-alike structure.
@@ -446,7 +416,7 @@ class Localizer:
         return np.array([vx, vy, w])
 
     def _surprise_fit(self, fp: FilteredPoints, tr: Track, pred: FloatArray, twist: FloatArray,
-                      dt: float) -> _Fit | None:
+                      dt: float) -> Fit | None:
         """The motion changed within the scan (start of a turn, braking): the predicted twist
         is wrong, so fit the pose and the twist jointly from the prediction."""
         t = self.options.tracking
@@ -462,7 +432,7 @@ class Localizer:
             # fit's basin, and a small correlative search around the prediction finds the basin
             # again.
             cands = correlative.search(
-                self.grids, deskew(fp.xy, fp.times, twist), region=_box(pred, t.surprise_radius),
+                self.grids, deskew(fp.xy, fp.times, twist), region=box_around(pred, t.surprise_radius),
                 theta_center=float(pred[2]), theta_halfwidth=t.surprise_halfwidth,
                 n_points=self.options.search.reloc_points, max_candidates=t.surprise_candidates,
             )
@@ -470,7 +440,7 @@ class Localizer:
         return best
 
     def _joint_fits(self, fp: FilteredPoints, hyps: list[tuple[FloatArray, FloatArray]],
-                    best: _Fit | None) -> _Fit | None:
+                    best: Fit | None) -> Fit | None:
         """Joint pose+twist fits from each (pose (3,), twist (3,)) hypothesis; the best so far."""
         t = self.options.tracking
         for init, tw0 in hyps:
@@ -483,7 +453,7 @@ class Localizer:
         return best
 
     def _fit_deskewed(self, fp: FilteredPoints, init: FloatArray, twist: FloatArray, scale: float,
-                      prior: _Prior | None) -> gn.FitResult:
+                      prior: Prior | None) -> gn.FitResult:
         # Below 1 mm of motion over the scan (at 5 m) the points are fitted as measured: the
         # closed-form pose/twist consistency step, which models the de-skew to first order,
         # then accounts for the whole motion (the caller passes it a zero de-skew twist).
@@ -553,7 +523,7 @@ class Localizer:
                 return "the fit disagrees with the odometry"
         return None
 
-    def _seeded_fit(self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, prior: _Prior,
+    def _seeded_fit(self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, prior: Prior,
                     res: gn.FitResult) -> gn.FitResult:
         """With a loose prediction, also fit from the best correlative matches within 3σ of it.
 
@@ -563,10 +533,10 @@ class Localizer:
         """
         assert self.grids is not None
         t = self.options.tracking
-        r = min(self.options.search.hint_radius, max(t.seed_min_radius_m, t.seed_sigmas * _position_std(pcov)))
+        r = min(self.options.search.hint_radius, max(t.seed_min_radius_m, t.seed_sigmas * position_std(pcov)))
         hw = min(math.pi, max(t.seed_min_halfwidth, t.seed_sigmas * math.sqrt(float(pcov[2, 2]))))
         cands = correlative.search(
-            self.grids, fp.xy, region=_box(pred, r), theta_center=float(pred[2]), theta_halfwidth=hw,
+            self.grids, fp.xy, region=box_around(pred, r), theta_center=float(pred[2]), theta_halfwidth=hw,
             n_points=self.options.search.reloc_points, max_candidates=t.seed_candidates,
             max_blocks=self.options.grid.search_blocks,
         )
@@ -608,67 +578,19 @@ class Localizer:
         """
         tr = self._track()
         s = self.options.search
-        scored = self._sparse_fits(fp, tr, dt)
+        scored = self.room_search.sparse_fits(fp, tr, dt)
         best = scored[0][1] if scored else None
         # Without a motion prior a wrong place can fit a partly unmapped view: ask for more.
         if best is None or best.matched_ratio < max(self.options.validation.min_matched, s.sparse_min_matched):
             self._rejected = "no pose within reach explains the scan"
             self._apply(Rejected(self._rejected))
             return None
-        rival = self._rival(best, [f for _, f in scored[1:]])
+        rival = self.room_search.rival(best, [f for _, f in scored[1:]])
         if rival is not None:
             return self._accept_fit(best, scan.stamp_ms, np.zeros(3), rival=rival.pose)
         if tr.doubtful:
             return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True, after_doubt=True)
         return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=not tr.confirmed)
-
-    def _sparse_fits(self, fp: FilteredPoints, tr: Track, dt: float) -> list[tuple[float, gn.FitResult]]:
-        """Fits from the candidates within reach of the last pose, best score first."""
-        assert self.grids is not None
-        s = self.options.search
-        # The reach: where the vehicle can have gone, widened by how unsure the last pose is
-        # (after an ambiguous frame the twins' spread is in its covariance). Beyond the hint
-        # radius the whole room is searched, so a "unique" pose is unique in the room.
-        anchor_std = _position_std(tr.cov) if tr.doubtful else 0.0
-        r = min(s.hint_radius, s.sparse_base_m + s.search_speed * dt) + s.sparse_anchor_sigmas * anchor_std
-        hw = min(math.pi, s.sparse_base_rad + s.search_turn_rate * dt
-                 + (s.sparse_anchor_sigmas * math.sqrt(float(tr.cov[2, 2])) if tr.doubtful else 0.0))
-        p = tr.T_room_sensor
-        region = _box(p, r) if r <= s.hint_radius else None
-        cands = correlative.search(
-            self.grids, fp.xy, region=region,
-            theta_center=float(p[2]), theta_halfwidth=hw if region is not None else math.pi,
-            n_points=max(s.reloc_points, s.sparse_points), keep=s.sparse_keep,
-            max_candidates=s.sparse_candidates,
-            max_blocks=self.options.grid.search_blocks if region is not None else self._blocks,
-        )
-        scored: list[tuple[float, gn.FitResult]] = []
-        # The last frame's twins are followed too: the rival check must see them again.
-        for start in [c.pose for c in cands] + list(tr.rivals):
-            res = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=s.hint_scale_m, ranges=fp.ranges)
-            d = math.hypot(*(res.pose[:2] - p[:2]))
-            dth = abs(math.remainder(float(res.pose[2] - p[2]), 2 * math.pi))
-            if (region is not None and d > r + s.sparse_slack_m) or not np.all(np.isfinite(res.covariance)):
-                continue
-            # Near-ties go to the candidate nearer the last pose.
-            scored.append((res.matched_ratio - s.sparse_tie_per_m * d - s.sparse_tie_per_rad * dth, res))
-        scored.sort(key=lambda sr: -sr[0])
-        return scored
-
-    def _distinct(self, a: FloatArray, b: FloatArray) -> bool:
-        """Whether two poses (3,) are different solutions, not one solution twice."""
-        s = self.options.search
-        dth = abs(math.remainder(float(a[2] - b[2]), 2 * math.pi))
-        return math.hypot(*(a[:2] - b[:2])) > s.distinct_xy_m or dth > s.distinct_theta
-
-    def _rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
-        """A distinct pose that matches about as many points as ``best``."""
-        s = self.options.search
-        tol = max(s.ambiguity_points, s.rival_margin * best.n_points)
-        for f in others:
-            if self._distinct(f.pose, best.pose) and f.n_matched >= best.n_matched - tol:
-                return f
-        return None
 
     def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
         cov: FloatArray = res.covariance + self._floor
@@ -703,28 +625,6 @@ class Localizer:
         return est
 
     # -- global relocalization ------------------------------------------------------------
-    def _reflector_matches(self, scan: Scan, T_room_sensor: FloatArray) -> int:
-        """How many of the device's reflector observations lie on a room landmark."""
-        lms = self.room.reflectors()
-        if not scan.reflectors or not lms:
-            return 0
-        obs = []
-        for r in scan.reflectors:
-            if r.x is not None and r.y is not None:
-                obs.append((r.x, r.y))
-            elif r.distance is not None and r.bearing is not None:
-                obs.append((r.distance * math.cos(r.bearing), r.distance * math.sin(r.bearing)))
-        if not obs:
-            return 0
-        o = np.asarray(obs)
-        pose = T_room_sensor
-        c, s = math.cos(pose[2]), math.sin(pose[2])
-        wx = c * o[:, 0] - s * o[:, 1] + pose[0]
-        wy = s * o[:, 0] + c * o[:, 1] + pose[1]
-        L = np.array([[lm.x, lm.y] for lm in lms])
-        d = np.hypot(wx[:, None] - L[None, :, 0], wy[:, None] - L[None, :, 1]).min(axis=1)
-        return int((d < self.options.search.reflector_match_m).sum())
-
     def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
         """Search the room for the scan's pose: near the prior and hints first, then everywhere.
 
@@ -741,33 +641,12 @@ class Localizer:
         fits += hint_fits
         searches += hint_searches
         if not hinted_only:
-            searches.append(_SearchArea())
+            searches.append(SearchArea())
         near = None if ini is None else ini.T_room_sensor
-        return self._relocalized(scan, self._search(scan, fp, fits, searches, near, prior), hinted_only)
-
-    def _refine(self, scan: Scan, fp: FilteredPoints, init: FloatArray, scale: float,
-                prior: _Prior | None) -> _Fit:
-        """A search result's fit. The motion is unknown here: fit the pose and the twist during
-        the scan jointly, and keep the twist only when the scan shows it (a standing vehicle's
-        twist is noise)."""
-        if not self.options.sensor.deskew or scan.duration() <= 0.0:
-            return gn.fit(self.field, fp.xy, init, self._fit_opt, scale_start=scale,
-                          ranges=fp.ranges, prior=prior), np.zeros(3)
-        res, tw, tcov = gn.fit_with_twist(self.field, fp.xy, fp.times, init, None, self._fit_opt,
-                                          scale, prior=prior)
-        # A single scan pins the twist to a few cm/s only: keep it when it is significant.
-        try:
-            chi2 = float(tw @ np.linalg.solve(tcov, tw))
-        except np.linalg.LinAlgError:
-            chi2 = 0.0
-        if not chi2 > self.options.search.twist_chi2:
-            res = gn.fit(self.field, fp.xy, res.pose, self._fit_opt,
-                         scale_start=self._fit_opt.scale_final, ranges=fp.ranges, prior=prior)
-            tw = np.zeros(3)
-        return res, tw
+        return self._relocalized(scan, self.room_search.run(scan, fp, fits, searches, near, prior), hinted_only)
 
     def _initial_pose_attempts(self, scan: Scan, fp: FilteredPoints,
-                               prior: _Prior | None) -> tuple[list[_Fit], list[_SearchArea]]:
+                               prior: Prior | None) -> tuple[list[Fit], list[SearchArea]]:
         """A tight initial pose is fitted; every initial pose is searched within 3σ."""
         ini = self._state.initial
         if ini is None:
@@ -776,13 +655,13 @@ class Localizer:
         p, sxy, sth = ini.T_room_sensor, ini.sigma_xy_m, ini.sigma_theta_rad
         fits = []
         if sxy <= s.prior_fit_xy_m and sth <= s.prior_fit_theta:
-            fits.append(self._refine(scan, fp, p, max(s.prior_fit_min_scale_m, s.prior_sigmas * sxy), prior))
+            fits.append(self.room_search.refine(scan, fp, p, max(s.prior_fit_min_scale_m, s.prior_sigmas * sxy), prior))
         r = min(max(s.prior_sigmas * sxy, s.prior_min_radius_m), s.hint_radius)
-        area = _SearchArea(_box(p, r), float(p[2]), min(math.pi, max(s.prior_sigmas * sth, s.prior_min_halfwidth)))
+        area = SearchArea(box_around(p, r), float(p[2]), min(math.pi, max(s.prior_sigmas * sth, s.prior_min_halfwidth)))
         return fits, [area]
 
-    def _hint_attempts(self, scan: Scan, fp: FilteredPoints, prior: _Prior | None,
-                       hinted_only: bool) -> tuple[list[_Fit], list[_SearchArea]]:
+    def _hint_attempts(self, scan: Scan, fp: FilteredPoints, prior: Prior | None,
+                       hinted_only: bool) -> tuple[list[Fit], list[SearchArea]]:
         """The device's reflector pose and the track's (or last known) pose, fitted and searched
         around (±``hint_radius``; with odometry after a rejected fit, where the wheels reach)."""
         hints: list[FloatArray] = []
@@ -803,47 +682,16 @@ class Localizer:
             # place seen from a mostly unmapped spot) coasts on the odometry instead; a real
             # kidnap is found by the full search once coasting runs out.
             pc = self._last_pred[1]
-            r = min(r, max(s.odometry_kidnap_radius_m, s.odometry_kidnap_sigmas * _position_std(pc)))
+            r = min(r, max(s.odometry_kidnap_radius_m, s.odometry_kidnap_sigmas * position_std(pc)))
             # ... and the heading too: a wrong heading turns every later odometry step the
             # wrong way, and the next prediction then agrees with a wrong fit.
             theta_center = float(self._last_pred[0][2])
             halfwidth = min(math.pi, max(s.odometry_kidnap_halfwidth,
                                          s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
-        fits = [self._refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
-        return fits, [_SearchArea(_box(h, r), theta_center, halfwidth) for h in hints]
+        fits = [self.room_search.refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
+        return fits, [SearchArea(box_around(h, r), theta_center, halfwidth) for h in hints]
 
-    def _search(self, scan: Scan, fp: FilteredPoints, fits: list[_Fit], searches: list[_SearchArea],
-                near: FloatArray | None, prior: _Prior | None) -> tuple[_Fit, bool] | None:
-        """Run the searches in order until a pose is unambiguous; the best fit and whether it
-        is ambiguous, or None."""
-        assert self.grids is not None
-        s = self.options.search
-        best = self._pick(fits, fp.xy, scan, near)
-        searched_region = False
-        for area in searches:
-            # Done when unambiguous; an ambiguity found near a hint is not resolved by
-            # searching the whole room, so it is reported as it is.
-            if best is not None and (not best[1] or searched_region):
-                break
-            region = area.region
-            searched_region = searched_region or region is not None
-            small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
-                <= self.options.grid.small_region_m2
-            cands = correlative.search(
-                self.grids, fp.xy, region=region, theta_center=area.theta_center,
-                theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
-                max_blocks=self.options.grid.search_blocks if small else self._blocks,
-                max_candidates=self._candidates,
-            )
-            # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
-            quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
-                            ranges=fp.ranges, prior=prior) for c in cands]
-            quick.sort(key=lambda f: -f.n_matched)
-            fits += [self._refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
-            best = self._pick(fits, fp.xy, scan, near)
-        return best
-
-    def _relocalized(self, scan: Scan, best: tuple[_Fit, bool] | None, hinted_only: bool) -> PoseEstimate:
+    def _relocalized(self, scan: Scan, best: tuple[Fit, bool] | None, hinted_only: bool) -> PoseEstimate:
         """The search's outcome as an estimate and a transition of the track state."""
         stamp = scan.stamp_ms
         if best is None or (hinted_only and best[1]):
@@ -866,44 +714,3 @@ class Localizer:
                                             res.matched_ratio, self._odom)))
         assert out.status is not None
         return self._estimate(res, stamp, out.status, reason="global relocalization")
-
-    def _pick(self, fits: list[_Fit], pts: FloatArray, scan: Scan, near: FloatArray | None,
-              ) -> tuple[_Fit, bool] | None:
-        """The best fit that matches enough, and whether a distinct twin matches as well."""
-        s = self.options.search
-        pairs = [ft for ft in fits if ft[0].matched_ratio >= self.options.integrity.reloc_min_matched
-                 and bool(np.all(np.isfinite(ft[0].covariance)))]
-        if not pairs:
-            return None
-        pairs.sort(key=lambda ft: -ft[0].matched_ratio)
-        best = pairs[0][0]
-        group = [pairs[0]] + [
-            ft for ft in pairs[1:]
-            if best.n_matched - ft[0].n_matched < max(s.ambiguity_points, s.ambiguity_margin * best.n_points)
-            and self._distinct(ft[0].pose, best.pose)
-        ]
-        # A symmetric room's twins fit exactly as well even when the search did not visit them.
-        for sym in self.symmetries:
-            twin = compose(sym, best.pose)
-            if all(math.hypot(*(twin[:2] - ft[0].pose[:2])) > s.distinct_xy_m for ft in group):
-                tres = gn.fit(self.field, pts, twin, self._fit_opt, scale_start=self._fit_opt.scale_final)
-                group.append((tres, pairs[0][1]))
-        if len(group) == 1:
-            return pairs[0], False
-        return self._break_tie(group, scan, near, pairs[0])
-
-    def _break_tie(self, group: list[_Fit], scan: Scan, near: FloatArray | None,
-                   first: _Fit) -> tuple[_Fit, bool]:
-        """Symmetry breakers: the device's reflectors, then the prior; else ambiguous."""
-        s = self.options.search
-        refl = [self._reflector_matches(scan, ft[0].pose) for ft in group]
-        if max(refl) > 0 and refl.count(max(refl)) == 1:
-            return group[int(np.argmax(refl))], False
-        if near is not None:
-            d = [math.hypot(*(ft[0].pose[:2] - near[:2]))
-                 + s.prior_tie_m_per_rad * abs(math.remainder(float(ft[0].pose[2] - near[2]), 2 * math.pi))
-                 for ft in group]
-            order = np.argsort(d)
-            if d[order[0]] < s.prior_tie_ratio * d[order[1]]:
-                return group[int(order[0])], False
-        return first, True

@@ -16,10 +16,10 @@ import numpy as np
 
 from roompose.core.align import correlative, gn
 from roompose.core.fields import RoomField, room_symmetries
+from roompose.core.geom import compose
 from roompose.core.localizer_options import LocalizerOptions
 from roompose.core.prefilter import FilteredPoints
 from roompose.core.room import Room
-from roompose.core.se2 import compose
 from roompose.core.track_state import Track
 from roompose.core.types import FloatArray, Scan
 
@@ -69,6 +69,7 @@ class RoomSearch:
         self.symmetries = room_symmetries(room, field)
         self._blocks = g.big_search_blocks if big else g.search_blocks
         self._candidates = g.big_search_candidates if big else g.search_candidates
+
 
     def sparse_fits(self, fp: FilteredPoints, tr: Track, dt: float) -> list[tuple[float, gn.FitResult]]:
         """Fits from the candidates within reach of the last pose, best score first."""
@@ -171,7 +172,6 @@ class RoomSearch:
         """Run the searches in order until a pose is unambiguous; the best fit and whether it
         is ambiguous, or None."""
         assert self.grids is not None
-        s = self.options.search
         best = self.pick(fits, fp.xy, scan, near)
         searched_region = False
         for area in searches:
@@ -179,23 +179,31 @@ class RoomSearch:
             # searching the whole room, so it is reported as it is.
             if best is not None and (not best[1] or searched_region):
                 break
-            region = area.region
-            searched_region = searched_region or region is not None
-            small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
-                <= self.options.grid.small_region_m2
-            cands = correlative.search(
-                self.grids, fp.xy, region=region, theta_center=area.theta_center,
-                theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
-                max_blocks=self.options.grid.search_blocks if small else self._blocks,
-                max_candidates=self._candidates,
-            )
-            # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
-            quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
-                            ranges=fp.ranges, prior=prior) for c in cands]
-            quick.sort(key=lambda f: -f.n_matched)
-            fits += [self.refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
+            searched_region = searched_region or area.region is not None
+            self.search_area(scan, fp, fits, area, prior)
             best = self.pick(fits, fp.xy, scan, near)
         return best
+
+
+    def search_area(self, scan: Scan, fp: FilteredPoints, fits: list[Fit], area: SearchArea,
+                     prior: Prior | None) -> None:
+        """One correlative search of ``area``; its best candidates' fits are added to ``fits``."""
+        assert self.grids is not None
+        s = self.options.search
+        region = area.region
+        small = region is not None and (region[2] - region[0]) * (region[3] - region[1]) \
+            <= self.options.grid.small_region_m2
+        cands = correlative.search(
+            self.grids, fp.xy, region=region, theta_center=area.theta_center,
+            theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
+            max_blocks=self.options.grid.search_blocks if small else self._blocks,
+            max_candidates=self._candidates,
+        )
+        # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.
+        quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
+                        ranges=fp.ranges, prior=prior) for c in cands]
+        quick.sort(key=lambda f: -f.n_matched)
+        fits += [self.refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
 
 
     def pick(self, fits: list[Fit], pts: FloatArray, scan: Scan, near: FloatArray | None,

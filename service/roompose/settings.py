@@ -21,6 +21,7 @@ from pydantic_settings import (
     YamlConfigSettingsSource,
 )
 
+from roompose.cluster.config import ClusterSettings
 from roompose.errors import ConfigError
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 
@@ -271,6 +272,17 @@ class Settings(BaseSettings):
         default_factory=SessionSettings,
         description="NAV-350 session timeouts of every sensor without its own `session`.",
     )
+    cluster: ClusterSettings | None = Field(
+        default=None,
+        description="Several instances sharing one PostgreSQL database (docs/scaling.md); "
+        "absent = this instance polls every configured sensor itself.",
+    )
+
+    @model_validator(mode="after")
+    def _cluster_needs_postgresql(self) -> Settings:
+        if self.cluster is not None and not self.database.url.startswith("postgresql"):
+            raise ValueError("cluster needs database.url on PostgreSQL (leases live there)")
+        return self
 
     @model_validator(mode="after")
     def _unique_ids(self) -> Settings:
@@ -354,16 +366,24 @@ def load_settings(config: str | Path | None = None, **overrides: Any) -> Setting
     if bad:
         raise ConfigError(f"{bad[0]}: unknown setting")
     try:
-        return _from_file(path)(**overrides)
+        loaded = _from_file(path)(**overrides)
     except ValidationError as exc:
         raise ConfigError(f"invalid settings: {_format_error(exc)}") from None
     except (ValueError, OSError, yaml.YAMLError) as exc:  # YAML / TOML syntax errors
         raise ConfigError(f"cannot read {path}: {exc}") from None
+    if type(loaded) is Settings:
+        return loaded
+    # validated already: hand out a plain Settings (picklable, the same type for every caller)
+    return Settings.model_construct(
+        _fields_set=loaded.model_fields_set,
+        **{name: getattr(loaded, name) for name in Settings.model_fields},
+    )
 
 
 __all__ = [
     "DEFAULT_DB_URL",
     "AuthSettings",
+    "ClusterSettings",
     "DatabaseSettings",
     "HttpSettings",
     "LocalizerSettings",

@@ -28,7 +28,16 @@ from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import InputError
 from roompose.nav350 import SetSpeedRequest
 from roompose.odomsg import OdometryFeedResult, OdometryInput
-from roompose.poses import Mailbox, MailboxClosed, PoseBus, PoseMessage, iso_utc, pose_message
+from roompose.poses import (
+    Mailbox,
+    MailboxClosed,
+    OdometryStatus,
+    PoseBus,
+    PoseMessage,
+    SensorStatus,
+    iso_utc,
+    pose_message,
+)
 from roompose.runtime import workers as W
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.retry import Backoff
@@ -75,15 +84,15 @@ class OdometryCounters:
     last_stamp_ms: int | None = None
     speeds_forwarded: int = 0
 
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "accepted": self.accepted,
-            "rejected": dict(self.rejected),
-            "frames_with_odometry": self.frames_with_odometry,
-            "frames_without_odometry": self.frames_without_odometry,
-            "last_stamp_ms": self.last_stamp_ms,
-            "speeds_forwarded": self.speeds_forwarded,
-        }
+    def snapshot(self) -> OdometryStatus:
+        return OdometryStatus(
+            accepted=self.accepted,
+            rejected=dict(self.rejected),
+            frames_with_odometry=self.frames_with_odometry,
+            frames_without_odometry=self.frames_without_odometry,
+            last_stamp_ms=self.last_stamp_ms,
+            speeds_forwarded=self.speeds_forwarded,
+        )
 
 
 @dataclass(slots=True)
@@ -175,6 +184,8 @@ class SensorPipeline:
         self.seq = 0
         self.resumed_from: tuple[float, float, float] | None = None
         self.frame_taps: list[Callable[[str, Frame], None]] = []
+        #: The instance polling this sensor (several instances on one database); None alone.
+        self.owner: str | None = None
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
         self.odometry = OdometryBuffer()
@@ -358,6 +369,17 @@ class SensorPipeline:
         self.bus.publish(msg)
         return latency_s
 
+    def adopt_remote(self, msg: PoseMessage, age_s: float) -> None:
+        """Take a pose another instance published for this sensor as the latest, so REST and
+        the WebSocket answer for it here too; ``age_s`` old on arrival. Not put into the
+        history: its cursors number this instance's own poses (the owner serves its history).
+        """
+        self.latest = msg
+        self.latest_mono = time.monotonic() - max(0.0, age_s)
+        if msg.status == "tracking":
+            self.last_good = msg
+        self.bus.publish(msg)
+
     # --- views ---------------------------------------------------------------------------
 
     def current_pose(self) -> PoseMessage | None:
@@ -434,31 +456,32 @@ class SensorPipeline:
             return bool(st["connected"])
         return str(st.get("state", "")).lower() in ("connected", "streaming", "measuring", "polling")
 
-    def status(self) -> dict[str, Any]:
+    def status(self) -> SensorStatus:
         src = self.source_status()
         latest = self.current_pose()
-        return {
-            "id": self.id,
-            "host": self.cfg.host,
-            "port": self.cfg.port,
-            "dialect": self.cfg.dialect,
-            "connected": self.connected(),
-            "connection": src,
-            "mode": src.get("mode"),
-            "frames": self.counters.frames,
-            "localized": self.counters.localized,
-            "drops": self.ring.dropped,
-            "errors": self.counters.errors,
-            "reconnects": int((src.get("counters") or {}).get("reconnects", 0) or 0),
-            "active_room": self.room.ref if self.room else None,
-            "resumed_from": list(self.resumed_from) if self.resumed_from else None,
-            "status": latest.status if latest else None,
-            "poses_by_status": dict(self.counters.by_status),
-            "odometry": self.odom_counters.as_dict(),
-            "last_pose_age_s": (
+        return SensorStatus(
+            id=self.id,
+            host=self.cfg.host,
+            port=self.cfg.port,
+            dialect=self.cfg.dialect,
+            connected=self.connected(),
+            connection=src,
+            mode=src.get("mode"),
+            frames=self.counters.frames,
+            localized=self.counters.localized,
+            drops=self.ring.dropped,
+            errors=self.counters.errors,
+            reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),
+            active_room=self.room.ref if self.room else None,
+            owner=self.owner,
+            resumed_from=self.resumed_from or None,
+            status=latest.status if latest else None,
+            poses_by_status=dict(self.counters.by_status),
+            odometry=self.odom_counters.snapshot(),
+            last_pose_age_s=(
                 None if latest is None else round(time.monotonic() - self.latest_mono, 3)
             ),
-        }
+        )
 
     def ready(self) -> tuple[bool, str]:
         if not self.connected():

@@ -143,6 +143,15 @@ async def test_cluster_of_instances_owns_each_sensor_once(tmp_path: Any) -> None
                 p95 = delays[int(0.95 * (len(delays) - 1))]
                 print(f"\ncross-instance delay: median {statistics.median(delays) * 1000:.1f} ms, "
                       f"p95 {p95 * 1000:.1f} ms, max {delays[-1] * 1000:.1f} ms, n={len(delays)}")
+                # Commands go to the owner: another instance answers 409 naming it.
+                owner_03 = cl.instances[placed["fl-03"]]
+                other = next(i for i in cl.live() if i.name != placed["fl-03"])
+                r = await client.put(f"{other.url}/api/v1/sensors/fl-03/room",
+                                     json={"room_id": "paper"})
+                assert r.status_code == 409 and owner_03.url in r.text, r.text
+                r = await client.put(f"{owner_03.url}/api/v1/sensors/fl-03/room",
+                                     json={"room_id": "paper"})
+                assert r.status_code == 200, r.text
                 for inst in cl.live():
                     poses = await get_json(client, f"{inst.url}/api/v1/poses")
                     assert {p["sensor"] for p in poses} == ids

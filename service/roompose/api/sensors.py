@@ -125,9 +125,11 @@ async def pose_history(
     response_model=InitialPoseOut,
     summary="Seed tracking from a known vehicle pose",
     dependencies=[auth.operator],
-    responses={**_404, 409: {"model": ErrorOut, "description": "No room active"}},
+    responses={**_404, 409: {"model": ErrorOut,
+                              "description": "No room active, or another instance polls it"}},
 )
 async def initial_pose(sensor_id: SensorId, body: InitialPoseIn, svc: Svc) -> InitialPoseOut:
+    svc.require_owner(sensor_id)
     await svc.set_initial_pose(
         sensor_id, body.x, body.y, body.theta, body.sigma_xy, body.sigma_theta
     )
@@ -139,9 +141,11 @@ async def initial_pose(sensor_id: SensorId, body: InitialPoseIn, svc: Svc) -> In
     response_model=ActiveRoomOut,
     summary="Activate a stored room for a sensor (switches between two frames)",
     dependencies=[auth.operator],
-    responses={404: {"model": ErrorOut, "description": "Unknown sensor or room"}},
+    responses={404: {"model": ErrorOut, "description": "Unknown sensor or room"},
+               409: {"model": ErrorOut, "description": "Another instance polls this sensor"}},
 )
 async def activate_room(sensor_id: SensorId, body: RoomActivateIn, svc: Svc) -> ActiveRoomOut:
+    svc.require_owner(sensor_id)
     ref = await svc.activate_room(sensor_id, body.room_id)
     return ActiveRoomOut(sensor=sensor_id, room_id=ref)
 

@@ -287,6 +287,21 @@ class Service:
             raise NotFound(f"sensor {sensor!r} not found")
         return p
 
+    def require_owner(self, sensor: str) -> None:
+        """With several instances a command that changes a sensor's track must reach the one
+        polling it: Conflict naming that instance and its URL otherwise (REST callers follow
+        it; the sensor list shows every sensor's owner)."""
+        self.pipeline(sensor)
+        if self.cluster is None or self.cluster.ownership.owns(sensor):
+            return
+        owner = self.cluster.owner_of(sensor)
+        url = self.cluster.ownership.url_of(owner) if owner else None
+        where = f" at {url}" if url else ""
+        raise Conflict(
+            f"sensor {sensor!r} is polled by instance {owner or '(none yet)'}{where}; "
+            "send the command there"
+        )
+
     async def activate_room(self, sensor: str, ref: str) -> str:
         p = self.pipeline(sensor)
         room_id, version = split_room_ref(ref)

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import asyncio
 import copy
+import re
 from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 
 import pytest
 from tests.helpers.service import box_room, database_url, sqlite_url
 
-from roompose.errors import Conflict, NotFound, RoomValidationError
+from roompose.errors import Conflict, InputError, NotFound, RoomValidationError
 from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
 from roompose.store import schema as t
+from roompose.store.db import one_line
 
 
 @pytest.fixture(params=["sqlite", "postgresql"])
@@ -208,3 +210,194 @@ def test_slug_and_refs() -> None:
     assert room_slug("  Hall A / North ") == "hall-a-north"
     assert split_room_ref("hall-a@3") == ("hall-a", 3)
     assert split_room_ref("hall-a") == ("hall-a", None)
+
+
+def test_room_refs_at_their_bounds() -> None:
+    """Mutation survivors in ``split_room_ref``: ``len(ver) <= 11``, ``1 < int(ver)``,
+    ``< MAX_VERSION``, ``partition`` for ``rpartition``, ``or`` for ``and`` and the error text
+    all passed with only ``hall-a@3`` tried."""
+    assert split_room_ref("a@1") == ("a", 1)
+    assert split_room_ref("a@2147483647") == ("a", 2**31 - 1)
+    assert split_room_ref("a@0000000007") == ("a", 7)  # 10 digits
+    assert split_room_ref("map@site@2") == ("map@site", 2)  # the last @ splits
+    for bad in ("a@0", "a@2147483648", "a@00000000001", "a@", "a@x", "a@-1", "a@\u0663", "a@+1"):
+        with pytest.raises(InputError) as ei:
+            split_room_ref(bad)
+        assert str(ei.value) == (
+            f"bad room reference {bad!r}; use ID or ID@VERSION (1..2147483647)"), bad
+
+
+def test_one_line_driver_errors() -> None:
+    """Mutation survivors (reached by no store test): the one-line form of a driver error for
+    ``/readyz`` — whitespace folded, the driver's own error preferred, cut at 200 characters,
+    the type's name when there is no text."""
+    assert one_line(ValueError("bad\n   thing\there")) == "ValueError: bad thing here"
+    assert one_line(ValueError()) == "ValueError: ValueError"
+    assert one_line(OSError("x" * 300)) == "OSError: " + "x" * 200
+
+    class Wrapped(Exception):
+        orig = ConnectionRefusedError("refused  by\nserver")
+
+    assert one_line(Wrapped("SQL text and a help link")) == "Wrapped: refused by server"
+
+
+async def test_check_and_ping_report_health_and_recreate_a_dropped_schema(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``check``/``ping`` — a working store is
+    healthy "ok"; dropped tables are recreated (and the data with them is gone, not invented);
+    a closed store is unhealthy with the reason, and ``ping`` says False instead of raising."""
+    assert await store.ping() is True
+    assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    await store.put_room(box_room("hall-a"))
+    async with store.engine.begin() as conn:
+        await conn.run_sync(t.metadata.drop_all)
+    assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
+    assert await store.schema_version() == t.SCHEMA_VERSION
+    assert await store.list_rooms() == []
+    await store.close()
+    assert await store.ping() is False
+    assert await store.check() is False
+    assert (store.healthy, store.health_reason) == (
+        False, "database unavailable: StoreError: the store is not open")
+    # reopened, the same database is healthy again
+    await store.open()
+    assert await store.check() is True and store.health_reason == "ok"
+
+
+async def test_ensure_room_reuses_any_version_with_the_same_document(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``ensure_room`` must find an older
+    version with the same checksum, store a new version only for a new document, and create
+    the room when it does not exist."""
+    a = await store.ensure_room(box_room("Hall A"), room_id="map-1", source="vda5050")
+    assert (a.id, a.version, a.source) == ("map-1", 1, "vda5050")
+    b = await store.ensure_room(box_room("Hall A", w=12.0), room_id="map-1", source="vda5050")
+    assert b.version == 2
+    again = await store.ensure_room(box_room("Hall A"), room_id="map-1", source="other")
+    assert (again.version, again.checksum, again.source) == (1, a.checksum, "vda5050")
+    assert [v.version for v in await store.room_versions("map-1")] == [1, 2]
+    assert a.checksum in store.cache and "0" * 64 not in store.cache
+
+
+async def test_list_surveys_newest_first_with_filters(store: RoomStore) -> None:
+    """Mutation survivors (reached by no store test): ``list_surveys`` ordering (newest first,
+    id breaking ties), its sensor and state filters and its limit."""
+    when = [datetime(2026, 12, 1, h, tzinfo=UTC) for h in (8, 9, 10)]
+    s = [await store.create_survey(sensor, name)
+         for sensor, name in (("fl-07", "a"), ("fl-08", "b"), ("fl-07", "c"))]
+    for rec, at in zip(s, when, strict=True):
+        await store.update_survey(rec.id, created=at)
+    await store.update_survey(s[0].id, state="failed", error="boom")
+    assert [r.id for r in await store.list_surveys()] == [s[2].id, s[1].id, s[0].id]
+    assert [r.id for r in await store.list_surveys(sensor="fl-07")] == [s[2].id, s[0].id]
+    assert [r.id for r in await store.list_surveys(states=("failed",))] == [s[0].id]
+    assert [r.id for r in await store.list_surveys(sensor="fl-08", states=("failed",))] == []
+    assert [r.id for r in await store.list_surveys(limit=1)] == [s[2].id]
+    got = (await store.list_surveys(states=("failed",)))[0]
+    assert (got.sensor, got.name, got.error, got.created) == ("fl-07", "a", "boom", when[0])
+    # the same instant: the larger id comes first
+    await store.update_survey(s[1].id, created=when[2])
+    ids = sorted([s[1].id, s[2].id], reverse=True)
+    assert [r.id for r in await store.list_surveys(limit=2)] == ids
+
+
+async def test_survey_records_every_field_and_exact_refusals(store: RoomStore) -> None:
+    """Mutation survivors in ``create_survey``/``_survey_record``/``update_survey``/``get_survey``/
+    ``abandon_open_surveys``: a field read as None or as "now", the state check skipped or
+    inverted, refusals without their text, "building" surveys not abandoned, the abandon
+    reason or time not written, a new survey stored with frames 1 or a capitalised id."""
+    s = await store.create_survey("fl-07", "north")
+    assert re.fullmatch(r"s-[0-9a-f]{12}", s.id), s.id
+    assert await store.get_survey(s.id) == s
+    assert (s.sensor, s.name, s.state, s.frames, s.coverage, s.progress) == (
+        "fl-07", "north", "recording", 0, 0.0, 0.0)
+    before = datetime.now(UTC)
+    await store.update_survey(s.id, frames=12, coverage=0.25, progress=0.5, state="building")
+    after = datetime.now(UTC)
+    r1, r2 = await store.get_survey(s.id), await store.get_survey(s.id)
+    assert (r1.id, r1.sensor, r1.name, r1.state, r1.frames, r1.coverage, r1.progress,
+            r1.room_id, r1.error) == (s.id, "fl-07", "north", "building", 12, 0.25, 0.5, None, None)
+    assert r1.created == s.created and r1.created.tzinfo is not None
+    assert before <= r1.updated <= after and r2.updated == r1.updated
+    with pytest.raises(ValueError) as ei:
+        await store.update_survey(s.id, state="bogus")
+    assert str(ei.value) == "bad survey state 'bogus'"
+    assert (await store.get_survey(s.id)).state == "building"
+    for fn in (store.get_survey, lambda sid: store.update_survey(sid, frames=1)):
+        with pytest.raises(NotFound) as nf:
+            await fn("s-missing")
+        assert str(nf.value) == "survey 's-missing' not found"
+    rec = await store.create_survey("fl-08", "south")
+    done = await store.create_survey("fl-09", "east")
+    await store.update_survey(done.id, state="done")
+    t0 = datetime.now(UTC)
+    assert await store.abandon_open_surveys() == 2
+    for sid in (s.id, rec.id):
+        got = await store.get_survey(sid)
+        assert (got.state, got.error) == ("failed", "the service restarted during the survey")
+        assert got.updated >= t0
+    assert (await store.get_survey(done.id)).state == "done"
+
+
+async def _heads(store: RoomStore) -> list[tuple]:
+    """(id, name, latest version, updated) of every room row, by id: the raw ``rooms`` table."""
+    from sqlalchemy import select
+
+    async with store.engine.connect() as conn:
+        rows = (await conn.execute(select(t.rooms.c.id, t.rooms.c.name, t.rooms.c.version,
+                                          t.rooms.c.updated).order_by(t.rooms.c.id))).all()
+    return [(r[0], r[1], int(r[2]), r[3].replace(tzinfo=UTC)) for r in rows]
+
+
+async def test_exact_versions_move_only_their_own_room(store: RoomStore) -> None:
+    """Mutation survivors in ``put_room_version``/``delete_room_version``: the head row updated
+    without its version, name or time, with ``WHERE`` dropped or inverted (every other room
+    moved), the taken-check counting other rooms' versions, versions 0/2³¹ accepted, the
+    cache fed a wrong key, the returned record without name or checksum, refusals and
+    "last version takes the room" applied to the wrong rows."""
+    other = await store.put_room_version(box_room("Other"), room_id="a", version=1, source="x")
+    first = await store.put_room_version(box_room("Old name"), room_id="b", version=1, source="x")
+    doc = box_room("New name")
+    top = await store.put_room_version(doc, room_id="b", version=2**31 - 1, source="vda5050")
+    assert (top.id, top.name, top.version, top.source) == ("b", "New name", 2**31 - 1, "vda5050")
+    info, _ = await store.get_room("b")
+    assert (info.version, info.checksum) == (top.version, top.checksum)
+    assert top.checksum == canonical_checksum((await store.get_room("b", top.version))[1])
+    assert await _heads(store) == [
+        ("a", "Other", 1, other.created), ("b", "New name", 2**31 - 1, top.created)]
+    # the parsed room is cached under its checksum
+    hits = store.cache.hits
+    _, room = await store.load_room("b")
+    assert store.cache.hits == hits + 1 and room.name == "New name"
+    # version 1 of "b" exists, version 2 of "b" does not, whatever "a" holds
+    await store.put_room_version(box_room("Other", w=11.0), room_id="a", version=2, source="x")
+    assert (await store.put_room_version(box_room("B2"), room_id="b", version=2, source="x")).version == 2
+    with pytest.raises(Conflict) as ei:
+        await store.put_room_version(box_room("B2"), room_id="b", version=1, source="x")
+    assert str(ei.value) == "room b@1 is stored already"
+    assert await store.all_room_versions() == [("a", 1), ("a", 2), ("b", 1), ("b", 2),
+                                               ("b", 2**31 - 1)]
+    assert await store.all_room_versions(limit=3) == [("a", 1), ("a", 2), ("b", 1)]
+    for bad in (0, 2**31):
+        with pytest.raises(InputError) as ie:
+            await store.put_room_version(box_room("B"), room_id="b", version=bad, source="x")
+        assert str(ie.value) == f"bad room version {bad}; versions are 1..2147483647"
+    # deleting the latest version falls back to the highest left, in this room only
+    await store.set_active_room("fl-08", "b", 2)
+    await store.set_active_room("fl-07", "b", 2)
+    with pytest.raises(Conflict) as ei:
+        await store.delete_room_version("b", 2)
+    assert str(ei.value) == "room b@2 is active for sensor(s) fl-07, fl-08"
+    await store.delete_room_version("b", 2**31 - 1)
+    heads = await _heads(store)
+    # (the head row keeps the deleted version's name, not that of the version it falls back to:
+    # a gap of delete_room_version left to its owner, so the name is not asserted here)
+    assert [(h[0], h[2]) for h in heads] == [("a", 2), ("b", 2)]
+    assert heads[1][3] > top.created
+    with pytest.raises(NotFound) as nf:
+        await store.delete_room_version("b", 2**31 - 1)
+    assert str(nf.value) == "room b@2147483647 not found"
+    for sensor in ("fl-07", "fl-08"):
+        await store.set_active_room(sensor, None, None)
+    await store.delete_room_version("b", 2)
+    await store.delete_room_version("b", 1)
+    assert [(h[0], h[2]) for h in await _heads(store)] == [("a", 2)]
+    assert first.version == 1

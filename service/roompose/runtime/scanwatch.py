@@ -21,7 +21,8 @@ import numpy as np
 from roompose.core.scanroom import scan_in_room
 from roompose.core.types import FloatArray, Scan
 from roompose.poses import PoseMessage
-from roompose.runtime.pipeline import Frame, SensorPipeline
+from roompose.runtime.pipeline import SensorPipeline
+from roompose.runtime.sensor import ReceivedFrame
 
 #: Seconds a sensor stays watched after its last scan request.
 WATCH_S = 30.0
@@ -64,7 +65,7 @@ class ScanWatch:
         if w is None:
             w = self._watches[sensor] = _Watch()
 
-            def tap(_sensor: str, frame: Frame, w: _Watch = w) -> None:
+            def tap(_sensor: str, frame: ReceivedFrame, w: _Watch = w) -> None:
                 if time.monotonic() < w.until:
                     w.scans.append(frame.scan)
                 elif w.scans:

@@ -98,6 +98,7 @@ class Service:
             method=settings.localizer.method,
             options=settings.localizer.options,
             call_deadline_s=settings.pipeline.worker_deadline_s,
+            search_lane=settings.pipeline.search_lane,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         self.surveys: SurveyManager | None = None

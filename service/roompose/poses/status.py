@@ -57,6 +57,9 @@ class SensorStatus:
     frames: int
     localized: int
     drops: int
+    late: Annotated[
+        int, Field(description="Frames dropped because they waited past `pipeline.frame_deadline_s`.")
+    ]
     errors: int
     reconnects: int
     active_room: str | None
@@ -88,6 +91,7 @@ class SensorStatus:
             "frames": self.frames,
             "localized": self.localized,
             "drops": self.drops,
+            "late": self.late,
             "errors": self.errors,
             "reconnects": self.reconnects,
             "active_room": self.active_room,

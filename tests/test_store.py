@@ -536,3 +536,36 @@ async def test_put_room_name_clash_rename_and_exact_misses(store: RoomStore) -> 
         await store.get_room("hall-a", 9)
     assert str(nf.value) == "room 'hall-a' has no version 9"
     assert await store.abandon_open_surveys() == 0
+
+
+def test_canonical_checksum_and_the_room_cache_exactly() -> None:
+    """Mutation survivors in ``canonical_checksum`` (keys unsorted, other separators, NaN let
+    through) and ``ChecksumLRU`` (default or minimum size moved, evicting at ``>=``, evicting
+    the newest instead of the least recently used)."""
+    from roompose.store.cache import ChecksumLRU
+
+    blob = b'{"a":[1.5,"x"],"b":{"c":null,"d":1}}'
+    assert canonical_checksum({"b": {"d": 1, "c": None}, "a": [1.5, "x"]}) == (
+        hashlib.sha256(blob).hexdigest())
+    with pytest.raises(ValueError):
+        canonical_checksum({"a": float("nan")})
+    assert (ChecksumLRU().size, ChecksumLRU(0).size, ChecksumLRU(-3).size) == (16, 1, 1)
+    one = ChecksumLRU[int](1)
+    one.put("a", 1)
+    assert len(one) == 1 and one.get("a") == 1
+    lru = ChecksumLRU[int](2)
+    lru.put("a", 1)
+    lru.put("b", 2)
+    assert len(lru) == 2 and lru.get("a") == 1  # "a" is now the most recently used
+    lru.put("c", 3)
+    assert ("a" in lru, "b" in lru, "c" in lru) == (True, False, True)
+
+
+async def test_a_small_document_is_validated_inline(store: RoomStore) -> None:
+    """Mutation survivor: the inline validation path (documents of at most 2000 values and no
+    free-form parts) validating None. Every other store test uploads a room with ``meta``,
+    which always takes the thread path."""
+    doc = box_room("small")
+    del doc["meta"]
+    stored = await store.put_room(doc)
+    assert stored.version == 1 and (await store.get_room("small"))[1]["name"] == "small"

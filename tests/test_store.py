@@ -102,9 +102,11 @@ async def test_survey_records_and_transactional_finish(store: RoomStore) -> None
     room = await store.finish_survey_with_room(s.id, box_room("surveyed"))
     done = await store.get_survey(s.id)
     assert done.state == "done" and done.room_id == room.ref == "surveyed@1"
+    assert (done.progress, done.updated) == (1.0, room.created)
     # A finish for a survey that vanished rolls the room back too.
-    with pytest.raises(NotFound):
+    with pytest.raises(NotFound) as nf:
         await store.finish_survey_with_room("s-missing", box_room("other"))
+    assert str(nf.value) == "survey 's-missing' not found"
     assert [r.id for r in await store.list_rooms()] == ["surveyed"]
     s2 = await store.create_survey("fl-07", "left-open")
     assert await store.abandon_open_surveys() == 1
@@ -251,6 +253,8 @@ async def test_check_and_ping_report_health_and_recreate_a_dropped_schema(
     on every call, with a warning); dropped tables are recreated (and the data with them is gone, not invented);
     a closed store is unhealthy with the reason, and ``ping`` says False instead of raising."""
     caplog.set_level(logging.WARNING, logger="roompose.store")
+    fresh = RoomStore(store.url)  # healthy until a check says otherwise
+    assert (fresh.healthy, fresh.health_reason, fresh.cache.size) == (True, "ok", 16)
     assert await store.ping() is True
     assert await store.check() is True and (store.healthy, store.health_reason) == (True, "ok")
     assert caplog.messages == []  # the probe finds the schema: nothing recreated

@@ -40,7 +40,9 @@ async def test_schemathesis_finds_no_contract_violations(tmp_path: Path) -> None
             "--header", "Authorization: Bearer st-operator",
             # /readyz answers 503 by design while a sensor is down.
             "--exclude-path", "/readyz",
-            "--max-examples", "20", "--workers", "2", "--seed", "20261213",
+            # One worker: with two threads, hypothesis describing its strategies hits CPython
+            # 3.11's "AST constructor recursion depth mismatch" (gh-106905) now and then.
+            "--max-examples", "20", "--workers", "1", "--seed", "20261213",
             "--generation-deterministic", "--phases", "examples,fuzzing,stateful",
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
             env={**os.environ, "NO_COLOR": "1"},

@@ -42,7 +42,9 @@ async def test_schemathesis_coverage_phase_finds_no_violations(tmp_path: Path) -
             # Its response schema spells a tuple as `items: [...]`, which schemathesis refuses
             # as an invalid Schema Object (a finding of this phase, reported in issue 13).
             "--exclude-path", "/api/v1/rooms/{room_id}/document",
-            "--max-examples", "20", "--workers", "2", "--seed", "20261213",
+            # One worker: with two threads, hypothesis describing its strategies hits CPython
+            # 3.11's "AST constructor recursion depth mismatch" (gh-106905) now and then.
+            "--max-examples", "20", "--workers", "1", "--seed", "20261213",
             "--generation-deterministic", "--phases", "coverage",
             stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.STDOUT,
             env={**os.environ, "NO_COLOR": "1"},

@@ -59,19 +59,29 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
         c = await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=30))
         mgr = app.state.service.surveys
         assert mgr.MAX_BUILDS == 2
-        ids = [await record_and_finish(c, s, f"cap-{s}", 12) for s in emus]
+        ids = await record_and_finish_together(c, list(emus), 12)
 
         def started() -> list[str]:
             # A builder counts once it is a process (start() runs in a thread).
             return [i for i in ids if getattr(mgr._active[i].process, "pid", None) is not None]
 
-        await wait_for(lambda: len(started()) >= 2, timeout=30)
-        hung = started()
-        assert len(hung) == 2, f"{len(hung)} builders started at once; the cap is 2"
-        pids = [mgr._active[i].process.pid for i in hung]
-        for pid in pids:
-            os.kill(pid, signal.SIGSTOP)
+        stopped: dict[str, int] = {}
+
+        def stop_new_builders() -> bool:
+            # Each builder is stopped within one 10 ms poll of becoming a process: on a quiet
+            # machine a 12-frame survey builds quickly, and waiting for both builders first let
+            # the first one finish (its pid gone) before it could be stopped.
+            for i in started():
+                if i not in stopped:
+                    pid = mgr._active[i].process.pid
+                    os.kill(pid, signal.SIGSTOP)
+                    stopped[i] = pid
+            return len(stopped) >= 2
+
         try:
+            await wait_for(stop_new_builders, timeout=30, interval=0.01)
+            hung = list(stopped)
+            assert len(started()) == 2, f"{len(started())} builders started at once; the cap is 2"
             (queued,) = set(ids) - set(hung)
             view = (await c.get(f"/api/v1/surveys/{queued}")).json()
             assert view["state"] == "building" and view["stage"] == "queued", view
@@ -84,9 +94,10 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
 
             await wait_for(failed, timeout=BUILDER_DEADLINE_S * 4, interval=0.2)
         finally:
-            for pid in pids:
+            for pid in stopped.values():
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(pid, signal.SIGCONT)
+        pids = list(stopped.values())
         for sid in hung:
             view = (await c.get(f"/api/v1/surveys/{sid}")).json()
             assert "sent nothing" in view["error"] and "stopped" in view["error"], view
@@ -120,6 +131,33 @@ async def record_and_finish(c: httpx.AsyncClient, sensor: str, name: str, frames
             return sid
         assert "disconnected" in (await c.get(f"/api/v1/surveys/{sid}")).json()["error"], r.text
     raise AssertionError(f"{sensor}: three surveys in a row lost their sensor")
+
+
+async def record_and_finish_together(c: httpx.AsyncClient, sensors: list[str], frames: int) -> list[str]:
+    """Record ``frames`` frames on every sensor at once, then finish the surveys back to back;
+    their ids. Finished one by one after its own recording, the first survey's build (under a
+    second for 12 frames) ended while the others still recorded, and a build that is over
+    cannot be stopped. A round in which a sensor reconnected mid-drive is cancelled and
+    recorded again (up to three times), as in :func:`record_and_finish`."""
+    for _ in range(3):
+        sids = []
+        for s in sensors:
+            r = await c.post("/api/v1/surveys", json={"sensor": s, "name": f"cap-{s}"})
+            assert r.status_code == 201, r.text
+            sids.append(r.json()["id"])
+
+        async def recorded(sids: list[str] = sids) -> list[dict] | None:
+            vs = [(await c.get(f"/api/v1/surveys/{i}")).json() for i in sids]
+            return vs if all(v["frames"] >= frames or v["state"] != "recording" for v in vs) else None
+
+        views = await wait_for(recorded, timeout=60, interval=0.2)
+        if all(v["state"] == "recording" for v in views):
+            codes = [(await c.post(f"/api/v1/surveys/{i}/finish")).status_code for i in sids]
+            if codes == [202] * len(sids):
+                return sids
+        for i in sids:
+            await c.post(f"/api/v1/surveys/{i}/cancel")
+    raise AssertionError("three rounds in a row lost a sensor while recording")
 
 
 def _alive(pid: int) -> bool:

@@ -10,6 +10,7 @@ import signal
 import time
 
 import httpx
+from tests.helpers.procs import process_alive
 from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
 
 from roompose.settings import Settings
@@ -59,21 +60,10 @@ async def test_stopped_worker_is_replaced_and_its_sensor_resumes(tmp_path) -> No
             assert recovered < RECOVERY_S, f"fl-a resumed after {recovered:.2f} s"
             assert pool.restarts >= 1 and pool.hung >= 1
             # The stopped process was killed, not left behind.
-            await wait_for(lambda: not _alive(pid), timeout=10)
+            await wait_for(lambda: not process_alive(pid), timeout=10)
             # The replacement takes sensors again once it is up, and both keep localizing.
             await wait_for(lambda: victim not in pool._warming, timeout=60)
             n = {s: p.counters.localized for s, p in svc.pipelines.items()}
             await asyncio.sleep(1.0)
             assert all(p.counters.localized > n[s] + 4 for s, p in svc.pipelines.items())
             assert (await c.get("/metrics")).text.count("roompose_worker_restarts") >= 1
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A killed child stays a zombie until reaped; /proc tells a zombie from a live process.
-    with contextlib.suppress(OSError), open(f"/proc/{pid}/stat") as f:
-        return f.read().split(")")[-1].split()[0] != "Z"
-    return False

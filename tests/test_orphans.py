@@ -11,6 +11,7 @@ import urllib.request
 from pathlib import Path
 
 from tests.conftest import free_port
+from tests.helpers.procs import process_alive
 
 
 def _children(pid: int) -> set[int]:
@@ -27,14 +28,6 @@ def _children(pid: int) -> set[int]:
         if ppid == pid:
             out.add(int(entry.name))
     return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return False
-    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def test_workers_die_when_the_service_is_killed(tmp_path: Path) -> None:
@@ -70,9 +63,9 @@ def test_workers_die_when_the_service_is_killed(tmp_path: Path) -> None:
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         deadline = time.monotonic() + 10
-        while time.monotonic() < deadline and any(_alive(p) for p in workers):
+        while time.monotonic() < deadline and any(process_alive(p) for p in workers):
             time.sleep(0.2)
-        left = [p for p in workers if _alive(p)]
+        left = [p for p in workers if process_alive(p)]
         assert not left, f"worker processes outlived the killed service: {left}"
     finally:
         if proc.poll() is None:

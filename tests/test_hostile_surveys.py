@@ -10,6 +10,7 @@ import os
 import signal
 
 import httpx
+from tests.helpers.procs import process_alive
 from tests.helpers.service import emulated_sensor, running_server, sqlite_url, wait_for
 
 from roompose.settings import Settings
@@ -59,7 +60,7 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
         c = await stack.enter_async_context(httpx.AsyncClient(base_url=url, timeout=30))
         mgr = app.state.service.surveys
         assert mgr.MAX_BUILDS == 2
-        ids = await record_and_finish_together(c, list(emus), 12)
+        ids = await record_and_finish_together(c, {s: f"cap-{s}" for s in emus}, 12)
 
         def started() -> list[str]:
             # A builder counts once it is a process (start() runs in a thread).
@@ -101,7 +102,7 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
         for sid in hung:
             view = (await c.get(f"/api/v1/surveys/{sid}")).json()
             assert "sent nothing" in view["error"] and "stopped" in view["error"], view
-        await wait_for(lambda: not any(_alive(p) for p in pids), timeout=10)
+        await wait_for(lambda: not any(process_alive(p) for p in pids), timeout=10)
         # The hung builders' slots are free again: the queued survey builds to the end.
 
         async def finished() -> dict | None:
@@ -113,36 +114,22 @@ async def test_builds_are_capped_and_a_hung_builder_fails_its_survey(tmp_path) -
 
 
 async def record_and_finish(c: httpx.AsyncClient, sensor: str, name: str, frames: int) -> str:
-    """Record ``frames`` frames and finish; the survey id. A survey whose sensor reconnected
-    while recording fails by design (one continuous drive); on a loaded machine an emulated
-    session can time out, so such a survey is recorded again (up to three times)."""
-    for _ in range(3):
-        r = await c.post("/api/v1/surveys", json={"sensor": sensor, "name": name})
-        assert r.status_code == 201, r.text
-        sid = r.json()["id"]
-
-        async def recorded(sid: str = sid) -> dict | None:
-            v = (await c.get(f"/api/v1/surveys/{sid}")).json()
-            return v if v["frames"] >= frames or v["state"] != "recording" else None
-
-        await wait_for(recorded, timeout=60, interval=0.2)
-        r = await c.post(f"/api/v1/surveys/{sid}/finish")
-        if r.status_code == 202:
-            return sid
-        assert "disconnected" in (await c.get(f"/api/v1/surveys/{sid}")).json()["error"], r.text
-    raise AssertionError(f"{sensor}: three surveys in a row lost their sensor")
+    """Record ``frames`` frames on one sensor and finish; the survey id."""
+    return (await record_and_finish_together(c, {sensor: name}, frames))[0]
 
 
-async def record_and_finish_together(c: httpx.AsyncClient, sensors: list[str], frames: int) -> list[str]:
-    """Record ``frames`` frames on every sensor at once, then finish the surveys back to back;
-    their ids. Finished one by one after its own recording, the first survey's build (under a
-    second for 12 frames) ended while the others still recorded, and a build that is over
-    cannot be stopped. A round in which a sensor reconnected mid-drive is cancelled and
-    recorded again (up to three times), as in :func:`record_and_finish`."""
+async def record_and_finish_together(c: httpx.AsyncClient, names: dict[str, str],
+                                     frames: int) -> list[str]:
+    """Record ``frames`` frames on every sensor of ``names`` (sensor -> survey name) at once,
+    then finish the surveys back to back; their ids. Finished one by one after its own
+    recording, a first 12-frame build ended while the others still recorded, and a build that
+    is over cannot be stopped. A survey whose sensor reconnected while recording fails by
+    design (one continuous drive); on a loaded machine an emulated session can time out, so
+    such a round is cancelled and recorded again (up to three times)."""
     for _ in range(3):
         sids = []
-        for s in sensors:
-            r = await c.post("/api/v1/surveys", json={"sensor": s, "name": f"cap-{s}"})
+        for sensor, name in names.items():
+            r = await c.post("/api/v1/surveys", json={"sensor": sensor, "name": name})
             assert r.status_code == 201, r.text
             sids.append(r.json()["id"])
 
@@ -151,21 +138,14 @@ async def record_and_finish_together(c: httpx.AsyncClient, sensors: list[str], f
             return vs if all(v["frames"] >= frames or v["state"] != "recording" for v in vs) else None
 
         views = await wait_for(recorded, timeout=60, interval=0.2)
-        if all(v["state"] == "recording" for v in views):
-            codes = [(await c.post(f"/api/v1/surveys/{i}/finish")).status_code for i in sids]
-            if codes == [202] * len(sids):
+        ok = [v["state"] == "recording" for v in views]
+        if all(ok):
+            ok = [(await c.post(f"/api/v1/surveys/{i}/finish")).status_code == 202 for i in sids]
+            if all(ok):
                 return sids
-        for i in sids:
+        for i, fine in zip(sids, ok, strict=True):
+            if not fine:
+                v = (await c.get(f"/api/v1/surveys/{i}")).json()
+                assert "disconnected" in (v["error"] or ""), v
             await c.post(f"/api/v1/surveys/{i}/cancel")
     raise AssertionError("three rounds in a row lost a sensor while recording")
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A killed child stays a zombie until reaped; /proc tells a zombie from a live process.
-    with contextlib.suppress(OSError), open(f"/proc/{pid}/stat") as f:
-        return f.read().split(")")[-1].split()[0] != "Z"
-    return False

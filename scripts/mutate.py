@@ -4,13 +4,14 @@
 For each package a scratch project under ``build/mutate/<name>/`` gets a copy of ``service/`` (as
 ``src/``) and ``tests/`` plus a ``pyproject.toml`` whose ``[tool.mutmut]`` names the package's files and
 its test files. mutmut (3.x) first runs those tests once to learn which tests reach which
-function, then runs, for every mutant, only the tests that reached the mutated function
-(selection by coverage). Afterwards the kill ratio per package and every surviving mutant are
-printed, and a JSON summary is written to ``build/mutate/summary.json``.
+function (and the pytest plugin ``scripts/mutate_plugin.py``, loaded as ``_mutate_order``, which
+test executes which line), then runs, for every mutant, only the tests that executed the mutated
+statement (selection by coverage), fastest first: mutmut stops at the first failure, and most
+mutants are killed by some quick exact-value test. Afterwards the kill ratio per package (and
+per module) and every surviving mutant are printed, and a JSON summary is written to
+``build/mutate/summary.json``.
 
-The selected tests run fastest first (a small pytest plugin, ``_mutate_order``, sorts them by
-the durations mutmut measured): most mutants are killed by some quick exact-value test, and
-mutmut stops at the first failure. A run cut by the time cap can be continued with
+A run cut by the time cap can be continued with
 ``--resume`` (same scratch project, same sources and tests: only the mutants not checked yet).
 After new tests are written, ``--recheck`` lays out a fresh scratch project from the working
 tree (``build/mutate/<package>-recheck/``) and runs only the previous run's survivors, untested
@@ -26,6 +27,7 @@ packages).
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import re
@@ -61,7 +63,8 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_core_room.py", "tests/test_fields.py", "tests/test_align_gn.py",
             "tests/test_align_correlative.py", "tests/test_geometric.py", "tests/test_corners.py",
             "tests/test_odometry_core.py", "tests/test_localizer.py", "tests/test_paper_align.py",
-            "tests/test_paper_localizer.py", "tests/test_survey.py",
+            "tests/test_paper_localizer.py", "tests/test_survey.py", "tests/test_core_geom.py",
+            "tests/test_core_polycross.py", "tests/test_room_schema.py", "tests/test_track_state.py",
         ],
     ),
 }
@@ -69,33 +72,56 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
 _RESULT = re.compile(r"^\s+(\S+): (.+)$")
 KILLED = ("killed", "timeout", "caught by type check", "segfault")
 
-#: Loaded through PYTEST_PLUGINS (not a command-line option, so that mutmut's cache key of the
-#: pytest arguments, and with it the verdicts of a resumed run, stay as they are).
-_ORDER_PLUGIN = '''"""make mutate: run the selected tests fastest first (durations measured by mutmut)."""
-import json
-from pathlib import Path
-
-_DUR = None
+#: The pytest plugin each scratch project loads as ``_mutate_order`` (through PYTEST_PLUGINS):
+#: line coverage per test in the stats run, then per mutant only the tests that executed the
+#: mutated statement, fastest first.
+_PLUGIN = Path(__file__).with_name("mutate_plugin.py")
 
 
-def pytest_collection_modifyitems(session, config, items):
-    global _DUR
-    if _DUR is None:
-        try:
-            _DUR = json.loads(Path("mutmut-stats.json").read_text())["duration_by_test"]
-        except (OSError, ValueError, KeyError):
-            return
-    items.sort(key=lambda it: _DUR.get(it.nodeid, float("inf")))
-'''
+#: How the script starts mutmut: its ``.meta`` verdict files written atomically. mutmut rewrites a
+#: file's ``.meta`` after every verdict and reads a torn one as empty; the stop at the time cap
+#: used to land in such a write now and then and lose every verdict of that file (all of
+#: nav350's codec.py in one capped run).
+_MUTMUT = """
+import os, sys
+from mutmut.mutation.data import SourceFileMutationData as Data
+_save = Data.save
+def save(self):
+    final = self.meta_path
+    tmp = final.with_name(final.name + ".tmp")
+    self.meta_path = tmp
+    try:
+        _save(self)
+    finally:
+        self.meta_path = final
+    os.replace(tmp, final)
+Data.save = save
+from mutmut.__main__ import cli
+sys.argv[0] = "mutmut"
+cli()
+"""
+
+
+def _tests(files: list[str]) -> list[str]:
+    """The test files, checked: a renamed one must not drop out of the selection unnoticed."""
+    missing = [f for f in files if not (ROOT / f).is_file()]
+    if missing:
+        raise SystemExit(f"test files not found: {missing}")
+    return files
 
 
 def _targets(name: str) -> tuple[list[str], list[str]]:
     """Files to mutate and tests of a package, or of one module of it (``core/room``)."""
     if name in PACKAGES:
-        return PACKAGES[name]
-    pkg, _, mod = name.rpartition("/")
-    if pkg in PACKAGES and (ROOT / "service" / "roompose" / pkg / f"{mod}.py").is_file():
-        return [f"src/roompose/{pkg}/{mod}.py"], PACKAGES[pkg][1]
+        return PACKAGES[name][0], _tests(PACKAGES[name][1])
+    # A module or subpackage of a package: core/room, core/geom, core/align/gn.
+    pkg = next((p for p in PACKAGES if name.startswith(p + "/")), None)
+    if pkg is not None:
+        where = ROOT / "service" / "roompose" / name
+        if where.with_suffix(".py").is_file():
+            return [f"src/roompose/{name}.py"], _tests(PACKAGES[pkg][1])
+        if where.is_dir():
+            return [f"src/roompose/{name}/*"], _tests(PACKAGES[pkg][1])
     raise SystemExit(f"unknown package or module {name!r}; one of {sorted(PACKAGES)} or PKG/MODULE")
 
 
@@ -107,7 +133,7 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
         if not (d / "mutants").is_dir():
             raise SystemExit(f"nothing to resume in {d.relative_to(ROOT)}")
         (d / "plugins").mkdir(exist_ok=True)
-        (d / "plugins" / "_mutate_order.py").write_text(_ORDER_PLUGIN)
+        (d / "plugins" / "_mutate_order.py").write_text(_PLUGIN.read_text())
         return d
     if d.exists():
         shutil.rmtree(d)
@@ -117,6 +143,9 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
     shutil.copytree(ROOT / "tests", d / "tests",
                     ignore=shutil.ignore_patterns("__pycache__", "*.pyc"))
+    # Files some tests read beside the package (the published schemas, the docs they check).
+    for extra in ("openapi", "docs"):
+        shutil.copytree(ROOT / extra, d / extra)
     # The suite finds the project's shared folder beside the repository; mutmut runs the
     # tests from <scratch>/mutants, so the folder has to sit beside that too.
     shared = ROOT.parent / "shared"
@@ -131,6 +160,11 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
         "pytest_add_cli_args_test_selection": tests,
         "pytest_add_cli_args": ["-q", "-p", "no:cacheprovider", "-W", "ignore"],
         "use_git_change_detection": False,
+        "also_copy": ["openapi", "docs"],
+        # mutmut's CPU-time limit per mutant is 2 x multiplier x (the function's tests' time + 1 s);
+        # at its default 15, one endless-loop mutant held a worker for minutes on a shared machine.
+        # Each mutant runs a subset of those tests, so 3 still leaves six times their time.
+        "timeout_multiplier": 3.0,
     }
     lines = ["", "[tool.mutmut]"]
     for k, v in cfg.items():
@@ -139,7 +173,7 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
     # The mutated copy must be what `import roompose` finds (it precedes the editable install).
     (d / "mutants" / "src").mkdir(parents=True)
     (d / "plugins").mkdir()
-    (d / "plugins" / "_mutate_order.py").write_text(_ORDER_PLUGIN)
+    (d / "plugins" / "_mutate_order.py").write_text(_PLUGIN.read_text())
     return d
 
 
@@ -175,24 +209,23 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
     t0 = time.monotonic()
     log = (d / "mutmut.log").open("a" if resume else "w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "mutmut", "run", "--max-children", str(jobs), *names],
+        [sys.executable, "-c", _MUTMUT, "run", "--max-children", str(jobs), *names],
         cwd=d, env=env, stdout=log, stderr=subprocess.STDOUT,
-        # A job started in the background by a shell inherits SIGINT ignored; mutmut must get
-        # it back, or the interrupt at the time cap would not stop it.
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+        # Its own process group, so that the cap can stop mutmut and its workers at once.
+        start_new_session=True,
     )
     capped = False
     try:
         proc.wait(timeout=minutes * 60)
     except subprocess.TimeoutExpired:
         capped = True
-        # mutmut records each verdict as it comes; an interrupt stops the workers cleanly.
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(timeout=60)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
+    finally:
+        # Every verdict is on disk as it comes (atomically, see _MUTMUT), so killing the group
+        # loses only the mutants in flight. Not SIGINT: mutmut went on starting workers for a
+        # minute after one, and a worker outlived it.
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
     log.close()
     res = _results(d, env)
     if previous is not None:
@@ -202,12 +235,20 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
         old.update({k: "survived" for k in previous["survived"]})  # type: ignore[attr-defined]
         old.update({k: "no tests" for k in previous["no_tests"]})  # type: ignore[attr-defined]
         old.update({k: v for k, v in res.items() if k in set(names) and v != "not checked"})
-        res = old
+        # Only the mutants the working tree still has (dead code removed since takes its with it).
+        res = {k: v for k, v in old.items() if k in res}
     killed = sorted(k for k, v in res.items() if v in KILLED)
     survived = sorted(k for k, v in res.items() if v == "survived")
     untested = sorted(k for k, v in res.items() if v == "no tests")
     other = sorted(k for k in res if k not in set(killed) | set(survived) | set(untested))
     checked = len(killed) + len(survived) + len(untested)
+    # Per module (the mutant's name up to the mangled function name).
+    by_module: dict[str, dict[str, int]] = {}
+    for k, v in res.items():
+        m = by_module.setdefault(k.rpartition(".")[0], {"mutants": 0, "checked": 0, "killed": 0})
+        m["mutants"] += 1
+        m["checked"] += v in KILLED or v in ("survived", "no tests")
+        m["killed"] += v in KILLED
     return {
         "package": name,
         "mode": "recheck" if recheck else "resume" if resume else "run",
@@ -221,6 +262,7 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
         "no_tests": untested,
         "not_done": other,
         "kill_ratio": round(len(killed) / checked, 4) if checked else None,
+        "by_module": dict(sorted(by_module.items())),
         "killed_names": killed,
         "log": str((d / "mutmut.log").relative_to(ROOT)),
     }
@@ -274,6 +316,11 @@ def main(argv: list[str] | None = None) -> int:
               f" {len(r['not_done'])} not checked) → kill ratio {ratio}"  # type: ignore[arg-type]
               f" [{r['mode']}, {r['seconds']} s]"
               + ("  [time cap hit: the rest not checked; --resume continues]" if r["capped"] else ""))
+        modules: dict[str, dict[str, int]] = r["by_module"]  # type: ignore[assignment]
+        if len(modules) > 1:
+            for mod, c in modules.items():
+                mr = f"{100 * c['killed'] / c['checked']:.1f} %" if c["checked"] else "n/a"
+                print(f"    {mod}: {c['killed']} of {c['checked']} checked ({c['mutants']} mutants) → {mr}")
         for k in r["survived"]:  # type: ignore[attr-defined]
             print(f"    survived  {k}")
         for k in r["no_tests"]:  # type: ignore[attr-defined]

@@ -672,3 +672,57 @@ def test_decoded_channels_hold_uint32() -> None:
         assert isinstance(back, nav350.PoseDataAnswer)
         for ch in (back.dist, back.angl, back.rssi):
             assert ch is not None and ch.data.dtype == np.uint32, (d, ch)
+
+
+@pytest.mark.parametrize(
+    ("region", "n", "kind", "message"),
+    [
+        (b"1 G 3", 3, "u16", "bad hex token 'G' in dist"),
+        (b"1 2", 3, "u16", "dist: expected 3 values, found 2"),
+        (b"1 2 3 4", 3, "u16", "dist: expected 3 values, found 4"),
+        (b"1 12345 3", 3, "u16", "hex token longer than u16 in dist"),
+    ],
+)
+def test_hex_array_refusals_name_the_field_and_the_token(
+    region: bytes, n: int, kind: str, message: str
+) -> None:
+    """`parse_hex_array`, the vectorised CoLa A array reader, next to its control case: an
+    empty count is an empty uint32 array, good tokens are read, a bad token is named by its
+    position (here not the last one), a wrong count and a token too wide for its type are refused
+    with their exact texts. Catches `np.zeros(None)` or a float array for n = 0, the bad token
+    looked up over the whole array (`first = None`: names '3'), the count off by one in the
+    text, and the texts emptied (`DecodeError(None)`)."""
+    from roompose.nav350.wire import parse_hex_array
+
+    empty = parse_hex_array(b"", 0, "u16", "dist")
+    assert empty.shape == (0,) and empty.dtype == np.uint32
+    assert parse_hex_array(b"1 FF 10", 3, "u16", "dist").tolist() == [1, 0xFF, 0x10]
+    with pytest.raises(DecodeError, match=f"^{re.escape(message)}$"):
+        parse_hex_array(region, n, kind, "dist")
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+def test_reflector_limit_and_remission_name_are_exact(dialect: str) -> None:
+    """256 reflectors (the decoder's MAX_REFLECTORS) decode, 257 are refused with the count and
+    the limit named; a remission channel not named RSSI… is refused by name, next to the RSSI1
+    control. Catches `>=` for `>` at the reflector limit and either refusal's text emptied
+    (`DecodeError(None)`)."""
+    ch = np.array([1000, 1000], np.uint32)
+    dist = nav350.Channel("DIST1", 1.0, 0.0, 0, 250, 7, ch)
+
+    def answer(n: int, rssi_name: str = "RSSI1") -> nav350.PoseDataAnswer:
+        refl = tuple(nav350.Reflector(cartesian=(i, -i)) for i in range(n))
+        return nav350.PoseDataAnswer(
+            landmarks=nav350.LandmarkData(0, refl), dist=dist,
+            rssi=nav350.Channel(rssi_name, 1.0, 0.0, 0, 250, 7, ch),
+        )
+
+    ok = answer(256)
+    raw = nav350.encode_payload(ok, dialect)  # type: ignore[arg-type]
+    assert nav350.decode_payload(raw, dialect) == ok  # type: ignore[arg-type]
+    too_many = nav350.encode_payload(answer(257), dialect)  # type: ignore[arg-type]
+    with pytest.raises(DecodeError, match=r"^numReflectors 257 exceeds 256$"):
+        nav350.decode_payload(too_many, dialect)  # type: ignore[arg-type]
+    not_rssi = nav350.encode_payload(answer(1, "DIST2"), dialect)  # type: ignore[arg-type]
+    with pytest.raises(DecodeError, match=r"^unexpected remission channel 'DIST2'$"):
+        nav350.decode_payload(not_rssi, dialect)  # type: ignore[arg-type]

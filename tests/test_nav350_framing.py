@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from tests.helpers.nav350_strategies import any_message
@@ -83,6 +84,20 @@ def test_garbage_between_frames_is_skipped_and_counted(
     assert not f.errors
 
 
+@pytest.mark.parametrize("stx", [0, 1, 2, 3])
+def test_cola_b_holds_exactly_the_trailing_partial_magic(stx: int) -> None:
+    """Garbage ending in 0-3 STX bytes (maybe the start of the next CoLa B magic): the framer
+    skips the garbage at once and holds exactly the STX bytes. Catches the trailing-STX count of
+    `_next_b` stepping by 2 (it then holds a garbage byte too and counts it only later), which
+    the end-of-stream counts of the chunking tests cannot see."""
+    f = nav350.Framer("B")
+    assert f.feed(b"xyz" + b"\x02" * stx) == []
+    assert (f.buffered, f.skipped_bytes, f.resyncs) == (stx, 3, 1)
+    (t,) = f.feed(nav350.encode(nav350.ErrorAnswer(2), "B")[stx:])
+    assert nav350.decode(t) == nav350.ErrorAnswer(2)
+    assert (f.buffered, f.skipped_bytes, f.resyncs) == (0, 3, 1)
+
+
 def test_dialect_detected_from_first_bytes() -> None:
     a = nav350.Framer()
     a.feed(b"\x00\xff" + nav350.encode(nav350.ErrorAnswer(1), "A"))
@@ -154,3 +169,91 @@ def test_interrupted_cola_a_frame_restarts_at_stx() -> None:
     assert [nav350.decode(t) for t in out] == [nav350.ErrorAnswer(4)]
     assert f.resyncs == 1 and f.skipped_bytes == 5
     assert str(f.errors[-1]) == "CoLa A frame interrupted by STX after 4 bytes"
+
+
+def _a(code: int) -> bytes:
+    return nav350.encode(nav350.ErrorAnswer(code), "A")
+
+
+def _b(code: int) -> bytes:
+    return nav350.encode(nav350.ErrorAnswer(code), "B")
+
+
+def _discarding_framer() -> nav350.Framer:
+    """A CoLa A framer throwing away an oversized frame that has not ended yet."""
+    f = nav350.Framer("A", max_a=8)
+    assert f.feed(b"\x02sAN " + b"z" * 10) == []
+    assert (f.oversized, f.skipped_bytes, f.buffered) == (1, 15, 0)
+    return f
+
+
+def test_cola_a_discarding_restarts_at_the_last_stx_before_an_etx() -> None:
+    """While an oversized CoLa A frame is thrown away: junk with no STX is counted in full; a
+    new frame starting in the junk (the last STX of it) is framed; a chunk starting with an
+    STX keeps its frame; an ETX at the very start ends the discard and frames what follows.
+    Catches, in `_next_a`'s discard branch, `skipped_bytes -=`/`=` instead of `+=`, a first
+    `find` instead of `rfind` for the STX, `k > 0` for `k >= 0` (the frame at the chunk's start
+    thrown away), the discard kept on, and `j <= 0` for `j < 0` (the frames after a leading
+    ETX lost but the last) - none of which the garbage property tests reach."""
+    f = _discarding_framer()
+    assert f.feed(b"zzz") == [] and (f.skipped_bytes, f.buffered) == (18, 0)
+    frame = _a(1)
+    assert f.feed(b"yy\x02sX" + b"\x02" + frame[1:3]) == []
+    assert (f.skipped_bytes, f.buffered, len(f.errors)) == (23, 3, 1)
+    (t,) = f.feed(frame[3:])
+    assert nav350.decode(t) == nav350.ErrorAnswer(1)
+    assert (f.skipped_bytes, f.buffered, len(f.errors)) == (23, 0, 1)
+
+    g = _discarding_framer()
+    assert g.feed(frame[:3]) == [] and (g.skipped_bytes, g.buffered) == (15, 3)
+    (t,) = g.feed(frame[3:])
+    assert nav350.decode(t) == nav350.ErrorAnswer(1)
+
+    h = _discarding_framer()
+    got = h.feed(b"\x03" + _a(1) + _a(2))
+    assert [nav350.decode(t) for t in got] == [nav350.ErrorAnswer(1), nav350.ErrorAnswer(2)]
+    assert (h.skipped_bytes, h.buffered) == (16, 0)
+
+
+def test_cola_b_bad_headers_are_counted_and_the_next_frame_found() -> None:
+    """Two zero-length headers, two oversized lengths and two bad checksums, each followed by
+    a good frame in the same chunk: every bad frame is counted once, its bytes skipped exactly,
+    and the good frame delivered at once. Catches `bad_length`/`oversized`/`bad_checksum`/
+    `skipped_bytes` set (`= 1`) or decremented instead of incremented, `break` instead of
+    `continue` after a zero length (the good frame waits for the next chunk), the length read
+    from 3 bytes (`buf[5:8]`), 5 bytes dropped after an oversized length instead of the magic's
+    4 (a frame right after it lost), and `>=` for `>` at the size limit."""
+    magic = b"\x02\x02\x02\x02"
+    zero = magic + b"\x00\x00\x00\x00"
+    f = nav350.Framer("B")
+    (t,) = f.feed(zero + zero + _b(1))
+    assert nav350.decode(t) == nav350.ErrorAnswer(1)
+    assert (f.bad_length, f.skipped_bytes, f.oversized) == (2, 16, 0)
+    assert [str(e) for e in f.errors] == ["CoLa B frame with zero payload length"] * 2
+
+    # A length with a non-zero top byte (over the 1 MiB limit), then a frame right after the
+    # magic, then a second oversized length whose 4 bytes are garbage once the magic is dropped.
+    g = nav350.Framer("B")
+    got = g.feed(magic + _b(2) + magic + b"\x7f\xff\xff\xff" + _b(3))
+    assert [nav350.decode(t) for t in got] == [nav350.ErrorAnswer(2), nav350.ErrorAnswer(3)]
+    assert (g.oversized, g.skipped_bytes, g.bad_checksum) == (2, 12, 0)
+
+    good = _b(4)
+    bad = good[:-1] + bytes([good[-1] ^ 0xFF])
+    h = nav350.Framer("B")
+    (t,) = h.feed(bad + bad + good)
+    assert nav350.decode(t) == nav350.ErrorAnswer(4)
+    assert (h.bad_checksum, h.skipped_bytes) == (2, 2 * len(bad))
+
+    # The limit is inclusive: a payload of exactly max_b bytes is a frame.
+    n = len(good) - 9
+    (t,) = nav350.Framer("B", max_b=n).feed(good)
+    assert nav350.decode(t) == nav350.ErrorAnswer(4)
+    k = nav350.Framer("B", max_b=n - 1)
+    assert k.feed(good) == [] and k.oversized == 1
+
+
+def test_cola_b_checksum_of_an_empty_payload_is_zero() -> None:
+    """XOR over no bytes is 0 (the `if not payload` short cut). Catches it returning 1."""
+    assert nav350.framing.xor_checksum(b"") == 0
+    assert nav350.framing.xor_checksum(b"\x73\x46") == 0x73 ^ 0x46

@@ -164,10 +164,8 @@ class TokenReader:
             raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}")
         if len(tok) > 8:
             raise DecodeError(f"hex token {tok.decode('latin-1')!r} too long for float {field}")
-        try:
-            raw = bytes.fromhex(tok.decode("ascii").zfill(8))
-        except (ValueError, UnicodeDecodeError):
-            raise DecodeError(f"bad hex token {tok.decode('latin-1')!r} for {field}") from None
+        # 1 to 8 hex digits, checked above: neither the decode nor fromhex can fail.
+        raw = bytes.fromhex(tok.decode("ascii").zfill(8))
         return float(struct.unpack(">f", raw)[0])
 
     def name5(self, field: str) -> str:

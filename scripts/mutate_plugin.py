@@ -1,0 +1,186 @@
+"""make mutate's pytest plugin: per-mutant test selection by line coverage (see scripts/mutate.py
+and docs/testing.md). Copied into each scratch project as ``plugins/_mutate_order.py`` and
+loaded through PYTEST_PLUGINS, not a command-line option, so that mutmut's fingerprint of the
+pytest arguments, and with it the verdicts of a resumed run, stay as they are.
+
+mutmut hands each mutant every test that reached the mutated *function*. This plugin:
+
+- in mutmut's stats run (``MUTANT_UNDER_TEST=stats``), records with coverage.py's dynamic
+  contexts which test executed which line of the mutated files (the trampolines call the
+  unmutated copies, ``x_f__mutmut_orig``, then), into ``mutmut-linecov.json``;
+- per mutant, keeps only the tests that executed the mutated *statement*: a test that never
+  runs it runs the same code as with the original and cannot kill the mutant. No test left
+  means pytest exits 5, which mutmut reports as "no tests". Where the statement cannot be placed
+  (a signature's default, a decorator) or ran while the tests were collected (a parametrize
+  list built by the code under test), mutmut's selection is kept as it is;
+- runs the kept tests fastest first (durations from mutmut's stats): mutmut stops at the first
+  failure, and a quick exact-value test usually gives it before a slow property test starts;
+- makes hypothesis deterministic and skips its shrinking: the stats run's coverage then holds
+  for every mutant run, and a failing example needs no minimising to count as a kill.
+"""
+
+from __future__ import annotations
+
+import ast
+import contextlib
+import json
+import os
+import textwrap
+from pathlib import Path
+from typing import Any
+
+STATS = Path("mutmut-stats.json")
+LINECOV = Path("mutmut-linecov.json")
+#: The pseudo-test for lines run outside any test (imports, collection).
+COLLECT = ""
+
+# Loaded once in mutmut's main process, so that the workers forked from it have them already.
+_durations: dict[str, float] | None = None
+_linecov: dict[str, Any] | None = None
+_cov: Any = None
+
+
+def _load() -> None:
+    global _durations, _linecov
+    # Not there yet in the stats run itself: tried again at the next session.
+    if _durations is None:
+        with contextlib.suppress(OSError, ValueError, KeyError):
+            _durations = json.loads(STATS.read_text())["duration_by_test"]
+    if _linecov is None:
+        with contextlib.suppress(OSError, ValueError):
+            _linecov = json.loads(LINECOV.read_text())
+
+
+def pytest_configure(config: Any) -> None:
+    try:
+        from hypothesis import Phase, settings
+    except ImportError:
+        return
+    settings.register_profile(
+        "mutate", derandomize=True, database=None,
+        phases=[Phase.explicit, Phase.reuse, Phase.generate],
+    )
+    settings.load_profile("mutate")
+
+
+# --- line coverage per test, in the stats run -------------------------------------------------
+
+def _mutated_files() -> list[Path]:
+    # mutmut writes a .spans index beside every file it mutated.
+    return [p.with_suffix("") for p in Path("src").rglob("*.py.spans")]
+
+
+def pytest_sessionstart(session: Any) -> None:
+    global _cov
+    _load()
+    if os.environ.get("MUTANT_UNDER_TEST") != "stats":
+        return
+    import coverage
+
+    _cov = coverage.Coverage(data_file=None, include=[str(p.resolve()) for p in _mutated_files()])
+    _cov.start()
+
+
+def pytest_runtest_setup(item: Any) -> None:
+    if _cov is not None:
+        _cov.switch_context(item.nodeid)
+
+
+def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
+    global _cov
+    if _cov is None:
+        return
+    _cov.stop()
+    data = _cov.get_data()
+    _cov = None
+    # A stats run over new or changed tests only (mutmut's incremental stats) adds to the map.
+    old: dict[str, Any] = {"tests": [], "files": {}}
+    if LINECOV.exists():
+        old = json.loads(LINECOV.read_text())
+    tests: list[str] = old["tests"]
+    index = {t: i for i, t in enumerate(tests)}
+    files: dict[str, dict[str, list[int]]] = old["files"]
+    for rel in _mutated_files():
+        by_line = files.setdefault(str(rel), {})
+        for line, contexts in data.contexts_by_lineno(str(rel.resolve())).items():
+            got = set(by_line.get(str(line), ()))
+            for c in contexts:
+                got.add(index.setdefault(c, len(index)))
+            by_line[str(line)] = sorted(got)
+    tests = sorted(index, key=index.__getitem__)
+    LINECOV.write_text(json.dumps({"tests": tests, "files": files}))
+
+
+# --- selection and order per mutant ------------------------------------------------------------
+
+def mutated_lines(mutant: str) -> tuple[str, set[int]] | None:
+    """The mutated file (relative to the mutants folder) and the lines, in the unmutated copy of
+    the function, of the statement that the mutant changes; None where it cannot be placed."""
+    module, _, generated = mutant.rpartition(".")
+    orig_name = generated.partition("__mutmut_")[0] + "__mutmut_orig"
+    base = Path("src", *module.split("."))
+    rel = next((p for p in (base.with_suffix(".py"), base / "__init__.py")
+                if Path(f"{p}.spans").exists()), None)
+    if rel is None:
+        return None
+    spans = json.loads(Path(f"{rel}.spans").read_text())["spans"]
+    if orig_name not in spans or generated not in spans:
+        return None
+    text = rel.read_text().splitlines()
+    (o0, o1), (m0, m1) = spans[orig_name], spans[generated]
+    # The two copies differ in their own name and in the mutation only.
+    orig = [line.replace(orig_name, generated) for line in text[o0 - 1:o1]]
+    mut = text[m0 - 1:m1]
+    k = next((i for i, (a, b) in enumerate(zip(orig, mut, strict=False)) if a != b), None)
+    if k is None:
+        return None
+    line = k + 1  # in the copy's own text, 1-based
+    best: tuple[int, int] | None = None
+    for node in ast.walk(ast.parse(textwrap.dedent("\n".join(orig)))):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)) and node.name == generated:
+            continue
+        if not isinstance(node, (ast.stmt, ast.excepthandler)):
+            continue
+        lo, hi = node.lineno, node.end_lineno or node.lineno
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.stmt):
+            # A compound statement: the mutation is in its header (which may share a line
+            # with the body: `if x: return y`).
+            hi = max(lo, body[0].lineno - 1)
+        if lo <= line <= hi and (best is None or hi - lo < best[1] - best[0]):
+            best = (lo, hi)
+    if best is None:
+        return None  # the signature or a decorator: evaluated when the module is imported
+    return str(rel), {o0 + i - 1 for i in range(best[0], best[1] + 1)}
+
+
+def select(mutant: str, items: list[Any]) -> list[Any]:
+    """The tests of ``items`` that executed the statement the mutant changes."""
+    if _linecov is None:
+        return items
+    try:
+        placed = mutated_lines(mutant)
+    except (OSError, ValueError, SyntaxError, KeyError):
+        placed = None
+    if placed is None or placed[0] not in _linecov["files"]:
+        return items
+    rel, lines = placed
+    by_line = _linecov["files"][rel]
+    names = _linecov["tests"]
+    reached = {names[i] for ln in lines for i in by_line.get(str(ln), ())}
+    if COLLECT in reached:
+        return items
+    return [it for it in items if it.nodeid in reached]
+
+
+def pytest_collection_modifyitems(session: Any, config: Any, items: list[Any]) -> None:
+    mutant = os.environ.get("MUTANT_UNDER_TEST", "")
+    if "__mutmut_" in mutant:
+        keep = select(mutant, items)
+        if len(keep) < len(items):
+            kept = {id(it) for it in keep}
+            config.hook.pytest_deselected(items=[it for it in items if id(it) not in kept])
+            items[:] = keep
+    if _durations is not None:
+        dur = _durations
+        items.sort(key=lambda it: dur.get(it.nodeid, float("inf")))

@@ -161,10 +161,9 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
         "pytest_add_cli_args": ["-q", "-p", "no:cacheprovider", "-W", "ignore"],
         "use_git_change_detection": False,
         "also_copy": ["openapi", "docs"],
-        # mutmut's CPU-time limit per mutant is 2 x multiplier x (the function's tests' time + 1 s);
-        # at its default 15, one endless-loop mutant held a worker for minutes on a shared machine.
-        # Each mutant runs a subset of those tests, so 3 still leaves six times their time.
-        "timeout_multiplier": 3.0,
+        # timeout_multiplier stays at mutmut's 15: its wall-clock limit is multiplier x (the
+        # function's tests' time + 1 s), and at 3 store mutants whose tests merely ran slowly on
+        # the loaded machine timed out (counted as killed).
     }
     lines = ["", "[tool.mutmut]"]
     for k, v in cfg.items():
@@ -203,7 +202,9 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
     if previous is not None:
         # Survivors and untested mutants first in the list; then the ones the last run's time
         # cap left unchecked (mutmut orders them by expected time anyway).
-        names = [*previous["survived"], *previous["no_tests"], *previous["not_done"]]  # type: ignore[misc]
+        # Timeouts too: on a loaded machine a slow test run can time out without a mutant's help.
+        names = [*previous["survived"], *previous["no_tests"], *previous["not_done"],  # type: ignore[misc]
+                 *previous.get("timeouts", [])]
         if not names:
             return previous
     t0 = time.monotonic()
@@ -234,8 +235,9 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
         old.update({k: "not checked" for k in previous["not_done"]})  # type: ignore[attr-defined]
         old.update({k: "survived" for k in previous["survived"]})  # type: ignore[attr-defined]
         old.update({k: "no tests" for k in previous["no_tests"]})  # type: ignore[attr-defined]
+        old.update({k: "timeout" for k in previous.get("timeouts", [])})  # type: ignore[attr-defined]
         old.update({k: v for k, v in res.items() if k in set(names) and v != "not checked"})
-        # Only the mutants the working tree still has (dead code removed since takes its with it).
+        # Only the mutants the working tree still has (code removed since takes its mutants along).
         res = {k: v for k, v in old.items() if k in res}
     killed = sorted(k for k, v in res.items() if v in KILLED)
     survived = sorted(k for k, v in res.items() if v == "survived")
@@ -264,6 +266,7 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
         "kill_ratio": round(len(killed) / checked, 4) if checked else None,
         "by_module": dict(sorted(by_module.items())),
         "killed_names": killed,
+        "timeouts": sorted(k for k, v in res.items() if v == "timeout"),
         "log": str((d / "mutmut.log").relative_to(ROOT)),
     }
 

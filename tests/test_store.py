@@ -507,6 +507,25 @@ async def test_sensor_records_field_by_field(store: RoomStore) -> None:
     assert await store.schema_version() == 0
 
 
+async def test_sensor_writes_touch_only_their_own_row(store: RoomStore) -> None:
+    """Two sensors: a pose or an active room saved for one leaves the other's record as it was.
+    Catches `_upsert_sensor`'s update with its `WHERE sensor = ...` dropped (the second sensor's
+    pose overwrites the first's row and is never inserted; seen to fail with it), which the
+    one-sensor tests cannot see. (mutmut's `.where(None)` is `WHERE NULL`, equivalent: the
+    update matches nothing, the insert hits the primary key, the fallback update writes.)"""
+    r = await store.put_room(box_room("hall-a"))
+    stamp = datetime(2026, 12, 13, 8, 0, 0, tzinfo=UTC)
+    await store.save_pose("fl-01", 1.0, 2.0, 0.5, "hall-a@1", stamp)
+    await store.save_pose("fl-02", -1.0, -2.0, -0.5, None, stamp)
+    await store.set_active_room("fl-02", r.id, r.version)
+    one, two = await store.sensor_record("fl-01"), await store.sensor_record("fl-02")
+    assert one is not None and two is not None
+    assert (one.room_id, one.room_version, one.pose, one.pose_room) == (
+        None, None, (1.0, 2.0, 0.5), "hall-a@1")
+    assert (two.room_id, two.room_version, two.pose, two.pose_room) == (
+        "hall-a", 1, (-1.0, -2.0, -0.5), None)
+
+
 def test_room_slug_folds_strips_cuts_and_digests() -> None:
     """Mutation survivors in ``room_slug``: accents not ignored, ``-``/``.`` not stripped, the
     120-character cut moved, an id of only ``_`` kept, the digest of a name with nothing left

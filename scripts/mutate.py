@@ -15,7 +15,7 @@ A run cut by the time cap can be continued with
 ``--resume`` (same scratch project, same sources and tests: only the mutants not checked yet).
 After new tests are written, ``--recheck`` lays out a fresh scratch project from the working
 tree (``build/mutate/<package>-recheck/``) and runs only the previous run's survivors, untested
-mutants and the mutants its time cap left unchecked; the other verdicts are kept (an added test cannot un-kill a mutant), and the
+and timed-out mutants and the mutants its time cap left unchecked; the other verdicts are kept (an added test cannot un-kill a mutant), and the
 run's own scratch project stays for a later ``--resume``. Each package's entry in ``summary.json`` is
 replaced, the others' kept.
 

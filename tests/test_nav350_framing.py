@@ -193,8 +193,9 @@ def test_cola_a_discarding_restarts_at_the_last_stx_before_an_etx() -> None:
     STX keeps its frame; an ETX at the very start ends the discard and frames what follows.
     Catches, in `_next_a`'s discard branch, `skipped_bytes -=`/`=` instead of `+=`, a first
     `find` instead of `rfind` for the STX, `k > 0` for `k >= 0` (the frame at the chunk's start
-    thrown away), the discard kept on, and `j <= 0` for `j < 0` (the frames after a leading
-    ETX lost but the last) - none of which the garbage property tests reach."""
+    thrown away), the discard kept on, `j <= 0` for `j < 0` (the frames after a leading ETX
+    lost but the last), and `break` for `continue` after the restart (an oversized restarted
+    frame counted a feed late) - none of which the garbage property tests reach."""
     f = _discarding_framer()
     assert f.feed(b"zzz") == [] and (f.skipped_bytes, f.buffered) == (18, 0)
     frame = _a(1)
@@ -213,6 +214,11 @@ def test_cola_a_discarding_restarts_at_the_last_stx_before_an_etx() -> None:
     got = h.feed(b"\x03" + _a(1) + _a(2))
     assert [nav350.decode(t) for t in got] == [nav350.ErrorAnswer(1), nav350.ErrorAnswer(2)]
     assert (h.skipped_bytes, h.buffered) == (16, 0)
+
+    # The frame restarted in the junk is oversized itself: counted in the same feed, not the next.
+    k = _discarding_framer()
+    assert k.feed(b"yy\x02sAN " + b"z" * 10) == []
+    assert (k.oversized, k.skipped_bytes, k.buffered) == (2, 32, 0)
 
 
 def test_cola_b_bad_headers_are_counted_and_the_next_frame_found() -> None:

@@ -681,6 +681,8 @@ def test_decoded_channels_hold_uint32() -> None:
         (b"1 2", 3, "u16", "dist: expected 3 values, found 2"),
         (b"1 2 3 4", 3, "u16", "dist: expected 3 values, found 4"),
         (b"1 12345 3", 3, "u16", "hex token longer than u16 in dist"),
+        (b"1 \t 3", 3, "u16", "bad hex token '\\t' in dist"),
+        (b"1  3", 3, "u16", "empty token in dist"),
     ],
 )
 def test_hex_array_refusals_name_the_field_and_the_token(
@@ -691,7 +693,8 @@ def test_hex_array_refusals_name_the_field_and_the_token(
     position (here not the last one), a wrong count and a token too wide for its type are refused
     with their exact texts. Catches `np.zeros(None)` or a float array for n = 0, the bad token
     looked up over the whole array (`first = None`: names '3'), the count off by one in the
-    text, and the texts emptied (`DecodeError(None)`)."""
+    text, the tokens split on any whitespace (`split(None)`: a tab is no separator), and the
+    texts emptied (`DecodeError(None)`)."""
     from roompose.nav350.wire import parse_hex_array
 
     empty = parse_hex_array(b"", 0, "u16", "dist")
@@ -726,3 +729,26 @@ def test_reflector_limit_and_remission_name_are_exact(dialect: str) -> None:
     not_rssi = nav350.encode_payload(answer(1, "DIST2"), dialect)  # type: ignore[arg-type]
     with pytest.raises(DecodeError, match=r"^unexpected remission channel 'DIST2'$"):
         nav350.decode_payload(not_rssi, dialect)  # type: ignore[arg-type]
+
+
+def test_long_hex_arrays_and_token_reader_edges() -> None:
+    """Past the 65 536-byte index cache `parse_hex_array` builds its own index; `TokenReader`'s
+    empty array is uint32, an empty or 9-digit float token is refused, and an array asked for
+    after the last separator names 0 tokens left. Catches the cache used for any size (a short
+    index), `np.arange(None)`/`np.arange(dtype=...)`, `np.zeros(0)` as float, `not tok and ...`
+    (an empty token read as 0.0), `len(tok) > 9` and its text emptied, and `start <= len(data)`
+    (an empty token parsed instead of the count refused)."""
+    from roompose.nav350.wire import TokenReader, parse_hex_array
+
+    n = 20_000  # 80 000 bytes
+    assert parse_hex_array(b" ".join([b"ABC"] * n), n, "u16", "d").tolist() == [0xABC] * n
+    assert TokenReader(b"").array("u16", 0, "x").dtype == np.uint32
+    assert TokenReader(b"3F800000").f32("x") == 1.0
+    with pytest.raises(DecodeError, match=r"^bad hex token '' for x$"):
+        TokenReader(b" 1").f32("x")
+    with pytest.raises(DecodeError, match=r"^hex token '123456789' too long for float x$"):
+        TokenReader(b"123456789").f32("x")
+    r = TokenReader(b"1 ")
+    assert r.uint("u8", "a") == 1
+    with pytest.raises(DecodeError, match=r"^count 1 of x exceeds the telegram \(0 tokens left\)$"):
+        r.array("u16", 1, "x")

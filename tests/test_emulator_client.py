@@ -64,8 +64,11 @@ async def test_streams_5_seconds_at_8hz_in_both_dialects_with_true_device_poses(
         stamps = np.array([f.scan.stamp_ms for f in got])
         steps = np.diff(stamps)
         assert np.all(steps > 0) and np.all(steps % 125 == 0)
-        assert np.mean(steps == 125) > 0.9  # 8 Hz: hardly a scan missed
-        assert len(got) >= 41
+        # 8 Hz, hardly a scan missed. The emulator keeps wall-clock time like the device, so a
+        # poll that comes a whole period late (a loaded machine) skips one: a count of 41 for
+        # 5 s failed a CI run that got 38 with 3 single skips, so the share is what is checked.
+        assert stamps[-1] - stamps[0] >= 5000
+        assert np.mean(steps == 125) > 0.9
         for f in got:
             truth = e.truth_for_stamp(f.scan.stamp_ms)
             dp = f.scan.device_pose

@@ -69,24 +69,26 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
 
 
 #: Measured on this slice with the localizer of the commit that last changed these rows (the
-#: same-frame relocalization, the clockless search and the odometry gate); the runs are
-#: deterministic (fixed seed, no time budget in the localizer), so these numbers repeat
-#: exactly until the localizer changes. Columns: with odometry (tracked %, wrong %, median mm,
+#: seeding search's near-tie basins and rivals, the heading-scaled search budget, odometry over
+#: any gap); the runs are deterministic (fixed seed, no time budget in the localizer) and gave
+#: the same rows with OpenBLAS's Haswell, Sandybridge and Prescott kernels; numpy's own SIMD
+#: kernels do change single frames (see the tracked-share margin). Before the search budget
+#: scaled with the heading range, another machine gave orebro 7 % wrong against 3 % here. Columns: with odometry (tracked %, wrong %, median mm,
 #: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
 #: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
-    "belgioioso": (97.0, 0.0, 15.8, 47.1, 96.7, 0.0, 14.6),
-    "csail": (99.0, 0.0, 19.3, 67.3, 96.7, 0.0, 12.8),
-    "edmonton": (73.0, 0.0, 48.8, 178.7, 30.0, 0.0, 49.0),
-    "fhw": (76.0, 1.0, 34.1, 230.3, 73.3, 0.0, 37.6),
-    "freiburg-101": (99.0, 0.0, 20.6, 60.2, 96.7, 0.0, 18.8),
-    "intel": (99.0, 0.0, 16.4, 50.9, 80.0, 0.0, 26.3),
-    "orebro": (83.0, 7.0, 30.1, 2429.0, 33.3, 0.0, 21.7),
-    "seattle": (99.0, 0.0, 14.7, 35.9, 96.7, 0.0, 14.9),
+    "belgioioso": (98.0, 0.0, 15.8, 45.4, 96.7, 0.0, 14.6),
+    "csail": (99.0, 0.0, 19.4, 65.1, 96.7, 0.0, 12.8),
+    "edmonton": (72.0, 0.0, 48.8, 174.7, 30.0, 0.0, 49.0),
+    "fhw": (76.0, 0.0, 34.3, 162.9, 70.0, 0.0, 32.0),
+    "freiburg-101": (99.0, 0.0, 20.6, 53.1, 96.7, 0.0, 18.8),
+    "intel": (98.0, 0.0, 16.1, 48.0, 80.0, 0.0, 26.3),
+    "orebro": (77.0, 0.0, 30.1, 2415.1, 33.3, 0.0, 21.1),
+    "seattle": (99.0, 0.0, 14.6, 35.1, 96.7, 0.0, 14.9),
 }
 #: Logs where the issue's integrity target (no wrong ``tracking``) does not hold on the slice
-#: yet (its map is the slice's 100 even scans: the odd ones near its edges see unmapped space).
-TARGET_OPEN = {"fhw", "orebro"}
+#: yet (none since the seeding search keeps near-tie basins and odometry bridges any gap).
+TARGET_OPEN: set[str] = set()
 
 _cache: dict[str, dict[str, Any]] = {}
 
@@ -102,8 +104,10 @@ def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
     """Regression bounds. Margins: the median may grow by 30 % + 3 mm (the logged poses are
     themselves SLAM estimates scattered by ~15 mm; the peer ICP's medians are 17-49 mm), the
     p95 by 50 % where it is below 0.3 m (above, it only says the slice has a failure, which the
-    wrong-tracking bound covers), the tracked share may drop 5 points (5 scans of 100), and not
-    one more scan than measured may be reported ``tracking`` while > 0.3 m off."""
+    wrong-tracking bound covers), the tracked share may drop 8 points (8 scans of 100: fhw's
+    was 76 % with numpy's AVX2 kernels and 70 % with its baseline ones, NPY_DISABLE_CPU_FEATURES
+    =X86_V3, every other row the same), and not one more scan than measured may be reported
+    ``tracking`` while > 0.3 m off."""
     fig = _figures(shared_dir, name)
     trk, wrong, med, p95, n_trk, n_wrong, n_med = MEASURED[name]
     assert fig["odo_scans"] == SLICE // 2 and fig["noodo_scans"] == NO_ODOM_SCANS
@@ -111,7 +115,7 @@ def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
     assert fig["odo_median_mm"] <= 1.3 * med + 3.0, fig
     if p95 < 300.0:
         assert fig["odo_p95_mm"] <= 1.5 * p95, fig
-    assert fig["odo_tracking_pct"] >= trk - 5.0, fig
+    assert fig["odo_tracking_pct"] >= trk - 8.0, fig
     assert fig["noodo_wrong_pct"] <= n_wrong + 0.05, fig
     assert fig["noodo_median_mm"] <= 1.3 * n_med + 3.0, fig
     assert fig["noodo_tracking_pct"] >= n_trk - 100.0 * 2 / NO_ODOM_SCANS, fig  # 2 scans of 30

@@ -371,7 +371,7 @@ class Localizer:
             return self._track_sparse(scan, fp, dt if scan.stamp_ms > tr.stamp_ms else math.inf)
         pstd = position_std(pcov)
         pstd_th = math.sqrt(float(pcov[2, 2]))
-        res, searched = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
+        res, searched, rival = self._fit_from_prediction(fp, tr, pred, pcov, twist, dt)
         jump = _wrap(res.pose - pred)
         joint_twist: FloatArray | None = None
         t = self.options.tracking
@@ -396,15 +396,18 @@ class Localizer:
         # confirm, unless odometry vouches for the prediction: nothing fitted supports that
         # basin yet (a dropout, then a look-alike 0.2 m off in the drive benchmark).
         from_search = searched and tr.doubtful and not self._by_odometry
+        if rival is not None and not self.room_search.distinct(rival, res.pose):
+            rival = None  # the joint fit above moved the pose onto the rival's basin
         return self._accept_fit(res, scan.stamp_ms, tw, young=not tr.confirmed or from_search,
                                 unconfirmed=(not tr.confirmed and tr.doubtful) or from_search,
-                                vel_var=vel_var)
+                                vel_var=vel_var, rival=rival)
 
     def _fit_from_prediction(self, fp: FilteredPoints, tr: Track, pred: FloatArray, pcov: FloatArray,
-                             twist: FloatArray, dt: float) -> tuple[gn.FitResult, bool]:
+                             twist: FloatArray, dt: float) -> tuple[gn.FitResult, bool, FloatArray | None]:
         """The tracking fit with the prediction as its prior, seeded by a search when the
-        prediction is loose, its pose made consistent with the twist it implies; and whether
-        the search moved it to another basin than the prediction's."""
+        prediction is loose, its pose made consistent with the twist it implies; whether the
+        search moved it to another basin than the prediction's; and a rival pose (3,) the
+        search found that explains the scan as well (``_seeded_fit``), if any."""
         t = self.options.tracking
         pinv = inv3(pcov)
         prior = (pred, pinv if pinv is not None else safe_inverse(pcov, _PINV_EPS))
@@ -415,15 +418,17 @@ class Localizer:
         scale = max(t.track_scale, min(t.max_track_scale_m, t.track_scale_sigmas * pstd))
         res = self._fit_deskewed(fp, pred, twist, scale, prior)
         searched = False
+        rival: FloatArray | None = None
         if self.grids is not None and (pstd > t.seed_std_m or pstd_th > t.seed_std_rad):
             plain = res
-            res = self._seeded_fit(fp, pred, pcov, prior, res)
+            res, rival = self._seeded_fit(fp, pred, pcov, prior, res)
             searched = res is not plain
+        # A fit without a finite covariance is rejected by ``_validate``: nothing to refine.
         if self.options.sensor.deskew and 0.0 < dt <= self.options.prediction.max_twist_dt \
-                and res.motion_sensitivity is not None:
+                and res.motion_sensitivity is not None and np.all(np.isfinite(res.covariance)):
             used = twist if self._moving(twist, fp) else np.zeros(3)
             res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
-        return res, searched
+        return res, searched, rival
 
     def _fitted_twist(self, tr: Track, res: gn.FitResult, dt: float) -> FloatArray:
         """The body twist (3,) from the last pose to the fit, shrunk by its own noise."""
@@ -554,12 +559,16 @@ class Localizer:
         return None
 
     def _seeded_fit(self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, prior: Prior,
-                    res: gn.FitResult) -> gn.FitResult:
-        """With a loose prediction, also fit from the best correlative matches within 3σ of it.
+                    res: gn.FitResult) -> tuple[gn.FitResult, FloatArray | None]:
+        """With a loose prediction, also fit from the best correlative matches within 3σ of it;
+        the best fit, and a distinct pose that scores as well (a rival), if any.
 
         The fits all carry the prediction's prior; each is scored by its matched points less
         half its squared Mahalanobis distance from the prediction (a log-likelihood with one
         unit per matched point), so a look-alike 4σ away must explain ~8 more points to win.
+        Two distinct basins within ``tie_points`` of each other are both what the prediction
+        and the scan allow (an aisle whose few cross structures repeat every few decimetres):
+        nothing in this frame tells them apart, so the frame must not vouch for either.
         """
         assert self.grids is not None
         t = self.options.tracking
@@ -568,18 +577,29 @@ class Localizer:
         cands = correlative.search(
             self.grids, fp.xy, region=box_around(pred, r), theta_center=float(pred[2]), theta_halfwidth=hw,
             n_points=self.options.search.reloc_points, max_candidates=t.seed_candidates,
-            max_blocks=self.options.grid.search_blocks,
+            keep=t.seed_keep,
+            max_blocks=self.room_search.region_blocks(hw),
+            # Basins as close as the distinct-pose threshold are what this search is for (a
+            # corridor's look-alikes 0.4 m apart); the global search's 0.5 m would merge them.
+            separation=(self.options.search.distinct_xy_m, self.options.search.distinct_theta),
         )
-        best, best_score = res, self._seed_score(res, pred, pcov)
+        scored = [(self._seed_score(res, pred, pcov), res)]
         for c in cands:
             if math.hypot(*(c.pose[:2] - res.pose[:2])) < t.seed_same_m:
                 continue
             f = gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=t.seed_scale_m,
                        ranges=fp.ranges, prior=prior)
-            sc = self._seed_score(f, pred, pcov)
+            scored.append((self._seed_score(f, pred, pcov), f))
+        best_score, best = scored[0]
+        for sc, f in scored[1:]:
             if sc > best_score:
-                best, best_score = f, sc
-        return best
+                best_score, best = sc, f
+        tol = self.room_search.tie_points(best.n_points)
+        for sc, f in scored:
+            if f is not best and sc >= best_score - tol and np.all(np.isfinite(f.covariance)) \
+                    and self.room_search.distinct(f.pose, best.pose):
+                return best, f.pose.copy()
+        return best, None
 
     @staticmethod
     def _seed_score(f: gn.FitResult, pred: FloatArray, pcov: FloatArray) -> float:

@@ -55,6 +55,10 @@ class FieldOptions:
     """m: ... in big rooms, where cross aisles and outer walls tell the rows apart."""
     search_blocks: int = 3_000
     """Branch-and-bound blocks per level of a search in an ordinary room or a small region."""
+    search_blocks_halfwidth: float = math.pi / 3
+    """rad: a search of a region over a wider heading range than ± this gets proportionally
+    more blocks, so each heading keeps its share (with 3 000 blocks over ±180° after a gap, the
+    true pose of a real scan, 95 % of its points matched, was pruned for an 85 % look-alike)."""
     big_search_blocks: int = 30_000
     """... of a search over a big room (15/20 unhinted warehouse hits instead of 7/20)."""
     search_candidates: int = 4
@@ -91,8 +95,11 @@ class PredictionOptions:
     """s: frames further apart (without odometry) are searched, not predicted."""
     motion_noise: MotionNoise = field(default_factory=MotionNoise)
     """Odometry noise model (AMCL α₁–α₅, ``core.motion``)."""
-    max_odometry_dt: float = 60.0
-    """s: odometry bridges gaps up to this long (sparse logs)."""
+    max_odometry_dt: float = math.inf
+    """s: odometry bridges gaps up to this long. By default any gap: the odometry is cumulative
+    and its noise grows with the distance driven, so after a long stop the prediction is only as
+    loose as the motion says (a real log's 87 s gap otherwise fell back to a 10 m search box and a
+    look-alike pose)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,6 +128,9 @@ class TrackingOptions:
     """rad: smallest seeding search half-width in heading."""
     seed_candidates: int = 3
     """Correlative candidates the seeding search fits."""
+    seed_keep: float = 0.85
+    """The seeding search keeps blocks scoring this × its best (as after a gap): in a corridor
+    the right basin can score 10 % below a look-alike on the coarse grid and win the fit."""
     seed_same_m: float = 0.02
     """m: a seed this close to the prediction's fit would repeat it: skipped."""
     seed_scale_m: float = 0.1

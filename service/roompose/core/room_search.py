@@ -89,7 +89,7 @@ class RoomSearch:
             theta_center=float(p[2]), theta_halfwidth=hw if region is not None else math.pi,
             n_points=max(s.reloc_points, s.sparse_points), keep=s.sparse_keep,
             max_candidates=s.sparse_candidates,
-            max_blocks=self.options.grid.search_blocks if region is not None else self._blocks,
+            max_blocks=self.region_blocks(hw) if region is not None else self._blocks,
         )
         scored: list[tuple[float, gn.FitResult]] = []
         # The last frame's twins are followed too: the rival check must see them again.
@@ -111,11 +111,20 @@ class RoomSearch:
         dth = abs(math.remainder(float(a[2] - b[2]), 2 * math.pi))
         return math.hypot(*(a[:2] - b[:2])) > s.distinct_xy_m or dth > s.distinct_theta
 
+    def region_blocks(self, theta_halfwidth: float) -> int:
+        """Branch-and-bound blocks per level for a region searched over ± ``theta_halfwidth``."""
+        g = self.options.grid
+        return round(g.search_blocks * max(1.0, theta_halfwidth / g.search_blocks_halfwidth))
+
+    def tie_points(self, n_points: int) -> float:
+        """Matched points within which two distinct poses explain a scan of ``n_points``
+        equally well."""
+        s = self.options.search
+        return max(s.ambiguity_points, s.rival_margin * n_points)
 
     def rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
         """A distinct pose that matches about as many points as ``best``."""
-        s = self.options.search
-        tol = max(s.ambiguity_points, s.rival_margin * best.n_points)
+        tol = self.tie_points(best.n_points)
         for f in others:
             if self.distinct(f.pose, best.pose) and f.n_matched >= best.n_matched - tol:
                 return f
@@ -196,7 +205,7 @@ class RoomSearch:
         cands = correlative.search(
             self.grids, fp.xy, region=region, theta_center=area.theta_center,
             theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
-            max_blocks=self.options.grid.search_blocks if small else self._blocks,
+            max_blocks=self.region_blocks(area.theta_halfwidth) if small else self._blocks,
             max_candidates=self._candidates,
         )
         # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.

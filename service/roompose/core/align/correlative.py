@@ -226,9 +226,9 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
 
 
 def _distinct(grids: ScoreGrids, thetas: FloatArray, leaves: _Blocks, scores: NDArray[np.int64],
-              n: int, max_candidates: int) -> list[Candidate]:
-    """Non-maximum suppression of the sorted leaves: distinct solutions are > 0.5 m or > 10°
-    apart."""
+              n: int, max_candidates: int, separation: tuple[float, float]) -> list[Candidate]:
+    """Non-maximum suppression of the sorted leaves: distinct solutions are more than
+    ``separation`` (m, rad) apart in position or heading."""
     res = grids.res
     px = grids.origin[0] + (leaves.x + 0.5) * res
     py = grids.origin[1] + (leaves.y + 0.5) * res
@@ -243,7 +243,7 @@ def _distinct(grids: ScoreGrids, thetas: FloatArray, leaves: _Blocks, scores: ND
         if len(out) >= max_candidates:
             break
         dth = np.abs(np.remainder(th - th[i] + math.pi, 2 * math.pi) - math.pi)
-        near = (np.hypot(px - px[i], py - py[i]) < 0.5) & (dth < math.radians(10.0))
+        near = (np.hypot(px - px[i], py - py[i]) < separation[0]) & (dth < separation[1])
         taken |= near
     return out
 
@@ -259,12 +259,14 @@ def search(
     max_candidates: int = 6,
     max_blocks: int = 8_000,
     theta_step: float | None = None,
+    separation: tuple[float, float] = (0.5, math.radians(10.0)),
 ) -> list[Candidate]:
     """Best sensor poses for the sensor-frame points ``pts`` (n, 2), best first.
 
     ``region`` = (xmin, ymin, xmax, ymax) limits the translation (default: the room's box);
     ``theta_center ± theta_halfwidth`` limits the heading. Returns up to ``max_candidates``
-    distinct local maxima with score ≥ ``keep`` x the best.
+    distinct local maxima with score ≥ ``keep`` x the best: further apart than ``separation``
+    (m, rad) in position or heading.
     """
     sel = _select_points(pts, grids.max_range, n_points)
     n = sel.shape[0]
@@ -287,4 +289,4 @@ def search(
     leaves, scores = _branch_and_bound(sc, top, blocks, sc.score(top, blocks), keep, max_blocks)
     if scores.shape[0] == 0:
         return []
-    return _distinct(grids, thetas, leaves, scores, n, max_candidates)
+    return _distinct(grids, thetas, leaves, scores, n, max_candidates, separation)

@@ -116,3 +116,89 @@ def test_a_lazy_adapter_import_and_io_in_the_core_are_caught(tmp_path: Path) -> 
     assert len(_violations("roompose.runtime.probe", found)) == 2
     assert _violations("roompose.core.probe", {"asyncio", "roompose.poses"})
     assert not _violations("roompose.mqtt.probe", {"roompose.runtime.ports", "roompose.poses"})
+
+
+#: The longest a function may be (``def`` line to last line), issue 12's "~60 lines".
+MAX_FUNCTION_LINES = 60
+#: Functions allowed to be longer, "module.qualname" → why. A flat numeric kernel says so in a
+#: comment at its ``def``; anything else here is a debt with a reason, not a precedent.
+LONG_FUNCTIONS: dict[str, str] = {
+    "roompose.core.polycross.first_proper_crossing": "flat kernel: sweep with a list-backed treap",
+    "roompose.core.roomschema.room_json_schema": "data literal: the roompose.room/1 JSON schema",
+    "roompose.core.align.gn._linearise": "flat kernel: the tracker's Gauss-Newton pass",
+    "roompose.core.align.gn._statistics": "flat kernel: the fit's covariance products",
+    "roompose.core.align.gn.fit_with_twist": "flat kernel: the de-skewing Gauss-Newton",
+    "roompose.core.align.paper.gauss_newton": "flat kernel: the paper's Gauss-Newton",
+    "roompose.core.align.paper.build_field": "split pending",
+    "roompose.core.deskew.deskew": "flat kernel: the tracker's per-frame de-skew",
+    "roompose.sim.raycast.cast_segments_sparse": "flat kernel: the simulator's ray caster",
+    "roompose.nav350.framing.Framer._next_a": "flat kernel: the byte-level framing state machine",
+    "roompose.benchmarks.service._run_level": "split pending (file under change)",
+    "roompose.api.app._install_error_handlers": "split pending (file under change)",
+    "roompose.benchmarks.mqtt._run": "split pending",
+    "roompose.benchmarks.paper.run": "split pending",
+    "roompose.runtime.emulator.NavEmulator._handle": "split pending",
+    "roompose.benchmarks.localize._speed": "split pending",
+    "roompose.benchmarks.localize.table": "split pending",
+    "roompose.store.db.RoomStore.put_room": "split pending",
+    "roompose.mqtt.bridge.MqttBridge.__init__": "split pending",
+    "roompose.runtime.sensor.SensorClient._stream": "split pending",
+    "roompose.commands.record.run": "split pending",
+    "roompose.runtime.surveys.SurveyManager._build_now": "split pending",
+    "roompose.core.survey.pipeline.survey": "split pending",
+}
+
+
+def _function_lengths(path: Path, mod: str) -> dict[str, int]:
+    """Every function and method of the module (nested ones too) → its length in lines."""
+    out: dict[str, int] = {}
+
+    def visit(node: ast.AST, prefix: str) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.FunctionDef | ast.AsyncFunctionDef):
+                name = f"{prefix}{child.name}"
+                assert child.end_lineno is not None
+                out[name] = child.end_lineno - child.lineno + 1
+                visit(child, f"{name}.")
+            elif isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}{child.name}.")
+            else:
+                visit(child, prefix)
+
+    visit(ast.parse(path.read_text(encoding="utf-8")), f"{mod}.")
+    return out
+
+
+def _too_long(lengths: dict[str, int], limit: int = MAX_FUNCTION_LINES) -> list[str]:
+    return [f"{name} ({n} lines)" for name, n in sorted(lengths.items())
+            if n > limit and name not in LONG_FUNCTIONS]
+
+
+def _all_lengths() -> dict[str, int]:
+    out: dict[str, int] = {}
+    for path in MODULES:
+        out.update(_function_lengths(path, _module_name(path)))
+    return out
+
+
+def test_no_function_is_over_the_length_limit() -> None:
+    bad = _too_long(_all_lengths())
+    assert not bad, (
+        f"over {MAX_FUNCTION_LINES} lines (split them, or list a flat kernel in LONG_FUNCTIONS "
+        "with a comment at its def saying why): " + "; ".join(bad)
+    )
+
+
+def test_the_long_function_allow_list_is_not_stale() -> None:
+    lengths = _all_lengths()
+    stale = [name for name in sorted(LONG_FUNCTIONS) if lengths.get(name, 0) <= MAX_FUNCTION_LINES]
+    assert not stale, "no longer exist or are short now, drop from LONG_FUNCTIONS: " + ", ".join(stale)
+
+
+def test_a_long_function_is_caught(tmp_path: Path) -> None:
+    probe = tmp_path / "probe.py"
+    body = "".join(f"        x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    probe.write_text(f"class C:\n    def m(self):\n{body}\ndef short():\n    pass\n")
+    lengths = _function_lengths(probe, "roompose.probe")
+    assert lengths["roompose.probe.short"] == 2
+    assert _too_long(lengths) == [f"roompose.probe.C.m ({MAX_FUNCTION_LINES + 1} lines)"]

@@ -34,6 +34,7 @@ def _deskew_exact(pts: FloatArray, times: FloatArray, vx: float, vy: float, w: f
     return out
 
 
+# Flat numeric kernel, over 60 lines on purpose: the per-frame de-skew, fused for speed.
 def deskew(pts: FloatArray, times: FloatArray, twist: FloatArray, *, series: bool = True) -> FloatArray:
     """Map sensor-frame points (n, 2) measured at ``times`` (n,) (s after the stamp) into the
     stamp's frame, given the sensor's constant body twist (3,): exp(t·ξ) ⊕ p per point.

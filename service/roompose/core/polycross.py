@@ -33,6 +33,8 @@ def _orient(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) ->
     return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
 
 
+# Flat kernel, over 60 lines on purpose: the treap lives in flat int lists read by closures, so
+# the sweep over an untrusted upload needs no node objects or attribute lookups.
 def first_proper_crossing(poly: FloatArray) -> tuple[int, int] | None:
     """Two edges of the closed polygon ``poly`` (k, 2) that properly cross, or None.
 

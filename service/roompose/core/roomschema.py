@@ -50,6 +50,7 @@ def _xy() -> dict[str, Any]:
     }
 
 
+# Over 60 lines on purpose: a data literal (the JSON schema), read top to bottom like the spec.
 def room_json_schema() -> dict[str, Any]:
     """JSON Schema (draft 2020-12) of a ``roompose.room/1`` document."""
     polygon = {

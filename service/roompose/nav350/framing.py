@@ -181,6 +181,8 @@ class Framer:
             # A stray STX (noise before the first telegram): skip it and look again.
             self._skip(1)
 
+    # Flat on purpose (over 60 lines): the byte-level CoLa A state machine runs per received
+    # chunk; its states share the buffer and cursor, which helpers would pass back and forth.
     def _next_a(self) -> Telegram | None:
         buf = self._buf
         while True:

@@ -128,6 +128,7 @@ def cast(origins: FloatArray, dirs: FloatArray, segs: FloatArray, circles: Float
 SPARSE_MIN_SEGMENTS = 32
 
 
+# Flat numeric kernel, over 60 lines on purpose: the simulator's hot path, one batch per scan.
 def cast_segments_sparse(origins: FloatArray, dirs: FloatArray, segs: FloatArray) -> RayHits:
     """Same answer as :func:`cast_segments`, but only for ray/segment pairs that can meet.
 

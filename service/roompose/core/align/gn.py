@@ -67,6 +67,8 @@ class _Outside(Exception):
     """A point fell outside the field's grid (``_linearise`` with ``check``)."""
 
 
+# Flat numeric kernel, over 60 lines on purpose: the tracker's per-iteration pass; one fused
+# product with the rotation inline beats a chain of helpers and their temporaries.
 def _linearise(
     field: RoomField,
     px: FloatArray,
@@ -366,6 +368,8 @@ def _with_prior(
     return add
 
 
+# Flat numeric kernel, over 60 lines on purpose: the covariance products share one matrix
+# pass per fit; split up they would recompute or copy it.
 def _statistics(
     m: FloatArray,
     G: FloatArray,
@@ -504,6 +508,8 @@ def _twist_step(
     return H, d
 
 
+# Flat numeric kernel, over 60 lines on purpose: the 6-parameter iteration keeps its
+# de-skew and accumulation inline on the tracker's hot path.
 def fit_with_twist(
     field: RoomField,
     pts: FloatArray,

@@ -529,6 +529,8 @@ def sgd(
                    caps[-1], "sgd", evals, surf, refine=False)
 
 
+# Flat numeric kernel, over 60 lines on purpose: the survey's inner alignment loop, inline
+# so its result stays bit-identical and it stays fast.
 def gauss_newton(
     field: ReferenceField,
     pts: FloatArray,

@@ -137,7 +137,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "roompose.api.app._install_error_handlers": "split pending (file under change)",
     "roompose.benchmarks.mqtt._run": "split pending",
     "roompose.benchmarks.paper.run": "split pending",
-    "roompose.runtime.emulator.NavEmulator._handle": "split pending",
     "roompose.benchmarks.localize._speed": "split pending",
     "roompose.benchmarks.localize.table": "split pending",
     "roompose.store.db.RoomStore.put_room": "split pending",

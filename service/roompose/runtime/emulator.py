@@ -16,7 +16,7 @@ import logging
 import math
 import time
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -38,7 +38,19 @@ DEVICE_VERSION = "V3.20 roompose-emulator"
 #: Methods a real NAV-350 refuses with ``sFA 1`` (they belong to other SICK scanners).
 FORBIDDEN = frozenset({"LMCstartmeas", "LMCstopmeas", "LMDscandata", "mLMPsetscancfg", "Run"})
 _MDEG_PER_RAD = 180_000.0 / math.pi
+#: Sends one answer on the connection being served.
+_Say = Callable[[nav350.Message], Awaitable[None]]
 _U32 = 1 << 32
+
+
+def _unknown_telegram_error(cmd: str, name: str) -> int:
+    """The ``sFA`` code a NAV-350 answers a telegram it does not implement with: 1 for a
+    method of other SICK scanners (:data:`FORBIDDEN`), 3 for an unknown variable, 2 otherwise."""
+    if name in FORBIDDEN:
+        return 1
+    if cmd == "sWN" or cmd == "sRN":
+        return 3
+    return 2
 
 
 @dataclass(frozen=True, slots=True)
@@ -417,7 +429,6 @@ class NavEmulator:
         except DecodeError:
             await say(nav350.ErrorAnswer(5))  # invalid data
             return True
-        st = self.state
         match msg:
             case nav350.SetAccessModeRequest(level=lv, password=pw):
                 ok = (lv == 3 and pw == nav350.PASSWORD_AUTHORIZED_CLIENT) or (
@@ -425,34 +436,9 @@ class NavEmulator:
                 conn.access = lv if ok else 0
                 await say(nav350.SetAccessModeAnswer(1 if ok else 0))
             case nav350.ChangeStateRequest(mode=mode):
-                if conn.access < 3:
-                    await say(nav350.ErrorAnswer(1))
-                    return True
-                await say(nav350.MethodAck("mNEVAChangeState"))
-                if mode not in range(5):
-                    await say(nav350.ChangeStateAnswer(4, st.mode))  # value out of range
-                    return True
-                if self.mode_change_delay > 0:
-                    await asyncio.sleep(self.mode_change_delay)
-                st.mode = mode
-                await say(nav350.ChangeStateAnswer(0, mode))
+                await self._change_state(mode, conn, say)
             case nav350.WriteVariableRequest(name=name, values=vals):
-                if conn.access < 3:
-                    await say(nav350.ErrorAnswer(1))
-                    return True
-                if name == "NAVScanDataFormat":
-                    st.scan_format = (vals[0], vals[1])
-                elif name == "NPOSPoseDataFormat":
-                    st.pose_format = (vals[0], vals[1])
-                elif name == "NLMDLandmarkDataFormat":
-                    st.landmark_format = (vals[0], vals[1], vals[2])
-                elif name == "NEVACurrLayer":
-                    st.layer = vals[0]
-                elif name == "EIHstCola":
-                    st.host_cola = vals[0]
-                elif name == "NLMDReflSize":
-                    st.refl_size = vals[0]
-                await say(nav350.WriteAck(name))
+                await self._write_variable(name, vals, conn, say)
             case nav350.ReadVariableRequest(name="SCdevicestate"):
                 await say(nav350.DeviceStateAnswer(1))
             case nav350.ReadVariableRequest(name="DeviceIdent"):
@@ -462,14 +448,7 @@ class NavEmulator:
             case nav350.GetPoseDataRequest(wait=w, mask=m) | nav350.GetLandmarkDataRequest(wait=w, mask=m):
                 return await self._poll(msg, w, m, conn, reader, writer, d)
             case nav350.SetSpeedRequest():
-                # A synchronous method (no sMA): errorCode 0 in navigation mode, 1 (wrong
-                # mode) otherwise. The client skips an sMA either way.
-                if st.mode != nav350.MODE_NAVIGATION:
-                    await say(nav350.SetSpeedAnswer(1))
-                    return True
-                self.speeds_received += 1
-                self.last_speed = msg
-                await say(nav350.SetSpeedAnswer(0))
+                await self._set_speed(msg, say)
             case nav350.SetPoseRequest():
                 name = nav350.msg_name(msg)
                 await say(nav350.MethodAck(name))
@@ -477,15 +456,55 @@ class NavEmulator:
             case nav350.EventRequest():
                 await say(nav350.ErrorAnswer(1))
             case nav350.UnknownTelegram(cmd=cmd, name=name):
-                if name in FORBIDDEN:
-                    await say(nav350.ErrorAnswer(1))
-                elif cmd == "sWN" or cmd == "sRN":
-                    await say(nav350.ErrorAnswer(3))
-                else:
-                    await say(nav350.ErrorAnswer(2))
+                await say(nav350.ErrorAnswer(_unknown_telegram_error(cmd, name)))
             case _:
                 await say(nav350.ErrorAnswer(2))
         return True
+
+    async def _change_state(self, mode: int, conn: _Conn, say: _Say) -> None:
+        """mNEVAChangeState: the ack, the (delayed) mode change, its answer."""
+        st = self.state
+        if conn.access < 3:
+            await say(nav350.ErrorAnswer(1))
+            return
+        await say(nav350.MethodAck("mNEVAChangeState"))
+        if mode not in range(5):
+            await say(nav350.ChangeStateAnswer(4, st.mode))  # value out of range
+            return
+        if self.mode_change_delay > 0:
+            await asyncio.sleep(self.mode_change_delay)
+        st.mode = mode
+        await say(nav350.ChangeStateAnswer(0, mode))
+
+    async def _write_variable(self, name: str, vals: Sequence[int], conn: _Conn, say: _Say) -> None:
+        """sWN: store the formats and settings the client configures; acknowledge any name."""
+        if conn.access < 3:
+            await say(nav350.ErrorAnswer(1))
+            return
+        st = self.state
+        if name == "NAVScanDataFormat":
+            st.scan_format = (vals[0], vals[1])
+        elif name == "NPOSPoseDataFormat":
+            st.pose_format = (vals[0], vals[1])
+        elif name == "NLMDLandmarkDataFormat":
+            st.landmark_format = (vals[0], vals[1], vals[2])
+        elif name == "NEVACurrLayer":
+            st.layer = vals[0]
+        elif name == "EIHstCola":
+            st.host_cola = vals[0]
+        elif name == "NLMDReflSize":
+            st.refl_size = vals[0]
+        await say(nav350.WriteAck(name))
+
+    async def _set_speed(self, msg: nav350.SetSpeedRequest, say: _Say) -> None:
+        # A synchronous method (no sMA): errorCode 0 in navigation mode, 1 (wrong
+        # mode) otherwise. The client skips an sMA either way.
+        if self.state.mode != nav350.MODE_NAVIGATION:
+            await say(nav350.SetSpeedAnswer(1))
+            return
+        self.speeds_received += 1
+        self.last_speed = msg
+        await say(nav350.SetSpeedAnswer(0))
 
     async def _poll(self, msg: nav350.Message, wait: int, mask: int, conn: _Conn,
                     reader: asyncio.StreamReader, writer: asyncio.StreamWriter, d: Dialect) -> bool:

@@ -305,36 +305,8 @@ class RoomStore:
         for attempt in range(8):
             try:
                 async with self._room_lock, self.engine.begin() as conn:
-                    cur = (
-                        await conn.execute(
-                            select(t.rooms.c.version).where(t.rooms.c.id == rid).with_for_update()
-                        )
-                    ).first()
-                    if cur is None:
-                        version = 1
-                    elif room_id is None:
-                        # The id comes from the name: a different name mapping to the same id
-                        # (``Hall A`` / ``hall-a``) must not silently become its next version.
-                        held = await conn.scalar(select(t.rooms.c.name).where(t.rooms.c.id == rid))
-                        if held is not None and held != room.name:
-                            raise Conflict(
-                                f"the name {room.name!r} maps to room id {rid!r}, which the room "
-                                f"named {held!r} already uses; upload under that exact name to "
-                                "add a version, or choose a distinct name"
-                            )
-                    if cur is None:
-                        await conn.execute(
-                            insert(t.rooms).values(
-                                id=rid, name=room.name, version=1, created=when, updated=when
-                            )
-                        )
-                    else:
-                        version = int(cur[0]) + 1
-                        await conn.execute(
-                            update(t.rooms)
-                            .where(t.rooms.c.id == rid)
-                            .values(version=version, name=room.name, updated=when)
-                        )
+                    version = await self._bump_room_row(
+                        conn, rid, room.name, when, name_from_id=room_id is None)
                     await conn.execute(
                         insert(t.room_versions).values(
                             room_id=rid,
@@ -346,13 +318,7 @@ class RoomStore:
                         )
                     )
                     if survey_id is not None:
-                        res = await conn.execute(
-                            update(t.surveys)
-                            .where(t.surveys.c.id == survey_id)
-                            .values(state="done", progress=1.0, room_id=f"{rid}@{version}", updated=when)
-                        )
-                        if res.rowcount == 0:
-                            raise NotFound(f"survey {survey_id!r} not found")
+                        await self._finish_survey_with(conn, survey_id, f"{rid}@{version}", when)
                 break
             except IntegrityError:
                 # Two writers (other instances on a shared PostgreSQL) took the same next
@@ -363,6 +329,52 @@ class RoomStore:
             raise Conflict(f"room {rid!r} is being written concurrently; retry")
         self.cache.put(checksum, room)
         return StoredRoom(rid, room.name, version, checksum, when, source)
+
+    async def _bump_room_row(
+        self, conn: AsyncConnection, rid: str, name: str, when: datetime, *, name_from_id: bool
+    ) -> int:
+        """Create the room's row (version 1) or advance it to the next version, locked for the
+        transaction; returns that version. ``name_from_id``: the id was derived from ``name``."""
+        cur = (
+            await conn.execute(
+                select(t.rooms.c.version).where(t.rooms.c.id == rid).with_for_update()
+            )
+        ).first()
+        if cur is None:
+            await conn.execute(
+                insert(t.rooms).values(id=rid, name=name, version=1, created=when, updated=when)
+            )
+            return 1
+        if name_from_id:
+            # The id comes from the name: a different name mapping to the same id
+            # (``Hall A`` / ``hall-a``) must not silently become its next version.
+            held = await conn.scalar(select(t.rooms.c.name).where(t.rooms.c.id == rid))
+            if held is not None and held != name:
+                raise Conflict(
+                    f"the name {name!r} maps to room id {rid!r}, which the room "
+                    f"named {held!r} already uses; upload under that exact name to "
+                    "add a version, or choose a distinct name"
+                )
+        version = int(cur[0]) + 1
+        await conn.execute(
+            update(t.rooms)
+            .where(t.rooms.c.id == rid)
+            .values(version=version, name=name, updated=when)
+        )
+        return version
+
+    @staticmethod
+    async def _finish_survey_with(
+        conn: AsyncConnection, survey_id: str, room_ref: str, when: datetime
+    ) -> None:
+        """Mark the survey that produced the room ``room_ref`` (``id@version``) done."""
+        res = await conn.execute(
+            update(t.surveys)
+            .where(t.surveys.c.id == survey_id)
+            .values(state="done", progress=1.0, room_id=room_ref, updated=when)
+        )
+        if res.rowcount == 0:
+            raise NotFound(f"survey {survey_id!r} not found")
 
     async def put_room_version(
         self, doc: Any, *, room_id: str, version: int, source: str

@@ -112,6 +112,33 @@ class MqttBridge:
     ) -> None:
         self.settings = settings
         self.bus = bus
+        self._address_sensors(sensors)
+        self.map_runner = MapActionRunner(maps, self._after_map_action)
+        self.on_init_position = on_init_position
+        self.room_id_for = room_id_for
+        self.on_odometry = on_odometry
+        self.sensor_health = sensor_health
+        self._health: dict[str, str] = {}
+        self.init_watch = InitWatch()
+        self._clock = clock
+        #: latest value per topic, oldest first; a newer message supersedes an unsent one
+        self._outbox: Mailbox[str, _Out] = Mailbox(settings.queue_size)
+        self._header_ids: dict[str, int] = {}
+        self._last_vis: dict[str, float] = {}
+        self._last_state: dict[str, float] = {}
+        self._kept = 0
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._connected = False
+        self._holders_connected: dict[str, bool] = {}
+        self._init_bucket: dict[str, tuple[float, float]] = {}
+        self._logged: dict[str, tuple[str, float]] = {}
+        self._sub: Subscription | None = None
+        self._zero_counters()
+
+    def _address_sensors(self, sensors: Mapping[str, Vda5050Identity | None]) -> None:
+        """Each sensor's VDA 5050 identity and topics, and the reverse maps from a subscribed
+        topic back to its sensor."""
+        settings = self.settings
         self.identities: dict[str, Vda5050Identity] = {
             s: resolve_identity(s, ident) for s, ident in sensors.items()
         }
@@ -127,31 +154,16 @@ class MqttBridge:
             if on
             for s in self.topics
         ]
-        self.map_runner = MapActionRunner(maps, self._after_map_action)
-        self.on_init_position = on_init_position
-        self.room_id_for = room_id_for
-        self.on_odometry = on_odometry
-        self.sensor_health = sensor_health
-        self._health: dict[str, str] = {}
-        self.init_watch = InitWatch()
-        self._action_results = 0
         self._odometry_topic: dict[str, str] = {
             f"{settings.roompose_prefix}/{s}/odometry": s for s in self.identities
         }
+
+    def _zero_counters(self) -> None:
+        """The counters :meth:`status` reports, and when an error was last logged."""
+        self._action_results = 0
         self.odometry_messages = 0
         self.odometry_malformed = 0
         self._odometry_error_logged = -math.inf
-        self._clock = clock
-        #: latest value per topic, oldest first; a newer message supersedes an unsent one
-        self._outbox: Mailbox[str, _Out] = Mailbox(settings.queue_size)
-        self._header_ids: dict[str, int] = {}
-        self._last_vis: dict[str, float] = {}
-        self._last_state: dict[str, float] = {}
-        self._kept = 0
-        self._tasks: set[asyncio.Task[None]] = set()
-        # status
-        self._connected = False
-        self._holders_connected: dict[str, bool] = {}
         self.last_error: str | None = None
         self.last_error_at: float | None = None
         self.published = 0
@@ -164,10 +176,7 @@ class MqttBridge:
         self.init_positions = 0
         self.init_failures = 0
         self.rate_limited = 0
-        self._init_bucket: dict[str, tuple[float, float]] = {}
         self.received = 0
-        self._logged: dict[str, tuple[str, float]] = {}
-        self._sub: Subscription | None = None
         self.payload_errors = 0
         self._payload_error_logged = -math.inf
 

@@ -378,17 +378,6 @@ class SensorClient:
         )
         wrong_mode = 0
         malformed = 0
-
-        def bad_answer(why: str) -> None:
-            nonlocal malformed
-            malformed += 1
-            self.last_error = f"malformed answer: {why}"
-            self.last_error_at = time.time()
-            if malformed >= MAX_MALFORMED_IN_A_ROW:
-                raise ProtocolError(
-                    f"{malformed} malformed answers in a row (last: {why}); reconnecting"
-                )
-
         while True:
             if self._speed is not None and (
                 time.monotonic() - self._speed_sent_mono >= c.speed_interval_s
@@ -397,7 +386,7 @@ class SensorClient:
             try:
                 ans, tel = await self._request_t(conn, req, c.request_timeout)
             except _MalformedAnswer as exc:
-                bad_answer(str(exc))  # counted; a few in a row end the session
+                malformed = self._bad_answer(malformed, str(exc))  # a few in a row end the session
                 continue
             if not isinstance(ans, PoseDataAnswer):
                 raise ProtocolError(f"unexpected answer {type(ans).__name__} to a poll")
@@ -406,13 +395,7 @@ class SensorClient:
                 codes = self.counters["error_codes"]
                 codes[ec] = codes.get(ec, 0) + 1
             if ec == 1:
-                # Wrong operating mode (the device was switched or restarted its mode):
-                # enter the mode again on this connection; give up after a few tries.
-                wrong_mode += 1
-                if wrong_mode > 3:
-                    raise DeviceError("device keeps answering errorCode 1 (wrong mode)", 1)
-                self.state = "configuring"
-                await self._enter_mode(conn)
+                wrong_mode = await self._reenter_mode(conn, wrong_mode + 1)
                 continue
             wrong_mode = 0
             if ans.dist is None:
@@ -423,18 +406,40 @@ class SensorClient:
                 scan = to_scan(ans)
             except DecodeError as exc:
                 self.counters["malformed"] += 1
-                bad_answer(str(exc))
+                malformed = self._bad_answer(malformed, str(exc))
                 continue
             malformed = 0
-            self.state = "streaming"
-            frame = ReceivedFrame(scan, conn.rx_wall, conn.rx_mono, tel.size, ec)
-            self.counters["frames"] += 1
-            self.last_frame_at = frame.received_at
-            try:
-                self.on_frame(frame)
-            except Exception:
-                self.counters["callback_errors"] += 1
-                log.exception("sensor %s: frame consumer failed", c.label)
+            self._deliver(ReceivedFrame(scan, conn.rx_wall, conn.rx_mono, tel.size, ec))
+
+    def _bad_answer(self, in_a_row: int, why: str) -> int:
+        """Count a malformed answer (``in_a_row`` before it); returns the new streak, and ends
+        the session when it reaches ``MAX_MALFORMED_IN_A_ROW``."""
+        in_a_row += 1
+        self.last_error = f"malformed answer: {why}"
+        self.last_error_at = time.time()
+        if in_a_row >= MAX_MALFORMED_IN_A_ROW:
+            raise ProtocolError(f"{in_a_row} malformed answers in a row (last: {why}); reconnecting")
+        return in_a_row
+
+    async def _reenter_mode(self, conn: _Conn, in_a_row: int) -> int:
+        """ErrorCode 1, wrong operating mode (the device was switched or restarted its mode):
+        enter the mode again on this connection; give up after a few tries in a row."""
+        if in_a_row > 3:
+            raise DeviceError("device keeps answering errorCode 1 (wrong mode)", 1)
+        self.state = "configuring"
+        await self._enter_mode(conn)
+        return in_a_row
+
+    def _deliver(self, frame: ReceivedFrame) -> None:
+        """Hand one frame to the consumer; a consumer's failure is counted, never fatal."""
+        self.state = "streaming"
+        self.counters["frames"] += 1
+        self.last_frame_at = frame.received_at
+        try:
+            self.on_frame(frame)
+        except Exception:
+            self.counters["callback_errors"] += 1
+            log.exception("sensor %s: frame consumer failed", self.config.label)
 
     async def _send_speed(self, conn: _Conn) -> None:
         """One ``mNPOSSetSpeed``; a refusal is counted, it never ends the session."""

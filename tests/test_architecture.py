@@ -140,7 +140,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "roompose.benchmarks.localize._speed": "split pending",
     "roompose.benchmarks.localize.table": "split pending",
     "roompose.commands.record.run": "split pending",
-    "roompose.runtime.surveys.SurveyManager._build_now": "split pending",
     "roompose.core.survey.pipeline.survey": "split pending",
 }
 

@@ -10,6 +10,7 @@ the survey's ``done`` are written in one transaction.
 from __future__ import annotations
 
 import asyncio
+import builtins  # SurveyManager.list shadows the builtin in its method annotations
 import contextlib
 import logging
 import multiprocessing as mp
@@ -18,6 +19,7 @@ import time
 from dataclasses import dataclass, field
 from datetime import datetime
 from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import TYPE_CHECKING, Any, Literal
 
 from roompose.errors import Conflict, InputError, NotFound
@@ -310,10 +312,26 @@ class SurveyManager:
             await self._build_now(s)
 
     async def _build_now(self, s: _Survey) -> None:
-        packed = s.frames
-        n_frames = len(packed)
+        n_frames = len(s.frames)
+        proc, recv = await self._start_builder(s)
+        try:
+            built = await self._await_builder(s, proc, recv)
+        finally:
+            recv.close()
+            await asyncio.to_thread(proc.join, 10)
+            if proc.is_alive():
+                proc.kill()
+        if s.state == "cancelled":
+            return
+        if built is None or not await self._store_built_room(s, *built, n_frames):
+            s.state = "failed"
+            await self._persist(s)
+        s.frames.clear()
+
+    async def _start_builder(self, s: _Survey) -> tuple[BaseProcess, Connection]:
+        """Spawn the builder process with the survey's frames; returns it and its result pipe."""
         recv, send = self._ctx.Pipe(duplex=False)
-        proc = self._ctx.Process(target=_build_main, args=(send, packed, s.name), daemon=True)
+        proc = self._ctx.Process(target=_build_main, args=(send, s.frames, s.name), daemon=True)
         s.process = proc
         # Not on the event loop: a spawned child gets its arguments (every recorded scan, up to
         # tens of MB) through a pipe that start() writes until the new interpreter has read
@@ -326,54 +344,52 @@ class SurveyManager:
             raise
         finally:
             send.close()
-        doc: dict[str, Any] | None = None
-        drive: list[tuple[float, float]] = []
-        try:
-            while True:
-                try:
-                    kind, value = await asyncio.to_thread(_recv, recv, self.builder_deadline_s)
-                except EOFError:
-                    kind, value = "error", "the survey builder exited without a result"
-                except TimeoutError:
-                    proc.kill()  # hung (or stopped): it will never answer
-                    kind, value = "error", (
-                        f"the survey builder sent nothing for {self.builder_deadline_s:g} s; "
-                        "it was stopped"
-                    )
-                if kind == "progress":
-                    frac, cov, stage = value
-                    s.progress = max(s.progress, min(0.99, float(frac)))
-                    s.built_coverage = float(cov)
-                    s.stage = stage
-                    continue
-                if kind == "done":
-                    doc, drive = value
-                else:
-                    s.error = str(value)
-                break
-        finally:
-            recv.close()
-            await asyncio.to_thread(proc.join, 10)
-            if proc.is_alive():
-                proc.kill()
-        if s.state == "cancelled":
-            return
-        if doc is not None:
-            doc.setdefault("meta", {})
-            doc["meta"] = {**doc["meta"], "source": "survey", "frames": n_frames, "survey": s.id}
+        return proc, recv
+
+    async def _await_builder(
+        self, s: _Survey, proc: BaseProcess, recv: Connection
+    ) -> tuple[dict[str, Any], builtins.list[tuple[float, float]]] | None:
+        """Follow the builder's progress into ``s``; its room document and drive, or None with
+        ``s.error`` set (it failed, exited, or went silent past the deadline and was stopped)."""
+        while True:
             try:
-                stored = await self.store.finish_survey_with_room(s.id, doc)
-                s.room_id = stored.ref
-                s.drive, s.drive_room = drive, stored.ref
-                s.state = "done"
-                s.progress = 1.0
-            except Exception as exc:
-                s.error = f"the built room could not be stored: {exc}"
-                doc = None
-        if doc is None:
-            s.state = "failed"
-            await self._persist(s)
-        s.frames.clear()
+                kind, value = await asyncio.to_thread(_recv, recv, self.builder_deadline_s)
+            except EOFError:
+                kind, value = "error", "the survey builder exited without a result"
+            except TimeoutError:
+                proc.kill()  # hung (or stopped): it will never answer
+                kind, value = "error", (
+                    f"the survey builder sent nothing for {self.builder_deadline_s:g} s; "
+                    "it was stopped"
+                )
+            if kind == "progress":
+                frac, cov, stage = value
+                s.progress = max(s.progress, min(0.99, float(frac)))
+                s.built_coverage = float(cov)
+                s.stage = stage
+                continue
+            if kind == "done":
+                doc, drive = value
+                return doc, drive
+            s.error = str(value)
+            return None
+
+    async def _store_built_room(
+        self, s: _Survey, doc: dict[str, Any], drive: builtins.list[tuple[float, float]], n_frames: int
+    ) -> bool:
+        """Store the built room as the survey's result; False (with ``s.error``) if it cannot be."""
+        doc.setdefault("meta", {})
+        doc["meta"] = {**doc["meta"], "source": "survey", "frames": n_frames, "survey": s.id}
+        try:
+            stored = await self.store.finish_survey_with_room(s.id, doc)
+        except Exception as exc:
+            s.error = f"the built room could not be stored: {exc}"
+            return False
+        s.room_id = stored.ref
+        s.drive, s.drive_room = drive, stored.ref
+        s.state = "done"
+        s.progress = 1.0
+        return True
 
     async def close(self) -> None:
         for s in self._active.values():

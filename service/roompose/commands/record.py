@@ -157,12 +157,29 @@ def _open_odometry(path: str | None) -> TextIO | None:
         raise InputError(f"--odometry {path}: {exc.strerror}") from None
 
 
-def run(args: argparse.Namespace) -> int:
-    host, port = parse_hostport(args.sensor)
+def _check_durations(args: argparse.Namespace) -> None:
     if args.seconds is not None and args.seconds <= 0:
         raise InputError("--seconds must be positive")
     if args.wait <= 0:
         raise InputError("--wait must be positive")
+
+
+def _no_frames(args: argparse.Namespace, host: str, port: int, last_error: str | None) -> RoomposeError:
+    """Remove the frameless output and say why: an empty (or frameless) file would pass for a
+    recording later, so nothing is left."""
+    with contextlib.suppress(OSError):
+        Path(args.output).unlink()
+    reason = last_error or "no answer"
+    waited = args.wait if args.seconds is None else min(args.wait, args.seconds)
+    return RoomposeError(
+        f"no frames received from {host}:{port} within {waited:g} s ({reason}); "
+        f"{args.output} not written"
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    host, port = parse_hostport(args.sensor)
+    _check_durations(args)
     cfg = SensorConfig(
         host=host, port=port, dialect=args.dialect, use_device_pose=not args.no_device_pose
     )
@@ -205,15 +222,7 @@ def run(args: argparse.Namespace) -> int:
         writer.flush()
         st = client.status()
     if frames == 0:
-        # An empty (or frameless) file would pass for a recording later; leave nothing.
-        with contextlib.suppress(OSError):
-            Path(args.output).unlink()
-        reason = st["last_error"] or "no answer"
-        waited = args.wait if args.seconds is None else min(args.wait, args.seconds)
-        raise RoomposeError(
-            f"no frames received from {host}:{port} within {waited:g} s ({reason}); "
-            f"{args.output} not written"
-        )
+        raise _no_frames(args, host, port, st["last_error"])
     odo_note = ""
     if odo is not None:
         odo_note = f", {speeds} mNPOSSetSpeed sent of {odo.lines} odometry lines ({odo.bad} bad)"

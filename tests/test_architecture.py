@@ -139,7 +139,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "roompose.benchmarks.paper.run": "split pending",
     "roompose.benchmarks.localize._speed": "split pending",
     "roompose.benchmarks.localize.table": "split pending",
-    "roompose.core.survey.pipeline.survey": "split pending",
 }
 
 

@@ -27,7 +27,7 @@ from roompose.core.survey.landmarks import Labelled, label_corners, polygons
 from roompose.core.survey.realign import realign
 from roompose.core.survey.sequential import Report, align_sequential
 from roompose.core.survey.stage import Stage
-from roompose.core.survey.standard import standard_frame
+from roompose.core.survey.standard import Standard, standard_frame
 from roompose.core.types import FloatArray, Pose2D, Scan
 from roompose.errors import RoomValidationError, SurveyError
 
@@ -101,6 +101,29 @@ def _room(name: str, pts: FloatArray, lab: Labelled, marker: tuple[float, float]
                                            corner_model=model_doc, meta=meta)))
 
 
+def _usable_frames(scans: Sequence[Scan], *, need_three: bool) -> tuple[list[Frame], list[int]]:
+    """The usable frames and their scan indices; a survey without given poses needs
+    three to align."""
+    total = len(scans)
+    frames, used = prepare(scans)
+    if not frames:
+        raise SurveyError(f"no usable frames: none of the {total} frames has {MIN_POINTS} valid returns")
+    if len(frames) < 3 and need_three:
+        raise SurveyError(f"too few usable frames ({len(frames)} of {total}); a survey needs at least 3")
+    return frames, used
+
+
+def _into_standard_frame(pts: FloatArray, est: FloatArray) -> tuple[Standard, FloatArray, FloatArray]:
+    """Phase 4: the standard frame, with the reference points (m, 3) and the poses (n, 3) moved
+    into it; the points thinned to 200 000 evenly along the list."""
+    std = standard_frame(pts)
+    pts = np.column_stack([transform_points(std.transform, pts[:, :2]), pts[:, 2]])
+    est = np.array([compose(std.transform, p) for p in est])
+    if len(pts) > 200_000:
+        pts = pts[np.linspace(0, len(pts) - 1, 200_000).astype(np.int64)]
+    return std, pts, est
+
+
 def survey(
     scans: Sequence[Scan],
     name: str,
@@ -116,11 +139,7 @@ def survey(
 ) -> SurveyResult:
     """Build the reference room from survey scans; see :func:`build_reference_room`."""
     total = len(scans)
-    frames, used = prepare(scans)
-    if not frames:
-        raise SurveyError(f"no usable frames: none of the {total} frames has {MIN_POINTS} valid returns")
-    if len(frames) < 3 and poses is None:
-        raise SurveyError(f"too few usable frames ({len(frames)} of {total}); a survey needs at least 3")
+    frames, used = _usable_frames(scans, need_three=poses is None)
     n = len(frames)
 
     def report(stage: Stage, k: int, world: FloatArray) -> None:
@@ -139,11 +158,7 @@ def survey(
         est, rms, good = realign(frames, est, good, max_points, 0.02 if p == passes - 1 else 0.03, report)
     # Phases 3 and 4: the reference points in the standard frame.
     pts, tw, world = _aggregate(frames, est, good, report)
-    std = standard_frame(pts)
-    pts = np.column_stack([transform_points(std.transform, pts[:, :2]), pts[:, 2]])
-    est = np.array([compose(std.transform, p) for p in est])
-    if len(pts) > 200_000:
-        pts = pts[np.linspace(0, len(pts) - 1, 200_000).astype(np.int64)]
+    std, pts, est = _into_standard_frame(pts, est)
     # Phase 5: landmarks, the corner classifier and the walls.
     lab = label_corners(frames, est, tw, pts[:, :2], std.marker, label_frames)
     report("labelling", n, world)

@@ -17,10 +17,15 @@ import socket
 import subprocess
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from roompose.mqtt.bridge import MqttBridge
+    from roompose.poses import PoseBus
 
 SENSORS = 32
 RATE_HZ = 8.0
@@ -69,51 +74,95 @@ def _start_broker(binary: str, workdir: Path) -> tuple[subprocess.Popen[bytes], 
     raise RuntimeError("mosquitto did not start")
 
 
-async def _run(port: int, seconds: float) -> dict[str, Any]:
-    import aiomqtt
+@dataclass
+class _Receipts:
+    """The measured ticks' messages: when each was published, and what the subscriber got."""
 
-    from roompose.core.types import Pose2D, PoseEstimate
+    sent_at: dict[tuple[str, str], float] = field(default_factory=dict)  # (sensor, stamp) -> monotonic
+    latencies: list[float] = field(default_factory=list)  # s, publish -> receive
+    received: dict[str, int] = field(default_factory=lambda: {"visualization": 0, "pose": 0})
+
+
+async def _run(port: int, seconds: float) -> dict[str, Any]:
     from roompose.mqtt.bridge import MqttBridge
     from roompose.mqtt.config import MqttSettings, Vda5050Identity
-    from roompose.poses import PoseBus, pose_message
+    from roompose.poses import PoseBus
 
     sensors = [f"s{i:02d}" for i in range(SENSORS)]
     serial_of = {s: f"SN-{s}" for s in sensors}
-    sensor_of = {v: k for k, v in serial_of.items()}
     bus = PoseBus()
     bridge = MqttBridge(
         MqttSettings(url=f"mqtt://127.0.0.1:{port}", queue_size=4096),
         bus,
         {s: Vda5050Identity(manufacturer="bench", serial_number=serial_of[s]) for s in sensors},
     )
-    sent_at: dict[tuple[str, str], float] = {}  # (sensor, stamp) -> monotonic publish time
-    latencies: list[float] = []
-    received = {"visualization": 0, "pose": 0}
+    receipts = _Receipts()
     ready = asyncio.Event()
-
-    async def subscriber() -> None:
-        async with aiomqtt.Client("127.0.0.1", port, max_queued_incoming_messages=0) as c:
-            await c.subscribe("uagv/v2/bench/+/visualization")
-            await c.subscribe("roompose/+/pose")
-            ready.set()
-            async for m in c.messages:
-                now = time.monotonic()
-                body = json.loads(bytes(m.payload))
-                vis = str(m.topic).endswith("/visualization")
-                if vis:
-                    key = (sensor_of.get(body.get("serialNumber"), ""), body.get("timestamp"))
-                else:
-                    key = (body.get("sensor"), body.get("stamp"))
-                t0 = sent_at.get(key)
-                if t0 is not None:  # only messages of the measured ticks count
-                    received["visualization" if vis else "pose"] += 1
-                    latencies.append(now - t0)
-
     bridge_task = asyncio.create_task(bridge.run())
-    sub_task = asyncio.create_task(subscriber())
+    sub_task = asyncio.create_task(
+        _subscribe(port, {v: k for k, v in serial_of.items()}, receipts, ready))
     await asyncio.wait_for(ready.wait(), 10)
     while not bridge.status()["connected"]:
         await asyncio.sleep(0.01)
+    offered, elapsed_offer, published0, dropped0 = await _offer(bus, bridge, sensors, seconds, receipts)
+    await asyncio.sleep(0.5)  # let the tail arrive
+    st = bridge.status()
+    for t in (bridge_task, sub_task):
+        t.cancel()
+    await asyncio.gather(bridge_task, sub_task, return_exceptions=True)
+    lat = np.asarray(receipts.latencies) * 1e3
+    delivered = receipts.received["visualization"] + receipts.received["pose"]
+    return {
+        "sensors": SENSORS,
+        "rate_hz": RATE_HZ,
+        "seconds": round(elapsed_offer, 3),
+        "offered_msgs": offered,
+        "offered_msgs_per_s": round(offered / elapsed_offer, 1),
+        "delivered_msgs": delivered,
+        "delivered_msgs_per_s": round(delivered / elapsed_offer, 1),
+        "delivered_ratio": round(delivered / offered, 4) if offered else 0.0,
+        "published_by_bridge": st["published"] - published0,
+        "dropped": st["dropped"] - dropped0,
+        "latency_ms_p50": round(float(np.percentile(lat, 50)), 3) if lat.size else None,
+        "latency_ms_p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
+        "latency_ms_max": round(float(lat.max()), 3) if lat.size else None,
+        # other load on the machine inflates the latency tail; keep it next to the figures
+        "loadavg_1m": round(os.getloadavg()[0], 2),
+    }
+
+
+async def _subscribe(port: int, sensor_of: dict[str, str], receipts: _Receipts,
+                     ready: asyncio.Event) -> None:
+    """The separate subscriber: counts the measured messages the broker delivers and their
+    latency; ``sensor_of`` maps a VDA 5050 serial number back to its sensor."""
+    import aiomqtt
+
+    async with aiomqtt.Client("127.0.0.1", port, max_queued_incoming_messages=0) as c:
+        await c.subscribe("uagv/v2/bench/+/visualization")
+        await c.subscribe("roompose/+/pose")
+        ready.set()
+        async for m in c.messages:
+            now = time.monotonic()
+            body = json.loads(bytes(m.payload))
+            vis = str(m.topic).endswith("/visualization")
+            if vis:
+                key = (sensor_of.get(body.get("serialNumber"), ""), body.get("timestamp"))
+            else:
+                key = (body.get("sensor"), body.get("stamp"))
+            t0 = receipts.sent_at.get(key)
+            if t0 is not None:  # only messages of the measured ticks count
+                receipts.received["visualization" if vis else "pose"] += 1
+                receipts.latencies.append(now - t0)
+
+
+async def _offer(bus: PoseBus, bridge: MqttBridge, sensors: list[str], seconds: float,
+                 receipts: _Receipts) -> tuple[int, float, int, int]:
+    """Publish every sensor's poses at ``RATE_HZ`` for ``seconds`` after the warm-up; returns
+    the messages offered, the measured seconds and the bridge's published / dropped counters
+    when measuring began."""
+    from roompose.core.types import Pose2D, PoseEstimate
+    from roompose.poses import pose_message
+
     rng = np.random.default_rng(5)
     period = 1.0 / RATE_HZ
     n_ticks = int(seconds * RATE_HZ) + WARMUP_TICKS
@@ -143,34 +192,10 @@ async def _run(port: int, seconds: float) -> dict[str, Any]:
                 est, sensor=s, seq=k, stamp=base_wall + k * period + i * 1e-3, room_id="bench@1"
             )
             if k >= WARMUP_TICKS:
-                sent_at[(s, msg.stamp)] = time.monotonic()
+                receipts.sent_at[(s, msg.stamp)] = time.monotonic()
                 offered += 2
             bus.publish(msg)
-    elapsed_offer = time.monotonic() - measured_from
-    await asyncio.sleep(0.5)  # let the tail arrive
-    st = bridge.status()
-    for t in (bridge_task, sub_task):
-        t.cancel()
-    await asyncio.gather(bridge_task, sub_task, return_exceptions=True)
-    lat = np.asarray(latencies) * 1e3
-    delivered = received["visualization"] + received["pose"]
-    return {
-        "sensors": SENSORS,
-        "rate_hz": RATE_HZ,
-        "seconds": round(elapsed_offer, 3),
-        "offered_msgs": offered,
-        "offered_msgs_per_s": round(offered / elapsed_offer, 1),
-        "delivered_msgs": delivered,
-        "delivered_msgs_per_s": round(delivered / elapsed_offer, 1),
-        "delivered_ratio": round(delivered / offered, 4) if offered else 0.0,
-        "published_by_bridge": st["published"] - published0,
-        "dropped": st["dropped"] - dropped0,
-        "latency_ms_p50": round(float(np.percentile(lat, 50)), 3) if lat.size else None,
-        "latency_ms_p99": round(float(np.percentile(lat, 99)), 3) if lat.size else None,
-        "latency_ms_max": round(float(lat.max()), 3) if lat.size else None,
-        # other load on the machine inflates the latency tail; keep it next to the figures
-        "loadavg_1m": round(os.getloadavg()[0], 2),
-    }
+    return offered, time.monotonic() - measured_from, published0, dropped0
 
 
 def run(quick: bool = False) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,10 @@ from roompose.core.room import Room
 from roompose.core.scanpoints import scan_to_points
 from roompose.core.survey import survey
 from roompose.core.types import FloatArray
+
+if TYPE_CHECKING:
+    from roompose.core.survey import SurveyResult
+    from roompose.sim import SimFrame
 
 SEED = 20261213
 PAPER = {"mean_error_cm": [0.75, 0.79], "nav350_cm": 0.88}
@@ -62,20 +66,23 @@ def reference_rms(points: FloatArray, room: Room) -> tuple[float, FloatArray]:
 
 
 def run(quick: bool = False) -> dict[str, Any]:
-    from roompose.sim import (
-        DriveTrajectory,
-        StaticTrajectory,
-        builtin_room,
-        random_static_poses,
-        simulate_frames,
-    )
+    from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
 
     room = builtin_room("paper")
-    n_survey = 80 if quick else 600
     n_poses = 3 if quick else 100
     out: dict[str, Any] = {"quick": quick, "paper": PAPER, "seed": SEED}
+    out["survey"], res = _survey_section(room, 80 if quick else 600)
+    poses = random_static_poses(room, n_poses, 1.0, seed=SEED)
+    frames = simulate_frames(room, StaticTrajectory(poses, 1), n_poses, seed=SEED + 1)
+    out["localize"] = _localize_section(res.room, frames, quick)
+    out["corners"] = _corners_section(room, res.room, frames)
+    return out
 
-    # --- survey
+
+def _survey_section(room: Room, n_survey: int) -> tuple[dict[str, Any], SurveyResult]:
+    """Survey a simulated drive of ``n_survey`` frames; its figures and the result."""
+    from roompose.sim import DriveTrajectory, simulate_frames
+
     traj = DriveTrajectory.through_room(room, speed=1.0, yaw_rate=0.8,
                                         duration=n_survey * 0.125 + 1.0, seed=SEED % 1000)
     drive = simulate_frames(room, traj, n_survey, seed=SEED)
@@ -84,51 +91,58 @@ def run(quick: bool = False) -> dict[str, Any]:
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     pts = res.room.points if res.room.points is not None else np.zeros((0, 3))
     rms, fit = reference_rms(pts[:, :2], room)
-    out["survey"] = {
+    return {
         "frames": n_survey, "build_s": wall, "build_cpu_s": cpu, "points": len(pts),
         "rms_vs_truth_cm": 100 * rms, "frame_offset_cm": 100 * math.hypot(fit[0], fit[1]),
         "frame_offset_deg": math.degrees(abs(float(fit[2]))), "marker_found": res.marker_found,
         "corners": len(res.corners), "median_sigma_mm": 1000 * float(np.median(pts[:, 2])),
         "walls": len(res.room.polygons),
-    }
+    }, res
 
-    # --- static poses
-    poses = random_static_poses(room, n_poses, 1.0, seed=SEED)
-    frames = simulate_frames(room, StaticTrajectory(poses, 1), n_poses, seed=SEED + 1)
+
+def _localize_section(surveyed: Room, frames: list[SimFrame], quick: bool) -> dict[str, dict[str, Any]]:
+    """Each of the paper's three methods against the surveyed room on the static frames."""
     methods: dict[str, dict[str, Any]] = {}
     bf_opts: dict[str, Any] = {}
     if quick:
         bf_opts = {"steps": (32, 32, 32), "span": (0.08, 0.08, math.radians(1.6))}
     for method, opts in (("bruteforce", bf_opts), ("montecarlo", {}), ("sgd", {})):
-        loc = PaperLocalizer(res.room, method, **opts)
-        errs: list[FloatArray] = []
-        times: list[float] = []
-        statuses: dict[str, int] = {}
-        for f in frames:
-            loc.reset()
-            t = time.perf_counter()
-            est = loc.update(f.scan)
-            times.append(time.perf_counter() - t)
-            statuses[est.status] = statuses.get(est.status, 0) + 1
-            if est.pose is not None:
-                d = est.pose.as_array() - f.truth_start.as_array()
-                d[2] = math.remainder(float(d[2]), 2 * math.pi)
-                errs.append(np.abs(d))
-        e = np.array(errs) if errs else np.full((1, 3), math.nan)
-        methods[method] = {
-            "mean_err_x_cm": 100 * float(e[:, 0].mean()), "mean_err_y_cm": 100 * float(e[:, 1].mean()),
-            "mean_err_theta_deg": math.degrees(float(e[:, 2].mean())),
-            "mean_err_pos_cm": 100 * float(np.hypot(e[:, 0], e[:, 1]).mean()),
-            "median_ms": 1000 * _pct(times, 50), "p95_ms": 1000 * _pct(times, 95),
-            "frames": len(frames), "statuses": statuses,
-            "grid": list(opts.get("steps", A.DEFAULT_STEPS)) if method != "sgd" else None,
-        }
-    out["localize"] = methods
+        methods[method] = _localize_static(PaperLocalizer(surveyed, method, **opts), frames)
+        methods[method]["grid"] = list(opts.get("steps", A.DEFAULT_STEPS)) if method != "sgd" else None
+    return methods
 
-    # --- corners on the held-out static frames
-    model = C.CornerClassifier.from_arrays(res.room.corner_model) if res.room.corner_model else None
+
+def _localize_static(loc: PaperLocalizer, frames: list[SimFrame]) -> dict[str, Any]:
+    """Localize every frame from scratch: mean |error| per axis, time per frame, statuses."""
+    errs: list[FloatArray] = []
+    times: list[float] = []
+    statuses: dict[str, int] = {}
+    for f in frames:
+        loc.reset()
+        t = time.perf_counter()
+        est = loc.update(f.scan)
+        times.append(time.perf_counter() - t)
+        statuses[est.status] = statuses.get(est.status, 0) + 1
+        if est.pose is not None:
+            d = est.pose.as_array() - f.truth_start.as_array()
+            d[2] = math.remainder(float(d[2]), 2 * math.pi)
+            errs.append(np.abs(d))
+    e = np.array(errs) if errs else np.full((1, 3), math.nan)
+    return {
+        "mean_err_x_cm": 100 * float(e[:, 0].mean()), "mean_err_y_cm": 100 * float(e[:, 1].mean()),
+        "mean_err_theta_deg": math.degrees(float(e[:, 2].mean())),
+        "mean_err_pos_cm": 100 * float(np.hypot(e[:, 0], e[:, 1]).mean()),
+        "median_ms": 1000 * _pct(times, 50), "p95_ms": 1000 * _pct(times, 95),
+        "frames": len(frames), "statuses": statuses,
+    }
+
+
+def _corners_section(room: Room, surveyed: Room, frames: list[SimFrame]) -> dict[str, Any]:
+    """The surveyed classifier's precision / recall against the true room corners (within 5 cm)
+    on the held-out static frames, and the refined corners' error."""
+    model = C.CornerClassifier.from_arrays(surveyed.corner_model) if surveyed.corner_model else None
     verts = room.outer if room.outer is not None else np.zeros((0, 2))
-    stats = room_stats(res.room)
+    stats = room_stats(surveyed)
     tp = fp = fn = 0
     cerr: list[float] = []
     for f in frames:
@@ -146,14 +160,13 @@ def run(quick: bool = False) -> dict[str, Any]:
         fp += int((pred & ~truth).sum())
         fn += int((~pred & truth).sum())
         cerr += [float(v) for v in d.min(axis=1)[pred & truth]]
-    out["corners"] = {
+    return {
         "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1),
         "true_pos": tp, "false_pos": fp, "false_neg": fn,
         "refined_err_mean_cm": 100 * float(np.mean(cerr)) if cerr else math.nan,
         "refined_err_p95_cm": 100 * _pct(cerr, 95),
         "classifier": "mlp" if model is not None else "rule",
     }
-    return out
 
 
 def table(result: dict[str, Any]) -> str:

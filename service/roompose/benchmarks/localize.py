@@ -206,6 +206,32 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
     frames = static["_frames"][: (12 if quick else 60) * per]
     loc = Localizer(room)
     out: dict[str, Any] = {"frames": 0}
+    seqs, upd_ts, upd_es = _track_static(loc, frames, per)
+    out["frames"] = len(seqs)
+    out["default_update"] = _timing(upd_ts, upd_es)
+    guesses = {"prev": [p for _, p in seqs], "rough": _rough_guesses(seqs)}
+    gicp: tuple[Any, Any] | None = None
+    try:
+        gicp = _gicp_target(room)  # small_gicp is optional
+    except ImportError:
+        out["small_gicp_plane_icp"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
+    for label, inits in guesses.items():
+        out[f"default_fit_{label}"] = _time_default_fit(loc, seqs, inits)
+        if gicp is not None:
+            out[f"small_gicp_plane_icp_{label}"] = _time_gicp(gicp, seqs, inits)
+    out["paper_bruteforce"] = _bruteforce(room, [f for f, _ in seqs][: (1 if quick else 10)])
+    return out
+
+
+def _timing(ms: list[float], errs_m: list[float]) -> dict[str, float]:
+    return {"ms_median": _pct(ms, 50), "ms_p99": _pct(ms, 99), "mean_pos_mm": 1000 * float(np.mean(errs_m))}
+
+
+def _track_static(
+    loc: Localizer, frames: list[Any], per: int
+) -> tuple[list[tuple[Any, FloatArray]], list[float], list[float]]:
+    """Track each pose's ``per`` frames from its first: the later frames with the previous
+    pose estimate, and each ``update``'s time (ms) and position error (m)."""
     seqs: list[tuple[Any, FloatArray]] = []  # (frame, previous pose estimate)
     upd_ts, upd_es = [], []
     for k in range(0, len(frames), per):
@@ -222,56 +248,56 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
             if est.pose is not None:
                 upd_es.append(float(np.hypot(*_err(est.pose.as_array(), f.truth_start.as_array())[:2])))
             seqs.append((f, prev))
-    out["frames"] = len(seqs)
-    out["default_update"] = {"ms_median": _pct(upd_ts, 50), "ms_p99": _pct(upd_ts, 99),
-                             "mean_pos_mm": 1000 * float(np.mean(upd_es))}
+    return seqs, upd_ts, upd_es
+
+
+def _rough_guesses(seqs: list[tuple[Any, FloatArray]]) -> list[FloatArray]:
+    """Truth + 2 cm in a random direction and ±0.5° per frame (seeded)."""
     rng = np.random.default_rng(SEED)
     rough = []
     for f, _ in seqs:
         a = rng.uniform(0, 2 * math.pi)
         rough.append(f.truth_start.as_array() + np.array(
             [0.02 * math.cos(a), 0.02 * math.sin(a), math.radians(0.5) * rng.choice([-1, 1])]))
-    guesses = {"prev": [p for _, p in seqs], "rough": rough}
-    gicp: tuple[Any, Any] | None = None
-    try:
-        import small_gicp
+    return rough
 
-        gicp = _gicp_target(room)
-    except ImportError:
-        out["small_gicp_plane_icp"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
-    for label, inits in guesses.items():
-        ts, es = [], []
-        for (f, _), init in zip(seqs, inits, strict=True):
-            t0 = time.perf_counter()
-            fp = prefilter(f.scan)
-            res = gn.fit(loc.field, fp.xy, init, scale_start=0.08, ranges=fp.ranges)
-            ts.append(1000.0 * (time.perf_counter() - t0))
-            es.append(float(np.hypot(*_err(res.pose, f.truth_start.as_array())[:2])))
-        out[f"default_fit_{label}"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
-                                       "mean_pos_mm": 1000 * float(np.mean(es))}
-        if gicp is None:
-            continue
-        tgt, tree = gicp
-        ts, es = [], []
-        for (f, _), init in zip(seqs, inits, strict=True):
-            t0 = time.perf_counter()
-            fp = prefilter(f.scan)
-            src = small_gicp.PointCloud(np.column_stack([fp.xy, np.zeros(len(fp.xy))]))
-            c, s = math.cos(init[2]), math.sin(init[2])
-            M = np.eye(4)
-            M[:2, :2] = [[c, -s], [s, c]]
-            M[:2, 3] = init[:2]
-            r = small_gicp.align(tgt, src, tree, M, registration_type="PLANE_ICP",
-                                 max_correspondence_distance=0.3, max_iterations=30)
-            ts.append(1000.0 * (time.perf_counter() - t0))
-            T = r.T_target_source
-            e = _err(np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])]),
-                     f.truth_start.as_array())
-            es.append(math.hypot(e[0], e[1]))
-        out[f"small_gicp_plane_icp_{label}"] = {"ms_median": _pct(ts, 50), "ms_p99": _pct(ts, 99),
-                                                "mean_pos_mm": 1000 * float(np.mean(es))}
-    out["paper_bruteforce"] = _bruteforce(room, [f for f, _ in seqs][: (1 if quick else 10)])
-    return out
+
+def _time_default_fit(loc: Localizer, seqs: list[tuple[Any, FloatArray]],
+                      inits: list[FloatArray]) -> dict[str, float]:
+    """The default method's prefilter + fit alone, from each given initial pose."""
+    ts, es = [], []
+    for (f, _), init in zip(seqs, inits, strict=True):
+        t0 = time.perf_counter()
+        fp = prefilter(f.scan)
+        res = gn.fit(loc.field, fp.xy, init, scale_start=0.08, ranges=fp.ranges)
+        ts.append(1000.0 * (time.perf_counter() - t0))
+        es.append(float(np.hypot(*_err(res.pose, f.truth_start.as_array())[:2])))
+    return _timing(ts, es)
+
+
+def _time_gicp(gicp: tuple[Any, Any], seqs: list[tuple[Any, FloatArray]],
+               inits: list[FloatArray]) -> dict[str, float]:
+    """small_gicp's point-to-plane ICP on the same prefiltered points and initial poses."""
+    import small_gicp
+
+    tgt, tree = gicp
+    ts, es = [], []
+    for (f, _), init in zip(seqs, inits, strict=True):
+        t0 = time.perf_counter()
+        fp = prefilter(f.scan)
+        src = small_gicp.PointCloud(np.column_stack([fp.xy, np.zeros(len(fp.xy))]))
+        c, s = math.cos(init[2]), math.sin(init[2])
+        M = np.eye(4)
+        M[:2, :2] = [[c, -s], [s, c]]
+        M[:2, 3] = init[:2]
+        r = small_gicp.align(tgt, src, tree, M, registration_type="PLANE_ICP",
+                             max_correspondence_distance=0.3, max_iterations=30)
+        ts.append(1000.0 * (time.perf_counter() - t0))
+        T = r.T_target_source
+        e = _err(np.array([T[0, 3], T[1, 3], math.atan2(T[1, 0], T[0, 0])]),
+                 f.truth_start.as_array())
+        es.append(math.hypot(e[0], e[1]))
+    return _timing(ts, es)
 
 
 def _bruteforce(room: Room, frames: list[Any]) -> dict[str, Any]:
@@ -456,14 +482,24 @@ def _f(v: Any, nd: int = 2) -> str:
 
 
 def table(result: dict[str, Any]) -> str:
-    lines: list[str] = []
-    st = result.get("static", {})
+    sections = [
+        _static_rows(result.get("static", {})),
+        _driving_rows(result.get("driving", {})),
+        _speed_rows(result.get("speed", {})),
+        _relocalization_rows(result.get("relocalization", {})),
+        _scale_rows(result.get("scale", {})),
+        _carmen_rows(result.get("carmen", {})),
+    ]
+    return "\n\n".join("\n".join(rows) for rows in sections if rows)
+
+
+def _static_rows(st: dict[str, Any]) -> list[str]:
     d = st.get("drawn", {})
     rc = "/".join(_f(v) for v in d.get("rms_over_crlb_xyz", []))
-    lines.append(f"static, paper hall vs drawn room: mean {_f(d.get('mean_pos_mm'), 3)} mm, "
-                 f"RMS {_f(d.get('rms_pos_mm'), 3)} mm, heading {_f(d.get('mean_heading_deg'), 4)} deg, "
-                 f"RMS/CRLB x,y,th {rc}, CRLB {_f(d.get('crlb_pos_mm'), 3)} mm, tracking "
-                 f"{_f(d.get('track_ms_median'), 3)} ms median")
+    lines = [f"static, paper hall vs drawn room: mean {_f(d.get('mean_pos_mm'), 3)} mm, "
+             f"RMS {_f(d.get('rms_pos_mm'), 3)} mm, heading {_f(d.get('mean_heading_deg'), 4)} deg, "
+             f"RMS/CRLB x,y,th {rc}, CRLB {_f(d.get('crlb_pos_mm'), 3)} mm, tracking "
+             f"{_f(d.get('track_ms_median'), 3)} ms median"]
     sv = st.get("surveyed", {})
     if "mean_pos_mm" in sv:
         lines.append(f"static vs room surveyed by roompose (after SE(2) fit): mean "
@@ -471,16 +507,21 @@ def table(result: dict[str, Any]) -> str:
                      f"({sv['tracked']} frames tracked, survey {_f(sv['survey_s'], 1)} s)")
     else:
         lines.append(f"static vs surveyed room: {sv}")
-    lines.append("")
-    lines.append(f"{'driving 1.5 m/s, 60°/s, 4 people':36} {'mean mm':>8} {'p95 mm':>8} "
-                 f"{'max mm':>8} {'head °':>7} {'tracked':>8} {'ms med':>7} {'ms p99':>7}")
-    for name, r in result.get("driving", {}).items():
+    return lines
+
+
+def _driving_rows(driving: dict[str, Any]) -> list[str]:
+    lines = [f"{'driving 1.5 m/s, 60°/s, 4 people':36} {'mean mm':>8} {'p95 mm':>8} "
+             f"{'max mm':>8} {'head °':>7} {'tracked':>8} {'ms med':>7} {'ms p99':>7}"]
+    for name, r in driving.items():
         lines.append(f"{name:36} {_f(r['mean_pos_mm']):>8} {_f(r['p95_pos_mm']):>8} "
                      f"{_f(r['max_pos_mm']):>8} {_f(r['mean_heading_deg'], 3):>7} "
                      f"{_f(r['tracking_share']):>8} {_f(r['ms_median']):>7} {_f(r['ms_p99']):>7}")
-    lines.append("")
-    sp = result.get("speed", {})
-    lines.append(f"{'speed (same frames, same guesses)':36} {'ms med':>8} {'ms p99':>8} {'mean mm':>8}")
+    return lines
+
+
+def _speed_rows(sp: dict[str, Any]) -> list[str]:
+    lines = [f"{'speed (same frames, same guesses)':36} {'ms med':>8} {'ms p99':>8} {'mean mm':>8}"]
     for k in ("default_update", "default_fit_prev", "small_gicp_plane_icp_prev", "default_fit_rough",
               "small_gicp_plane_icp_rough", "paper_bruteforce"):
         r = sp.get(k, {})
@@ -489,35 +530,43 @@ def table(result: dict[str, Any]) -> str:
                          f"{_f(r['mean_pos_mm'], 3):>8}")
         elif r:
             lines.append(f"{k:36} {r}")
-    lines.append("")
-    lines.append(f"{'relocalization (no prior)':36} {'correct':>8} {'ambig.':>7} {'ms med':>8} {'ms p99':>8}")
-    for name, r in result.get("relocalization", {}).items():
+    return lines
+
+
+def _relocalization_rows(reloc: dict[str, Any]) -> list[str]:
+    lines = [f"{'relocalization (no prior)':36} {'correct':>8} {'ambig.':>7} {'ms med':>8} {'ms p99':>8}"]
+    for name, r in reloc.items():
         if name == "symmetric_rectangle":
             lines.append(f"{'symmetric rectangle':36} ambiguous reported in {_f(r['ambiguous_share'])} "
                          f"of {r['attempts']}")
         else:
             lines.append(f"{name:36} {_f(r['correct_share']):>8} {r['ambiguous']:>7} "
                          f"{_f(r['ms_median'], 1):>8} {_f(r['ms_p99'], 1):>8}")
-    sc = result.get("scale", {})
-    if sc:
-        lines.append("")
-        lines.append(
-            f"warehouse {sc['room']}: load {_f(sc['load_s'])} s, peak {_f(sc['peak_mb'], 0)} MB; "
+    return lines
+
+
+def _scale_rows(sc: dict[str, Any]) -> list[str]:
+    """The warehouse line, or none when the scale section did not run."""
+    if not sc:
+        return []
+    return [f"warehouse {sc['room']}: load {_f(sc['load_s'])} s, peak {_f(sc['peak_mb'], 0)} MB; "
             f"hinted (±10 m) {sc['hinted_correct']}/{sc['attempts']} in "
             f"{_f(sc['hinted_ms_median'], 0)} ms median (max {_f(sc['hinted_ms_max'], 0)}); "
             f"unhinted {sc['unhinted_correct']}/{sc['attempts']} in "
             f"{_f(sc['unhinted_ms_median'], 0)} ms median (max {_f(sc['unhinted_ms_max'], 0)}); "
-            f"tracking {_f(sc['track_ms_median'])} ms")
-    lines.append("")
-    lines.append(f"{'CARMEN (map: even scans; odd localized)':40} {'scans':>6} {'median m':>9} "
-                 f"{'p95 m':>7} {'tracked':>8}")
-    for name, r in result.get("carmen", {}).items():
+            f"tracking {_f(sc['track_ms_median'])} ms"]
+
+
+def _carmen_rows(carmen: dict[str, Any]) -> list[str]:
+    lines = [f"{'CARMEN (map: even scans; odd localized)':40} {'scans':>6} {'median m':>9} "
+             f"{'p95 m':>7} {'tracked':>8}"]
+    for name, r in carmen.items():
         if isinstance(r, dict):
             lines.append(f"{name:40} {r['scans_localized']:>6} {_f(r['median_err_m'], 3):>9} "
                          f"{_f(r['p95_err_m'], 3):>7} {_f(r['tracked_share']):>8}")
         else:
             lines.append(f"{name:40} {r}")
-    return "\n".join(lines)
+    return lines
 
 
 __all__ = ["run", "table"]

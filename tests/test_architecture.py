@@ -129,7 +129,6 @@ LONG_FUNCTIONS: dict[str, str] = {
     "roompose.core.align.gn._statistics": "flat kernel: the fit's covariance products",
     "roompose.core.align.gn.fit_with_twist": "flat kernel: the de-skewing Gauss-Newton",
     "roompose.core.align.paper.gauss_newton": "flat kernel: the paper's Gauss-Newton",
-    "roompose.core.align.paper.build_field": "split pending",
     "roompose.core.deskew.deskew": "flat kernel: the tracker's per-frame de-skew",
     "roompose.sim.raycast.cast_segments_sparse": "flat kernel: the simulator's ray caster",
     "roompose.nav350.framing.Framer._next_a": "flat kernel: the byte-level framing state machine",

@@ -126,6 +126,28 @@ def estimate_normals(
     return np.asarray(_normal_image(sums, shape, window)[flat])
 
 
+def _field_grid(
+    pts: FloatArray,
+    res: float,
+    margin: float,
+    bounds: tuple[float, float, float, float] | None,
+    max_cells: int,
+) -> tuple[tuple[float, float], float, tuple[int, int]]:
+    """The field's grid: origin (m), cell size (m; coarsened to stay within ``max_cells``) and
+    shape (h, w) covering ``bounds`` (default: the points' extent) plus ``margin``."""
+    if bounds is None:
+        lo = pts.min(axis=0) - margin
+        hi = pts.max(axis=0) + margin
+    else:
+        lo = np.array(bounds[:2]) - margin
+        hi = np.array(bounds[2:]) + margin
+    ext = hi - lo
+    res = max(res, math.sqrt(float(ext[0] * ext[1]) / max_cells))
+    w = math.ceil(float(ext[0]) / res) + 1
+    h = math.ceil(float(ext[1]) / res) + 1
+    return (float(lo[0]), float(lo[1])), res, (h, w)
+
+
 def build_field(
     points: FloatArray,
     normals: FloatArray | None = None,
@@ -144,17 +166,7 @@ def build_field(
     pts = np.asarray(points, dtype=np.float64).reshape(-1, 2)
     if len(pts) == 0:
         raise ValueError("a reference field needs at least one point")
-    if bounds is None:
-        lo = pts.min(axis=0) - margin
-        hi = pts.max(axis=0) + margin
-    else:
-        lo = np.array(bounds[:2]) - margin
-        hi = np.array(bounds[2:]) + margin
-    ext = hi - lo
-    res = max(res, math.sqrt(float(ext[0] * ext[1]) / max_cells))
-    w = math.ceil(float(ext[0]) / res) + 1
-    h = math.ceil(float(ext[1]) / res) + 1
-    origin = (float(lo[0]), float(lo[1]))
+    origin, res, (h, w) = _field_grid(pts, res, margin, bounds, max_cells)
     sig = np.zeros(len(pts)) if sigma is None else np.asarray(sigma, dtype=np.float64)
     flat, sums = _cell_moments(pts, res, origin, (h, w))
     cnt = sums[0]

@@ -38,3 +38,15 @@ def test_quick_service_table_has_no_capacity_figure() -> None:
     assert "max sensors with" not in quick and "no capacity figure" in quick
     full = service_bench.table({"quick": False, "levels": [level], "max_sensors_meeting_target": 8})
     assert "max sensors with p50<=5 ms, p99<=20 ms, no drops: 8" in full
+
+
+def test_cluster_bench_counts_lost_poses_and_says_when_it_cannot_run() -> None:
+    from roompose.benchmarks import cluster
+
+    # 8 Hz arrivals up to 9.875 s, then none until 12 s: 17 periods, 16 poses missing; the
+    # 1 s hole before ``after`` is not this failover's.
+    ts = [k * 0.125 for k in range(80)] + [12.0 + k * 0.125 for k in range(8)]
+    ts = [t for t in ts if not 2.0 < t < 3.0]
+    assert cluster.lost_slots(ts, after=9.0) == 16
+    assert cluster.lost_slots([0.0, 0.125, 0.25], after=0.0) == 0
+    assert cluster.table({"error": "no PostgreSQL server"}) == "cluster: no PostgreSQL server"

@@ -29,7 +29,7 @@ pytestmark = pytest.mark.slow
 N = 12
 # Generous: these bound a hang on a loaded machine (instances take 10-40 s to start there);
 # they time nothing. The speed targets (failover within 5 s, poses shared within 200 ms) are
-# measured by scripts/cluster_failover.py (figures in docs/scaling.md), not asserted here.
+# measured by `roompose bench --only cluster` (figures in docs/scaling.md), not asserted here.
 START_S = 150.0
 MOVE_S = 60.0
 

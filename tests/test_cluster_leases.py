@@ -47,3 +47,34 @@ async def test_a_sensor_has_one_holder_and_changes_hands_with_a_new_fence() -> N
             assert (await a.tick(held_a, [])).held == {}
         finally:
             await engine.dispose()
+
+
+async def test_the_lapse_instants_read_are_never_early() -> None:
+    """A round started just after the instant ``tick`` gave for a lease or heartbeat finds it
+    lapsed (so the loop, waking then, takes a dead instance's sensors at once); one started
+    well before does not."""
+    require_pg()
+    async with throwaway_pg() as url:
+        engine = create_async_engine(url)
+        try:
+            a = LeaseStore(engine, "a", "http://a", lease_s=1.0, margin_s=0.3)
+            b = LeaseStore(engine, "b", "http://b", lease_s=1.0, margin_s=0.3)
+            await a.create()
+            ra = await a.tick({}, ["fl-1"])
+            assert set(ra.held) == {"fl-1"}
+            t0 = time.monotonic()
+            rb = await b.tick({}, [])
+            assert set(rb.heartbeat_lapse) == {"a", "b"} and set(rb.lease_lapse) == {"fl-1"}
+            lapse = max(rb.lease_lapse["fl-1"], rb.heartbeat_lapse["a"])
+            assert t0 < lapse <= time.monotonic() + 1.0
+            # a is gone (renews no more). Well before the instant: still a's, a still live.
+            await asyncio.sleep(max(0.0, lapse - 0.3 - time.monotonic()))
+            early = await b.tick({}, ["fl-1"])
+            assert early.held == {} and "a" in {i.id for i in early.live}
+            # Just after it (the loop's slack): a is gone and fl-1 is b's in that round.
+            await asyncio.sleep(max(0.0, lapse + 0.03 - time.monotonic()))
+            late = await b.tick({}, ["fl-1"])
+            assert [i.id for i in late.live] == ["b"]
+            assert set(late.held) == {"fl-1"} and late.held["fl-1"].fence == 2
+        finally:
+            await engine.dispose()

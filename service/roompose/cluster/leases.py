@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sqlalchemy import (
     BigInteger,
@@ -73,11 +73,20 @@ class Instance:
 
 @dataclass(frozen=True, slots=True)
 class TickResult:
-    """What one tick saw and got: the live instances, the leases now held, every owner."""
+    """What one tick saw and got: the live instances, the leases now held, every owner.
+
+    ``heartbeat_lapse`` (per live instance) and ``lease_lapse`` (per owned sensor) give the
+    monotonic instant by which that heartbeat or lease has lapsed unless renewed: the
+    database's time left, counted from after the read (so never early). The loop wakes up
+    then instead of up to a round later, so the sensors of a dead instance are taken as soon
+    as they are free.
+    """
 
     live: tuple[Instance, ...]
     held: Mapping[str, Lease]
     owners: Mapping[str, str]
+    heartbeat_lapse: Mapping[str, float] = field(default_factory=dict)
+    lease_lapse: Mapping[str, float] = field(default_factory=dict)
 
 
 _HEARTBEAT = text(
@@ -85,7 +94,10 @@ _HEARTBEAT = text(
     "VALUES (:me, :url, now() + make_interval(secs => :ttl)) "
     "ON CONFLICT (id) DO UPDATE SET url = EXCLUDED.url, expires_at = EXCLUDED.expires_at"
 )
-_LIVE = text("SELECT id, url FROM roompose_instances WHERE expires_at > now() ORDER BY id")
+_LIVE = text(
+    "SELECT id, url, extract(epoch FROM expires_at - now()) FROM roompose_instances "
+    "WHERE expires_at > now() ORDER BY id"
+)
 # Rows of instances gone for a minute: kept that long only so the sensor list can name them.
 _FORGET = text("DELETE FROM roompose_instances WHERE expires_at < now() - interval '60 seconds'")
 _RENEW = text(
@@ -105,7 +117,10 @@ _RELEASE = text(
     "UPDATE sensor_leases SET owner = NULL, expires_at = now() "
     "WHERE sensor = :sensor AND owner = :me AND fence = :fence"
 )
-_OWNERS = text("SELECT sensor, owner FROM sensor_leases WHERE owner IS NOT NULL AND expires_at > now()")
+_OWNERS = text(
+    "SELECT sensor, owner, extract(epoch FROM expires_at - now()) FROM sensor_leases "
+    "WHERE owner IS NOT NULL AND expires_at > now()"
+)
 _LEAVE = text("DELETE FROM roompose_instances WHERE id = :me")
 
 
@@ -136,6 +151,10 @@ class LeaseStore:
         t0 = time.monotonic()
         until = t0 + self.lease_s - self.margin_s
         got: dict[str, Lease] = {}
+        live: list[Instance] = []
+        owners: dict[str, str] = {}
+        hb_left: dict[str, float] = {}
+        lease_left: dict[str, float] = {}
         # Own rows only: nobody else locks them unless they have expired, so a frozen instance
         # holding locks elsewhere cannot delay this instance's renewals.
         async with self.engine.begin() as conn:
@@ -148,11 +167,35 @@ class LeaseStore:
                 for sensor, fence in rows:
                     if held[sensor].fence == int(fence):
                         got[sensor] = Lease(sensor, int(fence), until)
-            live = tuple(Instance(i, u) for i, u in await conn.execute(_LIVE))
-            owners = {s: o for s, o in await conn.execute(_OWNERS)}
-        for sensor in want:
-            if sensor in got:
-                continue
+            for i, u, left in await conn.execute(_LIVE):
+                live.append(Instance(i, u))
+                hb_left[i] = float(left)
+            for s, o, left in await conn.execute(_OWNERS):
+                owners[s] = o
+                lease_left[s] = float(left)
+        # ``now()`` is the transaction's start: the time left counted from here is an upper
+        # bound, so a wake-up at these instants never comes before the lapse.
+        t_read = time.monotonic()
+        acquired = await self.acquire(w for w in want if w not in got)
+        got.update(acquired)
+        owners.update(dict.fromkeys(acquired, self.me))
+        try:
+            async with self.engine.begin() as conn:
+                await self._guard(conn)
+                await conn.execute(_FORGET)
+        except DBAPIError:
+            pass
+        return TickResult(
+            tuple(live), got, owners,
+            heartbeat_lapse={i: t_read + left for i, left in hb_left.items()},
+            lease_lapse={s: t_read + left for s, left in lease_left.items()},
+        )
+
+    async def acquire(self, sensors: Iterable[str]) -> dict[str, Lease]:
+        """Take the sensors that are free (never owned, released or expired); the others are
+        simply absent from the answer."""
+        got: dict[str, Lease] = {}
+        for sensor in sensors:
             # One short transaction each: a row still locked by a frozen previous owner (its
             # transaction open when it stopped) fails this one acquisition, not the round.
             t1 = time.monotonic()
@@ -166,14 +209,7 @@ class LeaseStore:
                 continue
             if fence is not None:
                 got[sensor] = Lease(sensor, int(fence), t1 + self.lease_s - self.margin_s)
-                owners[sensor] = self.me
-        try:
-            async with self.engine.begin() as conn:
-                await self._guard(conn)
-                await conn.execute(_FORGET)
-        except DBAPIError:
-            pass
-        return TickResult(live, got, owners)
+        return got
 
     async def _guard(self, conn: AsyncConnection) -> None:
         """Bound every lease transaction: wait at most a fraction of the lease for a row lock,

@@ -10,14 +10,19 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import math
 import time
 from collections.abc import Callable, Mapping, Sequence
 from typing import Protocol
 
-from roompose.cluster.leases import Instance, Lease, LeaseStore
+from roompose.cluster.leases import Instance, Lease, LeaseStore, TickResult
 from roompose.cluster.placement import place
 
 log = logging.getLogger("roompose.cluster")
+
+#: Woken this long after a heartbeat or lease could have lapsed (the database's clock and
+#: ours agree only to within the round trip that read it).
+LAPSE_SLACK_S = 0.03
 
 
 class SessionHook(Protocol):
@@ -45,6 +50,8 @@ class Ownership:
         self.failures = 0
         self.last_error: str | None = None
         self.last_ok_mono: float | None = None
+        #: the monotonic instant the next round could see a change (see ``_next_lapse``)
+        self.next_lapse = math.inf
 
     # --- queries (any task) -------------------------------------------------------------
 
@@ -74,7 +81,12 @@ class Ownership:
             while True:
                 t0 = time.monotonic()
                 await self.step()
-                await asyncio.sleep(max(0.05, self.every_s - (time.monotonic() - t0)))
+                # The next round is due after ``every_s`` or just after another instance's
+                # heartbeat or a lease placed here lapses, whichever is first: a dead
+                # instance's sensors are taken the moment they are free, not up to a round
+                # later. (Renewals need only ``every_s``; waking earlier costs a round.)
+                due = min(t0 + self.every_s, self.next_lapse + LAPSE_SLACK_S)
+                await asyncio.sleep(max(0.05, due - time.monotonic()))
         finally:
             for sensor in list(self.held):
                 await self.hook.stop_session(sensor)
@@ -92,31 +104,49 @@ class Ownership:
             except Exception as exc:  # it then expires on its own
                 self._failed(exc)
             log.info("sensor %s: handed over (fence %d)", sensor, lease.fence)
+        tried = [s for s in want if s not in self.held]
         try:
-            res = await self.leases.tick(self.held, [s for s in want if s not in self.held])
+            res = await self.leases.tick(self.held, tried)
         except Exception as exc:
             self._failed(exc)
             await self._drop_expired()
+            self.next_lapse = math.inf
             return
         self.ticks += 1
         self.last_ok_mono = time.monotonic()
-        self.live, self.owners = res.live, dict(res.owners)
-        for sensor in [s for s in self.held if s not in res.held]:
+        self.live = res.live
+        got = dict(res.held)
+        # Placed again with the live list just read: the sensors of an instance whose
+        # heartbeat lapsed (or, on joining, our own share) are taken in this round rather
+        # than the next. Not those ``tick`` just failed to take: someone else holds them.
+        late = [s for s in self._wanted() if s not in got and s not in tried]
+        if late:
+            try:
+                got.update(await self.leases.acquire(late))
+            except Exception as exc:  # the renewals above stand; these are tried next round
+                self._failed(exc)
+        self.owners = {**res.owners, **dict.fromkeys(got, self.me)}
+        for sensor in [s for s in self.held if s not in got]:
             self.held.pop(sensor)
             log.warning("sensor %s: lease lost; session stopped", sensor)
             await self.hook.stop_session(sensor)
-        for sensor, lease in res.held.items():
+        for sensor, lease in got.items():
             new = sensor not in self.held
             self.held[sensor] = lease
             if new:
                 log.info("sensor %s: acquired (fence %d)", sensor, lease.fence)
                 await self.hook.start_session(sensor, lease.fence)
         self.hook.owners_seen(self.owners)
-        if not self.held and self.live and not want:
-            # Joined a moment ago: place again at once with ourselves in the live list.
-            want = self._wanted()
-            if want:
-                await self.step()
+        self.next_lapse = self._next_lapse(res)
+
+    def _next_lapse(self, res: TickResult) -> float:
+        """When the next round could change something: another instance's heartbeat lapses
+        (the placement changes) or the lease of a sensor placed here but held elsewhere
+        lapses (it can be taken). Leases of sensors placed elsewhere do not matter here."""
+        others = [t for i, t in res.heartbeat_lapse.items() if i != self.me]
+        wanted = self._wanted()
+        leases = [t for s, t in res.lease_lapse.items() if s in wanted and s not in self.held]
+        return min([*others, *leases], default=math.inf)
 
     def _wanted(self) -> set[str]:
         ids = [i.id for i in self.live]

@@ -19,7 +19,7 @@ from typing import Any
 from roompose.errors import InputError
 
 HELP = "run the benchmark suite; prints a table and writes JSON"
-AREAS = ("codec", "polygon", "sim", "localize", "paper", "service", "mqtt", "realdata")
+AREAS = ("codec", "polygon", "sim", "localize", "paper", "service", "mqtt", "realdata", "cluster")
 #: Client libraries the benchmarks drive log every request at INFO: keep them out of tables.
 QUIET_LOGGERS = ("httpx", "httpcore", "websockets", "aiomqtt", "uvicorn.access")
 QUICK_NOTE = (

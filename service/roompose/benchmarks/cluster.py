@@ -15,6 +15,9 @@
 - Cross-instance delay: the same pose on the owner's and on a non-owner's WebSocket, one clock.
 - Database writes per second per sensor: inserts + updates + deletes of
   ``pg_stat_user_tables`` over a 10 s window.
+- Rolling restart: each instance in turn stopped with SIGTERM and a new one started in its
+  place, the next only once the spread is back and every sensor tracks; the longest time a
+  sensor went without a newer ``tracking`` pose on any instance (each polled every 0.2 s).
 
 The harness (:class:`Cluster`, :func:`emulators`, :func:`seed_room`) is also what the cluster
 integration test drives.
@@ -38,6 +41,7 @@ import tempfile
 import time
 from collections.abc import AsyncIterator, Awaitable, Callable
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
@@ -130,12 +134,17 @@ class Cluster:
         inst.proc.send_signal(signal.SIGKILL)
         inst.proc.wait(10)
 
-    def terminate(self, name: str, timeout: float = 30.0) -> None:
-        """An orderly stop (SIGTERM, as a rolling update sends), waited for."""
+    async def terminate(self, name: str, timeout: float = 30.0) -> None:
+        """An orderly stop (SIGTERM, as a rolling update sends), waited for without blocking
+        the loop (the emulators run in it and must keep serving meanwhile)."""
         inst = self.instances[name]
         inst.killed = True
         inst.proc.send_signal(signal.SIGTERM)
-        inst.proc.wait(timeout)
+        end = time.monotonic() + timeout
+        while inst.proc.poll() is None:
+            if time.monotonic() > end:
+                raise TimeoutError(f"instance {name} did not stop within {timeout:g} s")
+            await asyncio.sleep(0.05)
 
     def stop(self, name: str) -> None:
         self.instances[name].proc.send_signal(signal.SIGSTOP)
@@ -322,6 +331,59 @@ async def _db_writes(db: str) -> int:
         await conn.close()
 
 
+def _stamp(msg: dict[str, Any]) -> datetime:
+    return datetime.fromisoformat(str(msg["stamp"]).replace("Z", "+00:00"))
+
+
+async def fresh_pose_times(c: Any, cl: Cluster, sensors: set[str],
+                           stop: asyncio.Event) -> dict[str, list[float]]:
+    """sensor → the instants (monotonic) a newer ``tracking`` pose of it was first seen on any
+    live instance, each polled every 0.2 s until ``stop``; the start and stop instants open
+    and close each list, so a sensor never seen has one gap as long as the watch.
+
+    One poller per instance, each on its own: an instance shutting down (its port still open,
+    no answer) must not hold up what the others show."""
+    import httpx
+
+    newest: dict[str, datetime] = {}
+    seen: dict[str, list[float]] = {s: [time.monotonic()] for s in sensors}
+
+    async def poll(inst: Instance) -> None:
+        while not stop.is_set() and inst in cl.live():
+            try:
+                poses = await asyncio.wait_for(_get_json(c, f"{inst.url}/api/v1/poses"), 1.0)
+            except (httpx.HTTPError, OSError, TimeoutError):
+                poses = []
+            t = time.monotonic()
+            for m in poses:
+                sid = m["sensor"]
+                if sid in seen and m["status"] == "tracking":
+                    st = _stamp(m)
+                    if sid not in newest or st > newest[sid]:
+                        newest[sid] = st
+                        seen[sid].append(t)
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(stop.wait(), 0.2)
+
+    polled: dict[str, asyncio.Task[None]] = {}
+    while not stop.is_set():
+        for inst in cl.live():
+            if inst.name not in polled:
+                polled[inst.name] = asyncio.create_task(poll(inst))
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(stop.wait(), 0.1)
+    await asyncio.gather(*polled.values())
+    for times in seen.values():
+        times.append(time.monotonic())
+    return seen
+
+
+def longest_gaps(times: dict[str, list[float]]) -> dict[str, float]:
+    """sensor → the longest interval between two instants of its list (pure)."""
+    return {s: max((b - a for a, b in itertools.pairwise(ts)), default=0.0)
+            for s, ts in times.items()}
+
+
 def _loadavg() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -421,6 +483,35 @@ async def _main(kills: int, n: int, share_s: float, pg_url: str) -> dict[str, An
                         cl.start(victim)
                         await _wait(balanced, 300)
                     result["kills"] = rounds
+                    # A rolling restart as a Deployment's update does it: one instance at a
+                    # time stopped (SIGTERM: sessions stopped, leases released) and a new one
+                    # started in its place, the next only once the new one is in the spread
+                    # and every sensor tracks (its readiness).
+                    stop = asyncio.Event()
+                    watch = asyncio.create_task(fresh_pose_times(c, cl, ids, stop))
+                    steps: list[dict[str, Any]] = []
+                    t_roll = time.monotonic()
+                    for old in list(names):
+                        t1 = time.monotonic()
+                        await cl.terminate(old)
+                        t2 = time.monotonic()
+                        new = f"{old}2"
+                        cl.start(new)
+                        names[names.index(old)] = new
+                        await _wait(balanced, 300)
+                        steps.append({"stopped": old, "stop_s": round(t2 - t1, 2),
+                                      "replaced_s": round(time.monotonic() - t2, 2)})
+                        print(f"rolling: {old} stopped in {t2 - t1:.1f} s, {new} in the spread "
+                              f"{time.monotonic() - t2:.1f} s later", file=sys.stderr, flush=True)
+                    took_roll = time.monotonic() - t_roll
+                    stop.set()
+                    gaps = longest_gaps(await watch)
+                    result["rolling_restart"] = {
+                        "took_s": round(took_roll, 1), "steps": steps,
+                        "longest_gap_s": round(max(gaps.values()), 2),
+                        "median_longest_gap_s": round(statistics.median(gaps.values()), 2),
+                        "load_end": _loadavg(),
+                    }
                     if rounds:
                         times = [r["failover_s"] for r in rounds]
                         lost_all = [r["poses_lost"] for r in rounds]
@@ -485,6 +576,11 @@ def table(result: dict[str, Any]) -> str:
         rows.append(("failover", f"median {f['median']} s, worst {f['worst']} s, "
                                  f"best {f['best']} s over {len(r['kills'])} kills"))
         rows.append(("poses lost per failover", f"median {p['median']}, worst {p['worst']}"))
+    if "rolling_restart" in r:
+        rr = r["rolling_restart"]
+        rows.append(("rolling restart (3 instances)",
+                     f"{rr['took_s']} s; longest gap without a fresh tracking pose "
+                     f"{rr['longest_gap_s']} s (median over sensors {rr['median_longest_gap_s']} s)"))
     w = max(len(k) for k, _ in rows)
     return "\n".join(["cluster (kill -9 failover, one PostgreSQL)"]
                      + [f"  {k:<{w}}  {v}" for k, v in rows])

@@ -88,22 +88,15 @@ class Ownership:
                 due = min(t0 + self.every_s, self.next_lapse + LAPSE_SLACK_S)
                 await asyncio.sleep(max(0.05, due - time.monotonic()))
         finally:
-            for sensor in list(self.held):
-                await self.hook.stop_session(sensor)
+            # Stopped (shutdown): each lease is released as soon as its own session has
+            # stopped, so the next owner need not wait for the others nor the lease.
+            await self._stop(list(self.held), "stopped", release=True)
 
     async def step(self) -> None:
         """One round; never raises for a database failure (it is retried next round)."""
         await self._drop_expired()
         want = self._wanted()
-        for sensor in [s for s in self.held if s not in want]:
-            # Stop first, then release: the next owner may connect the moment it is released.
-            lease = self.held.pop(sensor)
-            await self.hook.stop_session(sensor)
-            try:
-                await self.leases.release(lease)
-            except Exception as exc:  # it then expires on its own
-                self._failed(exc)
-            log.info("sensor %s: handed over (fence %d)", sensor, lease.fence)
+        await self._stop([s for s in self.held if s not in want], "handed over", release=True)
         tried = [s for s in want if s not in self.held]
         try:
             res = await self.leases.tick(self.held, tried)
@@ -126,10 +119,7 @@ class Ownership:
             except Exception as exc:  # the renewals above stand; these are tried next round
                 self._failed(exc)
         self.owners = {**res.owners, **dict.fromkeys(got, self.me)}
-        for sensor in [s for s in self.held if s not in got]:
-            self.held.pop(sensor)
-            log.warning("sensor %s: lease lost; session stopped", sensor)
-            await self.hook.stop_session(sensor)
+        await self._stop([s for s in self.held if s not in got], "lease lost; session stopped")
         for sensor, lease in got.items():
             new = sensor not in self.held
             self.held[sensor] = lease
@@ -156,10 +146,31 @@ class Ownership:
 
     async def _drop_expired(self) -> None:
         now = time.monotonic()
-        for sensor in [s for s, lease in self.held.items() if not lease.valid(now)]:
-            self.held.pop(sensor)
-            log.warning("sensor %s: lease not renewed in time; session stopped", sensor)
-            await self.hook.stop_session(sensor)
+        await self._stop([s for s, lease in self.held.items() if not lease.valid(now)],
+                         "lease not renewed in time; session stopped")
+
+    async def _stop(self, sensors: list[str], why: str, *, release: bool = False) -> None:
+        """Stop these sessions all at once, and with ``release`` give each lease up as soon
+        as its own session has stopped (stop first: the next owner may connect the moment
+        it is released).
+
+        At once, not one after the other: a session may take a moment to put its device in
+        standby, and this loop has renewals to make before the other leases' deadlines.
+        Dropped from ``held`` first, so their fence checks fail from now on.
+        """
+        leases = [self.held.pop(s) for s in sensors]
+
+        async def one(lease: Lease) -> None:
+            await self.hook.stop_session(lease.sensor)
+            if release:
+                try:
+                    await asyncio.wait_for(self.leases.release(lease), self.leases.lease_s)
+                except Exception as exc:  # it then expires on its own
+                    self._failed(exc)
+            level = logging.INFO if release else logging.WARNING
+            log.log(level, "sensor %s: %s (fence %d)", lease.sensor, why, lease.fence)
+
+        await asyncio.gather(*(one(lease) for lease in leases))
 
     def _failed(self, exc: BaseException) -> None:
         self.failures += 1
@@ -167,9 +178,7 @@ class Ownership:
         log.warning("cluster: lease round failed: %s", self.last_error)
 
     async def leave(self) -> None:
-        """Orderly shutdown: stop every session, then release the leases at once."""
-        leases = list(self.held.values())
-        self.held.clear()
-        for lease in leases:
-            await self.hook.stop_session(lease.sensor)
-        await self.leases.leave(leases)
+        """Orderly shutdown: stop every session and release its lease at once, then drop the
+        heartbeat row (the others place without this instance in their next round)."""
+        await self._stop(list(self.held), "stopped", release=True)
+        await self.leases.leave([])

@@ -21,8 +21,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
+from roompose.benchmarks.calibration import PoseSample, calibrate
 from roompose.benchmarks.realdata import (
     load_log,
     localize_sequence,
@@ -160,3 +162,23 @@ def test_regular_clock() -> None:
     assert regular_clock([0, 100, 100, *range(200, 2200, 100)])[0][:4] == [0, 100, 150, 200]
     # No clock at all (every stamp equal, or 0): kept, and said so.
     assert regular_clock([7] * 5) == ([7] * 5, "none")
+
+
+def test_calibration_figures() -> None:
+    """The quality/covariance calibration of the benchmark on hand-made poses: AUC over every
+    right/wrong pair (ties half), the bands, and the 95 % ellipse check."""
+    cov = np.diag([0.01, 0.01])
+    samples = [
+        PoseSample(0.9, np.array([0.1, 0.0]), cov),  # right, Mahalanobis² 1: inside
+        PoseSample(0.8, np.array([0.0, 0.05]), None),  # right, no covariance: not counted
+        PoseSample(0.1, np.array([0.5, 0.0]), cov),  # wrong, Mahalanobis² 25: outside
+        PoseSample(0.8, np.array([0.0, -0.4]), cov),  # wrong, 16: outside
+    ]
+    cal = calibrate(samples, 0.3)
+    assert (cal.n, cal.n_wrong) == (4, 2)
+    assert cal.auc == pytest.approx(3.5 / 4)  # 0.9 beats both, 0.8 beats 0.1 and ties 0.8
+    assert cal.inside_95_pct == pytest.approx(100.0 / 3)
+    assert [b.n for b in cal.bands] == [1, 0, 0, 0, 3]  # 0.8 and 0.9 fall in [0.8, 1.0]
+    assert cal.bands[0].wrong_pct == 100.0 and cal.bands[4].wrong_pct == pytest.approx(100.0 / 3)
+    assert cal.bands[4].median_mm == pytest.approx(100.0)
+    assert math.isnan(calibrate(samples[:2], 0.3).auc)  # no wrong pose: nothing to separate

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 import roompose
+from roompose.benchmarks.calibration import PoseSample, calibrate
 from roompose.core.geom import between, compose
 from roompose.core.mapping import map_from_poses
 from roompose.core.methods import make_localizer
@@ -223,8 +224,10 @@ def localize_sequence(
     *,
     peer: IcpPeer | None = None,
     on_estimate: Callable[[int, PoseEstimate], None] | None = None,
+    samples: list[PoseSample] | None = None,
 ) -> dict[str, Any]:
-    """Localize ``scans`` in sequence (the protocol's odd scans) and score them against ``truth``."""
+    """Localize ``scans`` in sequence (the protocol's odd scans) and score them against ``truth``;
+    every pose reported is also appended to ``samples`` (for a calibration over several logs)."""
     loc = make_localizer(room, "default")
     t0p = truth[0]
     loc.set_initial_pose(t0p.x, t0p.y, t0p.theta, INITIAL_SIGMA_XY, INITIAL_SIGMA_THETA)
@@ -235,6 +238,7 @@ def localize_sequence(
     ms: list[float] = []
     statuses: dict[str, int] = {}
     tracking = wrong = coasting = 0
+    mine: list[PoseSample] = []
     for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
         t0 = time.perf_counter()
         est = loc.update(scan, odom=None if odom is None else odom_argument(odom[k]))
@@ -251,6 +255,8 @@ def localize_sequence(
         e, h = _errors(est.pose.as_array(), tp.as_array())
         pos.append(e)
         head.append(h)
+        mine.append(PoseSample(est.quality, np.array([est.pose.x - tp.x, est.pose.y - tp.y]),
+                               None if est.covariance is None else est.covariance[:2, :2]))
         if est.status == "tracking" and e > WRONG_M:
             wrong += 1
     out = {
@@ -261,7 +267,10 @@ def localize_sequence(
         "coasting_pct": 100.0 * coasting / max(n, 1),
         "statuses": statuses,
         **_summary(n, pos, head, ms),
+        "calibration": calibrate(mine, WRONG_M).as_dict(),
     }
+    if samples is not None:
+        samples.extend(mine)
     if peer is not None:
         out["peer"] = run_peer(peer, scans, truth, odom)
     return out
@@ -295,8 +304,10 @@ def run_peer(
 def protocol(
     log: LogData, *, with_peer: bool = True, seed: int = SEED,
     on_estimate: Callable[[str, int, PoseEstimate], None] | None = None,
+    samples: dict[str, list[PoseSample]] | None = None,
 ) -> dict[str, Any]:
-    """The protocol on one log: map from the even scans, both runs over the odd ones."""
+    """The protocol on one log: map from the even scans, both runs over the odd ones; each
+    run's poses are appended to ``samples[run]`` if given."""
     scans, poses = log.scans, log.poses
     t0 = time.perf_counter()
     room = map_from_poses(scans[0::2], poses[0::2], log.name)
@@ -327,9 +338,11 @@ def protocol(
         return lambda k, est: on_estimate(run, k, est)
 
     out["no_odometry"] = localize_sequence(room, odd_scans, odd_truth, None, peer=peer,
-                                           on_estimate=hook("no_odometry"))
+                                           on_estimate=hook("no_odometry"),
+                                           samples=None if samples is None else samples["no_odometry"])
     out["odometry"] = localize_sequence(room, odd_scans, odd_truth, odo, peer=peer,
-                                        on_estimate=hook("odometry"))
+                                        on_estimate=hook("odometry"),
+                                        samples=None if samples is None else samples["odometry"])
     if peer is None:
         out["peer"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
     return out
@@ -341,9 +354,11 @@ def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
     if not logs:
         return {"skipped": f"no CARMEN logs under {(shared or shared_dir()) / 'data' / 'carmen'}"}
     res: dict[str, Any] = {"quick_scans": QUICK_SCANS if quick else None, "logs": {}}
+    samples: dict[str, list[PoseSample]] = {"no_odometry": [], "odometry": []}
     for path in logs:
         log = load_log(path, QUICK_SCANS if quick else None)
-        res["logs"][log.name] = protocol(log)
+        res["logs"][log.name] = protocol(log, samples=samples)
+    res["calibration"] = {run: calibrate(got, WRONG_M).as_dict() for run, got in samples.items()}
     return res
 
 
@@ -376,6 +391,14 @@ def table(result: dict[str, Any]) -> str:
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
                 f"{_f(p.get('ms_median', math.nan), 2):>5}"
             )
+    for run, cal in result.get("calibration", {}).items():
+        bands = ", ".join(
+            f"[{b['lo']:.1f}, {b['hi']:.1f}{']' if b['hi'] >= 1.0 else ')'}: {b['n']} poses "
+            f"{_f(b['wrong_pct'])} % wrong" for b in cal["bands"])
+        lines.append(
+            f"quality vs error, {run.replace('_', ' ')}, every log: {cal['n']} poses, "
+            f"{cal['n_wrong']} > {WRONG_M} m off; AUC {_f(cal['auc'], 3)}; error inside the 95 % "
+            f"ellipse {_f(cal['inside_95_pct'])} %; {bands}")
     clocks = [f"{n} ({r['clock']})" for n, r in result.get("logs", {}).items() if r.get("clock") != "logged"]
     if clocks:
         lines.append("clock: none = the log's stamps do not advance (kept as they are); "

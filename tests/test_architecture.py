@@ -134,6 +134,7 @@ LONG_FUNCTIONS: dict[str, str] = {
     "roompose.nav350.framing.Framer._next_a": "flat kernel: the byte-level framing state machine",
     "roompose.benchmarks.service._run_level": "split pending (file under change)",
     "roompose.api.app._install_error_handlers": "split pending (file under change)",
+    "roompose.benchmarks.cluster._main": "split pending (file under change: the cluster work)",
 }
 
 

@@ -67,9 +67,16 @@ async def test_mqtt_init_position_limits_rooms_and_rate(broker: Broker, tmp_path
             for k in range(3000):
                 await c.publish(TOPIC, init_msg(f"f{k}", 0.0, 0.0, 0.0, None), qos=0)
             await wait_for(lambda: bridge.received >= 3000, 30)
+            flood_s = time.monotonic() - t0
             await asyncio.sleep(1.0)
             applied = bridge.init_positions - applied0
-            assert bridge.rate_limited >= 2900 and applied <= 60, (applied, bridge.rate_limited)
+            # The token bucket lets through its burst (2 x rate) and then the rate for as long
+            # as the flood lasted: a fixed 60 failed at load 11, where the flood took ~7 s and
+            # 89-95 went through (20 + 10/s x 7 s), exactly what the bucket allows.
+            per_s = bridge.settings.init_position_rate
+            allowed = 2 * per_s + per_s * flood_s + 1
+            assert applied <= allowed, (applied, allowed, flood_s)
+            assert bridge.rate_limited >= 3000 - allowed, (bridge.rate_limited, allowed)
             assert bridge.status()["init_rate_limited"] == bridge.rate_limited
             # The sensor kept localizing through the flood.
             rate = (pipe.counters.localized - n0) / (time.monotonic() - t0)

@@ -205,7 +205,9 @@ class RoomSearch:
         cands = correlative.search(
             self.grids, fp.xy, region=region, theta_center=area.theta_center,
             theta_halfwidth=area.theta_halfwidth, n_points=s.reloc_points,
-            max_blocks=self.region_blocks(area.theta_halfwidth) if small else self._blocks,
+            # Not scaled with the heading range as the gap search is: in the warehouse bench
+            # a hinted ±180° search found the same 18 of 20 at twice the cost.
+            max_blocks=self.options.grid.search_blocks if small else self._blocks,
             max_candidates=self._candidates,
         )
         # A plain fit ranks the candidates; only the best few get the joint pose+twist fit.

@@ -27,6 +27,8 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from roompose import __version__
+from roompose.api.auth import allows, bearer_token
+from roompose.api.sensors import latest_poses_json
 from roompose.errors import (
     Conflict,
     InputError,
@@ -122,7 +124,12 @@ class _TooLarge(Exception):
 class PosesFastPath:
     """``GET /api/v1/poses`` straight from ASGI: the most polled call skips routing and
     dependency injection and serves bytes cached until the next pose (or 50 ms, so `stale`
-    shows up). Same body, status and auth as the FastAPI route, which stays for the docs."""
+    shows up). Same body, status and auth as the FastAPI route, which stays for the docs and
+    answers everything this one does not serve: a missing or wrong token (401), a service not
+    yet ready (503), CORS.
+
+    Installed inside the browser guard, so the guard's Host check of the no-token mode applies
+    to this path as to every other."""
 
     PATH = PREFIX + "/poses"
 
@@ -143,18 +150,12 @@ class PosesFastPath:
             await self.app(scope, receive, send)
             return
         svc = self.fastapi_app.state.service
-        tokens = self.fastapi_app.state.settings.auth.tokens
-        if svc is None or not svc.ready_event.is_set() or tokens or self.cors:
-            await self.app(scope, receive, send)  # the slow path handles auth and 503s
+        if svc is None or not svc.ready_event.is_set() or self.cors or not self._allowed(scope):
+            await self.app(scope, receive, send)  # the route answers 401s, 503s and CORS
             return
         key = (svc.bus.published, int(time.monotonic() * 20))
         if key != self._key:
-            out = [
-                m.to_json()
-                for m in (p.current_pose() for p in svc.pipelines.values())
-                if m is not None
-            ]
-            self._body = json.dumps(out, separators=(",", ":")).encode()
+            self._body = latest_poses_json(svc)
             self._key = key
         await send(
             {
@@ -167,6 +168,17 @@ class PosesFastPath:
             }
         )
         await send({"type": "http.response.body", "body": self._body})
+
+    def _allowed(self, scope: Scope) -> bool:
+        """The route's viewer check. Serving only what the route would serve (anything else
+        falls through to it) keeps its 401 answers the only ones."""
+        tokens = self.fastapi_app.state.settings.auth.tokens
+        if not tokens:
+            return True
+        # The first Authorization header, as Starlette's ``request.headers.get`` takes it.
+        value = next((v for k, v in scope.get("headers", ()) if k == b"authorization"), None)
+        token = bearer_token(value.decode("latin-1")) if value is not None else None
+        return allows(tokens, token, "viewer")
 
 
 class Running(Protocol):
@@ -313,10 +325,12 @@ def _install_middleware(app: FastAPI, settings: Settings) -> None:
             allow_headers=["Authorization", "Content-Type"],
         )
     app.add_middleware(BodyLimit, limit=settings.http.max_upload_bytes)
+    # The last added runs first: the guard, then the fast path of GET /poses (outside the
+    # guard it answered a DNS-rebinding page's Host in the no-token mode), then the rest.
+    app.add_middleware(PosesFastPath, fastapi_app=app)
     from roompose.api.guard import BrowserGuard
 
     app.add_middleware(BrowserGuard, settings=settings)
-    app.add_middleware(PosesFastPath, fastapi_app=app)
 
 
 def _install_openapi(app: FastAPI) -> None:

@@ -26,6 +26,26 @@ def role_of(tokens: dict[str, str], token: str | None) -> str | None:
     return None
 
 
+def bearer_token(authorization: str | None) -> str | None:
+    """The token of an ``Authorization`` header value, read the way :class:`HTTPBearer` reads
+    it (scheme ``bearer`` in any case, then the rest stripped); ``None`` when there is none."""
+    if not authorization:
+        return None
+    scheme, _, token = authorization.partition(" ")
+    token = token.strip()
+    if not token or scheme.lower() != "bearer":
+        return None
+    return token
+
+
+def allows(tokens: dict[str, str], token: str | None, need: Role) -> bool:
+    """Whether ``token`` may make a call that needs ``need`` (always, with no tokens)."""
+    if not tokens:
+        return True
+    role = role_of(tokens, token)
+    return role is not None and _RANK[role] >= _RANK[need]
+
+
 def _check(tokens: dict[str, str], token: str | None, need: Role) -> None:
     if not tokens:
         return

@@ -49,9 +49,14 @@ async def get_sensor(sensor_id: SensorId, svc: Svc) -> Response:
     "/poses", response_model=list[PoseMessage], summary="Latest pose of every sensor that has one"
 )
 async def latest_poses(svc: Svc) -> Response:
+    return Response(latest_poses_json(svc), media_type="application/json")
+
+
+def latest_poses_json(svc: Service) -> bytes:
+    """The body of ``GET /poses`` (also served by :class:`roompose.api.app.PosesFastPath`)."""
     # Each pose's JSON was encoded once when it was produced: join, do not re-encode.
     parts = [b for p in svc.pipelines.values() if (b := p.current_pose_json()) is not None]
-    return Response(b"[" + b",".join(parts) + b"]", media_type="application/json")
+    return b"[" + b",".join(parts) + b"]"
 
 
 @router.get(

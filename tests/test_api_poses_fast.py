@@ -4,8 +4,8 @@ What these catch, without timing anything (the req/s figures live in ``roompose 
 service``):
 
 - With bearer tokens configured the fast path of ``GET /poses`` stepped aside for every request,
-  so each poll went through routing, dependency injection and a thread hop: it served 41 req/s
-  at 64 sensors against 1255 without tokens. It now serves every request the route would serve
+  so each poll went through routing, dependency injection and a thread hop (the recorded run:
+  41 req/s at 64 sensors against 1255 without tokens). It now serves every request the route would serve
   with 200 and leaves the rest (no, a wrong or a malformed token) to the route's 401.
 - A plain ``def`` dependency runs in FastAPI's thread pool, a thread hop per request that waits
   for the GIL while the sensors keep the event loop busy; ``deps.service`` was one.

@@ -224,3 +224,28 @@ def _truth(f: ReceivedFrame) -> tuple[float, float, float]:
     t = sim[0].truth_start
     assert sim[0].scan.stamp_ms == f.scan.stamp_ms
     return (t.x, t.y, t.theta)
+
+
+def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
+    """A pose another instance shared (``adopt_remote``) is this sensor's latest in the bytes
+    GET /poses joins too. Missed, the cluster's instances each listed only the sensors they
+    had produced a pose for themselves (a sensor handed over kept its old owner's last pose)."""
+    import json
+
+    from roompose.poses import PoseMessage
+
+    pipe = _pipeline("fl-07", WorkerPool(1), PoseBus())
+    msg = PoseMessage(
+        sensor="fl-07", seq=12, stamp="2026-12-13T08:00:00.125Z", sensor_ts_ms=1234567,
+        x=1.2345, y=-0.5, theta=0.1234,
+        covariance=((1e-6, 0.0, 0.0), (0.0, 1e-6, 0.0), (0.0, 0.0, 1e-6)),
+        quality=0.97, status="tracking", room_id="hall-a@3", matched_ratio=0.93,
+        latency_ms=None, reason=None, degenerate=False, device=None,
+    )
+    assert pipe.current_pose_json() is None
+    pipe.adopt_remote(msg, 0.05)
+    got = pipe.current_pose_json()
+    assert got is not None and json.loads(got) == msg.to_json() and pipe.current_pose() == msg
+    moved = replace(msg, seq=13, x=2.0)
+    pipe.adopt_remote(moved, 0.0)
+    assert json.loads(pipe.current_pose_json() or b"null")["x"] == 2.0

@@ -416,6 +416,9 @@ class SensorPipeline:
         """
         self.latest = msg
         self.latest_mono = time.monotonic() - max(0.0, age_s)
+        # GET /poses joins these bytes: without them a remote sensor was missing there (or
+        # showed the pose this instance made when it last owned the sensor).
+        self.latest_json = json.dumps(msg.to_json(), separators=(",", ":")).encode()
         if msg.status == "tracking":
             self.last_good = msg
         self.bus.publish(msg)

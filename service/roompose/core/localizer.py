@@ -578,7 +578,9 @@ class Localizer:
             self.grids, fp.xy, region=box_around(pred, r), theta_center=float(pred[2]), theta_halfwidth=hw,
             n_points=self.options.search.reloc_points, max_candidates=t.seed_candidates,
             keep=t.seed_keep,
-            max_blocks=self.room_search.region_blocks(hw),
+            # Not scaled with the heading range as the gap search is: a loose heading after an
+            # initial pose would triple every tracking frame's search until the track settles.
+            max_blocks=self.options.grid.search_blocks,
             # Basins as close as the distinct-pose threshold are what this search is for (a
             # corridor's look-alikes 0.4 m apart); the global search's 0.5 m would merge them.
             separation=(self.options.search.distinct_xy_m, self.options.search.distinct_theta),

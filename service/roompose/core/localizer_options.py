@@ -56,8 +56,8 @@ class FieldOptions:
     search_blocks: int = 3_000
     """Branch-and-bound blocks per level of a search in an ordinary room or a small region."""
     search_blocks_halfwidth: float = math.pi / 3
-    """rad: the search after a gap and the seeding search, over a wider heading range than ±
-    this, get proportionally more blocks, so each heading keeps its share (with 3 000 blocks over ±180° after a gap, the
+    """rad: the search after a gap, over a wider heading range than ± this, gets proportionally
+    more blocks, so each heading keeps its share (with 3 000 blocks over ±180° after a gap, the
     true pose of a real scan, 95 % of its points matched, was pruned for an 85 % look-alike)."""
     big_search_blocks: int = 30_000
     """... of a search over a big room (15/20 unhinted warehouse hits instead of 7/20)."""

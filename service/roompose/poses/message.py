@@ -8,6 +8,7 @@ NaN/inf never leave the service: non-finite numbers become ``None`` (JSON ``null
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, replace
@@ -80,6 +81,10 @@ class PoseMessage:
         if x is None or y is None or th is None:
             return None
         return (x, y, th)
+
+    def to_wire(self) -> bytes:
+        """:meth:`to_json` encoded compactly: the bytes REST and the history serve."""
+        return json.dumps(self.to_json(), separators=(",", ":")).encode()
 
     def to_json(self) -> dict[str, Any]:
         """The wire form: key order and optional keys exactly as documented in design.md."""

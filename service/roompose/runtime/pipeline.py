@@ -394,7 +394,7 @@ class SensorPipeline:
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
-        self.latest_json = json.dumps(msg.to_json(), separators=(",", ":")).encode()
+        self.latest_json = msg.to_wire()
         self.history.append((self.seq, msg.stamp, self.latest_json))
         if est.status == "tracking" and est.pose is not None:
             self.last_good = msg
@@ -418,7 +418,7 @@ class SensorPipeline:
         self.latest_mono = time.monotonic() - max(0.0, age_s)
         # GET /poses joins these bytes: without them a remote sensor was missing there (or
         # showed the pose this instance made when it last owned the sensor).
-        self.latest_json = json.dumps(msg.to_json(), separators=(",", ":")).encode()
+        self.latest_json = msg.to_wire()
         if msg.status == "tracking":
             self.last_good = msg
         self.bus.publish(msg)
@@ -439,8 +439,7 @@ class SensorPipeline:
         if self.latest is None or self.latest_json is None:
             return None
         if time.monotonic() - self.latest_mono > self.opts.stale_after_s:
-            stale = self.latest.with_status("stale").to_json()
-            return json.dumps(stale, separators=(",", ":")).encode()
+            return self.latest.with_status("stale").to_wire()
         return self.latest_json
 
     def poses_page(

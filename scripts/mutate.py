@@ -20,8 +20,8 @@ run's own scratch project stays for a later ``--resume``. Each package's entry i
 replaced, the others' kept.
 
 Usage: ``python scripts/mutate.py [PACKAGE ...] [--minutes N] [--jobs N] [--resume | --recheck]``
-(PACKAGE: nav350, core, store, api/auth, or a single module such as core/room; default: the four
-packages).
+(PACKAGE: nav350, core, store, api/auth, a single module such as core/room, or several modules of
+one package run together, core/geom,core/types; default: the four packages).
 """
 
 from __future__ import annotations
@@ -55,7 +55,9 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
     ),
     "api/auth": (
         ["src/roompose/api/auth.py"],
-        ["tests/test_api_roles.py", "tests/test_api.py", "tests/test_hostile_browser.py"],
+        # test_api_poses_fast: GET /poses' fast path checks tokens with bearer_token/allows.
+        ["tests/test_api_roles.py", "tests/test_api.py", "tests/test_hostile_browser.py",
+         "tests/test_api_poses_fast.py"],
     ),
     "core": (
         ["src/roompose/core/*"],
@@ -65,6 +67,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_odometry_core.py", "tests/test_localizer.py", "tests/test_paper_align.py",
             "tests/test_paper_localizer.py", "tests/test_survey.py", "tests/test_core_geom.py",
             "tests/test_core_polycross.py", "tests/test_room_schema.py", "tests/test_track_state.py",
+            "tests/test_core_primitives.py",
         ],
     ),
 }
@@ -111,7 +114,14 @@ def _tests(files: list[str]) -> list[str]:
 
 
 def _targets(name: str) -> tuple[list[str], list[str]]:
-    """Files to mutate and tests of a package, or of one module of it (``core/room``)."""
+    """Files to mutate and tests of a package, or of one module of it (``core/room``), or of
+    several modules of one package at once (``core/geom,core/types``: one scratch project, one
+    stats run for all of them; the figures are printed per module)."""
+    if "," in name:
+        parts = [_targets(p) for p in name.split(",")]
+        if len({tuple(t) for _, t in parts}) != 1:
+            raise SystemExit(f"{name!r}: the modules of one run must belong to one package")
+        return [g for m, _ in parts for g in m], parts[0][1]
     if name in PACKAGES:
         return PACKAGES[name][0], _tests(PACKAGES[name][1])
     # A module or subpackage of a package: core/room, core/geom, core/align/gn.
@@ -128,7 +138,7 @@ def _targets(name: str) -> tuple[list[str], list[str]]:
 def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = False,
              recheck: bool = False) -> Path:
     # A recheck gets a scratch project of its own: the run's project stays for --resume.
-    d = BUILD / (name.replace("/", "-") + ("-recheck" if recheck else ""))
+    d = BUILD / (name.replace("/", "-").replace(",", "+") + ("-recheck" if recheck else ""))
     if resume:
         if not (d / "mutants").is_dir():
             raise SystemExit(f"nothing to resume in {d.relative_to(ROOT)}")
@@ -274,7 +284,8 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("packages", nargs="*", default=list(PACKAGES),
-                    help=f"packages ({', '.join(PACKAGES)}) or modules (core/room)")
+                    help=f"packages ({', '.join(PACKAGES)}) or modules (core/room;"
+                    " several of one package in one run: core/geom,core/types)")
     ap.add_argument("--minutes", type=float, default=30.0,
                     help="time cap for all packages together (default 30)")
     ap.add_argument("--jobs", type=int, default=2, help="mutants tested in parallel (default 2)")

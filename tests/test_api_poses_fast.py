@@ -29,6 +29,7 @@ from fastapi.routing import APIRoute, APIWebSocketRoute
 from starlette.types import Receive, Scope, Send
 
 from roompose.api.app import PosesFastPath, create_app
+from roompose.api.auth import allows
 from roompose.settings import Settings
 
 POSES = [b'{"sensor":"a","x":1.0}', b'{"sensor":"b","x":2.0}']
@@ -94,6 +95,22 @@ async def test_the_fast_path_serves_valid_tokens_and_leaves_the_rest_to_the_rout
     async with _client(fp) as c:
         r = await c.get("/api/v1/poses", headers=headers)
     assert (r.status_code, r.content, route.calls) == ((200, BODY, 0) if fast else (299, b"route", 1))
+
+
+def test_allows_answers_as_the_routes_role_check() -> None:
+    """``auth.allows`` (the fast path's check) against the role table the routes apply: with no
+    tokens configured everything is allowed, whatever the token. Bug caught (a mutant that
+    survived ``make mutate``): ``allows`` refusing everything when no tokens are configured —
+    unseen through the fast path, which returns before calling it, but a trap for the next
+    caller."""
+    for need in ("viewer", "operator"):
+        assert allows({}, None, need) is True
+        assert allows({}, "anything", need) is True
+        assert allows(TOKENS, None, need) is False
+        assert allows(TOKENS, "not-a-token", need) is False
+        assert allows(TOKENS, "op-secret", need) is True
+    assert allows(TOKENS, "view-secret", "viewer") is True
+    assert allows(TOKENS, "view-secret", "operator") is False
 
 
 async def test_the_fast_path_steps_aside_for_cors_queries_and_a_service_not_ready() -> None:

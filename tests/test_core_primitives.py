@@ -16,7 +16,14 @@ import numpy as np
 import pytest
 
 from roompose.core import geom
-from roompose.core.types import Scan, wrap_angle, wrap_angles
+from roompose.core.deskew import deskew
+from roompose.core.motion import (
+    MotionNoise,
+    increment_covariance,
+    odometry_increment,
+    predict_from_odometry,
+)
+from roompose.core.types import Pose2D, Scan, wrap_angle, wrap_angles
 from roompose.core.uncertainty import (
     DEGENERATE_STD_M,
     DEGENERATE_STD_RAD,
@@ -149,7 +156,8 @@ def test_log_inverts_exp_at_large_turns_and_twist_between_divides_by_time() -> N
         a = np.array([3.0, -1.0, 0.4])
         b = geom.compose(a, np.array([x[0], y[0], th[0]]))
         np.testing.assert_allclose(geom.twist_between(a, b, 2.0), np.array(xi) / 2.0, atol=1e-9)
-        assert not geom.twist_between(a, b, -1.0).any()
+        for dt in (0.0, -1.0):
+            assert np.array_equal(geom.twist_between(a, b, dt), np.zeros(3))
 
 
 def test_sym3_solver_on_a_near_singular_matrix_and_its_tolerance() -> None:
@@ -244,6 +252,9 @@ def test_major_position_std_and_degeneracy_against_eigh() -> None:
         assert d.degenerate is want, (sx, sth)
         assert abs(d.weakest_std - sx) < 1e-12
         assert abs(abs(d.axis) - math.pi / 2) < 1e-9  # the y axis
+    # Exactly at a bound is not degenerate ("above which"; both bounds square and root exactly).
+    assert degeneracy(np.diag([0.0, DEGENERATE_STD_M**2, 0.0])).degenerate is False
+    assert degeneracy(np.diag([0.0, 0.0, DEGENERATE_STD_RAD**2])).degenerate is False
     assert major_position_std(np.zeros((3, 3))) == 0.0
     # Rounding can make the closed form slightly negative: clamped to 0, never NaN.
     assert major_position_std(np.diag([-1e-30, -1e-30, 1.0])) == 0.0
@@ -278,9 +289,159 @@ def test_safe_inverse_crlb_and_nees() -> None:
     np.testing.assert_allclose(safe_inverse(sing), np.diag([0.25, 1e12, 1.0]), rtol=1e-12)
     np.testing.assert_allclose(safe_inverse(sing, 1e-3), np.diag([0.25, 1e3, 1.0]), rtol=1e-12)
     np.testing.assert_allclose(crlb(sing), np.diag([0.25, 1e12, 1.0]), rtol=1e-12)
+    # A weak but regular information is inverted exactly, not floored like a singular one.
+    weak = np.diag([4.0, 1e-13, 1.0])
+    np.testing.assert_allclose(crlb(weak), np.diag([0.25, 1e13, 1.0]), rtol=1e-12)
     # A non-symmetric input is read as its symmetric part.
     skew = np.array([[2.0, 1.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 1.0]])
     np.testing.assert_allclose(safe_inverse(skew), np.linalg.inv(0.5 * (skew + skew.T)), atol=1e-12)
     cov = np.diag([0.04, 0.01, 0.0025])
     err = np.array([0.2, -0.1, 0.05])
     assert abs(nees(err, cov) - float(np.sum(err**2 / np.diag(cov)))) < 1e-12
+
+
+def test_increment_covariance_is_the_odometry_model_turned_onto_the_travel() -> None:
+    """Bugs caught: an α of ``increment_covariance`` applied to the wrong term (each α has its
+    own value here), a floor left out or not squared, the travel direction's rotation wrong
+    (sign of the cross term, x and y swapped), the standstill direction not the x axis.
+    Reference: R(φ)·diag(var_d, var_side)·R(φ)ᵀ with the variances written out."""
+
+    n = MotionNoise(alpha1=0.011, alpha2=0.0013, alpha3=0.0027, alpha4=0.00041, alpha5=0.0017,
+                    floor_xy_m=0.012, floor_theta_rad=0.0071)
+    for dx, dy, turn in [(1.2, 0.5, 0.3), (-0.4, 0.9, -1.1), (0.0, 0.0, 0.7), (2.0, 0.0, 0.0)]:
+        d2, t2 = dx * dx + dy * dy, turn * turn
+        var_d = 0.0027 * d2 + 0.00041 * t2 + 0.012**2
+        var_t = 0.011 * t2 + 0.0013 * d2 + 0.0071**2
+        var_s = 0.0017 * d2 + 0.012**2
+        phi = math.atan2(dy, dx) if d2 > 0 else 0.0
+        R = geom.rot(phi)
+        want = np.zeros((3, 3))
+        want[:2, :2] = R @ np.diag([var_d, var_s]) @ R.T
+        want[2, 2] = var_t
+        np.testing.assert_allclose(increment_covariance(np.array([dx, dy, turn]), n), want,
+                                   rtol=1e-12, atol=1e-18)
+
+
+def test_predicted_covariance_is_the_linearised_propagation() -> None:
+    """Bugs caught: ``predict_from_odometry``'s Jacobians swapped or transposed, the mount's
+    turn of the noise applied the wrong way round, the covariance not symmetrised, the odometry
+    increment taken in the wrong frame. Reference: the prediction's Jacobians by central
+    differences of the composition itself (a mount that only turns: the lever arm the model
+    neglects is then zero) and the pose from composing the odometry poses with numpy."""
+
+    mount = np.array([0.0, 0.0, 0.9])
+    T = np.array([3.0, -2.0, 0.4])
+    P = np.array([[0.02, 0.005, 0.001], [0.005, 0.03, -0.002], [0.001, -0.002, 0.004]])
+    oa, ob = Pose2D(1.0, 1.0, 0.3), Pose2D(1.8, 1.5, 0.55)
+    noise = MotionNoise()
+    pred, cov = predict_from_odometry(T, P, oa, ob, mount, noise)
+    dv = odometry_increment(oa, ob)
+    np.testing.assert_allclose(dv, geom.between(oa.as_array(), ob.as_array()), atol=1e-15)
+
+    def f(t: np.ndarray, d: np.ndarray) -> np.ndarray:
+        ds = geom.compose(geom.compose(geom.inverse(mount), d), mount)
+        return geom.compose(t, ds)
+
+    np.testing.assert_allclose(pred, f(T, dv), atol=1e-12)
+    JT, JD = np.zeros((3, 3)), np.zeros((3, 3))
+    for k in range(3):
+        h = np.zeros(3)
+        h[k] = 1e-6
+        JT[:, k] = (f(T + h, dv) - f(T - h, dv)) / 2e-6
+        JD[:, k] = (f(T, dv + h) - f(T, dv - h)) / 2e-6
+    Q = increment_covariance(dv, noise)
+    want = JT @ P @ JT.T + JD @ Q @ JD.T
+    np.testing.assert_allclose(cov, want, rtol=1e-6, atol=1e-12)
+    assert np.array_equal(cov, cov.T)
+
+
+@pytest.mark.parametrize("w", [1e-7, -2e-8, 0.4])
+def test_exp_se2_against_the_stable_closed_form(w: float) -> None:
+    """Bugs caught: the series branch of ``exp_se2`` (``½ω t²`` scaled wrongly, ``a = t``
+    wrong) or its switch (|ω|·max|t| < 1e-6) computed another way, e.g. divided instead of
+    multiplied — which also divides by zero for t = 0. Reference: a = sin(ωt)/ω and
+    b = 2 sin²(ωt/2)/ω, exact and free of cancellation for every ω ≠ 0; over 9 s at 10⁻⁷ rad/s
+    the series' b is 4·10⁻⁶ m, so a factor on it shows."""
+    vx, vy = 0.6, 5.0
+    t = np.array([0.0, 0.3, 4.0, 9.0]) if abs(w) < 1e-6 else np.array([0.0, 0.3, 1.0, 2.0])
+    x, y, th = geom.exp_se2(np.array([vx, vy, w]), t)
+    a = np.sin(w * t) / w
+    b = 2.0 * np.sin(0.5 * w * t) ** 2 / w
+    # The series drops ω²t³/6 from a: 1.2e-12 m at 9 s and 10⁻⁷ rad/s.
+    np.testing.assert_allclose(x, a * vx - b * vy, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(y, b * vx + a * vy, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(th, w * t, rtol=0, atol=1e-15)
+    # Only t = 0 (and no times at all): nothing moves, nothing divides by zero.
+    for t0 in (np.array([0.0]), np.zeros(0)):
+        x0, y0, th0 = geom.exp_se2(np.array([vx, vy, w]), t0)
+        assert x0.shape == t0.shape and not x0.any() and not y0.any() and not th0.any()
+
+
+def test_advance_in_its_series_branch_against_the_stable_closed_form() -> None:
+    """Bug caught: ``advance``'s series branch (|ω·dt| < 1e-9) with b = ½ω dt² scaled wrongly.
+    Reference: b = 2 sin²(ωdt/2)/ω, a = sin(ωdt)/ω; at 5 m/s sideways over 1 s the series' b
+    moves the pose by 1.25e-9 m, far above the 1e-13 m this compares to."""
+    pose = np.array([1.0, -2.0, 0.3])
+    for w in (5e-10, -8e-10):
+        vx, vy, dt = 0.7, 5.0, 1.0
+        a = math.sin(w * dt) / w
+        b = 2.0 * math.sin(0.5 * w * dt) ** 2 / w
+        want = geom.compose(pose, np.array([a * vx - b * vy, b * vx + a * vy, w * dt]))
+        np.testing.assert_allclose(geom.advance(pose, np.array([vx, vy, w]), dt), want,
+                                   rtol=0, atol=1e-13)
+
+
+def _deskew_reference(pts: np.ndarray, times: np.ndarray, xi: np.ndarray) -> np.ndarray:
+    x, y, th = geom.exp_se2(xi, times)
+    return np.vstack([geom.transform_points(np.array([x[i], y[i], th[i]]), pts[i : i + 1])
+                      for i in range(len(pts))])
+
+
+@pytest.mark.parametrize("series", [True, False])
+@pytest.mark.parametrize(
+    "xi",
+    [(1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0), (1.5, 0.0, 0.0), (0.0, -0.7, 0.0),
+     (0.0, 0.4, 0.8), (0.3, -0.2, 0.5), (0.0, 0.0, 0.0)],
+)
+def test_deskew_of_straight_turning_and_still_twists(series: bool, xi: tuple[float, float, float]) -> None:
+    """Bugs caught: ``deskew``'s shortcut for a zero twist taken for a twist that is not zero
+    (``and`` for ``or``, ``!=``/``1.0`` for ``== 0.0``: a straight drive or a turn on the spot
+    left un-deskewed), the exact form's straight-line case (|ω| < 1e-9) taken for |ω| < 1.
+    Reference: exp(t·ξ) ⊕ p point by point (``exp_se2``, itself checked against closed forms)."""
+    rng = np.random.default_rng(18)
+    pts = rng.uniform(-10, 10, (200, 2))
+    times = np.linspace(0.0, 0.125, 200)
+    twist = np.array(xi)
+    np.testing.assert_allclose(deskew(pts, times, twist, series=series),
+                               _deskew_reference(pts, times, twist), rtol=0, atol=1e-9)
+
+
+def test_deskew_switches_to_the_exact_form_by_the_last_beams_time() -> None:
+    """Bugs caught: ``deskew`` judging the turn by another beam's time than the last one (or by
+    none), so that a fast turn (ω·t up to 0.56 rad) went through the 7th-order series: 2e-7 m
+    off at 20 m. Here only the last beam's time reaches the 0.5 rad switch."""
+    pts = np.array([[20.0, 0.0], [0.0, 20.0], [-14.0, 14.0]])
+    times = np.array([0.0, 0.1, 0.125])
+    xi = np.array([0.5, 0.0, 4.5])  # ω·t: 0, 0.45, 0.5625
+    got = deskew(pts, times, xi)
+    np.testing.assert_allclose(got, _deskew_reference(pts, times, xi), rtol=0, atol=1e-12)
+    # Exactly at the switch (4 rad/s × 0.125 s = 0.5): the exact form, 1e-7 m from the series.
+    at = np.array([0.5, 0.0, 4.0])
+    np.testing.assert_allclose(deskew(pts, times, at), _deskew_reference(pts, times, at),
+                               rtol=0, atol=1e-12)
+    # The switch is on the turn ω·t (0.6 rad over 2 s), not on ω / t (0.15).
+    slow = np.array([0.5, 0.0, 0.3])
+    long = np.array([0.0, 1.0, 2.0])
+    np.testing.assert_allclose(deskew(pts, long, slow), _deskew_reference(pts, long, slow),
+                               rtol=0, atol=1e-12)
+    # series=False is the exact form at any turn, also just below the switch (0.4875 rad), where
+    # the series is 1e-7 m off at 20 m.
+    below = np.array([0.5, 0.0, 3.9])
+    np.testing.assert_allclose(deskew(pts, times, below, series=False),
+                               _deskew_reference(pts, times, below), rtol=0, atol=1e-12)
+    # No points: nothing to map (and no last beam to read).
+    for series in (True, False):
+        assert deskew(np.zeros((0, 2)), np.zeros(0), xi, series=series).shape == (0, 2)
+    # One point, one time: the single beam's time is also the last.
+    one = deskew(pts[2:], times[2:], xi)
+    np.testing.assert_allclose(one, _deskew_reference(pts[2:], times[2:], xi), rtol=0, atol=1e-12)

@@ -445,3 +445,25 @@ def test_deskew_switches_to_the_exact_form_by_the_last_beams_time() -> None:
     # One point, one time: the single beam's time is also the last.
     one = deskew(pts[2:], times[2:], xi)
     np.testing.assert_allclose(one, _deskew_reference(pts[2:], times[2:], xi), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("layout", ["c", "fortran"])
+def test_deskew_series_coefficients_at_a_quarter_radian(layout: str) -> None:
+    """Bugs caught: a wrong coefficient of the Taylor series of ``deskew`` (1/6 … 1/40320, in
+    the complex-centre form for C-ordered points and in the sinc/cosc form the others take).
+    At ω·t = 0.25 rad and 20 m the θ⁸ term of cos is 8e-9 m and the series' own truncation
+    error 2e-10 m, so a doubled or dropped term fails a 1e-9 m comparison with the exact
+    exp(t·ξ) ⊕ p."""
+    rng = np.random.default_rng(19)
+    pts = rng.uniform(-20, 20, (300, 2))
+    if layout == "fortran":
+        pts = np.asfortranarray(pts)
+    times = np.linspace(0.0, 0.125, 300)
+    for xi in ([1.5, 0.2, 2.0], [-0.5, 1.0, -2.0]):
+        twist = np.array(xi)
+        np.testing.assert_allclose(deskew(pts, times, twist), _deskew_reference(pts, times, twist),
+                                   rtol=0, atol=1e-9)
+    # A nearly straight drive (κ beyond 1e5 m) takes the sinc/cosc form too.
+    straight = np.array([1.5, 0.0, 1e-6])
+    np.testing.assert_allclose(deskew(pts, times, straight),
+                               _deskew_reference(pts, times, straight), rtol=0, atol=1e-12)

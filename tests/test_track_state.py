@@ -204,3 +204,63 @@ def test_the_localizer_takes_flat_option_names() -> None:
     assert loc.options.sensor.mount == (0.2, 0.0, 0.0)
     with pytest.raises(ConfigError):
         Localizer(lshape(), field_ress=0.05)
+
+
+def test_transitions_keep_and_set_every_field_they_own() -> None:
+    """Bugs caught (mutants ``make mutate`` left in ``core/track_state``): a search that found
+    nothing without ``drop_track`` dropping the track anyway; a relocalization not clearing the
+    operator's initial pose or not recording ``last_known``; a fit dropping the initial pose or
+    the odometry disagreement count, marking a plain fit doubtful or its rivals ``None``, or not
+    setting ``localized_once`` for a first fit from an initial pose; a track's default twist not
+    three zeros."""
+    from roompose.core.track_state import InitialPose
+
+    st = _tracking_state(failed_searches=1)
+    kept = transition(st, NotFound(drop_track=False), RULES)
+    assert kept.state.track is st.track and kept.state.failed_searches == 2
+    init = InitialPose(np.array([1.0, 2.0, 0.3]), 0.5, 0.2)
+    tr = _track(4.0, confirmed=False)
+    reloc = transition(TrackState(initial=init), Relocalized(tr), RULES).state
+    assert reloc.initial is None
+    assert reloc.last_known is not None and reloc.last_known is not tr.T_room_sensor
+    np.testing.assert_array_equal(reloc.last_known, tr.T_room_sensor)
+    # A first fit from an initial pose (no search yet): the initial pose and the disagreement
+    # count stay, the frame counts as localized, nothing is doubtful.
+    first = TrackState(track=_track(), initial=init, odometry_disagreements=2)
+    out = transition(first, _fit(), RULES)
+    assert out.status == "tracking"
+    assert out.state.initial is init and out.state.odometry_disagreements == 2
+    assert out.state.localized_once is True
+    assert out.state.track is not None
+    assert out.state.track.doubtful is False and out.state.track.rivals == ()
+    # A young, unconfirmed fit before any pose was found does not count as localized.
+    young = transition(TrackState(track=_track(confirmed=False)), _fit(young=True, unconfirmed=True), RULES)
+    assert young.state.localized_once is False
+    t = Track(np.zeros(3), np.eye(3), 0)
+    assert t.twist_sensor.shape == (3,) and not t.twist_sensor.any()
+
+
+def test_status_reasons_are_exact() -> None:
+    """Bugs caught: the reasons' texts changed (they reach the pose message and the operator's
+    page), a young fit matching exactly ``reloc_min_matched`` not confirmed (the bound is
+    inclusive), the rival's distance taken along y alone, its heading difference not wrapped
+    (3.1 vs −3.1 rad is 0.083 rad apart, not 6.2)."""
+    young = transition(TrackState(), Relocalized(_track(confirmed=False)), RULES).state
+    weak = transition(young, _fit(matched=0.54, young=True), RULES)
+    assert weak.reason == "the relocalized pose is not confirmed: the scan matches 54%"
+    unfit = transition(young, _fit(matched=0.95, young=True, unconfirmed=True), RULES)
+    assert unfit.reason == "the relocalized pose is not confirmed: the last frame was not fitted"
+    at_bar = transition(young, _fit(matched=RULES.reloc_min_matched, young=True), RULES)
+    assert at_bar.status == "tracking" and at_bar.reason is None
+    again = transition(_tracking_state(unconfirmed_frames=1), _fit(young=True, after_doubt=True), RULES)
+    assert again.reason == "found again after an unconfirmed frame"
+    here = np.array([1.01, 2.0, 3.1])
+    rival = np.array([1.91, 3.2, -3.1])  # 0.9 m along x, 1.2 m along y: 1.50 m
+    fit = Fitted(here, np.eye(3) * 1e-6, 1125, np.zeros(3), 0.9, 0.001, rival=rival)
+    out = transition(_tracking_state(), fit, RULES)
+    assert out.reason == "another pose 1.50 m away explains the scan as well"
+    tr = out.state.track
+    assert tr is not None
+    dth = 2 * math.pi - 6.2
+    np.testing.assert_allclose(tr.cov[2, 2], 1e-6 + dth**2, rtol=1e-9)
+    np.testing.assert_allclose(tr.cov[0, 2], 0.9 * dth, rtol=1e-9)

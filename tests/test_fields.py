@@ -80,3 +80,63 @@ def test_symmetries_of_rectangle_square_and_marked_hall() -> None:
     assert len(room_symmetries(square, build_field(square, res=0.05))) == 3
     marked = paper_hall(marker=True)
     assert room_symmetries(marked, build_field(marked, res=0.05)) == []
+
+
+def test_cell_of_clips_points_outside_the_grid_to_its_border() -> None:
+    """Bugs caught (mutants ``make mutate`` left in ``core/fields``): ``cell_of``'s clipping
+    bounds (1 for 0, ``w - 2`` for ``w - 1``, none) or the clip's result discarded, so that a
+    point in the first or last row or column, or outside the grid, got another cell or an
+    index past the grid. Reference: the cell counted by hand and clamped."""
+    room = lshape()
+    field = build_field(room, res=0.05)
+    h, w = field.shape
+    ox, oy = field.origin
+    res = field.res
+    # Cell centres of the first and last rows and columns, and points far outside.
+    xs = np.array([ox + 0.5 * res, ox + (w - 0.5) * res, ox - 7.0, ox + w * res + 7.0, ox + 3.33])
+    ys = np.array([oy + 0.5 * res, oy + (h - 0.5) * res, oy - 5.0, oy + h * res + 5.0, oy + 2.21])
+    pts = np.array([[x, y] for x in xs for y in ys])
+    ix = np.clip(np.floor((pts[:, 0] - ox) / res), 0, w - 1).astype(int)
+    iy = np.clip(np.floor((pts[:, 1] - oy) / res), 0, h - 1).astype(int)
+    assert field.cell_of(pts).tolist() == (iy * w + ix).tolist()
+
+
+def test_point_normals_match_a_brute_force_pca() -> None:
+    """Bugs caught: ``point_normals`` centring the neighbourhoods on the mean of all points (or
+    adding the mean), the cross moment from the wrong coordinates, three points handled as
+    "too few". Reference: per point, the k nearest by sorting all distances and the smallest
+    eigenvector of their scatter by ``numpy.linalg.eigh``."""
+    rng = np.random.default_rng(7)
+    a = rng.uniform(0.0, 1.5 * np.pi, 120)
+    pts = np.column_stack([3.0 * np.cos(a) + 1.0, 2.0 * np.sin(a) - 0.5]) + rng.normal(0, 0.01, (120, 2))
+    for xy, k in ((pts, 8), (pts[:3], 8), (pts[:5], 4)):
+        n = point_normals(xy, k=k)
+        kk = min(k, len(xy))
+        for i in range(len(xy)):
+            nb = xy[np.argsort(np.hypot(*(xy - xy[i]).T))[:kk]]
+            c = nb - nb.mean(axis=0)
+            _, v = np.linalg.eigh(c.T @ c)
+            assert abs(abs(float(n[i] @ v[:, 0])) - 1.0) < 1e-9, (len(xy), i)
+    np.testing.assert_array_equal(point_normals(pts[:2]), [[1.0, 0.0], [1.0, 0.0]])
+
+
+def test_residual_is_exact_for_slanted_walls() -> None:
+    """Bug caught: a wall's normal with the sign of one component flipped, (dy, dx) instead of
+    (−dy, dx): not perpendicular unless the wall is axis-aligned, which every other field test's
+    room is. Reference: the brute-force point-to-segment distance."""
+    c, s = np.cos(0.4), np.sin(0.4)
+    quad = [[0.0, 0.0], [8.0, 1.0], [7.0, 6.0], [-1.0, 5.0]]
+    room = parse_room({"format": "roompose.room/1", "name": "slant",
+                       "walls": [[[c * x - s * y, s * x + c * y] for x, y in quad]]})
+    field = build_field(room, res=0.05)
+    seg = room.segments()
+    rng = np.random.default_rng(8)
+    k = rng.integers(0, len(seg), 2000)
+    t = rng.uniform(0.2, 0.8, k.shape[0])
+    pts = seg[k, 0:2] + t[:, None] * (seg[k, 2:4] - seg[k, 0:2]) + rng.normal(0.0, 0.05, (k.shape[0], 2))
+    d, inside = _point_segment_distance(pts, seg)
+    order = np.sort(d, axis=1)
+    nearest = np.argmin(d, axis=1)
+    clear = (order[:, 1] - order[:, 0] > 0.1) & inside[np.arange(len(pts)), nearest]
+    assert clear.sum() > 1000
+    np.testing.assert_allclose(np.abs(field.residuals(pts[clear])), order[clear, 0], atol=1e-9)

@@ -74,3 +74,21 @@ def test_prior_holds_the_unconstrained_direction() -> None:
     res = gn.fit(field, sp.xy[sel], init, ranges=sp.ranges[sel], prior=prior)
     assert abs(res.pose[0] - init[0]) < 0.01  # x stays at the prior
     assert abs(res.pose[1] - pose[1]) < 0.003  # y is measured
+
+
+def test_a_small_scan_anneals_from_a_wide_start() -> None:
+    """A 180-beam scan (no subsampling needed) fitted from a search candidate 3° and 15 cm
+    off with a wide start scale. Bug it catches: a scan below the subsampling size started
+    straight at the final 6 cm scale, where most of its points lie beyond the Tukey window;
+    the first step was then tiny, counted as the solution, and the fit stayed in the start's
+    basin (on a real 181-beam log: 64 of 108 points matched against 82 from the true pose)."""
+    room = lshape()
+    field = build_field(room, res=0.02)
+    rng = np.random.default_rng(11)
+    for pose in inside_poses(room, 6, rng):
+        sp = scan_to_points(make_scan(room, pose, rng, beams=180, fov=math.pi))
+        init = pose + np.array([0.12, -0.09, math.radians(3.0)])
+        res = gn.fit(field, sp.xy, init, scale_start=0.3, ranges=sp.ranges)
+        assert res.iterations > 1
+        assert np.hypot(*(res.pose[:2] - pose[:2])) < 0.01, (pose, res.pose)
+        assert abs(math.remainder(res.pose[2] - pose[2], 2 * math.pi)) < math.radians(0.2)

@@ -24,6 +24,15 @@ def test_round_trip():
     assert again.landmarks == room.landmarks
 
 
+def test_accuracy_round_trips_and_is_optional():
+    """A room states how far it may be off; the document keeps it, and a room without it
+    writes none (stored rooms from before the key read back unchanged)."""
+    room = parse_room({**HALL, "accuracy": {"xy_m": 0.02, "theta_rad": 0.003}})
+    assert room.accuracy is not None and (room.accuracy.xy_m, room.accuracy.theta_rad) == (0.02, 0.003)
+    assert parse_room(room_to_doc(room)).accuracy == room.accuracy
+    assert parse_room(HALL).accuracy is None and "accuracy" not in room_to_doc(parse_room(HALL))
+
+
 @pytest.mark.parametrize(
     ("patch", "path"),
     [
@@ -37,6 +46,12 @@ def test_round_trip():
         ({"landmarks": [{"id": "a", "kind": "lamp", "x": 0, "y": 0}]}, "$.landmarks[0].kind"),
         ({"points": [[0, 0, 0.1], [0, "a", 0.1]]}, "$.points[1][1]"),
         ({"walls": [], "points": []}, "$"),
+        ({"accuracy": {"xy_m": 0.02}}, "$.accuracy"),
+        ({"accuracy": {"xy_m": 0.02, "theta_rad": 0.0, "z": 1}}, "$.accuracy"),
+        ({"accuracy": {"xy_m": -0.01, "theta_rad": 0.0}}, "$.accuracy.xy_m"),
+        ({"accuracy": {"xy_m": float("nan"), "theta_rad": 0.0}}, "$.accuracy.xy_m"),
+        ({"accuracy": {"xy_m": 0.02, "theta_rad": True}}, "$.accuracy.theta_rad"),
+        ({"accuracy": {"xy_m": 0.02, "theta_rad": 2.0}}, "$.accuracy.theta_rad"),
     ],
 )
 def test_validation_names_path(patch, path):

@@ -9,6 +9,7 @@ import pytest
 from scipy.stats import chi2
 from tests.helpers.localize import inside_poses, lshape, make_scan, paper_hall
 
+from roompose.core.align import gn
 from roompose.core.localizer import Localizer
 from roompose.core.methods import make_localizer
 from roompose.core.room import Room, parse_room
@@ -261,3 +262,53 @@ def test_with_odometry_a_same_frame_relocalization_stays_inside_the_wheel_bound(
     if first_at_b.pose is not None:
         d = math.hypot(first_at_b.pose.x - a[0], first_at_b.pose.y - a[1])
         assert d <= 1.0 + 1e-6, (first_at_b.status, d)
+
+
+def test_a_room_that_states_its_accuracy_floors_the_covariance(paper: Room) -> None:
+    """A map is no better than the poses it was drawn with: with ``accuracy`` 2 cm / 0.003 rad
+    every tracked frame's position σ is at least 2 cm (and its heading σ 0.003 rad), while the
+    same room without it reports the fit's own millimetres. Bug it catches: the room's stated
+    accuracy ignored, so the covariance claims more than the map can give (on the real logs
+    5 % of the errors fell inside the 95 % ellipse)."""
+    from dataclasses import replace
+
+    from roompose.core.room import MapAccuracy
+
+    poses = random_static_poses(paper, 2, clearance=1.0, seed=51)
+    frames = simulate_frames(paper, StaticTrajectory(poses, frames_per_pose=3), seed=5)
+    for room, floor_xy in ((paper, 0.0), (replace(paper, accuracy=MapAccuracy(0.02, 0.003)), 0.02)):
+        loc = Localizer(room, field_res=0.05)
+        stds = []
+        for k in range(0, len(frames), 3):
+            t = frames[k].truth_start
+            loc.reset()
+            loc.set_initial_pose(t.x, t.y, t.theta, sigma_xy=0.05, sigma_theta=0.02)
+            for fr in frames[k : k + 3]:
+                est = loc.update(fr.scan)
+            assert est.status == "tracking" and est.covariance is not None
+            assert _err(est.pose.as_array(), fr.truth_start.as_array())[0] < 0.003  # the pose itself
+            stds.append(np.sqrt(np.diag(est.covariance)))
+        s = np.array(stds)
+        if floor_xy:
+            assert np.all(s[:, :2] >= 0.02 * 0.999) and np.all(s[:, 2] >= 0.003 * 0.999)
+        else:
+            assert np.all(s[:, :2] < 0.005)
+
+
+def _fit_at(pose: tuple[float, float, float], n_matched: int, n_points: int = 100) -> gn.FitResult:
+    z = np.zeros((3, 3))
+    return gn.FitResult(np.array(pose), np.eye(3) * 1e-6, z, z, n_matched / n_points, n_points, n_matched,
+                        0.01, 5, True, np.zeros(n_points, dtype=bool))
+
+
+def test_without_a_motion_prior_a_near_tie_is_a_rival() -> None:
+    """The search after a gap (or without a clock) has only the scan to go by: a distinct pose
+    matching within 8 % of the points (``sparse_rival_margin``) is a rival, so the frame is not
+    vouched for. Bug it catches: the seeded fit's 5 % applied there, which let a corridor
+    look-alike matching 7 % more than the true pose be reported ``tracking`` 4.8 m off on a
+    real log; and a margin so wide that any second pose counts."""
+    search = Localizer(lshape(), field_res=0.05).room_search
+    best = _fit_at((1.0, 1.0, 0.0), 93)
+    assert search.rival(best, [_fit_at((3.0, 1.0, 0.0), 86)]) is not None  # 7 points of 100
+    assert search.rival(best, [_fit_at((3.0, 1.0, 0.0), 84)]) is None  # 9 points
+    assert search.rival(best, [_fit_at((1.1, 1.0, 0.0), 92)]) is None  # the same pose twice

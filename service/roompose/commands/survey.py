@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 from roompose.errors import InputError, SurveyError
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
 
     from roompose.core.room import Room
     from roompose.core.survey import SurveyProgress
@@ -75,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         if poses is not None:
-            room = _room_from_logged(scans, poses, name, progress)
+            room = _room_from_logged(scans, poses, name)
         else:
             room = build_reference_room(scans, name, progress=progress)
     except SurveyError as exc:
@@ -91,17 +90,11 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _room_from_logged(
-    scans: list[Scan], poses: list[Pose2D], name: str, progress: Callable[[SurveyProgress], None]
-) -> Room:
-    """Logged poses: the other engineer's ``map_from_poses`` when present (CARMEN logs are not
-    rooms with a marker), else the survey with the poses given."""
-    try:
-        from roompose.core.mapping import map_from_poses
-    except ImportError:
-        from roompose.core.survey import build_reference_room
+def _room_from_logged(scans: list[Scan], poses: list[Pose2D], name: str) -> Room:
+    """Logged poses (CARMEN logs are not rooms with a marker): every return drawn at its
+    scan's logged pose (``core.mapping.map_from_poses``)."""
+    from roompose.core.mapping import map_from_poses
 
-        return build_reference_room(scans, name, progress=progress, poses=poses)
     room = map_from_poses(scans, poses, name)
     if room.points is None or len(room.points) == 0:
         raise SurveyError("no usable frames: the logged scans give no reference points")

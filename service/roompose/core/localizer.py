@@ -131,7 +131,12 @@ class Localizer:
         self._mount_inv = inverse(self._mount)
         self._mounted = bool(np.any(self._mount != 0.0))
         t = o.tracking
-        self._floor = np.diag([t.model_sigma_xy**2, t.model_sigma_xy**2, t.model_sigma_theta**2])
+        # The room's own accuracy (a map drawn with SLAM poses, a drawing's tolerance) bounds
+        # what any fit to it can know: below it the covariance would claim more than the map.
+        acc = room.accuracy
+        sxy = max(t.model_sigma_xy, acc.xy_m if acc is not None else 0.0)
+        sth = max(t.model_sigma_theta, acc.theta_rad if acc is not None else 0.0)
+        self._floor = np.diag([sxy**2, sxy**2, sth**2])
         self._table: BeamTable | None = None
         self.reset()
 

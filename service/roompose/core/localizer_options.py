@@ -113,7 +113,8 @@ class TrackingOptions:
     max_track_scale_m: float = 0.5
     """m: cap of that widened start scale."""
     model_sigma_xy: float = 0.00018
-    """m: covariance floor for unmodelled error per frame (room drawing, beam footprint)."""
+    """m: covariance floor for unmodelled error per frame (beam footprint, the room drawing;
+    a room that states a larger ``accuracy`` floors it with that)."""
     model_sigma_theta: float = 0.00003
     """rad: ... in heading."""
     seed_std_m: float = 0.04
@@ -276,8 +277,15 @@ class SearchOptions:
     sparse_tie_per_rad: float = 0.01
     """Matched share a candidate loses per rad from the last heading."""
     rival_margin: float = 0.05
-    """Without a motion prior a pose is unique only when no other pose within reach matches
-    within this share of the points."""
+    """A seeded tracking fit is unique only when no distinct basin the prediction allows
+    matches within this share of the points."""
+    sparse_rival_margin: float = 0.08
+    """Without a motion prior (after a gap, a source without a clock) a pose is unique only
+    when no other pose within reach matches within this share of the points. Wider than a
+    seeded fit's ``rival_margin``: nothing else weighs in, and the search's candidates need not
+    include the true pose's basin (docs/realdata.md: with 5 % two of orebro's scans were
+    reported ``tracking`` 4.8 m off, a corridor look-alike and a flipped one matching 5-7 % more
+    points than the true pose)."""
     odometry_kidnap_radius_m: float = 1.0
     """m: with odometry, same-frame relocalization reaches this far (or 5 σ of the prediction)."""
     odometry_kidnap_sigmas: float = 5.0

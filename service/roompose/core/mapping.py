@@ -14,7 +14,7 @@ import numpy as np
 
 from roompose.core.geom import transform_points
 from roompose.core.prefilter import prefilter
-from roompose.core.room import MAX_POINTS, Room
+from roompose.core.room import MAX_POINTS, MapAccuracy, Room
 from roompose.core.types import FloatArray, Pose2D, Scan
 
 
@@ -23,11 +23,27 @@ def map_from_poses(
     poses: Sequence[Pose2D],
     name: str,
     cell: float = 0.05,
-    min_hits: int = 2,
+    min_hits: int = 1,
     sigma_floor: float = 0.005,
     max_range: float = 30.0,
+    pose_sigma_xy_m: float = 0.02,
+    pose_sigma_theta_rad: float = 0.003,
 ) -> Room:
-    """Aggregate the scans' points at their poses into a points-only room."""
+    """Aggregate the scans' points at their poses into a points-only room.
+
+    ``min_hits`` is 1: every cell a filtered return falls in is kept. ``prefilter`` has already
+    dropped the isolated returns (mixed pixels at depth jumps) a hit count would catch, and a
+    count of 2 mostly drops far walls: at 10 m a 1° scanner's returns are 17 cm apart, so a
+    5 cm cell there is hit twice only where two scans overlap. On the edmonton log (1° beams)
+    a count of 2 kept 3 103 of 14 632 cells, and at the logged poses a median 62 % of the odd
+    scans' points lay within 10 cm of the map against 93 % with every cell (docs/realdata.md).
+
+    The logged poses are estimates too (a SLAM solution): the map is no better than they are,
+    and the room says so in its ``accuracy`` (``pose_sigma_xy_m``, ``pose_sigma_theta_rad``),
+    which the localizer takes as the floor of every frame's covariance. 2 cm and 0.003 rad:
+    against the logged poses of the eight shared logs the localizer's and the ICP peer's
+    median errors are 14-49 mm (docs/realdata.md, "Uncertainty").
+    """
     if len(scans) != len(poses):
         raise ValueError("one pose per scan is needed")
     parts: list[FloatArray] = []
@@ -66,4 +82,5 @@ def map_from_poses(
         name=name,
         points=pts,
         meta={"source": "logged-poses", "frames": len(scans), "cell_m": cell},
+        accuracy=MapAccuracy(pose_sigma_xy_m, pose_sigma_theta_rad),
     )

@@ -38,7 +38,10 @@ MAX_ID_CHARS = 64
 #: A polygon smaller than this (m²) is a degenerate wall (collinear or repeated vertices).
 MIN_POLYGON_AREA_M2 = 1e-4
 LANDMARK_KINDS = ("reflector", "corner", "marker")
-_TOP_KEYS = {"format", "name", "walls", "landmarks", "points", "corner_model", "meta"}
+_TOP_KEYS = {"format", "name", "walls", "landmarks", "points", "accuracy", "corner_model", "meta"}
+#: Largest ``accuracy`` a room may state (m, rad): beyond it the room is no reference at all.
+MAX_ACCURACY_XY_M = 10.0
+MAX_ACCURACY_THETA_RAD = 1.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -47,6 +50,16 @@ class Landmark:
     kind: str
     x: float
     y: float
+
+
+@dataclass(frozen=True, slots=True)
+class MapAccuracy:
+    """How far a room's walls or points may be off locally (1σ): the error of a drawing, or of
+    the poses a map was drawn with. A pose fitted to the room cannot be known better than
+    that, so the localizer floors every frame's covariance with it."""
+
+    xy_m: float
+    theta_rad: float
 
 
 @dataclass(frozen=True)
@@ -60,6 +73,7 @@ class Room:
     points: FloatArray | None = None
     corner_model: Mapping[str, Any] | None = None
     meta: Mapping[str, Any] = field(default_factory=dict)
+    accuracy: MapAccuracy | None = None
 
     @property
     def outer(self) -> FloatArray | None:
@@ -341,6 +355,23 @@ def _check_wall_extent(polygons: list[FloatArray], polylines: list[FloatArray],
             raise _fail("$.walls", "the walls are collinear; a room needs walls in two directions")
 
 
+def _parse_accuracy(raw: Any) -> MapAccuracy | None:
+    """``accuracy``: ``{"xy_m": σ, "theta_rad": σ}``, both finite, ≥ 0 and within the limits."""
+    if raw is None:
+        return None
+    if not isinstance(raw, Mapping) or set(raw) != {"xy_m", "theta_rad"}:
+        raise _fail("$.accuracy", 'must be {"xy_m": number, "theta_rad": number}')
+    out: list[float] = []
+    for key, cap in (("xy_m", MAX_ACCURACY_XY_M), ("theta_rad", MAX_ACCURACY_THETA_RAD)):
+        v = raw[key]
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(float(v)):
+            raise _fail(f"$.accuracy.{key}", "must be a finite number")
+        if not 0.0 <= float(v) <= cap:
+            raise _fail(f"$.accuracy.{key}", f"must be between 0 and {cap:g}")
+        out.append(float(v))
+    return MapAccuracy(out[0], out[1])
+
+
 def _parse_freeform(doc: Mapping[str, Any]) -> tuple[Mapping[str, Any] | None, Mapping[str, Any]]:
     """``corner_model`` and ``meta``: free-form JSON objects within the nesting and size limits."""
     corner_model = doc.get("corner_model")
@@ -380,6 +411,7 @@ def parse_room(doc: Any) -> Room:
         points=points,
         corner_model=corner_model,
         meta=dict(meta),
+        accuracy=_parse_accuracy(doc.get("accuracy")),
     )
     xmin, ymin, xmax, ymax = room.bounds()
     if xmax - xmin > MAX_EXTENT_M or ymax - ymin > MAX_EXTENT_M:
@@ -398,6 +430,8 @@ def room_to_doc(room: Room) -> dict[str, Any]:
     ]
     if room.points is not None:
         doc["points"] = room.points.round(6).tolist()
+    if room.accuracy is not None:
+        doc["accuracy"] = {"xy_m": room.accuracy.xy_m, "theta_rad": room.accuracy.theta_rad}
     if room.corner_model is not None:
         doc["corner_model"] = dict(room.corner_model)
     doc["meta"] = dict(room.meta)

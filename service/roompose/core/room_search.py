@@ -123,8 +123,10 @@ class RoomSearch:
         return max(s.ambiguity_points, s.rival_margin * n_points)
 
     def rival(self, best: gn.FitResult, others: list[gn.FitResult]) -> gn.FitResult | None:
-        """A distinct pose that matches about as many points as ``best``."""
-        tol = self.tie_points(best.n_points)
+        """A distinct pose that matches about as many points as ``best`` (the search after a
+        gap: ``sparse_rival_margin``)."""
+        s = self.options.search
+        tol = max(s.ambiguity_points, s.sparse_rival_margin * best.n_points)
         for f in others:
             if self.distinct(f.pose, best.pose) and f.n_matched >= best.n_matched - tol:
                 return f

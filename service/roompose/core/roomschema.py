@@ -135,6 +135,18 @@ def room_json_schema() -> dict[str, Any]:
             "points": {
                 "type": "array", "maxItems": R.MAX_POINTS, "items": {"$ref": "#/$defs/point"}
             },
+            "accuracy": {
+                "type": "object",
+                "description": "How far the walls or points may be off locally (1 sigma): the "
+                "error of the drawing, or of the poses a map was drawn with. The localizer floors "
+                "every frame's covariance with it.",
+                "properties": {
+                    "xy_m": {"type": "number", "minimum": 0, "maximum": R.MAX_ACCURACY_XY_M},
+                    "theta_rad": {"type": "number", "minimum": 0, "maximum": R.MAX_ACCURACY_THETA_RAD},
+                },
+                "required": ["xy_m", "theta_rad"],
+                "additionalProperties": False,
+            },
             "corner_model": {"$ref": "#/$defs/corner_model"},
             "meta": {"type": "object", "description": "Free-form plain JSON (source, survey "
                      "figures, notes); stored as given."},
@@ -178,6 +190,11 @@ def room_format_markdown() -> str:
         + f"; `id` 1–{R.MAX_ID_CHARS} characters, unique |",
         f"| `points` | list (≤ {R.MAX_POINTS}) of `[x, y, sigma]` | no | aggregated survey "
         "points with their standard deviation (m, ≥ 0) |",
+        f"| `accuracy` | `{{xy_m, theta_rad}}` (0–{R.MAX_ACCURACY_XY_M:g} m, "
+        f"0–{R.MAX_ACCURACY_THETA_RAD:g} rad) | no | how far the walls or points may be off locally "
+        "(1σ): the drawing's error, or that of the poses a map was drawn with "
+        "(`survey --use-logged-poses` writes 0.02 m, 0.003 rad); the localizer floors every "
+        "frame's covariance with it |",
         "| `corner_model` | object | no | the survey's corner classifier as plain arrays: `kind` "
         "`mlp`, `version`, `features` ("
         + ", ".join(f"`{f}`" for f in FEATURE_NAMES)

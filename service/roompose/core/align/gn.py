@@ -234,8 +234,10 @@ def _iterate(
     when too few points stay on the grid), the iteration count and whether it converged."""
     step = _coarse_step(P.n, opt)
     converged = False
-    # A good prior (tracking) starts straight on every point at the final scale.
-    fine = step == 1 or scale <= 1.5 * opt.scale_final
+    # A good prior (tracking) starts straight on every point at the final scale. A scan
+    # small enough to need no subsampling (step 1: a 180-beam scanner) still anneals from a
+    # wide start: at the final scale its first step would be its last, in the start's basin.
+    fine = scale <= 1.5 * opt.scale_final
     if fine:
         scale = opt.scale_final
     it = 0

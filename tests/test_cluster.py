@@ -24,6 +24,8 @@ from tests.helpers.cluster import (
 )
 from tests.helpers.service import require_pg, throwaway_pg, wait_for
 
+from roompose.cluster.routing import FORWARDED_BY, INSTANCE
+
 pytestmark = pytest.mark.slow
 
 N = 12
@@ -107,6 +109,92 @@ async def ws_arrivals(url: str, seconds: float) -> dict[tuple[str, int, str], fl
     return out
 
 
+def odometry_seen(status: dict[str, Any]) -> int:
+    """Odometry samples a sensor's pipeline on one instance has taken or rejected."""
+    o = status.get("odometry") or {}
+    return int(o.get("accepted", 0)) + sum(int(v) for v in (o.get("rejected") or {}).values())
+
+
+async def commands_reach_the_owner(
+    client: httpx.AsyncClient, cl: Cluster, placed: dict[str, str], db: str
+) -> None:
+    """A room switch, an initial pose and odometry sent to a non-owner are carried out by the
+    owner (its state changes, its answer names it); a forwarded command at a non-owner is a
+    409 naming the owner, never forwarded again."""
+    from roompose.sim import builtin_doc
+    from roompose.store import RoomStore
+
+    sid = "fl-03"
+    owner = cl.instances[placed[sid]]
+    other = next(i for i in cl.live() if i.name != owner.name)
+    store = RoomStore(db)
+    await store.open()
+    try:  # the same hall as a second version: the track survives the switch
+        doc = builtin_doc("paper")
+        await store.put_room({**doc, "meta": {**doc.get("meta", {}), "note": "v2"}},
+                             room_id="paper", source="test")
+    finally:
+        await store.close()
+    pose = await get_json(client, f"{owner.url}/api/v1/sensors/{sid}/pose")
+    url = f"{other.url}/api/v1/sensors/{sid}"
+
+    def by_owner(r: httpx.Response) -> None:
+        assert r.status_code == 200, r.text
+        assert r.headers[INSTANCE] == owner.name, r.headers
+        assert r.headers[FORWARDED_BY] == other.name, r.headers
+
+    r = await client.put(f"{url}/room", json={"room_id": "paper@2"}, timeout=10)
+    by_owner(r)
+    assert r.json()["room_id"] == "paper@2"
+    assert (await get_json(client, f"{owner.url}/api/v1/sensors/{sid}"))["active_room"] == "paper@2"
+    r = await client.post(f"{url}/initial-pose", timeout=10, json={
+        "x": pose["x"], "y": pose["y"], "theta": pose["theta"], "sigma_xy": 0.5})
+    by_owner(r)
+    assert r.json()["accepted"] is True
+
+    mine = odometry_seen(await get_json(client, f"{owner.url}/api/v1/sensors/{sid}"))
+    theirs = odometry_seen(await get_json(client, f"{other.url}/api/v1/sensors/{sid}"))
+    r = await client.post(f"{url}/odometry", timeout=10, json={
+        "stamp": int(pose["sensor_ts_ms"]), "vx": 0.0, "vy": 0.0, "omega": 0.0})
+    by_owner(r)
+    assert odometry_seen(await get_json(client, f"{owner.url}/api/v1/sensors/{sid}")) == mine + 1
+    assert odometry_seen(await get_json(client, f"{other.url}/api/v1/sensors/{sid}")) == theirs
+
+    # One hop only: a command already forwarded that lands on a non-owner is refused.
+    r = await client.put(f"{url}/room", json={"room_id": "paper@1"},
+                         headers={FORWARDED_BY: "elsewhere"})
+    assert r.status_code == 409 and owner.url in r.text, r.text
+    assert r.headers[INSTANCE] == other.name
+    # Back to the first version (through the non-owner again); the owner acts unforwarded.
+    by_owner(await client.put(f"{url}/room", json={"room_id": "paper@1"}, timeout=10))
+    r = await client.put(f"{owner.url}/api/v1/sensors/{sid}/room", json={"room_id": "paper@1"})
+    assert r.status_code == 200 and r.headers[INSTANCE] == owner.name
+    assert FORWARDED_BY not in r.headers
+    r = await client.delete(f"{owner.url}/api/v1/rooms/paper@2")
+    assert r.status_code == 204, r.text
+
+
+async def unreachable_or_moved(client: httpx.AsyncClient, cl: Cluster, frozen: str,
+                               sensor: str) -> None:
+    """A command for a frozen instance's sensor, sent to another just after the freeze: the
+    owner cannot answer (503 naming it) unless the sensor has already moved (then a live
+    instance carries it out). Either way never a hang, never the frozen instance acting."""
+    other = next(i for i in cl.live() if i.name != frozen)
+    url = f"{other.url}/api/v1/sensors/{sensor}"
+    pose = await get_json(client, f"{url}/pose")
+    # Odometry: harmless to the track wherever it lands.
+    r = await client.post(f"{url}/odometry", timeout=30, json={
+        "stamp": int(pose["sensor_ts_ms"]), "vx": 0.0, "vy": 0.0, "omega": 0.0})
+    if r.status_code == 503:
+        body = r.json()
+        assert body["error"] == "owner_unreachable" and body["owner"] == frozen, body
+        assert body["owner_url"] == cl.instances[frozen].url and "Retry-After" in r.headers
+        print(f"\ncommand for a frozen owner: 503 ({body['detail'][:80]}...)")
+    else:
+        assert r.status_code == 200 and r.headers[INSTANCE] != frozen, (r.status_code, r.text)
+        print(f"\ncommand for a frozen owner: already moved, done by {r.headers[INSTANCE]}")
+
+
 async def test_cluster_of_instances_owns_each_sensor_once(tmp_path: Any) -> None:
     require_pg()
     async with throwaway_pg() as db, emulators(N) as emus:
@@ -143,15 +231,8 @@ async def test_cluster_of_instances_owns_each_sensor_once(tmp_path: Any) -> None
                 p95 = delays[int(0.95 * (len(delays) - 1))]
                 print(f"\ncross-instance delay: median {statistics.median(delays) * 1000:.1f} ms, "
                       f"p95 {p95 * 1000:.1f} ms, max {delays[-1] * 1000:.1f} ms, n={len(delays)}")
-                # Commands go to the owner: another instance answers 409 naming it.
-                owner_03 = cl.instances[placed["fl-03"]]
-                other = next(i for i in cl.live() if i.name != placed["fl-03"])
-                r = await client.put(f"{other.url}/api/v1/sensors/fl-03/room",
-                                     json={"room_id": "paper"})
-                assert r.status_code == 409 and owner_03.url in r.text, r.text
-                r = await client.put(f"{owner_03.url}/api/v1/sensors/fl-03/room",
-                                     json={"room_id": "paper"})
-                assert r.status_code == 200, r.text
+                # Commands work on any instance: a non-owner forwards them to the owner.
+                await commands_reach_the_owner(client, cl, placed, db)
                 for inst in cl.live():
                     poses = await get_json(client, f"{inst.url}/api/v1/poses")
                     assert {p["sensor"] for p in poses} == ids
@@ -163,6 +244,7 @@ async def test_cluster_of_instances_owns_each_sensor_once(tmp_path: Any) -> None
                 b_owned = {s for s, o in placed.items() if o == "b"}
                 cl.stop("b")
                 t_stop = time.monotonic()
+                await unreachable_or_moved(client, cl, "b", min(b_owned))
                 moved = await spread(client, cl, [6, 6])
                 assert not {s for s, o in moved.items() if o == "b"}
                 await wait_for(lambda: all_tracking(client, cl, b_owned), timeout=MOVE_S)

@@ -76,6 +76,16 @@ class Conflict(RoomposeError):
     """The request conflicts with the current state (e.g. deleting an active room)."""
 
 
+class OwnerUnreachable(RoomposeError):
+    """A command forwarded to the instance polling the sensor got no answer in time (HTTP 503):
+    that instance is down, frozen or cut off; its sensors move within a lease."""
+
+    def __init__(self, message: str, owner: str, url: str) -> None:
+        super().__init__(message)
+        self.owner = owner
+        self.url = url
+
+
 class MapActionError(RoomposeError):
     """A VDA 5050 map action failed; ``error_type`` is the ``errors[].errorType`` to report
     (e.g. ``DUPLICATE_MAP``, ``UNKNOWN_MAP_ID``, ``MAP_DOWNLOAD_FAILED``)."""

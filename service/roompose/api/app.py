@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import time
 from collections.abc import AsyncIterator, Callable
 from contextlib import AbstractAsyncContextManager, asynccontextmanager
@@ -33,6 +34,7 @@ from roompose.errors import (
     Conflict,
     InputError,
     NotFound,
+    OwnerUnreachable,
     RoomposeError,
     RoomValidationError,
 )
@@ -200,10 +202,14 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
         if running is None:
             yield
             return
-        async with running() as system:
-            app.state.system = system
-            app.state.service = system.service
-            yield
+        try:
+            async with running() as system:
+                app.state.system = system
+                app.state.service = system.service
+                yield
+        finally:
+            if app.state.forwarder is not None:
+                await app.state.forwarder.close()
 
     app = FastAPI(
         title="roompose",
@@ -222,8 +228,15 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
     app.state.settings = settings
     app.state.service = None
     app.state.system = None
+    app.state.forwarder = None
+    if settings.cluster is not None:
+        from roompose.api.forward import Forwarder
+
+        c = settings.cluster
+        app.state.forwarder = Forwarder(c.instance_id, c.forward_timeout_s)
 
     _install_error_handlers(app)
+    _install_cluster_error_handler(app)
     _install_routes(app)
     _install_middleware(app, settings)
     _install_openapi(app)
@@ -298,6 +311,19 @@ def _install_error_handlers(app: FastAPI) -> None:
         return error_response(500, "internal_error", "internal error; see the service log")
 
 
+def _install_cluster_error_handler(app: FastAPI) -> None:
+    @app.exception_handler(OwnerUnreachable)
+    async def _owner_unreachable(_: Request, exc: OwnerUnreachable) -> JSONResponse:
+        log.warning("forwarding failed: %s", exc)
+        resp = error_response(503, "owner_unreachable", str(exc), owner=exc.owner,
+                              owner_url=exc.url)
+        # About when the owner's leases have passed to a live instance, if it is gone.
+        settings = app.state.settings
+        lease = settings.cluster.lease_s if settings.cluster is not None else 3.0
+        resp.headers["Retry-After"] = str(math.ceil(lease))
+        return resp
+
+
 def _install_routes(app: FastAPI) -> None:
     from roompose.api import health, rooms, scans, sensors, surveys, ws
 
@@ -331,6 +357,11 @@ def _install_middleware(app: FastAPI, settings: Settings) -> None:
     from roompose.api.guard import BrowserGuard
 
     app.add_middleware(BrowserGuard, settings=settings)
+    if settings.cluster is not None:
+        from roompose.api.forward import InstanceHeader
+
+        # Outermost: every answer names the instance that gave it, refusals included.
+        app.add_middleware(InstanceHeader, instance=settings.cluster.instance_id)
 
 
 def _install_openapi(app: FastAPI) -> None:

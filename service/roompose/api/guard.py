@@ -3,8 +3,9 @@
 Without ``auth.tokens`` the service trusts whoever can reach it, which on loopback is the
 operator. A web page in the operator's browser can reach loopback too, so in that mode:
 
-- ``Host`` must be one of the configured names (``http.host``, loopback names and
-  ``http.allowed_hosts``): a DNS-rebinding page sends its own name and is refused (421).
+- ``Host`` must be one of the configured names (``http.host``, loopback names, the host of
+  ``cluster.advertise_url`` and ``http.allowed_hosts``): a DNS-rebinding page sends its own
+  name and is refused (421).
 - ``Origin``, when the browser sends one, must be this service itself or one of
   ``http.cors_origins``, on every write and on the WebSocket (403): a cross-site page cannot
   create or delete rooms, nor read the pose stream.
@@ -60,8 +61,13 @@ class BrowserGuard:
         self.app = app
         http = settings.http
         self.open_mode = not settings.auth.tokens
+        # The advertised URL too: other instances forward commands to it (its Host).
+        advertised = settings.cluster.advertise_url if settings.cluster is not None else None
         self.hosts = {
-            _hostname(h) for h in (http.host, *LOOPBACK_NAMES, *http.allowed_hosts) if h
+            _hostname(h)
+            for h in (http.host, *LOOPBACK_NAMES, *http.allowed_hosts,
+                      urlsplit(advertised).netloc if advertised else "")
+            if h
         }
         self.origins = {o.rstrip("/").lower() for o in http.cors_origins}
 

@@ -16,6 +16,12 @@ class ErrorOut(BaseModel):
     path: str | None = Field(
         default=None, description="JSON path of the offending value (room validation)."
     )
+    owner: str | None = Field(
+        default=None, description="`owner_unreachable`: the instance polling the sensor."
+    )
+    owner_url: str | None = Field(
+        default=None, description="`owner_unreachable`: its advertised URL (`cluster.advertise_url`)."
+    )
 
 
 def _finite(v: float) -> float:

@@ -12,6 +12,7 @@ from fastapi.responses import Response
 
 from roompose.api import auth
 from roompose.api.deps import service
+from roompose.api.forward import at_owner
 from roompose.api.schemas import (
     ActiveRoomOut,
     ErrorOut,
@@ -122,16 +123,45 @@ async def pose_history(
     return Response(page.body, media_type="application/json", headers=headers)
 
 
+#: What the owner-only routes answer besides their own (with ``cluster:``).
+_OWNER_ONLY: dict[int | str, dict[str, Any]] = {
+    200: {"headers": {
+        "X-Roompose-Instance": {
+            "description": "With `cluster`: the instance that carried the command out.",
+            "schema": {"type": "string"},
+        },
+        "X-Roompose-Forwarded-By": {
+            "description": "With `cluster`, when the command was forwarded: the instance "
+            "that received it and forwarded it to the owner.",
+            "schema": {"type": "string"},
+        },
+    }},
+    503: {"model": ErrorOut, "description": "With `cluster`: the instance polling the sensor "
+          "did not answer the forwarded command in time (`owner_unreachable`)"},
+}
+_FORWARDED = (
+    " With `cluster`, any instance takes it: one that does not poll the sensor forwards it "
+    "to the one that does (once) and returns that instance's answer, which names it in "
+    "`X-Roompose-Instance` (the forwarding instance in `X-Roompose-Forwarded-By`). 409 while "
+    "no live instance polls the sensor, or for a forwarded command that reached a non-owner."
+)
+
+
 @router.post(
     "/sensors/{sensor_id}/initial-pose",
     response_model=InitialPoseOut,
     summary="Seed tracking from a known vehicle pose",
+    description="The pose of the vehicle in the active room's frame." + _FORWARDED,
     dependencies=[auth.operator],
-    responses={**_404, 409: {"model": ErrorOut,
-                              "description": "No room active, or another instance polls it"}},
+    responses={**_404, **_OWNER_ONLY,
+               409: {"model": ErrorOut,
+                     "description": "No room active, or no instance polls it now"}},
 )
-async def initial_pose(sensor_id: SensorId, body: InitialPoseIn, svc: Svc) -> InitialPoseOut:
-    svc.require_owner(sensor_id)
+async def initial_pose(
+    sensor_id: SensorId, body: InitialPoseIn, svc: Svc, request: Request
+) -> InitialPoseOut | Response:
+    if (answer := await at_owner(request, svc, sensor_id)) is not None:
+        return answer
     await svc.set_initial_pose(
         sensor_id, body.x, body.y, body.theta, body.sigma_xy, body.sigma_theta
     )
@@ -142,12 +172,17 @@ async def initial_pose(sensor_id: SensorId, body: InitialPoseIn, svc: Svc) -> In
     "/sensors/{sensor_id}/room",
     response_model=ActiveRoomOut,
     summary="Activate a stored room for a sensor (switches between two frames)",
+    description="The track restarts in the room's frame." + _FORWARDED,
     dependencies=[auth.operator],
     responses={404: {"model": ErrorOut, "description": "Unknown sensor or room"},
-               409: {"model": ErrorOut, "description": "Another instance polls this sensor"}},
+               **_OWNER_ONLY,
+               409: {"model": ErrorOut, "description": "No instance polls this sensor now"}},
 )
-async def activate_room(sensor_id: SensorId, body: RoomActivateIn, svc: Svc) -> ActiveRoomOut:
-    svc.require_owner(sensor_id)
+async def activate_room(
+    sensor_id: SensorId, body: RoomActivateIn, svc: Svc, request: Request
+) -> ActiveRoomOut | Response:
+    if (answer := await at_owner(request, svc, sensor_id)) is not None:
+        return answer
     ref = await svc.activate_room(sensor_id, body.room_id)
     return ActiveRoomOut(sensor=sensor_id, room_id=ref)
 
@@ -159,9 +194,15 @@ async def activate_room(sensor_id: SensorId, body: RoomActivateIn, svc: Svc) -> 
     description="Each sample: `stamp` (integer ms of the sensor clock, or an ISO 8601 time) "
     "and either `vx, vy, omega` (vehicle frame, m/s and rad/s) or a cumulative odometry pose "
     "`x, y, theta` (m, rad). A malformed body is a 422; samples that are well-formed but "
-    "bad (not finite, stamps going back, jumps) are counted in `rejected` with their reason.",
+    "bad (not finite, stamps going back, jumps) are counted in `rejected` with their reason."
+    + _FORWARDED,
     dependencies=[auth.operator],
-    responses=_404,
+    responses={**_404, **_OWNER_ONLY,
+               409: {"model": ErrorOut, "description": "No instance polls this sensor now"}},
 )
-async def feed_odometry(sensor_id: SensorId, body: OdometryIn, svc: Svc) -> OdometryOut:
+async def feed_odometry(
+    sensor_id: SensorId, body: OdometryIn, svc: Svc, request: Request
+) -> OdometryOut | Response:
+    if (answer := await at_owner(request, svc, sensor_id)) is not None:
+        return answer
     return OdometryOut.of(svc.feed_odometry(sensor_id, body.to_inputs()))

@@ -44,6 +44,14 @@ class ClusterSettings(BaseModel):
         "expire (by its own monotonic clock): covers clock-rate drift and one request in flight.",
     )
 
+    forward_timeout_s: float = Field(
+        default=2.0,
+        gt=0,
+        le=30,
+        description="A command sent to an instance that does not poll the sensor is forwarded "
+        "to the one that does; without its answer within this long the caller gets a 503.",
+    )
+
     @model_validator(mode="after")
     def _timing(self) -> ClusterSettings:
         if self.fence_margin_s + self.renew_every_s >= self.lease_s:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
+from roompose.cluster.routing import Forward, Refuse, route_command
 from roompose.errors import Conflict, InputError, NotFound
 from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.poses import PoseBus
@@ -288,20 +289,25 @@ class Service:
             raise NotFound(f"sensor {sensor!r} not found")
         return p
 
-    def require_owner(self, sensor: str) -> None:
-        """With several instances a command that changes a sensor's track must reach the one
-        polling it: Conflict naming that instance and its URL otherwise (REST callers follow
-        it; the sensor list shows every sensor's owner)."""
+    def command_route(self, sensor: str, *, forwarded: bool = False) -> Forward | None:
+        """Where a command that changes ``sensor``'s track runs: ``None`` here (this instance
+        polls it, or there is no cluster), else the owner to forward it to.
+
+        Raises NotFound for an unknown sensor, Conflict when no instance can take it now (no
+        live owner, or a forwarded command that reached a non-owner: one hop only).
+        """
         self.pipeline(sensor)
-        if self.cluster is None or self.cluster.ownership.owns(sensor):
-            return
+        if self.cluster is None:
+            return None
+        own = self.cluster.ownership
         owner = self.cluster.owner_of(sensor)
-        url = self.cluster.ownership.url_of(owner) if owner else None
-        where = f" at {url}" if url else ""
-        raise Conflict(
-            f"sensor {sensor!r} is polled by instance {owner or '(none yet)'}{where}; "
-            "send the command there"
+        route = route_command(
+            sensor, me=self.cluster.me, owns=own.owns(sensor), owner=owner,
+            owner_url=own.url_of(owner) if owner else None, forwarded=forwarded,
         )
+        if isinstance(route, Refuse):
+            raise Conflict(route.reason)
+        return route if isinstance(route, Forward) else None
 
     async def activate_room(self, sensor: str, ref: str) -> str:
         p = self.pipeline(sensor)

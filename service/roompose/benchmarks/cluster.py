@@ -91,6 +91,9 @@ class Cluster:
     sensors: list[dict[str, Any]]
     workdir: Path
     instances: dict[str, Instance] = field(default_factory=dict)
+    #: more of every instance's config (e.g. an ``mqtt`` block: each instance then gets the
+    #: client id ``roompose-{name}``, so the broker's log names who published what)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def start(self, name: str) -> Instance:
         port = free_port()
@@ -101,7 +104,10 @@ class Cluster:
             "cluster": {"instance_id": name, "lease_s": LEASE_S, "renew_every_s": RENEW_S,
                         "fence_margin_s": MARGIN_S},
             "sensors": self.sensors,
+            **self.extra,
         }
+        if "mqtt" in cfg:
+            cfg["mqtt"] = {**cfg["mqtt"], "client_id": f"roompose-{name}"}
         path = self.workdir / f"{name}.yaml"
         path.write_text(yaml.safe_dump(cfg))
         log = self.workdir / f"{name}.log"

@@ -87,6 +87,8 @@ class ClusterNode:
         await p.run_source()
 
     async def stop_session(self, sensor: str) -> None:
+        """Stop the session, then let the outputs say the sensor is gone from here (the
+        caller releases the lease after this returns)."""
         task = self._sessions.pop(sensor, None)
         p = self.service.pipelines[sensor]
         if p.owner == self.me:
@@ -96,6 +98,7 @@ class ClusterNode:
         task.cancel()
         with contextlib.suppress(asyncio.CancelledError, Exception):
             await asyncio.wait_for(task, 3)
+        await self.service.released(sensor)
 
     def owners_seen(self, owners: Mapping[str, str]) -> None:
         for sid, p in self.service.pipelines.items():

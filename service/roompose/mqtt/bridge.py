@@ -10,6 +10,15 @@ MQTT allows one last will per connection, but every sensor has its own retained
 The primary connection (all publishing and subscribing) carries the first will; each further
 will gets a small will-holder connection that only keeps it armed and says online / offline.
 
+With several instances (``owns`` given: ``cluster:``) a sensor's messages come only from the
+instance that polls it: poses, state, actions, status and connection of the others are not
+sent, their instantActions and odometry are left to the owner, and the wills move with the
+sensor. No will rides on the primary connection; each owned sensor's wills get holder
+connections when the sensor is taken (saying ``online`` / ``ONLINE`` at once) and lose them
+when it is given up (saying ``offline`` / ``OFFLINE`` first, through :meth:`MqttBridge.release`
+before the lease goes). A holder also answers a broken or offline message on its own topic
+(the late will of a frozen former owner) with its online one again.
+
 VDA 5050 2.1 and 3.0 are chosen per sensor (``vda5050.version``); the per-vehicle state and
 the payloads of each version live in ``roompose.mqtt.vda``, the map actions run in
 ``roompose.mqtt.mapactions``.
@@ -19,6 +28,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import json
 import logging
 import math
 import ssl
@@ -44,6 +54,8 @@ log = logging.getLogger("roompose.mqtt")
 
 InitPositionHandler = Callable[[str, P.InitPosition], Awaitable[None]]
 RoomIdFor = Callable[[str], "str | None"]
+#: Whether this instance polls the sensor (several instances on one database).
+Owns = Callable[[str], bool]
 OdometryHandler = Callable[[str, list[OdometryInput]], OdometryFeedResult]
 #: ``online`` (fresh poses), ``stale`` (connected, no recent pose) or ``offline`` (no session).
 SensorHealth = Callable[[str], str]
@@ -68,6 +80,8 @@ class _Out:
     ref_state_topic: str | None = None
     #: the topic when the outbox key is not the topic (a message that must not be superseded)
     topic: str | None = None
+    #: the sensor it speaks for: not sent once another instance owns it
+    sensor: str | None = None
 
 
 def _describe(exc: BaseException) -> str:
@@ -108,6 +122,7 @@ class MqttBridge:
         on_odometry: OdometryHandler | None = None,
         maps: MapHandler | None = None,
         sensor_health: SensorHealth | None = None,
+        owns: Owns | None = None,
         clock: Callable[[], float] = time.time,
     ) -> None:
         self.settings = settings
@@ -118,6 +133,10 @@ class MqttBridge:
         self.room_id_for = room_id_for
         self.on_odometry = on_odometry
         self.sensor_health = sensor_health
+        self._owns = owns
+        #: with ``owns``: the will holder of each owned sensor's will, by will
+        self._holders: dict[tuple[str, str], asyncio.Task[None]] = {}
+        self.not_owned = 0
         self._health: dict[str, str] = {}
         self.init_watch = InitWatch()
         self._clock = clock
@@ -210,6 +229,8 @@ class MqttBridge:
             "odometry_messages": self.odometry_messages,
             "odometry_malformed": self.odometry_malformed,
             "will_holders_connected": dict(self._holders_connected),
+            # with several instances: messages of sensors another instance polls, not sent
+            "not_owned": self.not_owned,
             "map_actions": self.map_runner.actions,
             "map_failures": self.map_runner.failures,
         }
@@ -218,13 +239,16 @@ class MqttBridge:
         """Run until cancelled. Never raises otherwise (errors are logged and in status())."""
         sub = self.bus.subscribe()
         self._sub = sub
-        wills = list(self._wills)
+        # With several instances the wills follow ownership (_follow_ownership).
+        wills = list(self._wills) if self._owns is None else []
         try:
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._consume(sub))
                 tg.create_task(self._link(wills[0] if wills else None, primary=True))
                 for w in wills[1:]:
                     tg.create_task(self._link(w, primary=False))
+                if self._owns is not None:
+                    tg.create_task(self._follow_ownership())
                 if self.map_runner.enabled and self.settings.publish.state:
                     tg.create_task(self._refresh_maps_forever())
                 if self.sensor_health is not None:
@@ -233,7 +257,44 @@ class MqttBridge:
             sub.close()
             for t in list(self._tasks):
                 t.cancel()
+            # Each says offline for its will on the way out (bounded by its publish timeout).
+            await asyncio.gather(*(self._drop_holder(w) for w in list(self._holders)))
             self._connected = False
+
+    # --- ownership (several instances) ------------------------------------------------
+
+    def _owned(self, sensor: str) -> bool:
+        return self._owns is None or self._owns(sensor)
+
+    async def _follow_ownership(self) -> None:
+        """Will holders for exactly the sensors this instance owns (checked every
+        ``HEALTH_POLL_S``; giving one up normally goes through :meth:`release` first)."""
+        while True:
+            for will in self._wills:
+                owned = self._owned(will[0])
+                if owned and will not in self._holders:
+                    self._health.pop(will[0], None)  # report it afresh as the new owner
+                    self._holders[will] = asyncio.create_task(self._link(will, primary=False))
+                elif not owned and will in self._holders:
+                    await self._drop_holder(will)
+            await asyncio.sleep(HEALTH_POLL_S)
+
+    async def _drop_holder(self, will: tuple[str, str]) -> None:
+        task = self._holders.pop(will, None)
+        if task is None:
+            return
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+        holder = will[0] if will[1] == "status" else ":".join(will)
+        self._holders_connected.pop(holder, None)
+
+    async def release(self, sensor: str) -> None:
+        """This instance gives ``sensor`` up (its lease is released right after): retained
+        ``offline`` / ``OFFLINE`` from its holders, whose clean disconnect disarms the wills,
+        so the next owner's ``ONLINE`` comes after, not before."""
+        if self._owns is None:
+            return
+        await asyncio.gather(*(self._drop_holder(w) for w in self._wills if w[0] == sensor))
 
     # --- pose bus → outbox ------------------------------------------------------------
 
@@ -268,6 +329,11 @@ class MqttBridge:
 
     def _enqueue_pose(self, msg: dict[str, Any]) -> None:
         sensor = str(msg.get("sensor"))
+        if not self._owned(sensor):
+            # A pose another instance made (shared for REST and the WebSocket): its own
+            # bridge publishes it.
+            self.not_owned += 1
+            return
         _ident, topics = self._identity(sensor)
         vehicle = self.vehicles[sensor]
         pub = self.settings.publish
@@ -277,7 +343,7 @@ class MqttBridge:
         if decided is not None:
             self._init_result(decided)
         if pub.pose:
-            self._outbox.put(topics.pose, _Out(P.pose_payload(msg)))
+            self._outbox.put(topics.pose, _Out(P.pose_payload(msg), sensor=sensor))
         if pub.visualization:
             hz = self.settings.visualization_max_hz
             # Rate-limit on the device clock when there is one: its stamps are evenly spaced,
@@ -298,7 +364,8 @@ class MqttBridge:
                     map_id=None if msg.get("room_id") else self._map_id(sensor),
                 )
                 ref = topics.state if vehicle.v3 else None
-                self._outbox.put(topics.visualization, _Out(vis, vda=True, ref_state_topic=ref))
+                self._outbox.put(topics.visualization,
+                                 _Out(vis, vda=True, ref_state_topic=ref, sensor=sensor))
         if pub.state:
             last = self._last_state.get(sensor)
             # a localization error that comes or goes is reported at once, not at the next tick
@@ -317,9 +384,10 @@ class MqttBridge:
         )
         if keep:
             self._kept += 1
-            self._outbox.put(f"{topics.state}\x00{self._kept}", _Out(st, vda=True, topic=topics.state))
+            self._outbox.put(f"{topics.state}\x00{self._kept}",
+                             _Out(st, vda=True, topic=topics.state, sensor=sensor))
         else:
-            self._outbox.put(topics.state, _Out(st, vda=True))
+            self._outbox.put(topics.state, _Out(st, vda=True, sensor=sensor))
 
     # --- connections ------------------------------------------------------------------
 
@@ -452,10 +520,7 @@ class MqttBridge:
             topic, payload = self._will_message(will, True)
             await client.publish(topic, payload, qos=1, retain=True)
         if not primary:
-            # Holders only keep their will armed; the message iterator ends on disconnect.
-            async for _ in client.messages:
-                pass
-            raise aiomqtt.MqttError("disconnected")
+            await self._hold(client, will)
         if self.settings.publish.instant_actions:
             for topic in self._actions_topic:
                 await client.subscribe(topic, qos=1)
@@ -474,9 +539,44 @@ class MqttBridge:
                 t.cancel()
             await asyncio.gather(reader, sender, return_exceptions=True)
 
+    async def _hold(self, client: aiomqtt.Client, will: tuple[str, str] | None) -> None:
+        """A holder keeps its will armed until the connection ends (the iterator ends on
+        disconnect). With several instances it also watches its own topic: the will of a
+        former owner that froze (fired once the broker gives up on it) or its ``offline`` on
+        waking would otherwise stand over this owner's online message; say it again."""
+        watch = self._owns is not None and will is not None
+        if watch and will is not None:
+            await client.subscribe(self._will_topic(will), qos=1)
+        async for m in client.messages:
+            if watch and will is not None and self._says_down(will, m.payload):
+                topic, payload = self._will_message(will, True)
+                await client.publish(topic, payload, qos=1, retain=True)
+                log.info("MQTT: %s said down while this instance owns %s: online again",
+                         topic, will[0])
+        raise aiomqtt.MqttError("disconnected")
+
+    def _will_topic(self, will: tuple[str, str]) -> str:
+        t = self.topics[will[0]]
+        return t.status if will[1] == "status" else t.connection
+
+    def _says_down(self, will: tuple[str, str], raw: Any) -> bool:
+        """Whether a message on a will's topic says the sensor is gone when it is not (only
+        down states: answering anything else could ping-pong with another publisher)."""
+        data = raw if isinstance(raw, bytes) else str(raw).encode()
+        if will[1] == "status":
+            return data == P.STATUS_OFFLINE and self._health.get(will[0], "online") != "offline"
+        try:
+            state = json.loads(data).get("connectionState")
+        except (ValueError, AttributeError):
+            return False
+        return state is not None and state != "ONLINE"
+
     async def _send(self, client: aiomqtt.Client) -> None:
         while True:
             key, out = await self._outbox.get()
+            if out.sensor is not None and not self._owned(out.sensor):
+                self.not_owned += 1  # queued before the sensor moved: the new owner speaks
+                continue
             topic = out.topic or key
             payload = out.payload
             if isinstance(payload, dict):
@@ -507,10 +607,14 @@ class MqttBridge:
             topic = str(message.topic)
             odom_sensor = self._odometry_topic.get(topic)
             if odom_sensor is not None:
-                self._odometry(odom_sensor, message.payload)
+                if self._owned(odom_sensor):
+                    self._odometry(odom_sensor, message.payload)
                 continue
             sensor = self._actions_topic.get(topic)
             if sensor is None:
+                continue
+            if not self._owned(sensor):
+                self.not_owned += 1  # every instance subscribes; the owner acts and answers
                 continue
             raw = message.payload
             data = raw if isinstance(raw, bytes | str) else b""
@@ -621,7 +725,8 @@ class MqttBridge:
         self._action_results += 1
         topic = f"{self.settings.roompose_prefix}/{res.sensor}/actions"
         payload = P.dumps(res.as_dict(P.iso_utc_ms(self._clock())))
-        self._outbox.put(f"{topic}\x00{self._action_results}", _Out(payload, qos=1, topic=topic))
+        self._outbox.put(f"{topic}\x00{self._action_results}",
+                         _Out(payload, qos=1, topic=topic, sensor=res.sensor))
 
     async def _watch_health(self) -> None:
         """A sensor that stops delivering poses: retained ``stale`` / ``offline`` status, and
@@ -630,14 +735,15 @@ class MqttBridge:
         assert self.sensor_health is not None
         while True:
             for sensor in list(self.vehicles):
+                if not self._owned(sensor):
+                    continue
                 health = self.sensor_health(sensor)
                 if health == self._health.get(sensor, "online"):
                     continue
                 self._health[sensor] = health
                 if self.settings.publish.status:
-                    self._outbox.put(
-                        self.topics[sensor].status, _Out(health.encode(), qos=1, retain=True)
-                    )
+                    self._outbox.put(self.topics[sensor].status,
+                                     _Out(health.encode(), qos=1, retain=True, sensor=sensor))
                 last = self.vehicles[sensor].last_pose
                 if health != "online" and last is not None:
                     self._last_vis.pop(sensor, None)  # not throttled: it is the news

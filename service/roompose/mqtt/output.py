@@ -41,7 +41,10 @@ class MqttOutput:
             on_odometry=service.feed_odometry,
             maps=MapDistribution(service),
             sensor_health=service.sensor_health,
+            # Several instances: each speaks only for the sensors it polls.
+            owns=service.owns if service.settings.cluster is not None else None,
         )
+        service.on_release(self.bridge.release)
 
     async def start(self) -> None:
         """Nothing to prepare: the bridge connects (and reconnects) inside :meth:`run`."""

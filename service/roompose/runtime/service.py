@@ -17,7 +17,7 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
@@ -46,6 +46,10 @@ if TYPE_CHECKING:
 log = logging.getLogger("roompose.service")
 
 SourceFactory = Callable[[SensorSettings, Callable[[Any], None]], FrameSource]
+#: Awaited when this instance gives a sensor up (several instances): see Service.on_release.
+ReleaseHook = Callable[[str], Awaitable[None]]
+#: The longest a lease release waits for the outputs (the lease loop has renewals to make).
+RELEASE_HOOK_S = 1.0
 
 
 def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) -> FrameSource:
@@ -113,6 +117,7 @@ class Service:
         self._saved_seq: dict[str, int] = {}
         #: Several instances on one PostgreSQL (settings.cluster): sessions run while leased.
         self.cluster: ClusterNode | None = None
+        self.release_hooks: list[ReleaseHook] = []
         self.metrics.attach(self.snapshot)
 
     def add_adapter(self, adapter: Output) -> None:
@@ -267,6 +272,29 @@ class Service:
                 self._saved_seq[p.id] = msg.seq
             except Exception:
                 log.exception("sensor %s: could not save the last good pose", p.id)
+
+    def owns(self, sensor: str) -> bool:
+        """Whether this instance polls ``sensor`` (always, without a cluster): outputs speak
+        only for the sensors they own."""
+        return self.cluster is None or self.cluster.ownership.owns(sensor)
+
+    def on_release(self, hook: ReleaseHook) -> None:
+        """``hook(sensor)`` is awaited (bounded by :data:`RELEASE_HOOK_S`) each time this
+        instance gives a sensor up, after its session stopped and before its lease is
+        released: an output says the sensor is gone here before the next owner says it is
+        back."""
+        self.release_hooks.append(hook)
+
+    async def released(self, sensor: str) -> None:
+        """Run the release hooks of ``sensor`` (the cluster calls it); never raises."""
+        if not self.release_hooks:
+            return
+        try:
+            async with asyncio.timeout(RELEASE_HOOK_S):
+                await asyncio.gather(*(h(sensor) for h in self.release_hooks),
+                                     return_exceptions=True)
+        except TimeoutError:
+            log.warning("sensor %s: outputs took over %g s to let it go", sensor, RELEASE_HOOK_S)
 
     def sensor_health(self, sensor: str) -> SensorHealth:
         """``online`` / ``stale`` (connected, no pose for ``stale_after_s``) / ``offline``

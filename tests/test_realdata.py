@@ -70,23 +70,24 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
     return fig
 
 
-#: Measured on this slice with the localizer of the commit that last changed these rows (the
-#: seeding search's near-tie basins and rivals, the heading-scaled search budget, odometry over
-#: any gap); the runs are deterministic (fixed seed, no time budget in the localizer) and gave
+#: Measured on this slice with the localizer of the commit that last changed these rows (maps
+#: that keep every filtered return, small scans annealing from a wide start, the covariance
+#: floored by the map's stated accuracy, an 8 % rival margin without a motion prior: before
+#: them edmonton tracked 72 % and fhw 76 % with odometry, orebro's p95 was 2.4 m); the runs are deterministic (fixed seed, no time budget in the localizer) and gave
 #: the same rows with OpenBLAS's Haswell, Sandybridge and Prescott kernels; numpy's own SIMD
 #: kernels do change single frames (see the tracked-share margin). Before the search budget
 #: scaled with the heading range, another machine gave orebro 7 % wrong against 3 % here. Columns: with odometry (tracked %, wrong %, median mm,
 #: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
 #: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
-    "belgioioso": (98.0, 0.0, 15.8, 45.4, 96.7, 0.0, 14.6),
-    "csail": (99.0, 0.0, 19.4, 65.1, 96.7, 0.0, 12.8),
-    "edmonton": (72.0, 0.0, 48.8, 174.7, 30.0, 0.0, 49.0),
-    "fhw": (76.0, 0.0, 34.3, 162.9, 73.3, 0.0, 37.6),
-    "freiburg-101": (99.0, 0.0, 20.6, 53.1, 96.7, 0.0, 18.8),
-    "intel": (98.0, 0.0, 16.1, 48.0, 80.0, 0.0, 26.3),
-    "orebro": (77.0, 0.0, 30.1, 2415.1, 33.3, 0.0, 21.7),
-    "seattle": (99.0, 0.0, 14.6, 35.1, 96.7, 0.0, 14.9),
+    "belgioioso": (99.0, 0.0, 16.8, 53.9, 96.7, 0.0, 14.9),
+    "csail": (99.0, 0.0, 22.2, 60.0, 96.7, 0.0, 14.3),
+    "edmonton": (99.0, 0.0, 44.6, 96.8, 90.0, 0.0, 49.4),
+    "fhw": (98.0, 0.0, 33.4, 110.6, 76.7, 0.0, 28.5),
+    "freiburg-101": (99.0, 0.0, 21.4, 59.8, 96.7, 0.0, 17.6),
+    "intel": (99.0, 0.0, 17.9, 42.0, 80.0, 0.0, 21.5),
+    "orebro": (99.0, 0.0, 20.9, 59.8, 60.0, 0.0, 24.3),
+    "seattle": (99.0, 0.0, 15.1, 37.2, 96.7, 0.0, 16.3),
 }
 #: Logs where the issue's integrity target (no wrong ``tracking``) does not hold on the slice
 #: yet (none since the seeding search keeps near-tie basins and odometry bridges any gap).

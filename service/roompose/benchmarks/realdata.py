@@ -301,6 +301,23 @@ def run_peer(
     return {**_summary(len(scans), pos, head, ms), "off_pct": 100.0 * wrong / max(len(scans), 1)}
 
 
+def reference_consistency(log: LogData) -> dict[str, Any]:
+    """How far the logged poses disagree with each other locally, measured without roompose's
+    own fit: each odd scan aligned by the peer's ICP (0.2 m correspondences) to a map of only
+    its two neighbouring even scans at their logged poses, from its own logged pose. The
+    distance it moves is a floor under any localizer's error against these poses."""
+    scans, poses = log.scans, log.poses
+    moved: list[float] = []
+    for k in range(1, len(scans) - 1, 2):
+        local = map_from_poses([scans[k - 1], scans[k + 1]], [poses[k - 1], poses[k + 1]], "local")
+        if local.points is None or len(local.points) < 50:
+            continue
+        est, ok = IcpPeer(local, max_correspondence=0.2).align(scans[k], poses[k].as_array())
+        if ok:
+            moved.append(math.hypot(float(est[0]) - poses[k].x, float(est[1]) - poses[k].y))
+    return {"scans": len(moved), "median_mm": 1000.0 * _pct(moved, 50), "p95_mm": 1000.0 * _pct(moved, 95)}
+
+
 def protocol(
     log: LogData, *, with_peer: bool = True, seed: int = SEED,
     on_estimate: Callable[[str, int, PoseEstimate], None] | None = None,
@@ -345,6 +362,8 @@ def protocol(
                                         samples=None if samples is None else samples["odometry"])
     if peer is None:
         out["peer"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
+    else:
+        out["reference"] = reference_consistency(log)
     return out
 
 
@@ -391,6 +410,11 @@ def table(result: dict[str, Any]) -> str:
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
                 f"{_f(p.get('ms_median', math.nan), 2):>5}"
             )
+    refs = [f"{n} {_f(r['reference']['median_mm'])} / {_f(r['reference']['p95_mm'])}"
+            for n, r in result.get("logs", {}).items() if "reference" in r]
+    if refs:
+        lines.append("logged poses' local consistency (each odd scan ICP-aligned to its two even "
+                     "neighbours at their logged poses; median / p95 mm moved): " + ", ".join(refs))
     for run, cal in result.get("calibration", {}).items():
         bands = ", ".join(
             f"[{b['lo']:.1f}, {b['hi']:.1f}{']' if b['hi'] >= 1.0 else ')'}: {b['n']} poses "

@@ -73,10 +73,10 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
 #: Measured on this slice with the localizer of the commit that last changed these rows (maps
 #: that keep every filtered return, small scans annealing from a wide start, the covariance
 #: floored by the map's stated accuracy, an 8 % rival margin without a motion prior: before
-#: them edmonton tracked 72 % and fhw 76 % with odometry, orebro's p95 was 2.4 m); the runs are deterministic (fixed seed, no time budget in the localizer) and gave
-#: the same rows with OpenBLAS's Haswell, Sandybridge and Prescott kernels; numpy's own SIMD
-#: kernels do change single frames (see the tracked-share margin). Before the search budget
-#: scaled with the heading range, another machine gave orebro 7 % wrong against 3 % here. Columns: with odometry (tracked %, wrong %, median mm,
+#: them edmonton tracked 72 % and fhw 76 % with odometry, orebro's p95 was 2.4 m); the runs are
+#: deterministic (fixed seed, no time budget in the localizer); numpy's own SIMD kernels change
+#: single frames (see the margins; the rows before these were the same with OpenBLAS's Haswell,
+#: Sandybridge and Prescott kernels). Columns: with odometry (tracked %, wrong %, median mm,
 #: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
 #: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
@@ -110,7 +110,11 @@ def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
     wrong-tracking bound covers), the tracked share may drop 8 points (8 scans of 100: fhw's
     was 76 % with numpy's AVX2 kernels and 70 % with its baseline ones, NPY_DISABLE_CPU_FEATURES
     =X86_V3, every other row the same), and not one more scan than measured may be reported
-    ``tracking`` while > 0.3 m off."""
+    ``tracking`` while > 0.3 m off. Without odometry (every frame a search after a gap, decided
+    by a few matched points between near-ties) the slice is 30 scans and the kernels move more:
+    fhw tracked 76.7 % with the AVX2 kernels and 56.7 % (6 scans fewer) with the baseline ones,
+    its median 28.5 against 40.0 mm; so there the share may drop 7 scans and the median grow
+    by 50 % + 3 mm. The wrong-tracking bound is the same whatever the kernels."""
     fig = _figures(shared_dir, name)
     trk, wrong, med, p95, n_trk, n_wrong, n_med = MEASURED[name]
     assert fig["odo_scans"] == SLICE // 2 and fig["noodo_scans"] == NO_ODOM_SCANS
@@ -120,8 +124,8 @@ def test_no_worse_than_measured(shared_dir: Path, name: str) -> None:
         assert fig["odo_p95_mm"] <= 1.5 * p95, fig
     assert fig["odo_tracking_pct"] >= trk - 8.0, fig
     assert fig["noodo_wrong_pct"] <= n_wrong + 0.05, fig
-    assert fig["noodo_median_mm"] <= 1.3 * n_med + 3.0, fig
-    assert fig["noodo_tracking_pct"] >= n_trk - 100.0 * 2 / NO_ODOM_SCANS, fig  # 2 scans of 30
+    assert fig["noodo_median_mm"] <= 1.5 * n_med + 3.0, fig
+    assert fig["noodo_tracking_pct"] >= n_trk - 100.0 * 7 / NO_ODOM_SCANS, fig  # 7 scans of 30
 
 
 @pytest.mark.parametrize("name", [

@@ -170,9 +170,9 @@ class ValidationOptions:
     min_matched: float = 0.45
     """Share of points on walls for a tracked frame."""
     odometry_min_matched: float = 0.45
-    """Share of points on walls for a fit the odometry agrees with. Lower it for sites with
-    much unmapped clutter: on the edmonton log 0.3 tracks 95.9 % of the scans instead of
-    77.6 %, but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md)."""
+    """Share of points on walls for a fit the odometry agrees with. Lower it only for sites
+    with much unmapped clutter: with a map that dropped far walls, 0.3 tracked edmonton's 95.9 %
+    instead of 77.6 %, but 2 of its 170 scans were then reported tracking 0.30 m off."""
     max_jump_xy: float = 0.5
     """m a fit may move away from the prediction."""
     max_jump_theta: float = math.radians(15.0)

@@ -42,6 +42,9 @@ WARMUP_S = 4.0
 #: The kidnapped sensor's room: a different hall, so no pose of the paper hall's drive fits.
 WRONG_ROOM = "warehouse"
 OPERATOR_TOKEN = "bench-operator-token"
+#: A level gets this long beyond its own seconds before it is stopped and reported as failed
+#: (start-up of 128 sessions, initial poses, shutdown).
+LEVEL_SLACK_S = 120.0
 
 
 # ---------------------------------------------------------------------------------------
@@ -499,6 +502,14 @@ def _profile_table(raw: dict[str, Any], poses: int) -> dict[str, Any]:
 # ---------------------------------------------------------------------------------------
 
 
+def _cases(quick: bool) -> set[str]:
+    """The cases besides the levels: ``ROOMPOSE_BENCH_CASES`` (default all); a quick run
+    always has the HTTP one (it is its only level)."""
+    raw = os.environ.get("ROOMPOSE_BENCH_CASES", "kidnapped,http")
+    cases = {c.strip() for c in raw.split(",") if c.strip()}
+    return cases | {"http"} if quick else cases
+
+
 async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
     if quick:
         # One short level with the HTTP load inside it: a smoke run of a few seconds.
@@ -508,7 +519,11 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
         levels = [int(x) for x in os.environ.get(
             "ROOMPOSE_BENCH_LEVELS", "32,64,128").split(",") if x.strip()]
         seconds, http_s, warmup, http_n, kid_n = 20.0, 8.0, WARMUP_S, 64, 32
-    longest = max(seconds + warmup + http_s, soak_s + warmup) + 5
+    cases = _cases(quick)
+    # Each connection replays the drive from its start and hangs up at its end: long enough
+    # for a level that starts slowly (128 sessions on a loaded machine), so no level sees its
+    # devices hang up mid-window.
+    longest = max(seconds + warmup + http_s, soak_s + warmup) + 65
     emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S),
                           n=max([*levels, http_n, kid_n]))
     port, first = await asyncio.to_thread(emu.start)
@@ -518,17 +533,26 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
         with tempfile.TemporaryDirectory() as d:
             async def level(n: int, secs: float, **kw: Any) -> dict[str, Any]:
                 # A level that breaks (a 128-sensor level on a saturated machine) is a
-                # figure too; it must not take the other levels' figures with it.
+                # figure too; it must not take the other levels' figures with it, nor hang
+                # the run: a level whose event loop cannot keep up is stopped after a bound.
+                bound = secs + kw.get("http_seconds", 0.0) + warmup + LEVEL_SLACK_S
                 try:
-                    return await _run_level(n, secs, port, first, Path(d), warmup=warmup, **kw)
+                    return await asyncio.wait_for(
+                        _run_level(n, secs, port, first, Path(d), warmup=warmup, **kw), bound
+                    )
+                except TimeoutError:
+                    return {"sensors": n, "error": f"not finished within {bound:g} s"}
                 except Exception as exc:
                     return {"sensors": n, "error": f"{type(exc).__name__}: {exc}"}
 
             for n in levels:
                 results["levels"].append(await level(n, seconds))
-            results["kidnapped"] = await level(kid_n, seconds, kidnapped=1)
-            results["http"] = await level(http_n, http_s, http_seconds=http_s)
-            results["http_tokens"] = await level(http_n, http_s, http_seconds=http_s, tokens=True)
+            if "kidnapped" in cases:
+                results["kidnapped"] = await level(kid_n, seconds, kidnapped=1)
+            if "http" in cases:
+                results["http"] = await level(http_n, http_s, http_seconds=http_s)
+                results["http_tokens"] = await level(http_n, http_s, http_seconds=http_s,
+                                                     tokens=True)
             if quick:
                 results["levels"].append(results["http"])
             if profile:
@@ -556,7 +580,8 @@ def run(quick: bool = False, profile: bool = False) -> dict[str, Any]:
     """``quick``: 2 sensors for a few seconds (HTTP load included). Full: 32, 64, 128 sensors
     (``ROOMPOSE_BENCH_LEVELS``) for 20 s each, a kidnapped sensor among 32, the HTTP load at 64
     sensors with and without tokens; ``profile`` adds a profiled 32-sensor level; a 10-minute
-    RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600."""
+    RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600. ``ROOMPOSE_BENCH_CASES`` picks the
+    cases besides the levels (default ``kidnapped,http``; empty: the levels only)."""
     soak = float(os.environ.get("ROOMPOSE_BENCH_SOAK_S", "0") or 0)
     runner_kw: dict[str, Any] = {}
     try:

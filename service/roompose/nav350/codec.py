@@ -7,6 +7,7 @@ format differs (PROTOCOL.md: "CoLa A has the same tokens in the same order").
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 
 from roompose.errors import DecodeError
@@ -82,27 +83,42 @@ def _write_channel(w: ArgWriter, c: Channel, kind: str, with_ts: bool) -> None:
     w.array(kind, c.data)
 
 
+#: The fields of one reflector, in wire order (after the three validity flags' blocks).
+_REFLECTOR_FIELDS = (
+    "cartesianValid", "x", "y", "polarValid", "dist", "phi", "optValid", "localID",
+    "globalID", "type", "subType", "quality", "timestamp", "size", "hitCount", "meanEcho",
+    "startIndex", "endIndex",
+)
+
+
+@functools.cache
+def _reflector_field_names(i: int) -> tuple[str, ...]:
+    """``reflector {i} {field}`` for every field: the names errors report, built once per
+    index (at most MAX_REFLECTORS) instead of 17 f-strings per reflector per frame."""
+    return tuple(f"reflector {i} {name}" for name in _REFLECTOR_FIELDS)
+
+
 def _read_reflector(r: ArgReader, i: int) -> Reflector:
-    f = f"reflector {i}"
+    f = _reflector_field_names(i)
     cart = pol = None
     opt = None
-    if r.uint("u16", f"{f} cartesianValid"):
-        cart = (r.sint("i32", f"{f} x"), r.sint("i32", f"{f} y"))
-    if r.uint("u16", f"{f} polarValid"):
-        pol = (r.uint("u32", f"{f} dist"), r.uint("u32", f"{f} phi"))
-    if r.uint("u16", f"{f} optValid"):
+    if r.uint("u16", f[0]):
+        cart = (r.sint("i32", f[1]), r.sint("i32", f[2]))
+    if r.uint("u16", f[3]):
+        pol = (r.uint("u32", f[4]), r.uint("u32", f[5]))
+    if r.uint("u16", f[6]):
         opt = ReflectorOptData(
-            local_id=r.uint("u16", f"{f} localID"),
-            global_id=r.uint("u16", f"{f} globalID"),
-            type=r.uint("u8", f"{f} type"),
-            subtype=r.uint("u16", f"{f} subType"),
-            quality=r.uint("u16", f"{f} quality"),
-            timestamp=r.uint("u32", f"{f} timestamp"),
-            size=r.uint("u16", f"{f} size"),
-            hit_count=r.uint("u16", f"{f} hitCount"),
-            mean_echo=r.uint("u16", f"{f} meanEcho"),
-            start_index=r.uint("u16", f"{f} startIndex"),
-            end_index=r.uint("u16", f"{f} endIndex"),
+            r.uint("u16", f[7]),  # local_id
+            r.uint("u16", f[8]),  # global_id
+            r.uint("u8", f[9]),  # type
+            r.uint("u16", f[10]),  # subtype
+            r.uint("u16", f[11]),  # quality
+            r.uint("u32", f[12]),  # timestamp
+            r.uint("u16", f[13]),  # size
+            r.uint("u16", f[14]),  # hit_count
+            r.uint("u16", f[15]),  # mean_echo
+            r.uint("u16", f[16]),  # start_index
+            r.uint("u16", f[17]),  # end_index
         )
     return Reflector(cart, pol, opt)
 

@@ -29,8 +29,10 @@ for _i, _c in enumerate(b"0123456789ABCDEF"):
 for _i, _c in enumerate(b"abcdef"):
     _HEX_LUT[_c] = 10 + _i
 _HEX_LUT[0x20] = 0xFE
-_HEX_BAD = _HEX_LUT == 0xFF
-_HEX_VAL = np.where(_HEX_LUT < 16, _HEX_LUT, 0).astype(np.uint64)
+#: Each byte's digit value, 0x10 for the separator, 0xFF for anything else, as a
+#: ``bytes.translate`` table. uint32 sums suffice: a token has at most 8 digits, so a digit
+#: is shifted by at most 28 bits and the digits of one token never overlap.
+_ARRAY_TABLE = bytes(0x10 if v == 0xFE else int(v) for v in _HEX_LUT)
 # Index vector reused by every array parse (a CoLa A telegram is at most 35 kB).
 _ARANGE = np.arange(1 << 16, dtype=np.intp)
 
@@ -66,22 +68,27 @@ def _check_range(kind: str, value: int, signed: bool) -> None:
 
 
 # ---------------------------------------------------------------------------- CoLa A
-def parse_hex_array(region: bytes, n: int, kind: str, field: str) -> U32Array:
+def parse_hex_array(
+    region: bytes, n: int, kind: str, field: str, spaces: NDArray[np.intp] | None = None
+) -> U32Array:
     """``n`` space-separated hex tokens → uint32 array, vectorised.
 
     Each digit is shifted by 4 × (its distance to its token's end); one ``reduceat`` sums the
-    digits of every token. No Python loop over the values.
+    digits of every token. No Python loop over the values. ``spaces``: the separators'
+    offsets in ``region`` when the caller has them (found once per telegram).
     """
     if n == 0:
         return np.zeros(0, dtype=np.uint32)
-    a = np.frombuffer(region, dtype=np.uint8)
-    size = a.size
-    if _HEX_BAD[a].any():
-        d = _HEX_LUT[a]
+    size = len(region)
+    # One bytes.translate (a C loop over a 256-entry table) gives every byte's digit value,
+    # 0x10 for the separator and 0xFF for anything else: a fraction of the cost of numpy's
+    # fancy indexing with uint8 indices.
+    d = np.frombuffer(region.translate(_ARRAY_TABLE), dtype=np.uint8)
+    if d.max() > 0x10:
         first = int(np.argmax(d == 0xFF))
-        bad = region.split(b" ")[int(np.count_nonzero(d[:first] == 0xFE))]
+        bad = region.split(b" ")[int(np.count_nonzero(d[:first] == 0x10))]
         raise DecodeError(f"bad hex token {bad.decode('latin-1')!r} in {field}")
-    sp = np.flatnonzero(a == 0x20)
+    sp = np.flatnonzero(d == 0x10) if spaces is None else spaces
     if sp.size != n - 1:
         raise DecodeError(f"{field}: expected {n} values, found {sp.size + 1}")
     starts = np.empty(n, dtype=np.intp)
@@ -100,8 +107,11 @@ def parse_hex_array(region: bytes, n: int, kind: str, field: str) -> U32Array:
     span[-1] = lengths[-1]
     idx = _ARANGE[:size] if size <= _ARANGE.size else np.arange(size, dtype=np.intp)
     dist = np.repeat(ends, span) - idx - 1  # separators get -1: digit value 0
-    shifts = (dist & 15).astype(np.uint64) << np.uint64(2)
-    return np.add.reduceat(_HEX_VAL[a] << shifts, starts).astype(np.uint32)
+    # (dist & 7) * 4: a digit's shift (a token has at most 8 digits); a separator's value is
+    # 0 whatever it is shifted by.
+    shifts = ((dist & 7) << 2).astype(np.uint32)
+    digits = (d & 0x0F).astype(np.uint32)  # the separator's 0x10 becomes 0
+    return np.add.reduceat(digits << shifts, starts, dtype=np.uint32)
 
 
 _HEX_CHARS = b"0123456789ABCDEFabcdef"
@@ -152,10 +162,35 @@ class TokenReader:
         self._pos = j + 1
         return tok
 
+    def _plain_hex(self, kind: str) -> bytes | None:
+        """The next token when it is plain hex of at most ``kind``'s digits (the form a
+        device sends, and the one path that costs: a reflector is ~17 of them), consumed;
+        None leaves it for the general, error-reporting path."""
+        data = self._data
+        pos = self._pos
+        j = data.find(b" ", pos)
+        if j < 0:
+            j = len(data)
+        if not 0 < j - pos <= _MAX_HEX_DIGITS[kind]:
+            return None
+        tok = data[pos:j]
+        if tok.translate(None, _HEX_CHARS):
+            return None
+        self._pos = j + 1
+        return tok
+
     def uint(self, kind: str, field: str) -> int:
+        tok = self._plain_hex(kind)
+        if tok is not None:
+            return int(tok, 16)
         return _parse_num(self._next(field), kind, False, field)
 
     def sint(self, kind: str, field: str) -> int:
+        tok = self._plain_hex(kind)
+        if tok is not None:
+            v = int(tok, 16)
+            bits = _WIDTH[kind] * 8
+            return v - (1 << bits) if v >= 1 << (bits - 1) else v
         return _parse_num(self._next(field), kind, True, field)
 
     def f32(self, field: str) -> float:
@@ -196,7 +231,7 @@ class TokenReader:
             raise DecodeError(f"count {n} of {field} exceeds the telegram ({left} tokens left)")
         end = int(sp[k + n - 1]) if k + n - 1 < sp.size else len(data)
         self._pos = end + 1
-        return parse_hex_array(data[start:end], n, kind, field)
+        return parse_hex_array(data[start:end], n, kind, field, sp[k : k + n - 1] - start)
 
     def rest(self) -> bytes:
         r = self._data[self._pos :]

@@ -50,3 +50,36 @@ def test_cluster_bench_counts_lost_poses_and_says_when_it_cannot_run() -> None:
     assert cluster.lost_slots(ts, after=9.0) == 16
     assert cluster.lost_slots([0.0, 0.125, 0.25], after=0.0) == 0
     assert cluster.table({"error": "no PostgreSQL server"}) == "cluster: no PostgreSQL server"
+
+
+def test_cluster_fleet_level_holds_only_at_8_hz_without_drops_and_names_the_largest() -> None:
+    from roompose.benchmarks import cluster, cluster_fleet
+
+    def row(inst: str, localized: int, drops: int = 0, late: int = 0,
+            status: str = "tracking") -> dict[str, object]:
+        return {"instance": inst, "localized": localized, "drops": drops, "late": late,
+                "status": status}
+
+    before = {"s1": row("a", 100), "s2": row("b", 100)}
+    ok = cluster_fleet.judge(before, {"s1": row("a", 180), "s2": row("b", 178)}, 10.0,
+                             {"s1", "s2"})
+    assert ok["ok"] and ok["min_rate_hz"] == 7.8 and ok["need_hz"] == 7.6
+    slow = cluster_fleet.judge(before, {"s1": row("a", 180), "s2": row("b", 170)}, 10.0,
+                               {"s1", "s2"})
+    assert not slow["ok"] and slow["min_rate_hz"] == 7.0
+    dropped = cluster_fleet.judge(before, {"s1": row("a", 180, drops=1), "s2": row("b", 180)},
+                                  10.0, {"s1", "s2"})
+    assert not dropped["ok"] and dropped["drops"] == 1
+    moved = cluster_fleet.judge(before, {"s1": row("c", 180), "s2": row("b", 180)}, 10.0,
+                                {"s1", "s2"})
+    assert not moved["ok"]  # a sensor that changed owner in the window did not keep up
+    lost = cluster_fleet.judge(before, {"s1": row("a", 180, status="lost"), "s2": row("b", 180)},
+                               10.0, {"s1", "s2"})
+    assert not lost["ok"] and not lost["all_tracking"]
+    level = {"sensors": 12, "ok": True, "min_rate_hz": 7.9, "need_hz": 7.6, "drops": 0, "late": 0,
+             "instances": {"a": {"sensors": 4, "median_ms": 9.0, "p95_ms": 20.0}},
+             "load_window": [[1.0], [2.0]]}
+    text = cluster.table({"fleet": [level, {"sensors": 18, "ok": False, "why": "x", "load": [3]}],
+                          "instances": 3, "window_s": 20.0, "load_start": [1.0],
+                          "largest": level})
+    assert "largest fleet kept at 8 Hz: 12" in text and "18 sensors  does not hold: x" in text

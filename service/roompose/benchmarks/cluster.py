@@ -546,12 +546,18 @@ def _pg_reachable(url: str) -> bool:
         return False
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """Full: 10 kills (``ROOMPOSE_BENCH_KILLS``), a 10 s sharing window. Quick: 1 kill, 3 s."""
+def run(quick: bool = False, fleet: bool = False) -> dict[str, Any]:
+    """Full: 10 kills (``ROOMPOSE_BENCH_KILLS``), a 10 s sharing window. Quick: 1 kill, 3 s.
+    ``fleet``: the largest fleet instead (:mod:`roompose.benchmarks.cluster_fleet`)."""
     pg_url = os.environ.get("ROOMPOSE_BENCH_PG_URL", DEFAULT_PG_URL)
     if not _pg_reachable(pg_url):
         return {"error": f"no PostgreSQL server at {urlsplit(pg_url).netloc} "
                          "(set ROOMPOSE_BENCH_PG_URL)"}
+    if fleet:
+        from roompose.benchmarks import cluster_fleet
+
+        logging.getLogger("roompose.runtime.emulator").setLevel(logging.WARNING)
+        return cluster_fleet.run(pg_url, quick)
     kills = 1 if quick else int(os.environ.get("ROOMPOSE_BENCH_KILLS", "10"))
     # The emulators run in this process: their per-connection INFO lines are not figures.
     logging.getLogger("roompose.runtime.emulator").setLevel(logging.WARNING)
@@ -561,6 +567,10 @@ def run(quick: bool = False) -> dict[str, Any]:
 def table(result: dict[str, Any]) -> str:
     if "error" in result:
         return f"cluster: {result['error']}"
+    if "fleet" in result:
+        from roompose.benchmarks import cluster_fleet
+
+        return cluster_fleet.table(result)
     r = result
     rows: list[tuple[str, str]] = [
         ("setup", f"{r['instances']} instances, {r['sensors']} sensors, lease {r['lease_s']} s "

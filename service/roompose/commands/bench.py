@@ -44,6 +44,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "and its workers",
     )
     p.add_argument(
+        "--fleet",
+        action="store_true",
+        help="cluster area: instead of the failover loop, the largest fleet three instances "
+        "on this machine keep tracking at 8 Hz with no drops (written to cluster-fleet.json)",
+    )
+    p.add_argument(
         "--output-dir", default="bench/results", help="where the JSON results go (default bench/results)"
     )
 
@@ -78,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
             kw: dict[str, Any] = {"quick": bool(args.quick)}
             if getattr(args, "profile", False) and area == "service":
                 kw["profile"] = True
+            fleet = bool(getattr(args, "fleet", False)) and area == "cluster"
+            if fleet:
+                kw["fleet"] = True
             result = mod.run(**kw)
         except Exception as exc:  # a broken area must not hide the others' figures
             failures += 1
@@ -92,7 +101,7 @@ def run(args: argparse.Namespace) -> int:
             "machine": _machine(),
             "result": result,
         }
-        suffix = "-quick" if args.quick else ""
+        suffix = ("-fleet" if fleet else "") + ("-quick" if args.quick else "")
         (out_dir / f"{area}{suffix}.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
         print(mod.table(result), flush=True)
         print(f"({area}: {elapsed:.1f} s, written to {out_dir / f'{area}{suffix}.json'})\n", flush=True)

@@ -91,6 +91,9 @@ class Cluster:
     sensors: list[dict[str, Any]]
     workdir: Path
     instances: dict[str, Instance] = field(default_factory=dict)
+    #: more of every instance's config (e.g. an ``mqtt`` block: each instance then gets the
+    #: client id ``roompose-{name}``, so the broker's log names who published what)
+    extra: dict[str, Any] = field(default_factory=dict)
 
     def start(self, name: str) -> Instance:
         port = free_port()
@@ -101,7 +104,10 @@ class Cluster:
             "cluster": {"instance_id": name, "lease_s": LEASE_S, "renew_every_s": RENEW_S,
                         "fence_margin_s": MARGIN_S},
             "sensors": self.sensors,
+            **self.extra,
         }
+        if "mqtt" in cfg:
+            cfg["mqtt"] = {**cfg["mqtt"], "client_id": f"roompose-{name}"}
         path = self.workdir / f"{name}.yaml"
         path.write_text(yaml.safe_dump(cfg))
         log = self.workdir / f"{name}.log"
@@ -540,12 +546,18 @@ def _pg_reachable(url: str) -> bool:
         return False
 
 
-def run(quick: bool = False) -> dict[str, Any]:
-    """Full: 10 kills (``ROOMPOSE_BENCH_KILLS``), a 10 s sharing window. Quick: 1 kill, 3 s."""
+def run(quick: bool = False, fleet: bool = False) -> dict[str, Any]:
+    """Full: 10 kills (``ROOMPOSE_BENCH_KILLS``), a 10 s sharing window. Quick: 1 kill, 3 s.
+    ``fleet``: the largest fleet instead (:mod:`roompose.benchmarks.cluster_fleet`)."""
     pg_url = os.environ.get("ROOMPOSE_BENCH_PG_URL", DEFAULT_PG_URL)
     if not _pg_reachable(pg_url):
         return {"error": f"no PostgreSQL server at {urlsplit(pg_url).netloc} "
                          "(set ROOMPOSE_BENCH_PG_URL)"}
+    if fleet:
+        from roompose.benchmarks import cluster_fleet
+
+        logging.getLogger("roompose.runtime.emulator").setLevel(logging.WARNING)
+        return cluster_fleet.run(pg_url, quick)
     kills = 1 if quick else int(os.environ.get("ROOMPOSE_BENCH_KILLS", "10"))
     # The emulators run in this process: their per-connection INFO lines are not figures.
     logging.getLogger("roompose.runtime.emulator").setLevel(logging.WARNING)
@@ -555,6 +567,10 @@ def run(quick: bool = False) -> dict[str, Any]:
 def table(result: dict[str, Any]) -> str:
     if "error" in result:
         return f"cluster: {result['error']}"
+    if "fleet" in result:
+        from roompose.benchmarks import cluster_fleet
+
+        return cluster_fleet.table(result)
     r = result
     rows: list[tuple[str, str]] = [
         ("setup", f"{r['instances']} instances, {r['sensors']} sensors, lease {r['lease_s']} s "

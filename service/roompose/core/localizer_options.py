@@ -113,7 +113,8 @@ class TrackingOptions:
     max_track_scale_m: float = 0.5
     """m: cap of that widened start scale."""
     model_sigma_xy: float = 0.00018
-    """m: covariance floor for unmodelled error per frame (room drawing, beam footprint)."""
+    """m: covariance floor for unmodelled error per frame (beam footprint, the room drawing;
+    a room that states a larger ``accuracy`` floors it with that)."""
     model_sigma_theta: float = 0.00003
     """rad: ... in heading."""
     seed_std_m: float = 0.04
@@ -169,9 +170,9 @@ class ValidationOptions:
     min_matched: float = 0.45
     """Share of points on walls for a tracked frame."""
     odometry_min_matched: float = 0.45
-    """Share of points on walls for a fit the odometry agrees with. Lower it for sites with
-    much unmapped clutter: on the edmonton log 0.3 tracks 95.9 % of the scans instead of
-    77.6 %, but 2 of 170 are then reported tracking 0.30 m off (docs/realdata.md)."""
+    """Share of points on walls for a fit the odometry agrees with. Lower it only for sites
+    with much unmapped clutter: with a map that dropped far walls, 0.3 tracked edmonton's 95.9 %
+    instead of 77.6 %, but 2 of its 170 scans were then reported tracking 0.30 m off."""
     max_jump_xy: float = 0.5
     """m a fit may move away from the prediction."""
     max_jump_theta: float = math.radians(15.0)
@@ -276,8 +277,15 @@ class SearchOptions:
     sparse_tie_per_rad: float = 0.01
     """Matched share a candidate loses per rad from the last heading."""
     rival_margin: float = 0.05
-    """Without a motion prior a pose is unique only when no other pose within reach matches
-    within this share of the points."""
+    """A seeded tracking fit is unique only when no distinct basin the prediction allows
+    matches within this share of the points."""
+    sparse_rival_margin: float = 0.08
+    """Without a motion prior (after a gap, a source without a clock) a pose is unique only
+    when no other pose within reach matches within this share of the points. Wider than a
+    seeded fit's ``rival_margin``: nothing else weighs in, and the search's candidates need not
+    include the true pose's basin (docs/realdata.md: with 5 % two of orebro's scans were
+    reported ``tracking`` 4.8 m off, a corridor look-alike and a flipped one matching 5-7 % more
+    points than the true pose)."""
     odometry_kidnap_radius_m: float = 1.0
     """m: with odometry, same-frame relocalization reaches this far (or 5 σ of the prediction)."""
     odometry_kidnap_sigmas: float = 5.0

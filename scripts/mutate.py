@@ -68,6 +68,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_paper_localizer.py", "tests/test_survey.py", "tests/test_core_geom.py",
             "tests/test_core_polycross.py", "tests/test_room_schema.py", "tests/test_track_state.py",
             "tests/test_core_primitives.py", "tests/test_odometry_buffer.py", "tests/test_prefilter.py",
+            "tests/test_room_search_reflectors.py",
         ],
     ),
 }

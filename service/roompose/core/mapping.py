@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from roompose.core.geom import transform_points
 from roompose.core.prefilter import prefilter
@@ -55,6 +56,25 @@ def map_from_poses(
     allp = np.vstack(parts) if parts else np.zeros((0, 2))
     if allp.shape[0] == 0:
         return Room(name=name, points=np.zeros((0, 3)), meta={"source": "logged-poses", "frames": len(scans)})
+    mx, my, sigma, counts = _cells(allp, cell, sigma_floor)
+    ok = counts >= min_hits
+    pts = np.column_stack([mx[ok], my[ok], sigma[ok]])
+    if pts.shape[0] > MAX_POINTS:
+        # Keep the best-supported cells within the document's limit.
+        order = np.argsort(-counts[ok])[:MAX_POINTS]
+        pts = pts[np.sort(order)]
+    return Room(
+        name=name,
+        points=pts,
+        meta={"source": "logged-poses", "frames": len(scans), "cell_m": cell},
+        accuracy=MapAccuracy(pose_sigma_xy_m, pose_sigma_theta_rad),
+    )
+
+
+def _cells(allp: FloatArray, cell: float, sigma_floor: float) -> tuple[FloatArray, FloatArray, FloatArray,
+                                                                        NDArray[np.int64]]:
+    """Per occupied ``cell`` of the points ``allp`` (n, 2): the mean x and y, the spread across
+    the wall (floored) and the number of points, each (m,)."""
     ij = np.floor(allp / cell).astype(np.int64)
     ij -= ij.min(axis=0)
     key = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
@@ -72,15 +92,4 @@ def map_from_poses(
     # one is just the cell's extent along the wall).
     lam = 0.5 * (a + d) - np.sqrt(np.maximum(0.25 * (a - d) ** 2 + b * b, 0.0))
     sigma = np.maximum(np.sqrt(np.maximum(lam, 0.0)), sigma_floor)
-    ok = counts >= min_hits
-    pts = np.column_stack([mx[ok], my[ok], sigma[ok]])
-    if pts.shape[0] > MAX_POINTS:
-        # Keep the best-supported cells within the document's limit.
-        order = np.argsort(-counts[ok])[:MAX_POINTS]
-        pts = pts[np.sort(order)]
-    return Room(
-        name=name,
-        points=pts,
-        meta={"source": "logged-poses", "frames": len(scans), "cell_m": cell},
-        accuracy=MapAccuracy(pose_sigma_xy_m, pose_sigma_theta_rad),
-    )
+    return mx, my, sigma, counts.astype(np.int64)

@@ -268,6 +268,9 @@ async def _run_level(
             cpu_ms_per_frame=round(1000.0 * cpu / max(len(lat), 1), 3),
             rss_mb=round(sum(_proc_rss_mb(p) for p in [me, *svc.pool.pids()]), 1),
             workers=_n_workers(svc.pool),
+            # since the service started: moves to and from the search lane, workers replaced
+            lane_moves=int(getattr(svc.pool, "moves", 0)),
+            worker_restarts=int(getattr(svc.pool, "restarts", 0)),
             late_drops=sum(_late(p) for p in svc.pipelines.values()),
         )
         if prof is not None and "profile" in out:

@@ -21,7 +21,6 @@ from typing import TYPE_CHECKING
 from roompose.errors import InputError, SurveyError
 
 if TYPE_CHECKING:
-
     from roompose.core.room import Room
     from roompose.core.survey import SurveyProgress
     from roompose.core.types import Pose2D, Scan

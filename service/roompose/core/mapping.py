@@ -42,8 +42,8 @@ def map_from_poses(
     The logged poses are estimates too (a SLAM solution): the map is no better than they are,
     and the room says so in its ``accuracy`` (``pose_sigma_xy_m``, ``pose_sigma_theta_rad``),
     which the localizer takes as the floor of every frame's covariance. 2 cm and 0.003 rad:
-    against the logged poses of the eight shared logs the localizer's and the ICP peer's
-    median errors are 14-49 mm (docs/realdata.md, "Uncertainty").
+    the logged poses of the eight shared logs disagree locally by a median 14-29 mm (an odd
+    scan ICP-aligned to its two even neighbours; docs/realdata.md, "The map").
     """
     if len(scans) != len(poses):
         raise ValueError("one pose per scan is needed")

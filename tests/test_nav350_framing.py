@@ -263,3 +263,51 @@ def test_cola_b_checksum_of_an_empty_payload_is_zero() -> None:
     """XOR over no bytes is 0 (the `if not payload` short cut). Catches it returning 1."""
     assert nav350.framing.xor_checksum(b"") == 0
     assert nav350.framing.xor_checksum(b"\x73\x46") == 0x73 ^ 0x46
+
+
+def test_framer_edges_a_mutation_run_left_open() -> None:
+    """Bugs caught (mutants ``make mutate MUTATE=nav350/framing`` left): the dialect not
+    detected from exactly two (CoLa A) or four (CoLa B) bytes, a stray STX skipped with the
+    frame start behind it, an oversized CoLa A frame ending the chunk's framing (``break`` for
+    ``continue``) or set instead of counted, the size limit off by one either way (with and
+    without ETX), the interrupting STX searched from the end (one resync for two cuts) or
+    missed as a chunk's last byte, an empty CoLa A frame not framed, the error log's length,
+    ``frame_one`` ignoring its limits."""
+    from roompose.nav350.framing import B_MAGIC, Framer, FramingError, frame_a, frame_b, frame_one
+
+    f = Framer()
+    assert f.feed(b"\x02s") == [] and f.dialect == "A"
+    f = Framer()
+    assert f.feed(B_MAGIC) == [] and f.dialect == "B"
+    for chunks in ([b"\x02", b"sRA x\x03"], [b"\x02\x02\x02", frame_b(b"sRA x")[3:]]):
+        f = Framer()
+        got = [t.payload for c in chunks for t in f.feed(c)]
+        assert got == [b"sRA x"], chunks
+    # A stray STX right before a CoLa A frame's STX.
+    f = Framer()
+    assert [t.payload for t in f.feed(b"\x02\x02sRA foo\x03")] == [b"sRA foo"]
+    # Oversized frames (max_a = 10) before a good one, in one chunk: every one counted.
+    f = Framer("A", max_a=10)
+    big = frame_a(b"s" * 11)
+    out = f.feed(big + big + frame_a(b"s" * 10))
+    assert [t.payload for t in out] == [b"s" * 10] and f.oversized == 2
+    # Without ETX: 10 bytes after STX are still a frame in progress, 11 are oversized.
+    f = Framer("A", max_a=10)
+    assert f.feed(b"\x02" + b"s" * 10) == [] and f.oversized == 0
+    assert f.feed(b"s") == [] and f.oversized == 1
+    # Two cuts, two resyncs; a cut whose STX is the last byte of a chunk.
+    f = Framer("A")
+    assert [t.payload for t in f.feed(b"\x02sAB\x02sCD\x02sEF\x03")] == [b"sEF"]
+    assert f.resyncs == 2 and len(f.errors) == 2
+    f = Framer("A")
+    got = [t.payload for c in (b"\x02sAB", b"\x02", b"sCD\x03") for t in f.feed(c)]
+    assert got == [b"sCD"]
+    # An empty frame is a frame.
+    assert [t.payload for t in Framer("A").feed(b"\x02\x03\x02sX\x03")] == [b"", b"sX"]
+    # The error log keeps the last 16 by default.
+    f = Framer("A")
+    f.feed(b"\x02sA" * 20)
+    assert f.resyncs == 19 and len(f.errors) == 16
+    with pytest.raises(FramingError):
+        frame_one(frame_a(b"s" * 20), max_a=10)
+    assert frame_one(frame_a(b"s" * 20)).payload == b"s" * 20

@@ -1,13 +1,28 @@
-"""Three (then four) real ``roompose serve`` processes on one throw-away PostgreSQL database,
-twelve emulated NAV-350s: ownership 4/4/4, fencing across SIGSTOP, failover after kill -9,
-a joining instance, poses on every instance, never two sessions on one device."""
+"""Three (then four, then three again, then three new) real ``roompose serve`` processes on one
+throw-away PostgreSQL database and one private mosquitto, twelve emulated NAV-350s.
+
+One cluster, checked in phases, because starting instances is what costs here (10 to 40 s
+each on the shared 2-core machine): ownership 4/4/4, poses and commands on every instance and
+only the owner publishing a sensor's MQTT messages; fencing and late wills across SIGSTOP; a
+joining instance's hand-over (``OFFLINE`` then ``ONLINE``); failover after ``kill -9`` (the
+broker's ``CONNECTIONBROKEN`` then ``ONLINE``); a rolling restart of all three with no sensor
+more than 5 s without a fresh pose; never two sessions on one device, over all of it. A
+failure names its phase.
+
+Who published what is read from the broker's own log (each instance has its own client id),
+so the MQTT checks need nothing from roompose itself.
+"""
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import itertools
 import json
 import statistics
 import time
+from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
 import httpx
@@ -22,18 +37,54 @@ from tests.helpers.cluster import (
     owners,
     seed_room,
 )
+from tests.helpers.cluster_mqtt import (
+    CONNECTION_TOPICS,
+    connection_states,
+    last_state,
+    online_after,
+    publishes,
+    retained_online,
+    steady_window,
+)
+from tests.helpers.mqtt import Broker, Collector
 from tests.helpers.service import require_pg, throwaway_pg, wait_for
 
+from roompose.benchmarks.cluster import longest_gaps, rolling_restart
+from roompose.cluster.placement import place
 from roompose.cluster.routing import FORWARDED_BY, INSTANCE
 
 pytestmark = pytest.mark.slow
 
 N = 12
+IDS = {f"fl-{k:02d}" for k in range(N)}
 # Generous: these bound a hang on a loaded machine (instances take 10-40 s to start there);
 # they time nothing. The speed targets (failover within 5 s, poses shared within 200 ms) are
-# measured by `roompose bench --only cluster` (figures in docs/scaling.md), not asserted here.
+# measured by `roompose bench --only cluster` (figures in docs/scaling.md), not asserted here;
+# the one timing asserted is the issue's own: a rolling restart leaves no sensor more than
+# ROLL_GAP_S without a fresh pose.
 START_S = 150.0
 MOVE_S = 60.0
+ROLL_GAP_S = 5.0
+
+#: What the instances last answered, printed when the test fails.
+LAST_SEEN: dict[str, dict[str, str]] = {}
+LAST: dict[str, Any] = {}
+
+
+@contextlib.contextmanager
+def phase(name: str) -> Iterator[None]:
+    """A failure inside says which phase it was (in the message pytest summarises); the time
+    each phase took is printed (seen with ``-s``)."""
+    LAST["phase"] = name
+    t0 = time.monotonic()
+    try:
+        yield
+    except (AssertionError, TimeoutError, pytest.fail.Exception) as exc:
+        raise AssertionError(f"phase '{name}' failed: {type(exc).__name__}: {exc}") from exc
+    except Exception as exc:
+        exc.add_note(f"phase '{name}' failed")
+        raise
+    print(f"phase '{name}': {time.monotonic() - t0:.1f} s")
 
 
 async def consistent_owners(client: httpx.AsyncClient, cl: Cluster) -> dict[str, str] | None:
@@ -49,14 +100,9 @@ async def consistent_owners(client: httpx.AsyncClient, cl: Cluster) -> dict[str,
     return {s: str(o) for s, o in first.items()} if first else None
 
 
-def counts(owner_map: dict[str, str]) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for o in owner_map.values():
-        out[o] = out.get(o, 0) + 1
-    return out
-
-
-LAST_SEEN: dict[str, dict[str, str]] = {}
+def counts(owner_map: dict[str, str]) -> list[int]:
+    """How many sensors each owner has, smallest first."""
+    return sorted(list(owner_map.values()).count(o) for o in set(owner_map.values()))
 
 
 async def all_tracking(client: httpx.AsyncClient, cl: Cluster, sensors: set[str]) -> bool:
@@ -76,18 +122,23 @@ async def all_tracking(client: httpx.AsyncClient, cl: Cluster, sensors: set[str]
     return good
 
 
-async def spread(client: httpx.AsyncClient, cl: Cluster, want: list[int]) -> dict[str, str]:
-    async def ok() -> dict[str, str] | None:
-        cl.check_alive()
-        m = await consistent_owners(client, cl)
-        if m is None or sorted(counts(m).values()) != want:
-            return None
-        if set(counts(m)) != {i.name for i in cl.live()}:
-            return None
-        return m
+async def placed(client: httpx.AsyncClient, cl: Cluster) -> dict[str, str] | None:
+    """The owners, once every live instance agrees on them, they are the placement's for the
+    live instances (the same counts alone would also match the moment before a joining
+    instance takes its share) and every sensor tracks everywhere; else None."""
+    cl.check_alive()
+    want = place(IDS, [i.name for i in cl.live()])
+    m = await consistent_owners(client, cl)
+    if m != want:
+        LAST["owners"] = m
+        return None
+    return m if await all_tracking(client, cl, IDS) else None
 
-    result: dict[str, str] = await wait_for(ok, timeout=START_S, interval=0.25)
-    return result
+
+async def settle(client: httpx.AsyncClient, cl: Cluster, timeout: float) -> dict[str, str]:
+    found: dict[str, str] = await wait_for(lambda: placed(client, cl), timeout=timeout,
+                                           interval=0.25)
+    return found
 
 
 async def ws_arrivals(url: str, seconds: float) -> dict[tuple[str, int, str], float]:
@@ -113,6 +164,92 @@ def odometry_seen(status: dict[str, Any]) -> int:
     """Odometry samples a sensor's pipeline on one instance has taken or rejected."""
     o = status.get("odometry") or {}
     return int(o.get("accepted", 0)) + sum(int(v) for v in (o.get("rejected") or {}).values())
+
+
+async def test_a_cluster_owns_each_sensor_once_and_survives_failures_and_a_rolling_restart(
+    tmp_path: Path,
+) -> None:
+    require_pg()
+    broker = Broker(tmp_path)
+    with broker.conf.open("a") as f:
+        f.write("log_type all\n")  # every PUBLISH with its client id
+    broker.start()
+    cl: Cluster | None = None
+    try:
+        async with throwaway_pg() as db, emulators(N) as emus:
+            await seed_room(db)
+            sensors = [{"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": e.address[1],
+                        "room": "paper"} for k, e in enumerate(emus)]
+            # keepalive 5 s: a frozen instance's wills fire 7.5 s after its last packet,
+            # within the SIGSTOP phase
+            mqtt = {"url": broker.url, "keepalive": 5,
+                    "publish": {"state": True, "connection": True}}
+            cl = Cluster(db, sensors, tmp_path, extra={"mqtt": mqtt})
+            async with httpx.AsyncClient() as client, \
+                    Collector(broker.port, [CONNECTION_TOPICS]) as col:
+                await run_phases(client, cl, broker, col, emus, db)
+            # Over the whole test, the rolling restart included, no device ever had two
+            # sessions talking to it at once.
+            with phase("8 never two sessions on one device"):
+                for k, emu in enumerate(emus):
+                    assert overlaps(emu.sessions()) == [], f"fl-{k:02d}: {emu.sessions()}"
+    except BaseException:
+        if cl is not None:
+            print(cl.logs())
+        print("last phase, owners seen:", LAST, "statuses:", LAST_SEEN)
+        raise
+    finally:
+        if cl is not None:
+            cl.close()
+        broker.kill()
+
+
+async def run_phases(client: httpx.AsyncClient, cl: Cluster, broker: Broker, col: Collector,
+                     emus: list[Any], db: str) -> None:
+    with phase("1 start: 4/4/4, all tracking, all ONLINE"):
+        for name in ("a", "b", "c"):
+            cl.start(name)
+        t0 = time.monotonic()
+        owner = await settle(client, cl, START_S)
+        assert counts(owner) == [4, 4, 4], owner
+        print(f"\n4/4/4 and all tracking after {time.monotonic() - t0:.1f} s")
+        for s in owner:  # the owner's will holder said ONLINE when it took the sensor
+            await wait_for(lambda s=s: last_state(col, s) == "ONLINE", timeout=MOVE_S)
+    with phase("2 steady: poses shared, only owners publish"):
+        await shared_and_steady(cl, broker, owner)
+    with phase("3 commands and poses on any instance"):
+        await commands_reach_the_owner(client, cl, owner, db)
+        for inst in cl.live():
+            poses = await get_json(client, f"{inst.url}/api/v1/poses")
+            assert {p["sensor"] for p in poses} == IDS
+            one = await get_json(client, f"{inst.url}/api/v1/sensors/fl-03/pose")
+            assert one["sensor"] == "fl-03"
+    with phase("4 SIGSTOP of b: sensors move, late wills answered, fenced on SIGCONT"):
+        await frozen_owner(client, cl, broker, col, emus, owner)
+    with phase("5 a fourth instance joins: 3/3/3/3, OFFLINE then ONLINE"):
+        joined = await fourth_joins(client, cl, broker, col, owner)
+    with phase("6 kill -9 of d: failover, CONNECTIONBROKEN then ONLINE"):
+        await killed_owner(client, cl, broker, col, joined)
+    with phase("7 rolling restart: no sensor without a fresh pose for more than 5 s"):
+        await rolling(client, cl, broker, col)
+
+
+async def shared_and_steady(cl: Cluster, broker: Broker, owner: dict[str, str]) -> None:
+    """One 3 s window, watched three ways at once: the poses a's WebSocket streams for its own
+    sensors reach b's WebSocket too, not just the first (both streams read here, one clock);
+    and on the broker every sensor is published, each only by its owner."""
+    a, b = cl.instances["a"], cl.instances["b"]
+    got_a, got_b, _ = await asyncio.gather(ws_arrivals(a.url, 3.0), ws_arrivals(b.url, 3.0),
+                                           steady_window(broker, owner))
+    a_owned = {s for s, o in owner.items() if o == "a"}
+    delays = [got_b[k] - t for k, t in got_a.items() if k[0] in a_owned and k in got_b]
+    own_a = [k for k in got_a if k[0] in a_owned]
+    assert len(own_a) >= 8, len(own_a)
+    assert len(delays) >= len(own_a) // 2, (len(delays), len(own_a))
+    delays.sort()
+    p95 = delays[int(0.95 * (len(delays) - 1))]
+    print(f"cross-instance delay: median {statistics.median(delays) * 1000:.1f} ms, "
+          f"p95 {p95 * 1000:.1f} ms, max {delays[-1] * 1000:.1f} ms, n={len(delays)}")
 
 
 async def commands_reach_the_owner(
@@ -189,114 +326,137 @@ async def unreachable_or_moved(client: httpx.AsyncClient, cl: Cluster, frozen: s
         body = r.json()
         assert body["error"] == "owner_unreachable" and body["owner"] == frozen, body
         assert body["owner_url"] == cl.instances[frozen].url and "Retry-After" in r.headers
-        print(f"\ncommand for a frozen owner: 503 ({body['detail'][:80]}...)")
+        print(f"command for a frozen owner: 503 ({body['detail'][:80]}...)")
     else:
         assert r.status_code == 200 and r.headers[INSTANCE] != frozen, (r.status_code, r.text)
-        print(f"\ncommand for a frozen owner: already moved, done by {r.headers[INSTANCE]}")
+        print(f"command for a frozen owner: already moved, done by {r.headers[INSTANCE]}")
 
 
-async def test_cluster_of_instances_owns_each_sensor_once(tmp_path: Any) -> None:
-    require_pg()
-    async with throwaway_pg() as db, emulators(N) as emus:
-        await seed_room(db)
-        sensors = [
-            {"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": emu.address[1], "room": "paper"}
-            for k, emu in enumerate(emus)
-        ]
-        ids = {s["id"] for s in sensors}
-        cl = Cluster(db, sensors, tmp_path)
-        try:
-            for name in ("a", "b", "c"):
-                cl.start(name)
-            async with httpx.AsyncClient() as client:
-                # 4 / 4 / 4, every sensor tracking, seen the same on every instance.
-                t0 = time.monotonic()
-                placed = await spread(client, cl, [4, 4, 4])
-                print(f"\n4/4/4 after {time.monotonic() - t0:.1f} s")
-                await wait_for(lambda: all_tracking(client, cl, ids), timeout=START_S)
-                print(f"all tracking after {time.monotonic() - t0:.1f} s")
+async def late_wills_answered(broker: Broker, col: Collector, theirs: set[str],
+                              t_stop: float) -> None:
+    """The broker fires the frozen owner's wills once it gives up on it (1.5 × keepalive after
+    its last packet, so about 7.5 s); the new owner's holder answers each with ``ONLINE``, and
+    ``ONLINE`` is what stays retained."""
+    for s in sorted(theirs):
+        async def answered(s: str = s) -> bool:
+            st = connection_states(col, s, t_stop)
+            broken = [t for t, x in st if x == "CONNECTIONBROKEN"]
+            return bool(broken) and any(x == "ONLINE" and t > broken[-1] for t, x in st)
 
-                # Shared everywhere: the poses a's WebSocket streams for its own sensors reach
-                # b's WebSocket too, not just the first (both streams read here, one clock).
-                a, b = cl.instances["a"], cl.instances["b"]
-                got_a, got_b = await asyncio.gather(ws_arrivals(a.url, 3.0), ws_arrivals(b.url, 3.0))
-                a_owned = {s for s, o in placed.items() if o == "a"}
-                delays = [
-                    got_b[k] - t for k, t in got_a.items() if k[0] in a_owned and k in got_b
-                ]
-                own_a = [k for k in got_a if k[0] in a_owned]
-                assert len(own_a) >= 8, len(own_a)
-                assert len(delays) >= len(own_a) // 2, (len(delays), len(own_a))
-                delays.sort()
-                p95 = delays[int(0.95 * (len(delays) - 1))]
-                print(f"\ncross-instance delay: median {statistics.median(delays) * 1000:.1f} ms, "
-                      f"p95 {p95 * 1000:.1f} ms, max {delays[-1] * 1000:.1f} ms, n={len(delays)}")
-                # Commands work on any instance: a non-owner forwards them to the owner.
-                await commands_reach_the_owner(client, cl, placed, db)
-                for inst in cl.live():
-                    poses = await get_json(client, f"{inst.url}/api/v1/poses")
-                    assert {p["sensor"] for p in poses} == ids
-                    one = await get_json(client, f"{inst.url}/api/v1/sensors/fl-03/pose")
-                    assert one["sensor"] == "fl-03"
+        await wait_for(answered, timeout=MOVE_S, interval=0.1)
+        st = connection_states(col, s, t_stop)
+        broken = [t for t, x in st if x == "CONNECTIONBROKEN"]
+        online = [t for t, x in st if x == "ONLINE"]
+        late = online[0] < broken[-1]  # the will came after the new owner's ONLINE: answered
+        print(f"{s}: will {broken[-1] - t_stop:.1f} s after SIGSTOP, "
+              f"{'after' if late else 'before'} the new owner's ONLINE")
+        await retained_online(broker, col, s)
 
-                # SIGSTOP past the lease: b's sensors move; on SIGCONT b sends nothing more to
-                # them, and later takes its fair share back.
-                b_owned = {s for s, o in placed.items() if o == "b"}
-                cl.stop("b")
-                t_stop = time.monotonic()
-                await unreachable_or_moved(client, cl, "b", min(b_owned))
-                moved = await spread(client, cl, [6, 6])
-                assert not {s for s, o in moved.items() if o == "b"}
-                await wait_for(lambda: all_tracking(client, cl, b_owned), timeout=MOVE_S)
-                await asyncio.sleep(max(0.0, t_stop + LEASE_S + 1.0 - time.monotonic()))
-                n_b_sessions = {s: len(emus[int(s[3:])].sessions()) for s in b_owned}
-                old = {
-                    s: [x.index for x in emus[int(s[3:])].sessions()
-                        if x.closed is None and x.opened < t_stop]
-                    for s in b_owned
-                }
-                t_cont = time.monotonic()
-                cl.cont("b")
-                await asyncio.sleep(1.5)
-                for s in b_owned:
-                    for span in emus[int(s[3:])].sessions():
-                        if span.index in old[s]:
-                            assert span.last_request is not None and span.last_request < t_cont, (
-                                f"{s}: the fenced instance sent a request after SIGCONT"
-                            )
-                assert n_b_sessions  # b's sessions were all there to check
-                await spread(client, cl, [4, 4, 4])
-                await wait_for(lambda: all_tracking(client, cl, ids), timeout=START_S)
 
-                # A fourth instance takes about a quarter.
-                cl.start("d")
-                placed = await spread(client, cl, [3, 3, 3, 3])
-                await wait_for(lambda: all_tracking(client, cl, ids), timeout=START_S)
+async def frozen_owner(client: httpx.AsyncClient, cl: Cluster, broker: Broker, col: Collector,
+                       emus: list[Any], owner: dict[str, str]) -> None:
+    """SIGSTOP of b past the lease and the broker's keepalive: its sensors move (6/6 on a and
+    c), its late wills are answered; on SIGCONT b sends nothing more to its old sessions
+    (fencing) and takes its fair share back, and the owners alone publish."""
+    theirs = {s for s, o in owner.items() if o == "b"}
+    cl.stop("b")
+    t_stop = time.monotonic()
+    await unreachable_or_moved(client, cl, "b", min(theirs))
+    moved = await settle(client, cl, MOVE_S)
+    assert counts(moved) == [6, 6] and "b" not in moved.values(), moved
+    await late_wills_answered(broker, col, theirs, t_stop)
+    assert cl.instances["b"].stopped  # all of that said while b was still frozen
+    # Past b's lease for sure (the wills alone take longer), so its sessions are fenced.
+    await asyncio.sleep(max(0.0, t_stop + LEASE_S + 1.0 - time.monotonic()))
+    old = {s: [x.index for x in emus[int(s[3:])].sessions()
+               if x.closed is None and x.opened < t_stop] for s in theirs}
+    assert any(old.values()), old  # b's frozen sessions are there to check
+    t_cont = time.monotonic()
+    cl.cont("b")
+    await asyncio.sleep(1.5)
+    for s in theirs:
+        for span in emus[int(s[3:])].sessions():
+            if span.index in old[s]:
+                assert span.last_request is not None and span.last_request < t_cont, (
+                    f"{s}: the fenced instance sent a request after SIGCONT")
+    back = await settle(client, cl, START_S)
+    assert back == owner, (owner, back)
+    for s in sorted(theirs):
+        await wait_for(lambda s=s: last_state(col, s) == "ONLINE", timeout=MOVE_S)
+    await steady_window(broker, back)
 
-                # kill -9: the victim's sensors are tracking on the others (timed by the script).
-                victim = {s for s, o in placed.items() if o == "d"}
-                cl.kill("d")
-                t_kill = time.monotonic()
 
-                async def taken_over() -> bool:
-                    m = await consistent_owners(client, cl)
-                    if m is None or any(m[s] == "d" for s in victim):
-                        return False
-                    return await all_tracking(client, cl, victim)
+async def fourth_joins(client: httpx.AsyncClient, cl: Cluster, broker: Broker, col: Collector,
+                       owner: dict[str, str]) -> dict[str, str]:
+    """d joins and takes about a quarter (3/3/3/3); each sensor handed over shows the old
+    owner's ``OFFLINE`` before the new one's ``ONLINE``, from those two alone."""
+    t_join = time.monotonic()
+    offset = broker.log.stat().st_size
+    cl.start("d")
+    after = await settle(client, cl, START_S)
+    assert counts(after) == [3, 3, 3, 3], after
+    moved = {s for s, o in after.items() if o != owner[s]}
+    assert moved and "d" in after.values(), (owner, after)
+    gaps = await online_after(col, broker, moved, t_join, "OFFLINE", MOVE_S)
+    print(f"hand-over OFFLINE → ONLINE: { {s: round(g, 2) for s, g in gaps.items()} }")
+    handed = [p for p in publishes(broker.log, offset) if p[1] in moved
+              and p[2].endswith("/connection")]
+    for s in moved:
+        assert {p[0] for p in handed if p[1] == s} == {owner[s], after[s]}, handed
+    await steady_window(broker, after)
+    return after
 
-                await wait_for(taken_over, timeout=MOVE_S, interval=0.1)
-                print(f"failover after kill -9: {time.monotonic() - t_kill:.2f} s "
-                      f"for {len(victim)} sensors")
-                await spread(client, cl, [4, 4, 4])
 
-            # Over the whole test no device ever had two sessions talking to it at once.
-            for k, emu in enumerate(emus):
-                assert overlaps(emu.sessions()) == [], f"fl-{k:02d}: {emu.sessions()}"
-        except BaseException:
-            from tests.helpers.cluster import dump_logs
+async def killed_owner(client: httpx.AsyncClient, cl: Cluster, broker: Broker, col: Collector,
+                       owner: dict[str, str]) -> None:
+    """kill -9 of d: its sensors track on the others (the time printed, not asserted), the
+    broker says ``CONNECTIONBROKEN`` (d's wills) and the new owners ``ONLINE``; back to
+    4/4/4, the owners alone publishing."""
+    victims = {s for s, o in owner.items() if o == "d"}
+    t_kill = time.monotonic()
+    cl.kill("d")
 
-            print(dump_logs(cl))
-            print("last statuses seen:", LAST_SEEN)
-            raise
-        finally:
-            cl.close()
+    async def taken_over() -> bool:
+        m = await consistent_owners(client, cl)
+        if m is None or any(m[s] == "d" for s in victims):
+            return False
+        return await all_tracking(client, cl, victims)
+
+    await wait_for(taken_over, timeout=MOVE_S, interval=0.1)
+    print(f"failover after kill -9: {time.monotonic() - t_kill:.2f} s for {len(victims)} sensors")
+    final = await settle(client, cl, MOVE_S)
+    assert counts(final) == [4, 4, 4], final
+    gaps = await online_after(col, broker, victims, t_kill, "CONNECTIONBROKEN", MOVE_S)
+    print(f"crash CONNECTIONBROKEN → ONLINE: { {s: round(g, 2) for s, g in gaps.items()} }")
+    await steady_window(broker, final)
+
+
+async def rolling(client: httpx.AsyncClient, cl: Cluster, broker: Broker,
+                  col: Collector) -> None:
+    """a, b and c in turn stopped with SIGTERM and a new instance started in each one's place,
+    the next only once the new one has its share (the placement's) and every sensor tracks
+    everywhere (as a Deployment's rolling update waits for readiness). No sensor goes more
+    than 5 s without a newer ``tracking`` pose on some instance (each polled every 0.2 s),
+    and a fleet manager never sees a broken connection: the stops are orderly, so the
+    connection topic says ``OFFLINE`` and then ``ONLINE``, never ``CONNECTIONBROKEN``."""
+    t0 = time.monotonic()
+    names = [i.name for i in cl.live()]
+    assert sorted(names) == ["a", "b", "c"], names
+
+    async def ready() -> bool:
+        return await placed(client, cl) is not None
+
+    roll = await rolling_restart(client, cl, names, ready, START_S)
+    gaps = longest_gaps(roll["times"])
+    worst = max(gaps, key=lambda s: gaps[s])
+    start, _end = max(itertools.pairwise(roll["times"][worst]), key=lambda p: p[1] - p[0])
+    report = (f"longest gap {gaps[worst]:.2f} s ({worst}, from {start - roll['started']:.1f} s "
+              f"into the {roll['took_s']:.1f} s restart; steps {roll['steps']}); median of the "
+              f"sensors' longest {statistics.median(gaps.values()):.2f} s")
+    print(f"rolling restart: {report}")
+    assert gaps[worst] <= ROLL_GAP_S, f"a sensor went without a fresh pose too long: {report}"
+    for s in sorted(IDS):
+        await wait_for(lambda s=s: last_state(col, s) == "ONLINE", timeout=MOVE_S)
+        await retained_online(broker, col, s)
+    states = {x for s in IDS for _, x in connection_states(col, s, t0)}
+    assert "CONNECTIONBROKEN" not in states and "OFFLINE" in states, states

@@ -19,8 +19,9 @@
   place, the next only once the spread is back and every sensor tracks; the longest time a
   sensor went without a newer ``tracking`` pose on any instance (each polled every 0.2 s).
 
-The harness (:class:`Cluster`, :func:`emulators`, :func:`seed_room`) is also what the cluster
-integration test drives.
+The harness (:class:`Cluster`, :func:`emulators`, :func:`seed_room`) and the rolling restart
+(:func:`rolling_restart`, :func:`fresh_pose_times`, :func:`longest_gaps`) are also what the
+cluster integration test drives (it asserts the 5 s bound on the longest gap).
 """
 
 from __future__ import annotations
@@ -390,6 +391,40 @@ def longest_gaps(times: dict[str, list[float]]) -> dict[str, float]:
             for s, ts in times.items()}
 
 
+async def rolling_restart(c: Any, cl: Cluster, names: list[str],
+                          ready: Callable[[], Awaitable[bool]], timeout: float) -> dict[str, Any]:
+    """Each instance of ``names`` in turn stopped with SIGTERM (sessions stopped, leases
+    released, as a rolling update's pod deletion does) and a new one, ``{name}2``, started in
+    its place; the next only once ``ready()`` (the new one has its share and every sensor
+    tracks). ``names`` is updated to the new names. Returns ``times`` (the
+    :func:`fresh_pose_times` of every sensor over the whole restart), ``steps`` (per instance:
+    how long its stop took, how long until ``ready()`` after it, both in s, and when the stop
+    began, s after the restart began), ``started`` (that instant, monotonic) and ``took_s``."""
+    stop = asyncio.Event()
+    watch = asyncio.create_task(fresh_pose_times(c, cl, {s["id"] for s in cl.sensors}, stop))
+    steps: list[dict[str, Any]] = []
+    t_roll = time.monotonic()
+    try:
+        for old in list(names):
+            t1 = time.monotonic()
+            await cl.terminate(old)
+            t2 = time.monotonic()
+            new = f"{old}2"
+            cl.start(new)
+            names[names.index(old)] = new
+            await _wait(ready, timeout)
+            steps.append({"stopped": old, "at_s": round(t1 - t_roll, 2),
+                          "stop_s": round(t2 - t1, 2),
+                          "replaced_s": round(time.monotonic() - t2, 2)})
+            print(f"rolling: {old} stopped in {t2 - t1:.1f} s, {new} in the spread "
+                  f"{time.monotonic() - t2:.1f} s later", file=sys.stderr, flush=True)
+    finally:
+        took = time.monotonic() - t_roll
+        stop.set()
+        times = await watch
+    return {"times": times, "steps": steps, "took_s": took, "started": t_roll}
+
+
 def _loadavg() -> list[float]:
     return [round(x, 2) for x in os.getloadavg()]
 
@@ -489,31 +524,12 @@ async def _main(kills: int, n: int, share_s: float, pg_url: str) -> dict[str, An
                         cl.start(victim)
                         await _wait(balanced, 300)
                     result["kills"] = rounds
-                    # A rolling restart as a Deployment's update does it: one instance at a
-                    # time stopped (SIGTERM: sessions stopped, leases released) and a new one
-                    # started in its place, the next only once the new one is in the spread
-                    # and every sensor tracks (its readiness).
-                    stop = asyncio.Event()
-                    watch = asyncio.create_task(fresh_pose_times(c, cl, ids, stop))
-                    steps: list[dict[str, Any]] = []
-                    t_roll = time.monotonic()
-                    for old in list(names):
-                        t1 = time.monotonic()
-                        await cl.terminate(old)
-                        t2 = time.monotonic()
-                        new = f"{old}2"
-                        cl.start(new)
-                        names[names.index(old)] = new
-                        await _wait(balanced, 300)
-                        steps.append({"stopped": old, "stop_s": round(t2 - t1, 2),
-                                      "replaced_s": round(time.monotonic() - t2, 2)})
-                        print(f"rolling: {old} stopped in {t2 - t1:.1f} s, {new} in the spread "
-                              f"{time.monotonic() - t2:.1f} s later", file=sys.stderr, flush=True)
-                    took_roll = time.monotonic() - t_roll
-                    stop.set()
-                    gaps = longest_gaps(await watch)
+                    # A rolling restart as a Deployment's update does it (readiness: the
+                    # spread back and every sensor tracking).
+                    roll = await rolling_restart(c, cl, names, balanced, 300)
+                    gaps = longest_gaps(roll["times"])
                     result["rolling_restart"] = {
-                        "took_s": round(took_roll, 1), "steps": steps,
+                        "took_s": round(roll["took_s"], 1), "steps": roll["steps"],
                         "longest_gap_s": round(max(gaps.values()), 2),
                         "median_longest_gap_s": round(statistics.median(gaps.values()), 2),
                         "load_end": _loadavg(),

@@ -49,7 +49,7 @@ from tests.helpers.cluster_mqtt import (
 from tests.helpers.mqtt import Broker, Collector
 from tests.helpers.service import require_pg, throwaway_pg, wait_for
 
-from roompose.benchmarks.cluster import longest_gaps, rolling_restart
+from roompose.benchmarks.cluster import longest_gaps, rolling_restart, sensor_configs
 from roompose.cluster.placement import place
 from roompose.cluster.routing import FORWARDED_BY, INSTANCE
 
@@ -178,8 +178,7 @@ async def test_a_cluster_owns_each_sensor_once_and_survives_failures_and_a_rolli
     try:
         async with throwaway_pg() as db, emulators(N) as emus:
             await seed_room(db)
-            sensors = [{"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": e.address[1],
-                        "room": "paper"} for k, e in enumerate(emus)]
+            sensors = sensor_configs(emus)
             # keepalive 5 s: a frozen instance's wills fire 7.5 s after its last packet,
             # within the SIGSTOP phase
             mqtt = {"url": broker.url, "keepalive": 5,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,7 +13,7 @@ from tests.helpers.localize import inside_poses, lshape, make_scan, paper_hall
 from roompose.core.align import gn
 from roompose.core.localizer import Localizer
 from roompose.core.methods import make_localizer
-from roompose.core.room import Room, parse_room
+from roompose.core.room import MapAccuracy, Room, parse_room
 from roompose.core.types import Scan
 from roompose.sim import StaticTrajectory, builtin_room, random_static_poses, simulate_frames
 
@@ -270,10 +271,6 @@ def test_a_room_that_states_its_accuracy_floors_the_covariance(paper: Room) -> N
     same room without it reports the fit's own millimetres. Bug it catches: the room's stated
     accuracy ignored, so the covariance claims more than the map can give (on the real logs
     5 % of the errors fell inside the 95 % ellipse)."""
-    from dataclasses import replace
-
-    from roompose.core.room import MapAccuracy
-
     poses = random_static_poses(paper, 2, clearance=1.0, seed=51)
     frames = simulate_frames(paper, StaticTrajectory(poses, frames_per_pose=3), seed=5)
     for room, floor_xy in ((paper, 0.0), (replace(paper, accuracy=MapAccuracy(0.02, 0.003)), 0.02)):

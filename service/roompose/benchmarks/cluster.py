@@ -180,6 +180,13 @@ class Cluster:
         )
 
 
+def sensor_configs(emus: list[Any]) -> list[dict[str, Any]]:
+    """The ``sensors:`` entries for emulated devices: ids ``fl-00``, ``fl-01``, ... on their
+    ports, each in the seeded ``paper`` room."""
+    return [{"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": e.address[1], "room": "paper"}
+            for k, e in enumerate(emus)]
+
+
 @contextlib.asynccontextmanager
 async def emulators(n: int) -> AsyncIterator[list[Any]]:
     """``n`` emulated NAV-350s on their own ports, all driving the same loop in step.
@@ -445,8 +452,7 @@ async def _main(kills: int, n: int, share_s: float, pg_url: str) -> dict[str, An
                               "load_start": _loadavg(), "cpus": os.cpu_count()}
     async with throwaway_database(pg_url) as db, emulators(n) as emus:
         await seed_room(db)
-        sensors = [{"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": e.address[1],
-                    "room": "paper"} for k, e in enumerate(emus)]
+        sensors = sensor_configs(emus)
         ids = {s["id"] for s in sensors}
         with tempfile.TemporaryDirectory(prefix="roompose-cluster-bench-") as wd:
             cl = Cluster(db, sensors, Path(wd))

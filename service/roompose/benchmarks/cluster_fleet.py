@@ -31,6 +31,7 @@ from roompose.benchmarks.cluster import (
     _wait,
     emulators,
     seed_room,
+    sensor_configs,
     throwaway_database,
 )
 
@@ -119,8 +120,7 @@ async def _measure(c: Any, cl: Cluster, ids: set[str], window_s: float) -> dict[
 async def _level(n: int, pg_url: str, window_s: float) -> dict[str, Any]:
     async with throwaway_database(pg_url) as db, emulators(n) as emus:
         await seed_room(db)
-        sensors = [{"id": f"fl-{k:02d}", "host": "127.0.0.1", "port": e.address[1],
-                    "room": "paper"} for k, e in enumerate(emus)]
+        sensors = sensor_configs(emus)
         ids = {s["id"] for s in sensors}
         with tempfile.TemporaryDirectory(prefix="roompose-fleet-bench-") as wd:
             cl = Cluster(db, sensors, Path(wd))

@@ -68,7 +68,10 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_paper_localizer.py", "tests/test_survey.py", "tests/test_core_geom.py",
             "tests/test_core_polycross.py", "tests/test_room_schema.py", "tests/test_track_state.py",
             "tests/test_core_primitives.py", "tests/test_odometry_buffer.py", "tests/test_prefilter.py",
-            "tests/test_room_search_reflectors.py",
+            "tests/test_room_search_reflectors.py", "tests/test_mapping.py",
+            "tests/test_filters_oracle.py", "tests/test_scan_geometry_oracle.py",
+            "tests/test_roomjson_limits.py", "tests/test_mapping_oracle.py",
+            "tests/test_methods_registry.py",
         ],
     ),
 }

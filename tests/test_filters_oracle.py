@@ -20,7 +20,7 @@ from roompose.core.room import parse_room
 from roompose.core.scanpoints import ScanPoints
 
 #: Dyadic thresholds: distances on a 1/8 m grid and ranges in 1/8 m compare exactly with them.
-STATS = RoomStats(max_range=6.0, min_range=0.5, sigma=0.0078125, blob_size=0.5,
+STATS = RoomStats(max_range=8.0, min_range=0.5, sigma=0.0078125, blob_size=0.5,
                   jump_abs=0.25, jump_rel=0.0625)
 
 
@@ -76,7 +76,7 @@ def _reference(xy: np.ndarray, r: np.ndarray, st: RoomStats, circular: bool) -> 
 
 def _dyadic_scan(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarray]:
     """Points on a 1/8 m grid walked in axis steps of 0 to 1 m (so neighbour distances hit
-    0.25 and 0.5 exactly), ranges in 1/8 m between 0.25 and 7 (some out of range)."""
+    0.25 and 0.5 exactly), ranges in 1/8 m between 0.375 and 8.125 (some out of range)."""
     steps = rng.choice([0.0, 0.125, 0.25, 0.375, 0.5, 0.625, 1.0], size=n,
                        p=[0.05, 0.25, 0.25, 0.15, 0.1, 0.1, 0.1])
     axis = rng.integers(0, 2, size=n)
@@ -84,8 +84,10 @@ def _dyadic_scan(rng: np.random.Generator, n: int) -> tuple[np.ndarray, np.ndarr
     d = np.zeros((n, 2))
     d[np.arange(n), axis] = steps * sign
     xy = np.cumsum(d, axis=0)
-    levels = rng.choice([2.0, 3.0, 4.0, 1.0, 6.0, 6.125, 0.5, 0.375], size=n,
-                        p=[0.3, 0.25, 0.2, 0.1, 0.05, 0.04, 0.03, 0.03])
+    # Pairs a margin apart (2 and 2.25, 4 and 4.25, 6 and 6.375: max(0.25, r/16)), far ranges
+    # where the relative threshold exceeds the absolute one (6, 8), and some out of range.
+    levels = rng.choice([2.0, 2.25, 3.0, 4.0, 4.25, 1.0, 6.0, 6.375, 8.0, 8.125, 0.5, 0.375], size=n,
+                        p=[0.15, 0.1, 0.1, 0.15, 0.1, 0.05, 0.1, 0.05, 0.1, 0.04, 0.03, 0.03])
     # Runs of equal range (walls) with a level change now and then (blobs, far walls).
     hold = rng.random(n) < 0.7
     r = levels.copy()
@@ -192,3 +194,14 @@ def test_filter_result_corner_mask_withholds_the_foreground() -> None:
     fr = FilterResult(np.array([True, True, False, False]), np.array([True, False, True, False]))
     assert fr.corner_mask.tolist() == [False, True, False, False]
     assert fr.removed == {}
+
+
+def test_a_scan_is_open_unless_said_circular() -> None:
+    """By default the first and last points are not neighbours: a first point far from the
+    second is a speckle even when it lies next to the last one (which a closed scan would
+    count as its neighbour)."""
+    xy = np.array([[1.0, 0.0], [3.0, 0.0], [3.0, 0.125], [3.0, 0.25], [1.0, 0.125]])
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    st = RoomStats(max_range=10.0)
+    assert filter_points(_sp(xy, r), st).keep.tolist() == [False, True, True, True, False]
+    assert filter_points(_sp(xy, r), st, circular=True).keep.tolist() == [True] * 5

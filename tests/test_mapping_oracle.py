@@ -126,13 +126,15 @@ def test_map_from_poses_keeps_the_best_supported_cells_within_the_point_limit(mo
     out = map_from_poses(scans, poses, "m", cell=0.5)
     assert out.points is not None and out.points.shape == (limit, 3) and limit < len(keys)
     np.testing.assert_allclose(out.points[:, :2], [ref[keys[i]][:2] for i in top], atol=1e-12)
+    # The default floor of the spread is 5 mm.
+    np.testing.assert_allclose(out.points[:, 2], [ref[keys[i]][2] for i in top], atol=1e-7)
 
 
 def test_map_from_poses_refuses_unpaired_scans_and_handles_no_returns() -> None:
     """One pose per scan, or ``ValueError``; no scans at all give an empty points room that
     says how many frames it saw."""
     scans, poses = _scene()
-    with pytest.raises(ValueError, match="one pose per scan is needed"):
+    with pytest.raises(ValueError, match="^one pose per scan is needed$"):
         map_from_poses(scans, poses[:1], "m")
     empty = map_from_poses([], [], "e")
     assert empty.points is not None and empty.points.shape == (0, 3)
@@ -142,3 +144,18 @@ def test_map_from_poses_refuses_unpaired_scans_and_handles_no_returns() -> None:
     far = map_from_poses(scans, poses, "f", max_range=0.01)
     assert far.points is not None and far.points.shape == (0, 3)
     assert dict(far.meta) == {"source": "logged-poses", "frames": 2}
+
+
+def test_map_from_poses_drops_returns_beyond_30_m_by_default() -> None:
+    """The default range limit is 30 m: of a scan seeing a circular wall at 30.5 m on one half
+    and 29.5 m on the other, only the near half is mapped."""
+    n = 720
+    ranges = np.where(np.arange(n) < n // 2, 29.5, 30.5)
+    scan = Scan(ranges=ranges, angle_start=-math.pi, angle_step=2 * math.pi / n, stamp_ms=0,
+                range_max=80.0)
+    out = map_from_poses([scan], [Pose2D(0.0, 0.0, 0.0)], "far")
+    assert out.points is not None and len(out.points) > 100
+    d = np.hypot(out.points[:, 0], out.points[:, 1])
+    assert d.max() < 30.0
+    wide = map_from_poses([scan], [Pose2D(0.0, 0.0, 0.0)], "far", max_range=31.0)
+    assert wide.points is not None and np.hypot(wide.points[:, 0], wide.points[:, 1]).max() > 30.0

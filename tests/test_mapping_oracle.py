@@ -134,8 +134,9 @@ def test_map_from_poses_refuses_unpaired_scans_and_handles_no_returns() -> None:
     """One pose per scan, or ``ValueError``; no scans at all give an empty points room that
     says how many frames it saw."""
     scans, poses = _scene()
-    with pytest.raises(ValueError, match="^one pose per scan is needed$"):
+    with pytest.raises(ValueError) as exc:
         map_from_poses(scans, poses[:1], "m")
+    assert str(exc.value) == "one pose per scan is needed"
     empty = map_from_poses([], [], "e")
     assert empty.points is not None and empty.points.shape == (0, 3)
     assert dict(empty.meta) == {"source": "logged-poses", "frames": 0}

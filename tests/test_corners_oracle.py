@@ -26,14 +26,14 @@ def _data(seed: int, n: int = 120) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
-def _sklearn_reference(x: np.ndarray, y: np.ndarray, seed: int) -> tuple[np.ndarray, np.ndarray, Any]:
+def _sklearn_reference(x: np.ndarray, y: np.ndarray, seed: int, max_iter: int = 200) -> tuple[np.ndarray, np.ndarray, Any]:
     from sklearn.neural_network import MLPClassifier
 
     mean = x.mean(axis=0)
     std = x.std(axis=0)
     scale = np.where(std > 1e-9, std, 1.0)
     clf = MLPClassifier(hidden_layer_sizes=(16, 8), activation="relu", solver="lbfgs",
-                        alpha=1e-3, max_iter=200, random_state=seed, tol=1e-6)
+                        alpha=1e-3, max_iter=max_iter, random_state=seed, tol=1e-6)
     import warnings
 
     with warnings.catch_warnings():
@@ -42,16 +42,16 @@ def _sklearn_reference(x: np.ndarray, y: np.ndarray, seed: int) -> tuple[np.ndar
     return mean, scale, clf
 
 
-@pytest.mark.parametrize("seed", [0, 2])
-def test_train_classifier_is_the_documented_mlp(seed: int) -> None:
+@pytest.mark.parametrize(("seed", "max_iter"), [(0, 200), (2, 50)])
+def test_train_classifier_is_the_documented_mlp(seed: int, max_iter: int) -> None:
     """The exported model is scikit-learn's MLP (16, 8), ReLU, L-BFGS, alpha 1e-3, 200
-    iterations, tol 1e-6, seeded, trained on standardised features (a constant feature's scale
+    iterations by default (or as many as asked), tol 1e-6, seeded, trained on standardised features (a constant feature's scale
     is 1): the same weights, scale and probabilities. Seed 0 is the default. Guards every
     training setting, the standardisation and the default seed."""
     x, y = _data(seed)
-    mean, scale, clf = _sklearn_reference(x, y, seed)
-    assert clf.n_iter_ == 200  # the cap is reached: an iteration more or less would show
-    model = C.train_classifier(x, y, seed=seed) if seed else C.train_classifier(x, y)
+    mean, scale, clf = _sklearn_reference(x, y, seed, max_iter)
+    assert clf.n_iter_ == max_iter  # the cap is reached: an iteration more or less would show
+    model = C.train_classifier(x, y, seed=seed, max_iter=max_iter) if seed else C.train_classifier(x, y)
     np.testing.assert_array_equal(model.mean, mean)
     np.testing.assert_array_equal(model.scale, scale)
     assert model.scale[3] == 1.0

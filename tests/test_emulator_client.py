@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import math
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -154,5 +155,33 @@ def test_roompose_emulate_and_roompose_record_make_a_valid_recording(tmp_path: P
     scans = list(read_scans(out))
     assert len(scans) >= 8
     assert all(s.device_pose is not None and s.n == 1440 for s in scans)
+    # A recording keeps the remission channel the service itself does not ask for.
+    assert all(s.rssi is not None and s.rssi.size == 1440 for s in scans)
     stamps = [s.stamp_ms for s in scans]
     assert stamps == sorted(set(stamps)) and all(x % 125 == 0 for x in stamps)
+
+
+async def test_the_service_asks_for_distances_only_unless_remission_is_set() -> None:
+    """The session's ``NAVScanDataFormat``: ``1 0`` by default, so the device leaves the RSSI1
+    channel out of every answer (a third to 40 % of its bytes, which nothing in the localizer
+    reads), and ``1 1`` with ``remission=True``, whose frames then carry the device's RSSI
+    exactly. A session that kept asking for RSSI, or dropped it when asked, fails here."""
+    e = _emulator()
+    await e.start("127.0.0.1", 0)
+    got: dict[bool, list[ReceivedFrame]] = {False: [], True: []}
+    fmt: dict[bool, tuple[int, int]] = {}
+    try:
+        for remission in (False, True):
+            cfg = replace(_config(e, "B"), remission=remission)
+            client = SensorClient(cfg, got[remission].append)
+            await _stream_until(client, lambda r=remission: len(got[r]) >= 3, 20.0)
+            fmt[remission] = e.state.scan_format
+    finally:
+        await e.stop()
+    assert fmt == {False: (1, 0), True: (1, 1)}
+    assert all(f.scan.rssi is None for f in got[False])
+    for f in got[True]:
+        k = e.sim.index_for_stamp(f.scan.stamp_ms) if e.sim is not None else -1
+        np.testing.assert_array_equal(f.scan.rssi, e.frame(k).scan.rssi)
+    # Without RSSI an answer is smaller on the wire (the bytes the event loop reads and decodes).
+    assert max(f.nbytes for f in got[False]) < 0.75 * min(f.nbytes for f in got[True])

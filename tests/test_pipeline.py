@@ -21,7 +21,14 @@ from roompose.runtime.pipeline import ActiveRoom, SensorPipeline
 from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
-from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
+from roompose.sim import (
+    DriveTrajectory,
+    StaticTrajectory,
+    builtin_doc,
+    builtin_room,
+    random_static_poses,
+    simulate_frames,
+)
 from roompose.store import canonical_checksum
 
 
@@ -211,6 +218,79 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         await wait_for(lambda: good.counters.localized == 6, timeout=60)
         assert good.latest is not None and good.latest.status == "tracking"
         assert pool.moves >= 3
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await pool.close()
+
+
+async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane() -> None:
+    """A sensor kidnapped on every frame (each scan from another place in the hall) searches
+    on every frame, and each search comes back with a pose, reported ``relocalizing``: never a
+    pose-less estimate. The lane used to take only sensors without a pose, so this one stayed
+    on the tracking worker and every sensor pinned with it waited behind its searches (in the
+    service bench a sensor in the wrong room, relocalizing on look-alikes, took the others'
+    p99 from 27 ms to 168 ms). Now two unconfirmed frames in a row move it: from its fourth
+    frame on (the first is ``initializing``) it runs in the lane, and no frame of the tracking sensor pinned with it is queued
+    behind one of its searches. The lane runs nicer than the tracking worker, so on a machine
+    short of CPU the tracking frames get the cores first."""
+    paper = builtin_doc("paper")
+    pool = WorkerPool(1)
+    pids = await pool.start()
+    assert pool.lane == 1
+    nice = [os.getpriority(os.PRIO_PROCESS, pid) for pid in pids]
+    assert nice[1] - nice[0] == W.LANE_NICE > 0, nice
+    bus = PoseBus()
+    kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
+    assert pool.pin("kid") == pool.pin("good") == 0
+    calls: list[tuple[str, int, bool]] = []
+    kid_estimates: list[tuple[str, bool]] = []
+    in_flight: dict[int, int] = {0: 0, 1: 0}
+    real = pool.call_worker
+
+    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
+        if not isinstance(req, W.Localize):
+            return await real(i, req, timeout=timeout)
+        calls.append((req.sensor, i, in_flight[i] > 0))
+        in_flight[i] += req.sensor == "kid"
+        try:
+            res = await real(i, req, timeout=timeout)
+        finally:
+            in_flight[i] -= req.sensor == "kid"
+        if req.sensor == "kid" and isinstance(res, W.LocalizeReply):
+            kid_estimates.append((res.estimate.status, res.estimate.pose is not None))
+        return res
+
+    pool.call_worker = spy  # type: ignore[method-assign]
+    tasks = []
+    try:
+        await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        await good.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        gf = _frames(5, seed=5)
+        await good.set_initial_pose(*_truth(gf[0]))
+        tasks = [asyncio.create_task(p.process_forever()) for p in (kid, good)]
+        room = builtin_room("paper")
+        jumps = simulate_frames(room, StaticTrajectory(random_static_poses(room, 8, seed=4)), seed=4)
+        kf = _fresh([ReceivedFrame(f.scan, 0.0, 0.0) for f in jumps])
+        for f in kf[:3]:
+            kid.on_frame(f)
+        await wait_for(lambda: kid.counters.localized == 3, timeout=60)
+        for a, b in zip(_fresh(kf[3:]), _fresh(gf[:5]), strict=True):
+            kid.on_frame(a)
+            good.on_frame(b)
+            await asyncio.sleep(0.01)
+        await wait_for(lambda: kid.counters.localized == 8 and good.counters.localized == 5,
+                       timeout=60)
+        # The case this test is about: searches that come back with a pose, not pose-less ones.
+        assert all(st != "tracking" for st, _ in kid_estimates), kid_estimates
+        assert [has_pose for _, has_pose in kid_estimates[1:]] == [True] * 7, kid_estimates
+        kid_workers = [i for s, i, _ in calls if s == "kid"]
+        # Frame 1 is a fresh global solution (initializing), 2 and 3 relocalize: 4 on in the lane.
+        assert kid_workers[:3] == [0, 0, 0] and set(kid_workers[3:]) == {1}, (kid_workers, kid_estimates)
+        good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
+        assert good_calls == [(0, False)] * 5, good_calls
+        assert good.latest is not None and good.latest.status == "tracking"
     finally:
         for t in tasks:
             t.cancel()

@@ -179,3 +179,32 @@ def test_localizer_and_session_blocks_reach_the_workers_and_clients(tmp_path: Pa
 def test_bad_localizer_and_session_keys_fail_at_start(tmp_path: Path, text: str, named: str) -> None:
     with pytest.raises(ConfigError, match=named.replace("[", r"\[").replace("]", r"\]")):
         load_settings(_write(tmp_path, "bad.yaml", text))
+
+
+def test_every_session_setting_reaches_the_sensor_client() -> None:
+    """``sensor_config`` is the one mapping from a sensor's settings (its own ``session``
+    block, or the defaults) to the NAV-350 client's, used by a single instance and by every
+    instance of a cluster. The cluster used to build the client's config from host, port and
+    dialect alone, so a sensor's timeouts and pacing were silently the defaults there."""
+    from roompose.cluster import node
+    from roompose.runtime.sensor import SensorConfig
+    from roompose.runtime.service import sensor_config
+    from roompose.settings import SensorSettings, SessionSettings
+
+    ss = SessionSettings(
+        request_timeout_s=0.7, mode_change_timeout_s=4.0, connect_timeout_s=0.9,
+        probe_timeout_s=0.3, backoff_base_s=0.2, backoff_cap_s=3.0, standby_timeout_s=0.4,
+        speed_interval_s=0.5, remission=True,
+    )
+    cfg = sensor_config(SensorSettings(id="fl7", host="10.0.0.7", port=2112, dialect="B",
+                                       use_device_pose=False, session=ss))
+    assert cfg == SensorConfig(
+        host="10.0.0.7", port=2112, dialect="B", use_device_pose=False, name="fl7",
+        request_timeout=0.7, mode_change_timeout=4.0, connect_timeout=0.9, probe_timeout=0.3,
+        backoff_base=0.2, backoff_cap=3.0, standby_timeout=0.4, speed_interval_s=0.5,
+        remission=True,
+    )
+    default = sensor_config(SensorSettings(id="fl8", host="10.0.0.8"))
+    assert default == SensorConfig(host="10.0.0.8", name="fl8")
+    assert default.remission is False
+    assert node.sensor_config is sensor_config  # the cluster builds its sessions with it

@@ -116,6 +116,12 @@ class SessionSettings(_Strict):
         default=0.125, ge=0, le=10,
         description="Least time between two `mNPOSSetSpeed` requests (odometry forwarding).",
     )
+    remission: bool = Field(
+        default=False,
+        description="Ask the device for the RSSI1 channel too (`sWN NAVScanDataFormat 1 1`). "
+        "No part of the localizer reads it, and it is a third (CoLa B) to 40 % (CoLa A) of "
+        "every answer's bytes, so the service asks for distances only unless this is set.",
+    )
 
 
 #: Localizer options that are per-sensor settings, not localizer options.

@@ -20,7 +20,8 @@ from roompose.cluster.poseshare import PoseShare, age_s
 from roompose.errors import NotFound
 from roompose.poses import PoseMessage
 from roompose.runtime.pipeline import RESUME_SIGMA_THETA, RESUME_SIGMA_XY, ActiveRoom
-from roompose.runtime.sensor import SensorClient, SensorConfig
+from roompose.runtime.sensor import SensorClient
+from roompose.runtime.service import sensor_config
 
 if TYPE_CHECKING:
     from roompose.runtime.pipeline import SensorPipeline
@@ -81,9 +82,8 @@ class ClusterNode:
         except Exception:
             log.exception("sensor %s: could not resume from the stored state", p.id)
         c = p.cfg
-        sc = SensorConfig(host=c.host, port=c.port, dialect=c.dialect,
-                          use_device_pose=c.use_device_pose, name=c.id)
-        p.source = SensorClient(sc, p.on_frame, may_send=self.ownership.fence(p.id))
+        # The same session settings as a single instance (its timeouts, remission).
+        p.source = SensorClient(sensor_config(c), p.on_frame, may_send=self.ownership.fence(p.id))
         await p.run_source()
 
     async def stop_session(self, sensor: str) -> None:

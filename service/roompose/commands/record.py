@@ -180,8 +180,10 @@ def _no_frames(args: argparse.Namespace, host: str, port: int, last_error: str |
 def run(args: argparse.Namespace) -> int:
     host, port = parse_hostport(args.sensor)
     _check_durations(args)
+    # A recording is raw data for later work: it keeps the remission channel the service skips.
     cfg = SensorConfig(
-        host=host, port=port, dialect=args.dialect, use_device_pose=not args.no_device_pose
+        host=host, port=port, dialect=args.dialect, use_device_pose=not args.no_device_pose,
+        remission=True,
     )
     odo_stream = _open_odometry(args.odometry)
     with RecordingWriter(args.output) as writer:

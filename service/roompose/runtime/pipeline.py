@@ -6,9 +6,10 @@ pose takes the same lock, so it lands *between* two frames.
 
 A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
 dropped and counted (``late``), not localized: its pose would be older than anyone wants. A
-frame that follows a pose-less estimate (the next frame is a global search) goes to the
-worker pool's search lane, with the sensor's localizer state; two tracked frames in a row
-bring it back to its tracking worker.
+frame that follows a pose-less estimate, or two in a row that the scan did not confirm (the
+next frame searches: a global or hinted relocalization), goes to the worker pool's search
+lane with the sensor's localizer state; two tracked frames in a row bring it back to its
+tracking worker.
 
 Odometry (REST / MQTT through ``Service.feed_odometry``) goes into the sensor's
 :class:`~roompose.core.odometry.OdometryBuffer` here, on the event loop, and each frame ships
@@ -195,7 +196,9 @@ class SensorPipeline:
         self._generation = -1
         #: tracked frames in a row (a sensor in the search lane goes back after two)
         self._tracked_run = 0
-        #: the last estimate had no pose: the next frame is a global search
+        #: frames in a row neither tracked nor initializing
+        self._untracked_run = 0
+        #: the next frame will search: no pose, or two unconfirmed frames in a row (_process)
         self._needs_search = False
         self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
@@ -276,6 +279,7 @@ class SensorPipeline:
         """A fresh localizer on the sensor's tracking worker (it leaves the search lane)."""
         self.pool.forget(self.id)
         self._needs_search = False
+        self._untracked_run = 0
         await self.pool.call(self.id, W.LoadRoom(self.id, room.checksum, room.doc, self.mount))
         self._generation = self.pool.generation[self.pool.worker_of(self.id)]
 
@@ -306,6 +310,7 @@ class SensorPipeline:
         await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
         self._needs_search = False
+        self._untracked_run = 0
         return bool(
             await self.pool.call(
                 self.id, W.InitialPose(self.id, x, y, theta, sigma_xy, sigma_theta)
@@ -373,7 +378,13 @@ class SensorPipeline:
             self._generation = -1
             return
         est, compute_s = res.estimate, res.compute_s
-        self._needs_search = est.pose is None
+        # A sensor that relocalizes frame after frame (a kidnap, the wrong room) searches on
+        # every frame, 5-50 ms, also when each search comes back with a look-alike pose; one
+        # unconfirmed frame is usually followed by a cheap tracking fit (a recovery), so the
+        # second one in a row moves it. ``initializing`` is a fresh initial pose: it tracks next.
+        untracked = est.status not in ("tracking", "initializing")
+        self._untracked_run = self._untracked_run + 1 if untracked else 0
+        self._needs_search = est.pose is None or self._untracked_run >= 2
         self._tracked_run = self._tracked_run + 1 if est.status == "tracking" else 0
         latency_s = self._publish(frame, est, compute_s)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, compute_s, latency_s))

@@ -12,7 +12,7 @@ Session (PROTOCOL.md)::
     sMN mNEVAChangeState 1          (standby)
     sWN NEVACurrLayer 0
     sWN NLMDLandmarkDataFormat 0 1 1
-    sWN NAVScanDataFormat 1 1
+    sWN NAVScanDataFormat 1 0        (DIST1 only; 1 1 with RSSI1 when remission=True)
     sWN NPOSPoseDataFormat 1 1
     sMN mNEVAChangeState 4          (or 3 = landmark detection when use_device_pose=False)
     sMN mNPOSGetData 1 2            (or mNLMDGetData 1 2), again after every answer
@@ -69,7 +69,7 @@ log = logging.getLogger(__name__)
 
 #: Telegrams larger than this are decoded in a thread, so a big (or hostile) answer does not
 #: hold the event loop that every other sensor and the API share. A 1440-point answer with
-#: RSSI is about 12 KB in CoLa B and 20 KB in CoLa A.
+#: RSSI is about 9 KB in CoLa B and 12 KB in CoLa A (6 and 7 KB without RSSI).
 DECODE_INLINE_BYTES = 64 * 1024
 #: Consecutive answers that cannot be decoded before the session is dropped and retried with
 #: the reconnect backoff: a device that only sends garbage must not be re-polled at full speed.
@@ -104,6 +104,9 @@ class SensorConfig:
     standby_timeout: float = 1.0
     #: Least time between two ``mNPOSSetSpeed`` requests (8 Hz: one per scan at most).
     speed_interval_s: float = 0.125
+    #: Ask for the RSSI1 channel too. The localizer never reads it; without it an answer is a
+    #: third to 40 % smaller and cheaper to decode, on the event loop every sensor shares.
+    remission: bool = False
     #: The sensor's id in the service, so log lines name the vehicle, not only the address.
     name: str | None = None
 
@@ -347,7 +350,7 @@ class SensorClient:
         writes = [
             WriteVariableRequest("NEVACurrLayer", (c.layer,)),
             WriteVariableRequest("NLMDLandmarkDataFormat", (0, 1, 1)),
-            WriteVariableRequest("NAVScanDataFormat", (1, 1)),
+            WriteVariableRequest("NAVScanDataFormat", (1, 1 if c.remission else 0)),
             WriteVariableRequest("NPOSPoseDataFormat", (1, 1)),
         ]
         for w in writes:

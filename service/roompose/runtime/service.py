@@ -42,6 +42,7 @@ from roompose.store import RoomStore, split_room_ref
 
 if TYPE_CHECKING:
     from roompose.cluster.node import ClusterNode
+    from roompose.runtime.sensor import SensorConfig
 
 log = logging.getLogger("roompose.service")
 
@@ -52,12 +53,13 @@ ReleaseHook = Callable[[str], Awaitable[None]]
 RELEASE_HOOK_S = 1.0
 
 
-def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) -> FrameSource:
-    """A real NAV-350 session over TCP (:class:`roompose.runtime.sensor.SensorClient`)."""
-    from roompose.runtime.sensor import SensorClient, SensorConfig
+def sensor_config(cfg: SensorSettings) -> SensorConfig:
+    """The session settings of ``cfg`` (its ``session`` block, or the defaults) as the NAV-350
+    client takes them; every place that opens a sensor session builds it here."""
+    from roompose.runtime.sensor import SensorConfig
 
     ss = cfg.session or SessionSettings()
-    sc = SensorConfig(
+    return SensorConfig(
         host=cfg.host, port=cfg.port, dialect=cfg.dialect, use_device_pose=cfg.use_device_pose,
         name=cfg.id,
         request_timeout=ss.request_timeout_s,
@@ -68,8 +70,15 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
         backoff_cap=ss.backoff_cap_s,
         standby_timeout=ss.standby_timeout_s,
         speed_interval_s=ss.speed_interval_s,
+        remission=ss.remission,
     )
-    client: FrameSource = SensorClient(sc, on_frame)
+
+
+def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) -> FrameSource:
+    """A real NAV-350 session over TCP (:class:`roompose.runtime.sensor.SensorClient`)."""
+    from roompose.runtime.sensor import SensorClient
+
+    client: FrameSource = SensorClient(sensor_config(cfg), on_frame)
     return client
 
 

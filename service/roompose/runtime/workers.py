@@ -1,10 +1,11 @@
 """The localizer worker pool: one process per core, sensors pinned to one, plus a search lane.
 
 Pinning keeps a sensor's localizer state (its track) inside one process and its frames in
-order. A sensor that has no track (its next frame is a global search: kidnapped, lost, in the
-wrong room) moves to the extra *search lane* process with its state, and back once it tracks
-again, so its 15-50 ms searches never queue in front of the tracking frames of the sensors
-pinned with it; the OS time-slices the search lane against the tracking workers.
+order. A sensor whose next frame searches (kidnapped, lost, in the wrong room: see the
+pipeline's rule) moves to the extra *search lane* process with its state, and back once it
+tracks again, so its 5-50 ms searches never queue in front of the tracking frames of the
+sensors pinned with it. The lane runs at a lower CPU priority (``LANE_NICE``): when the cores
+are short, the OS gives them to the tracking workers first.
 
 Transport: one socket pair per worker, driven by the event loop (no executor threads). Every
 message is a frozen dataclass in an :class:`Envelope`, packed and unpacked by :func:`pack` /
@@ -394,9 +395,17 @@ def handle(req: Any) -> Any:
     raise WorkerError(f"unknown request {type(req).__name__}")
 
 
-def worker_main(conn: Connection, method: str, options: dict[str, Any]) -> None:
+#: How much nicer than the tracking workers the search lane runs (CFS weight 1024 against 335
+#: at 5): its searches still progress on a busy machine, but never ahead of a tracking frame.
+LANE_NICE = 5
+
+
+def worker_main(conn: Connection, method: str, options: dict[str, Any], nice: int = 0) -> None:
     """The worker process: requests in order, one answer each, until the parent hangs up."""
     w_init(method, options)
+    if nice:
+        with contextlib.suppress(OSError):
+            os.nice(nice)
     while True:
         try:
             data = conn.recv_bytes()
@@ -507,7 +516,7 @@ class WorkerPool:
         parent, child = self._ctx.Pipe(duplex=True)  # a Unix socket pair
         proc = self._ctx.Process(
             target=worker_main,
-            args=(child, self.method, self.options),
+            args=(child, self.method, self.options, LANE_NICE if i == self.lane else 0),
             daemon=True,
             name=f"roompose-w{i}",
         )

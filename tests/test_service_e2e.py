@@ -5,6 +5,7 @@ a restart resumes from the stored last good pose."""
 from __future__ import annotations
 
 import asyncio
+import gc
 import json
 import statistics
 
@@ -45,9 +46,12 @@ async def test_two_sensors_rest_ws_ground_truth_and_resume(tmp_path) -> None:
             ],
             pipeline={"workers": 2, "save_pose_every_s": 0.5},
         )
+        gc.unfreeze()  # whatever an earlier test froze in this process
         async with running_server(settings) as (url, _app), httpx.AsyncClient(
             base_url=url, timeout=30
         ) as c:
+            # Start-up froze what it built, so full collections do not stall the event loop.
+            assert gc.get_freeze_count() > 10_000
             for sid, scene in SCENES.items():
                 r = await c.post("/api/v1/rooms", json=builtin_doc(scene))
                 assert r.status_code == 201, r.text

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import copy
+import gc
 import itertools
 import logging
 import multiprocessing as mp
@@ -262,6 +263,11 @@ def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     # Import the numeric core now so the first frame does not pay for it.
     import roompose.core.methods  # noqa: F401
+
+    # The imported modules live as long as the worker: out of the collector's reach, a full
+    # collection does not walk them in the middle of some sensor's frame.
+    gc.collect()
+    gc.freeze()
 
 
 def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any | None:

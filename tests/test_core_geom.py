@@ -52,6 +52,10 @@ def test_twist_log_inverts_exp_and_advance(twist: tuple[float, float, float]) ->
     np.testing.assert_allclose(geom.compose(a, np.array([x[0], y[0], th[0]])), b, atol=1e-12)
     np.testing.assert_allclose(geom.log_se2(np.array([x[0], y[0], th[0]])), xi * dt, atol=1e-9)
     assert not geom.twist_between(a, b, 0.0).any()
+    # The tracker's plain-float copy gives the same bits (headings across ±π included).
+    for aa, bb in ((a, b), (np.array([1.0, 2.0, 3.1]), np.array([1.2, 2.1, -3.1]))):
+        assert geom.twist_between_floats(aa, bb, dt) == tuple(geom.twist_between(aa, bb, dt).tolist())
+    assert geom.twist_between_floats(a, b, 0.0) == (0.0, 0.0, 0.0)
 
 
 @pytest.mark.parametrize("series", [True, False])

@@ -62,6 +62,8 @@ def _static(quick: bool) -> dict[str, Any]:
     errs: list[FloatArray] = []
     crl: list[FloatArray] = []
     ts: list[float] = []
+    first_ts: list[float] = []  # the frame after the global one: the track's velocity is unknown
+    steady_ts: list[float] = []  # the frames after that
     reloc_ts: list[float] = []
     for fr in frames:
         if fr.index % per == 0:
@@ -70,6 +72,8 @@ def _static(quick: bool) -> dict[str, Any]:
         est = loc.update(fr.scan)
         dt = 1000.0 * (time.perf_counter() - t0)
         (reloc_ts if fr.index % per == 0 else ts).append(dt)
+        if fr.index % per:
+            (first_ts if fr.index % per == 1 else steady_ts).append(dt)
         if est.pose is None or est.crlb is None:
             errs.append(np.full(3, np.nan))
             continue
@@ -88,6 +92,10 @@ def _static(quick: bool) -> dict[str, Any]:
         "failed_frames": int(np.isnan(pe).sum()),
         "track_ms_median": _pct(ts, 50),
         "track_ms_p99": _pct(ts, 99),
+        # The two kinds of tracked frame, apart: their costs differ fivefold, so the median of
+        # both together falls between the two and moves with whichever share is larger.
+        "track_first_ms_median": _pct(first_ts, 50),
+        "track_steady_ms_median": _pct(steady_ts, 50),
         "reloc_ms_median": _pct(reloc_ts, 50),
     }
     # The survey alone takes seconds; the quick run skips it.
@@ -206,9 +214,16 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
     frames = static["_frames"][: (12 if quick else 60) * per]
     loc = Localizer(room)
     out: dict[str, Any] = {"frames": 0}
-    seqs, upd_ts, upd_es = _track_static(loc, frames, per)
+    seqs, upd_ts, upd_es, upd_pos = _track_static(loc, frames, per)
     out["frames"] = len(seqs)
     out["default_update"] = _timing(upd_ts, upd_es)
+    # Apart, the two kinds of frame in it: the first after each pose's start (the velocity is
+    # not known yet, so the prediction is loose and a correlative search seeds the fit) and the
+    # later ones (the tracker's inner loop). Half are of each, so the median above is the
+    # mean of the slowest later frame and the quickest first one.
+    for label, pos in (("first", 1), ("steady", 2)):
+        sel = [k for k, p in enumerate(upd_pos) if (p == 1) == (pos == 1)]
+        out[f"default_update_{label}"] = _timing([upd_ts[k] for k in sel], [upd_es[k] for k in sel])
     guesses = {"prev": [p for _, p in seqs], "rough": _rough_guesses(seqs)}
     gicp: tuple[Any, Any] | None = None
     try:
@@ -224,31 +239,33 @@ def _speed(static: dict[str, Any], quick: bool) -> dict[str, Any]:
 
 
 def _timing(ms: list[float], errs_m: list[float]) -> dict[str, float]:
-    return {"ms_median": _pct(ms, 50), "ms_p99": _pct(ms, 99), "mean_pos_mm": 1000 * float(np.mean(errs_m))}
+    return {"ms_median": _pct(ms, 50), "ms_p99": _pct(ms, 99), "mean_pos_mm": 1000 * float(np.nanmean(errs_m))}
 
 
 def _track_static(
     loc: Localizer, frames: list[Any], per: int
-) -> tuple[list[tuple[Any, FloatArray]], list[float], list[float]]:
+) -> tuple[list[tuple[Any, FloatArray]], list[float], list[float], list[int]]:
     """Track each pose's ``per`` frames from its first: the later frames with the previous
-    pose estimate, and each ``update``'s time (ms) and position error (m)."""
+    pose estimate, each ``update``'s time (ms) and position error (m, nan without a pose),
+    and its place after the pose's first frame (1, 2, ...)."""
     seqs: list[tuple[Any, FloatArray]] = []  # (frame, previous pose estimate)
-    upd_ts, upd_es = [], []
+    upd_ts, upd_es, upd_pos = [], [], []
     for k in range(0, len(frames), per):
         loc.reset()
         t = frames[k].truth_start
         loc.set_initial_pose(t.x, t.y, t.theta, 0.05, 0.02)
         est = loc.update(frames[k].scan)
-        for f in frames[k + 1 : k + per]:
+        for j, f in enumerate(frames[k + 1 : k + per], start=1):
             assert est.pose is not None
             prev = est.pose.as_array()
             t0 = time.perf_counter()
             est = loc.update(f.scan)
             upd_ts.append(1000.0 * (time.perf_counter() - t0))
-            if est.pose is not None:
-                upd_es.append(float(np.hypot(*_err(est.pose.as_array(), f.truth_start.as_array())[:2])))
+            upd_pos.append(j)
+            upd_es.append(math.nan if est.pose is None else
+                          float(np.hypot(*_err(est.pose.as_array(), f.truth_start.as_array())[:2])))
             seqs.append((f, prev))
-    return seqs, upd_ts, upd_es
+    return seqs, upd_ts, upd_es, upd_pos
 
 
 def _rough_guesses(seqs: list[tuple[Any, FloatArray]]) -> list[FloatArray]:
@@ -499,7 +516,8 @@ def _static_rows(st: dict[str, Any]) -> list[str]:
     lines = [f"static, paper hall vs drawn room: mean {_f(d.get('mean_pos_mm'), 3)} mm, "
              f"RMS {_f(d.get('rms_pos_mm'), 3)} mm, heading {_f(d.get('mean_heading_deg'), 4)} deg, "
              f"RMS/CRLB x,y,th {rc}, CRLB {_f(d.get('crlb_pos_mm'), 3)} mm, tracking "
-             f"{_f(d.get('track_ms_median'), 3)} ms median"]
+             f"{_f(d.get('track_ms_median'), 3)} ms median (first frame after a start "
+             f"{_f(d.get('track_first_ms_median'), 3)}, later {_f(d.get('track_steady_ms_median'), 3)})"]
     sv = st.get("surveyed", {})
     if "mean_pos_mm" in sv:
         lines.append(f"static vs room surveyed by roompose (after SE(2) fit): mean "
@@ -522,7 +540,7 @@ def _driving_rows(driving: dict[str, Any]) -> list[str]:
 
 def _speed_rows(sp: dict[str, Any]) -> list[str]:
     lines = [f"{'speed (same frames, same guesses)':36} {'ms med':>8} {'ms p99':>8} {'mean mm':>8}"]
-    for k in ("default_update", "default_fit_prev", "small_gicp_plane_icp_prev", "default_fit_rough",
+    for k in ("default_update", "default_update_first", "default_update_steady", "default_fit_prev", "small_gicp_plane_icp_prev", "default_fit_rough",
               "small_gicp_plane_icp_rough", "paper_bruteforce"):
         r = sp.get(k, {})
         if "ms_median" in r:

@@ -41,7 +41,7 @@ import numpy as np
 from roompose.core.align import correlative, gn
 from roompose.core.deskew import deskew
 from roompose.core.fields import RoomField, build_field
-from roompose.core.geom import advance, compose, inverse, twist_between
+from roompose.core.geom import advance, compose, inverse, twist_between, twist_between_floats
 from roompose.core.geom import inv_sym3 as inv3
 from roompose.core.localizer_options import LocalizerOptions
 from roompose.core.motion import predict_from_odometry
@@ -81,18 +81,36 @@ _PINV_EPS = 1e-18
 
 def _inv3_general(a: FloatArray) -> FloatArray:
     """Inverse of a general 3x3 matrix by its adjugate (np.linalg.inv costs ~20 µs here)."""
-    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = a.tolist()
+    return _inv3_rows(a.tolist())
+
+
+def _inv3_rows(rows: list[list[float]]) -> FloatArray:
+    """``_inv3_general`` of a 3x3 matrix given as its rows in plain floats."""
+    (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = rows
     m00, m01, m02 = b1 * c2 - b2 * c1, a2 * c1 - a1 * c2, a1 * b2 - a2 * b1
     m10, m11, m12 = b2 * c0 - b0 * c2, a0 * c2 - a2 * c0, a2 * b0 - a0 * b2
     m20, m21, m22 = b0 * c1 - b1 * c0, a1 * c0 - a0 * c1, a0 * b1 - a1 * b0
     det = a0 * m00 + a1 * m10 + a2 * m20
     if det == 0.0 or not math.isfinite(det):
-        pinv: FloatArray = np.asarray(np.linalg.pinv(a), dtype=np.float64)
+        pinv: FloatArray = np.asarray(np.linalg.pinv(np.array(rows, dtype=np.float64)), dtype=np.float64)
         return pinv
     k = 1.0 / det
     out: FloatArray = np.array([[m00, m01, m02], [m10, m11, m12], [m20, m21, m22]], dtype=np.float64)
     out *= k
     return out
+
+
+Mat2 = tuple[tuple[float, float], tuple[float, float]]
+
+
+def _sandwich2(a: Mat2, b: Mat2) -> Mat2:
+    """A B Aᵀ of 2x2 matrices in plain floats."""
+    (a00, a01), (a10, a11) = a
+    (b00, b01), (b10, b11) = b
+    m00, m01 = a00 * b00 + a01 * b10, a00 * b01 + a01 * b11
+    m10, m11 = a10 * b00 + a11 * b10, a10 * b01 + a11 * b11
+    return ((m00 * a00 + m01 * a01, m00 * a10 + m01 * a11),
+            (m10 * a00 + m11 * a01, m10 * a10 + m11 * a11))
 
 
 def _wrap(d: FloatArray) -> FloatArray:
@@ -356,12 +374,23 @@ class Localizer:
         if pinv is None:
             return self._vel_var(tr)
         # Share of each direction the scan observed: 0 where the posterior is the prior.
-        gain = np.eye(2) - (post @ pinv)[:2, :2]
-        keep = np.eye(2) - gain
-        measured = (post[:2, :2] + tr.cov[:2, :2]) / (dt * dt)
+        # keep = (post @ pinv)[:2, :2], gain = I - keep; the 2x2 products in plain floats (one
+        # numpy call per 2x2 product cost more than the whole update).
+        (a0, a1, a2), (b0, b1, b2), _ = post.tolist()
+        (i00, i01, _), (i10, i11, _), (i20, i21, _) = pinv.tolist()
+        keep = ((a0 * i00 + a1 * i10 + a2 * i20, a0 * i01 + a1 * i11 + a2 * i21),
+                (b0 * i00 + b1 * i10 + b2 * i20, b0 * i01 + b1 * i11 + b2 * i21))
+        gain = ((1.0 - keep[0][0], -keep[0][1]), (-keep[1][0], 1.0 - keep[1][1]))
+        (c00, c01, _), (c10, c11, _), _ = tr.cov.tolist()
+        dt2 = dt * dt
+        measured = (((a0 + c00) / dt2, (a1 + c01) / dt2), ((b0 + c10) / dt2, (b1 + c11) / dt2))
+        vv = self._vel_var(tr).tolist()
         acc = (p.accel_sigma * dt) ** 2
-        out: FloatArray = keep @ self._vel_var(tr) @ keep.T + gain @ measured @ gain.T + acc * np.eye(2)
-        return 0.5 * (out + out.T)
+        k = _sandwich2(keep, (tuple(vv[0]), tuple(vv[1])))
+        g = _sandwich2(gain, measured)
+        o00, o11 = k[0][0] + g[0][0] + acc, k[1][1] + g[1][1] + acc
+        o01 = 0.5 * ((k[0][1] + g[0][1]) + (k[1][0] + g[1][0]))
+        return np.array([[o00, o01], [o01, o11]])
 
     # -- tracking -------------------------------------------------------------------------
     def _track_frame(self, scan: Scan, fp: FilteredPoints) -> PoseEstimate | None:
@@ -430,7 +459,7 @@ class Localizer:
             searched = res is not plain
         # A fit without a finite covariance is rejected by ``_validate``: nothing to refine.
         if self.options.sensor.deskew and 0.0 < dt <= self.options.prediction.max_twist_dt \
-                and res.motion_sensitivity is not None and np.all(np.isfinite(res.covariance)):
+                and res.motion_sensitivity is not None and math.isfinite(float(res.covariance.sum())):
             used = twist if self._moving(twist, fp) else np.zeros(3)
             res.pose, res.covariance = self._consistent_pose(res, tr, used, dt)
         return res, searched, rival
@@ -439,7 +468,7 @@ class Localizer:
         """The body twist (3,) from the last pose to the fit, shrunk by its own noise."""
         if not 0 < dt <= self.options.prediction.max_twist_dt:
             return np.zeros(3)
-        vx, vy, w = twist_between(tr.T_room_sensor, res.pose, dt).tolist()
+        vx, vy, w = twist_between_floats(tr.T_room_sensor, res.pose, dt)
         if math.hypot(vx, vy) > self.options.prediction.max_velocity:
             vx = vy = w = 0.0
         # Shrink the finite-difference twist by its own noise (Wiener): poses a few tenths
@@ -524,20 +553,25 @@ class Localizer:
         assert K is not None
         p0 = res.pose
         # Scalar math on the 3-vectors: a numpy call per 3x3 operation costs more than the work.
-        c, s = math.cos(float(p0[2])), math.sin(float(p0[2]))
-        fb = twist_between(tr.T_room_sensor, p0, dt).tolist()
+        x0, y0, th0 = p0.tolist()
+        c, s = math.cos(th0), math.sin(th0)
+        fb = twist_between_floats(tr.T_room_sensor, p0, dt)
         tb = twist.tolist()
         # World-frame twist difference f(p0) - f0 (the rotation is the same for both).
         dvx, dvy = fb[0] - tb[0], fb[1] - tb[1]
         df = (c * dvx - s * dvy, s * dvx + c * dvy, fb[2] - tb[2])
-        Kd = K * (1.0 / dt)
-        A = Kd + np.eye(3)
-        Ai = _inv3_general(A)
-        # One Newton step from p0: a second one left the benchmark errors unchanged.
         k = K.tolist()
+        inv_dt = 1.0 / dt
+        kd = [[v * inv_dt for v in row] for row in k]
+        Ai = _inv3_rows([[kd[i][j] + (1.0 if i == j else 0.0) for j in range(3)] for i in range(3)])
+        # One Newton step from p0: a second one left the benchmark errors unchanged.
         r = [-(k[i][0] * df[0] + k[i][1] * df[1] + k[i][2] * df[2]) for i in range(3)]
-        p = p0 + Ai @ np.array(r)
+        a = Ai.tolist()
+        p = np.array([x0 + (a[0][0] * r[0] + a[0][1] * r[1] + a[0][2] * r[2]),
+                      y0 + (a[1][0] * r[0] + a[1][1] * r[1] + a[1][2] * r[2]),
+                      th0 + (a[2][0] * r[0] + a[2][1] * r[1] + a[2][2] * r[2])])
         # p ≈ A⁻¹ (p0 + K p_prev / dt + const): first-order propagation of both covariances.
+        Kd = np.array(kd)
         cov = Ai @ (res.covariance + Kd @ tr.cov @ Kd.T) @ Ai.T
         return p, 0.5 * (cov + cov.T)
 

@@ -43,12 +43,14 @@ class BeamTable:
     cos: FloatArray
     sin: FloatArray
     index: np.ndarray  # 0 .. n-1 (intp)
+    cos_sin: FloatArray  # (n, 2) cos, sin per beam: one take gives the unit vectors of the kept beams
 
     @staticmethod
     def for_scan(scan: Scan) -> BeamTable:
         i = np.arange(scan.n)
         a = scan.angle_start + scan.angle_step * i.astype(np.float64)
-        return BeamTable(scan.n, scan.angle_start, scan.angle_step, np.cos(a), np.sin(a), i)
+        c, s = np.cos(a), np.sin(a)
+        return BeamTable(scan.n, scan.angle_start, scan.angle_step, c, s, i, np.column_stack([c, s]))
 
     def matches(self, scan: Scan) -> bool:
         return (self.n == scan.n and self.angle_start == scan.angle_start
@@ -103,8 +105,7 @@ def prefilter(
     keep = np.flatnonzero(~bad)
     ki = keep if dense else idx.take(keep)
     rk = r.take(keep)
-    xy = np.empty((ki.shape[0], 2))
-    np.multiply(rk, table.cos.take(ki), out=xy[:, 0])
-    np.multiply(rk, table.sin.take(ki), out=xy[:, 1])
+    xy = table.cos_sin.take(ki, axis=0)
+    xy *= rk[:, None]
     times: FloatArray = np.asarray(ki * inc, dtype=np.float64)
     return FilteredPoints(xy, rk, times, ki, n)

@@ -57,9 +57,10 @@ class FitResult:
     motion_sensitivity: FloatArray | None = None
 
 
-def _step(m: FloatArray) -> tuple[float, float, float] | None:
-    """The Gauss–Newton step d = -H⁻¹ g from the 3x4 block [H | g] (None if H is singular)."""
-    (a, b, c, g0), (_, d, e, g1), (_, _, f, g2) = m.tolist()
+def _step(rows: list[list[float]]) -> tuple[float, float, float] | None:
+    """The Gauss–Newton step d = -H⁻¹ g from the rows of the 3x4 block [H | g] (None if H is
+    singular)."""
+    (a, b, c, g0), (_, d, e, g1), (_, _, f, g2) = rows
     return solve_sym3((a, b, c, d, e, f), (-g0, -g1, -g2))
 
 
@@ -241,7 +242,7 @@ def _iterate(
     if fine:
         scale = opt.scale_final
     it = 0
-    last = _Pass(np.zeros((4, 0)), np.zeros((4, 0)), np.zeros(0), np.zeros(0), np.zeros(0), None)
+    last: _Pass | None = None
     while it < opt.max_iterations:
         if fine or step == 1:
             px, py, ir2, tt = P.px, P.py, P.ir2, P.times
@@ -258,9 +259,12 @@ def _iterate(
             step = _coarse_step(P.n, opt)
             continue
         it += 1
+        # [H | g] in plain floats: the prior is added and the step solved without more numpy calls.
+        rows = last.m.tolist()
         if prior is not None:
-            last.m = _with_prior(last.m, pose, prior, opt.sigma_range**2 * (px.shape[0] / P.n))
-        d = _step(last.m)
+            rows = _prior_rows(rows, pose, prior, opt.sigma_range**2 * (px.shape[0] / P.n))
+            last.m = np.array(rows)
+        d = _step(rows)
         if d is None:
             break
         pose[0] += d[0]
@@ -284,6 +288,8 @@ def _iterate(
         if not fine and at_final and abs(d[0]) + abs(d[1]) < 2e-3 and abs(d[2]) < 2e-4:
             fine = True
         scale = max(opt.scale_final, scale * 0.5)
+    if last is None:  # no iteration allowed: the caller's final pass gives the statistics
+        last = _Pass(np.zeros((4, 0)), np.zeros((4, 0)), np.zeros(0), np.zeros(0), np.zeros(0), None)
     return last, it, converged
 
 
@@ -336,7 +342,8 @@ def fit(
     # otherwise each pass checks its grid indices and the points are masked only when needed.
     lim = 1.0
     check = _needs_check(field, pose, ranges, lim)
-    P = _Points(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), ranges,
+    cols = pts.T.copy()  # both coordinate rows contiguous in one copy
+    P = _Points(cols[0], cols[1], ranges,
                 1.0 / np.maximum(ranges, 1e-3) ** 2 if opt.incidence_weights else None, times)
     scale = max(scale_start if scale_start is not None else opt.scale_start, opt.scale_final)
     last, it, converged = _iterate(field, P, pose, opt, scale, prior, check, lim)
@@ -358,16 +365,22 @@ def _with_prior(
     m: FloatArray, pose: FloatArray, prior: tuple[FloatArray, FloatArray], var: float
 ) -> FloatArray:
     """Add the prior's information (scaled to the unit-weight normal equations) to [H | g]."""
+    return np.array(_prior_rows(m.tolist(), pose, prior, var))
+
+
+def _prior_rows(
+    rows: list[list[float]], pose: FloatArray, prior: tuple[FloatArray, FloatArray], var: float
+) -> list[list[float]]:
+    """``_with_prior`` on the rows of [H | g] in plain floats."""
     p_pose, p_info = prior
     x, y, th = pose.tolist()
     px, py, pth = p_pose.tolist()
     dx, dy, dth = x - px, y - py, math.remainder(th - pth, 2.0 * math.pi)
-    (a, b, c), (d, e, f), (g, h, k) = (p_info * var).tolist()
-    add = np.array([[a, b, c, a * dx + b * dy + c * dth],
-                    [d, e, f, d * dx + e * dy + f * dth],
-                    [g, h, k, g * dx + h * dy + k * dth]])
-    add += m
-    return add
+    out = []
+    for row, (a, b, c) in zip(rows, p_info.tolist(), strict=True):
+        a, b, c = a * var, b * var, c * var
+        out.append([row[0] + a, row[1] + b, row[2] + c, row[3] + (a * dx + b * dy + c * dth)])
+    return out
 
 
 # Flat numeric kernel, over 60 lines on purpose: the covariance products share one matrix

@@ -22,7 +22,7 @@ from roompose.core.geom.se2 import (
     transform_points,
 )
 from roompose.core.geom.solve import Sym3, inv_sym3, solve_sym3, sym3
-from roompose.core.geom.twist import advance, exp_se2, log_se2, twist_between
+from roompose.core.geom.twist import advance, exp_se2, log_se2, twist_between, twist_between_floats
 
 __all__ = [
     "Sym3",
@@ -44,4 +44,5 @@ __all__ = [
     "sym3",
     "transform_points",
     "twist_between",
+    "twist_between_floats",
 ]

@@ -12,7 +12,7 @@ import math
 import numpy as np
 
 from roompose.core.geom.se2 import between
-from roompose.core.types import FloatArray
+from roompose.core.types import FloatArray, wrap_angle
 
 
 def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -65,3 +65,26 @@ def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
     px, py, pth = pose.tolist()
     c, s = math.cos(pth), math.sin(pth)
     return np.array([px + c * lx - s * ly, py + s * lx + c * ly, math.remainder(pth + th, 2.0 * math.pi)])
+
+
+def twist_between_floats(a: FloatArray, b: FloatArray, dt: float) -> tuple[float, float, float]:
+    """``twist_between`` in plain floats, to the last bit the same (the tracker calls it on
+    every frame, where each 3-vector numpy call costs more than the arithmetic)."""
+    if dt <= 0:
+        return 0.0, 0.0, 0.0
+    ax, ay, ath = a.tolist()
+    bx, by, bth = b.tolist()
+    # between(a, b) = compose(inverse(a), b), as in core.geom.se2.
+    ca, sa = math.cos(ath), math.sin(ath)
+    ix, iy, ith = -(ca * ax + sa * ay), sa * ax - ca * ay, wrap_angle(-ath)
+    ci, si = math.cos(ith), math.sin(ith)
+    x, y, th = ix + ci * bx - si * by, iy + si * bx + ci * by, wrap_angle(ith + bth)
+    if abs(th) < 1e-9:
+        return x / dt, y / dt, th / dt
+    # log_se2, then / dt.
+    sa_th = math.sin(th) / th
+    cb_th = (1.0 - math.cos(th)) / th
+    det = sa_th * sa_th + cb_th * cb_th
+    vx = (sa_th * x + cb_th * y) / det
+    vy = (-cb_th * x + sa_th * y) / det
+    return vx / dt, vy / dt, th / dt

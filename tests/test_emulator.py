@@ -244,7 +244,14 @@ async def test_replay_serves_a_recording_in_either_dialect(tmp_path: Path) -> No
     try:
         c = await _client(e, "B")
         await c.login_and_navigate()
-        got = [nav350.to_scan(await _poll(c)) for _ in range(5)]
+        got = [nav350.to_scan(await _poll(c)) for _ in range(4)]
+        # The recording has RSSI; after a data format without it, the replay leaves it out,
+        # as the device does (a client that skips RSSI must not be sent it anyway).
+        assert all(a.rssi is not None for a in answers) and all(s.rssi is not None for s in got)
+        await c.call(nav350.WriteVariableRequest("NAVScanDataFormat", (1, 0)))
+        last = await _poll(c)
+        assert last.rssi is None and last.dist is not None
+        got.append(nav350.to_scan(last))
         for s, a in zip(got, answers, strict=True):
             ref = nav350.to_scan(a)
             assert s.stamp_ms == ref.stamp_ms

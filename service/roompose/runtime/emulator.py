@@ -356,6 +356,15 @@ class NavEmulator:
                 if command == "mNLMDGetData":
                     ans = replace(ans, command=command, pose=None, pose_opt=None)
                 ans = replace(ans, wait=wait, mask=mask)
+                # A device leaves out the channels the client's NAVScanDataFormat does not ask
+                # for; a replay does too, so a client that skips RSSI gets no RSSI.
+                mode, with_rssi = st.scan_format
+                if not with_rssi:
+                    ans = replace(ans, rssi=None)
+                if mode != 2:
+                    ans = replace(ans, angl=None)
+                if mode == 0:
+                    ans = replace(ans, dist=None)
             else:
                 ans = answer_for_frame(self.frame(k), wait=wait, mask=mask, command=command, state=st)
             b = nav350.encode(ans, dialect)

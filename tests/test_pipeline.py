@@ -329,3 +329,37 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
     moved = replace(msg, seq=13, x=2.0)
     pipe.adopt_remote(moved, 0.0)
     assert json.loads(pipe.current_pose_json() or b"null")["x"] == 2.0
+
+
+def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> None:
+    """``LaneRuns``: which frames send a sensor to the search lane and which bring it back.
+    A recovery (one unconfirmed frame, then tracking) and one slow joint fit stay on the
+    tracking worker; a pose-less estimate moves at once; two unconfirmed frames, or two that
+    each cost over ``LANE_SLOW_CPU_S`` of worker CPU, move it; only ``LANE_RETURN_FRAMES``
+    cheap tracked frames in a row bring it back, a slow or unconfirmed one starting over."""
+    from roompose.runtime.pipeline import LANE_RETURN_FRAMES, LANE_SLOW_CPU_S, LaneRuns
+
+    cheap, slow = 0.3e-3, 2 * LANE_SLOW_CPU_S
+
+    def run(frames: list[tuple[str, bool, float]]) -> list[bool]:
+        r, out = LaneRuns(), []
+        for status, has_pose, cpu in frames:
+            r = r.after(status, has_pose, cpu)
+            out.append(r.to_lane)
+        return out
+
+    track = ("tracking", True, cheap)
+    assert run([("relocalizing", True, slow), track, track]) == [False] * 3
+    assert run([track, ("tracking", True, slow), track]) == [False] * 3
+    assert run([("lost", False, cheap)]) == [True]
+    assert run([("initializing", True, slow), ("relocalizing", True, cheap),
+                ("relocalizing", True, cheap)]) == [False, False, True]
+    assert run([("coasting", True, cheap), ("relocalizing", True, cheap)]) == [False, True]
+    assert run([("tracking", True, slow), ("tracking", True, slow)]) == [False, True]
+    assert run([("tracking", True, LANE_SLOW_CPU_S)] * 2) == [False, False]  # "over" it
+    r = LaneRuns()
+    for _ in range(LANE_RETURN_FRAMES - 1):
+        r = r.after(*track)
+    assert not r.back_from_lane and r.after(*track).back_from_lane
+    assert not r.after("tracking", True, slow).after(*track).back_from_lane
+    assert not r.after("coasting", True, cheap).after(*track).back_from_lane

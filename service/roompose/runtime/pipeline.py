@@ -6,10 +6,11 @@ pose takes the same lock, so it lands *between* two frames.
 
 A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
 dropped and counted (``late``), not localized: its pose would be older than anyone wants. A
-frame that follows a pose-less estimate, or two in a row that the scan did not confirm (the
-next frame searches: a global or hinted relocalization), goes to the worker pool's search
-lane with the sensor's localizer state; two tracked frames in a row bring it back to its
-tracking worker.
+sensor whose frames search or cost much (a pose-less estimate, two frames in a row that the
+scan did not confirm or that took over ``LANE_SLOW_CPU_S`` of worker CPU: :class:`LaneRuns`)
+goes to the worker pool's search lane with its localizer state, so the sensors pinned with
+it do not wait behind its frames; ``LANE_RETURN_FRAMES`` cheap tracked frames in a row bring
+it back to its tracking worker.
 
 Odometry (REST / MQTT through ``Service.feed_odometry``) goes into the sensor's
 :class:`~roompose.core.odometry.OdometryBuffer` here, on the event loop, and each frame ships
@@ -74,6 +75,55 @@ class SpeedSink(Protocol):
     """A source that forwards the vehicle's velocity to the device (``mNPOSSetSpeed``)."""
 
     def set_speed(self, req: SetSpeedRequest) -> None: ...
+
+
+#: A frame costing more CPU than this in the worker is slow: ten times a tracking frame
+#: (0.2-0.4 ms). Two in a row send the sensor to the search lane (``_process``).
+LANE_SLOW_CPU_S = 0.003
+
+#: Cheap tracked frames in a row that bring a sensor back from the lane (1 s at 8 Hz): a
+#: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
+#: sensors pinned with it two slow frames before it left again.
+LANE_RETURN_FRAMES = 8
+
+@dataclass(frozen=True, slots=True)
+class LaneRuns:
+    """What the search-lane rule remembers of a sensor's last frames: frames in a row that
+    were neither ``tracking`` nor ``initializing``, that cost more than ``LANE_SLOW_CPU_S``
+    of worker CPU, and that were tracked cheaply."""
+
+    untracked: int = 0
+    slow: int = 0
+    cheap_tracked: int = 0
+    #: the last estimate had no pose
+    no_pose: bool = False
+
+    def after(self, status: str, has_pose: bool, cpu_s: float) -> LaneRuns:
+        """The runs after a frame with this estimate status, pose and worker CPU time."""
+        slow = cpu_s > LANE_SLOW_CPU_S
+        untracked = status not in ("tracking", "initializing")
+        return LaneRuns(
+            untracked=self.untracked + 1 if untracked else 0,
+            slow=self.slow + 1 if slow else 0,
+            cheap_tracked=self.cheap_tracked + 1 if status == "tracking" and not slow else 0,
+            no_pose=not has_pose,
+        )
+
+    @property
+    def to_lane(self) -> bool:
+        """The next frame should run in the lane. A pose-less estimate means a global search
+        next. A sensor that relocalizes frame after frame (a kidnap, the wrong room) searches
+        on every frame, also when each search comes back with a look-alike pose; one
+        unconfirmed frame is usually followed by a cheap tracking fit (a recovery), so it
+        takes two in a row (``initializing``, a fresh initial pose, tracks next). A sensor
+        whose frames cost many times a tracking frame goes too, whatever its status (the
+        wrong room's look-alike tracked at 6 ms a frame in the service bench); one slow frame
+        (a joint fit) does not move it."""
+        return self.no_pose or self.untracked >= 2 or self.slow >= 2
+
+    @property
+    def back_from_lane(self) -> bool:
+        return self.cheap_tracked >= LANE_RETURN_FRAMES
 
 
 #: Rejection reasons of the pipeline itself (the buffer names its own).
@@ -194,12 +244,8 @@ class SensorPipeline:
         self.odom_counters = OdometryCounters()
         self._speed_feed = SpeedFeed()
         self._generation = -1
-        #: tracked frames in a row (a sensor in the search lane goes back after two)
-        self._tracked_run = 0
-        #: frames in a row neither tracked nor initializing
-        self._untracked_run = 0
-        #: the next frame will search: no pose, or two unconfirmed frames in a row (_process)
-        self._needs_search = False
+        #: what the search-lane rule remembers of the last frames (see _route)
+        self.lane_runs = LaneRuns()
         self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
         self._compute_obs = metrics.compute.labels(cfg.id)
@@ -278,8 +324,7 @@ class SensorPipeline:
     async def _load(self, room: ActiveRoom) -> None:
         """A fresh localizer on the sensor's tracking worker (it leaves the search lane)."""
         self.pool.forget(self.id)
-        self._needs_search = False
-        self._untracked_run = 0
+        self.lane_runs = LaneRuns()
         await self.pool.call(self.id, W.LoadRoom(self.id, room.checksum, room.doc, self.mount))
         self._generation = self.pool.generation[self.pool.worker_of(self.id)]
 
@@ -309,8 +354,7 @@ class SensorPipeline:
     ) -> bool:
         await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
-        self._needs_search = False
-        self._untracked_run = 0
+        self.lane_runs = LaneRuns()
         return bool(
             await self.pool.call(
                 self.id, W.InitialPose(self.id, x, y, theta, sigma_xy, sigma_theta)
@@ -346,7 +390,7 @@ class SensorPipeline:
         if pool.lane is None or self.room is None:
             return
         there = pool.searching(self.id)
-        go = self._needs_search if not there else self._tracked_run < 2
+        go = self.lane_runs.to_lane if not there else not self.lane_runs.back_from_lane
         if go == there:
             return
         gen_ok = self._generation == pool.generation[pool.worker_of(self.id)]
@@ -378,14 +422,7 @@ class SensorPipeline:
             self._generation = -1
             return
         est, compute_s = res.estimate, res.compute_s
-        # A sensor that relocalizes frame after frame (a kidnap, the wrong room) searches on
-        # every frame, 5-50 ms, also when each search comes back with a look-alike pose; one
-        # unconfirmed frame is usually followed by a cheap tracking fit (a recovery), so the
-        # second one in a row moves it. ``initializing`` is a fresh initial pose: it tracks next.
-        untracked = est.status not in ("tracking", "initializing")
-        self._untracked_run = self._untracked_run + 1 if untracked else 0
-        self._needs_search = est.pose is None or self._untracked_run >= 2
-        self._tracked_run = self._tracked_run + 1 if est.status == "tracking" else 0
+        self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s)
         latency_s = self._publish(frame, est, compute_s)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, compute_s, latency_s))
 

@@ -153,8 +153,12 @@ class Localize:
 
 @dataclass(frozen=True, slots=True)
 class LocalizeReply:
+    """``compute_s``: wall time of the update in the worker; ``cpu_s``: its thread CPU time,
+    which a busy machine does not inflate (the lane rule reads it)."""
+
     estimate: PoseEstimate
     compute_s: float
+    cpu_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -333,13 +337,14 @@ def _localize(req: Localize) -> LocalizeReply | None:
     if slot is None:
         return None
     t0 = time.perf_counter()
+    c0 = time.thread_time()
     scan = req.scan.to_scan()
     est = (
         slot.localizer.update(scan)
         if req.odom is None
         else slot.localizer.update(scan, odom=Pose2D(*req.odom))
     )
-    return LocalizeReply(est, time.perf_counter() - t0)
+    return LocalizeReply(est, time.perf_counter() - t0, time.thread_time() - c0)
 
 
 def _initial_pose(req: InitialPose) -> bool:

@@ -52,9 +52,12 @@ def test_twist_log_inverts_exp_and_advance(twist: tuple[float, float, float]) ->
     np.testing.assert_allclose(geom.compose(a, np.array([x[0], y[0], th[0]])), b, atol=1e-12)
     np.testing.assert_allclose(geom.log_se2(np.array([x[0], y[0], th[0]])), xi * dt, atol=1e-9)
     assert not geom.twist_between(a, b, 0.0).any()
-    # The tracker's plain-float copy gives the same bits (headings across ±π included).
+    # Written out in floats, a⁻¹ ⊕ b is still se2's between to the bit (headings across ±π
+    # included): the twist is log(between(a, b)) / dt as the array primitives compute it.
     for aa, bb in ((a, b), (np.array([1.0, 2.0, 3.1]), np.array([1.2, 2.1, -3.1]))):
-        assert geom.twist_between_floats(aa, bb, dt) == tuple(geom.twist_between(aa, bb, dt).tolist())
+        ref = tuple((geom.log_se2(geom.between(aa, bb)) / dt).tolist())
+        assert geom.twist_between_floats(aa, bb, dt) == ref
+        assert tuple(geom.twist_between(aa, bb, dt).tolist()) == ref
     assert geom.twist_between_floats(a, b, 0.0) == (0.0, 0.0, 0.0)
 
 

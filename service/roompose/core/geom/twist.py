@@ -11,7 +11,6 @@ import math
 
 import numpy as np
 
-from roompose.core.geom.se2 import between
 from roompose.core.types import FloatArray, wrap_angle
 
 
@@ -32,25 +31,25 @@ def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, F
     return x, y, th
 
 
-def log_se2(rel: FloatArray) -> FloatArray:
-    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
-    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
+def _log_floats(x: float, y: float, th: float) -> tuple[float, float, float]:
+    """The logarithm in plain floats, the one implementation ``log_se2`` and the twist
+    functions share."""
     if abs(th) < 1e-9:
-        return np.array([x, y, th])
+        return x, y, th
     a = math.sin(th) / th
     b = (1.0 - math.cos(th)) / th
     det = a * a + b * b
-    vx = (a * x + b * y) / det
-    vy = (-b * x + a * y) / det
-    return np.array([vx, vy, th])
+    return (a * x + b * y) / det, (-b * x + a * y) / det, th
+
+
+def log_se2(rel: FloatArray) -> FloatArray:
+    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
+    return np.array(_log_floats(float(rel[0]), float(rel[1]), float(rel[2])))
 
 
 def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
     """Constant body twist (3,) that moves pose a to pose b in dt seconds: log(a⁻¹ ⊕ b) / dt."""
-    if dt <= 0:
-        return np.zeros(3)
-    out: FloatArray = log_se2(between(a, b)) / dt
-    return out
+    return np.array(twist_between_floats(a, b, dt))
 
 
 def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
@@ -68,23 +67,15 @@ def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
 
 
 def twist_between_floats(a: FloatArray, b: FloatArray, dt: float) -> tuple[float, float, float]:
-    """``twist_between`` in plain floats, to the last bit the same (the tracker calls it on
-    every frame, where each 3-vector numpy call costs more than the arithmetic)."""
+    """``twist_between`` as three floats (the tracker calls it on every frame, where each
+    3-vector numpy call costs more than the arithmetic)."""
     if dt <= 0:
         return 0.0, 0.0, 0.0
     ax, ay, ath = a.tolist()
     bx, by, bth = b.tolist()
-    # between(a, b) = compose(inverse(a), b), as in core.geom.se2.
+    # a⁻¹ ⊕ b written out as core.geom.se2's inverse and compose compute it (the same bits).
     ca, sa = math.cos(ath), math.sin(ath)
     ix, iy, ith = -(ca * ax + sa * ay), sa * ax - ca * ay, wrap_angle(-ath)
     ci, si = math.cos(ith), math.sin(ith)
-    x, y, th = ix + ci * bx - si * by, iy + si * bx + ci * by, wrap_angle(ith + bth)
-    if abs(th) < 1e-9:
-        return x / dt, y / dt, th / dt
-    # log_se2, then / dt.
-    sa_th = math.sin(th) / th
-    cb_th = (1.0 - math.cos(th)) / th
-    det = sa_th * sa_th + cb_th * cb_th
-    vx = (sa_th * x + cb_th * y) / det
-    vy = (-cb_th * x + sa_th * y) / det
-    return vx / dt, vy / dt, th / dt
+    vx, vy, w = _log_floats(ix + ci * bx - si * by, iy + si * bx + ci * by, wrap_angle(ith + bth))
+    return vx / dt, vy / dt, w / dt

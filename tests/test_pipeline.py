@@ -155,6 +155,33 @@ async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
         await pool.close()
 
 
+def _spy_frames(
+    pool: WorkerPool, kid: str
+) -> tuple[list[tuple[str, int, bool]], list[tuple[str, bool]]]:
+    """Record, for every frame sent to ``pool``, (sensor, worker, whether a frame of ``kid``
+    was in flight on that worker), and (status, has pose) of each of ``kid``'s estimates."""
+    calls: list[tuple[str, int, bool]] = []
+    estimates: list[tuple[str, bool]] = []
+    in_flight: dict[int, int] = {i: 0 for i in range(pool.total)}
+    real = pool.call_worker
+
+    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
+        if not isinstance(req, W.Localize):
+            return await real(i, req, timeout=timeout)
+        calls.append((req.sensor, i, in_flight[i] > 0))
+        in_flight[i] += req.sensor == kid
+        try:
+            res = await real(i, req, timeout=timeout)
+        finally:
+            in_flight[i] -= req.sensor == kid
+        if req.sensor == kid and isinstance(res, W.LocalizeReply):
+            estimates.append((res.estimate.status, res.estimate.pose is not None))
+        return res
+
+    pool.call_worker = spy  # type: ignore[method-assign]
+    return calls, estimates
+
+
 async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
     """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
     search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
@@ -167,22 +194,7 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
     bus = PoseBus()
     kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
     assert pool.pin("kid") == pool.pin("good") == 0
-    # Which worker runs each frame, and whether a search of "kid" was in flight there.
-    calls: list[tuple[str, int, bool]] = []
-    in_flight: dict[int, int] = {0: 0, 1: 0}
-    real = pool.call_worker
-
-    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
-        if not isinstance(req, W.Localize):
-            return await real(i, req, timeout=timeout)
-        calls.append((req.sensor, i, in_flight[i] > 0))
-        in_flight[i] += req.sensor == "kid"
-        try:
-            return await real(i, req, timeout=timeout)
-        finally:
-            in_flight[i] -= req.sensor == "kid"
-
-    pool.call_worker = spy  # type: ignore[method-assign]
+    calls, _ = _spy_frames(pool, "kid")
     tasks = []
     try:
         await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
@@ -244,25 +256,7 @@ async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane()
     bus = PoseBus()
     kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
     assert pool.pin("kid") == pool.pin("good") == 0
-    calls: list[tuple[str, int, bool]] = []
-    kid_estimates: list[tuple[str, bool]] = []
-    in_flight: dict[int, int] = {0: 0, 1: 0}
-    real = pool.call_worker
-
-    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
-        if not isinstance(req, W.Localize):
-            return await real(i, req, timeout=timeout)
-        calls.append((req.sensor, i, in_flight[i] > 0))
-        in_flight[i] += req.sensor == "kid"
-        try:
-            res = await real(i, req, timeout=timeout)
-        finally:
-            in_flight[i] -= req.sensor == "kid"
-        if req.sensor == "kid" and isinstance(res, W.LocalizeReply):
-            kid_estimates.append((res.estimate.status, res.estimate.pose is not None))
-        return res
-
-    pool.call_worker = spy  # type: ignore[method-assign]
+    calls, kid_estimates = _spy_frames(pool, "kid")
     tasks = []
     try:
         await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))

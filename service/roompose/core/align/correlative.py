@@ -16,12 +16,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from roompose.core.fields import RoomField
 from roompose.core.types import FloatArray
+
+#: Grid cells gathered per step of a block scoring (``_Scorer.score``).
+_GATHER_CELLS = 200_000
 
 
 @dataclass(frozen=True)
@@ -123,32 +127,86 @@ class _Blocks:
 
 @dataclass(frozen=True, slots=True)
 class _Scorer:
-    """Scores blocks of one search: the rotated points' flat offsets into the padded grids."""
+    """Scores blocks of one search: the rotated points' flat offsets into the padded grids.
+
+    Points of one rotation that fall in the same cell read the same cell at every translation,
+    so each rotation keeps its distinct cells and how many points fall in each (``weights``;
+    padding cells weigh 0): a scan's 250 points fill about 135 cells at 0.1 m, and the sum of
+    weight x cell is the same integer as the sum over the points."""
 
     grids: ScoreGrids
-    offs: NDArray[np.int32]  # (n_theta, n) flat cell offset of every point per rotation
+    cells: NDArray[np.int32]  # (n_theta, m) flat offsets of the distinct cells per rotation
+    weights: NDArray[np.uint16]  # (n_theta, m) points per cell
+    n_points: int
     ix1: int  # exclusive end of the translation box (cells)
     iy1: int
+
+    @staticmethod
+    def of(grids: ScoreGrids, offs: NDArray[np.int32], ix1: int, iy1: int) -> _Scorer:
+        """The scorer of the points' offsets ``offs`` (n_theta, n) (``_offsets``)."""
+        cells, weights = _distinct_cells(offs)
+        return _Scorer(grids, cells, weights, int(offs.shape[1]), ix1, iy1)
+
+    def _sum_dtype(self) -> type[np.unsignedinteger[Any]]:
+        # Exact sums in the narrowest type that holds 255 x n: numpy reduces about twice as
+        # fast into uint16 as into int64 (the result is the same integer).
+        return np.uint16 if 255 * self.n_points <= np.iinfo(np.uint16).max else np.uint32
+
+    def _sums(self, grid: NDArray[np.uint8], idx: NDArray[np.int32], w: NDArray[np.uint16],
+              acc: type[np.unsignedinteger[Any]]) -> NDArray[np.unsignedinteger[Any]]:
+        v = grid.take(idx).astype(acc)
+        v *= w
+        out: NDArray[np.unsignedinteger[Any]] = v.sum(axis=1, dtype=acc)
+        return out
 
     def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
         """Summed level-``level`` score of every block (an upper bound below level 0)."""
         grid = self.grids.levels[level].reshape(-1)
         W = self.grids.width
         out = np.empty(len(b), dtype=np.int64)
-        chunk = max(1, 1_500_000 // int(self.offs.shape[1]))
+        # Blocks per gather: ~200k cells keep the index and gathered arrays in the cache
+        # (1.5M cells were 1.8x slower on the real logs' searches).
+        chunk = max(1, _GATHER_CELLS // int(self.cells.shape[1]))
+        acc = self._sum_dtype()
         for a in range(0, len(b), chunk):
             e = a + chunk
-            idx = self.offs[b.t[a:e]] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
-            out[a:e] = grid.take(idx).sum(axis=1, dtype=np.int64)
+            t = b.t[a:e]
+            idx = self.cells[t] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
+            out[a:e] = self._sums(grid, idx, self.weights[t], acc)
         return out
+
+    def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        """x and y of the four half-size blocks of every block, and which lie inside the box."""
+        x4 = np.repeat(b.x, 4) + np.tile(np.array([0, half, 0, half]), len(b))
+        y4 = np.repeat(b.y, 4) + np.tile(np.array([0, 0, half, half]), len(b))
+        return x4, y4, (x4 < self.ix1) & (y4 < self.iy1)
 
     def children(self, b: _Blocks, half: int) -> _Blocks:
         """The four half-size blocks of every block that lie inside the translation box."""
-        t4 = np.repeat(b.t, 4)
-        x4 = np.repeat(b.x, 4) + np.tile(np.array([0, half, 0, half]), len(b))
-        y4 = np.repeat(b.y, 4) + np.tile(np.array([0, 0, half, half]), len(b))
-        ok = (x4 < self.ix1) & (y4 < self.iy1)
-        return _Blocks(t4[ok], x4[ok], y4[ok])
+        x4, y4, ok = self._child_mask(b, half)
+        return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok])
+
+    def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
+        """``children(b, half)`` and their level-``level`` scores (``score``), in that order.
+
+        The four children of a block share its rotation, so one index array per block serves
+        all four: a child's cells are the parent's shifted by a constant, read from the flat
+        grid shifted by that constant. Children outside the box are scored, then dropped (the
+        padding keeps their cells inside the grid)."""
+        grid = self.grids.levels[level].reshape(-1)
+        W = self.grids.width
+        out = np.empty((len(b), 4), dtype=np.int64)
+        chunk = max(1, _GATHER_CELLS // int(self.cells.shape[1]))
+        acc = self._sum_dtype()
+        for a in range(0, len(b), chunk):
+            e = a + chunk
+            t = b.t[a:e]
+            idx = self.cells[t] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
+            w = self.weights[t]
+            for j, shift in enumerate((0, half, half * W, half * W + half)):
+                out[a:e, j] = self._sums(grid[shift:], idx, w, acc)
+        x4, y4, ok = self._child_mask(b, half)
+        return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok]), out.reshape(-1)[ok]
 
 
 def _window(grids: ScoreGrids, region: tuple[float, float, float, float] | None) -> tuple[int, int, int, int]:
@@ -187,14 +245,32 @@ def _offsets(sel: FloatArray, thetas: FloatArray, res: float, width: int) -> NDA
     return (oy * width + ox).astype(np.int32)  # int32 halves the gather traffic
 
 
+def _distinct_cells(offs: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray[np.uint16]]:
+    """Per row of ``offs`` (n_theta, n): its distinct values and how often each occurs, padded
+    to one width with the row's first value at weight 0."""
+    T, n = offs.shape
+    srt = np.sort(offs, axis=1)
+    first = np.ones((T, n), dtype=bool)
+    first[:, 1:] = srt[:, 1:] != srt[:, :-1]
+    starts = np.flatnonzero(first)
+    rows = starts // n
+    ends = np.minimum(np.append(starts[1:], T * n), (rows + 1) * n)
+    rank = (np.cumsum(first, axis=1) - 1).reshape(-1)[starts]
+    m = int(rank.max()) + 1
+    cells = np.repeat(srt[:, :1], m, axis=1)
+    weights = np.zeros((T, m), dtype=np.uint16)
+    cells[rows, rank] = srt.reshape(-1)[starts]
+    weights[rows, rank] = ends - starts
+    return cells, weights
+
+
 def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64]) -> int:
     """Greedy descent from the best few top blocks: the first lower bound of the best score."""
     best_lb = 0
     for k in np.argsort(-scores)[:4]:
         b = blocks[k : k + 1]
         for lv in range(top, 0, -1):
-            b = sc.children(b, 1 << (lv - 1))
-            s1 = sc.score(lv - 1, b)
+            b, s1 = sc.score_children(lv - 1, b, 1 << (lv - 1))
             j = int(np.argmax(s1))
             b = b[j : j + 1]
             if lv == 1:
@@ -213,8 +289,7 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
             # Bounded work: keep the most promising blocks (the search becomes approximate).
             part = np.argpartition(-scores, max_blocks)[:max_blocks]
             blocks, scores = blocks[part], scores[part]
-        blocks = sc.children(blocks, 1 << (lv - 1))
-        scores = sc.score(lv - 1, blocks)
+        blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
         if lv == 1 and scores.shape[0]:
             best_lb = max(best_lb, int(scores.max()))
     if scores.shape[0] == 0:
@@ -276,7 +351,7 @@ def search(
     if ix1 <= ix0 or iy1 <= iy0:
         return []
     thetas = _rotations(sel, grids.res, theta_center, theta_halfwidth, theta_step)
-    sc = _Scorer(grids, _offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
+    sc = _Scorer.of(grids, _offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
     # The coarsest level actually useful for this box.
     span = max(ix1 - ix0, iy1 - iy0)
     top = min(len(grids.levels) - 1, max(0, math.ceil(math.log2(max(span, 1)))))

@@ -26,6 +26,8 @@ from roompose.core.types import FloatArray
 
 #: Grid cells gathered per step of a block scoring (``_Scorer.score``).
 _GATHER_CELLS = 200_000
+#: Blocks whose leaves are scored first (``_Scorer.leaves``); each later batch is twice as many.
+_FIRST_LEAF_BLOCKS = 64
 
 
 @dataclass(frozen=True)
@@ -186,13 +188,14 @@ class _Scorer:
         x4, y4, ok = self._child_mask(b, half)
         return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok])
 
-    def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
-        """``children(b, half)`` and their level-``level`` scores (``score``), in that order.
+    def child_scores(self, level: int, b: _Blocks, half: int) -> NDArray[np.int64]:
+        """(k, 4) level-``level`` scores of the four half-size blocks of every block, in
+        ``_child_mask`` order, inside the box or not.
 
         The four children of a block share its rotation, so one index array per block serves
         all four: a child's cells are the parent's shifted by a constant, read from the flat
-        grid shifted by that constant. Children outside the box are scored, then dropped (the
-        padding keeps their cells inside the grid)."""
+        grid shifted by that constant (the padding keeps the cells of children outside the box
+        inside the grid)."""
         grid = self.grids.levels[level].reshape(-1)
         W = self.grids.width
         out = np.empty((len(b), 4), dtype=np.int64)
@@ -205,8 +208,39 @@ class _Scorer:
             w = self.weights[t]
             for j, shift in enumerate((0, half, half * W, half * W + half)):
                 out[a:e, j] = self._sums(grid[shift:], idx, w, acc)
+        return out
+
+    def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
+        """``children(b, half)`` and their level-``level`` scores (``score``), in that order."""
         x4, y4, ok = self._child_mask(b, half)
-        return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok]), out.reshape(-1)[ok]
+        return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok]), self.child_scores(level, b, half).reshape(-1)[ok]
+
+    def leaves(self, b: _Blocks, bounds: NDArray[np.int64], keep: float,
+               best_lb: int) -> tuple[_Blocks, NDArray[np.int64], int]:
+        """``score_children(0, b, 1)`` without the children no leaf of which can reach ``keep``
+        x the best score, and the best score (at least ``best_lb``).
+
+        The blocks are scored best bound first, and scoring stops at the first whose bound is
+        below ``keep`` x the best leaf so far: its leaves and every later block's are below it
+        too, so the caller's final cut drops them, and none can raise the best. The leaves
+        returned are the ones that cut keeps, in ``score_children`` order (the caller's sort
+        of them is then the same)."""
+        x4, y4, ok = self._child_mask(b, 1)
+        out = np.full((len(b), 4), -1, dtype=np.int64)  # -1: not scored
+        order = np.argsort(-bounds, kind="stable")
+        pos, step = 0, _FIRST_LEAF_BLOCKS
+        while pos < len(b) and bounds[order[pos]] >= keep * best_lb:
+            sel = order[pos : pos + step]
+            s4 = self.child_scores(0, b[sel], 1)
+            out[sel] = s4
+            inside = s4[ok.reshape(-1, 4)[sel]]
+            if inside.shape[0]:
+                best_lb = max(best_lb, int(inside.max()))
+            pos += step
+            step *= 2
+        flat = out.reshape(-1)
+        keep_mask = ok & (flat >= 0)
+        return _Blocks(np.repeat(b.t, 4)[keep_mask], x4[keep_mask], y4[keep_mask]), flat[keep_mask], best_lb
 
 
 def _window(grids: ScoreGrids, region: tuple[float, float, float, float] | None) -> tuple[int, int, int, int]:
@@ -289,9 +323,10 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
             # Bounded work: keep the most promising blocks (the search becomes approximate).
             part = np.argpartition(-scores, max_blocks)[:max_blocks]
             blocks, scores = blocks[part], scores[part]
-        blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
-        if lv == 1 and scores.shape[0]:
-            best_lb = max(best_lb, int(scores.max()))
+        if lv == 1:
+            blocks, scores, best_lb = sc.leaves(blocks, scores, keep, best_lb)
+        else:
+            blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
     if scores.shape[0] == 0:
         return blocks, scores
     alive = scores >= keep * best_lb

@@ -26,7 +26,7 @@ from roompose.core.types import FloatArray
 
 #: Grid cells gathered per step of a block scoring (``_Scorer.score``).
 _GATHER_CELLS = 200_000
-#: Blocks whose leaves are scored first (``_Scorer.leaves``); each later batch is twice as many.
+#: Best-bounded blocks whose leaves are scored first (``_Scorer.leaves``).
 _FIRST_LEAF_BLOCKS = 64
 
 
@@ -220,27 +220,36 @@ class _Scorer:
         """``score_children(0, b, 1)`` without the children no leaf of which can reach ``keep``
         x the best score, and the best score (at least ``best_lb``).
 
-        The blocks are scored best bound first, and scoring stops at the first whose bound is
-        below ``keep`` x the best leaf so far: its leaves and every later block's are below it
-        too, so the caller's final cut drops them, and none can raise the best. The leaves
-        returned are the ones that cut keeps, in ``score_children`` order (the caller's sort
-        of them is then the same)."""
+        The best-bounded blocks are scored first; of the others only those bounded at least
+        ``keep`` x the best leaf so far: the leaves of the rest are below it, so the caller's
+        final cut would drop them, and none can raise the best. The leaves returned are the
+        ones that cut keeps, in ``score_children`` order (the caller's sort of them is then
+        the same)."""
         x4, y4, ok = self._child_mask(b, 1)
+        ok4 = ok.reshape(-1, 4)
         out = np.full((len(b), 4), -1, dtype=np.int64)  # -1: not scored
-        order = np.argsort(-bounds, kind="stable")
-        pos, step = 0, _FIRST_LEAF_BLOCKS
-        while pos < len(b) and bounds[order[pos]] >= keep * best_lb:
-            sel = order[pos : pos + step]
+        first = _top(bounds, _FIRST_LEAF_BLOCKS)
+        done = np.zeros(len(b), dtype=bool)
+        for sel in (first, None):
+            if sel is None:
+                sel = np.flatnonzero(~done & (bounds >= keep * best_lb))
             s4 = self.child_scores(0, b[sel], 1)
             out[sel] = s4
-            inside = s4[ok.reshape(-1, 4)[sel]]
+            done[sel] = True
+            inside = s4[ok4[sel]]
             if inside.shape[0]:
                 best_lb = max(best_lb, int(inside.max()))
-            pos += step
-            step *= 2
         flat = out.reshape(-1)
-        keep_mask = ok & (flat >= 0)
-        return _Blocks(np.repeat(b.t, 4)[keep_mask], x4[keep_mask], y4[keep_mask]), flat[keep_mask], best_lb
+        scored = ok & (flat >= 0)
+        return _Blocks(np.repeat(b.t, 4)[scored], x4[scored], y4[scored]), flat[scored], best_lb
+
+
+def _top(scores: NDArray[np.int64], k: int) -> NDArray[np.intp]:
+    """Indices of ``k`` highest scores (all when there are no more), in no order."""
+    if len(scores) <= k:
+        return np.arange(len(scores))
+    out: NDArray[np.intp] = np.argpartition(-scores, k)[:k]
+    return out
 
 
 def _window(grids: ScoreGrids, region: tuple[float, float, float, float] | None) -> tuple[int, int, int, int]:

@@ -21,7 +21,14 @@ from roompose.runtime.pipeline import ActiveRoom, SensorPipeline
 from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.workers import WorkerPool, pack_scan, unpack_scan
 from roompose.settings import PipelineSettings, SensorSettings
-from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
+from roompose.sim import (
+    DriveTrajectory,
+    StaticTrajectory,
+    builtin_doc,
+    builtin_room,
+    random_static_poses,
+    simulate_frames,
+)
 from roompose.store import canonical_checksum
 
 
@@ -148,6 +155,33 @@ async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
         await pool.close()
 
 
+def _spy_frames(
+    pool: WorkerPool, kid: str
+) -> tuple[list[tuple[str, int, bool]], list[tuple[str, bool]]]:
+    """Record, for every frame sent to ``pool``, (sensor, worker, whether a frame of ``kid``
+    was in flight on that worker), and (status, has pose) of each of ``kid``'s estimates."""
+    calls: list[tuple[str, int, bool]] = []
+    estimates: list[tuple[str, bool]] = []
+    in_flight: dict[int, int] = {i: 0 for i in range(pool.total)}
+    real = pool.call_worker
+
+    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
+        if not isinstance(req, W.Localize):
+            return await real(i, req, timeout=timeout)
+        calls.append((req.sensor, i, in_flight[i] > 0))
+        in_flight[i] += req.sensor == kid
+        try:
+            res = await real(i, req, timeout=timeout)
+        finally:
+            in_flight[i] -= req.sensor == kid
+        if req.sensor == kid and isinstance(res, W.LocalizeReply):
+            estimates.append((res.estimate.status, res.estimate.pose is not None))
+        return res
+
+    pool.call_worker = spy  # type: ignore[method-assign]
+    return calls, estimates
+
+
 async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
     """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
     search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
@@ -160,22 +194,7 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
     bus = PoseBus()
     kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
     assert pool.pin("kid") == pool.pin("good") == 0
-    # Which worker runs each frame, and whether a search of "kid" was in flight there.
-    calls: list[tuple[str, int, bool]] = []
-    in_flight: dict[int, int] = {0: 0, 1: 0}
-    real = pool.call_worker
-
-    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
-        if not isinstance(req, W.Localize):
-            return await real(i, req, timeout=timeout)
-        calls.append((req.sensor, i, in_flight[i] > 0))
-        in_flight[i] += req.sensor == "kid"
-        try:
-            return await real(i, req, timeout=timeout)
-        finally:
-            in_flight[i] -= req.sensor == "kid"
-
-    pool.call_worker = spy  # type: ignore[method-assign]
+    calls, _ = _spy_frames(pool, "kid")
     tasks = []
     try:
         await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
@@ -218,6 +237,61 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         await pool.close()
 
 
+async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane() -> None:
+    """A sensor kidnapped on every frame (each scan from another place in the hall) searches
+    on every frame, and each search comes back with a pose, reported ``relocalizing``: never a
+    pose-less estimate. The lane used to take only sensors without a pose, so this one stayed
+    on the tracking worker and every sensor pinned with it waited behind its searches (in the
+    service bench a sensor in the wrong room, relocalizing on look-alikes, took the others'
+    p99 from 27 ms to 168 ms). Now two unconfirmed frames in a row move it: from its fourth
+    frame on (the first is ``initializing``) it runs in the lane, and no frame of the tracking sensor pinned with it is queued
+    behind one of its searches. The lane runs nicer than the tracking worker, so on a machine
+    short of CPU the tracking frames get the cores first."""
+    paper = builtin_doc("paper")
+    pool = WorkerPool(1)
+    pids = await pool.start()
+    assert pool.lane == 1
+    nice = [os.getpriority(os.PRIO_PROCESS, pid) for pid in pids]
+    assert nice[1] - nice[0] == W.LANE_NICE > 0, nice
+    bus = PoseBus()
+    kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
+    assert pool.pin("kid") == pool.pin("good") == 0
+    calls, kid_estimates = _spy_frames(pool, "kid")
+    tasks = []
+    try:
+        await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        await good.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
+        gf = _frames(5, seed=5)
+        await good.set_initial_pose(*_truth(gf[0]))
+        tasks = [asyncio.create_task(p.process_forever()) for p in (kid, good)]
+        room = builtin_room("paper")
+        jumps = simulate_frames(room, StaticTrajectory(random_static_poses(room, 8, seed=4)), seed=4)
+        kf = _fresh([ReceivedFrame(f.scan, 0.0, 0.0) for f in jumps])
+        for f in kf[:3]:
+            kid.on_frame(f)
+        await wait_for(lambda: kid.counters.localized == 3, timeout=60)
+        for a, b in zip(_fresh(kf[3:]), _fresh(gf[:5]), strict=True):
+            kid.on_frame(a)
+            good.on_frame(b)
+            await asyncio.sleep(0.01)
+        await wait_for(lambda: kid.counters.localized == 8 and good.counters.localized == 5,
+                       timeout=60)
+        # The case this test is about: searches that come back with a pose, not pose-less ones.
+        assert all(st != "tracking" for st, _ in kid_estimates), kid_estimates
+        assert [has_pose for _, has_pose in kid_estimates[1:]] == [True] * 7, kid_estimates
+        kid_workers = [i for s, i, _ in calls if s == "kid"]
+        # Frame 1 is a fresh global solution (initializing), 2 and 3 relocalize: 4 on in the lane.
+        assert kid_workers[:3] == [0, 0, 0] and set(kid_workers[3:]) == {1}, (kid_workers, kid_estimates)
+        good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
+        assert good_calls == [(0, False)] * 5, good_calls
+        assert good.latest is not None and good.latest.status == "tracking"
+    finally:
+        for t in tasks:
+            t.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        await pool.close()
+
+
 def _truth(f: ReceivedFrame) -> tuple[float, float, float]:
     room = builtin_room("paper")
     sim = simulate_frames(room, DriveTrajectory.through_room(room, speed=0.5, seed=5), 1, seed=5)
@@ -249,3 +323,37 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
     moved = replace(msg, seq=13, x=2.0)
     pipe.adopt_remote(moved, 0.0)
     assert json.loads(pipe.current_pose_json() or b"null")["x"] == 2.0
+
+
+def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> None:
+    """``LaneRuns``: which frames send a sensor to the search lane and which bring it back.
+    A recovery (one unconfirmed frame, then tracking) and one slow joint fit stay on the
+    tracking worker; a pose-less estimate moves at once; two unconfirmed frames, or two that
+    each cost over ``LANE_SLOW_CPU_S`` of worker CPU, move it; only ``LANE_RETURN_FRAMES``
+    cheap tracked frames in a row bring it back, a slow or unconfirmed one starting over."""
+    from roompose.runtime.pipeline import LANE_RETURN_FRAMES, LANE_SLOW_CPU_S, LaneRuns
+
+    cheap, slow = 0.3e-3, 2 * LANE_SLOW_CPU_S
+
+    def run(frames: list[tuple[str, bool, float]]) -> list[bool]:
+        r, out = LaneRuns(), []
+        for status, has_pose, cpu in frames:
+            r = r.after(status, has_pose, cpu)
+            out.append(r.to_lane)
+        return out
+
+    track = ("tracking", True, cheap)
+    assert run([("relocalizing", True, slow), track, track]) == [False] * 3
+    assert run([track, ("tracking", True, slow), track]) == [False] * 3
+    assert run([("lost", False, cheap)]) == [True]
+    assert run([("initializing", True, slow), ("relocalizing", True, cheap),
+                ("relocalizing", True, cheap)]) == [False, False, True]
+    assert run([("coasting", True, cheap), ("relocalizing", True, cheap)]) == [False, True]
+    assert run([("tracking", True, slow), ("tracking", True, slow)]) == [False, True]
+    assert run([("tracking", True, LANE_SLOW_CPU_S)] * 2) == [False, False]  # "over" it
+    r = LaneRuns()
+    for _ in range(LANE_RETURN_FRAMES - 1):
+        r = r.after(*track)
+    assert not r.back_from_lane and r.after(*track).back_from_lane
+    assert not r.after("tracking", True, slow).after(*track).back_from_lane
+    assert not r.after("coasting", True, cheap).after(*track).back_from_lane

@@ -11,8 +11,7 @@ import math
 
 import numpy as np
 
-from roompose.core.geom.se2 import between
-from roompose.core.types import FloatArray
+from roompose.core.types import FloatArray, wrap_angle
 
 
 def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -32,25 +31,25 @@ def exp_se2(twist: FloatArray, t: FloatArray) -> tuple[FloatArray, FloatArray, F
     return x, y, th
 
 
-def log_se2(rel: FloatArray) -> FloatArray:
-    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
-    x, y, th = float(rel[0]), float(rel[1]), float(rel[2])
+def _log_floats(x: float, y: float, th: float) -> tuple[float, float, float]:
+    """The logarithm in plain floats, the one implementation ``log_se2`` and the twist
+    functions share."""
     if abs(th) < 1e-9:
-        return np.array([x, y, th])
+        return x, y, th
     a = math.sin(th) / th
     b = (1.0 - math.cos(th)) / th
     det = a * a + b * b
-    vx = (a * x + b * y) / det
-    vy = (-b * x + a * y) / det
-    return np.array([vx, vy, th])
+    return (a * x + b * y) / det, (-b * x + a * y) / det, th
+
+
+def log_se2(rel: FloatArray) -> FloatArray:
+    """The twist ξ with exp(ξ) = rel (rel = (x, y, θ))."""
+    return np.array(_log_floats(float(rel[0]), float(rel[1]), float(rel[2])))
 
 
 def twist_between(a: FloatArray, b: FloatArray, dt: float) -> FloatArray:
     """Constant body twist (3,) that moves pose a to pose b in dt seconds: log(a⁻¹ ⊕ b) / dt."""
-    if dt <= 0:
-        return np.zeros(3)
-    out: FloatArray = log_se2(between(a, b)) / dt
-    return out
+    return np.array(twist_between_floats(a, b, dt))
 
 
 def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
@@ -65,3 +64,18 @@ def advance(pose: FloatArray, twist: FloatArray, dt: float) -> FloatArray:
     px, py, pth = pose.tolist()
     c, s = math.cos(pth), math.sin(pth)
     return np.array([px + c * lx - s * ly, py + s * lx + c * ly, math.remainder(pth + th, 2.0 * math.pi)])
+
+
+def twist_between_floats(a: FloatArray, b: FloatArray, dt: float) -> tuple[float, float, float]:
+    """``twist_between`` as three floats (the tracker calls it on every frame, where each
+    3-vector numpy call costs more than the arithmetic)."""
+    if dt <= 0:
+        return 0.0, 0.0, 0.0
+    ax, ay, ath = a.tolist()
+    bx, by, bth = b.tolist()
+    # a⁻¹ ⊕ b written out as core.geom.se2's inverse and compose compute it (the same bits).
+    ca, sa = math.cos(ath), math.sin(ath)
+    ix, iy, ith = -(ca * ax + sa * ay), sa * ax - ca * ay, wrap_angle(-ath)
+    ci, si = math.cos(ith), math.sin(ith)
+    vx, vy, w = _log_floats(ix + ci * bx - si * by, iy + si * bx + ci * by, wrap_angle(ith + bth))
+    return vx / dt, vy / dt, w / dt

@@ -51,7 +51,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
     ),
     "store": (
         ["src/roompose/store/*"],
-        ["tests/test_store.py", "tests/test_store_mapversions.py"],
+        ["tests/test_store.py", "tests/test_store_mapversions.py", "tests/test_store_races.py"],
     ),
     "api/auth": (
         ["src/roompose/api/auth.py"],
@@ -174,7 +174,9 @@ def _scratch(name: str, mutate: list[str], tests: list[str], *, resume: bool = F
         "also_copy": ["openapi", "docs"],
         # timeout_multiplier stays at mutmut's 15: its wall-clock limit is multiplier x (the
         # function's tests' time + 1 s), and at 3 store mutants whose tests merely ran slowly on
-        # the loaded machine timed out (counted as killed).
+        # the loaded machine timed out (counted as killed). The limit that cuts a looping
+        # mutant is the plugin's, per test and in CPU time (scripts/mutate_plugin.py); mutmut's
+        # stays as the ceiling.
     }
     lines = ["", "[tool.mutmut]"]
     for k, v in cfg.items():
@@ -258,10 +260,12 @@ def run_package(name: str, minutes: float, jobs: int, *, resume: bool = False,
     # Per module (the mutant's name up to the mangled function name).
     by_module: dict[str, dict[str, int]] = {}
     for k, v in res.items():
-        m = by_module.setdefault(k.rpartition(".")[0], {"mutants": 0, "checked": 0, "killed": 0})
+        m = by_module.setdefault(k.rpartition(".")[0],
+                                 {"mutants": 0, "checked": 0, "killed": 0, "timeouts": 0})
         m["mutants"] += 1
         m["checked"] += v in KILLED or v in ("survived", "no tests")
         m["killed"] += v in KILLED
+        m["timeouts"] += v == "timeout"
     return {
         "package": name,
         "mode": "recheck" if recheck else "resume" if resume else "run",
@@ -327,7 +331,8 @@ def main(argv: list[str] | None = None) -> int:
         kept[name] = r
         path.write_text(json.dumps(list(kept.values()), indent=2) + "\n")
         ratio = "n/a" if r["kill_ratio"] is None else f"{100 * float(r['kill_ratio']):.1f} %"  # type: ignore[arg-type]
-        print(f"{name}: {r['killed']} killed of {r['checked']} checked ({r['mutants']} mutants,"
+        print(f"{name}: {r['killed']} killed ({len(r['timeouts'])} of them timeouts) of"  # type: ignore[arg-type]
+              f" {r['checked']} checked ({r['mutants']} mutants,"
               f" {len(r['not_done'])} not checked) → kill ratio {ratio}"  # type: ignore[arg-type]
               f" [{r['mode']}, {r['seconds']} s]"
               + ("  [time cap hit: the rest not checked; --resume continues]" if r["capped"] else ""))
@@ -335,7 +340,8 @@ def main(argv: list[str] | None = None) -> int:
         if len(modules) > 1:
             for mod, c in modules.items():
                 mr = f"{100 * c['killed'] / c['checked']:.1f} %" if c["checked"] else "n/a"
-                print(f"    {mod}: {c['killed']} of {c['checked']} checked ({c['mutants']} mutants) → {mr}")
+                print(f"    {mod}: {c['killed']} of {c['checked']} checked ({c['mutants']} mutants,"
+                      f" {c.get('timeouts', 0)} timeouts) → {mr}")
         for k in r["survived"]:  # type: ignore[attr-defined]
             print(f"    survived  {k}")
         for k in r["no_tests"]:  # type: ignore[attr-defined]

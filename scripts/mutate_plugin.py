@@ -16,7 +16,14 @@ mutmut hands each mutant every test that reached the mutated *function*. This pl
 - runs the kept tests fastest first (durations from mutmut's stats): mutmut stops at the first
   failure, and a quick exact-value test usually gives it before a slow property test starts;
 - makes hypothesis deterministic and skips its shrinking: the stats run's coverage then holds
-  for every mutant run, and a failing example needs no minimising to count as a kill.
+  for every mutant run, and a failing example needs no minimising to count as a kill;
+- limits every test of a mutant run to its own measured time: CPU time ``CPU_FACTOR`` × the
+  test's stats-run duration + ``CPU_SECONDS`` (the kernel's ``RLIMIT_CPU``: SIGXCPU, which
+  mutmut reports as "timeout"), wall time ``WALL_FACTOR`` × it + ``WALL_SECONDS`` (for a mutant
+  that sleeps or waits: exit code 36, mutmut's "timeout" too). mutmut's own limit is 15 × (the
+  time of *every* test reaching the mutated function + 1 s): for a function that every test
+  parsing a room reaches, minutes per looping mutant. CPU time does not grow with the machine's
+  load as wall time does, so the tight limit is the CPU one.
 """
 
 from __future__ import annotations
@@ -25,6 +32,8 @@ import ast
 import contextlib
 import json
 import os
+import resource
+import signal
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -33,6 +42,16 @@ STATS = Path("mutmut-stats.json")
 LINECOV = Path("mutmut-linecov.json")
 #: The pseudo-test for lines run outside any test (imports, collection).
 COLLECT = ""
+#: A mutant run's limit per test (see the module's docstring). The stats run measures with
+#: coverage on, so its durations are on the long side already; the constants cover what a test
+#: can pay in a mutant run and not in the stats run (the fixtures of a session shared with
+#: other tests, pytest's collection before the first test).
+CPU_FACTOR = 4.0
+CPU_SECONDS = 4.0
+WALL_FACTOR = 10.0
+WALL_SECONDS = 30.0
+#: mutmut's exit code for a timed-out mutant.
+TIMEOUT_EXIT = 36
 
 # Loaded once in mutmut's main process, so that the workers forked from it have them already.
 _durations: dict[str, float] | None = None
@@ -79,11 +98,6 @@ def pytest_sessionstart(session: Any) -> None:
 
     _cov = coverage.Coverage(data_file=None, include=[str(p.resolve()) for p in _mutated_files()])
     _cov.start()
-
-
-def pytest_runtest_setup(item: Any) -> None:
-    if _cov is not None:
-        _cov.switch_context(item.nodeid)
 
 
 def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
@@ -171,6 +185,52 @@ def select(mutant: str, items: list[Any]) -> list[Any]:
     if COLLECT in reached:
         return items
     return [it for it in items if it.nodeid in reached]
+
+
+def _cpu_seconds() -> float:
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def _wall_expired(*_: object) -> None:
+    # Not an exception: pytest would report it as the test's failure, a kill, not a timeout.
+    os._exit(TIMEOUT_EXIT)
+
+
+def limits(duration_s: float, used_cpu_s: float) -> tuple[int, float]:
+    """The soft ``RLIMIT_CPU`` (whole seconds of the process's CPU time) and the wall seconds for
+    a test that took ``duration_s`` in the stats run, ``used_cpu_s`` of CPU spent before it."""
+    cpu = used_cpu_s + CPU_FACTOR * duration_s + CPU_SECONDS
+    return int(cpu) + 1, WALL_FACTOR * duration_s + WALL_SECONDS
+
+
+_hard_cpu: int | None = None
+
+
+def pytest_runtest_setup(item: Any) -> None:
+    if _cov is not None:
+        _cov.switch_context(item.nodeid)
+    global _hard_cpu
+    if "__mutmut_" not in os.environ.get("MUTANT_UNDER_TEST", "") or _durations is None:
+        return
+    d = _durations.get(item.nodeid)
+    if d is None:
+        return  # a test the stats run did not time: mutmut's limits alone
+    soft_now, hard = resource.getrlimit(resource.RLIMIT_CPU)
+    if _hard_cpu is None:
+        # mutmut's own CPU limit (its soft one) stays the ceiling.
+        _hard_cpu = soft_now
+    cpu, wall = limits(d, _cpu_seconds())
+    if _hard_cpu != resource.RLIM_INFINITY:
+        cpu = min(cpu, _hard_cpu)
+    resource.setrlimit(resource.RLIMIT_CPU, (cpu, hard))
+    signal.signal(signal.SIGALRM, _wall_expired)
+    signal.setitimer(signal.ITIMER_REAL, wall)
+
+
+def pytest_runtest_logfinish(nodeid: str, location: Any) -> None:
+    if _hard_cpu is not None:
+        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 def pytest_collection_modifyitems(session: Any, config: Any, items: list[Any]) -> None:

@@ -96,7 +96,16 @@ def pytest_sessionstart(session: Any) -> None:
         return
     import coverage
 
-    _cov = coverage.Coverage(data_file=None, include=[str(p.resolve()) for p in _mutated_files()])
+    # Greenlets too: SQLAlchemy's asyncio layer runs every statement in one, and without
+    # coverage following the switches the store's lines after an ``await conn.execute(...)``
+    # were recorded as run by no test (their mutants "no tests", others' selections wrong).
+    concurrency = ["thread"]
+    with contextlib.suppress(ImportError):
+        import greenlet  # noqa: F401
+
+        concurrency.append("greenlet")
+    _cov = coverage.Coverage(data_file=None, concurrency=concurrency,
+                             include=[str(p.resolve()) for p in _mutated_files()])
     _cov.start()
 
 

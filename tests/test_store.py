@@ -592,3 +592,74 @@ async def test_a_small_document_is_validated_inline(store: RoomStore) -> None:
     del doc["meta"]
     stored = await store.put_room(doc)
     assert stored.version == 1 and (await store.get_room("small"))[1]["name"] == "small"
+
+
+def test_size_hint_counts_the_values_that_decide_inline_or_threaded_validation() -> None:
+    """Mutation survivors (29): ``_size_hint``, which decides whether a document is validated
+    on the event loop or in a thread, was reached only through uploads whose result does not
+    depend on it. Counted by hand: a wall is its vertex count (a list, or a dict's
+    ``polyline``), anything else counts 1; ``points`` add their count; free-form ``meta`` or
+    ``corner_model`` add the whole inline budget; at most 10 000 walls are looked at."""
+    from roompose.store.db import _INLINE_VALUES, _size_hint
+
+    assert _INLINE_VALUES == 2_000
+    assert _size_hint([[0.0, 0.0]]) == 0 and _size_hint(None) == 0 and _size_hint({}) == 0
+    square = [[0, 0], [1, 0], [1, 1], [0, 1]]
+    assert _size_hint({"walls": [square, square[:3]]}) == 7
+    assert _size_hint({"walls": [{"polyline": square}, {"polyline": "x"}, 5, {}]}) == 4 + 1 + 1 + 1
+    assert _size_hint({"walls": "not a list", "points": [[0, 0]] * 9}) == 9
+    assert _size_hint({"walls": [square], "points": "no"}) == 4
+    assert _size_hint({"walls": [square], "meta": {"a": 1}}) == 4 + 2_000
+    assert _size_hint({"walls": [square], "corner_model": {"b": 2}}) == 4 + 2_000
+    assert _size_hint({"walls": [square], "meta": {}, "corner_model": None}) == 4
+    assert _size_hint({"walls": [[0]] * 10_001}) == 10_000
+
+
+async def test_check_gives_up_after_its_timeout(store: RoomStore, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Mutation survivors: ``check``'s time limit (3 s by default, ``asyncio.timeout(None)``
+    passed) — no database here stalls. A limit of 0 s expires at the probe's first wait: the
+    store is reported unavailable with the timeout as the reason; the default is 3 s."""
+    assert await store.check(timeout=0.0) is False
+    assert (store.healthy, store.health_reason) == (False, "database unavailable: TimeoutError: TimeoutError")
+    from roompose.store import db as store_db
+
+    seen: list[float | None] = []
+    real_timeout = asyncio.timeout
+
+    def timeout(delay: float | None) -> object:
+        seen.append(delay)
+        return real_timeout(delay)
+
+    class _Asyncio:
+        def __getattr__(self, name: str) -> object:
+            return timeout if name == "timeout" else getattr(asyncio, name)
+
+    monkeypatch.setattr(store_db, "asyncio", _Asyncio())
+    assert await store.check() is True and seen == [3.0]
+    assert (store.healthy, store.health_reason) == (True, "ok")
+
+
+async def test_listings_stop_at_their_default_limits(store: RoomStore) -> None:
+    """Mutation survivors: the default limits of ``all_room_versions`` (1000) and
+    ``list_surveys`` (100), which no test reached with that many rows. The rows are written in
+    bulk beside the store; the listings return exactly the first 1000 versions by id then
+    version, and the 100 newest surveys."""
+    from sqlalchemy import insert
+
+    when = datetime(2026, 1, 1, tzinfo=UTC)
+    doc = box_room("bulk")
+    async with store.engine.begin() as conn:
+        await conn.execute(insert(t.rooms).values(id="bulk", name="bulk", version=1001,
+                                                  created=when, updated=when))
+        await conn.execute(insert(t.room_versions), [
+            {"room_id": "bulk", "version": v, "document": doc, "checksum": f"c{v}",
+             "source": "bulk", "created": when} for v in range(1, 1002)])
+        await conn.execute(insert(t.surveys), [
+            {"id": f"s-{i:04d}", "sensor": "fl-01", "name": f"n{i}", "state": "done", "frames": 0,
+             "coverage": 0.0, "progress": 1.0,
+             "created": datetime(2026, 1, 1, 0, 0, i % 60, tzinfo=UTC).replace(minute=i // 60),
+             "updated": when} for i in range(101)])
+    assert await store.all_room_versions() == [("bulk", v) for v in range(1, 1001)]
+    assert await store.all_room_versions(limit=1001) == [("bulk", v) for v in range(1, 1002)]
+    newest = await store.list_surveys()
+    assert [s.id for s in newest] == [f"s-{i:04d}" for i in range(100, 0, -1)]

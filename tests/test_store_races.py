@@ -178,3 +178,36 @@ async def test_put_room_version_lost_to_another_writer_is_a_conflict(store: Room
     assert str(ei.value) == "room n@2 is stored already"
     assert await _versions(store) == [("m", 1, "vda5050")]
     assert [r.id for r in await store.list_rooms()] == ["m"]
+
+
+async def test_a_sensor_row_inserted_by_another_instance_first_gets_this_write(
+        store: RoomStore) -> None:
+    """Mutation survivors (untested): ``_upsert_sensor``'s fallback update after its insert
+    lost to another instance's (the same new sensor's row inserted between this update, which
+    matched nothing, and this insert). The other writer's row appears right after the update;
+    the insert fails inside its savepoint, the fallback update writes this store's values into
+    that row, and only into it (another sensor's row keeps its room)."""
+    await store.put_room(box_room("B"))
+    await store.put_room(box_room("C"))
+    await store.set_active_room("fl-other", "c", 1)
+    planted: list[str] = []
+
+    def after(conn: Any, cursor: Any, statement: str, parameters: Any, context: Any,
+              executemany: bool) -> None:
+        if (not planted and statement.lstrip().upper().startswith("UPDATE SENSOR_STATE")
+                and cursor.rowcount == 0):
+            planted.append(statement)
+            conn.execute(insert(t.sensor_state).values(
+                sensor="fl-new", room_id=None, room_version=None, updated=store_db.now_utc()))
+
+    target = store.engine.sync_engine
+    event.listen(target, "after_cursor_execute", after)
+    try:
+        await store.set_active_room("fl-new", "b", 1)
+    finally:
+        event.remove(target, "after_cursor_execute", after)
+    assert len(planted) == 1
+    new = await store.sensor_record("fl-new")
+    assert new is not None and (new.room_id, new.room_version) == ("b", 1)
+    other = await store.sensor_record("fl-other")
+    assert other is not None and (other.room_id, other.room_version) == ("c", 1)

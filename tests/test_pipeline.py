@@ -155,6 +155,33 @@ async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
         await pool.close()
 
 
+def _spy_frames(
+    pool: WorkerPool, kid: str
+) -> tuple[list[tuple[str, int, bool]], list[tuple[str, bool]]]:
+    """Record, for every frame sent to ``pool``, (sensor, worker, whether a frame of ``kid``
+    was in flight on that worker), and (status, has pose) of each of ``kid``'s estimates."""
+    calls: list[tuple[str, int, bool]] = []
+    estimates: list[tuple[str, bool]] = []
+    in_flight: dict[int, int] = {i: 0 for i in range(pool.total)}
+    real = pool.call_worker
+
+    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
+        if not isinstance(req, W.Localize):
+            return await real(i, req, timeout=timeout)
+        calls.append((req.sensor, i, in_flight[i] > 0))
+        in_flight[i] += req.sensor == kid
+        try:
+            res = await real(i, req, timeout=timeout)
+        finally:
+            in_flight[i] -= req.sensor == kid
+        if req.sensor == kid and isinstance(res, W.LocalizeReply):
+            estimates.append((res.estimate.status, res.estimate.pose is not None))
+        return res
+
+    pool.call_worker = spy  # type: ignore[method-assign]
+    return calls, estimates
+
+
 async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
     """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
     search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
@@ -167,22 +194,7 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
     bus = PoseBus()
     kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
     assert pool.pin("kid") == pool.pin("good") == 0
-    # Which worker runs each frame, and whether a search of "kid" was in flight there.
-    calls: list[tuple[str, int, bool]] = []
-    in_flight: dict[int, int] = {0: 0, 1: 0}
-    real = pool.call_worker
-
-    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
-        if not isinstance(req, W.Localize):
-            return await real(i, req, timeout=timeout)
-        calls.append((req.sensor, i, in_flight[i] > 0))
-        in_flight[i] += req.sensor == "kid"
-        try:
-            return await real(i, req, timeout=timeout)
-        finally:
-            in_flight[i] -= req.sensor == "kid"
-
-    pool.call_worker = spy  # type: ignore[method-assign]
+    calls, _ = _spy_frames(pool, "kid")
     tasks = []
     try:
         await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
@@ -244,25 +256,7 @@ async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane()
     bus = PoseBus()
     kid, good = _pipeline("kid", pool, bus), _pipeline("good", pool, bus)
     assert pool.pin("kid") == pool.pin("good") == 0
-    calls: list[tuple[str, int, bool]] = []
-    kid_estimates: list[tuple[str, bool]] = []
-    in_flight: dict[int, int] = {0: 0, 1: 0}
-    real = pool.call_worker
-
-    async def spy(i: int, req: object, *, timeout: float | None = None) -> object:
-        if not isinstance(req, W.Localize):
-            return await real(i, req, timeout=timeout)
-        calls.append((req.sensor, i, in_flight[i] > 0))
-        in_flight[i] += req.sensor == "kid"
-        try:
-            res = await real(i, req, timeout=timeout)
-        finally:
-            in_flight[i] -= req.sensor == "kid"
-        if req.sensor == "kid" and isinstance(res, W.LocalizeReply):
-            kid_estimates.append((res.estimate.status, res.estimate.pose is not None))
-        return res
-
-    pool.call_worker = spy  # type: ignore[method-assign]
+    calls, kid_estimates = _spy_frames(pool, "kid")
     tasks = []
     try:
         await kid.set_room(ActiveRoom("paper", 1, canonical_checksum(paper), paper))
@@ -329,3 +323,37 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
     moved = replace(msg, seq=13, x=2.0)
     pipe.adopt_remote(moved, 0.0)
     assert json.loads(pipe.current_pose_json() or b"null")["x"] == 2.0
+
+
+def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> None:
+    """``LaneRuns``: which frames send a sensor to the search lane and which bring it back.
+    A recovery (one unconfirmed frame, then tracking) and one slow joint fit stay on the
+    tracking worker; a pose-less estimate moves at once; two unconfirmed frames, or two that
+    each cost over ``LANE_SLOW_CPU_S`` of worker CPU, move it; only ``LANE_RETURN_FRAMES``
+    cheap tracked frames in a row bring it back, a slow or unconfirmed one starting over."""
+    from roompose.runtime.pipeline import LANE_RETURN_FRAMES, LANE_SLOW_CPU_S, LaneRuns
+
+    cheap, slow = 0.3e-3, 2 * LANE_SLOW_CPU_S
+
+    def run(frames: list[tuple[str, bool, float]]) -> list[bool]:
+        r, out = LaneRuns(), []
+        for status, has_pose, cpu in frames:
+            r = r.after(status, has_pose, cpu)
+            out.append(r.to_lane)
+        return out
+
+    track = ("tracking", True, cheap)
+    assert run([("relocalizing", True, slow), track, track]) == [False] * 3
+    assert run([track, ("tracking", True, slow), track]) == [False] * 3
+    assert run([("lost", False, cheap)]) == [True]
+    assert run([("initializing", True, slow), ("relocalizing", True, cheap),
+                ("relocalizing", True, cheap)]) == [False, False, True]
+    assert run([("coasting", True, cheap), ("relocalizing", True, cheap)]) == [False, True]
+    assert run([("tracking", True, slow), ("tracking", True, slow)]) == [False, True]
+    assert run([("tracking", True, LANE_SLOW_CPU_S)] * 2) == [False, False]  # "over" it
+    r = LaneRuns()
+    for _ in range(LANE_RETURN_FRAMES - 1):
+        r = r.after(*track)
+    assert not r.back_from_lane and r.after(*track).back_from_lane
+    assert not r.after("tracking", True, slow).after(*track).back_from_lane
+    assert not r.after("coasting", True, cheap).after(*track).back_from_lane

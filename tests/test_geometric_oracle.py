@@ -145,3 +145,42 @@ def test_without_a_geometric_pose_or_its_support_the_frame_is_lost() -> None:
     assert (est.stamp_ms, est.method, est.matched_ratio, est.extras) == (777, "bruteforce", 0.3, {"points": 50.0})
     _, est = _estimate_case(0.123, 0.3, 0.05, start_off=1.0)  # from x = 1 m no point is on a wall
     assert est.status == "lost" and est.reason == "alignment failed: 30% of points on the room, error 12.3 cm"
+
+
+def _box_points(truth: np.ndarray) -> np.ndarray:
+    """Every 5 cm of a 4 m x 3 m box's walls, in the frame of a sensor at ``truth``."""
+    t = np.arange(0.0, 1.0, 0.0125)
+    corners = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
+    walls = np.vstack([a + t[:, None] * (b - a) for a, b in zip(corners, np.roll(corners, -1, axis=0), strict=True)])
+    c, s = math.cos(truth[2]), math.sin(truth[2])
+    d = walls - truth[:2]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+@pytest.mark.parametrize(("offset", "corrected"), [
+    ((0.15, 0.0, 0.0), True),  # 15 cm off: beyond half the 16 cm search span
+    ((0.0, -0.12, 0.0), True),
+    ((0.0, 0.0, 0.045), True),  # 2.6° off: beyond half the 3.2° span
+    ((0.05, 0.0, 0.0), False),  # within the span: the search itself will reach it
+    ((0.0, 0.0, 0.02), False),
+    ((0.15, 0.0, 0.0, 0.2, 0.4), True),  # the x/y limit is half the x span (10 cm), not the y span's
+    ((0.0, 0.15, 0.0, 0.4, 0.2), False),
+])
+def test_a_geometric_pose_beyond_the_search_span_is_replaced_by_its_polish(offset: tuple[float, ...],
+                                                                           corrected: bool) -> None:
+    """A start further from where the room fits than half the optimiser's span (in x/y or in
+    heading) is replaced by its Gauss-Newton polish, which lands on the true pose (simulator
+    ground truth), and the frame says so; a start within the span is kept as it is."""
+    room = parse_room({"format": "roompose.room/1", "name": "box",
+                       "walls": [[[0, 0], [4, 0], [4, 3], [0, 3]]]})
+    span = (offset[3], offset[4], math.radians(3.2)) if len(offset) > 3 else None
+    loc = PaperLocalizer(room, "bruteforce", res=0.02, **({"span": span} if span else {}))
+    truth = np.array([1.7, 1.2, 0.3])
+    start = truth + np.array(offset[:3])
+    extras: dict[str, float] = {}
+    got = loc._guard(_box_points(truth), start, extras)
+    if corrected:
+        assert np.hypot(*(got[:2] - truth[:2])) < 0.01 and abs(got[2] - truth[2]) < 0.005
+        assert extras == {"geometric_corrected": 1.0}
+    else:
+        assert got.tolist() == start.tolist() and extras == {}

@@ -184,3 +184,45 @@ def test_a_geometric_pose_beyond_the_search_span_is_replaced_by_its_polish(offse
         assert extras == {"geometric_corrected": 1.0}
     else:
         assert got.tolist() == start.tolist() and extras == {}
+
+
+#: Five corners of an irregular room: no two corner separations within 0.4 m of each other.
+PENTAGON = np.array([[5.0, 2.0], [5.0, 8.0], [0.5, 3.0], [9.0, 9.0], [0.0, 0.5]])
+
+
+def _seen(pose: np.ndarray, world: np.ndarray) -> np.ndarray:
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    d = world - pose[:2]
+    return np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+
+
+def test_pair_hypotheses_one_per_corner_pair_at_the_true_pose() -> None:
+    """Five corners seen without noise in a room whose corner separations are all distinct: each
+    of the 10 frame-corner pairs matches only its own reference pair, and the order that fits
+    gives the true pose (matching all 5 corners); the reversed order matches too few. One
+    corner moved by 9 cm (a separation error under tol/2 = 12.5 cm, over tol/3): still 10."""
+    from roompose.core.geometric import _pair_hypotheses
+
+    sep = np.hypot(*(PENTAGON[:, None, :] - PENTAGON[None, :, :]).transpose(2, 0, 1))
+    d = np.sort(sep[np.triu_indices(5, 1)])
+    assert np.diff(d).min() > 0.4
+    truth = np.array([3.0, 2.5, 0.4])
+    hyps = _pair_hypotheses(_seen(truth, PENTAGON), PENTAGON, 0.25)
+    assert len(hyps) == 10
+    for pose, cnt, mis in hyps:
+        assert np.abs(pose - truth).max() < 1e-9 and cnt == 5 and mis < 1e-9
+    moved = PENTAGON.copy()
+    moved[2] += [0.09, 0.0]
+    hyps = _pair_hypotheses(_seen(truth, moved), PENTAGON, 0.25)
+    assert len(hyps) == 10 and all(cnt >= 4 for _, cnt, _ in hyps)
+
+
+def test_three_corners_of_an_irregular_room_give_its_pose() -> None:
+    """Not rectilinear: three corners are enough (every pair hypothesis then matches exactly 3)."""
+    geo = RoomGeometry(PENTAGON, np.zeros((0, 2)), 0.0, False)
+    truth = np.array([3.0, 2.5, -0.7])
+    seen = _seen(truth, PENTAGON[[0, 2, 3]])
+    g = geometric_pose(seen, np.zeros((3, 2)), geo)
+    assert g.pose is not None and g.reason is None and g.matched == 3
+    assert np.abs(g.pose - truth).max() < 1e-9
+

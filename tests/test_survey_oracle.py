@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from roompose.core.survey.frames import coverage, frame_direction
 from roompose.core.survey.landmarks import _area, _cycle
 from roompose.core.survey.pipeline import _given_poses
 from roompose.core.types import Pose2D
@@ -59,3 +60,50 @@ def test_given_poses_are_the_usable_frames_rows() -> None:
     with pytest.raises(SurveyError) as exc:
         _given_poses(poses[:4], 5, [0])
     assert str(exc.value) == "4 poses for 5 frames"
+
+
+def _perimeter(w: float, h: float, step: float, x0: float = -1.23, y0: float = 0.57) -> np.ndarray:
+    t = np.arange(0.0, 1.0, step)
+    corners = np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]])
+    return np.vstack([a + t[:, None] * (b - a) for a, b in zip(corners, np.roll(corners, -1, axis=0), strict=True)])
+
+
+def _coverage_reference(p: np.ndarray) -> float:
+    lo = p.min(axis=0)
+    hi = p.max(axis=0)
+    cells = {(int(np.floor((x - lo[0]) / 0.1)), int(np.floor((y - lo[1]) / 0.1))) for x, y in p}
+    return min(1.0, len(cells) * 0.1 / (2.0 * float((hi - lo).sum())))
+
+
+def test_coverage_is_the_share_of_the_bounding_perimeter_seen() -> None:
+    """Distinct 10 cm cells × 0.1 m over the bounding box's perimeter (a set of cells, by
+    hand), capped at 1: a whole rectangle's outline, three of its sides, one side and a bit;
+    fewer than 10 points say nothing (0)."""
+    full = _perimeter(4.0, 3.0, 0.002)
+    three = full[: int(0.75 * len(full))]
+    one = np.vstack([full[: int(0.25 * len(full))], [[-1.23, 0.9]]])
+    for p in (full, three, one):
+        assert coverage(p) == pytest.approx(_coverage_reference(p), abs=1e-12)
+    assert 0.9 < coverage(full) <= 1.0 and 0.6 < coverage(three) < 0.9
+    assert coverage(full[:9]) == 0.0 and coverage(full[:10]) > 0.0
+    # A filled square (its inside seen too: 2.5 × its perimeter in cells) is capped at 1.
+    g = np.arange(0.005, 1.0, 0.01)
+    filled = np.array([[x, y] for x in g for y in g])
+    assert _coverage_reference(filled) == 1.0 and coverage(filled) == 1.0
+    # Dense points (over 20 000) are subsampled evenly: still the whole outline.
+    dense = _perimeter(4.0, 3.0, 0.00002)
+    assert len(dense) > 20_000
+    assert coverage(dense) == pytest.approx(_coverage_reference(dense), abs=0.02)
+
+
+def test_frame_direction_of_a_turned_room_corner() -> None:
+    """Two perpendicular walls turned by 0.3 rad (and by 0.3 + π/2: the same modulo π/2): the
+    frame's dominant direction is 0.3, every wall line agreeing."""
+    t = np.linspace(0.0, 3.0, 300)
+    for turn in (0.3, 0.3 + np.pi / 2):
+        c, s = np.cos(turn), np.sin(turn)
+        a = np.column_stack([3.0 + 0 * t, -1.5 + t])  # a wall along y at x = 3
+        b = np.column_stack([3.0 - t[1:], 1.5 + 0 * t[1:]])  # then along x at y = 1.5
+        xy = np.vstack([a, b]) @ np.array([[c, s], [-s, c]])
+        direction, share = frame_direction(xy)
+        assert direction == pytest.approx(0.3, abs=1e-3) and share > 0.95

@@ -752,3 +752,81 @@ def test_long_hex_arrays_and_token_reader_edges() -> None:
     assert r.uint("u8", "a") == 1
     with pytest.raises(DecodeError, match=r"^count 1 of x exceeds the telegram \(0 tokens left\)$"):
         r.array("u16", 1, "x")
+
+
+def test_writers_refuse_array_values_outside_the_kind_at_its_bounds() -> None:
+    """Mutation survivors (``BinWriter.array``, ``TokenWriter.array``): the range check with
+    ``and`` for ``or`` (a negative value alone passed), ``>`` for ``>=`` at 2^bits, the bound
+    doubled or of 9 bits a byte, the refusal without its text. Each kind at its largest value
+    is written (and reads back), one more or −1 is refused."""
+    from roompose.nav350.wire import BinReader, BinWriter, TokenReader, TokenWriter
+
+    for kind, bits in (("u8", 8), ("u16", 16), ("u32", 32)):
+        top = (1 << bits) - 1
+        for w in (BinWriter(), TokenWriter()):
+            w.array(kind, np.array([0, top], dtype=np.uint64))
+            data = w.getvalue()
+            r = BinReader(data) if isinstance(w, BinWriter) else TokenReader(data)
+            assert r.array(kind, 2, "x").tolist() == [0, top]
+            for bad in ([top + 1], [-1], [5, -1], [0, 1 << (bits + 1)]):
+                with pytest.raises(ValueError) as ei:
+                    w.array(kind, np.array(bad, dtype=np.int64))
+                assert str(ei.value) == f"array values do not fit {kind}", (kind, bad)
+
+
+def test_token_reader_general_path_signs_and_hex_letters() -> None:
+    """Mutation survivors (``_parse_num``, ``TokenReader.uint``): a token the hex fast path
+    leaves — ``+200`` for a u8 is an unsigned decimal and fits (the general path was called
+    with ``signed=True``: refused as out of i8's range); a token starting with ``X`` is a bad
+    hex token, not a bad decimal one (the sign test ``in b"XX+-XX"``)."""
+    from roompose.nav350.wire import TokenReader
+
+    r = TokenReader(b"+200 -5 +255")
+    assert (r.uint("u8", "a"), r.sint("i8", "b"), r.uint("u8", "c")) == (200, -5, 255)
+    with pytest.raises(DecodeError) as ei:
+        TokenReader(b"+256").uint("u8", "a")
+    assert str(ei.value) == "a value 256 out of range for u8"
+    for tok in (b"X1", b"XX", b"x+1"):
+        with pytest.raises(DecodeError) as ei:
+            TokenReader(tok).uint("u16", "f")
+        assert str(ei.value) == f"bad hex token {tok.decode()!r} for f", tok
+
+
+def test_channels_are_equal_only_when_every_field_and_value_is() -> None:
+    """Mutation survivors (``Channel.__eq__``, ``_arrays_equal``): an ``or`` for any ``and``
+    between the compared fields, data compared by shape only, absent data equal to present
+    data or unequal to absent data. Channels that differ in one field alone are unequal."""
+    from dataclasses import replace
+
+    from roompose.nav350.messages import Channel
+
+    base = Channel("DIST1", 1.0, 0.0, -180_000, 250, 12, np.arange(4, dtype=np.uint32))
+    assert base == replace(base, data=np.arange(4, dtype=np.uint32))
+    assert replace(base, data=None) == replace(base, data=None)  # type: ignore[arg-type]
+    for change in ({"name": "DIST2"}, {"scale_factor": 2.0}, {"scale_offset": 1.0},
+                   {"start_angle": 0}, {"angle_res": 500}, {"timestamp_start": 13},
+                   {"data": np.array([0, 1, 2, 4], dtype=np.uint32)},
+                   {"data": np.arange(5, dtype=np.uint32)}, {"data": None}):
+        other = replace(base, **change)  # type: ignore[arg-type]
+        assert base != other and other != base, change
+    # NaN scale factors compare bit-wise: equal to themselves.
+    nan = replace(base, scale_factor=float("nan"))
+    assert nan == replace(base, scale_factor=float("nan")) and nan != base
+
+
+def test_token_writer_writes_signed_values_in_hex_unless_told_and_names_are_five_bytes() -> None:
+    """Mutation survivors: ``TokenWriter``'s ``decimal_signed`` default (``True`` passed: every
+    encoder passes it explicitly) — a plain writer sends −5 as the two's complement ``FB``, a
+    decimal one as ``-5``; ``BinWriter.name5``'s refusal text."""
+    from roompose.nav350.wire import BinWriter, TokenWriter
+
+    w = TokenWriter()
+    w.sint("i8", -5)
+    w.sint("i16", 300)
+    assert w.getvalue() == b"FB 12C"
+    d = TokenWriter(decimal_signed=True)
+    d.sint("i8", -5)
+    assert d.getvalue() == b"-5"
+    with pytest.raises(ValueError) as ei:
+        BinWriter().name5("DIST")
+    assert str(ei.value) == "channel name 'DIST' is not 5 bytes"

@@ -26,6 +26,7 @@ from roompose.core.types import FloatArray
 
 #: Grid cells gathered per step of a block scoring (``_Scorer.score``).
 _GATHER_CELLS = 200_000
+_UINT16_MAX = int(np.iinfo(np.uint16).max)
 #: Best-bounded blocks whose leaves are scored first (``_Scorer.leaves``).
 _FIRST_LEAF_BLOCKS = 64
 
@@ -152,7 +153,7 @@ class _Scorer:
     def _sum_dtype(self) -> type[np.unsignedinteger[Any]]:
         # Exact sums in the narrowest type that holds 255 x n: numpy reduces about twice as
         # fast into uint16 as into int64 (the result is the same integer).
-        return np.uint16 if 255 * self.n_points <= np.iinfo(np.uint16).max else np.uint32
+        return np.uint16 if 255 * self.n_points <= _UINT16_MAX else np.uint32
 
     def _sums(self, grid: NDArray[np.uint8], idx: NDArray[np.int32], w: NDArray[np.uint16],
               acc: type[np.unsignedinteger[Any]]) -> NDArray[np.unsignedinteger[Any]]:
@@ -308,17 +309,21 @@ def _distinct_cells(offs: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray
 
 
 def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64]) -> int:
-    """Greedy descent from the best few top blocks: the first lower bound of the best score."""
-    best_lb = 0
-    for k in np.argsort(-scores)[:4]:
-        b = blocks[k : k + 1]
-        for lv in range(top, 0, -1):
-            b, s1 = sc.score_children(lv - 1, b, 1 << (lv - 1))
-            j = int(np.argmax(s1))
-            b = b[j : j + 1]
-            if lv == 1:
-                best_lb = max(best_lb, int(s1[j]))
-    return best_lb
+    """Greedy descent from the best few top blocks: the first lower bound of the best score.
+
+    The descents run side by side, one scoring per level for all of them; each takes its
+    first best child inside the box (a block's first child, at its own corner, always is)."""
+    b = blocks[np.argsort(-scores)[:4]]
+    rows = np.arange(len(b))
+    leaf = scores[:0]
+    for lv in range(top, 0, -1):
+        half = 1 << (lv - 1)
+        x4, y4, ok = sc._child_mask(b, half)
+        s4 = np.where(ok.reshape(-1, 4), sc.child_scores(lv - 1, b, half), -1)
+        j = rows * 4 + s4.argmax(axis=1)
+        b = _Blocks(b.t, x4[j], y4[j])
+        leaf = s4.reshape(-1)[j]
+    return int(leaf.max()) if leaf.shape[0] else 0
 
 
 def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64],

@@ -83,6 +83,15 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
     return client
 
 
+def _freeze_startup() -> None:
+    """What start-up built (modules, settings, rooms, pipelines) lives as long as the service.
+    Frozen out of the collector's reach, a full collection no longer walks it: each one stalled
+    the event loop every sensor shares by 44-79 ms at 32 sensors. The garbage of start-up is
+    collected first, so none of it is frozen for good."""
+    gc.collect()
+    gc.freeze()
+
+
 @dataclass(frozen=True, slots=True)
 class SeedRoom:
     """A room document stored (if absent) at start and forced active for ``sensor``
@@ -194,12 +203,7 @@ class Service:
         except BaseException:
             await self._close_resources()
             raise
-        # What start-up built (modules, settings, rooms, pipelines) lives as long as the
-        # service. Frozen out of the collector's reach, a full collection no longer walks it:
-        # each one stalled the event loop every sensor shares by 44-79 ms at 32 sensors. The
-        # garbage of start-up is collected first, so none of it is frozen for good.
-        gc.collect()
-        gc.freeze()
+        _freeze_startup()
         self.ready_event.set()
 
     async def _restore(self, cfg: SensorSettings, forced_ref: str | None) -> None:

@@ -189,6 +189,16 @@ class _Points:
     def n(self) -> int:
         return int(self.px.shape[0])
 
+    def every(
+        self, step: int
+    ) -> tuple[FloatArray, FloatArray, FloatArray | None, FloatArray | None]:
+        """(px, py, ir2, times) of every ``step``-th point: all of them at step 1; a coarse
+        pass's subsample goes without the times (no motion sensitivity while annealing)."""
+        if step == 1:
+            return self.px, self.py, self.ir2, self.times
+        ir2 = self.ir2[::step] if self.ir2 is not None else None
+        return self.px[::step], self.py[::step], ir2, None
+
     def keep_inside(self, field: RoomField, pose: FloatArray, lim: float) -> None:
         keep = _inside(field, self.px, self.py, pose, lim)
         self.px, self.py, self.ranges = self.px[keep], self.py[keep], self.ranges[keep]
@@ -244,12 +254,7 @@ def _iterate(
     it = 0
     last: _Pass | None = None
     while it < opt.max_iterations:
-        if fine or step == 1:
-            px, py, ir2, tt = P.px, P.py, P.ir2, P.times
-        else:
-            px, py = P.px[::step], P.py[::step]
-            ir2 = P.ir2[::step] if P.ir2 is not None else None
-            tt = None
+        px, py, ir2, tt = P.every(1 if fine else step)
         try:
             last = _Pass(*_linearise(field, px, py, pose, 1.0 / scale, ir2, tt, check))
         except _Outside:
@@ -267,9 +272,7 @@ def _iterate(
         d = _step(rows)
         if d is None:
             break
-        pose[0] += d[0]
-        pose[1] += d[1]
-        pose[2] += d[2]
+        pose += d
         small = abs(d[0]) + abs(d[1]) < opt.tol_xy and abs(d[2]) < opt.tol_theta
         at_final = scale <= opt.scale_final * 1.0001
         if fine and at_final and it == 1 and abs(d[0]) + abs(d[1]) < opt.one_step_xy \

@@ -203,7 +203,11 @@ def _errors(est: FloatArray, truth: FloatArray) -> tuple[float, float]:
             abs(math.remainder(float(est[2] - truth[2]), 2 * math.pi)))
 
 
-def _summary(n: int, pos: list[float], head: list[float], ms: list[float]) -> dict[str, Any]:
+def _summary(
+    n: int, pos: list[float], head: list[float], ms: list[float], cpu_ms: list[float]
+) -> dict[str, Any]:
+    """Error and time figures; ``ms`` is wall time, ``cpu_ms`` this thread's CPU time, which
+    other work on the machine does not inflate (runs on a shared machine compare by it)."""
     return {
         "scans_with_pose": len(pos),
         "median_mm": 1000.0 * _pct(pos, 50),
@@ -213,6 +217,8 @@ def _summary(n: int, pos: list[float], head: list[float], ms: list[float]) -> di
         "heading_p95_deg": math.degrees(_pct(head, 95)),
         "ms_median": _pct(ms, 50),
         "ms_p99": _pct(ms, 99),
+        "cpu_ms_median": _pct(cpu_ms, 50),
+        "cpu_ms_p99": _pct(cpu_ms, 99),
     }
 
 
@@ -236,13 +242,15 @@ def localize_sequence(
     pos: list[float] = []
     head: list[float] = []
     ms: list[float] = []
+    cpu_ms: list[float] = []
     statuses: dict[str, int] = {}
     tracking = wrong = coasting = 0
     mine: list[PoseSample] = []
     for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         est = loc.update(scan, odom=None if odom is None else odom_argument(odom[k]))
         ms.append(1000.0 * (time.perf_counter() - t0))
+        cpu_ms.append(1000.0 * (time.thread_time() - c0))
         statuses[est.status] = statuses.get(est.status, 0) + 1
         if on_estimate is not None:
             on_estimate(k, est)
@@ -266,7 +274,7 @@ def localize_sequence(
         "tracking_wrong_pct": 100.0 * wrong / max(n, 1),
         "coasting_pct": 100.0 * coasting / max(n, 1),
         "statuses": statuses,
-        **_summary(n, pos, head, ms),
+        **_summary(n, pos, head, ms, cpu_ms),
         "calibration": calibrate(mine, WRONG_M).as_dict(),
     }
     if samples is not None:
@@ -284,6 +292,7 @@ def run_peer(
     pos: list[float] = []
     head: list[float] = []
     ms: list[float] = []
+    cpu_ms: list[float] = []
     wrong = 0
     for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
         if k > 0 and odom is not None:
@@ -291,14 +300,15 @@ def run_peer(
             seed = compose(pose, inc)
         else:
             seed = pose
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         pose, _ = peer.align(scan, seed)
         ms.append(1000.0 * (time.perf_counter() - t0))
+        cpu_ms.append(1000.0 * (time.thread_time() - c0))
         e, h = _errors(pose, tp.as_array())
         pos.append(e)
         head.append(h)
         wrong += e > WRONG_M
-    return {**_summary(len(scans), pos, head, ms), "off_pct": 100.0 * wrong / max(len(scans), 1)}
+    return {**_summary(len(scans), pos, head, ms, cpu_ms), "off_pct": 100.0 * wrong / max(len(scans), 1)}
 
 
 def reference_consistency(log: LogData) -> dict[str, Any]:
@@ -391,11 +401,12 @@ def table(result: dict[str, Any]) -> str:
     if "skipped" in result:
         return f"realdata: skipped ({result['skipped']})"
     hdr = (f"{'log':13} {'run':7} {'scans':>5} {'track%':>6} {'med mm':>7} {'p95 mm':>7} "
-           f"{'head°':>5} {'wrong%':>6} {'coast%':>6} {'ms med':>6} {'ms p99':>6} | "
-           f"{'peer med':>8} {'p95':>6} {'ms':>5}")
+           f"{'head°':>5} {'wrong%':>6} {'coast%':>6} {'ms med':>6} {'ms p99':>6} "
+           f"{'cpu med':>7} {'cpu p99':>7} | {'peer med':>8} {'p95':>6} {'ms':>5}")
     lines = [
         "map: even scans at their logged poses; odd scans localized in sequence; wrong% = reported "
-        "tracking while > 0.3 m off; peer = small-gicp point-to-point ICP, same seeds",
+        "tracking while > 0.3 m off; ms = wall, cpu = this thread's CPU ms per scan (what a "
+        "busy machine does not inflate); peer = small-gicp point-to-point ICP, same seeds",
         hdr,
         "-" * len(hdr),
     ]
@@ -406,7 +417,8 @@ def table(result: dict[str, Any]) -> str:
             lines.append(
                 f"{name:13} {label:7} {c['scans']:>5} {_f(c['tracking_pct']):>6} {_f(c['median_mm']):>7} "
                 f"{_f(c['p95_mm']):>7} {_f(c['heading_median_deg'], 2):>5} {_f(c['tracking_wrong_pct']):>6} "
-                f"{_f(c['coasting_pct']):>6} {_f(c['ms_median']):>6} {_f(c['ms_p99']):>6} | "
+                f"{_f(c['coasting_pct']):>6} {_f(c['ms_median']):>6} {_f(c['ms_p99']):>6} "
+                f"{_f(c['cpu_ms_median']):>7} {_f(c['cpu_ms_p99']):>7} | "
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
                 f"{_f(p.get('ms_median', math.nan), 2):>5}"
             )

@@ -327,11 +327,17 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
 
 def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> None:
     """``LaneRuns``: which frames send a sensor to the search lane and which bring it back.
-    A recovery (one unconfirmed frame, then tracking) and one slow joint fit stay on the
-    tracking worker; a pose-less estimate moves at once; two unconfirmed frames, or two that
-    each cost over ``LANE_SLOW_CPU_S`` of worker CPU, move it; only ``LANE_RETURN_FRAMES``
-    cheap tracked frames in a row bring it back, a slow or unconfirmed one starting over."""
-    from roompose.runtime.pipeline import LANE_RETURN_FRAMES, LANE_SLOW_CPU_S, LaneRuns
+    A recovery (one unconfirmed frame, then tracking) and a slow frame or two (a joint fit,
+    the start after an initial pose) stay on the tracking worker; a pose-less estimate moves
+    at once; two unconfirmed frames, or ``LANE_SLOW_FRAMES`` that each cost over
+    ``LANE_SLOW_CPU_S`` of worker CPU, move it; only ``LANE_RETURN_FRAMES`` cheap tracked
+    frames in a row bring it back, a slow or unconfirmed one starting over."""
+    from roompose.runtime.pipeline import (
+        LANE_RETURN_FRAMES,
+        LANE_SLOW_CPU_S,
+        LANE_SLOW_FRAMES,
+        LaneRuns,
+    )
 
     cheap, slow = 0.3e-3, 2 * LANE_SLOW_CPU_S
 
@@ -349,8 +355,9 @@ def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> No
     assert run([("initializing", True, slow), ("relocalizing", True, cheap),
                 ("relocalizing", True, cheap)]) == [False, False, True]
     assert run([("coasting", True, cheap), ("relocalizing", True, cheap)]) == [False, True]
-    assert run([("tracking", True, slow), ("tracking", True, slow)]) == [False, True]
-    assert run([("tracking", True, LANE_SLOW_CPU_S)] * 2) == [False, False]  # "over" it
+    assert run([("tracking", True, slow)] * 3) == [False] * (LANE_SLOW_FRAMES - 1) + [True]
+    assert run([("tracking", True, slow), ("tracking", True, slow), track]) == [False] * 3
+    assert run([("tracking", True, LANE_SLOW_CPU_S)] * 3) == [False] * 3  # "over" it
     r = LaneRuns()
     for _ in range(LANE_RETURN_FRAMES - 1):
         r = r.after(*track)

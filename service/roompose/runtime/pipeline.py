@@ -78,13 +78,18 @@ class SpeedSink(Protocol):
 
 
 #: A frame costing more CPU than this in the worker is slow: ten times a tracking frame
-#: (0.2-0.4 ms). Two in a row send the sensor to the search lane (``_process``).
+#: (0.2-0.4 ms). ``LANE_SLOW_FRAMES`` in a row send the sensor to the search lane. Two were
+#: too few: the relocalization and the seeded fit right after an initial pose are both slow,
+#: so sensors starting up went to the lane (4 moves per level), whose first sensor in a room
+#: builds that room's fields there (a 0.5 s stall for it, 100 MB more memory).
 LANE_SLOW_CPU_S = 0.003
+LANE_SLOW_FRAMES = 3
 
 #: Cheap tracked frames in a row that bring a sensor back from the lane (1 s at 8 Hz): a
 #: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
 #: sensors pinned with it two slow frames before it left again.
 LANE_RETURN_FRAMES = 8
+
 
 @dataclass(frozen=True, slots=True)
 class LaneRuns:
@@ -117,9 +122,9 @@ class LaneRuns:
         unconfirmed frame is usually followed by a cheap tracking fit (a recovery), so it
         takes two in a row (``initializing``, a fresh initial pose, tracks next). A sensor
         whose frames cost many times a tracking frame goes too, whatever its status (the
-        wrong room's look-alike tracked at 6 ms a frame in the service bench); one slow frame
-        (a joint fit) does not move it."""
-        return self.no_pose or self.untracked >= 2 or self.slow >= 2
+        wrong room's look-alike tracked at 6 ms a frame in the service bench); a slow frame or
+        two (a joint fit, the first frames after an initial pose) do not move it."""
+        return self.no_pose or self.untracked >= 2 or self.slow >= LANE_SLOW_FRAMES
 
     @property
     def back_from_lane(self) -> bool:

@@ -7,8 +7,8 @@ pose takes the same lock, so it lands *between* two frames.
 A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
 dropped and counted (``late``), not localized: its pose would be older than anyone wants. A
 sensor whose frames search or cost much (a pose-less estimate, two frames in a row that the
-scan did not confirm or that took over ``LANE_SLOW_CPU_S`` of worker CPU: :class:`LaneRuns`)
-goes to the worker pool's search lane with its localizer state, so the sensors pinned with
+scan did not confirm, or ``LANE_SLOW_FRAMES`` that each took over ``LANE_SLOW_CPU_S`` of
+worker CPU: :class:`LaneRuns`) goes to the worker pool's search lane with its localizer state, so the sensors pinned with
 it do not wait behind its frames; ``LANE_RETURN_FRAMES`` cheap tracked frames in a row bring
 it back to its tracking worker.
 

@@ -85,9 +85,9 @@ def sensor_client_factory(cfg: SensorSettings, on_frame: Callable[[Any], None]) 
 
 def _freeze_startup() -> None:
     """What start-up built (modules, settings, rooms, pipelines) lives as long as the service.
-    Frozen out of the collector's reach, a full collection no longer walks it: each one stalled
-    the event loop every sensor shares by 44-79 ms at 32 sensors. The garbage of start-up is
-    collected first, so none of it is frozen for good."""
+    Frozen out of the collector's reach, a full collection no longer walks it: over the 126 000
+    objects the imports and one localizer leave, one took 27 ms, a stall of the event loop every
+    sensor shares. The garbage of start-up is collected first, so none of it is frozen for good."""
     gc.collect()
     gc.freeze()
 

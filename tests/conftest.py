@@ -7,6 +7,9 @@ from pathlib import Path
 
 import pytest
 
+# The room store on each real database, for every store test (defined with the service helpers).
+from tests.helpers.service import store  # noqa: F401
+
 ROOT = Path(__file__).resolve().parents[1]
 #: The project's shared folder (design card, protocol notes, real data) sits beside the repo.
 SHARED = ROOT.parent / "shared"

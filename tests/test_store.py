@@ -7,27 +7,15 @@ import copy
 import hashlib
 import logging
 import re
-from collections.abc import AsyncIterator
 from datetime import UTC, datetime
 
 import pytest
-from tests.helpers.service import box_room, database_url, sqlite_url
+from tests.helpers.service import box_room, sqlite_url
 
 from roompose.errors import Conflict, InputError, NotFound, RoomValidationError
 from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
 from roompose.store import schema as t
 from roompose.store.db import one_line
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-async def store(request, tmp_path) -> AsyncIterator[RoomStore]:
-    async with database_url(request.param, tmp_path) as url:
-        s = RoomStore(url)
-        await s.open()
-        try:
-            yield s
-        finally:
-            await s.close()
 
 
 async def test_versions_checksums_and_roundtrip(store: RoomStore) -> None:

@@ -2,24 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import AsyncIterator
-
 import pytest
-from tests.helpers.service import box_room, database_url
+from tests.helpers.service import box_room
 
 from roompose.errors import Conflict, NotFound, RoomValidationError
 from roompose.store import RoomStore
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-async def store(request, tmp_path) -> AsyncIterator[RoomStore]:
-    async with database_url(request.param, tmp_path) as url:
-        s = RoomStore(url)
-        await s.open()
-        try:
-            yield s
-        finally:
-            await s.close()
 
 
 async def test_exact_versions_duplicates_and_latest(store: RoomStore) -> None:

@@ -10,29 +10,18 @@ before the write, or from a hook on the very connection just before the store's 
 from __future__ import annotations
 
 import asyncio
-from collections.abc import AsyncIterator, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
 import pytest
 from sqlalchemy import event, insert, select, update
-from tests.helpers.service import box_room, database_url
+from tests.helpers.service import box_room
 
 from roompose.errors import Conflict
 from roompose.store import RoomStore
 from roompose.store import db as store_db
 from roompose.store import schema as t
-
-
-@pytest.fixture(params=["sqlite", "postgresql"])
-async def store(request: pytest.FixtureRequest, tmp_path: Any) -> AsyncIterator[RoomStore]:
-    async with database_url(request.param, tmp_path) as url:
-        s = RoomStore(url)
-        await s.open()
-        try:
-            yield s
-        finally:
-            await s.close()
 
 
 async def _versions(store: RoomStore) -> list[tuple[str, int, str]]:

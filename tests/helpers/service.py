@@ -8,9 +8,12 @@ import os
 import secrets
 import socket
 from collections.abc import AsyncIterator, Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import pytest
+
+if TYPE_CHECKING:
+    from roompose.store import RoomStore
 
 PG_HOST = os.environ.get("ROOMPOSE_TEST_PG_HOST", "127.0.0.1")
 PG_PORT = int(os.environ.get("ROOMPOSE_TEST_PG_PORT", "5432"))
@@ -67,6 +70,21 @@ async def database_url(kind: str, tmp_path: Any) -> AsyncIterator[str]:
         require_pg()
         async with throwaway_pg() as url:
             yield url
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+async def store(request: pytest.FixtureRequest, tmp_path: Any) -> AsyncIterator[RoomStore]:
+    """An opened :class:`RoomStore` on a fresh SQLite file, then on a throw-away PostgreSQL
+    database (the store tests import it by name)."""
+    from roompose.store import RoomStore
+
+    async with database_url(request.param, tmp_path) as url:
+        s = RoomStore(url)
+        await s.open()
+        try:
+            yield s
+        finally:
+            await s.close()
 
 
 def box_room(name: str = "hall-a", w: float = 10.7, h: float = 8.9) -> dict[str, Any]:

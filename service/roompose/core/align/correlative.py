@@ -164,9 +164,15 @@ class _Scorer:
 
     def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
         """Summed level-``level`` score of every block (an upper bound below level 0)."""
+        return self._shifted_scores(level, b, (0,))[:, 0]
+
+    def _shifted_scores(self, level: int, b: _Blocks, shifts: tuple[int, ...]) -> NDArray[np.int64]:
+        """(k, len(shifts)) level-``level`` scores of every block moved by each flat cell
+        offset in ``shifts``: one index array per block serves every shift, read from the flat
+        grid shifted by that constant."""
         grid = self.grids.levels[level].reshape(-1)
         W = self.grids.width
-        out = np.empty(len(b), dtype=np.int64)
+        out = np.empty((len(b), len(shifts)), dtype=np.int64)
         # Blocks per gather: ~200k cells keep the index and gathered arrays in the cache
         # (1.5M cells were 1.8x slower on the real logs' searches).
         chunk = max(1, _GATHER_CELLS // int(self.cells.shape[1]))
@@ -175,7 +181,9 @@ class _Scorer:
             e = a + chunk
             t = b.t[a:e]
             idx = self.cells[t] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
-            out[a:e] = self._sums(grid, idx, self.weights[t], acc)
+            w = self.weights[t]
+            for j, shift in enumerate(shifts):
+                out[a:e, j] = self._sums(grid[shift:], idx, w, acc)
         return out
 
     def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
@@ -193,23 +201,11 @@ class _Scorer:
         """(k, 4) level-``level`` scores of the four half-size blocks of every block, in
         ``_child_mask`` order, inside the box or not.
 
-        The four children of a block share its rotation, so one index array per block serves
-        all four: a child's cells are the parent's shifted by a constant, read from the flat
-        grid shifted by that constant (the padding keeps the cells of children outside the box
-        inside the grid)."""
-        grid = self.grids.levels[level].reshape(-1)
+        The four children of a block share its rotation, so a child's cells are the parent's
+        shifted by a constant (the padding keeps the cells of children outside the box inside
+        the grid)."""
         W = self.grids.width
-        out = np.empty((len(b), 4), dtype=np.int64)
-        chunk = max(1, _GATHER_CELLS // int(self.cells.shape[1]))
-        acc = self._sum_dtype()
-        for a in range(0, len(b), chunk):
-            e = a + chunk
-            t = b.t[a:e]
-            idx = self.cells[t] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
-            w = self.weights[t]
-            for j, shift in enumerate((0, half, half * W, half * W + half)):
-                out[a:e, j] = self._sums(grid[shift:], idx, w, acc)
-        return out
+        return self._shifted_scores(level, b, (0, half, half * W, half * W + half))
 
     def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
         """``children(b, half)`` and their level-``level`` scores (``score``), in that order."""

@@ -107,3 +107,13 @@ def test_leaves_skip_only_blocks_whose_leaves_the_final_cut_drops(monkeypatch: p
     for a, b in ((kids.t[kept], all_kids.t[cut]), (kids.x[kept], all_kids.x[cut]),
                  (kids.y[kept], all_kids.y[cut]), (scores[kept], all_scores[cut])):
         assert np.array_equal(a, b)
+
+
+def test_score_grids_report_their_bytes() -> None:
+    """Bug caught: ``nbytes`` (the grids' memory, reported with the room's field) not the sum
+    over every level: one uint8 per cell of one padded shape."""
+    grids = correlative.build_score_grids(build_field(lshape(), res=0.02))
+    h, w = grids.levels[0].shape
+    assert all(lv.shape == (h, w) and lv.dtype == np.uint8 for lv in grids.levels)
+    assert len(grids.levels) > 2
+    assert grids.nbytes() == len(grids.levels) * h * w

@@ -1,7 +1,8 @@
-"""Global correlative search with branch and bound."""
+"""Global correlative search with branch and bound; against the brute-force maximum (issue 18)."""
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -11,6 +12,7 @@ from tests.helpers.localize import inside_poses, lshape, make_scan
 from roompose.core.align import correlative
 from roompose.core.fields import build_field
 from roompose.core.scanpoints import scan_to_points
+from roompose.core.types import FloatArray
 
 
 def _close(c: correlative.Candidate, pose: np.ndarray) -> bool:
@@ -117,3 +119,76 @@ def test_score_grids_report_their_bytes() -> None:
     assert all(lv.shape == (h, w) and lv.dtype == np.uint8 for lv in grids.levels)
     assert len(grids.levels) > 2
     assert grids.nbytes() == len(grids.levels) * h * w
+
+
+# --------------------------------------------------------------------------------------------
+# correlative: branch and bound against the brute-force maximum.
+
+
+def _brute(grids: correlative.ScoreGrids, sel: FloatArray, thetas: FloatArray,
+           window: tuple[int, int, int, int]) -> FloatArray:
+    """The level-0 score of every (heading, x cell, y cell) of the window, point by point."""
+    ix0, iy0, ix1, iy1 = window
+    grid = grids.levels[0].astype(np.int64)
+    out = np.zeros((len(thetas), ix1 - ix0, iy1 - iy0), dtype=np.int64)
+    for k, th in enumerate(thetas):
+        c, s = math.cos(th), math.sin(th)
+        ox = np.floor((c * sel[:, 0] - s * sel[:, 1]) / grids.res + 0.5).astype(np.int64)
+        oy = np.floor((s * sel[:, 0] + c * sel[:, 1]) / grids.res + 0.5).astype(np.int64)
+        for i, x in enumerate(range(ix0, ix1)):
+            out[k, i] = grid[oy[None, :] + np.arange(iy0, iy1)[:, None], ox[None, :] + x].sum(axis=1)
+    return out
+
+
+@pytest.mark.parametrize(("region", "center", "halfwidth"), [
+    ((2.5, 6.0, 3.4, 6.9), 0.4, 0.05),   # a hint's box and heading window
+    ((2.7, 6.2, 3.2, 6.7), 0.0, math.pi),  # a small box at every heading
+])
+def test_search_finds_the_brute_force_maximum(region: tuple[float, float, float, float], center: float,
+                                              halfwidth: float) -> None:
+    """Bugs caught: a block pruned that holds the best pose (bounds, levels, children, the
+    first bound's descent, the leaves' cut), the window cut from the region, the headings'
+    step (the 90th-percentile point moves one cell) or range, the points selected, the score's
+    scale, candidates below ``keep`` × the best, not sorted, or closer than the separation.
+    Oracle: every heading and cell of the window scored point by point."""
+    room = lshape()
+    grids = correlative.build_score_grids(build_field(room, res=0.02))
+    truth = np.array([3.0, 6.5, 0.4])
+    pts = scan_to_points(make_scan(room, truth, np.random.default_rng(34))).xy
+    n = 120
+    cands = correlative.search(grids, pts, region=region, theta_center=center, theta_halfwidth=halfwidth,
+                               n_points=n, keep=0.9, max_candidates=30, max_blocks=10**9)
+    # The 120 points evenly spaced over the scan (all within the 30 m range).
+    assert float(np.hypot(pts[:, 0], pts[:, 1]).max()) < 30.0
+    sel = pts[np.linspace(0, len(pts) - 1, n).astype(np.intp)]
+    r90 = float(np.percentile(np.hypot(sel[:, 0], sel[:, 1]), 90))
+    step = min(max(0.1 / r90, math.radians(0.25)), math.radians(3.0))
+    if halfwidth >= math.pi:
+        thetas = np.arange(-math.pi, math.pi, step)
+    else:
+        m = math.ceil(halfwidth / step)
+        thetas = center + step * np.arange(-m, m + 1)
+    ox, oy = grids.origin
+    ix0, iy0, ix1, iy1 = grids.box
+    window = (max(ix0, math.floor((region[0] - ox) / 0.1)), max(iy0, math.floor((region[1] - oy) / 0.1)),
+              min(ix1, math.ceil((region[2] - ox) / 0.1) + 1), min(iy1, math.ceil((region[3] - oy) / 0.1) + 1))
+    brute = _brute(grids, sel, thetas, window)
+    best = int(brute.max())
+    assert cands and cands[0].score == best / (255.0 * n)
+    for c in cands:
+        k = int(np.argmin(np.abs(thetas - c.pose[2])))
+        assert abs(thetas[k] - c.pose[2]) < 1e-12  # on the heading lattice
+        i = round((c.pose[0] - ox) / 0.1 - 0.5) - window[0]
+        j = round((c.pose[1] - oy) / 0.1 - 0.5) - window[1]
+        assert abs((c.pose[0] - ox) / 0.1 - 0.5 - (i + window[0])) < 1e-9  # at a cell's centre
+        assert c.score == brute[k, i, j] / (255.0 * n)
+        assert brute[k, i, j] >= 0.9 * best
+    assert all(a.score >= b.score for a, b in itertools.pairwise(cands))
+    for a_i, a in enumerate(cands):
+        for b in cands[a_i + 1:]:
+            dth = abs(math.remainder(float(a.pose[2] - b.pose[2]), 2 * math.pi))
+            # Non-maximum suppression: no two within 0.5 m and 10° of each other.
+            assert not (math.hypot(*(a.pose[:2] - b.pose[:2])) < 0.5 and dth < math.radians(10.0))
+    # The best is the simulated pose, to a cell and a heading step.
+    assert math.hypot(*(cands[0].pose[:2] - truth[:2])) < 0.15
+    assert abs(math.remainder(float(cands[0].pose[2] - truth[2]), 2 * math.pi)) < 2 * step

@@ -1,15 +1,21 @@
-"""The robust Gauss–Newton fit on its own: convergence, robustness, prior, matched ratio."""
+"""The robust Gauss–Newton fit on its own: convergence, robustness, prior, matched ratio; its
+failed record and one pass's statistics against closed forms (issue 18: written against
+``make mutate``'s survivors, scans from the tests' own ray caster)."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+import pytest
 from tests.helpers.localize import corridor, inside_poses, lshape, make_scan, people_segments
 
 from roompose.core.align import gn
 from roompose.core.fields import build_field
+from roompose.core.geom import transform_points
+from roompose.core.room import Room, parse_room
 from roompose.core.scanpoints import scan_to_points
+from roompose.core.types import FloatArray
 from roompose.core.uncertainty import crlb
 
 
@@ -92,3 +98,178 @@ def test_a_small_scan_anneals_from_a_wide_start() -> None:
         assert res.iterations > 1
         assert np.hypot(*(res.pose[:2] - pose[:2])) < 0.01, (pose, res.pose)
         assert abs(math.remainder(res.pose[2] - pose[2], 2 * math.pi)) < math.radians(0.2)
+
+
+TRUTH = np.array([3.0, 2.0, 0.3])
+
+
+@pytest.fixture(scope="module")
+def rect() -> Room:
+    """A 10 m x 7 m hall with a 1 m x 0.5 m box on its floor: not symmetric."""
+    return parse_room({"format": "roompose.room/1", "name": "hall",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]],
+                                 [[6, 4], [7, 4], [7, 4.5], [6, 4.5]]]})
+
+
+@pytest.fixture(scope="module")
+def points(rect: Room) -> FloatArray:
+    sp = scan_to_points(make_scan(rect, TRUTH, np.random.default_rng(31), sigma=0.005))
+    return sp.xy
+
+
+# --------------------------------------------------------------------------------------------
+# gn: the failed fit's record.
+
+
+def test_a_fit_of_too_few_points_is_a_failed_record(rect: Room) -> None:
+    """Bugs caught: any field of the failed record (covariance not infinite, information or
+    bound not zero, a share, count, RMS, iteration count or convergence flag other than none,
+    the matched mask's length or type), the start pose not returned as float64."""
+    field = build_field(rect, res=0.05)
+    init = np.array([3, 2, 0])  # integers: returned as floats
+    res = gn.fit(field, np.array([[1.0, 0.0], [0.0, 1.0]]), init)
+    assert res.pose.dtype == np.float64 and np.array_equal(res.pose, [3.0, 2.0, 0.0])
+    assert res.pose is not init
+    assert res.covariance.shape == (3, 3) and np.all(np.isposinf(res.covariance))
+    assert np.array_equal(res.information, np.zeros((3, 3)))
+    assert np.array_equal(res.crlb_information, np.zeros((3, 3)))
+    assert (res.matched_ratio, res.n_points, res.n_matched) == (0.0, 2, 0)
+    assert res.rms == math.inf and res.iterations == 0 and res.converged is False
+    assert res.matched.dtype == np.bool_ and res.matched.shape == (2,) and not res.matched.any()
+    assert res.motion_sensitivity is None
+
+
+def test_a_fit_whose_points_all_leave_the_grid_fails_with_none_left(rect: Room, points: FloatArray) -> None:
+    """Bugs caught: the points left on the grid (none) not the mask's length, the given count
+    not the record's."""
+    field = build_field(rect, res=0.05)
+    res = gn.fit(field, points, np.array([200.0, 200.0, 0.0]))
+    assert res.n_points == points.shape[0] and res.n_matched == 0 and res.matched_ratio == 0.0
+    assert res.matched.shape == (0,) and res.matched.dtype == np.bool_
+    assert np.all(np.isposinf(res.covariance)) and res.converged is False
+    assert np.array_equal(res.pose, [200.0, 200.0, 0.0])
+
+
+# --------------------------------------------------------------------------------------------
+# gn: one pass's statistics against the rectangle's walls in closed form.
+
+
+def _wall_points(rng: np.random.Generator, n: int, off: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """World points near the bare hall's four walls (at least 1 m from every corner and the
+    box), ``off`` or less in front of or behind their wall; with each wall's unit normal and
+    offset (the line n·p = d)."""
+    walls = [((0.0, 1.0), 0.0, "x"), ((0.0, 1.0), 7.0, "x"), ((1.0, 0.0), 0.0, "y"), ((1.0, 0.0), 10.0, "y")]
+    pts, nrm, d = [], [], []
+    for k in range(n):
+        (nx, ny), dd, along = walls[k % 4]
+        t = rng.uniform(1.0, 5.0) if along == "x" else rng.uniform(1.0, 3.5)
+        delta = rng.uniform(-off, off)
+        pts.append((t, dd + delta) if along == "x" else (dd + delta, t))
+        nrm.append((nx, ny))
+        d.append(dd)
+    return np.array(pts), np.array(nrm), np.array(d)
+
+
+def _closed_form(world: FloatArray, nrm: FloatArray, d: FloatArray, pose: FloatArray,
+                 sensor: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Residuals e = n·p − d and the Jacobian rows d e / d (x, y, θ) (θ by central
+    differences of the exact rotation)."""
+    e = (nrm * world).sum(axis=1) - d
+    h = 1e-6
+    de = []
+    for sgn in (1.0, -1.0):
+        q = transform_points(pose + np.array([0.0, 0.0, sgn * h]), sensor)
+        de.append((nrm * q).sum(axis=1) - d)
+    J = np.column_stack([nrm[:, 0], nrm[:, 1], (de[0] - de[1]) / (2 * h)])
+    return e, J
+
+
+def test_the_fit_statistics_at_a_pose_are_the_closed_form_sums() -> None:
+    """Bugs caught (``_linearise``, ``_final_pass``, ``_statistics``, ``fit``'s bookkeeping):
+    a residual, normal or heading derivative off, the Tukey weight's form or scale, the
+    information Σ u J Jᵀ, the sandwich covariance H⁻¹ Σ (u e)² J Jᵀ H⁻¹ and its n/(n − 3)
+    factor, the matched test (|e| < 5 cm), share and RMS, the Censi bound Σ J Jᵀ / (σ cos β)²
+    over the matched points with cos² β at least 1/16. No iteration is allowed, so the one
+    pass is at the given pose; the hall is bare (no box) so every point's wall is known."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    field = build_field(room, res=0.02)
+    rng = np.random.default_rng(32)
+    world, nrm, d = _wall_points(rng, 400, 0.09)
+    pose = np.array([4.0, 3.0, 0.7])
+    sensor = transform_points(np.array([-4.0 * math.cos(0.7) - 3.0 * math.sin(0.7),
+                                        4.0 * math.sin(0.7) - 3.0 * math.cos(0.7), -0.7]), world)
+    assert np.allclose(transform_points(pose, sensor), world, atol=1e-12)
+    opt = gn.FitOptions(max_iterations=0)
+    res = gn.fit(field, sensor, pose, opt)
+    assert np.allclose(res.pose, pose, atol=1e-15) and res.iterations == 0 and res.converged is False
+    e, J = _closed_form(world, nrm, d, pose, sensor)
+    s = opt.scale_final
+    u = np.maximum(0.0, 1.0 - (e / s) ** 2) ** 2
+    H = (J * u[:, None]).T @ J
+    S = (J * ((u * e) ** 2)[:, None]).T @ J
+    neff = u.sum()
+    Hi = np.linalg.inv(H)
+    assert np.allclose(res.information, H, rtol=1e-6, atol=1e-9)
+    assert np.allclose(res.covariance, Hi @ S @ Hi * neff / (neff - 3.0), rtol=1e-5, atol=1e-16)
+    matched = np.abs(e) < 0.05
+    assert 0 < matched.sum() < len(e)
+    assert np.array_equal(res.matched, matched)
+    assert res.n_matched == int(matched.sum()) and res.n_points == len(e)
+    assert res.matched_ratio == matched.sum() / len(e)
+    assert res.rms == pytest.approx(math.sqrt(float((e[matched] ** 2).mean())), rel=1e-9)
+    r = np.hypot(sensor[:, 0], sensor[:, 1])
+    cos2 = np.maximum(1.0 - (J[:, 2] / r) ** 2, 1.0 / 16)
+    Jm = J[matched]
+    crlb = (Jm / cos2[matched, None]).T @ Jm / opt.sigma_range**2
+    assert np.allclose(res.crlb_information, crlb, rtol=1e-6)
+    # A prior adds its information, scaled by σ², to H, and σ⁴ of it to the sandwich's meat.
+    info = np.diag([400.0, 900.0, 2500.0])
+    prior_pose = pose + np.array([0.01, -0.02, 0.003])
+    wp = gn.fit(field, sensor, pose, opt, prior=(prior_pose, info))
+    var = opt.sigma_range**2
+    Hp = H + info * var
+    Hpi = np.linalg.inv(Hp)
+    assert np.allclose(wp.information, Hp, rtol=1e-6, atol=1e-9)
+    assert np.allclose(wp.covariance, Hpi @ (S + info * var**2) @ Hpi * neff / (neff - 3.0), rtol=1e-5)
+    # Beam times: the motion sensitivity H⁻¹ Σ u t J Jᵀ.
+    t = np.linspace(0.0, 0.1, len(e))
+    wt = gn.fit(field, sensor, pose, opt, times=t)
+    assert wt.motion_sensitivity is not None
+    assert np.allclose(wt.motion_sensitivity, Hi @ ((J * (u * t)[:, None]).T @ J), rtol=1e-5, atol=1e-12)
+    # Incidence weights: each weight divided by cos² β / r² + 1/16 (ranges given, 1 mm floor).
+    iw = gn.FitOptions(max_iterations=0, incidence_weights=True)
+    wi = gn.fit(field, sensor, pose, iw, ranges=r)
+    rot = transform_points(np.array([0.0, 0.0, 0.7]), sensor)
+    c2 = ((nrm * rot).sum(axis=1) / r) ** 2
+    ui = u / (c2 + 1.0 / 16)
+    Hw = (J * ui[:, None]).T @ J
+    assert np.allclose(wi.information, Hw, rtol=1e-6, atol=1e-9)
+    cw = np.maximum(c2, 1.0 / 16)
+    assert np.allclose(wi.crlb_information, (Jm / cw[matched, None]).T @ Jm / var, rtol=1e-6)
+
+
+def test_a_reflector_post_is_a_circle() -> None:
+    """Bugs caught: the post's residual not |p − c| − radius, its normal not from the centre,
+    its heading derivative. A post of 4 cm at (5, 3.5), points 1-4 cm around it."""
+    room = parse_room({"format": "roompose.room/1", "name": "post",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]],
+                       "landmarks": [{"id": "R", "kind": "reflector", "x": 5.0, "y": 3.5}]})
+    field = build_field(room, res=0.01, reflector_radius=0.04)
+    assert field.n_circles == 1
+    rng = np.random.default_rng(33)
+    a = rng.uniform(-math.pi, math.pi, 60)
+    rad = 0.04 + rng.uniform(-0.01, 0.03, 60)
+    world = np.column_stack([5.0 + rad * np.cos(a), 3.5 + rad * np.sin(a)])
+    pose = np.array([3.0, 2.0, 0.4])
+    sensor = transform_points(np.array([-3.0 * math.cos(0.4) - 2.0 * math.sin(0.4),
+                                        3.0 * math.sin(0.4) - 2.0 * math.cos(0.4), -0.4]), world)
+    res = gn.fit(field, sensor, pose, gn.FitOptions(max_iterations=0))
+    e = rad - 0.04
+    nrm = np.column_stack([np.cos(a), np.sin(a)])
+    rot = transform_points(np.array([0.0, 0.0, 0.4]), sensor)
+    J = np.column_stack([nrm, nrm[:, 1] * rot[:, 0] - nrm[:, 0] * rot[:, 1]])
+    u = np.maximum(0.0, 1.0 - (e / 0.06) ** 2) ** 2
+    assert np.array_equal(res.matched, np.abs(e) < 0.05)
+    assert res.rms == pytest.approx(math.sqrt(float((e[np.abs(e) < 0.05] ** 2).mean())), rel=1e-6)
+    assert np.allclose(res.information, (J * u[:, None]).T @ J, rtol=1e-5, atol=1e-9)

@@ -1,4 +1,6 @@
-"""The paper's optimisers (core.align.paper): brute force, Monte Carlo, SGD; field and profiles."""
+"""The paper's optimisers (core.align.paper): brute force, Monte Carlo, SGD; field and profiles;
+their sampling, fields and bookkeeping against closed forms and brute force (issue 18: written
+against ``make mutate``'s survivors)."""
 
 from __future__ import annotations
 
@@ -7,9 +9,13 @@ import math
 import numpy as np
 import pytest
 from tests.helpers import paper as H
+from tests.helpers.localize import make_scan
 
 from roompose.core.align import paper as A
+from roompose.core.geom import transform_points
+from roompose.core.room import Room, parse_room
 from roompose.core.scanpoints import scan_to_points
+from roompose.core.types import FloatArray
 
 # The paper's 64³ grid over ±16 cm / ±3.2° has the same step as this 32³ grid over half the
 # span; the smaller one keeps the test quick.
@@ -103,3 +109,228 @@ def test_truncation_ignores_returns_that_are_not_the_room(field: A.ReferenceFiel
     r = A.sgd(field, clutter, truth + START)
     assert np.hypot(*H.pose_error(r.pose, truth)[:2]) < 0.005
     assert 0.55 < r.inlier_ratio < 0.75
+
+
+TRUTH = np.array([3.0, 2.0, 0.3])
+
+
+@pytest.fixture(scope="module")
+def rect() -> Room:
+    """A 10 m x 7 m hall with a 1 m x 0.5 m box on its floor: not symmetric."""
+    return parse_room({"format": "roompose.room/1", "name": "hall",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]],
+                                 [[6, 4], [7, 4], [7, 4.5], [6, 4.5]]]})
+
+
+@pytest.fixture(scope="module")
+def points(rect: Room) -> FloatArray:
+    sp = scan_to_points(make_scan(rect, TRUTH, np.random.default_rng(31), sigma=0.005))
+    return sp.xy
+
+
+# --------------------------------------------------------------------------------------------
+# paper: Monte Carlo over the brute-force grid.
+
+
+@pytest.fixture(scope="module")
+def ref(rect: Room) -> A.ReferenceField:
+    pts, nrm = A.sample_segments(rect.segments(), 0.01)
+    return A.build_field(pts, nrm)
+
+
+def _grid(center: FloatArray, steps: tuple[int, int, int], span: tuple[float, float, float]) -> set[tuple[float, float, float]]:
+    """Every pose of the brute-force grid, written out axis by axis."""
+    out = set()
+    for i in range(steps[0]):
+        for j in range(steps[1]):
+            for m in range(steps[2]):
+                out.add((round(center[0] - span[0] + 2 * span[0] * i / (steps[0] - 1), 9),
+                         round(center[1] - span[1] + 2 * span[1] * j / (steps[1] - 1), 9),
+                         round(center[2] - span[2] + 2 * span[2] * m / (steps[2] - 1), 9)))
+    return out
+
+
+def test_montecarlo_samples_the_grid_without_repeats_and_keeps_the_centre(
+        ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: samples drawn with replacement or more than the grid holds, off the grid's
+    axes, the centre not among them (or not first), the surface's errors not the samples'
+    (their root mean truncated squared residual), the evaluation count, the method's name, the
+    seed not used. Oracle: the grid written out by hand, the residuals of each sample through
+    the field's float64 ``lookup``, and the simulated pose."""
+    center = TRUTH + np.array([0.01, -0.008, 0.004])
+    steps, span = (3, 4, 5), (0.03, 0.03, 0.012)
+    grid = _grid(center, steps, span)
+    # More samples than the grid holds: the whole grid once, and the centre.
+    r = A.montecarlo(ref, points, center, samples=100, steps=steps, span=span, max_points=500)
+    assert r.method == "montecarlo" and r.at_edge is False
+    surf = r.surface
+    assert surf is not None and surf.shape == (61, 4)
+    assert np.array_equal(surf[0, :3], center)
+    rest = {tuple(round(float(v), 9) for v in row[:3]) for row in surf[1:]}
+    assert rest == grid
+    sub = A.subsample(points, 500)
+    for row in surf[::7]:
+        world = transform_points(row[:3], sub)
+        want = math.sqrt(float(np.minimum(ref.lookup(world) ** 2, 0.05**2).mean()))
+        assert row[3] == pytest.approx(want, abs=2e-6)
+    # 61 samples, 27 per refinement round (at least one), the 63 of the profiles.
+    rounds = (r.evaluations - 61 - 63) / 27
+    assert rounds == int(rounds) and 1 <= rounds <= 4
+    # A subset: distinct grid poses, as many as asked.
+    s = A.montecarlo(ref, points, center, samples=20, steps=steps, span=span, seed=3)
+    assert s.surface is not None and s.surface.shape == (21, 4)
+    picked = [tuple(round(float(v), 9) for v in row[:3]) for row in s.surface[1:]]
+    assert len(set(picked)) == 20 and set(picked) <= grid
+    other = A.montecarlo(ref, points, center, samples=20, steps=steps, span=span, seed=4)
+    assert other.surface is not None
+    assert {tuple(round(float(v), 9) for v in row[:3]) for row in other.surface[1:]} != set(picked)
+    again = A.montecarlo(ref, points, center, samples=20, steps=steps, span=span, seed=3)
+    assert again.surface is not None and np.array_equal(again.surface, s.surface)
+    # Refined from the best sample to the simulated pose (5 mm range noise).
+    assert math.hypot(*(r.pose[:2] - TRUTH[:2])) < 0.002
+    assert abs(math.remainder(float(r.pose[2] - TRUTH[2]), 2 * math.pi)) < math.radians(0.05)
+
+
+def test_montecarlo_defaults_are_4096_samples_of_192_points_seeded_0(
+        ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: another default sample count, point count or seed. Oracle: the errors of
+    the samples through the field's float64 ``lookup`` on every 192nd-spaced point."""
+    center = TRUTH + np.array([0.01, -0.008, 0.004])
+    r = A.montecarlo(ref, points, center)
+    assert r.surface is not None and r.surface.shape == (4097, 4)
+    seeded = A.montecarlo(ref, points, center, seed=0)
+    assert seeded.surface is not None and np.array_equal(r.surface, seeded.surface)
+    sub = points[np.linspace(0, len(points) - 1, 192).round().astype(np.int64)]
+    for row in r.surface[::512]:
+        want = math.sqrt(float(np.minimum(ref.lookup(transform_points(row[:3], sub)) ** 2, 0.05**2).mean()))
+        assert row[3] == pytest.approx(want, abs=2e-6)
+
+
+# --------------------------------------------------------------------------------------------
+# paper: the reference field, its sampling and the optimisers' bookkeeping.
+
+
+def test_segments_are_sampled_at_their_spacing_with_exact_normals() -> None:
+    """Bugs caught: the sample count (⌈length / spacing⌉, at least 1), the samples not at the
+    centres of equal parts, the normal not the direction turned left, a zero-length segment
+    kept, the empty case's shapes."""
+    seg = np.array([[0.0, 0.0, 1.0, 0.0], [2.0, 2.0, 2.0, 2.0], [3.0, 1.0, 3.0, 1.25]])
+    pts, nrm = A.sample_segments(seg, 0.3)
+    # 1 m at 0.3 m: 4 parts of 0.25 m; the point: none; 0.25 m at 0.3 m: 1 part.
+    want = np.array([[0.125, 0.0], [0.375, 0.0], [0.625, 0.0], [0.875, 0.0], [3.0, 1.125]])
+    assert np.allclose(pts, want, atol=1e-15)
+    assert np.allclose(nrm, [[0.0, 1.0]] * 4 + [[-1.0, 0.0]], atol=1e-15)
+    e_pts, e_nrm = A.sample_segments(np.zeros((0, 4)))
+    assert e_pts.shape == (0, 2) and e_nrm.shape == (0, 2)
+    dflt, _ = A.sample_segments(np.array([[0.0, 0.0, 0.1, 0.0]]))  # 1 cm by default
+    assert len(dflt) == 10
+
+
+def test_the_reference_field_holds_each_cells_tangent_line() -> None:
+    """Bugs caught: a cell's line not its nearest reference cell's (normal, offset), the far
+    cells' limit (0.15 m) or their distance, the outside value (10 m), ``lines``' has-line
+    mask, the grid's origin, cell size or shape (the bounds plus the 1 m margin, coarsened to
+    ``max_cells``). Oracle: distances to the bare hall's walls in closed form."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    pts, nrm = A.sample_segments(room.segments(), 0.01)
+    f = A.build_field(pts, nrm)
+    assert f.res == 0.02 and f.origin == pytest.approx((-1.0, -1.0), abs=1e-9)
+    assert f.shape == (math.ceil(9.0 / 0.02) + 1, math.ceil(12.0 / 0.02) + 1)
+    rng = np.random.default_rng(35)
+    # Near the walls (within 0.1 m, 1 m from the corners): the exact distance to the wall line.
+    x = rng.uniform(1.0, 9.0, 200)
+    off = rng.uniform(-0.1, 0.1, 200)
+    near = np.column_stack([x, 7.0 + off])
+    assert np.allclose(f.lookup(near), np.abs(off), atol=2e-5)
+    side = np.column_stack([10.0 + off, rng.uniform(1.0, 6.0, 200)])
+    assert np.allclose(f.lookup(side), np.abs(off), atol=2e-5)
+    n_, c_, has = f.lines(near)
+    assert has.all() and np.allclose(np.abs(n_[:, 1]), 1.0) and np.allclose(np.abs(c_), 7.0, atol=1e-4)
+    # Far from every wall (the middle of the hall, 3 m from the nearest): the distance to the
+    # nearest reference point, and no line.
+    mid = np.array([[5.0, 3.5], [4.0, 3.0]])
+    assert np.allclose(f.lookup(mid), [3.5, 3.0], atol=0.03)
+    assert not f.lines(mid)[2].any()
+    # Just within and beyond 0.15 m of a wall: a line, then none.
+    edge = np.array([[5.0, 6.88], [5.0, 6.8]])
+    assert f.lines(edge)[2].tolist() == [True, False]
+    # Off the grid: 10 m, no line.
+    out = np.array([[-1.5, 3.0], [5.0, 8.5], [11.5, 3.0], [5.0, -1.5]])
+    assert np.array_equal(f.lookup(out), np.full(4, 10.0))
+    assert not f.lines(out)[2].any()
+    # Coarsened to the cell budget: √(12 m × 9 m / 10 000) = 0.104 m cells.
+    small = A.build_field(pts, nrm, max_cells=10_000)
+    assert small.res == pytest.approx(math.sqrt(108.0 / 10_000))
+    assert small.shape == (math.ceil(9.0 / small.res) + 1, math.ceil(12.0 / small.res) + 1)
+    # Given bounds instead of the points' extent.
+    b = A.build_field(pts, nrm, bounds=(-2.0, -2.0, 12.0, 9.0), margin=0.5, res=0.05)
+    assert b.origin == pytest.approx((-2.5, -2.5)) and b.shape == (math.ceil(12.0 / 0.05) + 1, 301)
+    with pytest.raises(ValueError, match="at least one point"):
+        A.build_field(np.zeros((0, 2)))
+
+
+def test_estimated_normals_are_perpendicular_to_their_wall() -> None:
+    """Bugs caught: the moments' window, centring or sums, the scatter's normal. Oracle: the
+    walls' directions."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    pts, want = A.sample_segments(room.segments(), 0.01)
+    f = A.build_field(pts)  # normals estimated
+    away = (np.minimum(np.abs(pts[:, 0] - 0.0), np.abs(pts[:, 0] - 10.0)) > 0.2) | \
+        (np.minimum(np.abs(pts[:, 1] - 0.0), np.abs(pts[:, 1] - 7.0)) > 0.2)
+    dots = np.abs((f.normals * want).sum(axis=1))
+    assert np.all(dots[away] > 1.0 - 1e-9)
+    got = A.estimate_normals(pts, 0.02, f.origin, f.shape)
+    assert np.all(np.abs((got * want).sum(axis=1))[away] > 1.0 - 1e-9)
+    near = np.column_stack([np.linspace(1.0, 9.0, 50), np.full(50, 7.03)])
+    assert np.allclose(f.lookup(near), 0.03, atol=2e-5)
+
+
+def test_gauss_newton_converges_to_the_simulated_pose_and_refuses_too_few(
+        ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: the point-to-line step (its Jacobian, the caps' schedule), the stop, the
+    returned RMS and inlier share; fewer than 3 points or 6 inliers not refused."""
+    start = TRUTH + np.array([0.06, -0.05, 0.02])
+    pose, rms, ratio = A.gauss_newton(ref, points, start)
+    assert math.hypot(*(pose[:2] - TRUTH[:2])) < 0.002
+    assert abs(math.remainder(float(pose[2] - TRUTH[2]), 2 * math.pi)) < math.radians(0.05)
+    # 5 mm range noise: the RMS of the inliers is about it; nearly all are inliers.
+    w = transform_points(pose, points)
+    r = ref.lookup(w)
+    inl = r < 0.05
+    assert ratio == pytest.approx(inl.mean(), abs=0.01) and ratio > 0.97
+    assert rms == pytest.approx(math.sqrt(float((r[inl] ** 2).mean())), rel=0.05)
+    assert 0.003 < rms < 0.007
+    p2, rms2, ratio2 = A.gauss_newton(ref, points[:2], start)
+    assert np.array_equal(p2, start) and rms2 == math.inf and ratio2 == 0.0
+    # Five points on a wall: too few inliers.
+    five = points[:5]
+    p5, rms5, ratio5 = A.gauss_newton(ref, five, TRUTH)
+    assert rms5 == math.inf and ratio5 == pytest.approx(1.0) and np.array_equal(p5, TRUTH)
+
+
+def test_sgd_of_no_points_and_bruteforce_bookkeeping(ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: the empty SGD's record (its cap, evaluations, method), the brute force's
+    evaluation count, surface (the grid's errors, or none) and centre sample. Oracle: the grid
+    errors through the field's float64 ``lookup``."""
+    empty = A.sgd(ref, np.zeros((0, 2)), TRUTH)
+    # No steps: the Hessian's 27 evaluations and the profiles' 63; no inliers, so the
+    # covariance is the fallback diag(1 cm², 1 cm², 0.001 rad²) and the error the cap.
+    assert empty.method == "sgd" and empty.evaluations == 90 and empty.surface is None
+    assert empty.error == pytest.approx(0.05) and empty.inlier_ratio == 0.0
+    assert np.array_equal(empty.covariance, np.diag([1e-2, 1e-2, 1e-3]))
+    assert np.array_equal(empty.pose, TRUTH)
+    steps, span = (5, 5, 5), (0.02, 0.02, 0.008)
+    center = TRUTH + np.array([0.004, -0.003, 0.001])
+    bf = A.bruteforce(ref, points, center, steps=steps, span=span, max_points=300)
+    assert bf.method == "bruteforce" and bf.surface is not None and bf.surface.shape == steps
+    rounds = (bf.evaluations - 125 - 63) / 27
+    assert rounds == int(rounds) and 1 <= rounds <= 4
+    sub = A.subsample(points, 300)
+    for i, j, m in ((2, 2, 2), (0, 4, 1), (4, 0, 3)):
+        p = center + np.array([-0.02 + 0.01 * i, -0.02 + 0.01 * j, -0.008 + 0.004 * m])
+        want = math.sqrt(float(np.minimum(ref.lookup(transform_points(p, sub)) ** 2, 0.0025).mean()))
+        assert bf.surface[i, j, m] == pytest.approx(want, abs=2e-6)
+    assert A.bruteforce(ref, points, center, steps=steps, span=span, keep_surface=False).surface is None
+    assert math.hypot(*(bf.pose[:2] - TRUTH[:2])) < 0.002

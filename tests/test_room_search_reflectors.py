@@ -679,15 +679,10 @@ def test_a_big_room_searches_farther_with_more_blocks_and_candidates(
         assert len(got) == 3
         # The fit matching most is refined: the simulated pose.
         assert min(math.hypot(*(f.pose[:2] - HALL_TRUTH[:2])) for f, _ in got) < 0.005
-    # A region of exactly 1 000 m² is small: the ordinary block count; a larger one is not.
-    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000)):
-        area = SearchArea(region)
-        got = []
-        big.search_area(scan, fp, got, area, None)
-        _same_fits(got, _area_reference(big, scan, fp, area, blocks, 16, None))
     # Every candidate refined: as many fits as the search returns candidates, within the
     # area's heading range.
-    every = LocalizerOptions(search=SearchOptions(refine_best=40))
+    # (Refined as plain fits: without de-skew the joint fit is not run, which keeps this quick.)
+    every = LocalizerOptions(sensor=SensorOptions(deskew=False), search=SearchOptions(refine_best=40))
     narrow = SearchArea((-3.0, -1.0, 3.0, 1.0), 0.1, 0.2)
     for grid, cands in ((FieldOptions(big_room_m2=119.5), 16), (FieldOptions(), 4)):
         rs = RoomSearch(room, field, dataclasses.replace(every, grid=grid), FIT)
@@ -699,6 +694,15 @@ def test_a_big_room_searches_farther_with_more_blocks_and_candidates(
             _same_fits(got, want)
             # The narrow area holds six bays (x from -3 m to 3 m).
             assert len(got) == (cands if area is whole else min(cands, 6))
+    # In the big room a region of exactly 1 000 m² is small: the ordinary block count; a larger
+    # one is not (40 m x 25 m and 40 m x 25.125 m, both cut to the hall).
+    big_every = RoomSearch(room, field, dataclasses.replace(every, grid=FieldOptions(big_room_m2=119.5)), FIT)
+    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000),
+                           ((-20.0, -12.5, 20.0, 12.4375), 3000), ((-20.5, -12.5, 20.0, 12.5), 30000)):
+        area = SearchArea(region)
+        got = []
+        big_every.search_area(scan, fp, got, area, None)
+        _same_fits(got, _area_reference(big_every, scan, fp, area, blocks, 16, None, refined=40))
     # Fits already there are kept; the new ones are appended.
     first = _fit((0.0, 0.0, 0.0), 10)
     kept = [first]

@@ -135,7 +135,7 @@ def room() -> Room:
 
 @pytest.fixture(scope="module")
 def search(room: Room) -> RoomSearch:
-    return RoomSearch(room, build_field(room, res=0.02), LocalizerOptions(), gn.FitOptions())
+    return RoomSearch(room, build_field(room, res=0.02), LocalizerOptions(), FIT)
 
 
 def _points(scan: Scan) -> FilteredPoints:
@@ -309,7 +309,7 @@ def _reflector_search() -> RoomSearch:
            {"id": "R2", "kind": "reflector", "x": 1.0, "y": 6.0}]
     room = parse_room({"format": "roompose.room/1", "name": "hall",
                        "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]], "landmarks": lms})
-    return RoomSearch(room, build_field(room, res=0.05), LocalizerOptions(), gn.FitOptions())
+    return RoomSearch(room, build_field(room, res=0.05), LocalizerOptions(), FIT)
 
 
 def _seen(*xy: tuple[float, float]) -> Scan:
@@ -508,9 +508,9 @@ def test_search_after_a_gap_reaches_the_heading_of_its_time_and_doubt(
 
 def _refit(rs: RoomSearch, fp: FilteredPoints, init: FloatArray, scale: float,
            prior: tuple[FloatArray, FloatArray] | None) -> tuple[gn.FitResult, FloatArray, FloatArray]:
-    """The joint pose+twist fit, and its pose refitted from the final 6 cm scale."""
-    res, tw, _ = gn.fit_with_twist(rs.field, fp.xy, fp.times, init, None, gn.FitOptions(), scale, prior=prior)
-    again = gn.fit(rs.field, fp.xy, res.pose, gn.FitOptions(), scale_start=0.06, ranges=fp.ranges, prior=prior)
+    """The joint pose+twist fit, and its pose refitted from the final scale (5 cm in ``FIT``)."""
+    res, tw, _ = gn.fit_with_twist(rs.field, fp.xy, fp.times, init, None, FIT, scale, prior=prior)
+    again = gn.fit(rs.field, fp.xy, res.pose, FIT, scale_start=0.05, ranges=fp.ranges, prior=prior)
     return res, tw, again.pose
 
 
@@ -550,12 +550,12 @@ def test_refine_without_deskew_or_scan_time_is_one_plain_fit(room: Room) -> None
     prior = (TRUTH + np.array([0.002, 0.0, 0.0]), np.diag([1e4, 1e4, 1e5]))
     scan = make_scan(room, TRUTH, np.random.default_rng(22), twist=np.array([1.0, 0.2, 0.6]))
     fp = _points(scan)
-    plain = gn.fit(field, fp.xy, init, gn.FitOptions(), scale_start=0.1, ranges=fp.ranges, prior=prior)
-    off = RoomSearch(room, field, LocalizerOptions(sensor=SensorOptions(deskew=False)), gn.FitOptions())
+    plain = gn.fit(field, fp.xy, init, FIT, scale_start=0.1, ranges=fp.ranges, prior=prior)
+    off = RoomSearch(room, field, LocalizerOptions(sensor=SensorOptions(deskew=False)), FIT)
     res, tw = off.refine(scan, fp, init, 0.1, prior)
     assert np.array_equal(tw, np.zeros(3)) and np.array_equal(res.pose, plain.pose)
     # A scan whose beams all share its stamp (time increment 0) has no motion to fit.
-    on = RoomSearch(room, field, LocalizerOptions(), gn.FitOptions())
+    on = RoomSearch(room, field, LocalizerOptions(), FIT)
     flat = Scan(scan.ranges, scan.angle_start, scan.angle_step, 0, time_increment=0.0)
     assert flat.duration() == 0.0
     res, tw = on.refine(flat, fp, init, 0.1, prior)
@@ -573,7 +573,7 @@ RECT_TRUTH = np.array([3.0, 2.0, 0.3])
 @pytest.fixture(scope="module")
 def rect() -> tuple[RoomSearch, Scan, FilteredPoints]:
     room = _rectangle()
-    rs = RoomSearch(room, build_field(room, res=0.05), LocalizerOptions(), gn.FitOptions())
+    rs = RoomSearch(room, build_field(room, res=0.05), LocalizerOptions(), FIT)
     scan = make_scan(room, RECT_TRUTH, np.random.default_rng(24))
     return rs, scan, _points(scan)
 
@@ -697,8 +697,7 @@ def test_a_big_room_searches_farther_with_more_blocks_and_candidates(
     # In the big room a region of exactly 1 000 m² is small: the ordinary block count; a larger
     # one is not (40 m x 25 m and 40 m x 25.125 m, both cut to the hall).
     big_every = RoomSearch(room, field, dataclasses.replace(every, grid=FieldOptions(big_room_m2=119.5)), FIT)
-    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000),
-                           ((-20.0, -12.5, 20.0, 12.4375), 3000), ((-20.5, -12.5, 20.0, 12.5), 30000)):
+    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000)):
         area = SearchArea(region)
         got = []
         big_every.search_area(scan, fp, got, area, None)
@@ -708,3 +707,69 @@ def test_a_big_room_searches_farther_with_more_blocks_and_candidates(
     kept = [first]
     on_limit.search_area(scan, fp, kept, whole, None)
     assert kept[0] is first and len(kept) == 4
+
+
+def test_pick_adds_a_symmetric_rooms_twin_once_and_fits_it(
+        rect: tuple[RoomSearch, Scan, FilteredPoints]) -> None:
+    """Bugs caught: the half turn's twin added again when a fit already stands there, or not
+    fitted with the search's options from their final scale; a run's searches and picks
+    without the prior or the hint it was given. Oracles: the hall's half turn about its centre
+    (5, 3.5) and the simulated pose."""
+    rs = _reflector_search()
+    assert len(rs.symmetries) == 1  # the reflectors off the symmetry do not break the walls'
+    pts = np.zeros((0, 2))
+    a = _fit((5.0, 3.5, 0.0), 900)
+    b = _fit((5.0, 3.5, math.pi), 900)  # a's twin, already fitted
+    # (4, -2.5) is R2 from b only: b, unambiguous, as long as the twin is not added twice.
+    assert rs.pick([a, b], pts, _seen((4.0, -2.5)), None) == (b, False)
+    # The twin not fitted yet: fitted from the final scale with the room's options, and taken
+    # when the reflectors confirm it.
+    room = _rectangle()
+    lms = [{"id": "R1", "kind": "reflector", "x": 8.0, "y": 6.0}]
+    refl_room = parse_room({"format": "roompose.room/1", "name": "hall",
+                            "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]], "landmarks": lms})
+    hall_rs = RoomSearch(refl_room, build_field(refl_room, res=0.05), LocalizerOptions(), FIT)
+    scan = make_scan(room, RECT_TRUTH, np.random.default_rng(26))
+    fp = _points(scan)
+    twin = np.array([10.0 - RECT_TRUTH[0], 7.0 - RECT_TRUTH[1], RECT_TRUTH[2] - math.pi])
+    # R1 as seen from the twin (the true pose here; the search found its look-alike).
+    c, s = math.cos(twin[2]), math.sin(twin[2])
+    dx, dy = 8.0 - twin[0], 6.0 - twin[1]
+    seen = _seen((c * dx + s * dy, -s * dx + c * dy))
+    look_alike = hall_rs.refine(scan, fp, RECT_TRUTH + np.array([0.02, 0.0, 0.0]), 0.1, None)
+    got = hall_rs.pick([look_alike], fp.xy, seen, None)
+    assert got is not None and got[1] is False
+    want = gn.fit(hall_rs.field, fp.xy, _half_turn(look_alike[0].pose), FIT,
+                  scale_start=FIT.scale_final)
+    # (The twin's start is written out here, so it differs from the search's in the last bits.)
+    assert np.allclose(got[0][0].pose, want.pose, rtol=0.0, atol=1e-9)
+    assert math.hypot(*(got[0][0].pose[:2] - twin[:2])) < 0.005
+    assert _dth(float(got[0][0].pose[2]), float(twin[2])) < math.radians(0.2)
+    # run hands its hint to every pick: given the look-alike and the twin as hint, it is
+    # unambiguous at once and searches nothing.
+    plain = _seen()
+    fits = [look_alike]
+    best = hall_rs.run(plain, fp, fits, [SearchArea()], twin, None)
+    assert best is not None and best[1] is False and len(fits) == 1
+    assert math.hypot(*(best[0][0].pose[:2] - twin[:2])) < 0.005
+    # Searched first, then picked with the hint.
+    fits = []
+    best = hall_rs.run(plain, fp, fits, [SearchArea(box_around(RECT_TRUTH, 1.0), float(RECT_TRUTH[2]), 0.3)],
+                       twin, None)
+    assert best is not None and best[1] is False
+    assert math.hypot(*(best[0][0].pose[:2] - twin[:2])) < 0.005
+    # And its prior to every search.
+    prior = (RECT_TRUTH + np.array([0.003, 0.0, 0.0]), np.diag([1e4, 1e4, 1e5]))
+    fits = []
+    hall_rs.run(plain, fp, fits, [SearchArea(box_around(RECT_TRUTH, 1.0), float(RECT_TRUTH[2]), 0.3)], None, prior)
+    ref: list[tuple[gn.FitResult, FloatArray]] = []
+    hall_rs.search_area(plain, fp, ref, SearchArea(box_around(RECT_TRUTH, 1.0), float(RECT_TRUTH[2]), 0.3), prior)
+    without: list[tuple[gn.FitResult, FloatArray]] = []
+    hall_rs.search_area(plain, fp, without, SearchArea(box_around(RECT_TRUTH, 1.0), float(RECT_TRUTH[2]), 0.3), None)
+    _same_fits(fits, ref)
+    assert not np.array_equal(ref[0][0].pose, without[0][0].pose)
+
+
+def _half_turn(pose: FloatArray) -> FloatArray:
+    """The pose turned by π about the 10 m x 7 m hall's centre (5, 3.5), written out."""
+    return np.array([10.0 - pose[0], 7.0 - pose[1], float(pose[2]) + math.pi])

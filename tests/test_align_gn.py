@@ -273,3 +273,45 @@ def test_a_reflector_post_is_a_circle() -> None:
     assert np.array_equal(res.matched, np.abs(e) < 0.05)
     assert res.rms == pytest.approx(math.sqrt(float((e[np.abs(e) < 0.05] ** 2).mean())), rel=1e-6)
     assert np.allclose(res.information, (J * u[:, None]).T @ J, rtol=1e-5, atol=1e-9)
+
+
+def test_the_twist_covariance_from_the_whole_scan_is_the_closed_form_information() -> None:
+    """Bugs caught (``_twist_information``, used when the joint fit never gets to a full
+    pass): the points not de-skewed with the twist, the Tukey scale, the twist rows (the beam
+    time times the normal in the sensor frame, Rᵀn, and times d e / d θ), the weights, the
+    twist prior's diagonal or the pose prior's σ² scaling replaced, dropped or negated. No
+    iteration is allowed, so the information is taken at the start pose and twist. Oracle:
+    each point moved by the constant body twist in closed form, its wall's residual and the
+    heading derivative by central differences."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    field = build_field(room, res=0.02)
+    rng = np.random.default_rng(36)
+    world, nrm, d = _wall_points(rng, 1200, 0.05)  # over 600 points: the fit subsamples
+    pose = np.array([4.0, 3.0, 0.7])
+    sensor = transform_points(np.array([-4.0 * math.cos(0.7) - 3.0 * math.sin(0.7),
+                                        4.0 * math.sin(0.7) - 3.0 * math.cos(0.7), -0.7]), world)
+    t = np.linspace(0.0, 0.125, len(sensor))
+    xi = np.array([0.2, -0.1, 0.3])  # m/s, m/s, rad/s
+    info = np.diag([400.0, 900.0, 2500.0])
+    prior = (pose + np.array([0.01, -0.02, 0.003]), info)
+    opt = gn.FitOptions()
+    _, xi_out, tcov = gn.fit_with_twist(field, sensor, t, pose, xi, opt, scale_start=0.3,
+                                        twist_sigma=(2.0, 1.5), iterations=0, prior=prior)
+    assert np.array_equal(xi_out, xi)
+    # exp(t ξ) ⊕ p: turned by ω t, moved along the arc.
+    th = xi[2] * t
+    arc = np.column_stack([(xi[0] * np.sin(th) + xi[1] * (np.cos(th) - 1.0)) / xi[2],
+                           (xi[0] * (1.0 - np.cos(th)) + xi[1] * np.sin(th)) / xi[2]])
+    q = np.column_stack([np.cos(th) * sensor[:, 0] - np.sin(th) * sensor[:, 1],
+                         np.sin(th) * sensor[:, 0] + np.cos(th) * sensor[:, 1]]) + arc
+    e, J = _closed_form(transform_points(pose, q), nrm, d, pose, q)
+    c, s = math.cos(0.7), math.sin(0.7)
+    n_sensor = np.column_stack([c * nrm[:, 0] + s * nrm[:, 1], c * nrm[:, 1] - s * nrm[:, 0]])
+    rows = np.column_stack([J, t[:, None] * n_sensor, t * J[:, 2]])
+    u = np.maximum(0.0, 1.0 - (e / 0.3) ** 2) ** 2
+    H = (rows * u[:, None]).T @ rows
+    var = opt.sigma_range**2
+    H[3:, 3:] += np.diag([var / 2.0**2, var / 2.0**2, var / 1.5**2])
+    H[0:3, 0:3] += info * var
+    assert np.allclose(tcov, np.linalg.inv(H)[3:, 3:] * var, rtol=1e-6, atol=0.0)

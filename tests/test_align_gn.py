@@ -315,3 +315,27 @@ def test_the_twist_covariance_from_the_whole_scan_is_the_closed_form_information
     H[3:, 3:] += np.diag([var / 2.0**2, var / 2.0**2, var / 1.5**2])
     H[0:3, 0:3] += info * var
     assert np.allclose(tcov, np.linalg.inv(H)[3:, 3:] * var, rtol=1e-6, atol=0.0)
+
+
+def test_points_off_the_grid_at_the_final_pass_are_dropped_and_count_unmatched() -> None:
+    """Bugs caught (``_final_pass``): the grid check not made at the final pass (points off
+    the grid read clipped cells instead of being dropped), the points kept with the
+    iterations' 1 m margin instead of none, the mask not of the points kept. No iteration is
+    allowed, so the final pass is the first at the start pose."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    field = build_field(room, res=0.02)
+    w = field.shape[1]
+    x0 = field.origin[0]
+    x1 = x0 + w * field.res
+    rng = np.random.default_rng(37)
+    on_wall = np.column_stack([rng.uniform(1.0, 9.0, 50), np.full(50, 7.0) + rng.normal(0.0, 0.003, 50)])
+    near_border = np.column_stack([np.full(10, x0 + 0.5), rng.uniform(1.0, 6.0, 10)])  # 0.5 m in
+    beyond = np.column_stack([np.full(7, x1 + 0.5), rng.uniform(1.0, 6.0, 7)])  # off the grid
+    world = np.vstack([on_wall, near_border, beyond])
+    pose = np.array([5.0, 3.5, 0.0])
+    sensor = world - pose[:2]
+    res = gn.fit(field, sensor, pose, gn.FitOptions(max_iterations=0))
+    assert res.n_points == 67 and res.matched.shape == (60,)
+    assert res.matched[:50].all() and not res.matched[50:].any()
+    assert res.n_matched == 50 and res.matched_ratio == 50 / 67

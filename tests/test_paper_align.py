@@ -334,3 +334,28 @@ def test_sgd_of_no_points_and_bruteforce_bookkeeping(ref: A.ReferenceField, poin
         assert bf.surface[i, j, m] == pytest.approx(want, abs=2e-6)
     assert A.bruteforce(ref, points, center, steps=steps, span=span, keep_surface=False).surface is None
     assert math.hypot(*(bf.pose[:2] - TRUTH[:2])) < 0.002
+
+
+def test_bruteforce_defaults_and_the_edge_of_each_axis(ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: the default cap (5 cm) or point count (192), ``at_edge`` taken from another
+    axis's step count or one step in from the edge, or needing two axes on their edges.
+    Oracles: the grid errors through the field's float64 ``lookup``; the simulated pose beyond
+    one face of the grid at a time."""
+    steps, span = (5, 7, 9), (0.02, 0.03, 0.008)
+    inside = A.bruteforce(ref, points, TRUTH + np.array([0.004, -0.005, 0.001]), steps=steps, span=span)
+    assert inside.at_edge is False and inside.surface is not None
+    sub = points[np.linspace(0, len(points) - 1, 192).round().astype(np.int64)]
+    for i, j, m in ((2, 3, 4), (0, 6, 8), (4, 0, 1)):
+        p = TRUTH + np.array([0.004, -0.005, 0.001]) + np.array(
+            [-0.02 + 0.01 * i, -0.03 + 0.01 * j, -0.008 + 0.002 * m])
+        want = math.sqrt(float(np.minimum(ref.lookup(transform_points(p, sub)) ** 2, 0.05**2).mean()))
+        assert inside.surface[i, j, m] == pytest.approx(want, abs=2e-6)
+    # The truth beyond one face at a time (+x by 2 cm, -y by 2 cm, +θ by 0.004 rad): the best
+    # on that axis's edge only.
+    for shift in ((-0.04, 0.0, 0.0), (0.0, 0.05, 0.0), (0.0, 0.0, -0.012)):
+        r = A.bruteforce(ref, points, TRUTH + np.array(shift), steps=steps, span=span)
+        assert r.at_edge is True, shift
+        assert r.surface is not None
+        k = np.unravel_index(int(np.argmin(r.surface)), steps)
+        on_edge = [int(k[a]) in (0, steps[a] - 1) for a in range(3)]
+        assert on_edge == [s != 0.0 for s in shift]

@@ -350,12 +350,21 @@ def test_bruteforce_defaults_and_the_edge_of_each_axis(ref: A.ReferenceField, po
             [-0.02 + 0.01 * i, -0.03 + 0.01 * j, -0.008 + 0.002 * m])
         want = math.sqrt(float(np.minimum(ref.lookup(transform_points(p, sub)) ** 2, 0.05**2).mean()))
         assert inside.surface[i, j, m] == pytest.approx(want, abs=2e-6)
-    # The truth beyond one face at a time (+x by 2 cm, -y by 2 cm, +θ by 0.004 rad): the best
-    # on that axis's edge only.
-    for shift in ((-0.04, 0.0, 0.0), (0.0, 0.05, 0.0), (0.0, 0.0, -0.012)):
+    # The truth beyond one face at a time (by 2 cm or 0.004 rad): the best on that axis's edge
+    # only, at either end.
+    for shift in ((-0.04, 0.0, 0.0), (0.04, 0.0, 0.0), (0.0, 0.05, 0.0), (0.0, -0.05, 0.0),
+                  (0.0, 0.0, -0.012), (0.0, 0.0, 0.012)):
         r = A.bruteforce(ref, points, TRUTH + np.array(shift), steps=steps, span=span)
         assert r.at_edge is True, shift
         assert r.surface is not None
         k = np.unravel_index(int(np.argmin(r.surface)), steps)
         on_edge = [int(k[a]) in (0, steps[a] - 1) for a in range(3)]
         assert on_edge == [s != 0.0 for s in shift]
+
+
+def test_grid_steps_are_the_span_over_the_intervals() -> None:
+    """Bugs caught: the refinement's stencil step not 2 × span / (steps − 1), or not the whole
+    span for a single interval."""
+    got = A._grid_step((5, 7, 2), (0.02, 0.03, 0.008))
+    assert np.allclose(got, [0.01, 0.01, 0.016], rtol=1e-15, atol=0.0)
+    assert np.allclose(A._grid_step((1, 3, 2), (0.5, 0.5, 0.25)), [1.0, 0.5, 0.5], rtol=1e-15, atol=0.0)

@@ -368,3 +368,69 @@ def test_grid_steps_are_the_span_over_the_intervals() -> None:
     got = A._grid_step((5, 7, 2), (0.02, 0.03, 0.008))
     assert np.allclose(got, [0.01, 0.01, 0.016], rtol=1e-15, atol=0.0)
     assert np.allclose(A._grid_step((1, 3, 2), (0.5, 0.5, 0.25)), [1.0, 0.5, 0.5], rtol=1e-15, atol=0.0)
+
+
+def test_one_sgd_step_is_the_preconditioned_mean_gradient(ref: A.ReferenceField) -> None:
+    """Bugs caught (``_sgd_step``): the heading derivative n · (−(y − t_y), x − t_x), the
+    gradient's mean, the diagonal preconditioner (the mean squared Jacobian, floored at 1e-9
+    and 1e-3), the step's sign or rate, fewer than 3 usable points refused (3 are enough).
+    Oracle: residuals to the hall's walls in closed form (the points are far from its box)."""
+    f = ref
+    # World points 1-3 cm in front of the top wall (y = 7) and the right wall (x = 10).
+    world = np.array([[2.0, 6.99], [4.0, 6.98], [6.0, 6.97], [9.99, 2.0], [9.98, 4.0]])
+    pose = np.array([5.0, 3.5, 0.2])
+    c, s = math.cos(0.2), math.sin(0.2)
+    d = world - pose[:2]
+    sensor = np.column_stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]])
+    n = np.array([[0.0, 1.0]] * 3 + [[1.0, 0.0]] * 2)
+    r = np.array([-0.01, -0.02, -0.03, -0.01, -0.02])
+    # Rotation: jt = n · (−(y − t_y), x − t_x).
+    jt = n[:, 0] * (-(world[:, 1] - 3.5)) + n[:, 1] * (world[:, 0] - 5.0)
+    p = pose.copy()
+    got = A._sgd_step(f, sensor, p, True, 0.5, 0.05)
+    assert got == pytest.approx(abs(r.mean()), abs=1e-5)
+    assert p[2] == pytest.approx(0.2 - 0.5 * (r * jt).mean() / (jt * jt).mean(), abs=1e-6)
+    assert p[0] == 5.0 and p[1] == 3.5
+    # Space: per axis, the mean of r·n over the mean of n² (0.6 and 0.4 here).
+    p = pose.copy()
+    A._sgd_step(f, sensor, p, False, 0.5, 0.05)
+    assert p[0] == pytest.approx(5.0 - 0.5 * (r * n[:, 0]).mean() / 0.4, abs=1e-6)
+    assert p[1] == pytest.approx(3.5 - 0.5 * (r * n[:, 1]).mean() / 0.6, abs=1e-6)
+    assert p[2] == 0.2
+    # Only the top wall: no x information, the floor 1e-3 keeps the x step finite (and zero).
+    p = pose.copy()
+    A._sgd_step(f, sensor[:3], p, False, 0.5, 0.05)
+    assert p[0] == pytest.approx(5.0, abs=1e-12)
+    assert p[1] == pytest.approx(3.5 - 0.5 * r[:3].mean(), abs=1e-6)
+    # Three usable points are enough, two are not (nor points beyond the cap).
+    assert A._sgd_step(f, sensor[:2], pose.copy(), True, 0.5, 0.05) is None
+    assert A._sgd_step(f, sensor[:3], pose.copy(), True, 0.5, 0.015) is None
+
+
+def test_sgd_defaults_are_three_rounds_of_40_and_60_steps_seeded_0(
+        ref: A.ReferenceField, points: FloatArray) -> None:
+    """Bugs caught: another default batch, step count, round count, rate or seed; an
+    unseeded generator; the evaluation count; the caps not shrinking from 0.3 m to 5 cm over
+    the rounds; a single round run twice; an integer start pose rounded."""
+    start = TRUTH + np.array([0.02, -0.015, 0.004])
+    r = A.sgd(ref, points, start)
+    # 3 × (40 + 60) minibatches, the Hessian's 27 and the profiles' 63 evaluations.
+    assert r.evaluations == 3 * 100 + 27 + 63
+    explicit = A.sgd(ref, points, start, batch=64, iters_rotation=40, iters_space=60, rounds=3, lr=0.7,
+                     caps=(0.3, 0.05), seed=0)
+    assert r.surface is not None and explicit.surface is not None
+    assert np.array_equal(r.surface, explicit.surface) and np.array_equal(r.pose, explicit.pose)
+    assert math.hypot(*(r.pose[:2] - TRUTH[:2])) < 0.002
+    # The caps shrink geometrically: from 6 cm off, a run at 5 cm throughout goes another way.
+    far = TRUTH + np.array([0.06, -0.04, 0.01])
+    shrinking = A.sgd(ref, points, far)
+    flat = A.sgd(ref, points, far, caps=(0.05, 0.05))
+    assert flat.surface is not None and shrinking.surface is not None
+    assert not np.array_equal(flat.surface, shrinking.surface)
+    one = A.sgd(ref, points, start, rounds=1)
+    assert one.evaluations == 100 + 90
+    assert A.sgd(ref, points, start, rounds=0).evaluations == 100 + 90
+    # An integer start is a float pose.
+    whole = A.sgd(ref, points, np.array([3, 2, 0]), rounds=1)
+    floats = A.sgd(ref, points, np.array([3.0, 2.0, 0.0]), rounds=1)
+    assert np.array_equal(whole.pose, floats.pose)

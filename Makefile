@@ -47,6 +47,8 @@ openapi: $(STAMP)
 	$(BIN)/python -m roompose.api.openapi_dump openapi/openapi.json
 
 # Mutation testing of nav350/, core/, store/ and api/auth (docs/testing.md; not part of `make test`).
+# By default a seeded random sample of each package's mutants (the kill ratio with a 95 % interval;
+# MUTATE_FLAGS="--seed S" redraws a sample, "--all" tests every mutant).
 # MUTATE=nav350 (or "store api/auth", or a module: core/room) limits it; MUTATE_MINUTES caps
 # the time (default 30); MUTATE_FLAGS=--resume continues a capped run, --recheck reruns the
 # last run's survivors against the current tests.

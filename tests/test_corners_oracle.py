@@ -255,3 +255,52 @@ def test_from_arrays_reads_defaults_and_widens_integers() -> None:
     m = C.CornerClassifier.from_arrays(dict(one, classes=[0, 2]))
     assert all(w.dtype == np.float64 for w in m.weights) and all(b.dtype == np.float64 for b in m.biases)
     assert m.classes.dtype == np.int64
+
+
+def _corner_walls(corner: tuple[float, float], spacing: float) -> np.ndarray:
+    """Noise-free points every ``spacing`` along two 3 m walls meeting at a right angle in
+    ``corner`` (the first running up to it along y, the second away from it along -x)."""
+    cx, cy = corner
+    up = np.arange(0.0, 3.0, spacing)
+    a = np.column_stack([np.full_like(up, cx), cy - 3.0 + up])
+    b = np.column_stack([cx - up, np.full_like(up, cy)])
+    return np.vstack([a, b])
+
+
+@pytest.mark.parametrize("corner", [(4.0, 1.0), (8.0, 2.0)])
+def test_arm_lengths_are_the_chords_of_the_straight_walls(corner: tuple[float, float]) -> None:
+    """Each arm takes the wall's points from ``arm_gap`` to ``max(arm_length, arm_rel · range)``
+    of arc away from the corner; on a straight, fully sampled wall its length (first to last
+    point) is that span less at most two point spacings, on both sides of the corner."""
+    spacing = 0.015
+    p = C.CornerParams()
+    c = C.detect(_corner_walls(corner, spacing))
+    found = C.classify(c, None) == C.CORNER
+    assert found.sum() == 1
+    assert c.refined[found][0] == pytest.approx(corner, abs=1e-6)
+    span = max(p.arm_length, p.arm_rel * math.hypot(*corner)) - p.arm_gap
+    for length in c.arm_len[found][0]:
+        assert span - 2 * spacing <= length <= span
+
+
+def test_no_points_make_an_empty_boundary_of_the_declared_types() -> None:
+    b = C.boundary(np.zeros((0, 2)))
+    for a in (b.xy, b.smooth):
+        assert a.shape == (0, 2)
+    for a in (b.arc, b.seg, b.seg_start, b.seg_end, b.near_side):
+        assert a.shape == (0,)
+    assert b.near_side.dtype == np.bool_
+    assert b.seg.dtype == b.seg_start.dtype == b.seg_end.dtype == np.int64
+
+
+@pytest.mark.parametrize("n", [5, 8, 10])
+def test_fewer_points_than_two_arms_and_a_corner_give_no_candidates(n: int) -> None:
+    """A corner needs ``min_arm_points`` on each arm and three around its peak: 10 points or
+    fewer, even bent at a right angle, give no candidates at all (and 11 may)."""
+    p = C.CornerParams()
+    assert 2 * p.min_arm_points + 3 == 11
+    k = n // 2
+    xy = np.vstack([np.column_stack([np.full(k, 4.0), np.linspace(0.0, 0.5, k)]),
+                    np.column_stack([np.linspace(3.95, 3.5, n - k), np.full(n - k, 0.5)])])
+    c = C.detect(xy)
+    assert len(c.peak) == 0 and c.features.shape == (0, C.N_FEATURES)

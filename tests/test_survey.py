@@ -198,3 +198,18 @@ def test_people_walking_during_the_survey_do_not_become_walls() -> None:
     # without it keeps 5.6 % of such points on this seed).
     assert float(np.mean(d > 0.03)) < 0.03, np.sort(d)[-20:]
     assert float(np.median(d)) < 0.003
+
+
+def test_progress_goes_through_the_documented_stages() -> None:
+    """docs/paper-method.md: aligning → realigning → aggregating → labelling → training → done
+    (each stage reported one or more times in a row)."""
+    _res, prog = H.surveyed()
+    stages = [p.stage for p in prog]
+    runs = [s for i, s in enumerate(stages) if i == 0 or s != stages[i - 1]]
+    assert runs == ["aligning", "realigning", "aggregating", "labelling", "training", "done"]
+
+
+def test_meta_counts_the_frames_that_aligned_well() -> None:
+    res, _ = H.surveyed()
+    meta = res.room.meta
+    assert 0 < meta["frames_aligned_well"] <= meta["frames"] <= meta["frames_total"]

@@ -6,9 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roompose.core.survey.frames import coverage, frame_direction
-from roompose.core.survey.landmarks import _area, _cycle
+from roompose.core.geom import transform_points
+from roompose.core.survey.frames import Frame, coverage, frame_direction, velocities
+from roompose.core.survey.landmarks import _area, _cluster, _cycle
 from roompose.core.survey.pipeline import _given_poses
+from roompose.core.survey.standard import longest_run, standard_frame
 from roompose.core.types import Pose2D
 from roompose.errors import SurveyError
 
@@ -107,3 +109,83 @@ def test_frame_direction_of_a_turned_room_corner() -> None:
         xy = np.vstack([a, b]) @ np.array([[c, s], [-s, c]])
         direction, share = frame_direction(xy)
         assert direction == pytest.approx(0.3, abs=1e-3) and share > 0.95
+
+
+def _longest_run_by_hand(v: list[float], gap: float) -> tuple[float, float] | None:
+    """Every stretch of the sorted values tried: the widest one whose neighbours are at most
+    ``gap`` apart, if it holds at least four values."""
+    v = sorted(v)
+    best: tuple[float, float] | None = None
+    for i in range(len(v)):
+        for j in range(i + 3, len(v)):
+            if all(v[k + 1] - v[k] <= gap for k in range(i, j)) and (
+                    best is None or v[j] - v[i] > best[1] - best[0]):
+                best = (v[i], v[j])
+    return best
+
+
+def test_longest_run_against_every_stretch() -> None:
+    """Four values already make a run (the fewest the function accepts); three do not; the
+    widest run wins over a longer-counted but narrower one; values come in any order."""
+    cases = [
+        [0.0, 0.05, 0.1, 0.15],
+        [0.0, 0.05, 0.1],
+        [0.3, 0.0, 0.2, 0.1],
+        [0.0, 0.01, 0.02, 0.03, 0.04, 0.5, 0.55, 0.6, 0.65, 0.7],
+        [0.0, 0.05, 0.2, 0.25, 0.3],
+    ]
+    for v in cases:
+        assert longest_run(np.array(v), 0.06) == _longest_run_by_hand(v, 0.06), v
+    assert longest_run(np.array([0.0, 0.05, 0.1, 0.15]), 0.06) == (0.0, 0.15)
+
+
+def test_standard_frame_without_two_wall_pairs_centres_the_points() -> None:
+    """A single straight wall (y = 0.4, x from -1 to 3) has no walls along y: the standard
+    frame then only moves the points' bounding box centre to the origin, keeping the wall
+    horizontal, and finds no marker."""
+    x = np.linspace(-1.0, 3.0, 400)
+    pts = np.column_stack([x, np.full_like(x, 0.4)])
+    std = standard_frame(pts)
+    assert std.marker is None
+    moved = transform_points(std.transform, pts)
+    lo, hi = moved.min(axis=0), moved.max(axis=0)
+    assert 0.5 * (lo + hi) == pytest.approx([0.0, 0.0], abs=1e-6)
+    assert hi[1] - lo[1] == pytest.approx(0.0, abs=1e-6)
+    assert hi[0] - lo[0] == pytest.approx(4.0, abs=1e-6)
+
+
+def _frame(stamp_ms: int) -> Frame:
+    one = np.zeros((1, 2))
+    return Frame(one, np.zeros(1), np.ones(1, dtype=bool), stamp_ms, False, np.ones(1, dtype=bool))
+
+
+def test_velocities_of_two_frames_are_their_difference_quotient() -> None:
+    """Two frames 0.1 s apart, the second at the end of a 0.1 m arc turning by 0.02 rad from
+    the first pose (heading 30°): both frames get the body twist of that constant-velocity
+    arc, (1 m/s, 0, 0.2 rad/s) — the fewest frames that have a neighbour to differ from."""
+    th = np.radians(30.0)
+    p0 = np.array([1.0, 2.0, th])
+    # An arc of length L turning by dth ends at chord 2 (L / dth) sin(dth / 2) along th + dth/2.
+    L, dth = 0.1, 0.02
+    chord = 2 * (L / dth) * np.sin(dth / 2)
+    p1 = p0 + np.array([chord * np.cos(th + dth / 2), chord * np.sin(th + dth / 2), dth])
+    tw = velocities([_frame(1000), _frame(1100)], np.vstack([p0, p1]))
+    for k in (0, 1):
+        assert tw[k] == pytest.approx([L / 0.1, 0.0, dth / 0.1], abs=1e-9)
+    # One frame: nothing to differentiate.
+    assert velocities([_frame(1000)], p0[None]).tolist() == [[0.0, 0.0, 0.0]]
+
+
+def test_cluster_keeps_a_point_seen_in_enough_frames() -> None:
+    """A lone point seen in one frame is a cluster when one frame suffices; three points
+    within 1 cm seen in frames 0, 1 and 2 form one when three frames are asked for (their
+    median is the centre), not when four are; two far-apart points are two clusters."""
+    one = _cluster(np.array([[1.0, 2.0]]), np.array([0]), 0.05, 1)
+    assert one.tolist() == [[1.0, 2.0]]
+    tight = np.array([[1.0, 1.0], [1.004, 1.0], [1.0, 1.008]])
+    frames = np.array([0, 1, 2])
+    assert _cluster(tight, frames, 0.05, 3) == pytest.approx(np.array([[1.0, 1.0]]))
+    assert _cluster(tight, frames, 0.05, 4).shape == (0, 2)
+    two = _cluster(np.array([[0.0, 0.0], [5.0, 5.0]]), np.array([0, 1]), 0.05, 1)
+    assert sorted(map(tuple, two.tolist())) == [(0.0, 0.0), (5.0, 5.0)]
+    assert _cluster(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), 0.05, 1).shape == (0, 2)

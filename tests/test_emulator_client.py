@@ -10,7 +10,11 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
+from roompose.core.types import Scan
+from roompose.errors import DecodeError
+from roompose.nav350 import Telegram
 from roompose.runtime.emulator import Faults, NavEmulator
 from roompose.runtime.sensor import ReceivedFrame, SensorClient, SensorConfig
 from roompose.sim import DriveTrajectory, builtin_room
@@ -185,3 +189,51 @@ async def test_the_service_asks_for_distances_only_unless_remission_is_set() -> 
         np.testing.assert_array_equal(f.scan.rssi, e.frame(k).scan.rssi)
     # Without RSSI an answer is smaller on the wire (the bytes the event loop reads and decodes).
     assert max(f.nbytes for f in got[False]) < 0.75 * min(f.nbytes for f in got[True])
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+async def test_a_session_delivering_telegrams_hands_over_the_answers_undecoded(dialect: str) -> None:
+    """``deliver_telegrams`` (the service's sessions): each frame holds the poll's answer as
+    framed, with the errorCode read off it, and decodes to the scan the device sent (the
+    emulator's own frame for that stamp, its true device pose). A corrupted answer is handed
+    over too and fails to decode where it is used; when the consumer reports one
+    (``frame_undecodable``), the session decodes the next answer itself, and goes back to
+    handing them over once one decodes."""
+    e = _emulator(Faults(corrupt_at=5) if dialect == "A" else None)
+    await e.start("127.0.0.1", 0)
+    got: list[ReceivedFrame] = []
+    client: SensorClient
+
+    def take(f: ReceivedFrame) -> None:
+        got.append(f)
+        if len(got) == 2:
+            client.frame_undecodable("the consumer's reason")
+
+    client = SensorClient(replace(_config(e, dialect), deliver_telegrams=True), take)
+    try:
+        await _stream_until(client, lambda: len(got) >= 7, 20.0)
+    finally:
+        await e.stop()
+    kinds = ["scan" if isinstance(f.content, Scan) else "telegram" for f in got]
+    assert kinds[:7] == ["telegram", "telegram", "scan", *["telegram"] * 4]
+    assert all(f.error_code == 0 for f in got)
+    assert all(f.content.dialect == dialect for f in got if isinstance(f.content, Telegram))
+    good = []
+    for f in got:
+        try:
+            good.append(f.scan)
+        except DecodeError:
+            continue
+    # The cut CoLa A answer (the fifth) is the only one that does not decode.
+    assert len(good) == len(got) - (1 if dialect == "A" else 0)
+    for s in good:
+        assert e.sim is not None
+        want = e.frame(e.sim.index_for_stamp(s.stamp_ms)).scan
+        assert s.device_pose is not None and want.device_pose is not None
+        assert math.hypot(s.device_pose.x - want.device_pose.x, s.device_pose.y - want.device_pose.y) < 2e-3
+        finite = np.isfinite(want.ranges)
+        np.testing.assert_array_equal(np.isfinite(s.ranges), finite)
+        assert np.abs(s.ranges[finite] - want.ranges[finite]).max() <= 5e-4  # mm on the wire
+    st = client.status()
+    assert st["counters"]["malformed"] == 1  # the consumer's report; nothing else judged here
+    assert st["last_error"] == "malformed answer: the consumer's reason"

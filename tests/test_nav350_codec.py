@@ -46,6 +46,37 @@ def test_pose_answer_cross_dialect(ans: nav350.PoseDataAnswer) -> None:
     assert b == ans
 
 
+@settings(max_examples=40, deadline=None)
+@given(pose_answer(), st.sampled_from(["A", "B"]))
+def test_the_session_reads_an_answers_error_code_and_scan_without_decoding_it(
+    ans: nav350.PoseDataAnswer, dialect: str
+) -> None:
+    """What a session that leaves the decode to a worker reads off the telegram must be what
+    the decode says: the errorCode, whether a range channel is there, and the same scan."""
+    payload = nav350.frame_one(nav350.encode(ans, dialect)).payload  # type: ignore[arg-type]
+    assert nav350.pose_answer_error_code(payload, dialect) == ans.error_code  # type: ignore[arg-type]
+    assert nav350.has_scan_channel(payload) == (ans.dist is not None)
+    try:
+        want = nav350.to_scan(ans)
+    except DecodeError as exc:  # no range channel, or an empty one: the same refusal
+        with pytest.raises(DecodeError, match=re.escape(str(exc))):
+            nav350.decode_scan(payload, dialect)  # type: ignore[arg-type]
+        return
+    got = nav350.decode_scan(payload, dialect)  # type: ignore[arg-type]
+    assert got.stamp_ms == want.stamp_ms and got.device_pose == want.device_pose
+    np.testing.assert_array_equal(got.ranges, want.ranges)
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+def test_an_error_code_is_read_only_off_a_pose_answer(dialect: str) -> None:
+    other = nav350.encode_payload(nav350.SetAccessModeAnswer(1), dialect)  # type: ignore[arg-type]
+    with pytest.raises(DecodeError, match="not a pose answer: sAN SetAccessMode"):
+        nav350.pose_answer_error_code(other, dialect)  # type: ignore[arg-type]
+    short = b"sAN mNPOSGetData 1" if dialect == "A" else b"sAN mNPOSGetData \x00"
+    with pytest.raises(DecodeError):
+        nav350.pose_answer_error_code(short, dialect)  # type: ignore[arg-type]
+
+
 # ------------------------------------------------------------- real device bytes
 REAL_LOG_PAIRS = [
     (nav350.WriteVariableRequest("NEVACurrLayer", (0,)), 20, 0x03),

@@ -238,3 +238,29 @@ def test_a_duplicate_stamp_replaces_only_the_newest_pose(n: int) -> None:
     assert b.pose_at(last) == Pose2D(0.1 * (n - 1), 0.01, 0.0)
     for k in range(n - 1):
         assert b.pose_at(100 * k) == Pose2D(0.1 * k, 0.0, 0.0)
+
+
+def test_a_window_answers_like_the_buffer_from_its_start_on() -> None:
+    """A frame travels to a worker with ``window(previous stamp)``: for every stamp from
+    there on (between samples, on them, extrapolated past the last, beyond the limit) its
+    answer must be the buffer's, and it must not carry the samples before it needs."""
+    rng = np.random.default_rng(4)
+    buf = OdometryBuffer()
+    t, x, y, th = 1000, 0.0, 0.0, 0.0
+    for _ in range(200):
+        t += int(rng.integers(5, 40))
+        x, y, th = x + 0.01 * math.cos(th), y + 0.01 * math.sin(th), th + float(rng.normal(0, 0.005))
+        assert buf.add(_pose(t, x, y, th)) is None
+    stamps = list(buf._stamps)
+    since = stamps[120] + 3  # between two samples: the window starts at the earlier one
+    win = buf.window(since)
+    assert win.stamps_ms[0] == stamps[120] and len(win.stamps_ms) == len(stamps) - 120
+    assert win.stamps_ms == tuple(stamps[120:]) and win.poses == tuple(list(buf._poses)[120:])
+    for q in [*range(since, stamps[-1] + 400, 7), *stamps[121:]]:
+        assert win.pose_at(q) == buf.pose_at(q), q
+    assert buf.pose_at(stamps[-1] + 251) is None and win.pose_at(stamps[-1] + 251) is None
+    assert win.pose_at(stamps[120] - 1) is None  # before the window: not covered
+    # No start, or one before the track: every sample.
+    assert buf.window().stamps_ms == tuple(stamps) == buf.window(stamps[0] - 5).stamps_ms
+    assert buf.window(stamps[-1] + 90).stamps_ms == (stamps[-1],)
+    assert OdometryBuffer().window(5).pose_at(5) is None

@@ -14,8 +14,11 @@ import numpy as np
 import pytest
 from tests.helpers.service import wait_for
 
+from roompose import nav350
+from roompose.nav350 import Dialect, Framer, Telegram
 from roompose.poses import PoseBus
 from roompose.runtime import workers as W
+from roompose.runtime.emulator import answer_for_frame
 from roompose.runtime.metrics import Metrics
 from roompose.runtime.pipeline import ActiveRoom, SensorPipeline
 from roompose.runtime.sensor import ReceivedFrame
@@ -151,6 +154,54 @@ async def test_a_frame_past_its_deadline_is_dropped_and_counted() -> None:
         assert p.counters.late == 1 and p.status().late == 1
         assert [m["sensor_ts_ms"] for m in p.history_messages()] == [f1.scan.stamp_ms]
         assert 'roompose_frames_late_total{sensor="late"} 1.0' in p.metrics.render().decode()
+    finally:
+        await pool.close()
+
+
+def _telegrams(n: int, seed: int, dialect: Dialect) -> list[Telegram]:
+    """The drive of ``_frames`` as the device answers it: one framed ``mNPOSGetData`` each."""
+    room = builtin_room("paper")
+    sim = simulate_frames(room, DriveTrajectory.through_room(room, speed=0.5, seed=seed), n, seed=seed)
+    return [Framer(dialect).feed(nav350.encode(answer_for_frame(s), dialect))[0] for s in sim]
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+async def test_telegrams_decoded_in_the_worker_localize_as_decoded_scans_do(dialect: Dialect) -> None:
+    """The service ships the answers undecoded and the worker decodes them: the poses must be
+    those of the same answers decoded first (up to the float32 ranges a decoded scan travels
+    with: micrometres), and an answer that does not decode is counted and skipped without
+    holding up the next one."""
+    doc = builtin_doc("paper")
+    room = ActiveRoom("paper", 1, canonical_checksum(doc), doc)
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    raw, dec = _pipeline("raw", pool, PoseBus()), _pipeline("dec", pool, PoseBus())
+    tels = _telegrams(10, seed=5, dialect=dialect)
+    # The fifth answer cut short: the frame is lost, not the session or the next frames.
+    cut = Telegram(dialect, tels[4].payload[: len(tels[4].payload) // 2], b"")
+    try:
+        for p in (raw, dec):
+            await p.set_room(room)
+        tasks = [asyncio.create_task(p.process_forever()) for p in (raw, dec)]
+        for k, t in enumerate(tels):
+            raw.on_frame(ReceivedFrame(cut if k == 4 else t, time.time(), time.monotonic()))
+            dec.on_frame(ReceivedFrame(nav350.decode_scan(t.payload, dialect), time.time(), time.monotonic()))
+            await wait_for(lambda k=k: dec.counters.localized == k + 1, timeout=30)
+        await wait_for(lambda: raw.counters.localized + raw.counters.undecodable == 10, timeout=30)
+        for t in tasks:
+            t.cancel()
+        assert raw.counters.undecodable == 1 and raw.status().undecodable == 1
+        assert raw.counters.localized == 9 and raw.counters.errors == 0
+        got = raw.history_messages()
+        want = [m for k, m in enumerate(dec.history_messages()) if k != 4]
+        assert [m["sensor_ts_ms"] for m in got] == [m["sensor_ts_ms"] for m in want]
+        assert [m["status"] for m in got] == [m["status"] for m in want]
+        assert [m["device"] for m in got] == [m["device"] for m in want]
+        assert all(m["device"] is not None for m in got)  # the device pose travels back too
+        for a, b in zip(got[:4], want[:4], strict=True):  # before the lost frame: same track
+            assert a["x"] == pytest.approx(b["x"], abs=1e-5)
+            assert a["y"] == pytest.approx(b["y"], abs=1e-5)
+            assert a["theta"] == pytest.approx(b["theta"], abs=1e-6)
     finally:
         await pool.close()
 

@@ -203,8 +203,9 @@ def test_every_session_setting_reaches_the_sensor_client() -> None:
         request_timeout=0.7, mode_change_timeout=4.0, connect_timeout=0.9, probe_timeout=0.3,
         backoff_base=0.2, backoff_cap=3.0, standby_timeout=0.4, speed_interval_s=0.5,
         remission=True,
+        deliver_telegrams=True,  # the service's workers decode the answers
     )
     default = sensor_config(SensorSettings(id="fl8", host="10.0.0.8"))
-    assert default == SensorConfig(host="10.0.0.8", name="fl8")
+    assert default == SensorConfig(host="10.0.0.8", name="fl8", deliver_telegrams=True)
     assert default.remission is False
     assert node.sensor_config is sensor_config  # the cluster builds its sessions with it

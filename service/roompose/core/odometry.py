@@ -14,6 +14,8 @@ a stream that stops is noticed instead of being extrapolated for ever.
 
 from __future__ import annotations
 
+import bisect
+import itertools
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -149,29 +151,52 @@ class OdometryBuffer:
 
     def pose_at(self, stamp_ms: int) -> Pose2D | None:
         """The cumulative odometry pose at ``stamp_ms``; None when the stream does not cover it."""
-        if not self._stamps:
-            return None
-        lim = self.limits
+        return self.window().pose_at(stamp_ms) if self._stamps else None
+
+    def window(self, since_ms: int | None = None) -> OdometryWindow:
+        """The samples a pose at ``since_ms`` or later needs: from the last one at or before it
+        (every sample when ``since_ms`` is None or precedes the track). A frame travels to a
+        worker process with its window instead of the buffer (a few samples, not 512)."""
         stamps = self._stamps
+        first = 0
+        if since_ms is not None and stamps and since_ms > stamps[0]:
+            first = max(bisect.bisect_right(stamps, since_ms) - 1, 0)
+        n = len(stamps)
+        return OdometryWindow(
+            tuple(itertools.islice(stamps, first, n)),
+            tuple(itertools.islice(self._poses, first, n)),
+            self._twist,
+            self.limits.max_extrapolate_ms,
+        )
+
+
+@dataclass(frozen=True, slots=True)
+class OdometryWindow:
+    """Consecutive samples of an :class:`OdometryBuffer` track (stamps ascending, poses
+    (x, y, theta) of the same track), the latest twist and how far past the last sample a
+    pose may be extrapolated: enough to answer :meth:`pose_at` anywhere inside."""
+
+    stamps_ms: tuple[int, ...]
+    poses: tuple[tuple[float, float, float], ...]
+    twist: tuple[float, float, float]
+    max_extrapolate_ms: int
+
+    def pose_at(self, stamp_ms: int) -> Pose2D | None:
+        """The cumulative odometry pose at ``stamp_ms``; None when the window does not cover it."""
+        stamps = self.stamps_ms
+        if not stamps or stamp_ms < stamps[0]:
+            return None
         if stamp_ms >= stamps[-1]:
             ahead = stamp_ms - stamps[-1]
-            if ahead > lim.max_extrapolate_ms:
+            if ahead > self.max_extrapolate_ms:
                 return None
-            q = advance(np.array(self._poses[-1]), np.array(self._twist), ahead / 1000.0)
+            q = advance(np.array(self.poses[-1]), np.array(self.twist), ahead / 1000.0)
             return Pose2D(float(q[0]), float(q[1]), float(q[2]))
-        if stamp_ms < stamps[0]:
-            return None
-        # Binary search over the (sorted) stamps; the deque is small.
-        lo, hi = 0, len(stamps) - 1
-        while hi - lo > 1:
-            mid = (lo + hi) // 2
-            if stamps[mid] <= stamp_ms:
-                lo = mid
-            else:
-                hi = mid
+        hi = bisect.bisect_right(stamps, stamp_ms)
+        lo = hi - 1
         t0, t1 = stamps[lo], stamps[hi]
         a = 0.0 if t1 == t0 else (stamp_ms - t0) / (t1 - t0)
-        x0, y0, th0 = self._poses[lo]
-        x1, y1, th1 = self._poses[hi]
+        x0, y0, th0 = self.poses[lo]
+        x1, y1, th1 = self.poses[hi]
         dth = math.remainder(th1 - th0, 2 * math.pi)
         return Pose2D(x0 + a * (x1 - x0), y0 + a * (y1 - y0), wrap_angle(th0 + a * dth))

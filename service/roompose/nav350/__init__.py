@@ -8,9 +8,11 @@ from roompose.nav350.codec import (
     decode_payload,
     encode,
     encode_payload,
+    has_scan_channel,
     is_pose_answer_payload,
     msg_cmd,
     msg_name,
+    pose_answer_error_code,
     split_header,
 )
 from roompose.nav350.framing import (
@@ -67,7 +69,7 @@ from roompose.nav350.messages import (
     WriteAck,
     WriteVariableRequest,
 )
-from roompose.nav350.scan import device_pose, to_scan
+from roompose.nav350.scan import decode_scan, device_pose, to_scan
 from roompose.nav350.speed import speed_request, speed_si
 
 __all__ = [
@@ -120,14 +122,17 @@ __all__ = [
     "WriteVariableRequest",
     "decode",
     "decode_payload",
+    "decode_scan",
     "device_pose",
     "encode",
     "encode_payload",
     "frame",
     "frame_one",
+    "has_scan_channel",
     "is_pose_answer_payload",
     "msg_cmd",
     "msg_name",
+    "pose_answer_error_code",
     "speed_request",
     "speed_si",
     "split_header",

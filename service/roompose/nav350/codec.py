@@ -524,6 +524,25 @@ def decode(telegram: Telegram) -> Message:
     return decode_payload(telegram.payload, telegram.dialect)
 
 
+def pose_answer_error_code(payload: bytes, dialect: Dialect) -> int:
+    """The errorCode of an ``sAN mNPOSGetData``/``mNLMDGetData`` payload, read without
+    decoding the rest (a session that leaves the decode to a worker process needs no more);
+    :class:`DecodeError` when the payload is not such an answer or too short for it."""
+    cmd, name, args = split_header(payload, dialect)
+    if cmd != "sAN" or name not in ("mNPOSGetData", "mNLMDGetData"):
+        raise DecodeError(f"not a pose answer: {cmd} {name}")
+    r: ArgReader = TokenReader(args) if dialect == "A" else BinReader(args)
+    r.uint("u16", "version")
+    return r.uint("u8", "errorCode")
+
+
+def has_scan_channel(payload: bytes) -> bool:
+    """Whether a pose answer's payload seems to carry the DIST1 channel (both dialects name
+    it in ASCII). Only a hint, for not polling a device without scan data in a tight loop: a
+    binary field could hold the same five bytes, and only the decode says what is there."""
+    return b"DIST1" in payload
+
+
 def is_pose_answer_payload(payload: bytes) -> bool:
     """True for the payload of an ``sAN mNPOSGetData``/``mNLMDGetData`` (decoded or not)."""
     return payload.startswith((b"sAN mNPOSGetData", b"sAN mNLMDGetData"))
@@ -534,8 +553,10 @@ __all__ = [
     "decode_payload",
     "encode",
     "encode_payload",
+    "has_scan_channel",
     "is_pose_answer_payload",
     "msg_cmd",
     "msg_name",
+    "pose_answer_error_code",
     "split_header",
 ]

@@ -24,6 +24,8 @@ from roompose.core.types import (
     wrap_angle,
 )
 from roompose.errors import DecodeError
+from roompose.nav350.codec import decode_payload
+from roompose.nav350.framing import Dialect
 from roompose.nav350.messages import Channel, PoseDataAnswer, Reflector, ScanDataTelegram
 
 MDEG = math.pi / 180_000.0
@@ -149,3 +151,13 @@ def to_scan(answer: PoseDataAnswer | ScanDataTelegram) -> Scan:
     if isinstance(answer, ScanDataTelegram):
         return _lmd_scan(answer)
     raise DecodeError(f"{type(answer).__name__} carries no scan")
+
+
+def decode_scan(payload: bytes, dialect: Dialect) -> Scan:
+    """SI scan of a scan answer's payload, as framed: :func:`decode_payload` then
+    :func:`to_scan`. Raises :class:`DecodeError` for a malformed payload or one without a
+    range channel."""
+    msg = decode_payload(payload, dialect)
+    if not isinstance(msg, PoseDataAnswer | ScanDataTelegram):
+        raise DecodeError(f"{type(msg).__name__} carries no scan")
+    return to_scan(msg)

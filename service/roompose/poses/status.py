@@ -60,6 +60,10 @@ class SensorStatus:
     late: Annotated[
         int, Field(description="Frames dropped because they waited past `pipeline.frame_deadline_s`.")
     ]
+    undecodable: Annotated[
+        int,
+        Field(description="Scan answers that could not be decoded (malformed, or no scan in them), skipped."),
+    ]
     errors: int
     reconnects: int
     active_room: str | None

@@ -32,9 +32,9 @@ from datetime import UTC, datetime
 from typing import Any, Protocol, runtime_checkable
 
 from roompose.core.odometry import OdometryBuffer, OdometrySample
-from roompose.core.types import Pose2D, PoseEstimate
-from roompose.errors import InputError
-from roompose.nav350 import SetSpeedRequest
+from roompose.core.types import Pose2D
+from roompose.errors import DecodeError, InputError
+from roompose.nav350 import SetSpeedRequest, Telegram
 from roompose.odomsg import OdometryFeedResult, OdometryInput
 from roompose.poses import (
     Mailbox,
@@ -68,6 +68,14 @@ class FrameSource(Protocol):
     async def run(self) -> None: ...
 
     def status(self) -> dict[str, Any]: ...
+
+
+@runtime_checkable
+class DecodeFeedback(Protocol):
+    """A source that delivers answers undecoded and wants to hear of one that did not decode
+    (it then judges the next ones itself: a device sending garbage is backed off)."""
+
+    def frame_undecodable(self, reason: str) -> None: ...
 
 
 @runtime_checkable
@@ -178,6 +186,8 @@ class PipelineCounters:
     errors: int = 0
     #: frames dropped because they waited past ``frame_deadline_s``
     late: int = 0
+    #: answers the worker could not decode (malformed, or no scan in them)
+    undecodable: int = 0
     by_status: dict[str, int] = field(default_factory=dict)
 
 
@@ -246,6 +256,8 @@ class SensorPipeline:
         self._lock = asyncio.Lock()
         self._clock = _ClockMap()
         self.odometry = OdometryBuffer()
+        #: the last localized scan's stamp: where the next frame's odometry window starts
+        self._last_stamp_ms: int | None = None
         self.odom_counters = OdometryCounters()
         self._speed_feed = SpeedFeed()
         self._generation = -1
@@ -407,33 +419,58 @@ class SensorPipeline:
     async def _process(self, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
+            self._judge_here(frame)
             return
         await self._route()
         if not await self._ensure_loaded():
             return
-        odom = self.odometry.pose_at(frame.scan.stamp_ms)
-        if odom is not None:
-            self.odom_counters.frames_with_odometry += 1
-        elif self.odom_counters.accepted:
-            self.odom_counters.frames_without_odometry += 1
-        packed_odom = None if odom is None else (odom.x, odom.y, odom.theta)
-        t0 = time.monotonic()
-        res = await self.pool.call(
-            self.id, W.Localize(self.id, W.ScanWire.of(frame.scan), packed_odom)
+        content = frame.content
+        wire = (
+            W.ScanAnswer(content.payload, content.dialect) if isinstance(content, Telegram)
+            else W.ScanWire.of(content)
         )
+        # The scan's stamp is known once the worker has decoded it: the odometry goes along as
+        # the samples from the previous frame's stamp on (any later stamp falls inside).
+        window = self.odometry.window(self._last_stamp_ms) if len(self.odometry) else None
+        t0 = time.monotonic()
+        res = await self.pool.call(self.id, W.Localize(self.id, wire, window))
         t1 = time.monotonic()
+        if isinstance(res, W.Undecodable):
+            self._undecodable(res.reason)
+            return
         if not isinstance(res, W.LocalizeReply):
             # the worker lost the room (restart); reload on the next frame
             self._generation = -1
             return
-        est, compute_s = res.estimate, res.compute_s
+        self._last_stamp_ms = res.stamp_ms
+        if res.odometry:
+            self.odom_counters.frames_with_odometry += 1
+        elif self.odom_counters.accepted:
+            self.odom_counters.frames_without_odometry += 1
+        est = res.estimate
         self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s)
-        latency_s = self._publish(frame, est, compute_s)
-        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, compute_s, latency_s))
+        latency_s = self._publish(frame, res)
+        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s))
 
-    def _publish(self, frame: ReceivedFrame, est: PoseEstimate, compute_s: float) -> float:
+    def _undecodable(self, reason: str) -> None:
+        self.counters.undecodable += 1
+        log.debug("sensor %s: undecodable answer: %s", self.id, reason)
+        if isinstance(self.source, DecodeFeedback):
+            self.source.frame_undecodable(reason)
+
+    def _judge_here(self, frame: ReceivedFrame) -> None:
+        """A frame no worker will decode (no room yet) is decoded here, so that a device
+        sending garbage is still told apart (and backed off) before it has a room."""
+        if isinstance(frame.content, Telegram):
+            try:
+                frame.scan  # noqa: B018 - the decode is the check
+            except DecodeError as exc:
+                self._undecodable(str(exc))
+
+    def _publish(self, frame: ReceivedFrame, res: W.LocalizeReply) -> float:
+        est = res.estimate
         self.seq += 1
-        stamp = self._clock.wall(frame.scan.stamp_ms, frame.received_at, frame.scan.duration())
+        stamp = self._clock.wall(res.stamp_ms, frame.received_at, res.duration_s)
         latency_s = time.monotonic() - frame.received_mono
         assert self.room is not None
         msg = pose_message(
@@ -443,7 +480,7 @@ class SensorPipeline:
             stamp=stamp,
             room_id=self.room.ref,
             latency_ms=latency_s * 1000.0,
-            device=frame.scan.device_pose,
+            device=res.device_pose,
         )
         self.latest = msg
         self.latest_mono = time.monotonic()
@@ -454,7 +491,7 @@ class SensorPipeline:
         self.counters.localized += 1
         self.counters.by_status[est.status] = self.counters.by_status.get(est.status, 0) + 1
         self._lat_obs.observe(latency_s)
-        self._compute_obs.observe(compute_s)
+        self._compute_obs.observe(res.compute_s)
         obs = self._status_obs.get(est.status)
         if obs is None:
             obs = self._status_obs[est.status] = self.metrics.poses.labels(self.id, est.status)
@@ -576,6 +613,7 @@ class SensorPipeline:
             localized=self.counters.localized,
             drops=self.ring.dropped,
             late=self.counters.late,
+            undecodable=self.counters.undecodable,
             errors=self.counters.errors,
             reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),
             active_room=self.room.ref if self.room else None,

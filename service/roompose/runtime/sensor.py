@@ -57,9 +57,12 @@ from roompose.nav350 import (
     Telegram,
     WriteVariableRequest,
     decode,
+    decode_scan,
     encode,
+    has_scan_channel,
     msg_cmd,
     msg_name,
+    pose_answer_error_code,
     split_header,
     to_scan,
 )
@@ -109,6 +112,10 @@ class SensorConfig:
     remission: bool = False
     #: The sensor's id in the service, so log lines name the vehicle, not only the address.
     name: str | None = None
+    #: Deliver scan answers undecoded (``ReceivedFrame.content`` the telegram): the session
+    #: reads only their errorCode, and whoever consumes the frames decodes them (the service:
+    #: its workers). Off, the session decodes every answer and skips malformed ones itself.
+    deliver_telegrams: bool = False
 
     @property
     def label(self) -> str:
@@ -118,13 +125,22 @@ class SensorConfig:
 
 @dataclass(frozen=True, slots=True)
 class ReceivedFrame:
-    """One scan as received: SI :class:`Scan`, wall and monotonic receive time, wire size."""
+    """One scan as received: the SI :class:`Scan`, or the device's answer as framed (the
+    service decodes it in a worker process, off the event loop every sensor shares); wall and
+    monotonic receive time, wire size, the answer's errorCode."""
 
-    scan: Scan
+    content: Scan | Telegram
     received_at: float
     received_mono: float
     nbytes: int = 0
     error_code: int = 0
+
+    @property
+    def scan(self) -> Scan:
+        """The SI scan; decoded here when the frame holds the telegram (raises
+        :class:`DecodeError`), so a consumer on the event loop pays for it only when it asks."""
+        c = self.content
+        return c if isinstance(c, Scan) else decode_scan(c.payload, c.dialect)
 
 
 class _Closed(ConnectionError):
@@ -207,8 +223,22 @@ class SensorClient:
         self._rng = rng or random.Random()
         self._conn: _Conn | None = None
         self._configured = False
+        #: With ``deliver_telegrams``: decode the answers here until one decodes, because a
+        #: consumer reported one it could not (``frame_undecodable``). A device sending
+        #: garbage then meets the malformed-answer rule (backoff after a few in a row) instead
+        #: of being re-polled at full speed while its answers are judged elsewhere. Kept over
+        #: reconnects: the next session of such a device starts by checking.
+        self._verify = False
 
     # ------------------------------------------------------------------ public
+    def frame_undecodable(self, reason: str) -> None:
+        """A consumer could not decode a delivered answer: counted as malformed, and the
+        session checks the next answers itself until one decodes."""
+        self.counters["malformed"] += 1
+        self.last_error = f"malformed answer: {reason}"
+        self.last_error_at = time.time()
+        self._verify = True
+
     def status(self) -> dict[str, Any]:
         c = dict(self.counters)
         c["sfa"] = dict(self.counters["sfa"])
@@ -387,13 +417,15 @@ class SensorClient:
             ):
                 await self._send_speed(conn)
             try:
-                ans, tel = await self._request_t(conn, req, c.request_timeout)
-            except _MalformedAnswer as exc:
+                ans, tel = await self._request_t(
+                    conn, req, c.request_timeout, raw=c.deliver_telegrams and not self._verify
+                )
+                ec, has_scan = self._answer_head(ans, tel)
+            except (_MalformedAnswer, DecodeError) as exc:
+                if isinstance(exc, DecodeError):
+                    self.counters["malformed"] += 1
                 malformed = self._bad_answer(malformed, str(exc))  # a few in a row end the session
                 continue
-            if not isinstance(ans, PoseDataAnswer):
-                raise ProtocolError(f"unexpected answer {type(ans).__name__} to a poll")
-            ec = ans.error_code
             if ec:
                 codes = self.counters["error_codes"]
                 codes[ec] = codes.get(ec, 0) + 1
@@ -401,18 +433,33 @@ class SensorClient:
                 wrong_mode = await self._reenter_mode(conn, wrong_mode + 1)
                 continue
             wrong_mode = 0
-            if ans.dist is None:
+            if not has_scan:
                 # No scan (e.g. errorCode 4 without channels): do not spin on a fast device.
                 await asyncio.sleep(0.02)
                 continue
             try:
-                scan = to_scan(ans)
+                content: Scan | Telegram = tel
+                if ans is not None:
+                    assert isinstance(ans, PoseDataAnswer)  # _answer_head checked it
+                    content = to_scan(ans)
             except DecodeError as exc:
                 self.counters["malformed"] += 1
                 malformed = self._bad_answer(malformed, str(exc))
                 continue
             malformed = 0
-            self._deliver(ReceivedFrame(scan, conn.rx_wall, conn.rx_mono, tel.size, ec))
+            if ans is not None:  # decoded here: the device sends answers that decode again
+                self._verify = False
+            self._deliver(ReceivedFrame(content, conn.rx_wall, conn.rx_mono, tel.size, ec))
+
+    @staticmethod
+    def _answer_head(ans: Message | None, tel: Telegram) -> tuple[int, bool]:
+        """(errorCode, whether a scan is there) of a poll's answer: from the decoded answer,
+        or read off the telegram when it is delivered undecoded (``DecodeError`` if bad)."""
+        if ans is None:
+            return pose_answer_error_code(tel.payload, tel.dialect), has_scan_channel(tel.payload)
+        if not isinstance(ans, PoseDataAnswer):
+            raise ProtocolError(f"unexpected answer {type(ans).__name__} to a poll")
+        return ans.error_code, ans.dist is not None
 
     def _bad_answer(self, in_a_row: int, why: str) -> int:
         """Count a malformed answer (``in_a_row`` before it); returns the new streak, and ends
@@ -489,12 +536,16 @@ class SensorClient:
     async def _request(
         self, conn: _Conn, msg: Message, timeout: float, *, probe: bool = False
     ) -> Message:
-        return (await self._request_t(conn, msg, timeout, probe=probe))[0]
+        ans = (await self._request_t(conn, msg, timeout, probe=probe))[0]
+        assert ans is not None  # only a raw request leaves its answer undecoded
+        return ans
 
     async def _request_t(
-        self, conn: _Conn, msg: Message, timeout: float, *, probe: bool = False
-    ) -> tuple[Message, Telegram]:
-        """Send ``msg`` and wait for its answer, skipping ``sMA`` acks and stray telegrams."""
+        self, conn: _Conn, msg: Message, timeout: float, *, probe: bool = False,
+        raw: bool = False,
+    ) -> tuple[Message | None, Telegram]:
+        """Send ``msg`` and wait for its answer, skipping ``sMA`` acks and stray telegrams.
+        ``raw``: the answer is returned undecoded (None, its telegram)."""
         name = msg_name(msg)
         want_cmd = {"sMN": "sAN", "sWN": "sWA", "sRN": "sRA", "sEN": "sEA"}[msg_cmd(msg)]
         await self._send(conn, msg)
@@ -502,6 +553,8 @@ class SensorClient:
             async with asyncio.timeout(timeout):
                 while True:
                     tel = await self._next_telegram(conn)
+                    if raw and self._is_answer_to(tel, want_cmd, name):
+                        return None, tel
                     try:
                         ans = (
                             await asyncio.to_thread(decode, tel)

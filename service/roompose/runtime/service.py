@@ -72,6 +72,8 @@ def sensor_config(cfg: SensorSettings) -> SensorConfig:
         standby_timeout=ss.standby_timeout_s,
         speed_interval_s=ss.speed_interval_s,
         remission=ss.remission,
+        # The workers decode the answers: the event loop only frames them and reads errorCode.
+        deliver_telegrams=True,
     )
 
 

@@ -36,8 +36,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation, Scan
-from roompose.errors import WorkerError, WorkerGone
+from roompose.core.odometry import OdometryWindow
+from roompose.core.types import DevicePose, PoseEstimate, ReflectorObservation, Scan
+from roompose.errors import DecodeError, WorkerError, WorkerGone
+from roompose.nav350 import Dialect, decode_scan
 from roompose.runtime.orphan import die_with_parent
 
 __all__ = ["WorkerError", "WorkerGone", "WorkerPool"]
@@ -143,22 +145,45 @@ class ResetTrack:
 
 
 @dataclass(frozen=True, slots=True)
+class ScanAnswer:
+    """A scan answer's payload as the device framed it: the worker decodes it, so the event
+    loop that every sensor's session shares never does."""
+
+    payload: bytes
+    dialect: Dialect
+
+
+@dataclass(frozen=True, slots=True)
 class Localize:
-    """One frame; ``odom`` is the cumulative odometry pose (x, y, theta) at its stamp."""
+    """One frame; ``odometry``: the odometry samples around its stamp (the worker reads the
+    cumulative odometry pose at the stamp, which only the decoded scan knows)."""
 
     sensor: str
-    scan: ScanWire
-    odom: tuple[float, float, float] | None = None
+    scan: ScanWire | ScanAnswer
+    odometry: OdometryWindow | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class LocalizeReply:
-    """``compute_s``: wall time of the update in the worker; ``cpu_s``: its thread CPU time,
-    which a busy machine does not inflate (the lane rule reads it)."""
+    """``compute_s``: wall time of the decode and update in the worker; ``cpu_s``: their
+    thread CPU time, which a busy machine does not inflate (the lane rule reads it). The
+    scan's stamp (ms), duration (s) and device pose, and whether odometry covered the stamp:
+    what the caller needs of a scan it did not decode."""
 
     estimate: PoseEstimate
     compute_s: float
-    cpu_s: float = 0.0
+    cpu_s: float
+    stamp_ms: int
+    duration_s: float
+    device_pose: DevicePose | None
+    odometry: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Undecodable:
+    """The frame's answer is malformed or carries no scan (the decoder's reason)."""
+
+    reason: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -332,19 +357,26 @@ def _import(req: ImportTrack) -> bool:
     return True
 
 
-def _localize(req: Localize) -> LocalizeReply | None:
+def _localize(req: Localize) -> LocalizeReply | Undecodable | None:
     slot = _SLOTS.get(req.sensor)
     if slot is None:
         return None
     t0 = time.perf_counter()
     c0 = time.thread_time()
-    scan = req.scan.to_scan()
-    est = (
-        slot.localizer.update(scan)
-        if req.odom is None
-        else slot.localizer.update(scan, odom=Pose2D(*req.odom))
+    wire = req.scan
+    if isinstance(wire, ScanAnswer):
+        try:
+            scan = decode_scan(wire.payload, wire.dialect)
+        except DecodeError as exc:
+            return Undecodable(str(exc))
+    else:
+        scan = wire.to_scan()
+    odom = None if req.odometry is None else req.odometry.pose_at(scan.stamp_ms)
+    est = slot.localizer.update(scan) if odom is None else slot.localizer.update(scan, odom=odom)
+    return LocalizeReply(
+        est, time.perf_counter() - t0, time.thread_time() - c0,
+        scan.stamp_ms, scan.duration(), scan.device_pose, odom is not None,
     )
-    return LocalizeReply(est, time.perf_counter() - t0, time.thread_time() - c0)
 
 
 def _initial_pose(req: InitialPose) -> bool:

@@ -96,6 +96,7 @@ class SensorStatus:
             "localized": self.localized,
             "drops": self.drops,
             "late": self.late,
+            "undecodable": self.undecodable,
             "errors": self.errors,
             "reconnects": self.reconnects,
             "active_room": self.active_room,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import contextlib
 import json
 import time
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ import numpy as np
 
 from roompose.core.scanroom import scan_in_room
 from roompose.core.types import FloatArray, Scan
+from roompose.errors import DecodeError
 from roompose.poses import PoseMessage
 from roompose.runtime.pipeline import SensorPipeline
 from roompose.runtime.sensor import ReceivedFrame
@@ -67,7 +69,8 @@ class ScanWatch:
 
             def tap(_sensor: str, frame: ReceivedFrame, w: _Watch = w) -> None:
                 if time.monotonic() < w.until:
-                    w.scans.append(frame.scan)
+                    with contextlib.suppress(DecodeError):  # counted by the pipeline
+                        w.scans.append(frame.scan)
                 elif w.scans:
                     w.scans.clear()
                     w.cache.clear()

@@ -22,7 +22,7 @@ from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from typing import TYPE_CHECKING, Any, Literal
 
-from roompose.errors import Conflict, InputError, NotFound
+from roompose.errors import Conflict, DecodeError, InputError, NotFound
 from roompose.poses import iso_utc
 from roompose.runtime import workers as W
 from roompose.runtime.orphan import die_with_parent
@@ -141,7 +141,11 @@ class SurveyManager:
             return
         s = self._active[sid]
         if s.state == "recording" and len(s.frames) < self.max_frames:
-            s.frames.append(W.pack_scan(frame.scan))
+            try:
+                scan = frame.scan
+            except DecodeError:
+                return  # a malformed answer: the pipeline counts it (undecodable)
+            s.frames.append(W.pack_scan(scan))
             s.n_frames += 1
             s.was_connected = True
             self._track_drive(s)

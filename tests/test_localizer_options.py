@@ -3,7 +3,10 @@ gives them (YAML lists, integers) become the dataclass's own types."""
 
 from __future__ import annotations
 
+import pytest
+
 from roompose.core.localizer_options import LocalizerOptions
+from roompose.errors import ConfigError
 
 
 def test_joint_twist_sigma_from_a_list_becomes_a_tuple_of_floats() -> None:
@@ -14,3 +17,16 @@ def test_joint_twist_sigma_from_a_list_becomes_a_tuple_of_floats() -> None:
         assert sigma == (1.0, 3.0)
         assert type(sigma) is tuple and all(type(v) is float for v in sigma)
     assert LocalizerOptions.from_mapping().tracking.joint_twist_sigma == (2.0, 2.0)
+
+
+def test_refusals_name_the_option_and_a_mount_becomes_floats() -> None:
+    """Bugs caught (mutants ``make mutate`` left): a refusal without its text (the unknown
+    flat name; the group and the name), a mount of integers kept as given."""
+    with pytest.raises(ConfigError) as flat:
+        LocalizerOptions.from_mapping(min_mached=0.5)
+    assert str(flat.value) == "unknown localizer option 'min_mached'"
+    with pytest.raises(ConfigError) as grouped:
+        LocalizerOptions.from_mapping({"integrity": {"min_matched": 0.5}})
+    assert str(grouped.value) == "unknown localizer option integrity.min_matched"
+    mount = LocalizerOptions.from_mapping(mount=[1, 0, 2]).sensor.mount
+    assert mount == (1.0, 0.0, 2.0) and type(mount) is tuple and all(type(v) is float for v in mount)

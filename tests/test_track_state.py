@@ -194,24 +194,6 @@ def test_options_from_flat_names_and_group_blocks() -> None:
         LocalizerOptions.from_mapping({"integrity": {"min_matched": 0.5}})  # wrong group
 
 
-def test_options_refusals_name_the_option_and_sequences_become_float_tuples() -> None:
-    """Bugs caught (mutants ``make mutate`` left in ``core/localizer_options``): a refusal
-    without its text (the unknown flat name, the group and name), the joint fit's twist sigma
-    kept as given (a list, integers) instead of a tuple of floats."""
-    with pytest.raises(ConfigError) as e1:
-        LocalizerOptions.from_mapping(min_mached=0.5)
-    assert str(e1.value) == "unknown localizer option 'min_mached'"
-    with pytest.raises(ConfigError) as e2:
-        LocalizerOptions.from_mapping({"integrity": {"min_matched": 0.5}})
-    assert str(e2.value) == "unknown localizer option integrity.min_matched"
-    o = LocalizerOptions.from_mapping({"tracking": {"joint_twist_sigma": [1, 3]}}, mount=[1, 0, 2])
-    assert o.tracking.joint_twist_sigma == (1.0, 3.0)
-    assert all(type(v) is float for v in o.tracking.joint_twist_sigma)
-    assert o.sensor.mount == (1.0, 0.0, 2.0) and all(type(v) is float for v in o.sensor.mount)
-    flat = LocalizerOptions.from_mapping(joint_twist_sigma=(0.5, 0.25))
-    assert flat.tracking.joint_twist_sigma == (0.5, 0.25)
-
-
 def test_the_localizer_takes_flat_option_names() -> None:
     from tests.helpers.localize import lshape
 

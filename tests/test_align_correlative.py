@@ -11,6 +11,7 @@ from tests.helpers.localize import inside_poses, lshape, make_scan
 
 from roompose.core.align import correlative
 from roompose.core.fields import build_field
+from roompose.core.room import parse_room
 from roompose.core.scanpoints import scan_to_points
 from roompose.core.types import FloatArray
 
@@ -192,3 +193,38 @@ def test_search_finds_the_brute_force_maximum(region: tuple[float, float, float,
     # The best is the simulated pose, to a cell and a heading step.
     assert math.hypot(*(cands[0].pose[:2] - truth[:2])) < 0.15
     assert abs(math.remainder(float(cands[0].pose[2] - truth[2]), 2 * math.pi)) < 2 * step
+
+
+def test_score_grid_cells_are_the_gaussian_of_their_blocks_nearest_wall() -> None:
+    """Bugs caught (``build_score_grids``, ``_block_min``): the cell size (0.1 m below 4 000 m²
+    of field, 0.2 m from it; a whole number of field cells, one allowed), the field's area,
+    the block's minimum distance (blocks cut by the field's edge padded with +inf, not NaN),
+    the score's Gaussian and rounding, the 30 m default range and the padding it sets. Oracle:
+    each score cell recomputed from the field's distances block by block."""
+    for walls, want_res in (([[0, 0], [76, 0], [76, 36], [0, 36]], 0.1),
+                            ([[0, 0], [76, 0], [76, 66], [0, 66]], 0.2)):
+        room = parse_room({"format": "roompose.room/1", "name": "big", "walls": [walls]})
+        field = build_field(room, res=0.1)
+        h, w = field.shape
+        area = h * w * 0.1**2
+        assert (area < 4000.0) == (want_res == 0.1)  # 80 m x 40 m and 80 m x 70 m of field
+        grids = correlative.build_score_grids(field)
+        assert grids.res == pytest.approx(want_res) and grids.max_range == 30.0
+        k = round(want_res / 0.1)
+        depth = len(grids.levels) - 1
+        assert grids.pad == math.ceil(30.0 / want_res - 1e-9) + (1 << depth) + 2
+        pad = grids.pad
+        rng = np.random.default_rng(38)
+        hb, wb = -(-h // k), -(-w // k)
+        # Sampled cells, the last row and column (cut by the field's edge when k = 2) among them.
+        cells = [(hb - 1, wb - 1), (hb - 1, 0), (0, wb - 1)] + [
+            (int(rng.integers(0, hb)), int(rng.integers(0, wb))) for _ in range(200)]
+        for i, j in cells:
+            dmin = float(field.dist[i * k:(i + 1) * k, j * k:(j + 1) * k].min())
+            want = round(255.0 * math.exp(-0.5 * (dmin / grids.res) ** 2))
+            assert int(grids.levels[0][pad + i, pad + j]) == want
+    # Field cells already 0.1 m: one field cell per score cell.
+    small = build_field(lshape(), res=0.1)
+    g = correlative.build_score_grids(small)
+    assert g.res == pytest.approx(0.1)
+    assert g.box[2] - g.box[0] == small.shape[1] and g.box[3] - g.box[1] == small.shape[0]

@@ -434,3 +434,31 @@ def test_sgd_defaults_are_three_rounds_of_40_and_60_steps_seeded_0(
     whole = A.sgd(ref, points, np.array([3, 2, 0]), rounds=1)
     floats = A.sgd(ref, points, np.array([3.0, 2.0, 0.0]), rounds=1)
     assert np.array_equal(whole.pose, floats.pose)
+
+
+def test_lines_read_the_border_cells_and_nothing_beyond(ref: A.ReferenceField) -> None:
+    """Bugs caught (``ReferenceField.lines``): the grid's first or last row or column taken as
+    outside, the cell past the last one read as inside, an outside point reading another cell
+    than the first, normals of three columns. Oracle: the table's own rows for the cells the
+    points fall in, by hand."""
+    h, w = ref.shape
+    ox, oy = ref.origin
+    res = ref.res
+    mid_x, mid_y = ox + (w // 2 + 0.5) * res, oy + (h // 2 + 0.5) * res
+    pts = np.array([[ox + 0.5 * res, mid_y],            # first column
+                    [ox + (w - 0.5) * res, mid_y],      # last column
+                    [mid_x, oy + 0.5 * res],            # first row
+                    [mid_x, oy + (h - 0.5) * res],      # last row
+                    [ox + (w + 0.5) * res, mid_y],      # one past the last column
+                    [mid_x, oy + (h + 0.5) * res],      # one past the last row
+                    [ox - 0.5 * res, mid_y]])           # before the first column
+    cells = [(h // 2) * w, (h // 2) * w + w - 1, w // 2, (h - 1) * w + w // 2, 0, 0, 0]
+    nrm, off, has = ref.lines(pts)
+    assert nrm.shape == (7, 2)
+    assert np.array_equal(off, ref.table[cells, 2].astype(np.float64))
+    assert np.array_equal(nrm, ref.table[cells, :2].astype(np.float64))
+    assert not has.any()  # the margin's cells are far from every wall: no line
+    # The border cells are 1 m from the walls, the first (a corner's) 1.41 m, its neighbour
+    # 1.40 m: reading the first or another cell instead shows.
+    assert np.all(off[:4] == -1.0) and float(ref.table[0, 2]) == pytest.approx(-math.sqrt(2.0), abs=1e-6)
+    assert float(ref.table[0, 2]) != float(ref.table[1, 2])

@@ -696,12 +696,15 @@ def test_a_big_room_searches_farther_with_more_blocks_and_candidates(
             assert len(got) == (cands if area is whole else min(cands, 6))
     # In the big room a region of exactly 1 000 m² is small: the ordinary block count; a larger
     # one is not (40 m x 25 m and 40 m x 25.125 m, both cut to the hall).
+    # The scan seen to 4 m only (every bay alike): there the block count changes the candidates.
     big_every = RoomSearch(room, field, dataclasses.replace(every, grid=FieldOptions(big_room_m2=119.5)), FIT)
-    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000)):
+    near = hall[1]
+    for region, blocks in (((-20.0, -12.5, 20.0, 12.5), 3000), ((-20.0, -12.5, 20.0, 12.625), 30000),
+                           (None, 30000)):
         area = SearchArea(region)
         got = []
-        big_every.search_area(scan, fp, got, area, None)
-        _same_fits(got, _area_reference(big_every, scan, fp, area, blocks, 16, None, refined=40))
+        big_every.search_area(scan, near, got, area, None)
+        _same_fits(got, _area_reference(big_every, scan, near, area, blocks, 16, None, refined=40))
     # Fits already there are kept; the new ones are appended.
     first = _fit((0.0, 0.0, 0.0), 10)
     kept = [first]

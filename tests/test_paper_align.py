@@ -416,6 +416,7 @@ def test_sgd_defaults_are_three_rounds_of_40_and_60_steps_seeded_0(
     r = A.sgd(ref, points, start)
     # 3 × (40 + 60) minibatches, the Hessian's 27 and the profiles' 63 evaluations.
     assert r.evaluations == 3 * 100 + 27 + 63
+    assert r.method == "sgd"
     explicit = A.sgd(ref, points, start, batch=64, iters_rotation=40, iters_space=60, rounds=3, lr=0.7,
                      caps=(0.3, 0.05), seed=0)
     assert r.surface is not None and explicit.surface is not None

@@ -11,6 +11,9 @@ Sections (fixed seeds; timings are wall-clock per call on one core and noisy on 
 - scale: the 150 m x 80 m warehouse — load time, memory, hinted / unhinted relocalization.
 - carmen: real logs, map from every other scan at its logged pose, the rest localized in
   sequence from the first pose only.
+- service drive: the service bench's own drive as its tracking worker receives it (encoded,
+  decoded, shipped as a pickled ``Localize``), replayed into a worker process set up as the
+  pool sets one up; the thread CPU per frame of unpickling, the update and pickling the reply.
 """
 
 from __future__ import annotations
@@ -477,6 +480,111 @@ def _carmen(quick: bool, shared: Path) -> dict[str, Any]:
     return out
 
 
+# -------------------------------------------------------------------------------- service drive
+#: The service bench's drive (``benchmarks.service``: paper hall, 1 m/s, seed 3) and its length:
+#: the emulator's recording at the full run's levels (97 s of scans at 8 Hz).
+SERVICE_DRIVE_SEED = 3
+SERVICE_DRIVE_FRAMES = 776
+
+
+def service_drive_requests(frames: int) -> tuple[list[bytes], list[bytes]]:
+    """The service bench's drive as its tracking worker receives it: the set-up requests
+    (room, initial pose as the bench posts it) and one packed ``Localize`` per frame, each
+    frame's answer encoded as the emulator sends it (CoLa A, DIST1 only: the service's
+    ``NAVScanDataFormat 1 0``), framed, decoded and converted as a sensor session does."""
+    import dataclasses as dc
+
+    from roompose import nav350
+    from roompose.runtime import workers as W
+    from roompose.runtime.emulator import answer_for_frame
+    from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
+
+    room = builtin_room("paper")
+    traj = DriveTrajectory.through_room(room, speed=1.0, seed=SERVICE_DRIVE_SEED)
+    sim = simulate_frames(room, traj, frames, seed=SERVICE_DRIVE_SEED)
+    first = sim[0].truth_start
+    setup = [W.LoadRoom("s0", "paper", builtin_doc("paper")),
+             W.InitialPose("s0", first.x, first.y, first.theta, 0.25, 0.1)]
+    requests = []
+    for f in sim:
+        ans = dc.replace(answer_for_frame(f), wait=1, mask=2, rssi=None, angl=None)
+        msg = nav350.decode(nav350.frame_one(nav350.encode(ans, "A"), "A"))
+        scan = nav350.to_scan(msg)  # type: ignore[arg-type]
+        requests.append(W.Localize("s0", W.ScanWire.of(scan), None))
+    return ([W.pack(W.Envelope(k, r)) for k, r in enumerate(setup)],
+            [W.pack(W.Envelope(100 + k, r)) for k, r in enumerate(requests)])
+
+
+def replay_worker(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
+    """In a worker process (``w_init`` with the service's defaults): the set-up, then each frame
+    as ``worker_main`` runs it, the thread CPU of unpickling the request, the update (``handle``)
+    and pickling the reply apart; and each frame's estimate."""
+    from roompose.runtime import workers as W
+    from roompose.settings import LocalizerSettings
+
+    defaults = LocalizerSettings()  # what the service's pool passes to every worker
+    W.w_init(defaults.method, defaults.options)
+    for data in setup:
+        env = W.unpack(data)
+        if W.handle(env.body) is not True:
+            raise RuntimeError(f"worker set-up failed: {type(env.body).__name__}")
+    clock = time.thread_time_ns
+    cpu = np.empty((len(frames), 3), dtype=np.int64)
+    estimates = []
+    for k, data in enumerate(frames):
+        c0 = clock()
+        env = W.unpack(data)
+        c1 = clock()
+        out = W.handle(env.body)
+        c2 = clock()
+        W.pack(W.Envelope(env.call_id, out))
+        c3 = clock()
+        cpu[k] = (c1 - c0, c2 - c1, c3 - c2)
+        estimates.append(out.estimate)
+    return {"cpu_ns": cpu, "estimates": estimates}
+
+
+def _replay_child(conn: Any, setup: list[bytes], frames: list[bytes]) -> None:
+    try:
+        conn.send(replay_worker(setup, frames))
+    except Exception as exc:  # the parent reports it
+        conn.send({"error": f"{type(exc).__name__}: {exc}"})
+    conn.close()
+
+
+def _service_drive(quick: bool) -> dict[str, Any]:
+    """The tracking worker's CPU per frame on the service bench's drive, without the service:
+    a spawned process set up as the pool sets up its workers, fed the packed frames."""
+    import multiprocessing as mp
+
+    n = 40 if quick else SERVICE_DRIVE_FRAMES
+    setup, frames = service_drive_requests(n)
+    ctx = mp.get_context("spawn")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_replay_child, args=(child, setup, frames), daemon=True)
+    proc.start()
+    child.close()
+    try:
+        if not parent.poll(600):
+            raise RuntimeError("the replay worker did not answer")
+        got = parent.recv()
+    finally:
+        proc.join(10)
+        if proc.is_alive():
+            proc.kill()
+    if "error" in got:
+        raise RuntimeError(got["error"])
+    cpu_ms = got["cpu_ns"] / 1e6
+    total = cpu_ms.sum(axis=1)
+    out: dict[str, Any] = {"frames": n, "request_bytes_median": int(np.median([len(f) for f in frames]))}
+    for label, col in (("unpickle", cpu_ms[:, 0]), ("update", cpu_ms[:, 1]),
+                       ("pickle", cpu_ms[:, 2]), ("total", total)):
+        out[label] = {"ms_median": _pct(col, 50), "ms_mean": float(col.mean()), "ms_p99": _pct(col, 99)}
+    status = [e.status for e in got["estimates"]]
+    out["statuses"] = {s: status.count(s) for s in sorted(set(status))}
+    return out
+
+
 # -------------------------------------------------------------------------------- entry points
 def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
     shared = shared or _shared_dir()
@@ -489,6 +597,7 @@ def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
     res["relocalization"] = _reloc(quick)
     res["scale"] = _scale(quick)
     res["carmen"] = _carmen(quick, shared)
+    res["service_drive"] = _service_drive(quick)
     return res
 
 
@@ -506,6 +615,7 @@ def table(result: dict[str, Any]) -> str:
         _relocalization_rows(result.get("relocalization", {})),
         _scale_rows(result.get("scale", {})),
         _carmen_rows(result.get("carmen", {})),
+        _service_drive_rows(result.get("service_drive", {})),
     ]
     return "\n\n".join("\n".join(rows) for rows in sections if rows)
 
@@ -587,5 +697,18 @@ def _carmen_rows(carmen: dict[str, Any]) -> list[str]:
     return lines
 
 
-__all__ = ["run", "table"]
+def _service_drive_rows(sd: dict[str, Any]) -> list[str]:
+    if not sd:
+        return []
+    lines = [f"{'service drive, worker CPU per frame':36} {'ms med':>8} {'ms mean':>8} {'ms p99':>8}"]
+    for k in ("unpickle", "update", "pickle", "total"):
+        r = sd[k]
+        lines.append(f"{'  ' + k:36} {_f(r['ms_median'], 3):>8} {_f(r['ms_mean'], 3):>8} "
+                     f"{_f(r['ms_p99'], 3):>8}")
+    st = ", ".join(f"{s} {c}" for s, c in sd["statuses"].items())
+    lines.append(f"  ({sd['frames']} frames, request {sd['request_bytes_median']} B median; {st})")
+    return lines
+
+
+__all__ = ["replay_worker", "run", "service_drive_requests", "table"]
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,6 +39,12 @@ class Pose2D:
     def from_array(a: FloatArray | tuple[float, float, float]) -> Pose2D:
         return Pose2D(float(a[0]), float(a[1]), float(a[2]))
 
+    # Pickled as the constructor's arguments (here and in the types below, which cross the
+    # worker pipe every frame): dataclasses' own pickling of a slotted class looks up its
+    # fields anew for every object, which was a third of a frame's (un)pickling.
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.x, self.y, self.theta)
+
 
 @dataclass(frozen=True, slots=True)
 class ReflectorObservation:
@@ -53,6 +59,10 @@ class ReflectorObservation:
     quality: int | None = None
     size: float | None = None
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.x, self.y, self.distance, self.bearing, self.global_id,
+                            self.local_id, self.quality, self.size)
+
 
 @dataclass(frozen=True, slots=True)
 class DevicePose:
@@ -65,6 +75,10 @@ class DevicePose:
     mean_deviation: float | None = None
     nav_mode: int | None = None
     timestamp_ms: int | None = None
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.x, self.y, self.theta, self.reflectors_used,
+                            self.mean_deviation, self.nav_mode, self.timestamp_ms)
 
 
 @dataclass(frozen=True, slots=True)
@@ -125,6 +139,11 @@ class PoseEstimate:
     iterations: int = 0
     ambiguous: bool = False
     extras: dict[str, float] = field(default_factory=dict)
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.pose, self.covariance, self.status, self.quality,
+                            self.matched_ratio, self.stamp_ms, self.reason, self.degenerate,
+                            self.crlb, self.method, self.iterations, self.ambiguous, self.extras)
 
 
 def wrap_angle(a: float) -> float:

@@ -79,6 +79,13 @@ class ScanWire:
             tuple(scan.reflectors),
         )
 
+    # The frame messages pickle as their constructors' arguments: dataclasses' own pickling of
+    # a slotted class looks up its fields anew for every object, on both ends of every frame.
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.ranges_m, self.angle_start, self.angle_step, self.stamp_ms,
+                            self.time_increment, self.range_min, self.range_max, self.rssi,
+                            self.device_pose, self.reflectors)
+
     def to_scan(self) -> Scan:
         return Scan(
             ranges=np.asarray(self.ranges_m, dtype=np.float64),
@@ -150,6 +157,9 @@ class Localize:
     scan: ScanWire
     odom: tuple[float, float, float] | None = None
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.sensor, self.scan, self.odom)
+
 
 @dataclass(frozen=True, slots=True)
 class LocalizeReply:
@@ -159,6 +169,9 @@ class LocalizeReply:
     estimate: PoseEstimate
     compute_s: float
     cpu_s: float = 0.0
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.estimate, self.compute_s, self.cpu_s)
 
 
 @dataclass(frozen=True, slots=True)
@@ -214,6 +227,9 @@ class Failed:
 class Envelope:
     call_id: int
     body: Any
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.call_id, self.body)
 
 
 def pack(env: Envelope) -> bytes:

@@ -12,6 +12,7 @@ operations (grid scale folded into scalars, one ``take`` per lookup, one 3x4 pro
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -372,7 +373,7 @@ def _with_prior(
 
 
 def _prior_rows(
-    rows: list[list[float]], pose: FloatArray, prior: tuple[FloatArray, FloatArray], var: float
+    rows: Sequence[Sequence[float]], pose: FloatArray, prior: tuple[FloatArray, FloatArray], var: float
 ) -> list[list[float]]:
     """``_with_prior`` on the rows of [H | g] in plain floats."""
     p_pose, p_info = prior
@@ -495,6 +496,12 @@ def _twist_information(
     return H
 
 
+#: The joint step's constants, built once: it runs a dozen times per joint fit.
+_DAMP6 = 1e-12 * np.eye(6)
+_DAMP6.flags.writeable = False
+_ZERO_ROWS = ((0.0, 0.0, 0.0, 0.0),) * 3  # [H | g] of no data, for the prior alone
+
+
 def _twist_step(
     field: RoomField, pk: FloatArray, tk: FloatArray, pose: FloatArray, xi: FloatArray,
     xi0: FloatArray, scale: float, k: int, reg: FloatArray, opt: FitOptions,
@@ -512,15 +519,16 @@ def _twist_step(
     H = Hg[:, 0:6]
     g = Hg[:, 6]
     # Priors keep their weight relative to the data when it is subsampled.
-    H[3:, 3:] += np.diag(reg / k)
-    g[3:] += reg / k * (xi - xi0)
+    reg_k = reg / k
+    H[3:, 3:] += np.diag(reg_k)
+    g[3:] += reg_k * (xi - xi0)
     if prior is not None:
-        pm = _with_prior(np.zeros((3, 4)), pose, prior, opt.sigma_range**2 / k)
+        pm = np.array(_prior_rows(_ZERO_ROWS, pose, prior, opt.sigma_range**2 / k))
         H[0:3, 0:3] += pm[:, 0:3]
         g[0:3] += pm[:, 3]
     try:
         # Six parameters: beyond the 3x3 solver; LAPACK, with a whisker of damping.
-        d = np.asarray(-np.linalg.solve(H + 1e-12 * np.eye(6), g), dtype=np.float64)
+        d = np.asarray(-np.linalg.solve(H + _DAMP6, g), dtype=np.float64)
     except np.linalg.LinAlgError:
         return H, None
     return H, d

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from roompose.core.odometry import OdometryWindow
 from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation
 from roompose.runtime import workers as W
 
@@ -41,10 +42,13 @@ def test_frame_request_arrives_field_for_field() -> None:
     refl = tuple(_distinct(ReflectorObservation, 10 * k) for k in range(3))
     wire = W.ScanWire(np.arange(5, dtype=np.float32), -1.5, 0.25, 1234, 1e-4, 0.4, 80.0,
                       np.arange(5, dtype=np.float32) + 9, _distinct(DevicePose, 100), refl)
-    for odom in (None, (1.0, -2.0, 0.5)):
-        req = W.Localize("s1", wire, odom)
-        got = _round_trip(req)
-        assert _same(req, got), got
+    window = OdometryWindow((10, 20), ((1.0, -2.0, 0.5), (1.1, -2.0, 0.5)), (1.0, 0.0, 0.0), 50)
+    answer = W.ScanAnswer(b"sAN mNPOSGetData 1 2", "A")
+    for scan in (wire, answer):
+        for odometry in (None, window):
+            req = W.Localize("s1", scan, odometry)
+            got = _round_trip(req)
+            assert _same(req, got), got
     no_rssi = dataclasses.replace(wire, rssi=None, device_pose=None, reflectors=())
     assert _same(W.Localize("s2", no_rssi), _round_trip(W.Localize("s2", no_rssi)))
 
@@ -53,9 +57,9 @@ def test_frame_reply_arrives_field_for_field() -> None:
     est = PoseEstimate(Pose2D(1.0, 2.0, 0.3), np.diag([1.0, 2.0, 3.0]), "coasting", 0.7, 0.8,
                        99, "a reason", True, np.eye(3) * 4, "other", 5, True,
                        {"compute_ms": 0.2, "rms_m": 0.01})
-    reply = W.LocalizeReply(est, 0.003, 0.002)
+    reply = W.LocalizeReply(est, 0.003, 0.002, 1234, 0.125, _distinct(DevicePose, 7), True)
     got = _round_trip(reply)
     assert _same(reply, got), got
     assert got.estimate.extras is not est.extras
-    bare = W.LocalizeReply(PoseEstimate(None, None, "lost"), 0.1)
+    bare = W.LocalizeReply(PoseEstimate(None, None, "lost"), 0.1, 0.05, 0, 0.0, None, False)
     assert _same(bare, _round_trip(bare))

@@ -12,8 +12,9 @@ Sections (fixed seeds; timings are wall-clock per call on one core and noisy on 
 - carmen: real logs, map from every other scan at its logged pose, the rest localized in
   sequence from the first pose only.
 - service drive: the service bench's own drive as its tracking worker receives it (encoded,
-  decoded, shipped as a pickled ``Localize``), replayed into a worker process set up as the
-  pool sets one up; the thread CPU per frame of unpickling, the update and pickling the reply.
+  framed, shipped as a pickled ``Localize`` of the answer's payload), replayed into a worker
+  process set up as the pool sets one up; the thread CPU per frame of unpickling, handling
+  (decode and update) and pickling the reply, and of the decode alone.
 """
 
 from __future__ import annotations
@@ -491,7 +492,8 @@ def service_drive_requests(frames: int) -> tuple[list[bytes], list[bytes]]:
     """The service bench's drive as its tracking worker receives it: the set-up requests
     (room, initial pose as the bench posts it) and one packed ``Localize`` per frame, each
     frame's answer encoded as the emulator sends it (CoLa A, DIST1 only: the service's
-    ``NAVScanDataFormat 1 0``), framed, decoded and converted as a sensor session does."""
+    ``NAVScanDataFormat 1 0``) and framed as a sensor session frames it; the worker decodes
+    the payload."""
     import dataclasses as dc
 
     from roompose import nav350
@@ -508,17 +510,18 @@ def service_drive_requests(frames: int) -> tuple[list[bytes], list[bytes]]:
     requests = []
     for f in sim:
         ans = dc.replace(answer_for_frame(f), wait=1, mask=2, rssi=None, angl=None)
-        msg = nav350.decode(nav350.frame_one(nav350.encode(ans, "A"), "A"))
-        scan = nav350.to_scan(msg)  # type: ignore[arg-type]
-        requests.append(W.Localize("s0", W.ScanWire.of(scan), None))
+        tel = nav350.frame_one(nav350.encode(ans, "A"), "A")
+        requests.append(W.Localize("s0", W.ScanAnswer(tel.payload, tel.dialect), None))
     return ([W.pack(W.Envelope(k, r)) for k, r in enumerate(setup)],
             [W.pack(W.Envelope(100 + k, r)) for k, r in enumerate(requests)])
 
 
 def replay_worker(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
     """In a worker process (``w_init`` with the service's defaults): the set-up, then each frame
-    as ``worker_main`` runs it, the thread CPU of unpickling the request, the update (``handle``)
-    and pickling the reply apart; and each frame's estimate."""
+    as ``worker_main`` runs it, the thread CPU of unpickling the request, ``handle`` (decode and
+    update) and pickling the reply apart, and of the decode alone (the same payload decoded
+    once more, outside those three); and each frame's estimate."""
+    from roompose import nav350
     from roompose.runtime import workers as W
     from roompose.settings import LocalizerSettings
 
@@ -529,7 +532,7 @@ def replay_worker(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
         if W.handle(env.body) is not True:
             raise RuntimeError(f"worker set-up failed: {type(env.body).__name__}")
     clock = time.thread_time_ns
-    cpu = np.empty((len(frames), 3), dtype=np.int64)
+    cpu = np.zeros((len(frames), 4), dtype=np.int64)
     estimates = []
     for k, data in enumerate(frames):
         c0 = clock()
@@ -539,8 +542,15 @@ def replay_worker(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
         c2 = clock()
         W.pack(W.Envelope(env.call_id, out))
         c3 = clock()
-        cpu[k] = (c1 - c0, c2 - c1, c3 - c2)
+        cpu[k, :3] = (c1 - c0, c2 - c1, c3 - c2)
+        if not isinstance(out, W.LocalizeReply):
+            raise RuntimeError(f"frame {k}: {out!r}")
         estimates.append(out.estimate)
+        wire = env.body.scan
+        if isinstance(wire, W.ScanAnswer):
+            c4 = clock()
+            nav350.decode_scan(wire.payload, wire.dialect)
+            cpu[k, 3] = clock() - c4
     return {"cpu_ns": cpu, "estimates": estimates}
 
 
@@ -575,10 +585,10 @@ def _service_drive(quick: bool) -> dict[str, Any]:
     if "error" in got:
         raise RuntimeError(got["error"])
     cpu_ms = got["cpu_ns"] / 1e6
-    total = cpu_ms.sum(axis=1)
+    total = cpu_ms[:, :3].sum(axis=1)
     out: dict[str, Any] = {"frames": n, "request_bytes_median": int(np.median([len(f) for f in frames]))}
-    for label, col in (("unpickle", cpu_ms[:, 0]), ("update", cpu_ms[:, 1]),
-                       ("pickle", cpu_ms[:, 2]), ("total", total)):
+    for label, col in (("unpickle", cpu_ms[:, 0]), ("handle", cpu_ms[:, 1]),
+                       ("pickle", cpu_ms[:, 2]), ("total", total), ("decode", cpu_ms[:, 3])):
         out[label] = {"ms_median": _pct(col, 50), "ms_mean": float(col.mean()), "ms_p99": _pct(col, 99)}
     status = [e.status for e in got["estimates"]]
     out["statuses"] = {s: status.count(s) for s in sorted(set(status))}
@@ -701,9 +711,11 @@ def _service_drive_rows(sd: dict[str, Any]) -> list[str]:
     if not sd:
         return []
     lines = [f"{'service drive, worker CPU per frame':36} {'ms med':>8} {'ms mean':>8} {'ms p99':>8}"]
-    for k in ("unpickle", "update", "pickle", "total"):
+    labels = {"unpickle": "unpickle the request", "handle": "handle (decode + update)",
+              "pickle": "pickle the reply", "total": "total", "decode": "  of which decode"}
+    for k, label in labels.items():
         r = sd[k]
-        lines.append(f"{'  ' + k:36} {_f(r['ms_median'], 3):>8} {_f(r['ms_mean'], 3):>8} "
+        lines.append(f"{'  ' + label:36} {_f(r['ms_median'], 3):>8} {_f(r['ms_mean'], 3):>8} "
                      f"{_f(r['ms_p99'], 3):>8}")
     st = ", ".join(f"{s} {c}" for s, c in sd["statuses"].items())
     lines.append(f"  ({sd['frames']} frames, request {sd['request_bytes_median']} B median; {st})")

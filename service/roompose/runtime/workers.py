@@ -159,6 +159,9 @@ class ScanAnswer:
     payload: bytes
     dialect: Dialect
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.payload, self.dialect)
+
 
 @dataclass(frozen=True, slots=True)
 class Localize:
@@ -170,7 +173,7 @@ class Localize:
     odometry: OdometryWindow | None = None
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        return type(self), (self.sensor, self.scan, self.odom)
+        return type(self), (self.sensor, self.scan, self.odometry)
 
 
 @dataclass(frozen=True, slots=True)
@@ -188,15 +191,16 @@ class LocalizeReply:
     device_pose: DevicePose | None
     odometry: bool
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.estimate, self.compute_s, self.cpu_s, self.stamp_ms,
+                            self.duration_s, self.device_pose, self.odometry)
+
 
 @dataclass(frozen=True, slots=True)
 class Undecodable:
     """The frame's answer is malformed or carries no scan (the decoder's reason)."""
 
     reason: str
-
-    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        return type(self), (self.estimate, self.compute_s, self.cpu_s)
 
 
 @dataclass(frozen=True, slots=True)

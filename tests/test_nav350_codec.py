@@ -258,6 +258,9 @@ MALFORMED_DECODE = [
     ("A", b"sA", "telegram too short for a command type (2 bytes)"),
     ("A", b"xAN foo", "bad command type 'xAN'"),
     ("A", b"sANfoo", "missing space after command type 'sAN'"),
+    # One space between command type and name: a second one leaves the name empty.
+    ("A", b"sAN  SetAccessMode 1", "missing name after 'sAN'"),
+    ("B", b"sAN  SetAccessMode \x01", "missing name after 'sAN'"),
     ("A", b"sAN SetAccessMode", "missing token for success"),
     ("A", b"sAN SetAccessMode 1 2", "1 unexpected trailing tokens after sAN SetAccessMode"),
     ("A", b"sAN SetAccessMode G", "bad hex token 'G' for success"),

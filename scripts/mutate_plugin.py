@@ -7,7 +7,11 @@ mutmut hands each mutant every test that reached the mutated *function*. This pl
 
 - in mutmut's stats run (``MUTANT_UNDER_TEST=stats``), records with coverage.py's dynamic
   contexts which test executed which line of the mutated files (the trampolines call the
-  unmutated copies, ``x_f__mutmut_orig``, then), into ``mutmut-linecov.json``;
+  unmutated copies, ``x_f__mutmut_orig``, then), into ``mutmut-linecov.json``. Data shared
+  between tests is credited to every test that uses it, not only to the first: the
+  ``functools`` caches of ``tests.helpers.*`` are cleared before each test (each test that asks
+  for the cached survey computes it in its own context), and the setup of every fixture wider
+  than a function gets a context of its own whose lines go to every test requesting the fixture;
 - per mutant, keeps only the tests that executed the mutated *statement*: a test that never
   runs it runs the same code as with the original and cannot kill the mutant. No test left
   means pytest exits 5, which mutmut reports as "no tests". Where the statement cannot be placed
@@ -34,9 +38,13 @@ import json
 import os
 import resource
 import signal
+import sys
 import textwrap
+from collections.abc import Generator, Iterable, Mapping
 from pathlib import Path
 from typing import Any
+
+import pytest
 
 STATS = Path("mutmut-stats.json")
 LINECOV = Path("mutmut-linecov.json")
@@ -57,6 +65,12 @@ TIMEOUT_EXIT = 36
 _durations: dict[str, float] | None = None
 _linecov: dict[str, Any] | None = None
 _cov: Any = None
+#: The coverage context now recorded into: a test's node id or a fixture's context.
+_context = COLLECT
+#: The prefix of a fixture's context (a node id never starts with it).
+FIXTURE = "fixture "
+#: The modules whose ``functools`` caches are cleared before each test of the stats run.
+HELPERS = "tests.helpers"
 
 
 def _load() -> None:
@@ -109,6 +123,75 @@ def pytest_sessionstart(session: Any) -> None:
     _cov.start()
 
 
+def clear_helper_caches(prefix: str = HELPERS) -> int:
+    """Clears the caches of the functions defined in the modules ``prefix`` and ``prefix.*``
+    (``functools.cache``/``lru_cache``: whatever has ``cache_clear``); the number cleared."""
+    n = 0
+    for name, mod in list(sys.modules.items()):
+        if mod is None or not (name == prefix or name.startswith(prefix + ".")):
+            continue
+        for obj in list(vars(mod).values()):
+            # Only the module's own functions: an imported cached function of the service is
+            # the service's state, and not the tests' to reset.
+            if callable(getattr(obj, "cache_clear", None)) and getattr(obj, "__module__", None) == name:
+                obj.cache_clear()
+                n += 1
+    return n
+
+
+def fixture_context(fixturedef: Any) -> str:
+    return f"{FIXTURE}{fixturedef.scope} {fixturedef.baseid}::{fixturedef.argname}"
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_fixture_setup(fixturedef: Any, request: Any) -> Generator[None, Any, None]:
+    global _context
+    # A session/module/class fixture is set up once, inside the first test that requests it;
+    # its lines get a context of their own, credited at the end to every test requesting it
+    # (in a mutant run its value, made by the mutated code, reaches each of them).
+    if _cov is None or fixturedef.scope == "function":
+        yield
+        return
+    outer = _context
+    _context = fixture_context(fixturedef)
+    _cov.switch_context(_context)
+    try:
+        yield
+    finally:
+        # Back to the requesting test, or to the wider fixture that requested this one.
+        _context = outer
+        _cov.switch_context(outer)
+
+
+def fixture_users(items: Iterable[Any]) -> dict[str, set[str]]:
+    """Per fixture context, the node ids of the tests that request the fixture (directly or
+    through other fixtures: ``item.fixturenames`` is the closure)."""
+    users: dict[str, set[str]] = {}
+    for it in items:
+        info = getattr(it, "_fixtureinfo", None)
+        if info is None:
+            continue
+        for name in it.fixturenames:
+            # Every definition of the name: an overriding fixture may request the one it hides.
+            for fd in info.name2fixturedefs.get(name, ()):
+                if fd.scope != "function":
+                    users.setdefault(fixture_context(fd), set()).add(it.nodeid)
+    return users
+
+
+def credited(contexts: Iterable[str], users: Mapping[str, set[str]]) -> set[str]:
+    """The tests a line is credited to: its test contexts, and for a fixture's context the tests
+    requesting that fixture. A fixture context with no known user stands for "outside any
+    test" (mutmut's selection is kept for its lines) rather than for no test at all."""
+    got: set[str] = set()
+    for c in contexts:
+        if c.startswith(FIXTURE):
+            got |= users.get(c) or {COLLECT}
+        else:
+            got.add(c)
+    return got
+
+
 def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
     global _cov
     if _cov is None:
@@ -116,6 +199,7 @@ def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
     _cov.stop()
     data = _cov.get_data()
     _cov = None
+    users = fixture_users(getattr(session, "items", ()))
     # A stats run over new or changed tests only (mutmut's incremental stats) adds to the map.
     old: dict[str, Any] = {"tests": [], "files": {}}
     if LINECOV.exists():
@@ -127,7 +211,7 @@ def pytest_sessionfinish(session: Any, exitstatus: int) -> None:
         by_line = files.setdefault(str(rel), {})
         for line, contexts in data.contexts_by_lineno(str(rel.resolve())).items():
             got = set(by_line.get(str(line), ()))
-            for c in contexts:
+            for c in credited(contexts, users):
                 got.add(index.setdefault(c, len(index)))
             by_line[str(line)] = sorted(got)
     tests = sorted(index, key=index.__getitem__)
@@ -216,10 +300,15 @@ def limits(duration_s: float, used_cpu_s: float) -> tuple[int, float]:
 _hard_cpu: int | None = None
 
 
+@pytest.hookimpl(tryfirst=True)
 def pytest_runtest_setup(item: Any) -> None:
+    global _hard_cpu, _context
     if _cov is not None:
-        _cov.switch_context(item.nodeid)
-    global _hard_cpu
+        # Before the test's fixtures are set up (tryfirst): a cached helper that a fixture calls
+        # is recomputed too.
+        clear_helper_caches()
+        _context = item.nodeid
+        _cov.switch_context(_context)
     if "__mutmut_" not in os.environ.get("MUTANT_UNDER_TEST", "") or _durations is None:
         return
     d = _durations.get(item.nodeid)

@@ -81,6 +81,13 @@ class ScanWire:
             tuple(scan.reflectors),
         )
 
+    # The frame messages pickle as their constructors' arguments: dataclasses' own pickling of
+    # a slotted class looks up its fields anew for every object, on both ends of every frame.
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.ranges_m, self.angle_start, self.angle_step, self.stamp_ms,
+                            self.time_increment, self.range_min, self.range_max, self.rssi,
+                            self.device_pose, self.reflectors)
+
     def to_scan(self) -> Scan:
         return Scan(
             ranges=np.asarray(self.ranges_m, dtype=np.float64),
@@ -152,6 +159,9 @@ class ScanAnswer:
     payload: bytes
     dialect: Dialect
 
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.payload, self.dialect)
+
 
 @dataclass(frozen=True, slots=True)
 class Localize:
@@ -161,6 +171,9 @@ class Localize:
     sensor: str
     scan: ScanWire | ScanAnswer
     odometry: OdometryWindow | None = None
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.sensor, self.scan, self.odometry)
 
 
 @dataclass(frozen=True, slots=True)
@@ -177,6 +190,10 @@ class LocalizeReply:
     duration_s: float
     device_pose: DevicePose | None
     odometry: bool
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.estimate, self.compute_s, self.cpu_s, self.stamp_ms,
+                            self.duration_s, self.device_pose, self.odometry)
 
 
 @dataclass(frozen=True, slots=True)
@@ -239,6 +256,9 @@ class Failed:
 class Envelope:
     call_id: int
     body: Any
+
+    def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
+        return type(self), (self.call_id, self.body)
 
 
 def pack(env: Envelope) -> bytes:

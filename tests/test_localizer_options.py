@@ -30,3 +30,23 @@ def test_refusals_name_the_option_and_a_mount_becomes_floats() -> None:
     assert str(grouped.value) == "unknown localizer option integrity.min_matched"
     mount = LocalizerOptions.from_mapping(mount=[1, 0, 2]).sensor.mount
     assert mount == (1.0, 0.0, 2.0) and type(mount) is tuple and all(type(v) is float for v in mount)
+
+
+@pytest.mark.parametrize(
+    ("options", "why"),
+    [
+        ({"prediction": {"motion_noise": {"alpha9": 0.1}}}, "alpha9"),
+        ({"mount": ["a", 0, 0]}, "could not convert string to float"),
+        ({"mount": 5}, "not iterable"),
+        ({"tracking": {"joint_twist_sigma": 0.2}}, "not iterable"),
+    ],
+)
+def test_a_bad_value_inside_a_block_is_a_config_error_with_its_reason(
+    options: dict[str, object], why: str
+) -> None:
+    """The conversions of ``from_mapping`` (motion noise, mount, joint twist sigma) ran
+    outside its ``try``: a motion-noise block with an unknown key, or a mount that is not
+    numbers, stopped the service with a bare TypeError/ValueError instead of the
+    ConfigError that names the problem."""
+    with pytest.raises(ConfigError, match=f"bad localizer options: .*{why}"):
+        LocalizerOptions.from_mapping(options)

@@ -342,16 +342,20 @@ class LocalizerOptions:
                 per_group[where[key]][key] = value
             else:
                 raise ConfigError(f"unknown localizer option {key!r}")
-        pred = per_group["prediction"]
-        if isinstance(pred.get("motion_noise"), Mapping):
-            pred["motion_noise"] = MotionNoise(**pred["motion_noise"])
-        sensor = per_group["sensor"]
-        if "mount" in sensor:
-            sensor["mount"] = tuple(float(v) for v in sensor["mount"])
-        tracking = per_group["tracking"]
-        if "joint_twist_sigma" in tracking:
-            tracking["joint_twist_sigma"] = tuple(float(v) for v in tracking["joint_twist_sigma"])
+        # The conversions too: an unknown motion-noise key or a mount that is not three numbers
+        # is a configuration error with its reason, not a bare TypeError at start-up.
         try:
+            pred = per_group["prediction"]
+            if isinstance(pred.get("motion_noise"), Mapping):
+                pred["motion_noise"] = MotionNoise(**pred["motion_noise"])
+            sensor = per_group["sensor"]
+            if "mount" in sensor:
+                sensor["mount"] = tuple(float(v) for v in sensor["mount"])
+            tracking = per_group["tracking"]
+            if "joint_twist_sigma" in tracking:
+                tracking["joint_twist_sigma"] = tuple(
+                    float(v) for v in tracking["joint_twist_sigma"]
+                )
             return cls(**{g: _GROUPS[g](**kw) for g, kw in per_group.items()})
-        except TypeError as exc:
+        except (TypeError, ValueError) as exc:
             raise ConfigError(f"bad localizer options: {exc}") from exc

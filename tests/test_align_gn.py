@@ -8,7 +8,16 @@ import math
 
 import numpy as np
 import pytest
-from tests.helpers.localize import corridor, inside_poses, lshape, make_scan, people_segments
+from tests.helpers.localize import (
+    HALL_TRUTH,
+    box_hall,
+    corridor,
+    hall_points,
+    inside_poses,
+    lshape,
+    make_scan,
+    people_segments,
+)
 
 from roompose.core.align import gn
 from roompose.core.fields import build_field
@@ -100,21 +109,17 @@ def test_a_small_scan_anneals_from_a_wide_start() -> None:
         assert abs(math.remainder(res.pose[2] - pose[2], 2 * math.pi)) < math.radians(0.2)
 
 
-TRUTH = np.array([3.0, 2.0, 0.3])
+TRUTH = HALL_TRUTH
 
 
 @pytest.fixture(scope="module")
 def rect() -> Room:
-    """A 10 m x 7 m hall with a 1 m x 0.5 m box on its floor: not symmetric."""
-    return parse_room({"format": "roompose.room/1", "name": "hall",
-                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]],
-                                 [[6, 4], [7, 4], [7, 4.5], [6, 4.5]]]})
+    return box_hall()
 
 
 @pytest.fixture(scope="module")
 def points(rect: Room) -> FloatArray:
-    sp = scan_to_points(make_scan(rect, TRUTH, np.random.default_rng(31), sigma=0.005))
-    return sp.xy
+    return hall_points(rect)
 
 
 # --------------------------------------------------------------------------------------------

@@ -5,13 +5,13 @@ from __future__ import annotations
 
 import asyncio
 import functools
-import importlib.util
 from collections.abc import AsyncIterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import pytest
+from tests.helpers.modules import load_file
 from tests.helpers.service import box_room, running_server, sqlite_url, wait_for
 
 from roompose.settings import Settings
@@ -21,11 +21,7 @@ CLIENT = Path(__file__).resolve().parents[1] / "clients" / "python" / "roompose_
 
 @functools.cache
 def _client_module() -> ModuleType:
-    spec = importlib.util.spec_from_file_location("roompose_client", CLIENT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file(CLIENT, "roompose_client")
 
 
 @pytest.fixture

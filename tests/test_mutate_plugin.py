@@ -4,7 +4,6 @@ credits data shared between tests (a cached helper, a session fixture) to every 
 from __future__ import annotations
 
 import functools
-import importlib.util
 import json
 import os
 import subprocess
@@ -13,17 +12,14 @@ import types
 from pathlib import Path
 
 import pytest
+from tests.helpers.modules import load_file
 
 PLUGIN = Path(__file__).resolve().parents[1] / "scripts" / "mutate_plugin.py"
 
 
 def _plugin() -> types.ModuleType:
     # scripts/ is no package: loaded by path (mutate.py copies it into the scratch project).
-    spec = importlib.util.spec_from_file_location("mutate_plugin_under_test", PLUGIN)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file(PLUGIN, "mutate_plugin_under_test")
 
 
 # A scratch project as mutmut's stats run sees it: the mutated code under src/ (with the .spans

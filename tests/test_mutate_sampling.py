@@ -2,23 +2,19 @@
 
 from __future__ import annotations
 
-import importlib.util
 import math
 from pathlib import Path
 from types import ModuleType
 
 import pytest
+from tests.helpers.modules import load_file
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "mutate.py"
 
 
 def _script() -> ModuleType:
     # scripts/ is no package: loaded by path, as `make mutate` runs it.
-    spec = importlib.util.spec_from_file_location("mutate_script", SCRIPT)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_file(SCRIPT, "mutate_script")
 
 
 def _score_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 from tests.helpers import paper as H
-from tests.helpers.localize import make_scan
+from tests.helpers.localize import HALL_TRUTH, box_hall, hall_points
 
 from roompose.core.align import paper as A
 from roompose.core.geom import transform_points
@@ -111,21 +111,17 @@ def test_truncation_ignores_returns_that_are_not_the_room(field: A.ReferenceFiel
     assert 0.55 < r.inlier_ratio < 0.75
 
 
-TRUTH = np.array([3.0, 2.0, 0.3])
+TRUTH = HALL_TRUTH
 
 
 @pytest.fixture(scope="module")
 def rect() -> Room:
-    """A 10 m x 7 m hall with a 1 m x 0.5 m box on its floor: not symmetric."""
-    return parse_room({"format": "roompose.room/1", "name": "hall",
-                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]],
-                                 [[6, 4], [7, 4], [7, 4.5], [6, 4.5]]]})
+    return box_hall()
 
 
 @pytest.fixture(scope="module")
 def points(rect: Room) -> FloatArray:
-    sp = scan_to_points(make_scan(rect, TRUTH, np.random.default_rng(31), sigma=0.005))
-    return sp.xy
+    return hall_points(rect)
 
 
 # --------------------------------------------------------------------------------------------

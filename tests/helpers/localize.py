@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from roompose.core.room import Room, parse_room
+from roompose.core.scanpoints import scan_to_points
 from roompose.core.types import FloatArray, Scan
 
 BEAMS = 1440
@@ -162,3 +163,19 @@ def inside_poses(
         if d >= clearance and not inside_obstacle:
             out.append([float(x), float(y), float(rng.uniform(-math.pi, math.pi))])
     return np.array(out)
+
+
+#: The true sensor pose of :func:`hall_points`.
+HALL_TRUTH = np.array([3.0, 2.0, 0.3])
+
+
+def box_hall() -> Room:
+    """A 10 m x 7 m hall with a 1 m x 0.5 m box on its floor: not symmetric."""
+    return parse_room({"format": "roompose.room/1", "name": "hall",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]],
+                                 [[6, 4], [7, 4], [7, 4.5], [6, 4.5]]]})
+
+
+def hall_points(room: Room) -> FloatArray:
+    """(n, 2) sensor-frame points of one scan of ``room`` from :data:`HALL_TRUTH` (5 mm noise)."""
+    return scan_to_points(make_scan(room, HALL_TRUTH, np.random.default_rng(31), sigma=0.005)).xy

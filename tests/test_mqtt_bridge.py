@@ -18,6 +18,7 @@ from tests.helpers import mqtt as mqtt_helpers
 from tests.helpers.mqtt import Broker, Collector, hard_kill, spawn_bridge, wait_retained
 
 from roompose.core.types import Pose2D, PoseEstimate
+from roompose.mqtt import bridge as bridge_module
 from roompose.mqtt.bridge import MqttBridge
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 from roompose.mqtt.payloads import InitPosition
@@ -284,6 +285,38 @@ async def test_clean_shutdown_says_offline(broker: Broker) -> None:
     await wait_retained(broker.port, "roompose/fl-07/status", b"online")
     await _stop(task)
     await wait_retained(broker.port, "roompose/fl-07/status", b"offline", timeout=3)
+
+
+class AckedClient:
+    """Stands in for an aiomqtt client: a publish waits for the broker's acknowledgement with
+    ``asyncio.wait_for``, as aiomqtt's does."""
+
+    def __init__(self) -> None:
+        self.acks: list[asyncio.Future[None]] = []
+        self.waiting = asyncio.Event()
+
+    async def publish(self, topic: str, payload: Any, qos: int = 0, retain: bool = False,
+                      timeout: float | None = None) -> None:
+        ack: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self.acks.append(ack)
+        self.waiting.set()
+        await asyncio.wait_for(ack, 10)
+
+
+async def test_the_sender_stops_when_cancelled_as_its_publish_is_acknowledged() -> None:
+    """Python 3.11's ``asyncio.wait_for`` returns instead of raising when the cancellation comes
+    with the result. The sender went back to its outbox for good then, its connection's
+    shutdown waited on it, and a cluster instance given SIGTERM never exited."""
+    bridge = MqttBridge(MqttSettings(url=f"mqtt://127.0.0.1:{free_port()}"), PoseBus(), IDENT)
+    bridge._outbox.put("roompose/fl-07/pose", bridge_module._Out(b"{}"))
+    client = AckedClient()
+    sender = asyncio.create_task(bridge._send(client))
+    await client.waiting.wait()
+    client.acks[0].set_result(None)  # the ack and the cancellation in one loop iteration
+    sender.cancel()
+    done, _ = await asyncio.wait({sender}, timeout=2)
+    assert sender in done, "the sender ran on after its cancellation"
+    assert sender.cancelled()
 
 
 async def test_wrong_credentials(auth_broker: Broker, caplog: pytest.LogCaptureFixture) -> None:

@@ -35,7 +35,7 @@ import ssl
 import time
 from collections.abc import Awaitable, Callable, Coroutine, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import aiomqtt
 
@@ -98,6 +98,36 @@ def _describe(exc: BaseException) -> str:
     if "timed out" in low:
         return f"broker did not answer ({text})"
     return text
+
+
+T = TypeVar("T")
+
+
+def _cancels() -> int:
+    task = asyncio.current_task()
+    return 0 if task is None else task.cancelling()
+
+
+def _raise_if_dropped(before: int) -> None:
+    """Raise the cancellation of this task that an awaited call dropped (see :func:`_mqtt`)."""
+    if _cancels() > before:
+        raise asyncio.CancelledError
+
+
+async def _mqtt(call: Awaitable[T]) -> T:
+    """``await call`` (an aiomqtt publish or subscribe) without losing a cancellation.
+
+    aiomqtt waits for the broker with ``asyncio.wait_for``, and Python 3.11's returns the
+    result instead of raising when the cancellation comes in the loop iteration the result
+    does (CPython gh-86296, rewritten in 3.12). A sender cancelled as its PUBACK came in went
+    back to waiting on the outbox, and its link, the MQTT output and so the service's
+    TaskGroup waited on it for good: an instance given SIGTERM never exited. The dropped
+    request still shows in :meth:`asyncio.Task.cancelling`, so it is raised here.
+    """
+    before = _cancels()
+    result = await call
+    _raise_if_dropped(before)
+    return result
 
 
 class MqttBridge:
@@ -465,8 +495,10 @@ class MqttBridge:
         ever = False
         while True:
             connected_at: float | None = None
+            before = _cancels()
             try:
                 async with self._client(will, suffix) as client:
+                    _raise_if_dropped(before)  # the connect waits with wait_for too
                     connected_at = time.monotonic()
                     if primary:
                         self.connects += 1
@@ -518,15 +550,16 @@ class MqttBridge:
         """Everything done while connected; returns or raises when the connection ends."""
         if will is not None:
             topic, payload = self._will_message(will, True)
-            await client.publish(topic, payload, qos=1, retain=True)
+            await _mqtt(client.publish(topic, payload, qos=1, retain=True))
         if not primary:
             await self._hold(client, will)
         if self.settings.publish.instant_actions:
             for topic in self._actions_topic:
-                await client.subscribe(topic, qos=1)
+                await _mqtt(client.subscribe(topic, qos=1))
         if self.on_odometry is not None:
             for topic in self._odometry_topic:
-                await client.subscribe(topic, qos=0)  # a stream: a lost sample is superseded
+                # a stream: a lost sample is superseded
+                await _mqtt(client.subscribe(topic, qos=0))
         reader = asyncio.create_task(self._read(client))
         sender = asyncio.create_task(self._send(client))
         try:
@@ -546,11 +579,11 @@ class MqttBridge:
         waking would otherwise stand over this owner's online message; say it again."""
         watch = self._owns is not None and will is not None
         if watch and will is not None:
-            await client.subscribe(self._will_topic(will), qos=1)
+            await _mqtt(client.subscribe(self._will_topic(will), qos=1))
         async for m in client.messages:
             if watch and will is not None and self._says_down(will, m.payload):
                 topic, payload = self._will_message(will, True)
-                await client.publish(topic, payload, qos=1, retain=True)
+                await _mqtt(client.publish(topic, payload, qos=1, retain=True))
                 log.info("MQTT: %s said down while this instance owns %s: online again",
                          topic, will[0])
         raise aiomqtt.MqttError("disconnected")
@@ -590,7 +623,7 @@ class MqttBridge:
             else:
                 hid = None
             try:
-                await client.publish(topic, payload, qos=out.qos, retain=out.retain)
+                await _mqtt(client.publish(topic, payload, qos=out.qos, retain=out.retain))
             except Exception:
                 self.publish_errors += 1
                 self._outbox.put_back(key, out)

@@ -202,6 +202,8 @@ def create_app(settings: Settings | None = None, *, running: Composition | None 
         if running is None:
             yield
             return
+        if app.state.forwarder is not None:
+            app.state.forwarder.open()
         try:
             async with running() as system:
                 app.state.system = system

@@ -49,6 +49,12 @@ class Forwarder:
         self.failed = 0
         self._client: httpx.AsyncClient | None = None
 
+    def open(self) -> None:
+        """Build the client now (at start-up): its SSL context, with the CA bundle, took
+        0.29 s on a loaded 2-core machine, on the event loop and inside the first forwarded
+        command's ``timeout_s``."""
+        self._http()
+
     def _http(self) -> httpx.AsyncClient:
         if self._client is None:
             # trust_env off: an HTTP(S)_PROXY meant for the internet must not carry

@@ -21,7 +21,7 @@ import itertools
 import json
 import statistics
 import time
-from collections.abc import Iterator
+from collections.abc import Awaitable, Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -279,12 +279,16 @@ async def commands_reach_the_owner(
         assert r.headers[INSTANCE] == owner.name, r.headers
         assert r.headers[FORWARDED_BY] == other.name, r.headers
 
-    r = await client.put(f"{url}/room", json={"room_id": "paper@2"}, timeout=10)
+    # The first switch loads the new version into the owner's worker: with the hop, 0.7 to
+    # 3.0 s on the loaded 2-core machine (load 10 to 14), past forward_timeout_s (2 s). A 503
+    # owner_unreachable then is the documented answer to a slow owner (docs/scaling.md), and
+    # a room switch or an initial pose is safe to resend, as a client would.
+    r = await resent(lambda: client.put(f"{url}/room", json={"room_id": "paper@2"}, timeout=10))
     by_owner(r)
     assert r.json()["room_id"] == "paper@2"
     assert (await get_json(client, f"{owner.url}/api/v1/sensors/{sid}"))["active_room"] == "paper@2"
-    r = await client.post(f"{url}/initial-pose", timeout=10, json={
-        "x": pose["x"], "y": pose["y"], "theta": pose["theta"], "sigma_xy": 0.5})
+    r = await resent(lambda: client.post(f"{url}/initial-pose", timeout=10, json={
+        "x": pose["x"], "y": pose["y"], "theta": pose["theta"], "sigma_xy": 0.5}))
     by_owner(r)
     assert r.json()["accepted"] is True
 
@@ -302,12 +306,26 @@ async def commands_reach_the_owner(
     assert r.status_code == 409 and owner.url in r.text, r.text
     assert r.headers[INSTANCE] == other.name
     # Back to the first version (through the non-owner again); the owner acts unforwarded.
-    by_owner(await client.put(f"{url}/room", json={"room_id": "paper@1"}, timeout=10))
+    by_owner(await resent(lambda: client.put(f"{url}/room", json={"room_id": "paper@1"},
+                                             timeout=10)))
     r = await client.put(f"{owner.url}/api/v1/sensors/{sid}/room", json={"room_id": "paper@1"})
     assert r.status_code == 200 and r.headers[INSTANCE] == owner.name
     assert FORWARDED_BY not in r.headers
     r = await client.delete(f"{owner.url}/api/v1/rooms/paper@2")
     assert r.status_code == 204, r.text
+
+
+async def resent(send: Callable[[], Awaitable[httpx.Response]],
+                 attempts: int = 3) -> httpx.Response:
+    """The answer to a command resent while it is 503 ``owner_unreachable`` (at most
+    ``attempts`` sends); the resends are printed (seen with ``-s``)."""
+    r = await send()
+    for k in range(1, attempts):
+        if r.status_code != 503 or r.json().get("error") != "owner_unreachable":
+            break
+        print(f"resent after a 503 owner_unreachable (attempt {k + 1}): {r.json()['detail'][:60]}")
+        r = await send()
+    return r
 
 
 async def unreachable_or_moved(client: httpx.AsyncClient, cl: Cluster, frozen: str,

@@ -10,12 +10,13 @@ import re
 from datetime import UTC, datetime
 
 import pytest
-from tests.helpers.service import box_room, sqlite_url
+from sqlalchemy import text
+from tests.helpers.service import box_room, database_url, sqlite_url
 
 from roompose.errors import Conflict, InputError, NotFound, RoomValidationError
 from roompose.store import RoomStore, canonical_checksum, room_slug, split_room_ref
 from roompose.store import schema as t
-from roompose.store.db import one_line
+from roompose.store.db import SERVER_POOL_OVERFLOW, SERVER_POOL_SIZE, one_line
 
 
 async def test_versions_checksums_and_roundtrip(store: RoomStore) -> None:
@@ -651,3 +652,34 @@ async def test_listings_stop_at_their_default_limits(store: RoomStore) -> None:
     assert await store.all_room_versions(limit=1001) == [("bulk", v) for v in range(1, 1002)]
     newest = await store.list_surveys()
     assert [s.id for s in newest] == [f"s-{i:04d}" for i in range(100, 0, -1)]
+
+
+async def test_a_server_database_gets_at_most_the_documented_connections_per_instance(
+    tmp_path,
+) -> None:
+    """Bug it catches: a pool larger than docs/scaling.md states (``max_overflow=6`` for 5). A
+    fleet sizes PostgreSQL's ``max_connections`` from that figure, so one more connection per
+    instance can refuse the last instance's connections at start-up. The checked-out
+    connections are counted by the server itself (``pg_stat_activity``), not by the pool."""
+    assert (SERVER_POOL_SIZE, SERVER_POOL_OVERFLOW) == (5, 5)  # the figures docs/scaling.md gives
+    async with database_url("postgresql", tmp_path) as url:
+        s = RoomStore(url)
+        await s.open()
+        held = []
+        try:
+            for _ in range(SERVER_POOL_SIZE + SERVER_POOL_OVERFLOW):
+                held.append(await s.engine.connect())
+            name = s.engine.url.database
+            count = await held[0].scalar(
+                text("SELECT count(*) FROM pg_stat_activity WHERE datname = :d"), {"d": name}
+            )
+            assert count == SERVER_POOL_SIZE + SERVER_POOL_OVERFLOW
+            # One more waits for a connection to come back instead of opening an eleventh.
+            with pytest.raises(TimeoutError):
+                await asyncio.wait_for(s.engine.connect(), 0.5)
+            await held.pop().close()
+            held.append(await asyncio.wait_for(s.engine.connect(), 5.0))
+        finally:
+            for conn in held:
+                await conn.close()
+            await s.close()

@@ -33,6 +33,12 @@ _SLUG = re.compile(r"[^a-z0-9_.-]+")
 MAX_VERSION = 2**31 - 1
 #: pg_advisory_xact_lock key serialising schema creation (any constant unique to roompose).
 SCHEMA_LOCK_KEY = 0x524F4F4D504F5345 - 2**63
+#: Connections one instance keeps to a server database, and how many more it may open at a peak.
+#: A fleet sizes PostgreSQL's ``max_connections`` from them (docs/scaling.md): every instance
+#: holds at most ``SERVER_POOL_SIZE + SERVER_POOL_OVERFLOW`` of the store's connections, plus
+#: the cluster's one ``LISTEN`` connection; a request past that waits for one to come back.
+SERVER_POOL_SIZE = 5
+SERVER_POOL_OVERFLOW = 5
 
 
 log = logging.getLogger("roompose.store")
@@ -202,7 +208,8 @@ class RoomStore:
             if db and db != ":memory:":
                 Path(db).parent.mkdir(parents=True, exist_ok=True)
         else:
-            kwargs.update(pool_size=5, max_overflow=5, pool_pre_ping=True)
+            kwargs.update(pool_size=SERVER_POOL_SIZE, max_overflow=SERVER_POOL_OVERFLOW,
+                          pool_pre_ping=True)
         engine = create_async_engine(self.url, **kwargs)
         if url.get_backend_name() == "sqlite":
 

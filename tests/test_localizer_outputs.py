@@ -13,7 +13,7 @@ from tests.helpers.localize import HALL_TRUTH, box_hall, make_scan
 
 from roompose.core.geom import compose, inverse
 from roompose.core.localizer import Localizer, LocalizerOptions, _inv3_rows
-from roompose.core.room import Room
+from roompose.core.room import Room, parse_room
 from roompose.core.track_state import Track
 from roompose.core.types import Pose2D, Scan
 from roompose.errors import ConfigError
@@ -208,3 +208,66 @@ def test_the_velocity_variance_keeps_the_prior_along_what_the_scan_did_not_see(h
         v * v + acc, k * k * v * v + (1 - k) ** 2 * (s_across + c_across) / dt**2 + acc,
     ]) @ rot[:2, :2].T
     np.testing.assert_allclose(out, expected, rtol=1e-9, atol=0.0)
+
+
+def _twins(frames: list[int]) -> tuple[Localizer, list[tuple[np.ndarray, object]]]:
+    """A bare 10 m x 7 m hall centred on the origin (symmetric under a half turn about its
+    centre: the sensor at (x, y, θ) sees what it sees at (−x, −y, θ+π)), started from an
+    initial pose that breaks the tie, then scans with the given stamps; each frame's (twin
+    spread, estimate)."""
+    room = parse_room({"format": "roompose.room/1", "name": "rect",
+                       "walls": [[[-5, -3.5], [5, -3.5], [5, 3.5], [-5, 3.5]]]})
+    truth = np.array([2.0, 1.0, 0.3])
+    loc = Localizer(room, field_res=0.05)
+    loc.set_initial_pose(float(truth[0]), float(truth[1]), float(truth[2]), 0.05, 0.02)
+    rng = np.random.default_rng(1)
+    out = []
+    for stamp in frames:
+        est = loc.update(make_scan(room, truth, rng, stamp_ms=stamp))
+        tr = loc.state.track
+        assert tr is not None and est.pose is not None
+        spread = np.zeros(3) if not tr.rivals else tr.rivals[0] - est.pose.as_array()
+        spread[2] = math.remainder(float(spread[2]), 2 * math.pi)
+        out.append((spread, est))
+    return loc, out
+
+
+def test_a_twin_within_reach_goes_into_the_covariance_and_the_frame_coasts() -> None:
+    """A source without a clock (the second frame has the first one's stamp) leaves only the
+    scan to go by: the search over the room finds the half-turn twin (−2, −1, 0.3−π) as good,
+    so the frame is ``coasting`` with that reason, the nearer pose is kept, and the reported
+    covariance holds the spread between the two (it is the fit's own, below 1e-5, plus
+    spread·spreadᵀ: 16 m² in x, 4 m² in y). The next frame, 125 ms later, is fitted from
+    that loose prediction, whose seeded search finds the twin again: coasting again, the
+    covariance again spread·spreadᵀ plus a positive-definite own part (the fit's, with that
+    loose prior). Bugs they catch: the reported covariance without the spread (a
+    client trusting a millimetre ellipse on a pose that may be 4.5 m off), and the tracking
+    path's rival check crashing out of ``update``."""
+    _, frames = _twins([0, 0, 125])
+    assert frames[0][1].status == "initializing"
+    for spread, est in frames[1:]:
+        assert est.status == "coasting"
+        assert est.reason == "another pose 4.47 m away explains the scan as well"
+        assert _off(est.pose, np.array([2.0, 1.0])) < 0.003
+        # A half turn: the heading's spread is ±π, either sign the same twin.
+        np.testing.assert_allclose([spread[0], spread[1], abs(spread[2])], [-4.0, -2.0, math.pi], atol=0.005)
+        assert est.covariance is not None
+        own = est.covariance - np.outer(spread, spread)
+        assert np.all(np.linalg.eigvalsh(own) > 0.0)  # the fit's own covariance on top
+    # The gap frame's fit has no prior: its own covariance is the scan's, microscopic.
+    own = frames[1][1].covariance - np.outer(frames[1][0], frames[1][0])
+    assert np.all(np.abs(own) < 1e-5)
+
+
+def test_a_nearly_singular_prediction_is_still_fitted() -> None:
+    """The frame right after the twins' frame, 1 ms later: its prediction's covariance is the
+    spread's rank-one 30 m² plus microscopic process noise (1 ms of it), singular to the 3x3
+    solver's tolerance, so the fit's prior takes the regularised inverse. The frame is fitted
+    and reported: ``coasting``, the position along the twins' axis left as uncertain as it
+    is. Bug it catches: the regularised inverse called without its floor, a TypeError out of
+    ``update`` on such a frame."""
+    _, frames = _twins([0, 0, 1])
+    spread, est = frames[2]
+    assert est.status == "coasting"
+    assert est.reason == "the scan leaves the position uncertain to 4.43 m along its weakest axis"
+    assert _off(est.pose, np.array([2.0, 1.0])) < 0.003

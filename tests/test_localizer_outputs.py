@@ -271,3 +271,30 @@ def test_a_nearly_singular_prediction_is_still_fitted() -> None:
     assert est.status == "coasting"
     assert est.reason == "the scan leaves the position uncertain to 4.43 m along its weakest axis"
     assert _off(est.pose, np.array([2.0, 1.0])) < 0.003
+
+
+def test_a_tracked_fit_that_lost_half_its_match_gives_way_to_a_better_pose_nearby() -> None:
+    """A 3.5 m x 2.5 m room (a box in one corner) seen from its middle, then from 1 m further
+    along x: the tracking fit stays in the prediction's basin (the long walls still match, the
+    end walls do not: 48 % of the points, enough to pass validation, under 0.75 × the last
+    frame's 99 %). That drop makes the frame searched around the prediction, which finds the
+    new pose matching 99 %: it replaces the fit, reported ``relocalizing`` with both shares,
+    and the next frame tracks from it. Bug it catches: the better pose refused (its search
+    result read as ambiguous the wrong way round), so the frame is reported ``tracking`` 1 m
+    off."""
+    room = parse_room({"format": "roompose.room/1", "name": "narrow",
+                       "walls": [[[0, 0], [3.5, 0], [3.5, 2.5], [0, 2.5]],
+                                 [[0.0, 0.0], [0.5, 0.0], [0.5, 0.4], [0, 0.4]]]})
+    start = np.array([1.75, 1.25, 0.0])
+    moved = start + np.array([1.0, 0.0, 0.0])
+    loc = Localizer(room, field_res=0.05)
+    rng = np.random.default_rng(1)
+    for k in range(4):
+        est = loc.update(make_scan(room, start, rng, stamp_ms=PERIOD_MS * k))
+    assert est.status == "tracking" and _off(est.pose, start) < 0.003
+    est = loc.update(make_scan(room, moved, rng, stamp_ms=500))
+    assert est.status == "relocalizing"
+    assert est.reason == "relocalized: the tracked fit matched 48%, this pose 99%"
+    assert _off(est.pose, moved) < 0.003
+    nxt = loc.update(make_scan(room, moved, rng, stamp_ms=625))
+    assert nxt.status == "tracking" and _off(nxt.pose, moved) < 0.003

@@ -15,7 +15,7 @@ from roompose.core.geom import compose, inverse
 from roompose.core.localizer import Localizer, LocalizerOptions, _inv3_rows
 from roompose.core.room import Room, parse_room
 from roompose.core.track_state import Track
-from roompose.core.types import Pose2D, Scan
+from roompose.core.types import Pose2D, PoseEstimate, Scan
 from roompose.errors import ConfigError
 
 # One frame period of the helper's scans (ms).
@@ -132,9 +132,11 @@ def test_a_fit_against_the_odometry_is_relocalized_with_the_reason(hall: Room) -
     slip): the tracking fit lands on the scan's pose, outside the odometry's χ² gate, and is
     rejected; the same-frame search finds that pose, and it is held to the same odometry gate
     (``_confirm_relocalized``), which it fails too, so it is reported ``relocalizing``, not
-    ``tracking``, with the rejection's reason. Bugs it catches: a wrong reason, and the
-    confirmation check crashing (a TypeError out of ``update``) when handed no prediction
-    covariance."""
+    ``tracking``, with the rejection's reason; ``odometry_disagree_frames`` counts that frame
+    once, and the next frame, which agrees with the wheels again (they stay at 0.15 m), resets
+    it. Bugs it catches: a wrong reason, the confirmation check crashing (a TypeError out of
+    ``update``) when handed no prediction covariance, and one frame counted as two
+    disagreements (the operator's "wheels and scans parting ways" figure doubled)."""
     still = Pose2D(0.0, 0.0, 0.0)
     loc = _tracked(hall, frames=3, odom=still)
     est = loc.update(make_scan(hall, HALL_TRUTH, np.random.default_rng(5), stamp_ms=375),
@@ -142,6 +144,12 @@ def test_a_fit_against_the_odometry_is_relocalized_with_the_reason(hall: Room) -
     assert est.status == "relocalizing"
     assert est.reason == "relocalized after a rejected fit: the fit disagrees with the odometry"
     assert _off(est.pose, HALL_TRUTH) < 0.003
+    # One frame the odometry contradicted, though two of its fits were held to it (found
+    # under mutation testing: the count went up by two).
+    assert est.extras["odometry_disagree_frames"] == 1.0
+    nxt = loc.update(make_scan(hall, HALL_TRUTH, np.random.default_rng(7), stamp_ms=500),
+                     odom=Pose2D(0.15, 0.0, 0.0))
+    assert nxt.status == "tracking" and nxt.extras["odometry_disagree_frames"] == 0.0
 
 
 def test_after_a_blind_frame_and_a_gap_the_pose_is_found_again_but_not_vouched_for(hall: Room) -> None:
@@ -210,7 +218,7 @@ def test_the_velocity_variance_keeps_the_prior_along_what_the_scan_did_not_see(h
     np.testing.assert_allclose(out, expected, rtol=1e-9, atol=0.0)
 
 
-def _twins(frames: list[int]) -> tuple[Localizer, list[tuple[np.ndarray, object]]]:
+def _twins(frames: list[int]) -> tuple[Localizer, list[tuple[np.ndarray, PoseEstimate]]]:
     """A bare 10 m x 7 m hall centred on the origin (symmetric under a half turn about its
     centre: the sensor at (x, y, θ) sees what it sees at (−x, −y, θ+π)), started from an
     initial pose that breaks the tie, then scans with the given stamps; each frame's (twin
@@ -267,7 +275,7 @@ def test_a_nearly_singular_prediction_is_still_fitted() -> None:
     is. Bug it catches: the regularised inverse called without its floor, a TypeError out of
     ``update`` on such a frame."""
     _, frames = _twins([0, 0, 1])
-    spread, est = frames[2]
+    est = frames[2][1]
     assert est.status == "coasting"
     assert est.reason == "the scan leaves the position uncertain to 4.43 m along its weakest axis"
     assert _off(est.pose, np.array([2.0, 1.0])) < 0.003

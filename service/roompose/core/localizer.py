@@ -202,6 +202,9 @@ class Localizer:
         self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
         self._reloc_fit: Fit | None = None  # this frame's relocalized fit
         self._rejected: str | None = None  # why this frame's tracking fit was rejected
+        # The odometry disagreements in a row before this frame's first odometry check (None:
+        # not checked yet): a frame gives one verdict, however many of its fits are checked.
+        self._disagreements_before: int | None = None
 
     def _apply(self, event: Event) -> Transition:
         out = transition(self._state, event, self.options.integrity)
@@ -592,6 +595,13 @@ class Localizer:
         if self._by_odometry:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
             agrees = not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
+            if self._disagreements_before is None:
+                self._disagreements_before = self._state.odometry_disagreements
+            else:
+                # A same-frame relocalization checked after the tracking fit: its verdict
+                # replaces the tracking fit's (the count is of frames, not of fits).
+                self._state = dataclasses.replace(self._state,
+                                                  odometry_disagreements=self._disagreements_before)
             self._apply(OdometryChecked(agrees))
             if not agrees:
                 return "the fit disagrees with the odometry"
@@ -830,9 +840,10 @@ class Localizer:
         stamp = scan.stamp_ms
         if best is None or (hinted_only and best[1]):
             if hinted_only:
-                # Nothing decided: the caller coasts or searches the whole room.
+                # Nothing decided: the caller coasts or searches the whole room. Both callers
+                # read only that there is no pose (an ambiguity found here is not reported).
                 return PoseEstimate(None, None, status_without_pose(self._state, self.options.integrity),
-                                    stamp_ms=stamp, ambiguous=best is not None)
+                                    stamp_ms=stamp)
             out = self._apply(NotFound())
             assert out.status is not None
             return PoseEstimate(None, None, out.status, stamp_ms=stamp,

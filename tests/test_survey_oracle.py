@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from roompose.core.geom import transform_points
-from roompose.core.survey.frames import Frame, coverage, frame_direction, velocities
-from roompose.core.survey.landmarks import _area, _cluster, _cycle
-from roompose.core.survey.pipeline import _given_poses
-from roompose.core.survey.standard import longest_run, standard_frame
-from roompose.core.types import Pose2D
+from roompose.core.geom import compose, transform_points
+from roompose.core.survey.frames import Frame, coverage, frame_direction, prepare, velocities
+from roompose.core.survey.landmarks import _area, _cluster, _cycle, polygons
+from roompose.core.survey.pipeline import _given_poses, _into_standard_frame
+from roompose.core.survey.standard import _find_marker, _Walls, longest_run, standard_frame
+from roompose.core.types import Pose2D, Scan
 from roompose.errors import SurveyError
 
 
@@ -189,3 +189,112 @@ def test_cluster_keeps_a_point_seen_in_enough_frames() -> None:
     two = _cluster(np.array([[0.0, 0.0], [5.0, 5.0]]), np.array([0, 1]), 0.05, 1)
     assert sorted(map(tuple, two.tolist())) == [(0.0, 0.0), (5.0, 5.0)]
     assert _cluster(np.zeros((0, 2)), np.zeros(0, dtype=np.int64), 0.05, 1).shape == (0, 2)
+
+
+def test_coverage_of_more_than_20000_points_uses_20000_evenly_spread() -> None:
+    """The progress coverage thins more than 20 000 points to 20 000 evenly spread along the
+    list (its cost stays bounded however long the survey): of 20 001 points exactly one is left
+    out, the one at index 19 999. Here that one is the only point inside three sides of a
+    4 m x 3 m outline (20 000 points), so the coverage is the three sides' alone."""
+    outline = _perimeter(4.0, 3.0, 1.0 / 6667)[:20_000]
+    assert len(outline) == 20_000 and _coverage_reference(outline) < 0.8
+    pts = np.insert(outline, 19_999, [[0.77, 2.07]], axis=0)
+    assert coverage(pts) == pytest.approx(_coverage_reference(outline), abs=1e-12)
+    assert _coverage_reference(pts) > _coverage_reference(outline) + 0.005  # the input tells them apart
+
+
+def _ring_scan(n: int) -> Scan:
+    """``n`` beams of a 1440-beam revolution (0.25° apart) inside a round room of 3 m."""
+    return Scan(ranges=np.full(n, 3.0), angle_start=0.0, angle_step=2 * np.pi / 1440, stamp_ms=0)
+
+
+def test_prepare_joins_the_ends_of_a_revolution_missing_at_most_one_beam() -> None:
+    """A frame is circular (its last point followed by its first, for the filter and the corner
+    detector) when its beams cover the revolution up to one missing beam — the rule the
+    localizer applies to the same scans (``PaperLocalizer``), so the corner classifier is
+    trained on the features it will see. 1440 and 1439 beams of 0.25° are circular; 1438 (a
+    0.75° hole at the seam) and a 270° sector are not."""
+    frames, used = prepare([_ring_scan(n) for n in (1440, 1439, 1438, 1080)])
+    assert used == [0, 1, 2, 3]
+    assert [f.circular for f in frames] == [True, True, False, False]
+
+
+def _square_ring(x0: float, y0: float, w: float, h: float) -> np.ndarray:
+    return np.array([[x0, y0], [x0 + w, y0], [x0 + w, y0 + h], [x0, y0 + h]])
+
+
+def test_polygons_are_the_supported_rings_outer_first() -> None:
+    """A 6 m x 4 m room with a 0.6 m pillar, their outlines sampled every 1 cm as the reference
+    points, the pillar's corners listed first: two polygons, the room's (larger) first, each
+    its four corners in ring order (docs/paper-method.md, phase 1.7: the walls, outer first).
+    Catches a surveyed room that gets no walls, or a pillar taken for the outer wall."""
+    from roompose.core.align.paper import sample_segments
+
+    room = _square_ring(-1.0, -1.0, 6.0, 4.0)
+    pillar = _square_ring(2.0, 0.5, 0.6, 0.6)
+    segs = np.vstack([np.hstack([p, np.roll(p, -1, axis=0)]) for p in (room, pillar)])
+    ref, _ = sample_segments(segs, 0.01)
+    polys = polygons(np.vstack([pillar, room]), ref)
+    assert len(polys) == 2
+    for got, want in zip(polys, (room, pillar), strict=True):
+        # The same ring, walked from any corner in either direction.
+        k = [tuple(c) for c in want.tolist()].index(tuple(got[0].tolist()))
+        rolled = np.roll(want, -k, axis=0)
+        assert got.tolist() in (rolled.tolist(), np.roll(rolled[::-1], 1, axis=0).tolist())
+
+
+@pytest.mark.parametrize(("x0", "y0", "w", "h", "turn"), [
+    (-6.0, 0.0, 8.0, 4.0, 0.0),  # wider than deep, off to the left
+    (5.0, 0.0, 4.0, 10.0, np.pi / 2),  # deeper than wide, off to the right
+])
+def test_standard_frame_without_marker_turns_the_long_side_along_x_wherever_the_room_lies(
+        x0: float, y0: float, w: float, h: float, turn: float) -> None:
+    """Without a marker the longer extent of the room runs along x (docs/paper-method.md):
+    the rectangle's width and depth decide, not where it lies in the survey frame. Catches a
+    reference room turned by 90° depending on where the survey happened to start."""
+    pts = _perimeter(w, h, 0.002, x0, y0)
+    std = standard_frame(pts)
+    assert std.marker is None
+    assert abs(float(std.transform[2])) == pytest.approx(turn, abs=1e-3)
+    moved = transform_points(std.transform, pts)
+    assert (moved.max(axis=0) - moved.min(axis=0)) == pytest.approx([max(w, h), min(w, h)], abs=0.01)
+
+
+def _recessed_room(depth: float) -> np.ndarray:
+    """The outline (every 1 cm) of a 6 m x 4 m room on y = 0 .. 4 with a 0.6 m wide recess
+    ``depth`` deep behind the bottom wall, centred at x = 0."""
+    from roompose.core.align.paper import sample_segments
+
+    poly = np.array([[-3.0, 0.0], [-0.3, 0.0], [-0.3, -depth], [0.3, -depth], [0.3, 0.0],
+                     [3.0, 0.0], [3.0, 4.0], [-3.0, 4.0]])
+    pts, _ = sample_segments(np.hstack([poly, np.roll(poly, -1, axis=0)]), 0.01)
+    return pts
+
+
+def test_marker_recess_is_less_than_60cm_deep() -> None:
+    """The marker recess is a run of returns 3–60 cm beyond the wall line (docs/paper-method.md,
+    phase 1.5), 60 cm excluded: behind the bottom wall (y = 0) a recess 59 cm deep is the
+    marker, in the middle of the bottom wall; one 60 cm deep (its back wall exactly 60 cm
+    beyond the wall line) is not, and nothing else in the room is a marker."""
+    walls = _Walls(-3.0, 3.0, 0.0, 4.0)
+    found = _find_marker(_recessed_room(0.59), walls)
+    assert found is not None
+    assert found[0] == "bottom" and found[1] == pytest.approx(0.0, abs=1e-9) and found[2] == 0.0
+    assert _find_marker(_recessed_room(0.6), walls) is None
+
+
+def test_into_standard_frame_thins_the_points_to_200000_evenly() -> None:
+    """Reference points beyond 200 000 (a long survey) are thinned to 200 000 evenly along the
+    list: of 200 001 exactly the one at index 199 999 is left out, the rest are the points moved
+    into the standard frame, as are the poses. Catches a long survey whose reference room keeps
+    only a handful of its points (the localizer would have nothing to align to)."""
+    outline = _perimeter(6.0, 4.0, 1.0 / 50_001, -1.0, 2.0)
+    pts = np.column_stack([outline[:200_001], np.linspace(0.005, 0.02, 200_001)])
+    assert len(pts) == 200_001
+    est = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 0.5]])
+    std, got, moved_est = _into_standard_frame(pts, est)
+    keep = np.delete(pts, 199_999, axis=0)
+    assert got.shape == (200_000, 3)
+    np.testing.assert_array_equal(got[:, :2], transform_points(std.transform, keep[:, :2]))
+    np.testing.assert_array_equal(got[:, 2], keep[:, 2])
+    np.testing.assert_array_equal(moved_est, [compose(std.transform, p) for p in est])

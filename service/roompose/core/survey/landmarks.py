@@ -94,8 +94,9 @@ def _cycle(edges: NDArray[np.bool_], members: NDArray[np.intp]) -> list[int] | N
     prev = -1
     while True:
         cur = cyc[-1]
-        nb = [int(q) for q in np.flatnonzero(edges[cur]) if q != prev]
-        nxt = nb[0] if cyc[0] not in nb or len(cyc) < 3 else cyc[0]
+        # Every corner has two edges (the caller's condition): one leads back to ``prev``, so
+        # after the first step the other is the only way on (the first step takes either).
+        nxt = next(int(q) for q in np.flatnonzero(edges[cur]) if q != prev)
         if nxt == cyc[0]:
             break
         prev = cur

@@ -246,7 +246,8 @@ class Localizer:
         """The scan does not fit the prediction. If it fits the room well near the last pose (a
         kidnap, a wheel slip, a wrong initial pose), take that on this frame; else coast while
         allowed, then search the room."""
-        last = self._state.track
+        kept = self._state
+        last = kept.track
         rejected = self._rejected
         found = self._relocalize(scan, fp, hinted_only=True)
         if found.pose is not None and not found.ambiguous and (
@@ -257,6 +258,10 @@ class Localizer:
             self._keep_velocity(last)
             found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
             return found
+        # A pose the search found but that matches too little to be taken is no evidence: the
+        # track (and its count of unconfirmed frames) stays the one the frame was rejected from,
+        # so the frame coasts on that track's prediction, not from the pose just refused.
+        self._state = kept
         if self._may_coast(scan.stamp_ms):
             return self._coast(scan.stamp_ms, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)

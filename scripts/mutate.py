@@ -86,7 +86,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_roomjson_limits.py", "tests/test_mapping_oracle.py",
             "tests/test_methods_registry.py", "tests/test_corners_oracle.py",
             "tests/test_geometric_oracle.py", "tests/test_survey_oracle.py",
-            "tests/test_localizer_options.py",
+            "tests/test_localizer_options.py", "tests/test_localizer_flags.py",
         ],
     ),
 }

@@ -140,3 +140,17 @@ def test_residual_is_exact_for_slanted_walls() -> None:
     clear = (order[:, 1] - order[:, 0] > 0.1) & inside[np.arange(len(pts)), nearest]
     assert clear.sum() > 1000
     np.testing.assert_allclose(np.abs(field.residuals(pts[clear])), order[clear, 0], atol=1e-9)
+
+
+def test_an_empty_rooms_grids_have_the_fields_one_shape() -> None:
+    """``dist`` is documented as (h, w) like ``nearest``: a consumer indexing one grid by the
+    other's cell (``cell_of``) must find the same cells. For a room with nothing to match the
+    field is one cell with no feature at any distance (inf). Nothing in the service reads an
+    empty field's distances today (the localizer stops at ``field.empty``, the score grids of
+    an empty field score nothing), so this pins the contract, not a visible behaviour; bug it
+    catches: the empty branch building grids of two shapes (``dist`` (1, 2))."""
+    field = build_field(Room(name="void"))
+    assert field.shape == (1, 1)
+    assert field.nearest.shape == field.dist.shape == field.shape
+    assert field.dist.dtype == np.float32 and np.all(np.isinf(field.dist))
+    assert field.nbytes() == field.nearest.nbytes + field.dist.nbytes == 8

@@ -195,6 +195,34 @@ def test_search_finds_the_brute_force_maximum(region: tuple[float, float, float,
     assert abs(math.remainder(float(cands[0].pose[2] - truth[2]), 2 * math.pi)) < 2 * step
 
 
+def test_a_search_of_one_cell_ranks_its_headings_like_brute_force() -> None:
+    """Bug caught: a search whose box is a single cell (a point ``region`` on a cell corner:
+    the translation is known, only the heading is asked) has no level to descend, so the
+    greedy first bound has no leaf; taking the maximum of none raised instead of scoring the
+    headings. Oracle: every heading at that cell scored point by point."""
+    room = lshape()
+    grids = correlative.build_score_grids(build_field(room, res=0.02))
+    truth = np.array([3.0, 6.5, 0.4])
+    pts = scan_to_points(make_scan(room, truth, np.random.default_rng(34))).xy
+    ox, oy = grids.origin
+    i, j = round((truth[0] - ox) / grids.res), round((truth[1] - oy) / grids.res)
+    x, y = ox + i * grids.res, oy + j * grids.res
+    n = 120
+    cands = correlative.search(grids, pts, region=(x, y, x, y), n_points=n, keep=0.9,
+                               max_candidates=30, max_blocks=10**9)
+    sel = pts[np.linspace(0, len(pts) - 1, n).astype(np.intp)]
+    r90 = float(np.percentile(np.hypot(sel[:, 0], sel[:, 1]), 90))
+    step = min(max(0.1 / r90, math.radians(0.25)), math.radians(3.0))
+    thetas = np.arange(-math.pi, math.pi, step)
+    brute = _brute(grids, sel, thetas, (i, j, i + 1, j + 1))[:, 0, 0]
+    assert cands and cands[0].score == int(brute.max()) / (255.0 * n)
+    for c in cands:
+        assert (c.pose[0], c.pose[1]) == pytest.approx((x + 0.5 * grids.res, y + 0.5 * grids.res))
+        k = int(np.argmin(np.abs(thetas - c.pose[2])))
+        assert c.score == brute[k] / (255.0 * n) and brute[k] >= 0.9 * brute.max()
+    assert abs(math.remainder(float(cands[0].pose[2] - truth[2]), 2 * math.pi)) < 2 * step
+
+
 def test_score_grid_cells_are_the_gaussian_of_their_blocks_nearest_wall() -> None:
     """Bugs caught (``build_score_grids``, ``_block_min``): the cell size (0.1 m below 4 000 m²
     of field, 0.2 m from it; a whole number of field cells, one allowed), the field's area,

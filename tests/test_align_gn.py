@@ -344,3 +344,51 @@ def test_points_off_the_grid_at_the_final_pass_are_dropped_and_count_unmatched()
     assert res.n_points == 67 and res.matched.shape == (60,)
     assert res.matched[:50].all() and not res.matched[50:].any()
     assert res.n_matched == 50 and res.matched_ratio == 50 / 67
+
+
+@pytest.mark.parametrize("side", ["left", "bottom", "right", "top", "none"])
+def test_the_grid_check_is_made_when_the_scan_can_reach_past_any_one_side(side: str) -> None:
+    """Bug caught (``_needs_check``): a side's test joined to another's with ``and``, so a scan
+    reaching past that side alone skips the per-pass grid check and its far points read
+    clipped cells of the other side of the grid as if they were walls. Oracle: the distances
+    from the pose to the grid's four sides, the reach just past the nearest one only."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    field = build_field(room, res=0.02)
+    hh, ww = field.shape
+    width, height = ww * field.res, hh * field.res
+    # The pose 1 m from the side under test (centred on the other axis), 2 m or more from the others.
+    cx, cy = field.origin[0] + width / 2, field.origin[1] + height / 2
+    x, y = {"left": (field.origin[0] + 1.0, cy), "right": (field.origin[0] + width - 1.0, cy),
+            "bottom": (cx, field.origin[1] + 1.0), "top": (cx, field.origin[1] + height - 1.0),
+            "none": (cx, cy)}[side]
+    sides = [x - field.origin[0], y - field.origin[1], field.origin[0] + width - x,
+             field.origin[1] + height - y]
+    assert sorted(sides)[1] >= 2.0  # only one side within reach
+    lim = 0.1
+    ranges = np.array([0.5, 1.0 - lim + 0.05]) if side != "none" else np.array([0.5, 1.0])
+    assert gn._needs_check(field, np.array([x, y, 0.3]), ranges, lim) is (side != "none")
+
+
+def test_a_tight_twist_prior_holds_the_joint_fit_at_the_prior() -> None:
+    """Bug caught (``_twist_step``): the twist prior's information subtracted from H instead of
+    added, so a caller's trusted motion (a tight ``twist_sigma`` around ``twist_prior``, e.g.
+    the odometry's) pushes the fit's twist away from it (to about −prior) instead of holding
+    it there. The scan here shows no motion at all; with σ = 1 mm/s and 1 mrad/s the prior
+    outweighs the scan's own evidence, so the twist must stay within 5 σ of the prior
+    (measured: within 3.3 mrad/s, 1.5 and 0.7 mm/s)."""
+    room = parse_room({"format": "roompose.room/1", "name": "bare",
+                       "walls": [[[0, 0], [10, 0], [10, 7], [0, 7]]]})
+    field = build_field(room, res=0.02)
+    world, _, _ = _wall_points(np.random.default_rng(36), 1200, 0.0)
+    pose = np.array([4.0, 3.0, 0.7])
+    c, s = math.cos(0.7), math.sin(0.7)
+    sensor = transform_points(np.array([-4.0 * c - 3.0 * s, 4.0 * s - 3.0 * c, -0.7]), world)
+    t = np.linspace(0.0, 0.125, len(sensor))
+    xi0 = np.array([0.2, -0.1, 0.3])
+    sigma = 1e-3
+    _, xi, tcov = gn.fit_with_twist(field, sensor, t, pose + np.array([0.02, -0.01, 0.005]),
+                                    options=gn.FitOptions(), twist_sigma=(sigma, sigma),
+                                    twist_prior=xi0)
+    assert np.all(np.abs(xi - xi0) < 5 * sigma)
+    assert np.all(np.sqrt(np.diag(tcov)) <= sigma)

@@ -304,3 +304,20 @@ def test_fewer_points_than_two_arms_and_a_corner_give_no_candidates(n: int) -> N
                     np.column_stack([np.linspace(3.95, 3.5, n - k), np.full(n - k, 0.5)])])
     c = C.detect(xy)
     assert len(c.peak) == 0 and c.features.shape == (0, C.N_FEATURES)
+
+
+@pytest.mark.parametrize("i", [0, 4])
+def test_an_arm_of_one_point_or_none_has_no_length(i: int) -> None:
+    """Bug caught (``_refine_at``): an arm with fewer than two points given a length (1 m) it
+    does not have. The arm lengths are classifier features and what the survey reports per
+    corner, so a candidate at the very start of a wall would look like one with a metre of
+    wall behind it. Oracle: the boundary's own points; ``i`` 0 has no point before it on its
+    segment within the arm gap, ``i`` 4 has one."""
+    p = C.CornerParams()
+    b = C.boundary(_corner_walls((4.0, 1.0), 0.015))
+    _, _, (left, right), _, (n_left, n_right), _ = C._refine_at(b, i, -math.inf, math.inf, p)
+    assert n_left == (0 if i == 0 else 1) and n_right >= p.min_arm_points
+    assert left == 0.0
+    pts = C._arm(b, i, float(b.arc[i]) + p.arm_gap,
+                 float(b.arc[i]) + max(p.arm_length, p.arm_rel * float(np.hypot(*b.xy[i]))))
+    assert right == pytest.approx(float(np.hypot(*(pts[-1] - pts[0]))))

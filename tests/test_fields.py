@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from tests.helpers.localize import lshape
 
 from roompose.core.fields import build_field, point_normals
@@ -65,6 +66,27 @@ def test_reflector_posts_are_circles() -> None:
     a = np.linspace(0, 2 * np.pi, 50)
     probe = np.column_stack([5.0 + 0.07 * np.cos(a), 4.0 + 0.07 * np.sin(a)])
     np.testing.assert_allclose(field.residuals(probe), 0.03, atol=1e-9)
+
+
+@pytest.mark.parametrize("where", [(13.5, 4.0), (-3.5, -2.5)])
+def test_a_reflector_beyond_the_walls_box_is_on_the_grid(where: tuple[float, float]) -> None:
+    """Bug caught (``_nearest_grid``): the post samples' cells not clamped at the grid's low
+    edge. The grid spans the walls' box and a 2 m margin; a reflector beyond it (on a column
+    outside the drawn hall) has its post's samples clamped onto the border cells, which then
+    name the post, so its returns (off the grid, read at the border) are still matched. A
+    negative index unclamped wraps to the opposite border instead: a post left of or below
+    the grid vanishes and its returns read the far walls. Oracle: the post's circle."""
+    x, y = where
+    room = parse_room({
+        "format": "roompose.room/1", "name": "r",
+        "walls": [[[0, 0], [10, 0], [10, 8], [0, 8]]],
+        "landmarks": [{"id": "R1", "kind": "reflector", "x": x, "y": y}],
+    })
+    field = build_field(room, res=0.02, reflector_radius=0.04)
+    a = np.linspace(0, 2 * np.pi, 50)
+    probe = np.column_stack([x + 0.07 * np.cos(a), y + 0.07 * np.sin(a)])
+    np.testing.assert_allclose(field.residuals(probe), 0.03, atol=1e-9)
+    assert (field.lookup(probe) == field.n_lines).all()
 
 
 def test_symmetries_of_rectangle_square_and_marked_hall() -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -107,3 +108,26 @@ def test_dominant_direction_ignores_a_few_diagonals() -> None:
     d, share = dominant_direction(ang)
     assert abs(d - 0.1) < 1e-9
     assert abs(share - 0.8) < 1e-9
+
+
+def test_a_points_only_room_takes_its_wall_direction_from_the_points() -> None:
+    """Bug caught (``room_geometry``): a room of mapped points only (no drawn walls, as
+    ``roompose localize`` builds from a log) given no wall direction, so the geometric first
+    pose of a rectilinear hall loses its heading hypothesis; and a room of too few points to
+    say (10 or fewer) must get none rather than a direction from noise. Oracle: points sampled every 2 cm along a 10 x 6 m rectangle turned
+    by 0.3 rad."""
+    th = 0.3
+    rect = np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 6.0], [0.0, 6.0], [0.0, 0.0]])
+    edge = [np.linspace(a, b, int(np.hypot(*(b - a)) / 0.02), endpoint=False)
+            for a, b in itertools.pairwise(rect)]
+    pts = np.vstack(edge) @ np.array([[math.cos(th), math.sin(th)], [-math.sin(th), math.cos(th)]])
+    room = parse_room({"format": "roompose.room/1", "name": "mapped",
+                       "points": np.column_stack([pts, np.full(len(pts), 0.01)]).tolist()})
+    geo = room_geometry(room)
+    assert geo.rectilinear
+    assert abs(math.remainder(geo.direction - th, math.pi / 2)) < math.radians(1.0)
+    few = parse_room({"format": "roompose.room/1", "name": "few",
+                      "points": np.column_stack([pts[::100][:10], np.full(10, 0.01)]).tolist()})
+    assert few.points is not None and len(few.points) == 10
+    sparse = room_geometry(few)
+    assert not sparse.rectilinear and sparse.direction == 0.0

@@ -156,6 +156,26 @@ def test_a_frame_full_of_people_is_lost_not_wrong() -> None:
         assert est.reason is not None and not est.reason.startswith("internal error")
 
 
+def test_a_frame_the_pipeline_fails_on_is_lost_with_the_error_not_raised(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Bug caught (``update``'s guard): the frame's estimate built wrongly when the pipeline
+    raises (no covariance slot: ``TypeError`` out of the guard itself), so one bad frame
+    stopped the sensor's worker instead of reporting the frame ``lost`` with the error, its
+    stamp and the method. The failure is planted: a real one would be a bug elsewhere."""
+    loc = PaperLocalizer(H.drawn_paper_room(), "sgd")
+    frame = H.static_frames(1, seed=54)[0]
+
+    def boom(scan: Scan) -> None:
+        raise ValueError("planted")
+
+    monkeypatch.setattr(loc, "_update", boom)
+    est = loc.update(frame.scan)
+    assert (est.status, est.pose, est.covariance, est.quality) == ("lost", None, None, 0.0)
+    assert est.stamp_ms == int(frame.scan.stamp_ms) and est.method == "sgd"
+    assert est.reason == "internal error: ValueError: planted"
+
+
 def test_prior_carries_the_track_through_a_cornerless_frame() -> None:
     room = builtin_room("corridor")
     model = SensorModel(max_range=8.0)

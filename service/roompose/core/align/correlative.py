@@ -311,7 +311,9 @@ def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int6
     first best child inside the box (a block's first child, at its own corner, always is)."""
     b = blocks[np.argsort(-scores)[:4]]
     rows = np.arange(len(b))
-    leaf = scores[:0]
+    # A box of one cell starts at the leaves (top 0): its block scores are leaf scores, and
+    # the best of them is the bound that ``keep`` is applied to.
+    leaf = scores
     for lv in range(top, 0, -1):
         half = 1 << (lv - 1)
         x4, y4, ok = sc._child_mask(b, half)
@@ -319,7 +321,7 @@ def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int6
         j = rows * 4 + s4.argmax(axis=1)
         b = _Blocks(b.t, x4[j], y4[j])
         leaf = s4.reshape(-1)[j]
-    return int(leaf.max()) if leaf.shape[0] else 0
+    return int(leaf.max())
 
 
 def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64],

@@ -72,9 +72,15 @@ def test_an_error_code_is_read_only_off_a_pose_answer(dialect: str) -> None:
     other = nav350.encode_payload(nav350.SetAccessModeAnswer(1), dialect)  # type: ignore[arg-type]
     with pytest.raises(DecodeError, match="not a pose answer: sAN SetAccessMode"):
         nav350.pose_answer_error_code(other, dialect)  # type: ignore[arg-type]
-    short = b"sAN mNPOSGetData 1" if dialect == "A" else b"sAN mNPOSGetData \x00"
-    with pytest.raises(DecodeError):
-        nav350.pose_answer_error_code(short, dialect)  # type: ignore[arg-type]
+    # A cut answer names the field it misses, as the full decode does (the session logs it).
+    cuts = ([(b"sAN mNPOSGetData", "missing token for version"),
+             (b"sAN mNPOSGetData 1", "missing token for errorCode")] if dialect == "A" else
+            [(b"sAN mNPOSGetData \x00", "telegram too short for version: need 2 bytes at offset 0, 1 left"),
+             (b"sAN mNPOSGetData \x00\x01", "telegram too short for errorCode: need 1 bytes at offset 2, 0 left")])
+    for short, error in cuts:
+        with pytest.raises(DecodeError) as ei:
+            nav350.pose_answer_error_code(short, dialect)  # type: ignore[arg-type]
+        assert str(ei.value) == error
 
 
 # ------------------------------------------------------------- real device bytes
@@ -270,6 +276,8 @@ MALFORMED_DECODE = [
     ("A", b"sAN SetAccessMode  1", "empty token for success"),
     ("A", b"sMN mNPOSSetPose + 0 0", "bad decimal token '+' for x"),
     ("A", b"sMN mNPOSSetPose +1e3 0 0", "bad decimal token '+1e3' for x"),
+    # The sign's next character is checked too (int() would raise ValueError, not DecodeError).
+    ("A", b"sMN mNPOSSetPose +x5 0 0", "bad decimal token '+x5' for x"),
     ("A", b"sMN mNEVAChangeState +256", "mode value 256 out of range for u8"),
     ("A", b"sAN mNPOSGetData 1 0 1 2 0 0 1 DIST1 3F80000G", "bad hex token '3F80000G' for DIST1 scaleFactor"),
     ("A", b"sAN mNEVAChangeState 0", "missing token for mode"),
@@ -864,3 +872,10 @@ def test_token_writer_writes_signed_values_in_hex_unless_told_and_names_are_five
     with pytest.raises(ValueError) as ei:
         BinWriter().name5("DIST")
     assert str(ei.value) == "channel name 'DIST' is not 5 bytes"
+
+
+def test_an_error_answer_has_no_name() -> None:
+    """``msg_name`` of ``sFA`` is empty, as documented: the telegram is ``sFA <code>`` with no
+    name, and a log or matcher keyed by (command, name) must not invent one."""
+    assert nav350.msg_name(nav350.ErrorAnswer(3)) == ""
+    assert nav350.msg_cmd(nav350.ErrorAnswer(3)) == "sFA"

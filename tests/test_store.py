@@ -683,3 +683,21 @@ async def test_a_server_database_gets_at_most_the_documented_connections_per_ins
             for conn in held:
                 await conn.close()
             await s.close()
+
+
+@pytest.mark.parametrize("url", ["sqlite+aiosqlite://", "sqlite+aiosqlite:///:memory:"])
+async def test_an_in_memory_sqlite_store_opens_and_keeps_rooms(url: str, tmp_path, monkeypatch) -> None:
+    """Bug caught (``open``): the directory of the database file made for an in-memory URL as
+    well (``or`` for ``and``): ``sqlite+aiosqlite://`` has no file name, and the store failed to
+    open with a ``TypeError`` instead of serving from memory. Nothing is written to disk."""
+    monkeypatch.chdir(tmp_path)
+    s = RoomStore(url)
+    await s.open()
+    try:
+        stored = await s.put_room(box_room())
+        assert [r.id for r in await s.list_rooms()] == [stored.id]
+        _, doc = await s.get_room(stored.id)
+        assert doc["name"] == "hall-a"
+    finally:
+        await s.close()
+    assert list(tmp_path.iterdir()) == []

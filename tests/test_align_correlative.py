@@ -112,6 +112,70 @@ def test_leaves_skip_only_blocks_whose_leaves_the_final_cut_drops(monkeypatch: p
         assert np.array_equal(a, b)
 
 
+def test_budget_keeps_the_same_blocks_whatever_lower_blocks_are_listed() -> None:
+    """Bugs caught (``_best_first``): more or fewer than k kept, a block above the cut value
+    dropped, ties broken by the list's order or by lower blocks present (then a better lower
+    bound, which only drops lower blocks, would change what the search reports). Oracle: the
+    same blocks kept from any shuffled list that holds the blocks at or above the cut."""
+    rng = np.random.default_rng(44)
+    n, k = 3000, 700
+    b = correlative._Blocks(rng.integers(0, 300, n), rng.integers(0, 500, n), rng.integers(0, 500, n))
+    scores = rng.integers(0, 40, n) * 100  # few distinct values: many ties at the cut
+    sel = correlative._best_first(scores, b, k)
+    v = np.sort(scores)[-k]
+    assert int(sel.sum()) == k and bool(np.all(sel[scores > v])) and not np.any(sel[scores < v])
+    assert 0 < int((sel & (scores == v)).sum()) < int((scores == v).sum())  # the tie is split
+    want = {(t, x, y) for t, x, y in zip(b.t[sel], b.x[sel], b.y[sel], strict=True)}
+    for seed in range(5):
+        r = np.random.default_rng(seed)
+        # Drop a random part of the blocks below the cut value and shuffle the rest.
+        rest = np.flatnonzero((scores >= v) | (r.random(n) < 0.5))
+        rest = rest[r.permutation(len(rest))]
+        sub = correlative._best_first(scores[rest], b[rest], k)
+        got = {(t, x, y) for t, x, y in zip(b.t[rest][sub], b.x[rest][sub], b.y[rest][sub], strict=True)}
+        assert got == want
+
+
+def test_descents_only_add_leaves_the_budget_cut_the_way_to(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Bugs caught (``_branch_and_bound``'s descents from every level of 16-cell blocks and
+    finer): a descent's bound pruning a block that holds a kept leaf, its leaves lost or
+    listed twice, the result's order changed. Oracle: the same search with only the first
+    descent, from the top; with a budget small enough to cut the way to the best."""
+    room = lshape()
+    grids = correlative.build_score_grids(build_field(room, res=0.02))
+    rng = np.random.default_rng(45)
+    pts = scan_to_points(make_scan(room, np.array([3.0, 6.5, 0.4]), rng)).xy
+    sel = correlative._select_points(pts, grids.max_range, 120)
+    thetas = correlative._rotations(sel, grids.res, 0.0, math.pi, None)
+    ix0, iy0, ix1, iy1 = grids.box
+    sc = correlative._Scorer.of(grids, correlative._offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
+    top = len(grids.levels) - 1
+    sz = 1 << top
+    bx, by = np.arange(ix0, ix1, sz), np.arange(iy0, iy1, sz)
+    blocks = correlative._Blocks(np.repeat(np.arange(len(thetas)), len(bx) * len(by)),
+                                 np.tile(np.repeat(bx, len(by)), len(thetas)),
+                                 np.tile(np.tile(by, len(bx)), len(thetas)))
+    first = sc.score(top, blocks)
+    for budget in (40, 150, 600, 10**9):
+        got_b, got = correlative._branch_and_bound(sc, top, blocks, first, 0.85, budget)
+        with monkeypatch.context() as m:
+            m.setattr(correlative, "_PROBE_LEVEL", 0)
+            ref_b, ref = correlative._branch_and_bound(sc, top, blocks, first, 0.85, budget)
+        assert got.shape[0] and bool(np.all(got[:-1] >= got[1:]))
+        keys = list(zip(got_b.t.tolist(), got_b.x.tolist(), got_b.y.tolist(), strict=True))
+        assert len(set(keys)) == len(keys)
+        if got[0] == ref[0]:
+            assert np.array_equal(got, ref) and np.array_equal(got_b.t, ref_b.t)
+            assert np.array_equal(got_b.x, ref_b.x) and np.array_equal(got_b.y, ref_b.y)
+        else:
+            assert got[0] > ref[0]
+            # Every leaf of the reference that clears the better cut is still there.
+            have = dict(zip(keys, got.tolist(), strict=True))
+            for t, x, y, v in zip(ref_b.t, ref_b.x, ref_b.y, ref, strict=True):
+                if v >= 0.85 * got[0]:
+                    assert have[(int(t), int(x), int(y))] == v
+
+
 def test_score_grids_report_their_bytes() -> None:
     """Bug caught: ``nbytes`` (the grids' memory, reported with the room's field) not the sum
     over every level: one uint8 per cell of one padded shape."""

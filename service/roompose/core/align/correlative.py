@@ -7,9 +7,11 @@ translation inside that window, so whole blocks of (x, y) are discarded without 
 Rotations are enumerated at a step where the farthest used point moves about one cell.
 
 The search is level-wise and vectorised: all surviving blocks of one level are scored in one
-gather, a greedy descent provides the first lower bound, and blocks whose bound falls below
-``keep`` x the best exact score are pruned. Near-best distinct leaves are kept on purpose, so
-the caller can see a symmetric room's twin solutions and report ambiguity instead of guessing.
+gather, greedy descents provide the lower bound (from the top, then from the best blocks of
+every level from 16-cell blocks down, where they reach within a few % of the best), and
+blocks whose bound falls below ``keep`` x the best exact score are pruned. Near-best distinct
+leaves are kept on purpose, so the caller can see a symmetric room's twin solutions and report
+ambiguity instead of guessing.
 """
 
 from __future__ import annotations
@@ -29,6 +31,10 @@ _GATHER_CELLS = 200_000
 _UINT16_MAX = int(np.iinfo(np.uint16).max)
 #: Best-bounded blocks whose leaves are scored first (``_Scorer.leaves``).
 _FIRST_LEAF_BLOCKS = 64
+#: Best-bounded blocks the greedy descents of ``_branch_and_bound`` start from.
+_PROBE_BLOCKS = 64
+#: Levels at and below which each level's best blocks start descents (blocks of 16 cells).
+_PROBE_LEVEL = 4
 
 
 @dataclass(frozen=True)
@@ -249,6 +255,28 @@ def _top(scores: NDArray[np.int64], k: int) -> NDArray[np.intp]:
     return out
 
 
+def _best_first(scores: NDArray[np.int64], b: _Blocks, k: int) -> NDArray[np.bool_]:
+    """Mask of the ``k`` highest ``scores`` (n,) of the blocks ``b``, n > k; ties at the k-th
+    value go to the blocks of lowest hash of (t, x, y).
+
+    The coarse bounds saturate (every point within a block's window of a wall reads 255), so
+    many blocks tie at the budget's cut. A fixed key per block makes the blocks kept
+    independent of which lower blocks are in the list and where: a better lower bound, which
+    only drops lower blocks, then changes nothing the search reports. A hash, not the list's
+    order, so that the tied blocks kept are spread over the headings and the box rather than
+    taken from its first headings."""
+    v = int(np.partition(scores, len(scores) - k)[len(scores) - k])
+    sel: NDArray[np.bool_] = scores > v
+    tied = np.flatnonzero(scores == v)
+    need = k - int(np.count_nonzero(sel))
+    if need < len(tied):
+        # Multiplicative hashing of the heading and cell, kept to 32 bits.
+        key = ((b.t[tied] * 73856093) ^ (b.x[tied] * 19349663) ^ (b.y[tied] * 83492791)) & 0xFFFFFFFF
+        tied = tied[np.argpartition(key, need)[:need]] if need > 0 else tied[:0]
+    sel[tied] = True
+    return sel
+
+
 def _window(grids: ScoreGrids, region: tuple[float, float, float, float] | None) -> tuple[int, int, int, int]:
     """Translation box in cells (ix0, iy0, ix1, iy1): the room's, cut to ``region`` (m)."""
     res = grids.res
@@ -304,43 +332,67 @@ def _distinct_cells(offs: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray
     return cells, weights
 
 
-def _first_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64]) -> int:
-    """Greedy descent from the best few top blocks: the first lower bound of the best score.
+def _descend(sc: _Scorer, lv: int, b: _Blocks) -> tuple[_Blocks, NDArray[np.int64]]:
+    """Greedy descents from the level-``lv`` blocks ``b``: the leaf each reaches and its score
+    (the best of them is a lower bound of the best score).
 
     The descents run side by side, one scoring per level for all of them; each takes its
     first best child inside the box (a block's first child, at its own corner, always is)."""
-    b = blocks[np.argsort(-scores)[:4]]
     rows = np.arange(len(b))
-    leaf = scores[:0]
-    for lv in range(top, 0, -1):
-        half = 1 << (lv - 1)
+    leaf = np.zeros(len(b), dtype=np.int64)
+    for level in range(lv, 0, -1):
+        half = 1 << (level - 1)
         x4, y4, ok = sc._child_mask(b, half)
-        s4 = np.where(ok.reshape(-1, 4), sc.child_scores(lv - 1, b, half), -1)
+        s4 = np.where(ok.reshape(-1, 4), sc.child_scores(level - 1, b, half), -1)
         j = rows * 4 + s4.argmax(axis=1)
         b = _Blocks(b.t, x4[j], y4[j])
         leaf = s4.reshape(-1)[j]
-    return int(leaf.max()) if leaf.shape[0] else 0
+    return b, leaf
 
 
 def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64],
                       keep: float, max_blocks: int) -> tuple[_Blocks, NDArray[np.int64]]:
-    """Level by level down to single cells, pruning blocks bounded below ``keep`` x the best."""
-    best_lb = _first_bound(sc, top, blocks, scores)
+    """Level by level down to single cells, pruning blocks bounded below ``keep`` x the best;
+    the leaves at least ``keep`` x the best seen, best first."""
+    # Greedy descents from the best few blocks give the lower bound the pruning needs. From the
+    # top they reach 30-70 % of the best on the real logs' searches, which prunes nothing (the
+    # budget alone cut those levels); from 16-cell blocks down they reach within a few % of it.
+    probes = [_descend(sc, top, blocks[_top(scores, _PROBE_BLOCKS)])] if top > 0 else []
+    best_lb = max((int(p[1].max(initial=0)) for p in probes), default=0)
     for lv in range(top, 0, -1):
+        if lv <= _PROBE_LEVEL and lv < top and len(blocks):
+            probes.append(_descend(sc, lv, blocks[_top(scores, _PROBE_BLOCKS)]))
+            best_lb = max(best_lb, int(probes[-1][1].max(initial=0)))
         alive = scores >= keep * best_lb
         blocks, scores = blocks[alive], scores[alive]
         if len(blocks) > max_blocks:
             # Bounded work: keep the most promising blocks (the search becomes approximate).
-            part = np.argpartition(-scores, max_blocks)[:max_blocks]
-            blocks, scores = blocks[part], scores[part]
+            sel = _best_first(scores, blocks, max_blocks)
+            blocks, scores = blocks[sel], scores[sel]
         if lv == 1:
             blocks, scores, best_lb = sc.leaves(blocks, scores, keep, best_lb)
         else:
             blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
-    if scores.shape[0] == 0:
-        return blocks, scores
+    # The descents' leaves that the levels did not reach (the budget cut the way to them) join
+    # the result: the search reports the best it has seen. Appended, so that when the levels
+    # found them all the list and its order are what the levels alone give.
+    none = np.zeros(0, dtype=np.int64)
+    pt = np.concatenate([none] + [p[0].t for p in probes])
+    px = np.concatenate([none] + [p[0].x for p in probes])
+    py = np.concatenate([none] + [p[0].y for p in probes])
+    ps = np.concatenate([none] + [p[1] for p in probes])
+    best_lb = max(best_lb, int(scores.max(initial=0)), int(ps.max(initial=0)))
     alive = scores >= keep * best_lb
     blocks, scores = blocks[alive], scores[alive]
+    up = ps >= keep * best_lb
+    if up.any():
+        key = (pt[up] << 42) | (py[up] << 21) | px[up]
+        key, first = np.unique(key, return_index=True)  # a leaf two descents reached: once
+        new = ~np.isin(key, (blocks.t << 42) | (blocks.y << 21) | blocks.x)
+        pick = np.flatnonzero(up)[np.sort(first[new])]
+        blocks = _Blocks(np.concatenate([blocks.t, pt[pick]]), np.concatenate([blocks.x, px[pick]]),
+                         np.concatenate([blocks.y, py[pick]]))
+        scores = np.concatenate([scores, ps[pick]])
     order = np.argsort(-scores)
     return blocks[order], scores[order]
 

@@ -244,31 +244,42 @@ def test_with_de_skew_off_a_moving_scan_is_fitted_as_measured() -> None:
 def test_a_steadily_hidden_view_searches_the_room_only_when_its_match_drops(
         hall: Room, monkeypatch: pytest.MonkeyPatch) -> None:
     """A tracked fit that lost much of the last frame's match (below ``matched_drop_ratio``,
-    75 %, of it) is checked by a search near the pose (a kidnap whose fit slid into a look-alike
-    basin); a fit matching as well as the last one is not. A pallet stack hides 30 % of the view
-    from the third frame on: that frame's match drops from 99.9 % to 69.8 % and it is searched,
-    the frames after it match 69.8 % like their predecessor and are not. Measured here: a
-    searched frame costs about 50 ms, a tracked one 0.4 ms (``compute_ms``).
+    95 %, of it) is checked by searches near the pose (a kidnap whose fit slid into a look-alike
+    basin): the hints' search, then the fit's neighbourhood at its heading; a fit matching as
+    well as the last one is not. A pallet stack hides 30 % of the view from the third frame on:
+    that frame's match drops from 99.9 % to 69.8 % and it is searched, the frames after it match
+    69.8 % like their predecessor and are not. Measured here: a searched frame costs about
+    50 ms, a tracked one 0.4 ms (``compute_ms``).
 
     Bug it catches: the drop measured against ``matched_drop_ratio / last_matched`` - every
     frame after a partly hidden one searched the room, a hundred times the CPU per frame for
     as long as the view stays partly hidden, with the same poses."""
     calls: list[int] = []
-    real_run = RoomSearch.run
+    looks: list[int] = []
+    real_run, real_quick = RoomSearch.run, RoomSearch.quick_fits
 
     def counting_run(self: RoomSearch, *args: Any, **kwargs: Any) -> Any:
         calls[-1] += 1
         return real_run(self, *args, **kwargs)
 
+    def counting_quick(self: RoomSearch, *args: Any, **kwargs: Any) -> Any:
+        looks[-1] += 1
+        return real_quick(self, *args, **kwargs)
+
     monkeypatch.setattr(RoomSearch, "run", counting_run)
+    monkeypatch.setattr(RoomSearch, "quick_fits", counting_quick)
     loc = Localizer(hall, field_res=0.05)
     rng = np.random.default_rng(5)
     out = []
     for k, share in enumerate([0.0, 0.0, 0.3, 0.3, 0.3, 0.3]):
         calls.append(0)
+        looks.append(0)
         out.append(loc.update(_occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
-    # The first frame's global relocalization, then only the frame whose match dropped.
+    # The first frame's global relocalization (one search of the room), then only the frame
+    # whose match dropped: the hints' search, which the hint's refit decides, and one look at
+    # the fit's neighbourhood, whose plain fits find nothing better, so the fit stands.
     assert calls == [1, 0, 1, 0, 0, 0]
+    assert looks == [1, 0, 1, 0, 0, 0]
     assert [e.status for e in out] == ["initializing"] + ["tracking"] * 5
     assert all(0.65 < e.matched_ratio < 0.75 for e in out[2:])
     assert max(_err_m(e, HALL_TRUTH) for e in out) < 0.003
@@ -305,3 +316,37 @@ def test_a_pose_found_after_a_rejected_fit_keeps_the_twist_its_scan_shows() -> N
     assert [e.status for e in out] == (["initializing"] + ["tracking"] * 3 + ["relocalizing"]
                                        + ["tracking"] * 2)
     assert out[4].reason == "relocalized after a rejected fit: only 7% of the points lie on the room"
+
+
+@pytest.mark.parametrize("length_m", [7.0, 20.0])
+@pytest.mark.parametrize("kidnap_m", [0.7, 1.5])
+def test_a_kidnap_along_an_aisle_is_found_on_the_same_frame_not_tracked_off(
+        length_m: float, kidnap_m: float) -> None:
+    """A 3 m wide aisle (a box in one corner breaks its symmetry), the vehicle tracked in its
+    middle, then moved ``kidnap_m`` along it between two scans (no odometry). From the
+    prediction the fit keeps the long walls and drops the end walls: it matches 70-74 % of
+    the points in the 7 m aisle, 90-91 % in the 20 m one, and it does not jump, so nothing
+    rejects it. The hints' search ends in that basin again (its refit starts from the same
+    pose), so the frame's neighbourhood is searched at the fit's heading: the true pose matches
+    100 % and replaces the fit as ``relocalizing``; the next frame tracks from it.
+
+    Bug it catches: the search skipped (or ended by the hint's refit), so the frame and every
+    one after it were reported ``tracking`` 0.5-1.5 m off with quality 0.6-0.8 (measured before
+    the fix); and a trigger below 91 % of the last frame's match, which misses the 20 m aisle."""
+    room = parse_room({"format": "roompose.room/1", "name": "aisle",
+                       "walls": [[[0, 0], [length_m, 0], [length_m, 3], [0, 3]],
+                                 [[0.0, 0.0], [0.5, 0.0], [0.5, 0.4], [0.0, 0.4]]]})
+    start = np.array([length_m / 2, 1.5, 0.0])
+    moved = start + np.array([kidnap_m, 0.0, 0.0])
+    loc = Localizer(room, field_res=0.05)
+    rng = np.random.default_rng(1)
+    for k in range(4):
+        est = loc.update(make_scan(room, start, rng, stamp_ms=PERIOD_MS * k))
+    assert est.status == "tracking" and _err_m(est, start) < 0.003
+    est = loc.update(make_scan(room, moved, rng, stamp_ms=PERIOD_MS * 4))
+    assert est.status == "relocalizing" and _err_m(est, moved) < 0.003
+    assert est.reason is not None and est.reason.startswith("relocalized: the tracked fit matched ")
+    assert est.reason.endswith(", this pose 100%")
+    for k in range(5, 8):
+        nxt = loc.update(make_scan(room, moved, rng, stamp_ms=PERIOD_MS * k))
+        assert nxt.status == "tracking" and _err_m(nxt, moved) < 0.003

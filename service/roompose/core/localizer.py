@@ -274,12 +274,33 @@ class Localizer:
         distinct pose matching clearly more of the points (``rival_margin``) replaces the fit
         (a kidnap whose fit slid into a look-alike basin nearby); otherwise the fit stands."""
         kept = self._state
-        assert est.pose is not None
+        here = est.pose
+        assert here is not None
+        s = self.options.search
+
+        def better(found: PoseEstimate) -> bool:
+            return found.pose is not None and not found.ambiguous \
+                and found.matched_ratio > est.matched_ratio + s.rival_margin \
+                and math.hypot(found.pose.x - here.x, found.pose.y - here.y) > s.distinct_xy_m
+
         found = self._relocalize(scan, fp, hinted_only=True)
-        if found.pose is not None and not found.ambiguous \
-                and found.matched_ratio > est.matched_ratio + self.options.search.rival_margin \
-                and math.hypot(found.pose.x - est.pose.x, found.pose.y - est.pose.y) \
-                > self.options.search.distinct_xy_m:
+        if not better(found):
+            # The hint's refit starts where the tracking fit did and, unambiguous, ends the
+            # search in the fit's own basin again (a kidnap along an aisle: the long walls
+            # match, the end walls do not). So the fit's neighbourhood is searched at its
+            # heading, whatever the refit says: first its candidates' plain fits, and only
+            # if one of them is distinct and matches clearly more, the relocalization proper
+            # (joint fits, ambiguity, the state's transition). Most frames that lost part of
+            # their match lost it to people or pallets and stop after the plain fits.
+            self._state = kept
+            tr = self._track()
+            area = SearchArea(box_around(tr.T_room_sensor, s.slide_search_m),
+                              float(tr.T_room_sensor[2]), s.slide_search_halfwidth)
+            if any(q.matched_ratio > est.matched_ratio + s.rival_margin
+                   and self.room_search.distinct(q.pose, tr.T_room_sensor)
+                   for q in self.room_search.quick_fits(fp, area, None)):
+                found = self._relocalize(scan, fp, hinted_only=True, areas=[area])
+        if better(found):
             found.reason = (f"relocalized: the tracked fit matched {est.matched_ratio:.0%}, "
                             f"this pose {found.matched_ratio:.0%}")
             return found
@@ -731,11 +752,14 @@ class Localizer:
         return est
 
     # -- global relocalization ------------------------------------------------------------
-    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
+    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False,
+                    areas: list[SearchArea] | None = None) -> PoseEstimate:
         """Search the room for the scan's pose: near the prior and hints first, then everywhere.
 
         ``hinted_only``: the track's frame just failed; search only around the prediction and
         the hints (no global search) and leave the track untouched when nothing is found.
+        ``areas``: searched instead of the hints' areas, every one even when a fit already
+        decides.
         """
         assert self.grids is not None
         ini = self._state.initial
@@ -745,11 +769,12 @@ class Localizer:
         fits, searches = self._initial_pose_attempts(scan, fp, prior)
         hint_fits, hint_searches = self._hint_attempts(scan, fp, prior, hinted_only)
         fits += hint_fits
-        searches += hint_searches
+        searches += hint_searches if areas is None else areas
         if not hinted_only:
             searches.append(SearchArea())
         near = None if ini is None else ini.T_room_sensor
-        best = self.room_search.run(scan, fp, fits, searches, near, prior)
+        best = self.room_search.run(scan, fp, fits, searches, near, prior,
+                                    min_areas=0 if areas is None else len(searches))
         if hinted_only and not self._by_odometry and best is not None and not best[1] \
                 and self._beyond_reach(scan, best[0][0].pose):
             # Nothing bounds the motion but the clock: a pose the vehicle cannot have driven to

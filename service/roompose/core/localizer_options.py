@@ -292,11 +292,18 @@ class SearchOptions:
     """σ of the odometry's prediction the same-frame relocalization reaches."""
     odometry_kidnap_halfwidth: float = math.radians(15.0)
     """rad: smallest heading half-width of that search."""
-    matched_drop_ratio: float = 0.75
+    matched_drop_ratio: float = 0.95
     """Without odometry, a tracked fit matching less than this × the last frame's matched share
     is checked against a search of the same frame (a kidnap whose fit slid into a look-alike
     basin nearby); people and clutter also cut the share, so the fit stands unless the search
     finds a distinct pose matching ``rival_margin`` more."""
+    slide_search_m: float = 2.0
+    """m around the tracked fit that check searches when the hint's refit lands back in the
+    fit's own basin (the refit starts where the fit did): a kidnap along an aisle, whose fit
+    keeps the long walls and drops the end walls."""
+    slide_search_halfwidth: float = math.radians(10.0)
+    """rad either side of the fit's heading that search covers: a slide keeps the heading the
+    walls give, and a narrow window keeps it to a fraction of a full search's cost."""
 
 
 _GROUPS: dict[str, type[Any]] = {

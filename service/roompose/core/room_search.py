@@ -179,16 +179,18 @@ class RoomSearch:
 
 
     def run(self, scan: Scan, fp: FilteredPoints, fits: list[Fit], searches: list[SearchArea],
-                near: FloatArray | None, prior: Prior | None) -> tuple[Fit, bool] | None:
+                near: FloatArray | None, prior: Prior | None, min_areas: int = 0,
+                ) -> tuple[Fit, bool] | None:
         """Run the searches in order until a pose is unambiguous; the best fit and whether it
-        is ambiguous, or None."""
+        is ambiguous, or None. The first ``min_areas`` searches run whatever the fits say: a
+        fit in doubt refitted from the same start lands in the same basin, unambiguously."""
         assert self.grids is not None
         best = self.pick(fits, fp.xy, scan, near)
         searched_region = False
-        for area in searches:
+        for k, area in enumerate(searches):
             # Done when unambiguous; an ambiguity found near a hint is not resolved by
             # searching the whole room, so it is reported as it is.
-            if best is not None and (not best[1] or searched_region):
+            if k >= min_areas and best is not None and (not best[1] or searched_region):
                 break
             searched_region = searched_region or area.region is not None
             self.search_area(scan, fp, fits, area, prior)
@@ -199,6 +201,13 @@ class RoomSearch:
     def search_area(self, scan: Scan, fp: FilteredPoints, fits: list[Fit], area: SearchArea,
                      prior: Prior | None) -> None:
         """One correlative search of ``area``; its best candidates' fits are added to ``fits``."""
+        s = self.options.search
+        quick = self.quick_fits(fp, area, prior)
+        fits += [self.refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
+
+    def quick_fits(self, fp: FilteredPoints, area: SearchArea, prior: Prior | None) -> list[gn.FitResult]:
+        """The correlative candidates of ``area``, each with a plain fit (no twist), the best
+        matched first: what ranks them before the joint fits, and a cheap look at an area."""
         assert self.grids is not None
         s = self.options.search
         region = area.region
@@ -216,7 +225,7 @@ class RoomSearch:
         quick = [gn.fit(self.field, fp.xy, c.pose, self._fit_opt, scale_start=s.hint_scale_m,
                         ranges=fp.ranges, prior=prior) for c in cands]
         quick.sort(key=lambda f: -f.n_matched)
-        fits += [self.refine(scan, fp, q.pose, s.refine_scale_m, prior) for q in quick[:s.refine_best]]
+        return quick
 
 
     def pick(self, fits: list[Fit], pts: FloatArray, scan: Scan, near: FloatArray | None,

@@ -350,3 +350,32 @@ def test_a_kidnap_along_an_aisle_is_found_on_the_same_frame_not_tracked_off(
     for k in range(5, 8):
         nxt = loc.update(make_scan(room, moved, rng, stamp_ms=PERIOD_MS * k))
         assert nxt.status == "tracking" and _err_m(nxt, moved) < 0.003
+
+
+def test_a_fit_that_lost_part_of_its_match_is_never_checked_against_the_whole_room(
+        hall: Room, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The check of a tracked fit whose match dropped searches around the pose and the hints
+    only: a pallet hiding 30 % of the view must not let a look-alike anywhere in the hall
+    replace a fit that still holds (and a whole-room search costs a relocalization's CPU on a
+    frame that was tracked). With ``reloc_min_matched`` above the hidden frame's 69.8 % no
+    search result near the pose qualifies, which is where a whole-room search would start.
+
+    Bug it catches: the check run as a full relocalization (``hinted_only`` False), which goes
+    on to search the whole room when nothing qualifies near the pose."""
+    whole_room: list[int] = []
+    real_area = RoomSearch.search_area
+
+    def counting_area(self: RoomSearch, scan: Scan, fp: Any, fits: Any, area: Any, prior: Any) -> None:
+        whole_room[-1] += area.region is None
+        real_area(self, scan, fp, fits, area, prior)
+
+    monkeypatch.setattr(RoomSearch, "search_area", counting_area)
+    loc = Localizer(hall, field_res=0.05, reloc_min_matched=0.8)
+    rng = np.random.default_rng(5)
+    out = []
+    for k, share in enumerate([0.0, 0.0, 0.3, 0.3]):
+        whole_room.append(0)
+        out.append(loc.update(_occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
+    assert whole_room == [1, 0, 0, 0]  # the first frame's global relocalization only
+    assert [e.status for e in out] == ["initializing", "tracking", "tracking", "tracking"]
+    assert max(_err_m(e, HALL_TRUTH) for e in out) < 0.003

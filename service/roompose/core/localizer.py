@@ -202,6 +202,9 @@ class Localizer:
         self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
         self._reloc_fit: Fit | None = None  # this frame's relocalized fit
         self._rejected: str | None = None  # why this frame's tracking fit was rejected
+        # The odometry disagreements in a row before this frame's first odometry check (None:
+        # not checked yet): a frame gives one verdict, however many of its fits are checked.
+        self._disagreements_before: int | None = None
 
     def _apply(self, event: Event) -> Transition:
         out = transition(self._state, event, self.options.integrity)
@@ -246,7 +249,8 @@ class Localizer:
         """The scan does not fit the prediction. If it fits the room well near the last pose (a
         kidnap, a wheel slip, a wrong initial pose), take that on this frame; else coast while
         allowed, then search the room."""
-        last = self._state.track
+        kept = self._state
+        last = kept.track
         rejected = self._rejected
         found = self._relocalize(scan, fp, hinted_only=True)
         if found.pose is not None and not found.ambiguous and (
@@ -257,6 +261,10 @@ class Localizer:
             self._keep_velocity(last)
             found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
             return found
+        # A pose the search found but that matches too little to be taken is no evidence: the
+        # track (and its count of unconfirmed frames) stays the one the frame was rejected from,
+        # so the frame coasts on that track's prediction, not from the pose just refused.
+        self._state = kept
         if self._may_coast(scan.stamp_ms):
             return self._coast(scan.stamp_ms, f"frame rejected: {self._rejected or 'no fit'}")
         return self._relocalize(scan, fp)
@@ -266,12 +274,33 @@ class Localizer:
         distinct pose matching clearly more of the points (``rival_margin``) replaces the fit
         (a kidnap whose fit slid into a look-alike basin nearby); otherwise the fit stands."""
         kept = self._state
-        assert est.pose is not None
+        here = est.pose
+        assert here is not None
+        s = self.options.search
+
+        def better(found: PoseEstimate) -> bool:
+            return found.pose is not None and not found.ambiguous \
+                and found.matched_ratio > est.matched_ratio + s.rival_margin \
+                and math.hypot(found.pose.x - here.x, found.pose.y - here.y) > s.distinct_xy_m
+
         found = self._relocalize(scan, fp, hinted_only=True)
-        if found.pose is not None and not found.ambiguous \
-                and found.matched_ratio > est.matched_ratio + self.options.search.rival_margin \
-                and math.hypot(found.pose.x - est.pose.x, found.pose.y - est.pose.y) \
-                > self.options.search.distinct_xy_m:
+        if not better(found):
+            # The hint's refit starts where the tracking fit did and, unambiguous, ends the
+            # search in the fit's own basin again (a kidnap along an aisle: the long walls
+            # match, the end walls do not). So the fit's neighbourhood is searched at its
+            # heading, whatever the refit says: first its candidates' plain fits, and only
+            # if one of them is distinct and matches clearly more, the relocalization proper
+            # (joint fits, ambiguity, the state's transition). Most frames that lost part of
+            # their match lost it to people or pallets and stop after the plain fits.
+            self._state = kept
+            tr = self._track()
+            area = SearchArea(box_around(tr.T_room_sensor, s.slide_search_m),
+                              float(tr.T_room_sensor[2]), s.slide_search_halfwidth)
+            if any(q.matched_ratio > est.matched_ratio + s.rival_margin
+                   and self.room_search.distinct(q.pose, tr.T_room_sensor)
+                   for q in self.room_search.quick_fits(fp, area, None)):
+                found = self._relocalize(scan, fp, hinted_only=True, areas=[area])
+        if better(found):
             found.reason = (f"relocalized: the tracked fit matched {est.matched_ratio:.0%}, "
                             f"this pose {found.matched_ratio:.0%}")
             return found
@@ -592,6 +621,13 @@ class Localizer:
         if self._by_odometry:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
             agrees = not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
+            if self._disagreements_before is None:
+                self._disagreements_before = self._state.odometry_disagreements
+            else:
+                # A same-frame relocalization checked after the tracking fit: its verdict
+                # replaces the tracking fit's (the count is of frames, not of fits).
+                self._state = dataclasses.replace(self._state,
+                                                  odometry_disagreements=self._disagreements_before)
             self._apply(OdometryChecked(agrees))
             if not agrees:
                 return "the fit disagrees with the odometry"
@@ -716,11 +752,14 @@ class Localizer:
         return est
 
     # -- global relocalization ------------------------------------------------------------
-    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False) -> PoseEstimate:
+    def _relocalize(self, scan: Scan, fp: FilteredPoints, hinted_only: bool = False,
+                    areas: list[SearchArea] | None = None) -> PoseEstimate:
         """Search the room for the scan's pose: near the prior and hints first, then everywhere.
 
         ``hinted_only``: the track's frame just failed; search only around the prediction and
         the hints (no global search) and leave the track untouched when nothing is found.
+        ``areas``: searched instead of the hints' areas, every one even when a fit already
+        decides.
         """
         assert self.grids is not None
         ini = self._state.initial
@@ -730,11 +769,12 @@ class Localizer:
         fits, searches = self._initial_pose_attempts(scan, fp, prior)
         hint_fits, hint_searches = self._hint_attempts(scan, fp, prior, hinted_only)
         fits += hint_fits
-        searches += hint_searches
+        searches += hint_searches if areas is None else areas
         if not hinted_only:
             searches.append(SearchArea())
         near = None if ini is None else ini.T_room_sensor
-        best = self.room_search.run(scan, fp, fits, searches, near, prior)
+        best = self.room_search.run(scan, fp, fits, searches, near, prior,
+                                    min_areas=0 if areas is None else len(searches))
         if hinted_only and not self._by_odometry and best is not None and not best[1] \
                 and self._beyond_reach(scan, best[0][0].pose):
             # Nothing bounds the motion but the clock: a pose the vehicle cannot have driven to
@@ -830,9 +870,10 @@ class Localizer:
         stamp = scan.stamp_ms
         if best is None or (hinted_only and best[1]):
             if hinted_only:
-                # Nothing decided: the caller coasts or searches the whole room.
+                # Nothing decided: the caller coasts or searches the whole room. Both callers
+                # read only that there is no pose (an ambiguity found here is not reported).
                 return PoseEstimate(None, None, status_without_pose(self._state, self.options.integrity),
-                                    stamp_ms=stamp, ambiguous=best is not None)
+                                    stamp_ms=stamp)
             out = self._apply(NotFound())
             assert out.status is not None
             return PoseEstimate(None, None, out.status, stamp_ms=stamp,

@@ -176,3 +176,24 @@ def test_an_empty_rooms_grids_have_the_fields_one_shape() -> None:
     assert field.nearest.shape == field.dist.shape == field.shape
     assert field.dist.dtype == np.float32 and np.all(np.isinf(field.dist))
     assert field.nbytes() == field.nearest.nbytes + field.dist.nbytes == 8
+
+
+def test_each_reflector_post_is_its_own_feature() -> None:
+    """Bug caught (``_with_posts``): the post samples' feature labels counted down from the
+    first post (n_lines - k) instead of up, so the second post's cells name the last wall line
+    and the third's the one before: a return off those posts is fitted to a far wall, not to
+    its circle. Oracle: three posts; around each, 3 cm off its 4 cm circle, the residual is
+    0.03 and the feature is that post's (n_lines + k)."""
+    xy = [(3.0, 2.0), (7.0, 2.0), (5.0, 6.0)]
+    room = parse_room({
+        "format": "roompose.room/1", "name": "r",
+        "walls": [[[0, 0], [10, 0], [10, 8], [0, 8]]],
+        "landmarks": [{"id": f"R{k}", "kind": "reflector", "x": x, "y": y} for k, (x, y) in enumerate(xy)],
+    })
+    field = build_field(room, res=0.02, reflector_radius=0.04)
+    assert field.n_lines == 4
+    a = np.linspace(0, 2 * np.pi, 50)
+    for k, (x, y) in enumerate(xy):
+        probe = np.column_stack([x + 0.07 * np.cos(a), y + 0.07 * np.sin(a)])
+        np.testing.assert_allclose(field.residuals(probe), 0.03, atol=1e-9)
+        assert (field.lookup(probe) == field.n_lines + k).all()

@@ -459,3 +459,26 @@ def test_lines_read_the_border_cells_and_nothing_beyond(ref: A.ReferenceField) -
     # 1.40 m: reading the first or another cell instead shows.
     assert np.all(off[:4] == -1.0) and float(ref.table[0, 2]) == pytest.approx(-math.sqrt(2.0), abs=1e-6)
     assert float(ref.table[0, 2]) != float(ref.table[1, 2])
+
+
+def test_a_pose_off_the_bowl_gets_the_default_covariance_not_a_negative_variance() -> None:
+    """Bug caught (``_finish``): the covariance taken from the stencil Hessian's inverse when
+    either the inverse exists *or* the Hessian is positive definite, instead of both. Where the
+    error surface is not a bowl the inverse of an indefinite Hessian has a negative variance
+    (NaN σ for every client), and with two negative eigenvalues its determinant is positive,
+    so the inverse exists. Here the stencil straddles the cap: a pose 5 cm off two walls of a
+    6 x 4 m box with the 5 cm cap (measured: Hessian eigenvalues −27, −9.0, 0.77), so the
+    alignment falls back to its documented wide default. Oracle: the box's own walls."""
+    xs, ys = np.arange(0.0, 6.0, 0.01), np.arange(0.0, 4.0, 0.01)
+    walls = np.vstack([np.column_stack([xs, np.zeros_like(xs)]), np.column_stack([xs, np.full_like(xs, 4.0)]),
+                       np.column_stack([np.zeros_like(ys), ys]), np.column_stack([np.full_like(ys, 6.0), ys])])
+    field = A.build_field(walls, res=0.01)
+    truth = np.array([2.5, 1.8, 0.0])
+    pts = walls[np.random.default_rng(2).choice(len(walls), 600, replace=False)] - truth[:2]
+    steps = np.array([0.005, 0.005, 0.001])
+    pose = truth + np.array([0.0, 0.05, 0.0])
+    _, hess, _ = A._quadratic_refine(field, pts, pose, steps, 0.05)
+    eig = np.linalg.eigvalsh(hess)
+    assert eig[1] < 0 < eig[2]
+    r = A._finish(field, pts, pts, pose, steps, 0.05, "bruteforce", 0, None, refine=False)
+    assert np.array_equal(r.covariance, np.diag([1e-2, 1e-2, 1e-3]))

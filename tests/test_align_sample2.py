@@ -56,7 +56,7 @@ def _two_heading_search() -> tuple[correlative._Scorer, correlative._Blocks, int
 
 
 def test_the_first_bound_is_a_leaf_score_not_a_coarser_levels_bound() -> None:
-    """Bug caught (``_first_bound``): the greedy descent skipping every other level, so at an
+    """Bug caught (``_descend``, the first descent): the greedy descent skipping every other level, so at an
     even top level it stops one level short and returns a 2 x 2 block's bound (250 here, the
     cell past the box's corner) as the "best score found": ``keep`` x that prunes the true
     best pose (200) and the search reports nothing. Oracle: the grid's leaves, by hand; with

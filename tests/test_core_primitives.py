@@ -215,6 +215,20 @@ def test_wrap_angles_matches_wrap_angle_including_the_boundary() -> None:
     assert wrap_angle(math.pi) == math.pi
 
 
+def test_wrap_angles_is_within_one_ulp_of_the_exact_wrap() -> None:
+    """``wrap_angle`` is exact (``math.remainder`` is the IEEE remainder); the vectorised form
+    agrees with it to one ulp of π over headings a few turns off, negative ones included
+    (measured: 0 ulp on this grid).
+
+    Bug it catches: the vectorised form shifted by −π instead of +π - the same in exact
+    arithmetic, but numpy's remainder then adds 2π to a negative operand and rounds: headings
+    below −π came out up to 4 ulp (9e-16 rad) off the scalar wrap, so the two paths of one
+    pose disagree."""
+    a = np.linspace(-20.0, 20.0, 40_001)
+    exact = np.array([wrap_angle(float(x)) for x in a])
+    assert float(np.abs(wrap_angles(a) - exact).max()) <= float(np.spacing(math.pi))
+
+
 def test_scan_angles_times_and_duration() -> None:
     """Bugs caught: ``Scan.angles``/``beam_times``/``duration`` off by a beam or a factor."""
     s = Scan(np.ones(5), angle_start=-1.0, angle_step=0.25, stamp_ms=0, time_increment=0.01)

@@ -80,6 +80,9 @@ def _doc(**patch):
         ({"walls": [[[0, 0], [1, "y"], [1, 1]]]}, "$.walls[0][1][1]", "must be a number"),
         ({"walls": [[[0, 0], [1, 0]]]}, "$.walls[0]", "needs at least 3 vertices"),
         ({"walls": [SQUARE, {"polyline": [[0, 0]]}]}, "$.walls[1].polyline", "needs at least 2 vertices"),
+        # An object item with a key besides "polyline" is refused at the item's own path.
+        ({"walls": [SQUARE, {"polyline": [[0, 0], [1, 0]], "z": 1}]}, "$.walls[1]",
+         "an object item must be {\"polyline\": [[x, y], ...]}"),
         ({"walls": [SQUARE, [[0, 0], [1, 0], [0, 0], [1, 0]]]}, "$.walls[1]",
          "a polygon needs at least 3 distinct vertices"),
         # Vertices 3e-10 m apart are one vertex (rounded to 1e-9 m).

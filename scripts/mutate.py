@@ -90,6 +90,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_survey_align.py", "tests/test_localizer_outputs.py",
             "tests/test_survey_sample2.py", "tests/test_align_sample2.py",
             "tests/test_localizer_sample2.py",
+            "tests/test_localizer_sample3.py",
         ],
     ),
 }

@@ -252,6 +252,7 @@ class Localizer:
         kept = self._state
         last = kept.track
         rejected = self._rejected
+        assert rejected is not None  # ``_track_frame`` returns None only with its reason set
         found = self._relocalize(scan, fp, hinted_only=True)
         if found.pose is not None and not found.ambiguous and (
                 self._by_odometry or found.matched_ratio >= self.options.search.sparse_min_matched):
@@ -259,14 +260,14 @@ class Localizer:
             if confirmed is not None:
                 return confirmed
             self._keep_velocity(last)
-            found.reason = f"relocalized after a rejected fit: {rejected or 'no fit'}"
+            found.reason = f"relocalized after a rejected fit: {rejected}"
             return found
         # A pose the search found but that matches too little to be taken is no evidence: the
         # track (and its count of unconfirmed frames) stays the one the frame was rejected from,
         # so the frame coasts on that track's prediction, not from the pose just refused.
         self._state = kept
         if self._may_coast(scan.stamp_ms):
-            return self._coast(scan.stamp_ms, f"frame rejected: {self._rejected or 'no fit'}")
+            return self._coast(scan.stamp_ms, f"frame rejected: {rejected}")
         return self._relocalize(scan, fp)
 
     def _better_elsewhere(self, scan: Scan, fp: FilteredPoints, est: PoseEstimate) -> PoseEstimate:

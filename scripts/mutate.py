@@ -89,7 +89,7 @@ PACKAGES: dict[str, tuple[list[str], list[str]]] = {
             "tests/test_localizer_options.py", "tests/test_localizer_flags.py",
             "tests/test_survey_align.py", "tests/test_localizer_outputs.py",
             "tests/test_survey_sample2.py", "tests/test_align_sample2.py",
-            "tests/test_localizer_sample2.py",
+            "tests/test_localizer_sample2.py", "tests/test_survey_sample3.py",
         ],
     ),
 }

@@ -41,8 +41,10 @@ async def test_stopped_worker_is_replaced_and_its_sensor_resumes(tmp_path) -> No
                 assert r.status_code == 200, r.text
             svc = app.state.service
             pool = svc.pool
-            await wait_for(lambda: all(p.counters.localized > 10 for p in svc.pipelines.values()),
-                           timeout=60)
+            # A sensor starts in the search lane (its first frames relocalize) and comes back to
+            # its tracking worker after eight cheap tracked frames: wait for both to be there.
+            await wait_for(lambda: all(p.counters.localized > 10 and not pool.searching(s)
+                                       for s, p in svc.pipelines.items()), timeout=60)
             victim = pool.worker_of("fl-a")
             assert pool.worker_of("fl-b") != victim, "the sensors should sit on two workers"
             pid = pool.pid_of(victim)

@@ -15,7 +15,15 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tests.helpers.localize import HALL_TRUTH, box_hall, lshape, make_scan
+from tests.helpers.localize import (
+    HALL_TRUTH,
+    PERIOD_MS,
+    box_hall,
+    lshape,
+    make_scan,
+    occluded,
+    position_error_m,
+)
 
 from roompose.core.geom import advance
 from roompose.core.localizer import Localizer
@@ -23,25 +31,10 @@ from roompose.core.room import Room, parse_room
 from roompose.core.room_search import RoomSearch
 from roompose.core.types import FloatArray, PoseEstimate, Scan
 
-PERIOD_MS = 125  # one NAV-350 revolution at 8 Hz
-
 
 @pytest.fixture(scope="module")
 def hall() -> Room:
     return box_hall()
-
-
-def _occluded(scan: Scan, share: float, range_m: float = 0.8) -> Scan:
-    """``scan`` with its first ``share`` of the beams on an unmapped object ``range_m`` away (a
-    pallet stack next to the sensor): those points lie on no wall of the room."""
-    r = scan.ranges.copy()
-    r[: int(share * scan.n)] = range_m
-    return Scan(r, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
-
-
-def _err_m(est: PoseEstimate, truth: FloatArray) -> float:
-    assert est.pose is not None
-    return math.hypot(est.pose.x - float(truth[0]), est.pose.y - float(truth[1]))
 
 
 def _hall_frames(loc: Localizer, room: Room, shares: list[float], seed: int,
@@ -49,7 +42,7 @@ def _hall_frames(loc: Localizer, room: Room, shares: list[float], seed: int,
     """One frame per share, the vehicle standing at ``HALL_TRUTH``, that share occluded."""
     rng = np.random.default_rng(seed)
     stamps = stamps if stamps is not None else [PERIOD_MS * k for k in range(len(shares))]
-    return [loc.update(_occluded(make_scan(room, HALL_TRUTH, rng, stamp_ms=s), share))
+    return [loc.update(occluded(make_scan(room, HALL_TRUTH, rng, stamp_ms=s), share))
             for share, s in zip(shares, stamps, strict=True)]
 
 
@@ -71,7 +64,7 @@ def test_a_young_tracks_first_fit_is_held_to_the_relocalization_bar(hall: Room) 
     assert 0.45 < young.matched_ratio < 0.55
     assert young.reason == "the relocalized pose is not confirmed: the scan matches 50%"
     assert young.quality == 0.0
-    assert _err_m(young, HALL_TRUTH) < 0.003
+    assert position_error_m(young.pose, HALL_TRUTH) < 0.003
 
 
 def test_a_confirmed_track_keeps_tracking_through_a_half_hidden_scan(hall: Room) -> None:
@@ -88,7 +81,7 @@ def test_a_confirmed_track_keeps_tracking_through_a_half_hidden_scan(hall: Room)
     hidden = out[2]
     assert 0.45 < hidden.matched_ratio < 0.55 and hidden.reason is None
     assert 0.3 < hidden.quality < 0.55  # measured 0.44; 0 if it were coasting
-    assert _err_m(hidden, HALL_TRUTH) < 0.003
+    assert position_error_m(hidden.pose, HALL_TRUTH) < 0.003
 
 
 def test_after_a_gap_the_young_flag_follows_the_track(hall: Room) -> None:
@@ -107,13 +100,13 @@ def test_after_a_gap_the_young_flag_follows_the_track(hall: Room) -> None:
     confirmed = _hall_frames(loc, hall, [0.0, 0.0, 0.2], seed=7, stamps=[0, 125, 2125])
     assert [e.status for e in confirmed] == ["initializing", "tracking", "tracking"]
     assert 0.75 < confirmed[2].matched_ratio < 0.85 and confirmed[2].reason is None
-    assert _err_m(confirmed[2], HALL_TRUTH) < 0.003  # measured 0.3 mm
+    assert position_error_m(confirmed[2].pose, HALL_TRUTH) < 0.003  # measured 0.3 mm
 
     loc.reset()
     young = _hall_frames(loc, hall, [0.0, 0.2], seed=7, stamps=[0, 2000])
     assert [e.status for e in young] == ["initializing", "coasting"]
     assert young[1].reason == "the relocalized pose is not confirmed: the scan matches 80%"
-    assert young[1].quality == 0.0 and _err_m(young[1], HALL_TRUTH) < 0.003
+    assert young[1].quality == 0.0 and position_error_m(young[1].pose, HALL_TRUTH) < 0.003
 
 
 def test_a_kidnap_found_on_the_same_frame_says_why_the_fit_was_rejected(hall: Room) -> None:
@@ -131,7 +124,7 @@ def test_a_kidnap_found_on_the_same_frame_says_why_the_fit_was_rejected(hall: Ro
            for k, p in enumerate([HALL_TRUTH, HALL_TRUTH, b, b])]
     assert [e.status for e in out] == ["initializing", "tracking", "relocalizing", "tracking"]
     assert out[2].reason == "relocalized after a rejected fit: only 5% of the points lie on the room"
-    assert _err_m(out[2], b) < 0.003 and _err_m(out[3], b) < 0.003  # measured 1.1 mm, 0.5 mm
+    assert position_error_m(out[2].pose, b) < 0.003 and position_error_m(out[3].pose, b) < 0.003  # measured 1.1 mm, 0.5 mm
 
 
 def test_a_frame_the_room_cannot_explain_coasts_with_its_rejection(hall: Room) -> None:
@@ -149,7 +142,7 @@ def test_a_frame_the_room_cannot_explain_coasts_with_its_rejection(hall: Room) -
     assert [e.status for e in out] == ["initializing", "tracking"]
     assert est.status == "coasting" and est.quality == 0.0
     assert est.reason == "frame rejected: the fit has no finite covariance"
-    assert _err_m(est, HALL_TRUTH) < 0.003  # the prediction: the vehicle stood still
+    assert position_error_m(est.pose, HALL_TRUTH) < 0.003  # the prediction: the vehicle stood still
 
 
 
@@ -175,7 +168,7 @@ def test_a_search_result_too_weak_to_take_does_not_replace_the_track(hall: Room)
     assert [e.status for e in out] == ["initializing", "tracking", "coasting", "coasting"]
     for est in out[2:]:
         assert est.reason == "frame rejected: the fit has no finite covariance"
-        assert _err_m(est, HALL_TRUTH) < 0.003
+        assert position_error_m(est.pose, HALL_TRUTH) < 0.003
     assert loc.state.unconfirmed_frames == 2
     track = loc.state.track
     assert track is not None and math.hypot(*(track.T_room_sensor[:2] - HALL_TRUTH[:2])) < 0.003
@@ -235,7 +228,7 @@ def test_with_de_skew_off_a_moving_scan_is_fitted_as_measured() -> None:
     for k in range(8):
         est = loc.update(make_scan(room, pose, rng, stamp_ms=PERIOD_MS * k))
         assert est.status == ("initializing" if k == 0 else "tracking")
-        assert est.matched_ratio > 0.995 and _err_m(est, pose) < 0.003, k
+        assert est.matched_ratio > 0.995 and position_error_m(est.pose, pose) < 0.003, k
         pose = advance(pose, twist, PERIOD_MS / 1000.0)
     track = loc.state.track
     assert track is not None and abs(float(track.twist_sensor[0]) - 1.0) < 0.05  # it did move
@@ -274,7 +267,7 @@ def test_a_steadily_hidden_view_searches_the_room_only_when_its_match_drops(
     for k, share in enumerate([0.0, 0.0, 0.3, 0.3, 0.3, 0.3]):
         calls.append(0)
         looks.append(0)
-        out.append(loc.update(_occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
+        out.append(loc.update(occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
     # The first frame's global relocalization (one search of the room), then only the frame
     # whose match dropped: the hints' search, which the hint's refit decides, and one look at
     # the fit's neighbourhood, whose plain fits find nothing better, so the fit stands.
@@ -282,7 +275,7 @@ def test_a_steadily_hidden_view_searches_the_room_only_when_its_match_drops(
     assert looks == [1, 0, 1, 0, 0, 0]
     assert [e.status for e in out] == ["initializing"] + ["tracking"] * 5
     assert all(0.65 < e.matched_ratio < 0.75 for e in out[2:])
-    assert max(_err_m(e, HALL_TRUTH) for e in out) < 0.003
+    assert max(position_error_m(e.pose, HALL_TRUTH) for e in out) < 0.003
 
 
 def test_a_pose_found_after_a_rejected_fit_keeps_the_twist_its_scan_shows() -> None:
@@ -307,7 +300,7 @@ def test_a_pose_found_after_a_rejected_fit_keeps_the_twist_its_scan_shows() -> N
         if k == 4:
             pose = pose + np.array([0.0, 0.4, math.radians(20.0)])
         out.append(loc.update(make_scan(room, pose, rng, twist=twist, stamp_ms=PERIOD_MS * k)))
-        assert _err_m(out[-1], pose) < 0.003, k  # measured at most 1.8 mm (the first frame)
+        assert position_error_m(out[-1].pose, pose) < 0.003, k  # measured at most 1.8 mm (the first frame)
         if k == 4:
             track = loc.state.track
             assert track is not None
@@ -342,14 +335,14 @@ def test_a_kidnap_along_an_aisle_is_found_on_the_same_frame_not_tracked_off(
     rng = np.random.default_rng(1)
     for k in range(4):
         est = loc.update(make_scan(room, start, rng, stamp_ms=PERIOD_MS * k))
-    assert est.status == "tracking" and _err_m(est, start) < 0.003
+    assert est.status == "tracking" and position_error_m(est.pose, start) < 0.003
     est = loc.update(make_scan(room, moved, rng, stamp_ms=PERIOD_MS * 4))
-    assert est.status == "relocalizing" and _err_m(est, moved) < 0.003
+    assert est.status == "relocalizing" and position_error_m(est.pose, moved) < 0.003
     assert est.reason is not None and est.reason.startswith("relocalized: the tracked fit matched ")
     assert est.reason.endswith(", this pose 100%")
     for k in range(5, 8):
         nxt = loc.update(make_scan(room, moved, rng, stamp_ms=PERIOD_MS * k))
-        assert nxt.status == "tracking" and _err_m(nxt, moved) < 0.003
+        assert nxt.status == "tracking" and position_error_m(nxt.pose, moved) < 0.003
 
 
 def test_a_fit_that_lost_part_of_its_match_is_never_checked_against_the_whole_room(
@@ -375,7 +368,7 @@ def test_a_fit_that_lost_part_of_its_match_is_never_checked_against_the_whole_ro
     out = []
     for k, share in enumerate([0.0, 0.0, 0.3, 0.3]):
         whole_room.append(0)
-        out.append(loc.update(_occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
+        out.append(loc.update(occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), share)))
     assert whole_room == [1, 0, 0, 0]  # the first frame's global relocalization only
     assert [e.status for e in out] == ["initializing", "tracking", "tracking", "tracking"]
-    assert max(_err_m(e, HALL_TRUTH) for e in out) < 0.003
+    assert max(position_error_m(e.pose, HALL_TRUTH) for e in out) < 0.003

@@ -9,45 +9,27 @@ import math
 
 import numpy as np
 import pytest
-from tests.helpers.localize import HALL_TRUTH, box_hall, make_scan
+from tests.helpers.localize import (
+    HALL_TRUTH,
+    PERIOD_MS,
+    blind,
+    box_hall,
+    make_scan,
+    position_error_m,
+    tracked_localizer,
+)
 
 from roompose.core.geom import compose, inverse
 from roompose.core.localizer import Localizer, LocalizerOptions, _inv3_rows
 from roompose.core.room import Room, parse_room
 from roompose.core.track_state import Track
-from roompose.core.types import Pose2D, PoseEstimate, Scan
+from roompose.core.types import Pose2D, PoseEstimate
 from roompose.errors import ConfigError
-
-# One frame period of the helper's scans (ms).
-PERIOD_MS = 125
 
 
 @pytest.fixture(scope="module")
 def hall() -> Room:
     return box_hall()
-
-
-def _blind(scan: Scan) -> Scan:
-    """``scan`` with 10 returns left: too few to fit (someone standing at the sensor)."""
-    ranges = np.full(scan.n, np.nan)
-    ranges[:10] = scan.ranges[:10]
-    return Scan(ranges, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
-
-
-def _tracked(room: Room, frames: int = 3, odom: Pose2D | None = None, **options: object) -> Localizer:
-    """A localizer that found and tracked the sensor at ``HALL_TRUTH`` for ``frames`` frames
-    (stamps 0, 125, ... ms), each reported as it should be."""
-    loc = Localizer(room, field_res=0.05, **options)
-    rng = np.random.default_rng(1)
-    for k in range(frames):
-        est = loc.update(make_scan(room, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), odom=odom)
-        assert est.status == ("initializing" if k == 0 else "tracking"), (k, est.status, est.reason)
-    return loc
-
-
-def _off(est_pose: Pose2D | None, truth: np.ndarray) -> float:
-    assert est_pose is not None
-    return math.hypot(est_pose.x - float(truth[0]), est_pose.y - float(truth[1]))
 
 
 def test_options_given_both_ways_are_refused_with_the_reason(hall: Room) -> None:
@@ -72,7 +54,7 @@ def test_the_pose_is_the_vehicles_through_the_mount(hall: Room) -> None:
     for k, status in enumerate(["initializing", "tracking"]):
         est = loc.update(make_scan(hall, HALL_TRUTH, rng, sigma=0.005, stamp_ms=PERIOD_MS * k))
         assert est.status == status and est.pose is not None
-        assert _off(est.pose, vehicle) < 0.003
+        assert position_error_m(est.pose, vehicle) < 0.003
         assert abs(math.remainder(est.pose.theta - float(vehicle[2]), 2 * math.pi)) < 0.002
 
 
@@ -80,7 +62,7 @@ def test_a_tracked_frame_names_its_method_and_stamp(hall: Room) -> None:
     """Every estimate says which localizer produced it (``method`` "default", which the service
     reports per frame and the benches group by) and the frame's stamp. Bug it catches: a wrong
     method name, so a client comparing methods files the default's frames under another."""
-    loc = _tracked(hall, frames=2)
+    loc, _ = tracked_localizer(hall, frames=2)
     est = loc.update(make_scan(hall, HALL_TRUTH, np.random.default_rng(3), stamp_ms=250))
     assert est.status == "tracking"
     assert est.method == "default"
@@ -97,11 +79,11 @@ def test_a_coasted_frame_carries_its_stamp_and_the_predicted_covariance(hall: Ro
     fresh track's velocity variance wrong along one axis (1 (m/s)² instead of v² along x), so
     the prediction claims a different spread than the options say."""
     v = 0.5
-    loc = _tracked(hall, frames=1, initial_speed_sigma=v)
+    loc, _ = tracked_localizer(hall, frames=1, initial_speed_sigma=v)
     tr = loc.state.track
     assert tr is not None and tr.vel_var is None  # a fresh track: the initial speed σ holds
     stamp = 125
-    est = loc.update(_blind(make_scan(hall, HALL_TRUTH, np.random.default_rng(4), stamp_ms=stamp)))
+    est = loc.update(blind(make_scan(hall, HALL_TRUTH, np.random.default_rng(4), stamp_ms=stamp)))
     assert est.status == "coasting" and est.reason == "too few valid returns (8)"
     assert est.stamp_ms == stamp
     p = loc.options.prediction
@@ -119,12 +101,12 @@ def test_a_fit_that_jumps_is_rejected_and_the_frame_relocalized_with_the_reason(
     leaves the prediction by more than the bound, and the same-frame search finds the new pose,
     reported ``relocalizing`` with the rejection's reason. Bug it catches: a wrong reason, so
     the operator cannot tell a jump from a bad match."""
-    loc = _tracked(hall, frames=4, max_jump_xy=0.03, jump_sigmas=1.0)
+    loc, _ = tracked_localizer(hall, frames=4, max_jump_xy=0.03, jump_sigmas=1.0)
     moved = HALL_TRUTH + np.array([0.07, 0.07, 0.0])
     est = loc.update(make_scan(hall, moved, np.random.default_rng(1), stamp_ms=500))
     assert est.status == "relocalizing"
     assert est.reason == "relocalized after a rejected fit: the fit jumped away from the prediction"
-    assert _off(est.pose, moved) < 0.003
+    assert position_error_m(est.pose, moved) < 0.003
 
 
 def test_a_fit_against_the_odometry_is_relocalized_with_the_reason(hall: Room) -> None:
@@ -138,12 +120,12 @@ def test_a_fit_against_the_odometry_is_relocalized_with_the_reason(hall: Room) -
     ``update``) when handed no prediction covariance, and one frame counted as two
     disagreements (the operator's "wheels and scans parting ways" figure doubled)."""
     still = Pose2D(0.0, 0.0, 0.0)
-    loc = _tracked(hall, frames=3, odom=still)
+    loc, _ = tracked_localizer(hall, frames=3, odom=still)
     est = loc.update(make_scan(hall, HALL_TRUTH, np.random.default_rng(5), stamp_ms=375),
                      odom=Pose2D(0.15, 0.0, 0.0))
     assert est.status == "relocalizing"
     assert est.reason == "relocalized after a rejected fit: the fit disagrees with the odometry"
-    assert _off(est.pose, HALL_TRUTH) < 0.003
+    assert position_error_m(est.pose, HALL_TRUTH) < 0.003
     # One frame the odometry contradicted, though two of its fits were held to it (found
     # under mutation testing: the count went up by two).
     assert est.extras["odometry_disagree_frames"] == 1.0
@@ -158,16 +140,16 @@ def test_after_a_blind_frame_and_a_gap_the_pose_is_found_again_but_not_vouched_f
     "found again after an unconfirmed frame" (the next frame confirms it), then ``tracking``.
     Bug it catches: that path crashing (a TypeError out of ``update``) or reported as
     ``tracking`` at once."""
-    loc = _tracked(hall, frames=3)
+    loc, _ = tracked_localizer(hall, frames=3)
     rng = np.random.default_rng(6)
-    blind = loc.update(_blind(make_scan(hall, HALL_TRUTH, rng, stamp_ms=375)))
-    assert blind.status == "coasting"
+    unfitted = loc.update(blind(make_scan(hall, HALL_TRUTH, rng, stamp_ms=375)))
+    assert unfitted.status == "coasting"
     tr = loc.state.track
     assert tr is not None and tr.doubtful
     est = loc.update(make_scan(hall, HALL_TRUTH, rng, stamp_ms=2375))
     assert est.status == "relocalizing"
     assert est.reason == "found again after an unconfirmed frame"
-    assert _off(est.pose, HALL_TRUTH) < 0.003
+    assert position_error_m(est.pose, HALL_TRUTH) < 0.003
     nxt = loc.update(make_scan(hall, HALL_TRUTH, rng, stamp_ms=2500))
     assert nxt.status == "tracking"
 
@@ -256,7 +238,7 @@ def test_a_twin_within_reach_goes_into_the_covariance_and_the_frame_coasts() -> 
     for spread, est in frames[1:]:
         assert est.status == "coasting"
         assert est.reason == "another pose 4.47 m away explains the scan as well"
-        assert _off(est.pose, np.array([2.0, 1.0])) < 0.003
+        assert position_error_m(est.pose, np.array([2.0, 1.0])) < 0.003
         # A half turn: the heading's spread is ±π, either sign the same twin.
         np.testing.assert_allclose([spread[0], spread[1], abs(spread[2])], [-4.0, -2.0, math.pi], atol=0.005)
         assert est.covariance is not None
@@ -278,7 +260,7 @@ def test_a_nearly_singular_prediction_is_still_fitted() -> None:
     est = frames[2][1]
     assert est.status == "coasting"
     assert est.reason == "the scan leaves the position uncertain to 4.43 m along its weakest axis"
-    assert _off(est.pose, np.array([2.0, 1.0])) < 0.003
+    assert position_error_m(est.pose, np.array([2.0, 1.0])) < 0.003
 
 
 def test_a_tracked_fit_that_lost_half_its_match_gives_way_to_a_better_pose_nearby() -> None:
@@ -299,10 +281,10 @@ def test_a_tracked_fit_that_lost_half_its_match_gives_way_to_a_better_pose_nearb
     rng = np.random.default_rng(1)
     for k in range(4):
         est = loc.update(make_scan(room, start, rng, stamp_ms=PERIOD_MS * k))
-    assert est.status == "tracking" and _off(est.pose, start) < 0.003
+    assert est.status == "tracking" and position_error_m(est.pose, start) < 0.003
     est = loc.update(make_scan(room, moved, rng, stamp_ms=500))
     assert est.status == "relocalizing"
     assert est.reason == "relocalized: the tracked fit matched 48%, this pose 99%"
-    assert _off(est.pose, moved) < 0.003
+    assert position_error_m(est.pose, moved) < 0.003
     nxt = loc.update(make_scan(room, moved, rng, stamp_ms=625))
-    assert nxt.status == "tracking" and _off(nxt.pose, moved) < 0.003
+    assert nxt.status == "tracking" and position_error_m(nxt.pose, moved) < 0.003

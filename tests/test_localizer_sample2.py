@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 import pytest
 from tests.helpers import paper as H
-from tests.helpers.localize import box_hall, lshape, make_scan
+from tests.helpers.localize import PERIOD_MS, box_hall, lshape, make_scan
 
 from roompose.core.localizer import Localizer
 from roompose.core.methods import FrameLocalizer
@@ -23,8 +23,6 @@ from roompose.core.paper_localizer import PaperLocalizer
 from roompose.core.room import Room, parse_room
 from roompose.core.types import FloatArray
 from roompose.sim import SensorModel, StaticTrajectory, builtin_room, simulate_frames
-
-PERIOD_MS = 125  # one NAV-350 revolution at 8 Hz
 
 
 def test_initial_pose_defaults_are_the_documented_ones() -> None:

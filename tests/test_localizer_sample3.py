@@ -12,7 +12,16 @@ from typing import Any
 
 import numpy as np
 import pytest
-from tests.helpers.localize import HALL_TRUTH, box_hall, make_scan
+from tests.helpers.localize import (
+    HALL_TRUTH,
+    PERIOD_MS,
+    blind,
+    box_hall,
+    make_scan,
+    occluded,
+    position_error_m,
+    tracked_localizer,
+)
 
 from roompose.core import room_search
 from roompose.core.align import gn
@@ -20,45 +29,12 @@ from roompose.core.localizer import Localizer
 from roompose.core.prefilter import prefilter
 from roompose.core.room import Room, parse_room
 from roompose.core.room_search import SearchArea, box_around
-from roompose.core.types import Pose2D, PoseEstimate, Scan
-
-PERIOD_MS = 125  # one NAV-350 revolution at 8 Hz
+from roompose.core.types import Pose2D
 
 
 @pytest.fixture(scope="module")
 def hall() -> Room:
     return box_hall()
-
-
-def _blind(scan: Scan) -> Scan:
-    """``scan`` with 10 returns left: too few to fit (someone standing at the sensor)."""
-    ranges = np.full(scan.n, np.nan)
-    ranges[:10] = scan.ranges[:10]
-    return Scan(ranges, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
-
-
-def _hidden(scan: Scan, share: float = 0.8, range_m: float = 0.8) -> Scan:
-    """``scan`` with its first ``share`` of the beams on an unmapped object ``range_m`` away (a
-    pallet stack right next to the sensor): those points lie on no wall of the room."""
-    r = scan.ranges.copy()
-    r[: int(share * scan.n)] = range_m
-    return Scan(r, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
-
-
-def _tracked(room: Room, frames: int, odom: Pose2D | None = None) -> tuple[Localizer, np.random.Generator]:
-    """A localizer that found and tracked the sensor at ``HALL_TRUTH`` for ``frames`` frames
-    (stamps 0, 125, ... ms), and the generator of its scans' noise."""
-    loc = Localizer(room, field_res=0.05)
-    rng = np.random.default_rng(1)
-    for k in range(frames):
-        est = loc.update(make_scan(room, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), odom=odom)
-        assert est.status == ("initializing" if k == 0 else "tracking"), (k, est.status, est.reason)
-    return loc, rng
-
-
-def _off_m(est: PoseEstimate, x: float, y: float) -> float:
-    assert est.pose is not None
-    return math.hypot(est.pose.x - x, est.pose.y - y)
 
 
 def test_blind_frames_with_odometry_coast_along_the_wheels(hall: Room) -> None:
@@ -72,17 +48,17 @@ def test_blind_frames_with_odometry_coast_along_the_wheels(hall: Room) -> None:
     Bug it catches: whether a blind frame may coast judged without its stamp - with odometry
     every blind frame raised ``TypeError`` out of ``update`` (the sensor's worker went down
     whenever someone stood in front of the lidar)."""
-    loc, _ = _tracked(hall, frames=3, odom=Pose2D(0.0, 0.0, 0.0))
+    loc, _ = tracked_localizer(hall, frames=3, odom=Pose2D(0.0, 0.0, 0.0))
     rng = np.random.default_rng(4)
     x0, y0, th = (float(v) for v in HALL_TRUTH)
     for k in (1, 2, 3):
         stamp = 250 + PERIOD_MS * k
         d = 0.1 * k
-        est = loc.update(_blind(make_scan(hall, HALL_TRUTH, rng, stamp_ms=stamp)), odom=Pose2D(d, 0.0, 0.0))
+        est = loc.update(blind(make_scan(hall, HALL_TRUTH, rng, stamp_ms=stamp)), odom=Pose2D(d, 0.0, 0.0))
         assert (est.status, est.reason, est.stamp_ms) == ("coasting", "too few valid returns (8)", stamp)
         assert est.extras["odometry"] == 1.0
         # The pose is the odometry's: the fitted pose (within the fit's 3 mm) moved d forward.
-        assert _off_m(est, x0 + d * math.cos(th), y0 + d * math.sin(th)) < 0.003
+        assert position_error_m(est.pose, (x0 + d * math.cos(th), y0 + d * math.sin(th))) < 0.003
     assert loc.state.unconfirmed_frames == 3
 
 
@@ -97,11 +73,11 @@ def test_a_frame_hidden_for_too_long_is_searched_for_in_the_whole_room(hall: Roo
     Bug it catches: the whole-room search after a rejected fit handed no points - every vehicle
     whose view stayed blocked for ``bad_frames`` frames raised out of ``update`` (the sensor's
     worker went down instead of reporting the search)."""
-    loc, rng = _tracked(hall, frames=2)
-    first = loc.update(_hidden(make_scan(hall, HALL_TRUTH, rng, stamp_ms=250)))
+    loc, rng = tracked_localizer(hall, frames=2)
+    first = loc.update(occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=250), 0.8))
     assert first.status == "coasting"
     assert first.reason == "frame rejected: only 20% of the points lie on the room"
-    second = loc.update(_hidden(make_scan(hall, HALL_TRUTH, rng, stamp_ms=375)))
+    second = loc.update(occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=375), 0.8))
     assert (second.status, second.reason, second.pose) == (
         "relocalizing", "no pose in the room explains the scan", None)
     assert loc.state.track is None and loc.state.failed_searches == 1
@@ -115,11 +91,11 @@ def test_a_hidden_scan_after_a_gap_coasts_with_the_gap_searchs_reason(hall: Room
 
     Bug it catches: another reason for that rejection (a garbled or shouted message), so an
     operator's log filter for gap frames the room could not explain misses them."""
-    loc, rng = _tracked(hall, frames=2)
-    est = loc.update(_hidden(make_scan(hall, HALL_TRUTH, rng, stamp_ms=2125)))
+    loc, rng = tracked_localizer(hall, frames=2)
+    est = loc.update(occluded(make_scan(hall, HALL_TRUTH, rng, stamp_ms=2125), 0.8))
     assert est.status == "coasting" and est.stamp_ms == 2125
     assert est.reason == "frame rejected: no pose within reach explains the scan"
-    assert _off_m(est, float(HALL_TRUTH[0]), float(HALL_TRUTH[1])) < 0.003
+    assert position_error_m(est.pose, HALL_TRUTH) < 0.003
 
 
 def test_a_relocalized_fit_the_odometry_vouches_for_is_tracking(
@@ -140,7 +116,7 @@ def test_a_relocalized_fit_the_odometry_vouches_for_is_tracking(
     the confirmed fit taken without the frame's stamp - the estimate had no stamp (a client
     cannot tell how old it is) and the next frame's prediction failed."""
     still = Pose2D(0.0, 0.0, 0.0)
-    loc, rng = _tracked(hall, frames=3, odom=still)
+    loc, rng = tracked_localizer(hall, frames=3, odom=still)
     real = Localizer._fit_from_prediction
     spoil = [True]
 
@@ -155,7 +131,7 @@ def test_a_relocalized_fit_the_odometry_vouches_for_is_tracking(
     est = loc.update(make_scan(hall, HALL_TRUTH, rng, stamp_ms=375), odom=still)
     assert spoil == [False]  # the tracking fit was made, and spoilt
     assert (est.status, est.reason, est.stamp_ms) == ("tracking", None, 375)
-    assert _off_m(est, float(HALL_TRUTH[0]), float(HALL_TRUTH[1])) < 0.003
+    assert position_error_m(est.pose, HALL_TRUTH) < 0.003
     track = loc.state.track
     assert track is not None and track.stamp_ms == 375 and track.confirmed
     nxt = loc.update(make_scan(hall, HALL_TRUTH, rng, stamp_ms=500), odom=still)

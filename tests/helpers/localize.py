@@ -9,15 +9,18 @@ tuned on.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
+from roompose.core.localizer import Localizer
 from roompose.core.room import Room, parse_room
 from roompose.core.scanpoints import scan_to_points
-from roompose.core.types import FloatArray, Scan
+from roompose.core.types import FloatArray, Pose2D, Scan
 
 BEAMS = 1440
 PERIOD = 0.125
+PERIOD_MS = round(PERIOD * 1000)  # one NAV-350 revolution at 8 Hz
 
 
 def paper_hall(marker: bool = True) -> Room:
@@ -179,3 +182,38 @@ def box_hall() -> Room:
 def hall_points(room: Room) -> FloatArray:
     """(n, 2) sensor-frame points of one scan of ``room`` from :data:`HALL_TRUTH` (5 mm noise)."""
     return scan_to_points(make_scan(room, HALL_TRUTH, np.random.default_rng(31), sigma=0.005)).xy
+
+
+def blind(scan: Scan, keep: int = 10) -> Scan:
+    """``scan`` with only its first ``keep`` returns left: too few to fit (someone standing at
+    the sensor)."""
+    ranges = np.full(scan.n, np.nan)
+    ranges[:keep] = scan.ranges[:keep]
+    return Scan(ranges, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
+
+
+def occluded(scan: Scan, share: float, range_m: float = 0.8) -> Scan:
+    """``scan`` with its first ``share`` of the beams on an unmapped object ``range_m`` away (a
+    pallet stack next to the sensor): those points lie on no wall of the room."""
+    r = scan.ranges.copy()
+    r[: int(share * scan.n)] = range_m
+    return Scan(r, scan.angle_start, scan.angle_step, scan.stamp_ms, scan.time_increment)
+
+
+def position_error_m(pose: Pose2D | None, truth: FloatArray | tuple[float, float]) -> float:
+    """Distance (m) of a reported pose from the true position (x, y, ...); the pose must exist."""
+    assert pose is not None
+    return math.hypot(pose.x - float(truth[0]), pose.y - float(truth[1]))
+
+
+def tracked_localizer(room: Room, frames: int, odom: Pose2D | None = None,
+                      **options: Any) -> tuple[Localizer, np.random.Generator]:
+    """A default localizer that found and tracked the sensor at ``HALL_TRUTH`` for ``frames``
+    frames (stamps 0, 125, ... ms), each reported as it should be; and the generator of its
+    scans' noise, for the frames that follow."""
+    loc = Localizer(room, field_res=0.05, **options)
+    rng = np.random.default_rng(1)
+    for k in range(frames):
+        est = loc.update(make_scan(room, HALL_TRUTH, rng, stamp_ms=PERIOD_MS * k), odom=odom)
+        assert est.status == ("initializing" if k == 0 else "tracking"), (k, est.status, est.reason)
+    return loc, rng

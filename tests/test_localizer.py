@@ -265,6 +265,61 @@ def test_with_odometry_a_same_frame_relocalization_stays_inside_the_wheel_bound(
         assert d <= 1.0 + 1e-6, (first_at_b.status, d)
 
 
+def test_an_odometry_glitch_while_standing_still_is_overruled_by_the_scan() -> None:
+    """The vehicle stands; its odometry jumps 1 m forward in one frame (a glitch, or wheels
+    spinning on the spot). The scan still fits where the vehicle stood, so that is where the
+    frame ends: never ``tracking`` anywhere else. Before, the same-frame search looked only
+    around the prediction, took a pose between the two (0.64 m off, 62 % matched) and tracked
+    it 0.36 m off from the next frame on."""
+    from roompose.core.types import Pose2D
+
+    room = lshape()
+    truth = np.array([7.64354, 2.42808, -2.88415])
+    rng = np.random.default_rng(0)
+    loc = Localizer(room, field_res=0.05)
+    loc.set_initial_pose(float(truth[0]), float(truth[1]), float(truth[2]), 0.05, 0.03)
+    out = []
+    for k in range(10):
+        odo = Pose2D(1.0 if k >= 5 else 0.0, 0.0, 0.0)
+        out.append(loc.update(make_scan(room, truth, rng, stamp_ms=125 * k), odom=odo))
+    errors = [_err(e.pose.as_array(), truth)[0] if e.pose is not None else math.inf for e in out]
+    assert [e.status for e in out[1:5]] == ["tracking"] * 4
+    assert out[5].status != "tracking"  # the scan disagrees with the wheels: not confirmed yet
+    assert all(e.status == "tracking" for e in out[7:]), [e.status for e in out]
+    assert all(err < 0.01 for err, e in zip(errors, out, strict=True) if e.status == "tracking"), errors
+    assert errors[5] < 0.01, (out[5].status, errors[5])
+
+
+def test_odometry_that_stops_while_the_vehicle_drives_is_never_tracked_off() -> None:
+    """The vehicle drives at 1 m/s; from frame 5 its odometry reports it standing (a stuck
+    encoder). The odometry's tight prediction holds the fit where the vehicle was, 12-50 cm
+    behind, matching 63 % of the points where the frame before matched all: before, those
+    frames were ``tracking`` (a search of the frame found the true pose, but within 0.3 m of
+    the fit it did not count as another pose). Now the better pose replaces the fit, and as it
+    disagrees with the odometry the frame is ``relocalizing``, on the true pose."""
+    from roompose.core.types import Pose2D
+
+    room = lshape()
+    start = np.array([2.0, 1.2, 0.0])
+    rng = np.random.default_rng(1)
+    loc = Localizer(room, field_res=0.05)
+    loc.set_initial_pose(float(start[0]), float(start[1]), float(start[2]), 0.05, 0.03)
+    out, truths = [], []
+    for k in range(12):
+        truth = start + np.array([0.125 * k, 0.0, 0.0])
+        odo = Pose2D(0.125 * min(k, 4), 0.0, 0.0)
+        scan = make_scan(room, truth, rng, twist=np.array([1.0, 0.0, 0.0]), stamp_ms=125 * k)
+        out.append(loc.update(scan, odom=odo))
+        truths.append(truth)
+    errors = [_err(e.pose.as_array(), t)[0] if e.pose is not None else math.inf
+              for e, t in zip(out, truths, strict=True)]
+    assert [e.status for e in out[1:5]] == ["tracking"] * 4
+    assert all(err < 0.02 for err, e in zip(errors, out, strict=True) if e.status == "tracking"), \
+        [(e.status, round(err, 3)) for e, err in zip(out, errors, strict=True)]
+    assert all(e.status != "tracking" for e in out[5:])  # the wheels and the scan disagree
+    assert max(errors[5:]) < 0.02, errors
+
+
 def test_a_room_that_states_its_accuracy_floors_the_covariance(paper: Room) -> None:
     """A map is no better than the poses it was drawn with: with ``accuracy`` 2 cm / 0.003 rad
     every tracked frame's position σ is at least 2 cm (and its heading σ 0.003 rad), while the

@@ -239,8 +239,7 @@ class Localizer:
             est = self._track_frame(scan, fp)
             if est is None:
                 return self._after_rejected_fit(scan, fp)
-            if not self._by_odometry and \
-                    est.matched_ratio < self.options.search.matched_drop_ratio * last_matched:
+            if est.matched_ratio < self.options.search.matched_drop_ratio * last_matched:
                 return self._better_elsewhere(scan, fp, est)
             return est
         return self._relocalize(scan, fp)
@@ -280,9 +279,13 @@ class Localizer:
         s = self.options.search
 
         def better(found: PoseEstimate) -> bool:
+            # Another pose, or the same basin's optimum the fit did not reach: a prior that
+            # disagrees with the scan (odometry that stopped while the vehicle drove) holds the
+            # fit centimetres off, where it matches far less (12-50 cm, 63 % against 100 %).
             return found.pose is not None and not found.ambiguous \
                 and found.matched_ratio > est.matched_ratio + s.rival_margin \
-                and math.hypot(found.pose.x - here.x, found.pose.y - here.y) > s.distinct_xy_m
+                and (math.hypot(found.pose.x - here.x, found.pose.y - here.y) > s.distinct_xy_m
+                     or self._apart(found, est))
 
         found = self._relocalize(scan, fp, hinted_only=True)
         if not better(found):
@@ -302,11 +305,24 @@ class Localizer:
                    for q in self.room_search.quick_fits(fp, area, None)):
                 found = self._relocalize(scan, fp, hinted_only=True, areas=[area])
         if better(found):
+            # A better pose the odometry's prediction allows is this frame's tracking fit from
+            # a better start; one it does not is the scan disagreeing with the wheels.
+            confirmed = self._confirm_relocalized(kept.track, scan.stamp_ms)
+            if confirmed is not None:
+                return confirmed
             found.reason = (f"relocalized: the tracked fit matched {est.matched_ratio:.0%}, "
                             f"this pose {found.matched_ratio:.0%}")
             return found
         self._state = kept
         return est
+
+    def _apart(self, a: PoseEstimate, b: PoseEstimate) -> bool:
+        """Whether two estimates of one scan are statistically different poses (the difference
+        of their reported poses beyond the odometry gate of their summed covariances)."""
+        if a.pose is None or b.pose is None or a.covariance is None or b.covariance is None:
+            return False
+        d = _wrap(a.pose.as_array() - b.pose.as_array())
+        return _mahalanobis2(d, a.covariance + b.covariance) > self.options.validation.odometry_gate_chi2
 
     def _confirm_relocalized(self, last: Track | None, stamp: int) -> PoseEstimate | None:
         """A same-frame relocalization that passes the tracking validation against the
@@ -774,8 +790,12 @@ class Localizer:
         if not hinted_only:
             searches.append(SearchArea())
         near = None if ini is None else ini.T_room_sensor
+        # With odometry after a rejected fit the wheels' areas are always searched: a hint's
+        # fit that matches enough would otherwise decide unsearched, and the hints are the
+        # prediction that just failed and the pose before it.
+        forced = areas is not None or (hinted_only and self._by_odometry)
         best = self.room_search.run(scan, fp, fits, searches, near, prior,
-                                    min_areas=0 if areas is None else len(searches))
+                                    min_areas=len(searches) if forced else 0)
         if hinted_only and not self._by_odometry and best is not None and not best[1] \
                 and self._beyond_reach(scan, best[0][0].pose):
             # Nothing bounds the motion but the clock: a pose the vehicle cannot have driven to
@@ -788,9 +808,9 @@ class Localizer:
         if best is not None and bound is not None:
             # The bound holds for the answer, not only for the search window: the box's corners
             # and the refinement reach past it (1.8 m off a 1.3 m bound on the orebro log).
-            centre, reach_m, halfwidth = bound
-            d = _wrap(best[0][0].pose - centre)
-            if math.hypot(d[0], d[1]) > reach_m or abs(d[2]) > halfwidth:
+            _, reach_m, halfwidth = bound
+            ds = [_wrap(best[0][0].pose - c) for c in self._wheel_centres()]
+            if all(math.hypot(d[0], d[1]) > reach_m or abs(d[2]) > halfwidth for d in ds):
                 best = None
         return self._relocalized(scan, best, hinted_only)
 
@@ -827,6 +847,23 @@ class Localizer:
                                      s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
         return pred, reach_m, halfwidth
 
+    def _wheel_centres(self) -> list[FloatArray]:
+        """Where a rejected fit's same-frame search looks with odometry (each (3,)): the
+        prediction, and the last fitted pose when the wheels moved the prediction off it (slip
+        or glitch: the vehicle stayed). Empty without odometry.
+
+        The last pose is a hint of its own, not only a point inside the prediction's box: a
+        hint's fit that matches enough ends the search, so the prediction's fit alone would
+        decide (a 1 m glitch: 62 % matched, 0.77 m off, then tracked there)."""
+        bound = self._wheel_bound()
+        tr = self._state.track
+        if bound is None or tr is None:
+            return []
+        pred = bound[0]
+        if not self.room_search.distinct(pred, tr.T_room_sensor):
+            return [pred]
+        return [pred, tr.T_room_sensor]
+
     def _initial_pose_attempts(self, scan: Scan, fp: FilteredPoints,
                                prior: Prior | None) -> tuple[list[Fit], list[SearchArea]]:
         """A tight initial pose is fitted; every initial pose is searched within 3σ."""
@@ -856,15 +893,18 @@ class Localizer:
         elif self._state.last_known is not None:
             hints.append(self._state.last_known)
         s = self.options.search
-        r = s.hint_radius
-        theta_center, halfwidth = 0.0, math.pi
         bound = self._wheel_bound() if hinted_only else None
-        if bound is not None:
-            # A scan that fits only far away (a self-similar place seen from a mostly unmapped
-            # spot) coasts on the odometry instead.
-            r, theta_center, halfwidth = bound[1], float(bound[0][2]), bound[2]
-        fits = [self.room_search.refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
-        return fits, [SearchArea(box_around(h, r), theta_center, halfwidth) for h in hints]
+        if bound is None:
+            fits = [self.room_search.refine(scan, fp, h, s.hint_scale_m, prior) for h in hints]
+            return fits, [SearchArea(box_around(h, s.hint_radius), 0.0, math.pi) for h in hints]
+        # A scan that fits only far away (a self-similar place seen from a mostly unmapped
+        # spot) coasts on the odometry instead. Where the wheels say, and where the vehicle
+        # stood: wheels that spin or an odometry glitch move the prediction while the vehicle
+        # stays, and the scan, not the wheels, decides (a 1 m glitch otherwise ended 0.36 m
+        # off, tracked, between the two).
+        centres = hints + self._wheel_centres()[1:]  # the prediction is a hint already
+        fits = [self.room_search.refine(scan, fp, h, s.hint_scale_m, prior) for h in centres]
+        return fits, [SearchArea(box_around(h, bound[1]), float(h[2]), bound[2]) for h in centres]
 
     def _relocalized(self, scan: Scan, best: tuple[Fit, bool] | None, hinted_only: bool) -> PoseEstimate:
         """The search's outcome as an estimate and a transition of the track state."""

@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 from scipy.stats import chi2
-from tests.helpers.localize import inside_poses, lshape, make_scan, paper_hall
+from tests.helpers.localize import box_hall, inside_poses, lshape, make_scan, paper_hall
 
 from roompose.core.align import gn
 from roompose.core.localizer import Localizer
@@ -288,6 +288,29 @@ def test_an_odometry_glitch_while_standing_still_is_overruled_by_the_scan() -> N
     assert all(e.status == "tracking" for e in out[7:]), [e.status for e in out]
     assert all(err < 0.01 for err, e in zip(errors, out, strict=True) if e.status == "tracking"), errors
     assert errors[5] < 0.01, (out[5].status, errors[5])
+
+
+@pytest.mark.parametrize("seed", [0, 17, 23])
+def test_a_sideways_odometry_glitch_accepted_by_the_fit_is_caught_by_the_drop_check(seed: int) -> None:
+    """The vehicle stands in the box hall; its odometry jumps 1 m sideways. With these scans'
+    noise the tracking fit stays at the prediction (46-51 % matched where the frame before
+    matched all) and passes the odometry's gate, so the matched-share drop check searches the
+    frame. It must search where the vehicle stood, the track as the frame found it: before,
+    it took the accepted fit for the last pose, found nothing better and the frames were
+    ``tracking`` 1.0 m off (3 of 30 noise seeds; these three)."""
+    from roompose.core.types import Pose2D
+
+    room = box_hall()
+    truth = np.array([8.69332, 2.54897, 2.97306])
+    rng = np.random.default_rng(seed)
+    loc = Localizer(room, field_res=0.05)
+    loc.set_initial_pose(float(truth[0]), float(truth[1]), float(truth[2]), 0.05, 0.03)
+    out = [loc.update(make_scan(room, truth, rng, stamp_ms=125 * k), odom=Pose2D(0.0, 1.0 if k >= 5 else 0.0, 0.0))
+           for k in range(8)]
+    errors = [_err(e.pose.as_array(), truth)[0] if e.pose is not None else math.inf for e in out]
+    assert [e.status for e in out[1:5]] == ["tracking"] * 4
+    assert out[5].status == "relocalizing" and errors[5] < 0.01, (out[5].status, errors[5], out[5].reason)
+    assert [e.status for e in out[6:]] == ["tracking"] * 2 and max(errors[6:]) < 0.01, errors
 
 
 def test_odometry_that_stops_while_the_vehicle_drives_is_never_tracked_off() -> None:

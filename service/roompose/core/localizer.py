@@ -198,6 +198,7 @@ class Localizer:
     def _new_frame(self, odom: Pose2D | None) -> None:
         """Reset what one frame computes on its way (not state: nothing of it outlives it)."""
         self._odom = odom  # this frame's odometry pose, if any
+        self._track_before = self._state.track  # the track as this frame found it
         self._by_odometry = False  # this frame's prediction came from odometry
         self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
         self._reloc_fit: Fit | None = None  # this frame's relocalized fit
@@ -856,7 +857,9 @@ class Localizer:
         hint's fit that matches enough ends the search, so the prediction's fit alone would
         decide (a 1 m glitch: 62 % matched, 0.77 m off, then tracked there)."""
         bound = self._wheel_bound()
-        tr = self._state.track
+        # The track as the frame found it: once a tracking fit is accepted (and then checked
+        # against a search) the state's track is that fit, next to the prediction.
+        tr = self._track_before
         if bound is None or tr is None:
             return []
         pred = bound[0]

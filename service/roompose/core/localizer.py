@@ -286,7 +286,7 @@ class Localizer:
             return found.pose is not None and not found.ambiguous \
                 and found.matched_ratio > est.matched_ratio + s.rival_margin \
                 and (math.hypot(found.pose.x - here.x, found.pose.y - here.y) > s.distinct_xy_m
-                     or self._apart(found, est))
+                     or (self._by_odometry and self._apart(found, est)))
 
         found = self._relocalize(scan, fp, hinted_only=True)
         if not better(found):

@@ -10,7 +10,7 @@ frame 5 of 12 (8 Hz, 1440 beams):
 - ``glitch-side``: the vehicle stands, the odometry jumps 1 m sideways once.
 
 Prints, per scenario, the frames reported ``tracking`` more than 5 cm from the truth (frame,
-metres), and the totals. About 20 minutes on the 2-core machine.
+metres), and the totals. About 30 s on the 2-core machine.
 
 Usage (from the repository's root): ``PYTHONPATH=service:. python scripts/odometry_faults.py``.
 """

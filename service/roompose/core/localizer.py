@@ -810,7 +810,7 @@ class Localizer:
             # The bound holds for the answer, not only for the search window: the box's corners
             # and the refinement reach past it (1.8 m off a 1.3 m bound on the orebro log).
             _, reach_m, halfwidth = bound
-            ds = [_wrap(best[0][0].pose - c) for c in self._wheel_centres()]
+            ds = [_wrap(best[0][0].pose - c) for c in self._wheel_centres(bound)]
             if all(math.hypot(d[0], d[1]) > reach_m or abs(d[2]) > halfwidth for d in ds):
                 best = None
         return self._relocalized(scan, best, hinted_only)
@@ -848,22 +848,19 @@ class Localizer:
                                      s.odometry_kidnap_sigmas * math.sqrt(float(pc[2, 2]))))
         return pred, reach_m, halfwidth
 
-    def _wheel_centres(self) -> list[FloatArray]:
+    def _wheel_centres(self, bound: tuple[FloatArray, float, float]) -> list[FloatArray]:
         """Where a rejected fit's same-frame search looks with odometry (each (3,)): the
-        prediction, and the last fitted pose when the wheels moved the prediction off it (slip
-        or glitch: the vehicle stayed). Empty without odometry.
+        prediction (``bound``'s centre, from ``_wheel_bound``), and the last fitted pose when
+        the wheels moved the prediction off it (slip or glitch: the vehicle stayed).
 
         The last pose is a hint of its own, not only a point inside the prediction's box: a
         hint's fit that matches enough ends the search, so the prediction's fit alone would
         decide (a 1 m glitch: 62 % matched, 0.77 m off, then tracked there)."""
-        bound = self._wheel_bound()
         # The track as the frame found it: once a tracking fit is accepted (and then checked
         # against a search) the state's track is that fit, next to the prediction.
         tr = self._track_before
-        if bound is None or tr is None:
-            return []
         pred = bound[0]
-        if not self.room_search.distinct(pred, tr.T_room_sensor):
+        if tr is None or not self.room_search.distinct(pred, tr.T_room_sensor):
             return [pred]
         return [pred, tr.T_room_sensor]
 
@@ -905,7 +902,7 @@ class Localizer:
         # stood: wheels that spin or an odometry glitch move the prediction while the vehicle
         # stays, and the scan, not the wheels, decides (a 1 m glitch otherwise ended 0.36 m
         # off, tracked, between the two).
-        centres = hints + self._wheel_centres()[1:]  # the prediction is a hint already
+        centres = hints + self._wheel_centres(bound)[1:]  # the prediction is a hint already
         fits = [self.room_search.refine(scan, fp, h, s.hint_scale_m, prior) for h in centres]
         return fits, [SearchArea(box_around(h, bound[1]), float(h[2]), bound[2]) for h in centres]
 

@@ -336,7 +336,10 @@ class Localizer:
         pstd = position_std(pred[1])
         if self._validate(res, jump, pred[1], pstd, math.sqrt(float(pred[1][2, 2]))) is not None:
             return None
-        return self._accept_fit(res, stamp, twist)
+        # Held to the tracking fit's rule: a young track whose last frame was carried by the
+        # prediction has no fitted frame behind this one, so this frame does not confirm it.
+        return self._accept_fit(res, stamp, twist, young=not last.confirmed,
+                                unconfirmed=not last.confirmed and last.doubtful)
 
     def _keep_velocity(self, last: Track | None) -> None:
         """A pose found near the last one also tells the velocity: without it the next frame

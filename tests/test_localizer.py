@@ -343,6 +343,42 @@ def test_odometry_that_stops_while_the_vehicle_drives_is_never_tracked_off() -> 
     assert max(errors[5:]) < 0.02, errors
 
 
+def test_an_encoder_stuck_for_long_is_overruled_and_trusted_again_once_it_agrees() -> None:
+    """The vehicle drives at 1 m/s along the L-shaped room's long arm; its odometry reports it
+    standing from frame 5 to frame 24, then counts again. After ``odometry_distrust_frames``
+    (8) frames in a row that the scan contradicts, the prediction ignores the odometry and the
+    frames are ``tracking`` on the scan alone, on the truth; after 8 agreeing frames it is used
+    again. Before, every frame of the stuck stretch was ``relocalizing``, however long it
+    lasted (the scan's pose, never vouched for)."""
+    from roompose.core.types import Pose2D
+
+    room = lshape()
+    start = np.array([1.0, 3.5, 0.0])
+    rng = np.random.default_rng(4)
+    loc = Localizer(room, field_res=0.05)
+    loc.set_initial_pose(float(start[0]), float(start[1]), float(start[2]), 0.05, 0.03)
+    n = loc.options.integrity.odometry_distrust_frames
+    assert n == 8
+    out, errors, odo_x = [], [], 0.0
+    for k in range(44):
+        truth = start + np.array([0.125 * k, 0.0, 0.0])
+        if k > 0 and not 5 <= k < 25:
+            odo_x += 0.125
+        scan = make_scan(room, truth, rng, twist=np.array([1.0, 0.0, 0.0]), stamp_ms=125 * k)
+        est = loc.update(scan, odom=Pose2D(odo_x, 0.0, 0.0))
+        out.append(est)
+        errors.append(_err(est.pose.as_array(), truth)[0] if est.pose is not None else math.inf)
+    status = [e.status for e in out]
+    ignored = [bool(e.extras.get("odometry_distrusted")) for e in out]
+    assert status[1:5] == ["tracking"] * 4 and not any(ignored[:5])
+    assert "tracking" not in status[5:5 + n]  # scan and wheels disagree: not vouched for
+    assert status[5 + n:] == ["tracking"] * (44 - 5 - n), status
+    assert ignored[5 + n:25 + n] == [True] * 20, ignored  # 8 agreeing frames from frame 25
+    assert not any(ignored[25 + n:]) and all(e.extras.get("odometry") == 1.0 for e in out[25 + n:])
+    assert "odometry ignored" in str(out[5 + n].reason)
+    assert max(errors[1:]) < 0.02, [round(e, 3) for e in errors]
+
+
 def test_a_room_that_states_its_accuracy_floors_the_covariance(paper: Room) -> None:
     """A map is no better than the poses it was drawn with: with ``accuracy`` 2 cm / 0.003 rad
     every tracked frame's position σ is at least 2 cm (and its heading σ 0.003 rad), while the

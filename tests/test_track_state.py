@@ -178,6 +178,26 @@ def test_odometry_disagreements_count_until_it_agrees() -> None:
     assert transition(st, OdometryChecked(True), RULES).state.odometry_disagreements == 0
 
 
+def test_odometry_contradicted_for_long_is_distrusted_until_it_agrees_as_long() -> None:
+    n = RULES.odometry_distrust_frames
+    st = TrackState()
+    for k in range(n):
+        assert not st.odometry_distrusted, k
+        st = transition(st, OdometryChecked(False), RULES).state
+    assert st.odometry_distrusted and st.odometry_disagreements == n
+    st = transition(st, OdometryChecked(True), RULES).state
+    assert st.odometry_distrusted and st.odometry_agreements == 1
+    st = transition(st, OdometryChecked(False), RULES).state  # one disagreement: count again
+    for k in range(n):
+        assert st.odometry_distrusted, k
+        st = transition(st, OdometryChecked(True), RULES).state
+    assert not st.odometry_distrusted and st.odometry_disagreements == 0
+    # a slip shorter than the rule leaves the odometry trusted
+    for _ in range(n - 1):
+        st = transition(st, OdometryChecked(False), RULES).state
+    assert not transition(st, OdometryChecked(True), RULES).state.odometry_distrusted
+
+
 def test_options_from_flat_names_and_group_blocks() -> None:
     names = LocalizerOptions.flat_names()
     fields = [f.name for g in dataclasses.fields(LocalizerOptions)

@@ -187,7 +187,14 @@ class Localizer:
         except (ValueError, FloatingPointError, IndexError, ZeroDivisionError, np.linalg.LinAlgError) as exc:
             # Localizers never raise on bad frames (architecture.md); report instead.
             est = PoseEstimate(None, None, "lost", stamp_ms=scan.stamp_ms, reason=f"error: {exc}")
+        if self._odom is not None and not self._odometry_trusted:
+            self._recheck_odometry(est)
         est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
+        if self._odom is not None and not self._odometry_trusted:
+            est.extras["odometry_distrusted"] = 1.0
+            if est.reason is None:
+                est.reason = (f"odometry ignored: it contradicted the scan on "
+                              f"{self.options.integrity.odometry_distrust_frames} frames in a row")
         if self._by_odometry:
             est.extras["odometry"] = 1.0
             # Reported so an operator sees wheels and scans parting ways (slip, a bad mount).
@@ -198,14 +205,16 @@ class Localizer:
     def _new_frame(self, odom: Pose2D | None) -> None:
         """Reset what one frame computes on its way (not state: nothing of it outlives it)."""
         self._odom = odom  # this frame's odometry pose, if any
+        # Whether this frame's prediction may use it (the scan overruled it for long: not)
+        self._odometry_trusted = not self._state.odometry_distrusted
         self._track_before = self._state.track  # the track as this frame found it
         self._by_odometry = False  # this frame's prediction came from odometry
         self._last_pred: tuple[FloatArray, FloatArray] | None = None  # prediction (3,), (3, 3)
         self._reloc_fit: Fit | None = None  # this frame's relocalized fit
         self._rejected: str | None = None  # why this frame's tracking fit was rejected
-        # The odometry disagreements in a row before this frame's first odometry check (None:
-        # not checked yet): a frame gives one verdict, however many of its fits are checked.
-        self._disagreements_before: int | None = None
+        # The state before this frame's first odometry check (None: not checked yet): a frame
+        # gives one verdict, however many of its fits are checked.
+        self._odometry_before: TrackState | None = None
 
     def _apply(self, event: Event) -> Transition:
         out = transition(self._state, event, self.options.integrity)
@@ -341,6 +350,22 @@ class Localizer:
         return self._accept_fit(res, stamp, twist, young=not last.confirmed,
                                 unconfirmed=not last.confirmed and last.doubtful)
 
+    def _recheck_odometry(self, est: PoseEstimate) -> None:
+        """While the prediction ignores the odometry, a frame the scan vouched for tells
+        whether the odometry's increment agrees with the scan's motion again."""
+        before, tr = self._track_before, self._state.track
+        if est.status != "tracking" or before is None or tr is None or tr is before \
+                or before.odom is None or self._odom is None:
+            return
+        p = self.options.prediction
+        if not 0 < tr.stamp_ms - before.stamp_ms <= 1000.0 * p.max_odometry_dt:
+            return
+        pred, pcov = predict_from_odometry(before.T_room_sensor, before.cov, before.odom, self._odom,
+                                           self._mount, p.motion_noise)
+        agrees = not _mahalanobis2(_wrap(tr.T_room_sensor - pred), pcov + tr.cov) \
+            > self.options.validation.odometry_gate_chi2
+        self._apply(OdometryChecked(agrees))
+
     def _keep_velocity(self, last: Track | None) -> None:
         """A pose found near the last one also tells the velocity: without it the next frame
         would be predicted at a standstill and miss again (fast robots, sparse logs)."""
@@ -357,7 +382,8 @@ class Localizer:
     def _may_coast(self, stamp: int) -> bool:
         """Whether an unconfirmed frame may still be carried by the prediction."""
         tr = self._state.track
-        carries = tr is not None and self._odom is not None and tr.odom is not None
+        carries = tr is not None and self._odometry_trusted and self._odom is not None \
+            and tr.odom is not None
         std = major_position_std(self._predict(stamp)[1]) if carries else math.inf
         return may_coast(self._state, self.options.integrity, carries, std)
 
@@ -387,7 +413,8 @@ class Localizer:
         tr = self._track()
         p = self.options.prediction
         dt = max(0.0, (stamp - tr.stamp_ms) / 1000.0)
-        if self._odom is not None and tr.odom is not None and dt <= p.max_odometry_dt:
+        if self._odometry_trusted and self._odom is not None and tr.odom is not None \
+                and dt <= p.max_odometry_dt:
             pred, cov = predict_from_odometry(tr.T_room_sensor, tr.cov, tr.odom, self._odom, self._mount,
                                               p.motion_noise)
             self._by_odometry = True
@@ -642,13 +669,15 @@ class Localizer:
         if self._by_odometry:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
             agrees = not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
-            if self._disagreements_before is None:
-                self._disagreements_before = self._state.odometry_disagreements
+            if self._odometry_before is None:
+                self._odometry_before = self._state
             else:
                 # A same-frame relocalization checked after the tracking fit: its verdict
-                # replaces the tracking fit's (the count is of frames, not of fits).
-                self._state = dataclasses.replace(self._state,
-                                                  odometry_disagreements=self._disagreements_before)
+                # replaces the tracking fit's (the counts are of frames, not of fits).
+                b = self._odometry_before
+                self._state = dataclasses.replace(
+                    self._state, odometry_disagreements=b.odometry_disagreements,
+                    odometry_agreements=b.odometry_agreements, odometry_distrusted=b.odometry_distrusted)
             self._apply(OdometryChecked(agrees))
             if not agrees:
                 return "the fit disagrees with the odometry"

@@ -198,6 +198,9 @@ class IntegrityRules:
     max_tracking_std_m: float = 0.1
     """m: a fitted pose whose position std along its weakest axis exceeds this is not vouched
     for (``coasting``): the scan left that direction to the prediction (a corridor)."""
+    odometry_distrust_frames: int = 8
+    """Frames in a row the scan contradicts the odometry before the prediction ignores it (1 s
+    at 8 Hz: longer than a wheel slips), and frames in a row it must agree again to be used."""
     odometry_coast_frames: int = 8
     """Unconfirmed frames carried by odometry before relocalizing ..."""
     max_coast_std_m: float = 0.3

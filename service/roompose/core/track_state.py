@@ -90,7 +90,12 @@ class TrackState:
     last_known: FloatArray | None = None
     """(3,) the last fitted or relocalized sensor pose: a search hint after a loss."""
     odometry_disagreements: int = 0
-    """Frames in a row whose fit the odometry contradicted (reported, not decided on)."""
+    """Frames in a row whose fit the odometry contradicted."""
+    odometry_agreements: int = 0
+    """Frames in a row whose fit the odometry agreed with."""
+    odometry_distrusted: bool = False
+    """The odometry contradicted the scan for ``odometry_distrust_frames`` frames in a row: the
+    prediction ignores it until it agrees as long again."""
 
 
 # -- events: what one frame established --------------------------------------------------------
@@ -237,8 +242,18 @@ def transition(state: TrackState, event: Event, rules: IntegrityRules) -> Transi
         return Transition(nxt, status_without_pose(nxt, rules))
     if isinstance(event, NoRoom):
         return Transition(dataclasses.replace(state, failed_searches=state.failed_searches + 1), "lost")
-    return Transition(dataclasses.replace(
-        state, odometry_disagreements=0 if event.agrees else state.odometry_disagreements + 1), None)
+    return Transition(_odometry_checked(state, event.agrees, rules), None)
+
+
+def _odometry_checked(state: TrackState, agrees: bool, rules: IntegrityRules) -> TrackState:
+    """One frame's verdict on the odometry. When wheels and scan part ways for long (a stuck
+    encoder, a wrong mount, wheels that spin) the scan wins: the prediction stops using the
+    odometry, and takes it back once it has agreed with the scan as long again."""
+    ok, bad = (state.odometry_agreements + 1, 0) if agrees else (0, state.odometry_disagreements + 1)
+    n = rules.odometry_distrust_frames
+    distrusted = bad >= n if not state.odometry_distrusted else ok < n
+    return dataclasses.replace(state, odometry_disagreements=bad, odometry_agreements=ok,
+                               odometry_distrusted=distrusted)
 
 
 def _relocalized(state: TrackState, track: Track) -> TrackState:
@@ -288,5 +303,5 @@ def _fitted(state: TrackState, ev: Fitted, rules: IntegrityRules) -> Transition:
         track, state.initial,
         0 if not young_unconfirmed and pinned else state.unconfirmed_frames,
         0, state.localized_once or not young_unconfirmed, ev.T_room_sensor.copy(),
-        state.odometry_disagreements)
+        state.odometry_disagreements, state.odometry_agreements, state.odometry_distrusted)
     return Transition(nxt, status, reason)

@@ -343,13 +343,17 @@ def test_odometry_that_stops_while_the_vehicle_drives_is_never_tracked_off() -> 
     assert max(errors[5:]) < 0.02, errors
 
 
-def test_an_encoder_stuck_for_long_is_overruled_and_trusted_again_once_it_agrees() -> None:
-    """The vehicle drives at 1 m/s along the L-shaped room's long arm; its odometry reports it
-    standing from frame 5 to frame 24, then counts again. After ``odometry_distrust_frames``
-    (8) frames in a row that the scan contradicts, the prediction ignores the odometry and the
-    frames are ``tracking`` on the scan alone, on the truth; after 8 agreeing frames it is used
-    again. Before, every frame of the stuck stretch was ``relocalizing``, however long it
-    lasted (the scan's pose, never vouched for)."""
+@pytest.mark.parametrize("faulty_step_m", [0.0, 0.75], ids=["stuck", "runaway"])
+def test_an_encoder_stuck_for_long_is_overruled_and_trusted_again_once_it_agrees(
+        faulty_step_m: float) -> None:
+    """The vehicle drives at 1 m/s along the L-shaped room's long arm; from frame 5 to frame 24
+    its odometry reports it standing (a stuck encoder) or six times its travel (a wheel that
+    spins: 0.62 m a frame off, so every fit "jumped away" from the prediction), then counts
+    right again. After ``odometry_distrust_frames`` (8) frames in a row that the scan
+    contradicts, the prediction ignores the odometry and the frames are ``tracking`` on the scan
+    alone, on the truth; after 8 agreeing frames it is used again. Before, every frame of the
+    faulty stretch was ``relocalizing``, however long it lasted (the scan's pose, never
+    vouched for), and the fits that jumped away were not counted as disagreements at all."""
     from roompose.core.types import Pose2D
 
     room = lshape()
@@ -362,8 +366,8 @@ def test_an_encoder_stuck_for_long_is_overruled_and_trusted_again_once_it_agrees
     out, errors, odo_x = [], [], 0.0
     for k in range(44):
         truth = start + np.array([0.125 * k, 0.0, 0.0])
-        if k > 0 and not 5 <= k < 25:
-            odo_x += 0.125
+        if k > 0:
+            odo_x += faulty_step_m if 5 <= k < 25 else 0.125
         scan = make_scan(room, truth, rng, twist=np.array([1.0, 0.0, 0.0]), stamp_ms=125 * k)
         est = loc.update(scan, odom=Pose2D(odo_x, 0.0, 0.0))
         out.append(est)

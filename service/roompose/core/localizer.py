@@ -663,25 +663,33 @@ class Localizer:
         floor = v.odometry_min_matched if self._by_odometry else v.min_matched
         if res.matched_ratio < floor:
             return f"only {res.matched_ratio:.0%} of the points lie on the room"
-        if math.hypot(jump[0], jump[1]) > max(v.max_jump_xy, v.jump_sigmas * pstd) or abs(jump[2]) > max(
-                v.max_jump_theta, v.jump_sigmas * pstd_th):
-            return "the fit jumped away from the prediction"
+        jumped = math.hypot(jump[0], jump[1]) > max(v.max_jump_xy, v.jump_sigmas * pstd) or abs(
+            jump[2]) > max(v.max_jump_theta, v.jump_sigmas * pstd_th)
+        agrees = True
         if self._by_odometry:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
-            agrees = not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
-            if self._odometry_before is None:
-                self._odometry_before = self._state
-            else:
-                # A same-frame relocalization checked after the tracking fit: its verdict
-                # replaces the tracking fit's (the counts are of frames, not of fits).
-                b = self._odometry_before
-                self._state = dataclasses.replace(
-                    self._state, odometry_disagreements=b.odometry_disagreements,
-                    odometry_agreements=b.odometry_agreements, odometry_distrusted=b.odometry_distrusted)
-            self._apply(OdometryChecked(agrees))
-            if not agrees:
-                return "the fit disagrees with the odometry"
+            # A fit that jumped away from it disagrees too (odometry that runs off by more than
+            # max_jump_xy a frame counts towards distrusting it like any other).
+            agrees = not jumped and not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
+            self._odometry_verdict(agrees)
+        if jumped:
+            return "the fit jumped away from the prediction"
+        if not agrees:
+            return "the fit disagrees with the odometry"
         return None
+
+    def _odometry_verdict(self, agrees: bool) -> None:
+        """Count this frame's verdict on the odometry: one per frame, however many fits are
+        checked (a same-frame relocalization checked after the tracking fit replaces its
+        verdict)."""
+        if self._odometry_before is None:
+            self._odometry_before = self._state
+        else:
+            b = self._odometry_before
+            self._state = dataclasses.replace(
+                self._state, odometry_disagreements=b.odometry_disagreements,
+                odometry_agreements=b.odometry_agreements, odometry_distrusted=b.odometry_distrusted)
+        self._apply(OdometryChecked(agrees))
 
     def _seeded_fit(self, fp: FilteredPoints, pred: FloatArray, pcov: FloatArray, prior: Prior,
                     res: gn.FitResult) -> tuple[gn.FitResult, FloatArray | None]:

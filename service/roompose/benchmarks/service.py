@@ -237,6 +237,10 @@ async def _run_level(
                 out[f"{name}_ms_p50_p99"] = [
                     round(float(np.percentile(ta[:, col], q)), 2) for q in (50, 99)
                 ]
+            # The localizing work itself, as the worker's thread clock saw it (decode and
+            # update): what `roompose bench --only localize`'s service drive measures offline.
+            out["worker_cpu_ms_p50_mean"] = [round(float(np.median(ta[:, 4])), 3),
+                                             round(float(ta[:, 4].mean()), 3)]
         for p in svc.pipelines.values():
             for k, v in p.counters.by_status.items():
                 statuses[k] = statuses.get(k, 0) + v
@@ -597,11 +601,15 @@ def run(quick: bool = False, profile: bool = False) -> dict[str, Any]:
         return r.run(_main(quick, soak, profile))
 
 
+def _pair(v: Any) -> str:
+    return "-" if not v else f"{v[0]} / {v[1]}"
+
+
 def table(result: dict[str, Any]) -> str:
     rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
             f"({result.get('cpus')} CPUs, shared with whatever else runs)",
             "sensors  frames/s (expected)  drops  late  p50 ms  p99 ms  max ms  CPU %  "
-            "CPU ms/frame  RSS MB"]
+            "CPU ms/frame  worker CPU med/mean  RSS MB"]
     for lv in result.get("levels", []):
         if "error" in lv:
             rows.append(f"{lv['sensors']:>7}  failed: {lv['error']}")
@@ -610,7 +618,8 @@ def table(result: dict[str, Any]) -> str:
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
             f"{lv['drops']:>5}  {lv.get('late_drops', 0):>4}  {lv['latency_ms_p50']:>6}  "
             f"{lv['latency_ms_p99']:>6}  {lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  "
-            f"{lv.get('cpu_ms_per_frame', '-'):>12}  {lv['rss_mb']:>6}"
+            f"{lv.get('cpu_ms_per_frame', '-'):>12}  {_pair(lv.get('worker_cpu_ms_p50_mean')):>18}  "
+            f"{lv['rss_mb']:>6}"
         )
     if result.get("quick"):
         # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.

@@ -238,9 +238,10 @@ class SensorPipeline:
         #: Names this run's ``seq`` numbering in history cursors: ``seq`` restarts with the
         #: service, so a cursor from an earlier run must not be read as a position in this one.
         self.epoch = secrets.token_hex(4)
-        #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency)
-        #: seconds of recent frames, to tell queueing from compute (benchmarks read it).
-        self.timings: deque[tuple[int, float, float, float, float]] = deque(maxlen=opts.history)
+        #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency,
+        #: worker thread CPU) seconds of recent frames, to tell queueing from compute and
+        #: compute from a busy machine (benchmarks read it).
+        self.timings: deque[tuple[int, float, float, float, float, float]] = deque(maxlen=opts.history)
         self.latest: PoseMessage | None = None
         #: ``latest`` as JSON, encoded once per pose (the same bytes go into the history).
         self.latest_json: bytes | None = None
@@ -450,7 +451,8 @@ class SensorPipeline:
         est = res.estimate
         self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s)
         latency_s = self._publish(frame, res)
-        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s))
+        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,
+                             res.cpu_s))
 
     def _undecodable(self, reason: str) -> None:
         self.counters.undecodable += 1

@@ -565,10 +565,22 @@ def _replay_child(conn: Any, setup: list[bytes], frames: list[bytes]) -> None:
 def _service_drive(quick: bool) -> dict[str, Any]:
     """The tracking worker's CPU per frame on the service bench's drive, without the service:
     a spawned process set up as the pool sets up its workers, fed the packed frames."""
-    import multiprocessing as mp
-
     n = 40 if quick else SERVICE_DRIVE_FRAMES
     setup, frames = service_drive_requests(n)
+    got = _replay(setup, frames)
+    out = _replay_summary(got, frames)
+    # Every second frame, as a sensor whose frames the pipeline drops (late) sees them: a 0.25 s
+    # prediction is loose enough (position σ 14 cm, heading 10.7°, against 3.5 cm and 2.7° at
+    # 8 Hz) that each frame also runs the tracker's seeding search, so an overloaded service
+    # pays several times the CPU for each frame it still has time for.
+    gap = _replay_summary(_replay(setup, frames[::2]), frames[::2])
+    out["every_2nd_frame"] = {k: gap[k] for k in ("frames", "handle", "statuses")}
+    return out
+
+
+def _replay(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
+    import multiprocessing as mp
+
     ctx = mp.get_context("spawn")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_replay_child, args=(child, setup, frames), daemon=True)
@@ -577,13 +589,18 @@ def _service_drive(quick: bool) -> dict[str, Any]:
     try:
         if not parent.poll(600):
             raise RuntimeError("the replay worker did not answer")
-        got = parent.recv()
+        got: dict[str, Any] = parent.recv()
     finally:
         proc.join(10)
         if proc.is_alive():
             proc.kill()
     if "error" in got:
         raise RuntimeError(got["error"])
+    return got
+
+
+def _replay_summary(got: dict[str, Any], frames: list[bytes]) -> dict[str, Any]:
+    n = len(frames)
     cpu_ms = got["cpu_ns"] / 1e6
     total = cpu_ms[:, :3].sum(axis=1)
     out: dict[str, Any] = {"frames": n, "request_bytes_median": int(np.median([len(f) for f in frames]))}
@@ -719,6 +736,12 @@ def _service_drive_rows(sd: dict[str, Any]) -> list[str]:
                      f"{_f(r['ms_p99'], 3):>8}")
     st = ", ".join(f"{s} {c}" for s, c in sd["statuses"].items())
     lines.append(f"  ({sd['frames']} frames, request {sd['request_bytes_median']} B median; {st})")
+    gap = sd.get("every_2nd_frame")
+    if gap:
+        r = gap["handle"]
+        st = ", ".join(f"{s} {c}" for s, c in gap["statuses"].items())
+        lines.append(f"{'  handle, every 2nd frame (0.25 s)':36} {_f(r['ms_median'], 3):>8} "
+                     f"{_f(r['ms_mean'], 3):>8} {_f(r['ms_p99'], 3):>8}  ({gap['frames']} frames; {st})")
     return lines
 
 

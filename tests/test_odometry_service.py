@@ -209,3 +209,45 @@ async def test_mqtt_odometry_end_to_end(broker: Broker, tmp_path) -> None:
             assert pipe.counters.errors == 0
             truth = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
             assert math.hypot(m["x"] - truth.x, m["y"] - truth.y) < 0.05
+
+
+async def test_odometry_that_sticks_while_the_vehicle_drives_is_ignored_and_counted(tmp_path) -> None:
+    """The emulated vehicle drives at 1 m/s; the odometry posted says it stands where it was
+    (a stuck encoder). The scan wins: after 8 contradicted frames the localizer ignores the
+    odometry, the frames are ``tracking`` on the scan alone with the reason saying so and on
+    the true pose, and the sensor's status and ``/metrics`` count the frames ignored."""
+    async with emulated_sensor("paper", seed=5, speed=1.0) as emu:
+        settings = Settings(
+            database={"url": sqlite_url(tmp_path)},
+            sensors=[{"id": SENSOR, "host": "127.0.0.1", "port": emu.address[1]}],
+            pipeline={"workers": 1},
+        )
+        async with running_server(settings) as (url, app), httpx.AsyncClient(
+            base_url=url, timeout=30
+        ) as http:
+            r = await http.post("/api/v1/rooms", json=builtin_doc("paper"))
+            assert r.status_code == 201, r.text
+            r = await http.put(f"/api/v1/sensors/{SENSOR}/room", json={"room_id": r.json()["id"]})
+            assert r.status_code == 200, r.text
+            latest = await _tracking(http, SENSOR)
+            stamp0 = int(latest["sensor_ts_ms"])
+            stuck = [{**s, "x": 0.0, "y": 0.0, "theta": 0.0} for s in _truth_samples(emu, stamp0, 8.0)]
+            r = await http.post(f"/api/v1/sensors/{SENSOR}/odometry", json={"samples": stuck})
+            assert r.status_code == 200 and r.json()["accepted"] == len(stuck), r.text
+            pipe = app.state.service.pipelines[SENSOR]
+            await wait_for(lambda: pipe.odom_counters.frames_odometry_ignored >= 4, 30)
+
+            async def tracked_without_odometry() -> dict | None:
+                m = (await http.get(f"/api/v1/sensors/{SENSOR}/pose")).json()
+                ok = m["status"] == "tracking" and "odometry ignored" in (m.get("reason") or "")
+                return m if ok else None
+
+            m = await wait_for(tracked_without_odometry, 20)
+            truth = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
+            assert math.hypot(m["x"] - truth.x, m["y"] - truth.y) < 0.05, (m, truth)
+            st = (await http.get(f"/api/v1/sensors/{SENSOR}")).json()["odometry"]
+            assert st["frames_odometry_ignored"] >= 4 and st["frames_with_odometry"] >= 12, st
+            metrics = (await http.get("/metrics")).text
+            line = next(x for x in metrics.splitlines()
+                        if x.startswith(f'roompose_odometry_ignored_frames_total{{sensor="{SENSOR}"}}'))
+            assert float(line.split()[-1]) >= 4, line

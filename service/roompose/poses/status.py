@@ -25,6 +25,11 @@ class OdometryStatus:
     frames_without_odometry: Annotated[
         int, Field(description="Frames localized after odometry started whose stamp it did not cover.")
     ]
+    frames_odometry_ignored: Annotated[
+        int, Field(description="Frames with odometry that the localizer ignored: the odometry had "
+                               "contradicted the scan on 8 frames in a row and had not yet agreed "
+                               "with it as long again (docs/odometry.md).")
+    ]
     last_stamp_ms: Annotated[
         int | None, Field(description="Sensor-clock stamp of the newest sample.")
     ]
@@ -36,6 +41,7 @@ class OdometryStatus:
             "rejected": dict(self.rejected),
             "frames_with_odometry": self.frames_with_odometry,
             "frames_without_odometry": self.frames_without_odometry,
+            "frames_odometry_ignored": self.frames_odometry_ignored,
             "last_stamp_ms": self.last_stamp_ms,
             "speeds_forwarded": self.speeds_forwarded,
         }

@@ -61,6 +61,11 @@ class _LiveCollector(Collector):
         odom_frames = CounterMetricFamily(
             "roompose_odometry_frames", "Frames localized with odometry", labels=["sensor"]
         )
+        odom_ignored = CounterMetricFamily(
+            "roompose_odometry_ignored_frames",
+            "Frames whose odometry the localizer ignored (it had contradicted the scan for long)",
+            labels=["sensor"],
+        )
         for sid, s in sensors.items():
             frames.add_metric([sid], float(s.frames))
             drops.add_metric([sid], float(s.drops))
@@ -69,9 +74,11 @@ class _LiveCollector(Collector):
             odom = s.odometry
             odom_ok.add_metric([sid], float(odom.accepted if odom else 0))
             odom_frames.add_metric([sid], float(odom.frames_with_odometry if odom else 0))
+            odom_ignored.add_metric([sid], float(odom.frames_odometry_ignored if odom else 0))
             for reason, n in (odom.rejected if odom else {}).items():
                 odom_bad.add_metric([sid, str(reason)], float(n))
-        yield from (frames, drops, reconnects, connected, odom_ok, odom_bad, odom_frames)
+        yield from (frames, drops, reconnects, connected, odom_ok, odom_bad, odom_frames,
+                    odom_ignored)
         ws = GaugeMetricFamily("roompose_ws_clients", "Open WebSocket pose streams")
         ws.add_metric([], float(snap.ws_clients))
         yield ws

@@ -152,6 +152,8 @@ class OdometryCounters:
     frames_with_odometry: int = 0
     #: frames localized while odometry was arriving but did not cover their stamp
     frames_without_odometry: int = 0
+    #: frames with odometry that the localizer ignored: it had contradicted the scan for long
+    frames_odometry_ignored: int = 0
     last_stamp_ms: int | None = None
     speeds_forwarded: int = 0
 
@@ -161,6 +163,7 @@ class OdometryCounters:
             rejected=dict(self.rejected),
             frames_with_odometry=self.frames_with_odometry,
             frames_without_odometry=self.frames_without_odometry,
+            frames_odometry_ignored=self.frames_odometry_ignored,
             last_stamp_ms=self.last_stamp_ms,
             speeds_forwarded=self.speeds_forwarded,
         )
@@ -449,6 +452,8 @@ class SensorPipeline:
         elif self.odom_counters.accepted:
             self.odom_counters.frames_without_odometry += 1
         est = res.estimate
+        if res.odometry and est.extras.get("odometry_distrusted"):
+            self.odom_counters.frames_odometry_ignored += 1
         self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s)
         latency_s = self._publish(frame, res)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,

@@ -28,8 +28,10 @@ from roompose.benchmarks.calibration import PoseSample, calibrate
 from roompose.benchmarks.realdata import (
     load_log,
     localize_sequence,
+    protocol,
     regular_clock,
     synthetic_odometry,
+    table,
 )
 from roompose.core.mapping import map_from_poses
 from roompose.core.types import Pose2D
@@ -78,15 +80,20 @@ def _run(shared_dir: Path, name: str) -> dict[str, Any]:
 #: single frames (see the margins; the rows before these were the same with OpenBLAS's Haswell,
 #: Sandybridge and Prescott kernels). Columns: with odometry (tracked %, wrong %, median mm,
 #: p95 mm), without odometry (tracked %, wrong %, median mm). wrong % = reported ``tracking``
-#: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without).
+#: while > 0.3 m off, per scan of the run (100 scans with odometry, 30 without). Last
+#: measured with the near-minimum refits after a gap (``RoomSearch.near_basins``): they made
+#: right frames without odometry ``coasting`` on edmonton (90.0 -> 86.7 %), fhw (76.7 -> 73.3)
+#: and freiburg-101 (96.7 -> 93.3); orebro's 60.0 % without odometry and the csail (22.2 mm)
+#: and fhw (98.0 %, 110.6 mm) figures with odometry were stale: the tree before the refits
+#: gave the same 63.3 %, 21.8 mm and 95.0 % / 122.5 mm as this one.
 MEASURED: dict[str, tuple[float, float, float, float, float, float, float]] = {
     "belgioioso": (99.0, 0.0, 16.8, 53.9, 96.7, 0.0, 14.9),
-    "csail": (99.0, 0.0, 22.2, 60.0, 96.7, 0.0, 14.3),
-    "edmonton": (99.0, 0.0, 44.6, 96.8, 90.0, 0.0, 49.4),
-    "fhw": (98.0, 0.0, 33.4, 110.6, 76.7, 0.0, 28.5),
-    "freiburg-101": (99.0, 0.0, 21.4, 59.8, 96.7, 0.0, 17.6),
+    "csail": (99.0, 0.0, 21.8, 60.0, 96.7, 0.0, 14.3),
+    "edmonton": (99.0, 0.0, 44.6, 96.8, 86.7, 0.0, 49.4),
+    "fhw": (95.0, 0.0, 33.8, 122.5, 73.3, 0.0, 28.8),
+    "freiburg-101": (99.0, 0.0, 21.4, 59.8, 93.3, 0.0, 17.6),
     "intel": (99.0, 0.0, 17.9, 42.0, 80.0, 0.0, 21.5),
-    "orebro": (99.0, 0.0, 20.9, 59.8, 60.0, 0.0, 24.3),
+    "orebro": (99.0, 0.0, 20.9, 59.8, 63.3, 0.0, 24.3),
     "seattle": (99.0, 0.0, 15.1, 37.2, 96.7, 0.0, 16.3),
 }
 #: Logs where the issue's integrity target (no wrong ``tracking``) does not hold on the slice
@@ -139,6 +146,50 @@ def test_never_tracking_while_wrong(shared_dir: Path, name: str) -> None:
     ``tracking`` while more than 0.3 m from the logged pose."""
     fig = _figures(shared_dir, name)
     assert fig["odo_wrong_pct"] == 0.0 and fig["noodo_wrong_pct"] == 0.0, fig
+
+
+def test_a_view_whose_fit_has_a_second_minimum_nearby_is_not_vouched_for(shared_dir: Path) -> None:
+    """The protocol swapped on orebro (another map of the same place: the map from the odd
+    scans, the even ones localized without odometry; the first 26 of them). Even scan 25 looks
+    along a corridor whose fronts repeat: its fit has a second minimum 0.29 m away that matches
+    as many points (94 of 110), closer than the correlative search tells candidates apart, and
+    the one the search reached is 0.39 m from the logged pose with a covariance of 2.4 cm. It
+    was reported ``tracking``; the refits of ``RoomSearch.near_basins`` find the other minimum,
+    so the covariance holds their spread and the frame is not vouched for."""
+    log = load_log(shared_dir / "data" / "carmen" / "orebro-corrected.log.gz")
+    scans, poses = log.scans, log.poses
+    room = map_from_poses(scans[1::2], poses[1::2], "orebro")
+    even, truth = scans[0::2][:26], poses[0::2][:26]
+    wrong: list[tuple[int, float]] = []
+    last: dict[str, Any] = {}
+
+    def check(k: int, est: Any) -> None:
+        if est.pose is None:
+            return
+        err = math.hypot(est.pose.x - truth[k].x, est.pose.y - truth[k].y)
+        if est.status == "tracking" and err > 0.3:
+            wrong.append((k, err))
+        if k == 25:
+            last.update(status=est.status, err=err, cov=est.covariance)
+
+    localize_sequence(room, even, truth, None, on_estimate=check)
+    assert not wrong, wrong
+    assert last, "scan 25 had no pose"
+    if last["err"] > 0.1:  # the reported uncertainty must reach that far
+        assert math.sqrt(float(np.linalg.eigvalsh(last["cov"][:2, :2])[-1])) > 0.1, last
+
+
+def test_the_swapped_protocol_localizes_the_other_half_against_its_own_poses(shared_dir: Path) -> None:
+    """``roompose bench --only realdata --swapped``: the map from the odd scans, the even ones
+    localized and scored against the even scans' logged poses (a score against the wrong half
+    would be a scan's step off: 0.04-0.93 m between seattle's first 24 scans)."""
+    log = load_log(shared_dir / "data" / "carmen" / "seattle-corrected.log.gz", 24)
+    seen: list[tuple[str, int]] = []
+    out = protocol(log, with_peer=False, swapped=True, on_estimate=lambda run, k, _: seen.append((run, k)))
+    for run in ("no_odometry", "odometry"):
+        assert out[run]["scans"] == 12 and [k for r, k in seen if r == run] == list(range(12))
+        assert out[run]["median_mm"] < 50.0, out[run]
+    assert table({"swapped": True, "logs": {}}).startswith("map: odd scans at their logged poses; even scans")
 
 
 def test_synthetic_odometry_has_the_stated_errors() -> None:

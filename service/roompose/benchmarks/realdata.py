@@ -13,6 +13,11 @@ Protocol per log (docs/realdata.md):
   points, seeded by its previous pose composed with the same odometry increment (or with no
   increment in the run without odometry).
 
+``--swapped`` (``run(swapped=True)``) exchanges the halves: the map from the odd scans, the
+even ones localized. It is another map of the same places, so the look-alikes and the
+corridor minima a map happens to have fall elsewhere: a check that no decision was fitted to
+one map.
+
 Several corrected logs carry no clock (every FLASER stamp equal, or 0): their stamps are kept
 as they are, and the localizer, seeing stamps that do not advance, searches the reach of the
 last pose instead of predicting (:func:`regular_clock`); the table says which logs.
@@ -332,18 +337,22 @@ def protocol(
     log: LogData, *, with_peer: bool = True, seed: int = SEED,
     on_estimate: Callable[[str, int, PoseEstimate], None] | None = None,
     samples: dict[str, list[PoseSample]] | None = None,
+    swapped: bool = False,
 ) -> dict[str, Any]:
-    """The protocol on one log: map from the even scans, both runs over the odd ones; each
-    run's poses are appended to ``samples[run]`` if given."""
+    """The protocol on one log: map from the even scans, both runs over the odd ones (with
+    ``swapped``, map from the odd scans and the runs over the even ones: another map of the
+    same places, whose look-alikes and corridor minima fall elsewhere); each run's poses are
+    appended to ``samples[run]`` if given."""
     scans, poses = log.scans, log.poses
+    mapped, localized = (1, 0) if swapped else (0, 1)
     t0 = time.perf_counter()
-    room = map_from_poses(scans[0::2], poses[0::2], log.name)
+    room = map_from_poses(scans[mapped::2], poses[mapped::2], log.name)
     map_s = time.perf_counter() - t0
-    odd_scans, odd_truth = scans[1::2], poses[1::2]
-    # Odometry runs at the logged scans' rate (every scan, even ones included), so the
-    # increment between two odd scans integrates two noisy steps.
+    run_scans, run_truth = scans[localized::2], poses[localized::2]
+    # Odometry runs at the logged scans' rate (every scan, both halves), so the increment
+    # between two localized scans integrates two noisy steps.
     odo_all = synthetic_odometry(poses, [s.stamp_ms for s in scans], seed=seed)
-    odo = odo_all[1::2]
+    odo = odo_all[localized::2]
     peer = None
     if with_peer:
         try:
@@ -364,10 +373,10 @@ def protocol(
             return None
         return lambda k, est: on_estimate(run, k, est)
 
-    out["no_odometry"] = localize_sequence(room, odd_scans, odd_truth, None, peer=peer,
+    out["no_odometry"] = localize_sequence(room, run_scans, run_truth, None, peer=peer,
                                            on_estimate=hook("no_odometry"),
                                            samples=None if samples is None else samples["no_odometry"])
-    out["odometry"] = localize_sequence(room, odd_scans, odd_truth, odo, peer=peer,
+    out["odometry"] = localize_sequence(room, run_scans, run_truth, odo, peer=peer,
                                         on_estimate=hook("odometry"),
                                         samples=None if samples is None else samples["odometry"])
     if peer is None:
@@ -378,15 +387,15 @@ def protocol(
 
 
 # ------------------------------------------------------------------------------ entry points
-def run(quick: bool = False, shared: Path | None = None) -> dict[str, Any]:
+def run(quick: bool = False, shared: Path | None = None, swapped: bool = False) -> dict[str, Any]:
     logs = carmen_logs(shared)
     if not logs:
         return {"skipped": f"no CARMEN logs under {(shared or shared_dir()) / 'data' / 'carmen'}"}
-    res: dict[str, Any] = {"quick_scans": QUICK_SCANS if quick else None, "logs": {}}
+    res: dict[str, Any] = {"quick_scans": QUICK_SCANS if quick else None, "swapped": swapped, "logs": {}}
     samples: dict[str, list[PoseSample]] = {"no_odometry": [], "odometry": []}
     for path in logs:
         log = load_log(path, QUICK_SCANS if quick else None)
-        res["logs"][log.name] = protocol(log, samples=samples)
+        res["logs"][log.name] = protocol(log, samples=samples, swapped=swapped)
     res["calibration"] = {run: calibrate(got, WRONG_M).as_dict() for run, got in samples.items()}
     return res
 
@@ -403,8 +412,9 @@ def table(result: dict[str, Any]) -> str:
     hdr = (f"{'log':13} {'run':7} {'scans':>5} {'track%':>6} {'med mm':>7} {'p95 mm':>7} "
            f"{'head°':>5} {'wrong%':>6} {'coast%':>6} {'ms med':>6} {'ms p99':>6} "
            f"{'cpu med':>7} {'cpu p99':>7} | {'peer med':>8} {'p95':>6} {'ms':>5}")
+    halves = ("odd", "even") if result.get("swapped") else ("even", "odd")
     lines = [
-        "map: even scans at their logged poses; odd scans localized in sequence; wrong% = reported "
+        f"map: {halves[0]} scans at their logged poses; {halves[1]} scans localized in sequence; wrong% = reported "
         "tracking while > 0.3 m off; ms = wall, cpu = this thread's CPU ms per scan (what a "
         "busy machine does not inflate); peer = small-gicp point-to-point ICP, same seeds",
         hdr,

@@ -50,6 +50,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "on this machine keep tracking at 8 Hz with no drops (written to cluster-fleet.json)",
     )
     p.add_argument(
+        "--swapped",
+        action="store_true",
+        help="realdata area: the map from the odd scans, the even ones localized (another map "
+        "of the same places; written to realdata-swapped.json)",
+    )
+    p.add_argument(
         "--output-dir", default="bench/results", help="where the JSON results go (default bench/results)"
     )
 
@@ -87,6 +93,9 @@ def run(args: argparse.Namespace) -> int:
             fleet = bool(getattr(args, "fleet", False)) and area == "cluster"
             if fleet:
                 kw["fleet"] = True
+            swapped = bool(getattr(args, "swapped", False)) and area == "realdata"
+            if swapped:
+                kw["swapped"] = True
             result = mod.run(**kw)
         except Exception as exc:  # a broken area must not hide the others' figures
             failures += 1
@@ -101,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
             "machine": _machine(),
             "result": result,
         }
-        suffix = ("-fleet" if fleet else "") + ("-quick" if args.quick else "")
+        suffix = ("-fleet" if fleet else "") + ("-swapped" if swapped else "") + ("-quick" if args.quick else "")
         (out_dir / f"{area}{suffix}.json").write_text(json.dumps(doc, indent=2, default=float) + "\n")
         print(mod.table(result), flush=True)
         print(f"({area}: {elapsed:.1f} s, written to {out_dir / f'{area}{suffix}.json'})\n", flush=True)

@@ -742,9 +742,14 @@ class Localizer:
 
     def _accept_fit(self, res: gn.FitResult, stamp: int, twist: FloatArray, young: bool = False,
                     unconfirmed: bool = False, vel_var: FloatArray | None = None,
-                    rival: FloatArray | None = None, after_doubt: bool = False) -> PoseEstimate:
-        """A validated fit becomes the track; ``track_state`` decides what it is reported as."""
+                    rival: FloatArray | None = None, after_doubt: bool = False,
+                    spread: tuple[FloatArray, ...] = ()) -> PoseEstimate:
+        """A validated fit becomes the track; ``track_state`` decides what it is reported as.
+        ``spread``: other minima (each (3,)) the scan fits as well, widening the covariance."""
         sc = self._sensor_cov(res)
+        for other in spread:
+            d = _wrap(other - res.pose)
+            sc = sc + np.outer(d, d)
         out = self._apply(Fitted(res.pose, sc, stamp, twist, res.matched_ratio, major_position_std(sc),
                                  self._odom, young, unconfirmed, vel_var, rival, after_doubt))
         assert out.status is not None and out.state.track is not None
@@ -770,12 +775,17 @@ class Localizer:
             self._rejected = "no pose within reach explains the scan"
             self._apply(Rejected(self._rejected))
             return None
-        rival = self.room_search.rival(best, [f for _, f in scored[1:]])
+        near = self.room_search.near_basins(fp, best)
+        rival = self.room_search.rival(best, [f for _, f in scored[1:]] + near)
         if rival is not None:
             return self._accept_fit(best, scan.stamp_ms, np.zeros(3), rival=rival.pose)
+        # Minima of the same view a few decimetres apart: the pose is known only to their
+        # spread, which the pinned rule of ``track_state`` then judges.
+        spread = tuple(f.pose for f in near)
         if tr.doubtful:
-            return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True, after_doubt=True)
-        return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=not tr.confirmed)
+            return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=True, after_doubt=True,
+                                    spread=spread)
+        return self._accept_fit(best, scan.stamp_ms, np.zeros(3), young=not tr.confirmed, spread=spread)
 
     def _sensor_cov(self, res: gn.FitResult) -> FloatArray:
         cov: FloatArray = res.covariance + self._floor

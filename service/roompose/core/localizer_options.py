@@ -289,6 +289,16 @@ class SearchOptions:
     include the true pose's basin (docs/realdata.md: with 5 % two of orebro's scans were
     reported ``tracking`` 4.8 m off, a corridor look-alike and a flipped one matching 5-7 % more
     points than the true pose)."""
+    near_basin_probe_m: float = 0.15
+    """m: after a gap the best fit is refitted from this far both ways along its position
+    covariance's weakest axis; a refit that settles elsewhere within ``distinct_xy_m`` and matches
+    within ``sparse_rival_margin`` of the points is a second minimum of the same view (a
+    corridor's repeating fronts), and the spread between them goes into the covariance."""
+    near_basin_min_m: float = 0.1
+    """m: such a refit is another minimum only this far from the best (the tracking rule's
+    ``max_tracking_std_m``): closer, it is the same minimum's flat bottom (a map drawn with
+    poses that disagree by centimetres leaves refits 1-9 cm apart, most of them unconverged),
+    which the covariance floor already states."""
     odometry_kidnap_radius_m: float = 1.0
     """m: with odometry, same-frame relocalization reaches this far (or 5 σ of the prediction)."""
     odometry_kidnap_sigmas: float = 5.0

@@ -104,6 +104,40 @@ class RoomSearch:
         scored.sort(key=lambda sr: -sr[0])
         return scored
 
+    def near_basins(self, fp: FilteredPoints, best: gn.FitResult) -> list[gn.FitResult]:
+        """Refits of ``best`` from ``near_basin_probe_m`` along the weakest axis of its position
+        covariance, both ways, that settled more than ``near_basin_min_m`` from it and match
+        within ``sparse_rival_margin`` of its points, having converged (a refit that ran out of
+        iterations is on a slope, not in a minimum).
+
+        The covariance of one fit is the curvature of its own minimum: a view whose structure
+        repeats a few decimetres apart (the fronts of a corridor's doors and shelves) has
+        other minima that fit as well, and without a motion prior nothing picks between them
+        (orebro, map from the odd scans: two minima 0.29 m apart with 94 of 110 points each,
+        the fit's σ 2.4 cm, the pose reported 0.39 m off). The correlative candidates cannot
+        show them: minima closer than the search's separation are merged. Only the weakest
+        axis: it is the one a corridor's repeats leave free; refits along the other axis too
+        cost twice as much and, on the eight CARMEN logs, made only right frames ``coasting``
+        (docs/realdata.md, "Another map of the same places").
+        """
+        s = self.options.search
+        tol = max(s.ambiguity_points, s.sparse_rival_margin * best.n_points)
+        pos_cov = best.covariance[:2, :2]
+        if not np.all(np.isfinite(pos_cov)):
+            return []
+        _, axes = np.linalg.eigh(pos_cov)
+        out: list[gn.FitResult] = []
+        for axis in axes.T[-1:]:  # eigh: ascending, the last is the weakest
+            for sign in (1.0, -1.0):
+                start = best.pose.copy()
+                start[:2] += sign * s.near_basin_probe_m * axis
+                f = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=s.hint_scale_m,
+                           ranges=fp.ranges)
+                d = math.hypot(*(f.pose[:2] - best.pose[:2]))
+                if f.converged and np.all(np.isfinite(f.covariance)) \
+                        and f.n_matched >= best.n_matched - tol and d > s.near_basin_min_m:
+                    out.append(f)
+        return out
 
     def distinct(self, a: FloatArray, b: FloatArray) -> bool:
         """Whether two poses (3,) are different solutions, not one solution twice."""

@@ -5,6 +5,7 @@ covered end to end in test_service_e2e.)"""
 from __future__ import annotations
 
 import asyncio
+import math
 import os
 import signal
 import time
@@ -374,6 +375,47 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
     moved = replace(msg, seq=13, x=2.0)
     pipe.adopt_remote(moved, 0.0)
     assert json.loads(pipe.current_pose_json() or b"null")["x"] == 2.0
+
+
+def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
+    """``FrameCost``: a frame is slow at ``LANE_SLOW_FACTOR`` median tracking frames, never
+    below ``LANE_SLOW_CPU_S``. On a machine whose tracking frames cost 2 ms (4-7x slower than
+    the one the floor was measured on) the floor alone called every frame slow, so a sensor
+    went to the search lane at its start and, with no frame under 3 ms, never came back. A
+    sensor tracking a look-alike at ten times the others' cost is still slow among them."""
+    from roompose.runtime.pipeline import (
+        LANE_RETURN_FRAMES,
+        LANE_SLOW_CPU_S,
+        LANE_SLOW_FACTOR,
+        LANE_SLOW_FRAMES,
+        FrameCost,
+        LaneRuns,
+    )
+
+    cost = FrameCost()
+    assert cost.typical_s is None and cost.slow_cpu_s == LANE_SLOW_CPU_S
+    for cpu in (float("nan"), -1.0, float("inf")):
+        cost.add(cpu)
+    assert cost.typical_s is None
+    for _ in range(40):
+        cost.add(0.3e-3)  # a quiet machine: the floor decides
+    assert cost.slow_cpu_s == LANE_SLOW_CPU_S
+    slow_machine = FrameCost()
+    runs = LaneRuns()
+    for _ in range(LANE_RETURN_FRAMES):
+        slow_machine.add(2e-3)
+        runs = runs.after("tracking", True, 2e-3, slow_machine.slow_cpu_s)
+        assert not runs.to_lane
+    assert runs.back_from_lane  # a sensor sent to the lane comes back on such frames
+    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 2e-3)
+    # a few expensive frames (searches, joint fits) do not move the median
+    for _ in range(5):
+        slow_machine.add(0.05)
+    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 2e-3)
+    costly = LaneRuns()
+    for _ in range(LANE_SLOW_FRAMES):
+        costly = costly.after("tracking", True, 1.5 * LANE_SLOW_FACTOR * 2e-3, slow_machine.slow_cpu_s)
+    assert costly.to_lane
 
 
 def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> None:

@@ -36,24 +36,29 @@ class FrameLocalizer(Protocol):
         ...
 
 
+def method_factory(method: str = "default") -> Callable[..., FrameLocalizer]:
+    """The constructor of ``method`` (``factory(room, **options)``). Imports the method's
+    modules, so each method's cost is paid on use, or once at a worker's start."""
+    if method == "default":
+        from roompose.core.localizer import Localizer
+
+        return Localizer
+    if method in ("bruteforce", "montecarlo", "sgd"):
+        from roompose.core.paper_localizer import PaperLocalizer
+
+        def factory(room: Room, **kw: Any) -> FrameLocalizer:
+            return PaperLocalizer(room, method=method, **kw)
+
+        return factory
+    raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
+
+
 def make_localizer(room: Room, method: str = "default", **options: Any) -> FrameLocalizer:
-    """Build a localizer for ``room``. Imports lazily so each method's cost is paid on use.
+    """Build a localizer for ``room``.
 
     ``options`` are the method's own: for ``default`` the flat names or group blocks of
     ``roompose.core.localizer_options.LocalizerOptions`` (unknown names raise ``ConfigError``),
     or ``options=LocalizerOptions(...)``.
     """
-    factory: Callable[..., FrameLocalizer]
-    if method == "default":
-        from roompose.core.localizer import Localizer
-
-        factory = Localizer
-    elif method in ("bruteforce", "montecarlo", "sgd"):
-        from roompose.core.paper_localizer import PaperLocalizer
-
-        def factory(room: Room, **kw: Any) -> FrameLocalizer:
-            return PaperLocalizer(room, method=method, **kw)
-    else:
-        raise ValueError(f"unknown method {method!r}; choose one of {', '.join(METHODS)}")
-    loc: FrameLocalizer = factory(room, **options)
+    loc: FrameLocalizer = method_factory(method)(room, **options)
     return loc

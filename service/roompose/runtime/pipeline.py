@@ -85,13 +85,18 @@ class SpeedSink(Protocol):
     def set_speed(self, req: SetSpeedRequest) -> None: ...
 
 
-#: A frame costing more CPU than this in the worker is slow: ten times a tracking frame
-#: (0.2-0.4 ms). ``LANE_SLOW_FRAMES`` in a row send the sensor to the search lane. Two were
-#: too few: the relocalization and the seeded fit right after an initial pose are both slow,
-#: so sensors starting up went to the lane (4 moves per level), whose first sensor in a room
-#: builds that room's fields there (a 0.5 s stall for it, 100 MB more memory).
+#: A frame costing more CPU than ``LANE_SLOW_FACTOR`` typical tracking frames in the worker,
+#: and never less than this, is slow (a tracking frame is 0.2-0.4 ms on a quiet machine).
+#: ``LANE_SLOW_FRAMES`` in a row send the sensor to the search lane. Two were too few: the
+#: relocalization and the seeded fit right after an initial pose are both slow, so sensors
+#: starting up went to the lane (4 moves per level), whose first sensor in a room builds that
+#: room's fields there (a 0.5 s stall for it, 100 MB more memory).
 LANE_SLOW_CPU_S = 0.003
 LANE_SLOW_FRAMES = 3
+#: Slow is relative to the machine: on one 4-7x slower than the floor's (tracking frames of
+#: 1-3 ms) every starting sensor went to the lane, stalled there 1.6 s while the lane built
+#: the room, and never came back (no tracked frame was under 3 ms).
+LANE_SLOW_FACTOR = 10.0
 
 #: Cheap tracked frames in a row that bring a sensor back from the lane (1 s at 8 Hz): a
 #: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
@@ -111,9 +116,11 @@ class LaneRuns:
     #: the last estimate had no pose
     no_pose: bool = False
 
-    def after(self, status: str, has_pose: bool, cpu_s: float) -> LaneRuns:
-        """The runs after a frame with this estimate status, pose and worker CPU time."""
-        slow = cpu_s > LANE_SLOW_CPU_S
+    def after(self, status: str, has_pose: bool, cpu_s: float,
+              slow_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
+        """The runs after a frame with this estimate status, pose and worker CPU time; a
+        frame over ``slow_cpu_s`` (:attr:`FrameCost.slow_cpu_s`) is slow."""
+        slow = cpu_s > slow_cpu_s
         untracked = status not in ("tracking", "initializing")
         return LaneRuns(
             untracked=self.untracked + 1 if untracked else 0,
@@ -137,6 +144,44 @@ class LaneRuns:
     @property
     def back_from_lane(self) -> bool:
         return self.cheap_tracked >= LANE_RETURN_FRAMES
+
+
+class FrameCost:
+    """The worker CPU of a typical ``tracking`` frame on this machine: the median over the last
+    ``window`` such frames of every sensor that shares it (the service passes one to all its
+    pipelines). A sensor whose frames cost many times that slows the sensors pinned with it."""
+
+    #: the median is recomputed every this many frames once the window has as many
+    _EVERY = 16
+
+    def __init__(self, window: int = 256) -> None:
+        self._cpu_s: deque[float] = deque(maxlen=window)
+        self._median_s: float | None = None
+        self._since = 0
+
+    def add(self, cpu_s: float) -> None:
+        """One tracking frame's worker CPU (s); a negative or non-finite one is ignored."""
+        if not 0.0 <= cpu_s < float("inf"):
+            return
+        self._cpu_s.append(cpu_s)
+        self._since += 1
+        if len(self._cpu_s) <= self._EVERY or self._since >= self._EVERY:
+            ordered = sorted(self._cpu_s)
+            self._median_s = ordered[len(ordered) // 2]
+            self._since = 0
+
+    @property
+    def typical_s(self) -> float | None:
+        """The median tracking frame's CPU (s); None before the first."""
+        return self._median_s
+
+    @property
+    def slow_cpu_s(self) -> float:
+        """Above this a frame is slow: ``LANE_SLOW_FACTOR`` typical frames, at least
+        ``LANE_SLOW_CPU_S``; the floor alone before any frame was tracked."""
+        if self._median_s is None:
+            return LANE_SLOW_CPU_S
+        return max(LANE_SLOW_CPU_S, LANE_SLOW_FACTOR * self._median_s)
 
 
 #: Rejection reasons of the pipeline itself (the buffer names its own).
@@ -226,6 +271,7 @@ class SensorPipeline:
         metrics: Metrics,
         opts: PipelineSettings,
         source_factory: Callable[[SensorSettings, Callable[[Any], None]], FrameSource] | None,
+        frame_cost: FrameCost | None = None,
     ) -> None:
         self.cfg = cfg
         self.id = cfg.id
@@ -267,6 +313,8 @@ class SensorPipeline:
         self._generation = -1
         #: what the search-lane rule remembers of the last frames (see _route)
         self.lane_runs = LaneRuns()
+        #: what a tracking frame costs on this machine, shared by the service's pipelines
+        self.frame_cost = frame_cost if frame_cost is not None else FrameCost()
         self.mount = (cfg.mounting.x, cfg.mounting.y, cfg.mounting.theta)
         self._lat_obs = metrics.latency.labels(cfg.id)
         self._compute_obs = metrics.compute.labels(cfg.id)
@@ -454,7 +502,12 @@ class SensorPipeline:
         est = res.estimate
         if res.odometry and est.extras.get("odometry_distrusted"):
             self.odom_counters.frames_odometry_ignored += 1
-        self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s)
+        # The frame itself counts first: a sensor's first tracked frames (the seeded fit) are
+        # the machine's first measure, and must not be judged by a floor for another machine.
+        if est.status == "tracking":
+            self.frame_cost.add(res.cpu_s)
+        self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s,
+                                              self.frame_cost.slow_cpu_s)
         latency_s = self._publish(frame, res)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,
                              res.cpu_s))

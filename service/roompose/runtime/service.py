@@ -32,6 +32,7 @@ from roompose.runtime.pipeline import (
     RESUME_SIGMA_THETA,
     RESUME_SIGMA_XY,
     ActiveRoom,
+    FrameCost,
     FrameSource,
     SensorPipeline,
 )
@@ -127,6 +128,8 @@ class Service:
             search_lane=settings.pipeline.search_lane,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
+        #: what a tracking frame costs on this machine's workers: every pipeline's lane rule
+        self.frame_cost = FrameCost()
         self.surveys: SurveyManager | None = None
         #: the outputs the composition runs beside the service, by name (readiness, metrics)
         self.adapters: dict[str, Output] = {}
@@ -180,6 +183,7 @@ class Service:
                     metrics=self.metrics,
                     opts=self.settings.pipeline,
                     source_factory=self.source_factory,
+                    frame_cost=self.frame_cost,
                 )
             self.surveys = SurveyManager(
                 self.store,

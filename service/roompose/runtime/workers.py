@@ -310,8 +310,12 @@ def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     # Ctrl-C / SIGTERM reach the whole process group; the parent decides when workers stop.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    # Import the numeric core now so the first frame does not pay for it.
-    import roompose.core.methods  # noqa: F401
+    # Import the method's modules now (scipy among them: 1.4 s on a slow machine), so the
+    # first room this worker loads, or the first sensor the search lane takes, does not pay
+    # for them while frames wait (settings allow only known methods).
+    from roompose.core.methods import method_factory
+
+    method_factory(method)
 
     # The imported modules live as long as the worker: out of the collector's reach, a full
     # collection does not walk them in the middle of some sensor's frame.

@@ -189,12 +189,11 @@ class Localizer:
             est = PoseEstimate(None, None, "lost", stamp_ms=scan.stamp_ms, reason=f"error: {exc}")
         if self._odom is not None and not self._odometry_trusted:
             self._recheck_odometry(est)
-        est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
-        if self._odom is not None and not self._odometry_trusted:
             est.extras["odometry_distrusted"] = 1.0
             if est.reason is None:
                 est.reason = (f"odometry ignored: it contradicted the scan on "
                               f"{self.options.integrity.odometry_distrust_frames} frames in a row")
+        est.extras["compute_ms"] = 1000.0 * (time.perf_counter() - t0)
         if self._by_odometry:
             est.extras["odometry"] = 1.0
             # Reported so an operator sees wheels and scans parting ways (slip, a bad mount).
@@ -332,7 +331,11 @@ class Localizer:
         if a.pose is None or b.pose is None or a.covariance is None or b.covariance is None:
             return False
         d = _wrap(a.pose.as_array() - b.pose.as_array())
-        return _mahalanobis2(d, a.covariance + b.covariance) > self.options.validation.odometry_gate_chi2
+        return self._beyond_odometry_gate(d, a.covariance + b.covariance)
+
+    def _beyond_odometry_gate(self, d: FloatArray, cov: FloatArray) -> bool:
+        """Whether a pose difference ``d`` (3,) is beyond ``odometry_gate_chi2`` of ``cov``."""
+        return _mahalanobis2(d, cov) > self.options.validation.odometry_gate_chi2
 
     def _confirm_relocalized(self, last: Track | None, stamp: int) -> PoseEstimate | None:
         """A same-frame relocalization that passes the tracking validation against the
@@ -362,8 +365,7 @@ class Localizer:
             return
         pred, pcov = predict_from_odometry(before.T_room_sensor, before.cov, before.odom, self._odom,
                                            self._mount, p.motion_noise)
-        agrees = not _mahalanobis2(_wrap(tr.T_room_sensor - pred), pcov + tr.cov) \
-            > self.options.validation.odometry_gate_chi2
+        agrees = not self._beyond_odometry_gate(_wrap(tr.T_room_sensor - pred), pcov + tr.cov)
         self._apply(OdometryChecked(agrees))
 
     def _keep_velocity(self, last: Track | None) -> None:
@@ -670,7 +672,7 @@ class Localizer:
             # Odometry knows where the vehicle can be: the fit must agree with its prediction.
             # A fit that jumped away from it disagrees too (odometry that runs off by more than
             # max_jump_xy a frame counts towards distrusting it like any other).
-            agrees = not jumped and not _mahalanobis2(jump, pcov + res.covariance) > v.odometry_gate_chi2
+            agrees = not jumped and not self._beyond_odometry_gate(jump, pcov + res.covariance)
             self._odometry_verdict(agrees)
         if jumped:
             return "the fit jumped away from the prediction"

@@ -125,18 +125,17 @@ class RoomSearch:
         pos_cov = best.covariance[:2, :2]
         if not np.all(np.isfinite(pos_cov)):
             return []
-        _, axes = np.linalg.eigh(pos_cov)
+        weakest = np.linalg.eigh(pos_cov)[1][:, -1]  # eigh: ascending, the last is the weakest
         out: list[gn.FitResult] = []
-        for axis in axes.T[-1:]:  # eigh: ascending, the last is the weakest
-            for sign in (1.0, -1.0):
-                start = best.pose.copy()
-                start[:2] += sign * s.near_basin_probe_m * axis
-                f = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=s.hint_scale_m,
-                           ranges=fp.ranges)
-                d = math.hypot(*(f.pose[:2] - best.pose[:2]))
-                if f.converged and np.all(np.isfinite(f.covariance)) \
-                        and f.n_matched >= best.n_matched - tol and d > s.near_basin_min_m:
-                    out.append(f)
+        for sign in (1.0, -1.0):
+            start = best.pose.copy()
+            start[:2] += sign * s.near_basin_probe_m * weakest
+            f = gn.fit(self.field, fp.xy, start, self._fit_opt, scale_start=s.hint_scale_m,
+                       ranges=fp.ranges)
+            d = math.hypot(*(f.pose[:2] - best.pose[:2]))
+            if f.converged and np.all(np.isfinite(f.covariance)) \
+                    and f.n_matched >= best.n_matched - tol and d > s.near_basin_min_m:
+                out.append(f)
         return out
 
     def distinct(self, a: FloatArray, b: FloatArray) -> bool:

@@ -27,8 +27,9 @@ class OdometryStatus:
     ]
     frames_odometry_ignored: Annotated[
         int, Field(description="Frames with odometry that the localizer ignored: the odometry had "
-                               "contradicted the scan on 8 frames in a row and had not yet agreed "
-                               "with it as long again (docs/odometry.md).")
+                               "contradicted the scan on `odometry_distrust_frames` frames in a row "
+                               "(8 by default) and had not yet agreed with it as long again "
+                               "(docs/odometry.md).")
     ]
     last_stamp_ms: Annotated[
         int | None, Field(description="Sensor-clock stamp of the newest sample.")

@@ -24,6 +24,7 @@ import asyncio
 import json
 import logging
 import secrets
+import statistics
 import time
 from collections import deque
 from collections.abc import Callable
@@ -166,8 +167,7 @@ class FrameCost:
         self._cpu_s.append(cpu_s)
         self._since += 1
         if len(self._cpu_s) <= self._EVERY or self._since >= self._EVERY:
-            ordered = sorted(self._cpu_s)
-            self._median_s = ordered[len(ordered) // 2]
+            self._median_s = statistics.median_high(self._cpu_s)
             self._since = 0
 
     @property

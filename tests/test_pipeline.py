@@ -379,7 +379,7 @@ def test_a_remote_pose_is_what_get_poses_serves_for_its_sensor() -> None:
 
 def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
     """``FrameCost``: a frame is slow at ``LANE_SLOW_FACTOR`` median tracking frames, never
-    below ``LANE_SLOW_CPU_S``. On a machine whose tracking frames cost 2 ms (4-7x slower than
+    below ``LANE_SLOW_CPU_S``. On a machine whose tracking frames cost 4 ms (4-7x slower than
     the one the floor was measured on) the floor alone called every frame slow, so a sensor
     went to the search lane at its start and, with no frame under 3 ms, never came back. A
     sensor tracking a look-alike at ten times the others' cost is still slow among them."""
@@ -403,18 +403,18 @@ def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
     slow_machine = FrameCost()
     runs = LaneRuns()
     for _ in range(LANE_RETURN_FRAMES):
-        slow_machine.add(2e-3)
-        runs = runs.after("tracking", True, 2e-3, slow_machine.slow_cpu_s)
+        slow_machine.add(4e-3)
+        runs = runs.after("tracking", True, 4e-3, slow_machine.slow_cpu_s)
         assert not runs.to_lane
     assert runs.back_from_lane  # a sensor sent to the lane comes back on such frames
-    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 2e-3)
+    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 4e-3)
     # a few expensive frames (searches, joint fits) do not move the median
     for _ in range(5):
         slow_machine.add(0.05)
-    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 2e-3)
+    assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 4e-3)
     costly = LaneRuns()
     for _ in range(LANE_SLOW_FRAMES):
-        costly = costly.after("tracking", True, 1.5 * LANE_SLOW_FACTOR * 2e-3, slow_machine.slow_cpu_s)
+        costly = costly.after("tracking", True, 1.5 * LANE_SLOW_FACTOR * 4e-3, slow_machine.slow_cpu_s)
     assert costly.to_lane
 
 

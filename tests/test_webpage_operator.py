@@ -55,11 +55,16 @@ async def test_operator_page_map_table_surveys_and_active_room(tmp_path: Path) -
                         "(document.getElementById('pose-text')?.textContent || '').includes('tracking')"))
 
                 await wait_for(tracking, timeout=60, interval=0.25)
-                # Grid, scale bar, legend; the ellipse of the drawn pose.
-                # (once the room is loaded, the view fits the 10.7 m hall)
-                await wait_for(lambda: page.js("['1', '2'].includes(document.body.dataset.gridStep)"),
+                # Grid, scale bar, legend; the ellipse of the drawn pose. Once the room is drawn,
+                # the view fits the 10.7 m hall. Read in one evaluation: a pose arriving between
+                # two reads redraws the map.
+                await wait_for(lambda: page.js("document.body.dataset.room === 'paper@1'"),
                                timeout=20, interval=0.2)
-                assert await page.js("document.getElementById('grid-step').textContent") in ("1 m", "2 m")
+                grid = await page.js("""({step: document.body.dataset.gridStep,
+                    text: document.getElementById('grid-step').textContent,
+                    room: document.body.dataset.room})""")
+                assert grid["room"] == "paper@1"
+                assert (grid["step"], grid["text"]) in (("1", "1 m"), ("2", "2 m")), grid
                 legend = await page.js("document.getElementById('legend').innerText")
                 for item in ("wall", "reflector", "trail", "tracking", "lost", "2σ"):
                     assert item in legend, item

@@ -80,10 +80,13 @@ async function refreshSensors() {
   const cur = state.sensors.find((s) => s.id === state.sensor);
   const ref = cur ? cur.active_room : null;
   if (ref !== state.roomRef) {
-    state.roomRef = ref;
-    state.trail = [];
-    // Swap the drawn room only once the new one has arrived (no half-drawn frame between).
-    state.room = ref ? await call("GET", `/rooms/${encodeURIComponent(ref)}/document`) : null;
+    // Swap room, reference and trail together once the new room has arrived: no frame is
+    // drawn with the reference of one room over another (or over none), and a fetch that
+    // fails leaves the reference unchanged, so the next poll asks again.
+    const sensor = state.sensor;
+    const room = ref ? await call("GET", `/rooms/${encodeURIComponent(ref)}/document`) : null;
+    if (state.sensor !== sensor) return; // the operator chose another sensor meanwhile
+    state.roomRef = ref; state.room = room; state.trail = [];
     showActiveRoom();
   }
 }
@@ -280,6 +283,7 @@ function draw() {
   ds.ellipse = ellipse ? "1" : "0"; ds.seq = p && p.seq !== undefined ? String(p.seq) : "";
   ds.scanPoints = scan ? String(scan.points.length) : "0"; ds.scanSeq = scan ? String(scan.seq) : "";
   ds.surveyDrive = String(drive.length); ds.posesDrawn = String(posesDrawn); ds.preview = preview ? preview.ref : "";
+  ds.room = state.room ? state.roomRef : "";
 }
 
 // Pan (drag) and zoom (wheel, about the cursor); double-click fits the room again.
@@ -365,7 +369,7 @@ function act(fn) {
 }
 
 $("sensor").addEventListener("change", act(async () => {
-  state.sensor = $("sensor").value; state.trail = []; state.roomRef = undefined;
+  state.sensor = $("sensor").value; state.trail = []; state.roomRef = undefined; state.room = null;
   showSurvey(null); state.coverage = null; state.preview = null;
   await refreshSensors();
 }));

@@ -19,8 +19,12 @@ $(STAMP): pyproject.toml requirements.lock
 run: $(STAMP)
 	$(BIN)/roompose serve
 
+# The suite on TEST_WORKERS processes (pytest-xdist): most of its time is services, brokers and
+# browsers waiting on each other, so two processes on two cores take 0.6x the time of one.
+TEST_WORKERS ?= 2
+
 test: $(STAMP) system-deps
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS)
 
 # Mosquitto and Chromium, which the suite drives for real (installed when missing).
 system-deps:
@@ -34,7 +38,7 @@ test-latest: system-deps
 	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
 	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[dev,bench]'
 	$(LATEST)/bin/python -m pip freeze --exclude-editable | grep -iE '^(numpy|scipy|scikit-learn)=='
-	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider
+	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check service tests

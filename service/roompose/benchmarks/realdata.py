@@ -12,6 +12,8 @@ Protocol per log (docs/realdata.md):
 - the peer, in the same run: small-gicp point-to-point ICP of each odd scan against the map's
   points, seeded by its previous pose composed with the same odometry increment (or with no
   increment in the run without odometry).
+- a second peer where the GPL ``amcl`` bindings are installed (never a dependency): Nav2's AMCL
+  over the run with odometry, from the same first pose (``amcl_peer``).
 
 ``--swapped`` (``run(swapped=True)``) exchanges the halves: the map from the odd scans, the
 even ones localized. It is another map of the same places, so the look-alikes and the
@@ -64,6 +66,8 @@ WRONG_M = 0.3
 QUICK_SCANS = 120  # FLASER lines read per log with --quick
 INITIAL_SIGMA_XY = 0.05
 INITIAL_SIGMA_THETA = math.radians(2.0)
+#: Scans of the AMCL peer's wiring check (``amcl_peer.wiring_check``).
+AMCL_CHECK_SCANS = 30
 
 
 def shared_dir() -> Path:
@@ -383,7 +387,26 @@ def protocol(
         out["peer"] = {"skipped": "small_gicp is not installed (pip install roompose[bench])"}
     else:
         out["reference"] = reference_consistency(log)
+    if with_peer:
+        out["odometry"]["amcl"] = _amcl_row(room, run_scans, run_truth, odo)
     return out
+
+
+def _amcl_row(room: Room, scans: Sequence[Scan], truth: Sequence[Pose2D],
+              odom: Sequence[OdomSample]) -> dict[str, Any]:
+    """Nav2's AMCL over the run with odometry (it has no mode without), and its wiring check
+    on the first scans; skipped unless the GPL bindings are installed (``amcl_peer``)."""
+    from roompose.benchmarks import amcl_peer
+
+    if not amcl_peer.available():
+        return {"skipped": "the amcl bindings are not installed (GPL: pip install amcl yourself)"}
+    poses = [odom_argument(o) for o in odom]
+    k = AMCL_CHECK_SCANS
+    row = amcl_peer.run_amcl(amcl_peer.AmclPeer(room), scans, truth, poses, INITIAL_SIGMA_XY,
+                             INITIAL_SIGMA_THETA)
+    row["wiring"] = amcl_peer.wiring_check(room, scans[:k], truth[:k], poses[:k], INITIAL_SIGMA_XY,
+                                           INITIAL_SIGMA_THETA)
+    return row
 
 
 # ------------------------------------------------------------------------------ entry points
@@ -411,7 +434,8 @@ def table(result: dict[str, Any]) -> str:
         return f"realdata: skipped ({result['skipped']})"
     hdr = (f"{'log':13} {'run':7} {'scans':>5} {'track%':>6} {'med mm':>7} {'p95 mm':>7} "
            f"{'head°':>5} {'wrong%':>6} {'coast%':>6} {'ms med':>6} {'ms p99':>6} "
-           f"{'cpu med':>7} {'cpu p99':>7} | {'peer med':>8} {'p95':>6} {'ms':>5}")
+           f"{'cpu med':>7} {'cpu p99':>7} | {'peer med':>8} {'p95':>6} {'ms':>5} | {'amcl med':>8} {'p95':>6} "
+           f"{'off%':>5}")
     halves = ("odd", "even") if result.get("swapped") else ("even", "odd")
     lines = [
         f"map: {halves[0]} scans at their logged poses; {halves[1]} scans localized in sequence; wrong% = reported "
@@ -424,14 +448,28 @@ def table(result: dict[str, Any]) -> str:
         for key, label in (("no_odometry", "no odo"), ("odometry", "odo")):
             c = r[key]
             p = c.get("peer", {})
+            am = c.get("amcl", {})
             lines.append(
                 f"{name:13} {label:7} {c['scans']:>5} {_f(c['tracking_pct']):>6} {_f(c['median_mm']):>7} "
                 f"{_f(c['p95_mm']):>7} {_f(c['heading_median_deg'], 2):>5} {_f(c['tracking_wrong_pct']):>6} "
                 f"{_f(c['coasting_pct']):>6} {_f(c['ms_median']):>6} {_f(c['ms_p99']):>6} "
                 f"{_f(c['cpu_ms_median']):>7} {_f(c['cpu_ms_p99']):>7} | "
                 f"{_f(p.get('median_mm', math.nan)):>8} {_f(p.get('p95_mm', math.nan)):>6} "
-                f"{_f(p.get('ms_median', math.nan), 2):>5}"
+                f"{_f(p.get('ms_median', math.nan), 2):>5} | "
+                f"{_f(am.get('median_mm', math.nan)):>8} {_f(am.get('p95_mm', math.nan)):>6} "
+                f"{_f(am.get('off_pct', math.nan)):>5}"
             )
+    wiring = [f"{n} {_f(r['odometry']['amcl']['wiring']['median_mm'], 0)} / "
+              f"{_f(r['odometry']['amcl']['wiring']['origin_as_centre_median_mm'], 0)}"
+              for n, r in result.get("logs", {}).items() if "wiring" in r["odometry"].get("amcl", {})]
+    skipped = {r["odometry"]["amcl"]["skipped"] for r in result.get("logs", {}).values()
+               if "skipped" in r["odometry"].get("amcl", {})}
+    if skipped:
+        lines.append("amcl: skipped (" + "; ".join(sorted(skipped)) + ")")
+    if wiring:
+        lines.append(f"amcl = Nav2's AMCL (PyPI bindings, beam model, roompose's odometry α, amcl_peer.BEAM_MODEL); "
+                     f"its wiring check, median mm over the first {AMCL_CHECK_SCANS} scans as wired / with "
+                     "the grid origin taken as the map's centre: " + ", ".join(wiring))
     refs = [f"{n} {_f(r['reference']['median_mm'])} / {_f(r['reference']['p95_mm'])}"
             for n, r in result.get("logs", {}).items() if "reference" in r]
     if refs:

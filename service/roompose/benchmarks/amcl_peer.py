@@ -1,0 +1,178 @@
+"""A second peer for the real-data benchmark: Nav2's AMCL through the PyPI ``amcl`` bindings.
+
+The bindings are GPL-3.0: a measuring stick only, never a dependency. They are not in
+``requirements.lock`` or any extra; the benchmark uses them when they are installed
+(``pip install amcl``) and reports the row as skipped otherwise.
+
+How they are wired (read from the bindings' source, ``src/amcl.cpp`` of version 0.1.2, and
+checked by :func:`wiring_check` on the first scans of every log the benchmark runs):
+
+- ``create_occupancy_grid_from_list(rows, scale, origin_x, origin_y)`` takes rows along y and
+  columns along x; the origin is the *centre* of cell (0, 0) (the bindings add half the map to
+  it, as Nav2's ``convertMap`` does with a ROS map's corner): :func:`occupancy_rows`.
+- 0 is free, 100 occupied, anything else unknown. The laser model is Nav2's beam model (ray
+  casting through the grid; the bindings offer no likelihood field), so the map's points are
+  drawn one cell wider (3 x 3): a wall drawn from scan points 5-8 cm apart otherwise has gaps
+  a ray passes through.
+- ``set_map`` recreates the laser model, so ``set_laser_pose`` comes after it.
+- ``update(scan, odom)`` runs the motion model on the increment since the last cumulative
+  odometry pose, the beam model and a resampling on every call (no ``update_min_d`` gate);
+  the first call after ``set_initial_pose`` takes its odometry pose as the reference (no
+  motion).
+- ``get_pose_mean`` is the weighted mean of all particles (Nav2 publishes its best cluster's).
+
+Configured as Nav2 ships it (``nav2_params.yaml``: 500-2000 particles, 60 beams, z_short 0.05,
+z_max 0.05, lambda_short 0.1, no random recovery particles) except in two places, both in the
+peer's favour, measured over the eight logs' runs with odometry (``roompose bench --only
+realdata``, docs/realdata.md "A second peer"):
+
+- the motion noise: Nav2's default α = 0.2 is a generic robot's; here AMCL gets the α₁-α₄ of
+  roompose's own odometry model (``core.motion.MotionNoise``), so both localizers assume the
+  same odometry. With α = 0.2 it lost intel within a few scans (its odd scans are 2 m apart:
+  a 0.9 m spread per step);
+- the beam model: Nav2's z_hit 0.5, z_rand 0.5, sigma_hit 0.2 m left a median 80-572 mm; z_hit
+  0.95, z_rand 0.05 with sigma_hit 0.1 m gave 64-138 mm, better on every log than the same
+  with 0.05 m (68-198 mm).
+
+The bindings seed their random numbers from the machine (``std::random_device``), so AMCL's
+figures vary from run to run by a few millimetres (intel 60.6 and 64.1 mm in two runs).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from roompose.core.motion import MotionNoise
+from roompose.core.room import Room
+from roompose.core.types import FloatArray, Pose2D, Scan
+
+#: m: cell size of the occupancy grid (a SLAM map's usual resolution).
+CELL_M = 0.05
+#: m: free margin around the map's points.
+MARGIN_M = 1.0
+PARTICLES = (500, 2000)
+#: z_hit, z_short, z_max, z_rand, sigma_hit (m), lambda_short, chi_outlier (unused by the beam
+#: model), max_beams: Nav2's, with the sharper hit model of the module's docstring.
+BEAM_MODEL = (0.95, 0.05, 0.05, 0.05, 0.1, 0.1, 0.05, 60)
+
+
+def available() -> bool:
+    """Whether the ``amcl`` bindings are installed."""
+    try:
+        import amcl  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+@dataclass(frozen=True, slots=True)
+class OccupancyRows:
+    """An occupancy grid as the bindings take it: ``rows`` (ny, nx) of 0 (free) or 100
+    (occupied), row j along y; ``origin_xy`` is the centre of cell (0, 0)."""
+
+    rows: NDArray[np.int16]
+    cell_m: float
+    origin_xy: tuple[float, float]
+
+
+def occupancy_rows(points_xy: FloatArray, cell_m: float = CELL_M, margin_m: float = MARGIN_M,
+                   dilate: int = 1) -> OccupancyRows:
+    """The grid of a map's points (n, 2): a point falls in the cell whose centre is nearest;
+    each occupied cell also marks its neighbours within ``dilate`` cells."""
+    lo = points_xy.min(axis=0) - margin_m
+    hi = points_xy.max(axis=0) + margin_m
+    nx, ny = (np.ceil((hi - lo) / cell_m).astype(int) + 1).tolist()
+    ij = np.floor((points_xy - lo) / cell_m + 0.5).astype(np.intp)
+    occ = np.zeros((ny, nx), dtype=bool)
+    occ[ij[:, 1], ij[:, 0]] = True
+    if dilate > 0:
+        grown = occ.copy()
+        for dy in range(-dilate, dilate + 1):
+            for dx in range(-dilate, dilate + 1):
+                grown[max(dy, 0):ny + min(dy, 0), max(dx, 0):nx + min(dx, 0)] |= \
+                    occ[max(-dy, 0):ny + min(-dy, 0), max(-dx, 0):nx + min(-dx, 0)]
+        occ = grown
+    return OccupancyRows(np.where(occ, 100, 0).astype(np.int16), cell_m, (float(lo[0]), float(lo[1])))
+
+
+class AmclPeer:
+    """Nav2's AMCL over one map, fed scans and cumulative odometry poses in sequence."""
+
+    def __init__(self, room: Room, noise: MotionNoise | None = None, origin_as_centre: bool = False) -> None:
+        """``origin_as_centre`` passes the map's centre as the grid's origin: the wrong
+        convention, for :func:`wiring_check` only."""
+        import amcl
+
+        assert room.points is not None
+        self._amcl: Any = amcl
+        g = occupancy_rows(room.points[:, :2])
+        ox, oy = g.origin_xy
+        if origin_as_centre:
+            ny, nx = g.rows.shape
+            ox, oy = ox + nx * g.cell_m / 2, oy + ny * g.cell_m / 2
+        self._grid = amcl.create_occupancy_grid_from_list(g.rows.tolist(), g.cell_m, ox, oy)
+        self.noise = noise or MotionNoise()
+
+    def start(self, pose: Pose2D, sigma_xy: float, sigma_theta: float) -> None:
+        a = self._amcl
+        n = self.noise
+        self._pf = a.AMCL(PARTICLES[0], PARTICLES[1], 0.0, 0.0,
+                          a.MotionParameters(n.alpha1, n.alpha2, n.alpha3, n.alpha4, n.alpha5),
+                          a.LaserParameters(*BEAM_MODEL), "differential")
+        self._pf.set_map(self._grid)
+        self._pf.set_laser_pose(a.Vector3D(0.0, 0.0, 0.0))  # after set_map, which resets it
+        self._pf.set_initial_pose(a.Vector3D(pose.x, pose.y, pose.theta),
+                                  a.create_diagonal_covariance(sigma_xy**2, sigma_xy**2, sigma_theta**2))
+
+    def update(self, scan: Scan, odom: Pose2D) -> FloatArray:
+        """The pose (3,) after this scan and the odometry pose at its stamp."""
+        r = np.asarray(scan.ranges, dtype=np.float64)
+        # No return: beyond the maximum range, which the beam model counts as a max reading.
+        r = np.where(np.isfinite(r) & (r > 0.0), r, scan.range_max + 1.0)
+        beams = self._amcl.create_laser_scan_from_list(np.column_stack([r, scan.angles()]).tolist(),
+                                                       float(scan.range_max))
+        self._pf.update(beams, self._amcl.Vector3D(odom.x, odom.y, odom.theta))
+        p = self._pf.get_pose_mean()
+        return np.array([p.x, p.y, p.theta])
+
+
+def wiring_check(room: Room, scans: Sequence[Scan], truth: Sequence[Pose2D], odom: Sequence[Pose2D],
+                 sigma_xy: float, sigma_theta: float) -> dict[str, float]:
+    """The first scans of a run twice: with the grid as :func:`occupancy_rows` places it (the
+    origin a cell's centre, as the bindings' source says) and with the origin taken as the
+    map's centre instead (Nav2's internal convention, which the bindings convert from). Wired
+    right, the first follows the logged poses and the second does not."""
+    right = run_amcl(AmclPeer(room), scans, truth, odom, sigma_xy, sigma_theta)
+    shifted = run_amcl(AmclPeer(room, origin_as_centre=True), scans, truth, odom, sigma_xy, sigma_theta)
+    return {"scans": len(scans), "median_mm": right["median_mm"], "origin_as_centre_median_mm": shifted["median_mm"]}
+
+
+def run_amcl(peer: AmclPeer, scans: Sequence[Scan], truth: Sequence[Pose2D], odom: Sequence[Pose2D],
+             sigma_xy: float, sigma_theta: float) -> dict[str, Any]:
+    """AMCL over the scans in sequence from the first logged pose, with the cumulative odometry
+    pose at each scan: position errors (m) and this thread's CPU ms per update."""
+    peer.start(truth[0], sigma_xy, sigma_theta)
+    err: list[float] = []
+    cpu_ms: list[float] = []
+    for scan, tp, o in zip(scans, truth, odom, strict=True):
+        c0 = time.thread_time()
+        est = peer.update(scan, o)
+        cpu_ms.append(1000.0 * (time.thread_time() - c0))
+        err.append(math.hypot(float(est[0]) - tp.x, float(est[1]) - tp.y))
+    e = np.asarray(err)
+    return {
+        "median_mm": 1000.0 * float(np.median(e)),
+        "p95_mm": 1000.0 * float(np.percentile(e, 95)),
+        "off_pct": 100.0 * float(np.mean(e > 0.3)),
+        "cpu_ms_median": float(np.median(cpu_ms)),
+    }
+
+
+__all__ = ["AmclPeer", "OccupancyRows", "available", "occupancy_rows", "run_amcl", "wiring_check"]

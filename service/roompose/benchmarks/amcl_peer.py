@@ -9,7 +9,8 @@ checked by :func:`wiring_check` on the first scans of every log the benchmark ru
 
 - ``create_occupancy_grid_from_list(rows, scale, origin_x, origin_y)`` takes rows along y and
   columns along x; the origin is the *centre* of cell (0, 0) (the bindings add half the map to
-  it, as Nav2's ``convertMap`` does with a ROS map's corner): :func:`occupancy_rows`.
+  it, as Nav2's ``convertMap`` does, and AMCL rounds a position to the nearest cell of
+  that lattice): :func:`occupancy_rows`.
 - 0 is free, 100 occupied, anything else unknown. The laser model is Nav2's beam model (ray
   casting through the grid; the bindings offer no likelihood field), so the map's points are
   drawn one cell wider (3 x 3): a wall drawn from scan points 5-8 cm apart otherwise has gaps
@@ -31,11 +32,11 @@ realdata``, docs/realdata.md "A second peer"):
   same odometry. With α = 0.2 it lost intel within a few scans (its odd scans are 2 m apart:
   a 0.9 m spread per step);
 - the beam model: Nav2's z_hit 0.5, z_rand 0.5, sigma_hit 0.2 m left a median 80-572 mm; z_hit
-  0.95, z_rand 0.05 with sigma_hit 0.1 m gave 64-138 mm, better on every log than the same
-  with 0.05 m (68-198 mm).
+  0.95, z_rand 0.05 with sigma_hit 0.1 m gave 60-138 mm (two runs), better on every log than
+  the same with 0.05 m (68-198 mm).
 
 The bindings seed their random numbers from the machine (``std::random_device``), so AMCL's
-figures vary from run to run by a few millimetres (intel 60.6 and 64.1 mm in two runs).
+figures vary from run to run by a few millimetres (intel 60.6, 64.1 and 59.8 mm in three runs).
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ checked by :func:`wiring_check` on the first scans of every log the benchmark ru
 - 0 is free, 100 occupied, anything else unknown. The laser model is Nav2's beam model (ray
   casting through the grid; the bindings offer no likelihood field), so the map's points are
   drawn one cell wider (3 x 3): a wall drawn from scan points 5-8 cm apart otherwise has gaps
-  a ray passes through.
+  a ray passes through. A ray then stops one cell (2.5 cm) before the wall's points.
 - ``set_map`` recreates the laser model, so ``set_laser_pose`` comes after it.
 - ``update(scan, odom)`` runs the motion model on the increment since the last cumulative
   odometry pose, the beam model and a resampling on every call (no ``update_min_d`` gate);
@@ -23,7 +23,7 @@ checked by :func:`wiring_check` on the first scans of every log the benchmark ru
 - ``get_pose_mean`` is the weighted mean of all particles (Nav2 publishes its best cluster's).
 
 Configured as Nav2 ships it (``nav2_params.yaml``: 500-2000 particles, 60 beams, z_short 0.05,
-z_max 0.05, lambda_short 0.1, no random recovery particles) except in two places, both in the
+z_max 0.05, lambda_short 0.1, no random recovery particles) except in three places, all in the
 peer's favour, measured over the eight logs' runs with odometry (``roompose bench --only
 realdata``, docs/realdata.md "A second peer"):
 
@@ -31,9 +31,10 @@ realdata``, docs/realdata.md "A second peer"):
   roompose's own odometry model (``core.motion.MotionNoise``), so both localizers assume the
   same odometry. With α = 0.2 it lost intel within a few scans (its odd scans are 2 m apart:
   a 0.9 m spread per step);
-- the beam model: Nav2's z_hit 0.5, z_rand 0.5, sigma_hit 0.2 m left a median 80-572 mm; z_hit
-  0.95, z_rand 0.05 with sigma_hit 0.1 m gave 60-138 mm (two runs), better on every log than
-  the same with 0.05 m (68-198 mm).
+- the beam model: with 5 cm cells, Nav2's z_hit 0.5, z_rand 0.5, sigma_hit 0.2 m left a median
+  80-572 mm; z_hit 0.95, z_rand 0.05 with sigma_hit 0.1 m gave 60-138 mm (two runs), better
+  on every log than the same with 0.05 m (68-198 mm). The grid's cells are then finer than
+  Nav2's usual map (``CELL_M``).
 
 The bindings seed their random numbers from the machine (``std::random_device``), so AMCL's
 figures vary from run to run by a few millimetres (intel 60.6, 64.1 and 59.8 mm in three runs).
@@ -54,8 +55,11 @@ from roompose.core.motion import MotionNoise
 from roompose.core.room import Room
 from roompose.core.types import FloatArray, Pose2D, Scan
 
-#: m: cell size of the occupancy grid (a SLAM map's usual resolution).
-CELL_M = 0.05
+#: m: cell size of the occupancy grid. Finer than a SLAM map's usual 5 cm, in AMCL's favour:
+#: in the bench, with 5 cm cells its median was 59.8-132 mm, with 2.5 cm 51.3-97.2 mm (fhw
+#: 132 -> 94.3 mm; seattle 59.8 -> 64.1 mm, the one log not better), for more CPU (edmonton
+#: 74 -> 268 ms per scan).
+CELL_M = 0.025
 #: m: free margin around the map's points.
 MARGIN_M = 1.0
 PARTICLES = (500, 2000)

@@ -5,7 +5,7 @@ The bindings are GPL-3.0: a measuring stick only, never a dependency. They are n
 (``pip install amcl``) and reports the row as skipped otherwise.
 
 How they are wired (read from the bindings' source, ``src/amcl.cpp`` of version 0.1.2, and
-checked by :func:`wiring_check` on the first scans of every log the benchmark runs):
+checked on the first scans of every log the benchmark runs: ``realdata._amcl_row``):
 
 - ``create_occupancy_grid_from_list(rows, scale, origin_x, origin_y)`` takes rows along y and
   columns along x; the origin is the *centre* of cell (0, 0) (the bindings add half the map to
@@ -42,9 +42,6 @@ figures vary from run to run by a few millimetres (intel 60.6, 64.1 and 59.8 mm 
 
 from __future__ import annotations
 
-import math
-import time
-from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -112,7 +109,7 @@ class AmclPeer:
 
     def __init__(self, room: Room, noise: MotionNoise | None = None, origin_as_centre: bool = False) -> None:
         """``origin_as_centre`` passes the map's centre as the grid's origin: the wrong
-        convention, for :func:`wiring_check` only."""
+        convention, for the benchmark's wiring check only."""
         import amcl
 
         assert room.points is not None
@@ -148,36 +145,4 @@ class AmclPeer:
         return np.array([p.x, p.y, p.theta])
 
 
-def wiring_check(room: Room, scans: Sequence[Scan], truth: Sequence[Pose2D], odom: Sequence[Pose2D],
-                 sigma_xy: float, sigma_theta: float) -> dict[str, float]:
-    """The first scans of a run twice: with the grid as :func:`occupancy_rows` places it (the
-    origin a cell's centre, as the bindings' source says) and with the origin taken as the
-    map's centre instead (Nav2's internal convention, which the bindings convert from). Wired
-    right, the first follows the logged poses and the second does not."""
-    right = run_amcl(AmclPeer(room), scans, truth, odom, sigma_xy, sigma_theta)
-    shifted = run_amcl(AmclPeer(room, origin_as_centre=True), scans, truth, odom, sigma_xy, sigma_theta)
-    return {"scans": len(scans), "median_mm": right["median_mm"], "origin_as_centre_median_mm": shifted["median_mm"]}
-
-
-def run_amcl(peer: AmclPeer, scans: Sequence[Scan], truth: Sequence[Pose2D], odom: Sequence[Pose2D],
-             sigma_xy: float, sigma_theta: float) -> dict[str, Any]:
-    """AMCL over the scans in sequence from the first logged pose, with the cumulative odometry
-    pose at each scan: position errors (m) and this thread's CPU ms per update."""
-    peer.start(truth[0], sigma_xy, sigma_theta)
-    err: list[float] = []
-    cpu_ms: list[float] = []
-    for scan, tp, o in zip(scans, truth, odom, strict=True):
-        c0 = time.thread_time()
-        est = peer.update(scan, o)
-        cpu_ms.append(1000.0 * (time.thread_time() - c0))
-        err.append(math.hypot(float(est[0]) - tp.x, float(est[1]) - tp.y))
-    e = np.asarray(err)
-    return {
-        "median_mm": 1000.0 * float(np.median(e)),
-        "p95_mm": 1000.0 * float(np.percentile(e, 95)),
-        "off_pct": 100.0 * float(np.mean(e > 0.3)),
-        "cpu_ms_median": float(np.median(cpu_ms)),
-    }
-
-
-__all__ = ["AmclPeer", "OccupancyRows", "available", "occupancy_rows", "run_amcl", "wiring_check"]
+__all__ = ["AmclPeer", "OccupancyRows", "available", "occupancy_rows"]

@@ -42,6 +42,7 @@ from typing import Any
 import numpy as np
 
 import roompose
+from roompose.benchmarks import amcl_peer
 from roompose.benchmarks.calibration import PoseSample, calibrate
 from roompose.core.geom import between, compose
 from roompose.core.mapping import map_from_poses
@@ -394,19 +395,43 @@ def protocol(
 
 def _amcl_row(room: Room, scans: Sequence[Scan], truth: Sequence[Pose2D],
               odom: Sequence[OdomSample]) -> dict[str, Any]:
-    """Nav2's AMCL over the run with odometry (it has no mode without), and its wiring check
-    on the first scans; skipped unless the GPL bindings are installed (``amcl_peer``)."""
-    from roompose.benchmarks import amcl_peer
-
+    """Nav2's AMCL over the run with odometry (it has no mode without), and its wiring check:
+    the run's first ``AMCL_CHECK_SCANS`` scans as wired (the grid's origin a cell's centre, as
+    the bindings' source says) against the same scans with the map's centre passed as the
+    origin (Nav2's internal convention, which the bindings convert from). Wired right, the
+    first follows the logged poses and the second does not. Skipped unless the GPL bindings
+    are installed."""
     if not amcl_peer.available():
         return {"skipped": "the amcl bindings are not installed (GPL: pip install amcl yourself)"}
-    poses = [odom_argument(o) for o in odom]
     k = AMCL_CHECK_SCANS
-    row = amcl_peer.run_amcl(amcl_peer.AmclPeer(room), scans, truth, poses, INITIAL_SIGMA_XY,
-                             INITIAL_SIGMA_THETA)
-    row["wiring"] = amcl_peer.wiring_check(room, scans[:k], truth[:k], poses[:k], INITIAL_SIGMA_XY,
-                                           INITIAL_SIGMA_THETA)
+    row, pos = run_amcl(amcl_peer.AmclPeer(room), scans, truth, odom)
+    wrong, _ = run_amcl(amcl_peer.AmclPeer(room, origin_as_centre=True), scans[:k], truth[:k], odom[:k])
+    row["wiring"] = {"scans": k, "median_mm": 1000.0 * _pct(pos[:k], 50),
+                     "origin_as_centre_median_mm": wrong["median_mm"]}
     return row
+
+
+def run_amcl(peer: amcl_peer.AmclPeer, scans: Sequence[Scan], truth: Sequence[Pose2D],
+             odom: Sequence[OdomSample]) -> tuple[dict[str, Any], list[float]]:
+    """AMCL over the scans in sequence from the first logged pose (the protocol's σ), fed the
+    cumulative odometry pose at each scan, scored as ``run_peer`` scores the ICP peer; and
+    each scan's position error (m)."""
+    peer.start(truth[0], INITIAL_SIGMA_XY, INITIAL_SIGMA_THETA)
+    pos: list[float] = []
+    head: list[float] = []
+    ms: list[float] = []
+    cpu_ms: list[float] = []
+    for scan, tp, o in zip(scans, truth, odom, strict=True):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        est = peer.update(scan, odom_argument(o))
+        ms.append(1000.0 * (time.perf_counter() - t0))
+        cpu_ms.append(1000.0 * (time.thread_time() - c0))
+        e, h = _errors(est, tp.as_array())
+        pos.append(e)
+        head.append(h)
+    off = sum(e > WRONG_M for e in pos)
+    summary = {**_summary(len(scans), pos, head, ms, cpu_ms), "off_pct": 100.0 * off / max(len(scans), 1)}
+    return summary, pos
 
 
 # ------------------------------------------------------------------------------ entry points

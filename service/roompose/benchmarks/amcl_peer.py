@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import binary_dilation
 
 from roompose.core.motion import MotionNoise
 from roompose.core.room import Room
@@ -95,12 +96,7 @@ def occupancy_rows(points_xy: FloatArray, cell_m: float = CELL_M, margin_m: floa
     occ = np.zeros((ny, nx), dtype=bool)
     occ[ij[:, 1], ij[:, 0]] = True
     if dilate > 0:
-        grown = occ.copy()
-        for dy in range(-dilate, dilate + 1):
-            for dx in range(-dilate, dilate + 1):
-                grown[max(dy, 0):ny + min(dy, 0), max(dx, 0):nx + min(dx, 0)] |= \
-                    occ[max(-dy, 0):ny + min(-dy, 0), max(-dx, 0):nx + min(-dx, 0)]
-        occ = grown
+        occ = binary_dilation(occ, np.ones((2 * dilate + 1, 2 * dilate + 1), dtype=bool))
     return OccupancyRows(np.where(occ, 100, 0).astype(np.int16), cell_m, (float(lo[0]), float(lo[1])))
 
 

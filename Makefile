@@ -36,8 +36,8 @@ test-latest: system-deps
 	rm -rf $(LATEST)
 	$(PY) -m venv $(LATEST)
 	$(LATEST)/bin/python -m pip install --quiet --upgrade pip
-	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[dev,bench]'
-	$(LATEST)/bin/python -m pip freeze --exclude-editable | grep -iE '^(numpy|scipy|scikit-learn)=='
+	$(LATEST)/bin/python -m pip install --quiet --upgrade -e '.[dev,bench,fast]'
+	$(LATEST)/bin/python -m pip freeze --exclude-editable | grep -iE '^(numpy|scipy|scikit-learn|numba)=='
 	$(LATEST)/bin/python -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS)
 
 lint: $(STAMP)
@@ -65,7 +65,7 @@ mutate: $(STAMP) system-deps
 
 # Refresh the lock after changing a dependency range in pyproject.toml.
 lock: $(STAMP)
-	$(BIN)/uv pip compile pyproject.toml --extra dev --extra bench --python-version 3.11 \
+	$(BIN)/uv pip compile pyproject.toml --extra dev --extra bench --extra fast --python-version 3.11 \
 		-o requirements.lock --custom-compile-command "make lock"
 
 clean:

@@ -99,10 +99,13 @@ async def test_lost_and_back_both_versions(broker: Broker, shared_dir) -> None:
             await feed("relocalizing", 3, lambda: True)
             await asyncio.sleep(0.3)
             mid = {s: states(s)[-1] for s in SENSORS}
+            # ... and every pose's visualization has arrived before the bridge is stopped
+            # (the state can come first: cancelling then lost the last one, 9 of 10).
             await feed(
                 "tracking",
                 2,
-                lambda: all(not _has_error(states(s)[-1]) for s in SENSORS),
+                lambda: all(not _has_error(states(s)[-1])
+                            and len(col.json_on(f"{BASE[s]}/visualization")) >= seq for s in SENSORS),
             )
         finally:
             task.cancel()

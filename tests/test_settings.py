@@ -90,6 +90,9 @@ def test_bad_env_and_paths(tmp_path: Path) -> None:
         load_settings()
     with env(ROOMPOSE_COLOUR="red"), pytest.raises(ConfigError, match="ROOMPOSE_COLOUR"):
         load_settings()
+    # The search kernel's switch is the process's, not a setting: no error for it.
+    with env(ROOMPOSE_KERNELS="numpy"):
+        load_settings()
     with pytest.raises(ConfigError, match="does not exist"):
         load_settings(tmp_path / "missing.yaml")
     with pytest.raises(ConfigError, match="must end in"):

@@ -22,6 +22,7 @@ from pydantic_settings import (
 )
 
 from roompose.cluster.config import ClusterSettings
+from roompose.core.align.block_scores import KERNELS_ENV
 from roompose.errors import ConfigError
 from roompose.mqtt.config import MqttSettings, Vda5050Identity
 
@@ -350,13 +351,17 @@ def _from_file(path: Path | None) -> type[Settings]:
     return type("Settings", (Settings,), {"model_config": config, "__module__": __name__})
 
 
+#: ROOMPOSE_* variables read by the process, not settings: the search kernel's switch.
+PROCESS_ENV = frozenset({KERNELS_ENV})
+
+
 def _unknown_env_keys() -> list[str]:
     """ROOMPOSE_* variables that name no top-level field (pydantic ignores those silently)."""
     fields = {name.upper() for name in Settings.model_fields}
     bad = []
     for key in os.environ:
         up = key.upper()
-        if up.startswith("ROOMPOSE_"):
+        if up.startswith("ROOMPOSE_") and up not in PROCESS_ENV:
             top = up[len("ROOMPOSE_") :].split("__", 1)[0]
             if top not in fields:
                 bad.append(key)

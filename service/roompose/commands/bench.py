@@ -63,10 +63,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def _machine() -> dict[str, Any]:
     import os
 
+    from roompose.core.align import block_scores
+
     return {
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
+        # numba or numpy (ROOMPOSE_KERNELS): the searches' milliseconds depend on it.
+        "search_kernel": block_scores.backend(),
     }
 
 
@@ -81,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
         logging.getLogger(name).setLevel(logging.WARNING)
     if args.quick:
         print(QUICK_NOTE + "\n", flush=True)
+    print(f"search kernel: {_machine()['search_kernel']} (ROOMPOSE_KERNELS=numpy runs the numpy fallback)\n",
+          flush=True)
     failures = 0
     for area in areas:
         print(f"== {area} ==", flush=True)

@@ -316,6 +316,10 @@ def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     from roompose.core.methods import method_factory
 
     method_factory(method)
+    # The correlative search's compiled kernel likewise (numba and its cache: about 0.6 s).
+    from roompose.core.align import block_scores
+
+    block_scores.warm_up()
 
     # The imported modules live as long as the worker: out of the collector's reach, a full
     # collection does not walk them in the middle of some sensor's frame.

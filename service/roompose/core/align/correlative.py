@@ -18,17 +18,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from roompose.core.align import block_scores
 from roompose.core.fields import RoomField
 from roompose.core.types import FloatArray
 
-#: Grid cells gathered per step of a block scoring (``_Scorer.score``).
-_GATHER_CELLS = 200_000
-_UINT16_MAX = int(np.iinfo(np.uint16).max)
 #: Best-bounded blocks whose leaves are scored first (``_Scorer.leaves``).
 _FIRST_LEAF_BLOCKS = 64
 #: Best-bounded blocks the greedy descents of ``_branch_and_bound`` start from.
@@ -146,7 +143,6 @@ class _Scorer:
     grids: ScoreGrids
     cells: NDArray[np.int32]  # (n_theta, m) flat offsets of the distinct cells per rotation
     weights: NDArray[np.uint16]  # (n_theta, m) points per cell
-    n_points: int
     ix1: int  # exclusive end of the translation box (cells)
     iy1: int
 
@@ -154,19 +150,7 @@ class _Scorer:
     def of(grids: ScoreGrids, offs: NDArray[np.int32], ix1: int, iy1: int) -> _Scorer:
         """The scorer of the points' offsets ``offs`` (n_theta, n) (``_offsets``)."""
         cells, weights = _distinct_cells(offs)
-        return _Scorer(grids, cells, weights, int(offs.shape[1]), ix1, iy1)
-
-    def _sum_dtype(self) -> type[np.unsignedinteger[Any]]:
-        # Exact sums in the narrowest type that holds 255 x n: numpy reduces about twice as
-        # fast into uint16 as into int64 (the result is the same integer).
-        return np.uint16 if 255 * self.n_points <= _UINT16_MAX else np.uint32
-
-    def _sums(self, grid: NDArray[np.uint8], idx: NDArray[np.int32], w: NDArray[np.uint16],
-              acc: type[np.unsignedinteger[Any]]) -> NDArray[np.unsignedinteger[Any]]:
-        v = grid.take(idx).astype(acc)
-        v *= w
-        out: NDArray[np.unsignedinteger[Any]] = v.sum(axis=1, dtype=acc)
-        return out
+        return _Scorer(grids, cells, weights, ix1, iy1)
 
     def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
         """Summed level-``level`` score of every block (an upper bound below level 0)."""
@@ -174,23 +158,9 @@ class _Scorer:
 
     def _shifted_scores(self, level: int, b: _Blocks, shifts: tuple[int, ...]) -> NDArray[np.int64]:
         """(k, len(shifts)) level-``level`` scores of every block moved by each flat cell
-        offset in ``shifts``: one index array per block serves every shift, read from the flat
-        grid shifted by that constant."""
-        grid = self.grids.levels[level].reshape(-1)
-        W = self.grids.width
-        out = np.empty((len(b), len(shifts)), dtype=np.int64)
-        # Blocks per gather: ~200k cells keep the index and gathered arrays in the cache
-        # (1.5M cells were 1.8x slower on the real logs' searches).
-        chunk = max(1, _GATHER_CELLS // int(self.cells.shape[1]))
-        acc = self._sum_dtype()
-        for a in range(0, len(b), chunk):
-            e = a + chunk
-            t = b.t[a:e]
-            idx = self.cells[t] + (b.y[a:e] * W + b.x[a:e]).astype(np.int32)[:, None]
-            w = self.weights[t]
-            for j, shift in enumerate(shifts):
-                out[a:e, j] = self._sums(grid[shift:], idx, w, acc)
-        return out
+        offset in ``shifts`` (``block_scores.shifted_scores``)."""
+        return block_scores.shifted_scores(self.grids.levels[level].reshape(-1), self.cells, self.weights,
+                                           b.t, b.x, b.y, self.grids.width, shifts)
 
     def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
         """x and y of the four half-size blocks of every block, and which lie inside the box."""

@@ -64,3 +64,12 @@ def test_roompose_kernels_numpy_selects_the_fallback() -> None:
     env = {**os.environ, block_scores.KERNELS_ENV: "numpy"}
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "numpy"
+
+
+def test_the_configured_backend_is_found_without_loading_numba() -> None:
+    code = ("import sys; from roompose.core.align import block_scores as b; "
+            "print(b.configured_backend(), 'numba' in sys.modules, b.backend(), 'numba' in sys.modules)")
+    for value, want in (("auto", "numba False numba True"), ("numpy", "numpy False numpy False")):
+        env = {**os.environ, block_scores.KERNELS_ENV: value}
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+        assert out.stdout.strip() == want

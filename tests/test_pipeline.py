@@ -289,6 +289,31 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         await pool.close()
 
 
+def _maps_numba(pid: int) -> bool:
+    with open(f"/proc/{pid}/maps", encoding="utf-8") as f:
+        return "llvmlite" in f.read()
+
+
+@pytest.mark.parametrize(("kernel", "want"), [("lane", [False, True]), ("all", [True, True]),
+                                              ("numpy", [False, False])])
+async def test_search_kernel_says_which_workers_load_numba(kernel: str, want: list[bool]) -> None:
+    """``pipeline.search_kernel``: numba (its LLVM library mapped) only in the processes it
+    names, the search lane by default; the others never load it, not even on a search."""
+    pool = WorkerPool(1, search_kernel=kernel)
+    pids = await pool.start()
+    try:
+        assert [_maps_numba(pid) for pid in pids] == want
+        # A frame that runs a room-wide search on the tracking worker leaves it as it was.
+        paper = builtin_doc("paper")
+        assert await pool.call_worker(0, W.LoadRoom("s", canonical_checksum(paper), paper)) is True
+        frame = _frames(1, seed=3)[0]
+        reply = await pool.call_worker(0, W.Localize("s", pack_scan(frame.scan), None))
+        assert isinstance(reply, W.LocalizeReply) and reply.estimate.pose is not None
+        assert [_maps_numba(pid) for pid in pids] == want
+    finally:
+        await pool.close()
+
+
 async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane() -> None:
     """A sensor kidnapped on every frame (each scan from another place in the hall) searches
     on every frame, and each search comes back with a pose, reported ``relocalizing``: never a

@@ -252,6 +252,15 @@ class PipelineSettings(_Strict):
         "kidnapped, lost, wrong room), so their slow frames do not delay the tracking frames "
         "of the sensors pinned with them.",
     )
+    search_kernel: Literal["numpy", "lane", "all"] = Field(
+        default="numpy",
+        description="Which workers run the correlative search's block sums in the numba kernel "
+        "(about half the CPU per search, the same results; each such process maps numba and "
+        "LLVM, about 120 MB more RSS): `numpy` none (the default: the instance's memory stays "
+        "as it was), `lane` the search lane only (relocalizations: kidnapped, lost, wrong "
+        "room), `all` every worker. Without numba installed, or with ROOMPOSE_KERNELS=numpy, "
+        "every worker runs the numpy sums.",
+    )
     builder_deadline_s: float = Field(
         default=600.0,
         gt=0,

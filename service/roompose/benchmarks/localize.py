@@ -523,10 +523,11 @@ def replay_worker(setup: list[bytes], frames: list[bytes]) -> dict[str, Any]:
     once more, outside those three); and each frame's estimate."""
     from roompose import nav350
     from roompose.runtime import workers as W
-    from roompose.settings import LocalizerSettings
+    from roompose.settings import LocalizerSettings, PipelineSettings
 
     defaults = LocalizerSettings()  # what the service's pool passes to every worker
-    W.w_init(defaults.method, defaults.options)
+    # A tracking worker: the compiled search kernel only with ``search_kernel: all``.
+    W.w_init(defaults.method, defaults.options, PipelineSettings().search_kernel == "all")
     for data in setup:
         env = W.unpack(data)
         if W.handle(env.body) is not True:

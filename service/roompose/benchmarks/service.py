@@ -11,8 +11,9 @@
   streams: an httpx client would measure itself on two cores).
 - The kidnapped case: one sensor's room is a different hall, so it relocalizes every frame;
   the other sensors' p99 is compared with the same level without it.
-- CPU is the service process plus its workers (from /proc); RSS likewise. CPU per frame is
-  that CPU over the poses published in the window.
+- CPU is the service process plus its workers (from /proc); RSS and PSS likewise (PSS counts
+  the library pages the processes share once: numba's and LLVM's are about 70 MB in every
+  worker). CPU per frame is that CPU over the poses published in the window.
 - ``--profile``: one more level of 32 sensors with cProfile in the service's main thread and
   in every worker, the self time of each function booked to a stage (decode, IPC, localize,
   message build, JSON, bus, store, HTTP, metrics, event loop) and scaled to the threads' real
@@ -123,14 +124,26 @@ def _proc_cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _proc_rss_mb(pid: int) -> float:
+def _proc_kb_field(path: str, field: str) -> float:
+    """A ``Field:  N kB`` line of a /proc file, in MB (0 when the process is gone)."""
     try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
+        for line in Path(path).read_text().splitlines():
+            if line.startswith(field):
                 return int(line.split()[1]) / 1024.0
     except OSError:
         pass
     return 0.0
+
+
+def _proc_rss_mb(pid: int) -> float:
+    return _proc_kb_field(f"/proc/{pid}/status", "VmRSS:")
+
+
+def _proc_pss_mb(pid: int) -> float:
+    """The process's proportional set size: pages shared with other processes (the numba and
+    LLVM libraries every worker maps) count once over all of them, where RSS counts them in
+    each process."""
+    return _proc_kb_field(f"/proc/{pid}/smaps_rollup", "Pss:")
 
 
 def _free_port() -> int:
@@ -271,6 +284,7 @@ async def _run_level(
             cpu_percent=round(100.0 * cpu / wall, 1),
             cpu_ms_per_frame=round(1000.0 * cpu / max(len(lat), 1), 3),
             rss_mb=round(sum(_proc_rss_mb(p) for p in [me, *svc.pool.pids()]), 1),
+            pss_mb=round(sum(_proc_pss_mb(p) for p in [me, *svc.pool.pids()]), 1),
             workers=_n_workers(svc.pool),
             # since the service started: moves to and from the search lane, workers replaced
             lane_moves=int(getattr(svc.pool, "moves", 0)),
@@ -609,7 +623,7 @@ def table(result: dict[str, Any]) -> str:
     rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
             f"({result.get('cpus')} CPUs, shared with whatever else runs)",
             "sensors  frames/s (expected)  drops  late  p50 ms  p99 ms  max ms  CPU %  "
-            "CPU ms/frame  worker CPU med/mean  RSS MB"]
+            "CPU ms/frame  worker CPU med/mean  RSS MB  PSS MB"]
     for lv in result.get("levels", []):
         if "error" in lv:
             rows.append(f"{lv['sensors']:>7}  failed: {lv['error']}")
@@ -619,7 +633,7 @@ def table(result: dict[str, Any]) -> str:
             f"{lv['drops']:>5}  {lv.get('late_drops', 0):>4}  {lv['latency_ms_p50']:>6}  "
             f"{lv['latency_ms_p99']:>6}  {lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  "
             f"{lv.get('cpu_ms_per_frame', '-'):>12}  {_pair(lv.get('worker_cpu_ms_p50_mean')):>18}  "
-            f"{lv['rss_mb']:>6}"
+            f"{lv['rss_mb']:>6}  {lv.get('pss_mb', '-'):>6}"
         )
     if result.get("quick"):
         # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.

@@ -69,8 +69,10 @@ def _machine() -> dict[str, Any]:
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpus": os.cpu_count(),
-        # numba or numpy (ROOMPOSE_KERNELS): the searches' milliseconds depend on it.
-        "search_kernel": block_scores.backend(),
+        # numba or numpy (ROOMPOSE_KERNELS): the searches' milliseconds depend on it. Not
+        # loaded here: the service bench runs the service in this process, and its memory
+        # would then count numba's whether the service's main process loads it or not.
+        "search_kernel": block_scores.configured_backend(),
     }
 
 

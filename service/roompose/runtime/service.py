@@ -126,6 +126,7 @@ class Service:
             options=settings.localizer.options,
             call_deadline_s=settings.pipeline.worker_deadline_s,
             search_lane=settings.pipeline.search_lane,
+            search_kernel=settings.pipeline.search_kernel,
         )
         self.pipelines: dict[str, SensorPipeline] = {}
         #: what a tracking frame costs on this machine's workers: every pipeline's lane rule

@@ -302,7 +302,7 @@ _OPTIONS: dict[str, Any] = {}
 _PROFILER: list[Any] = []
 
 
-def w_init(method: str, options: dict[str, Any] | None = None) -> None:
+def w_init(method: str, options: dict[str, Any] | None = None, compiled_search: bool = True) -> None:
     _METHOD["name"] = method
     _OPTIONS.clear()
     _OPTIONS.update(options or {})
@@ -316,10 +316,15 @@ def w_init(method: str, options: dict[str, Any] | None = None) -> None:
     from roompose.core.methods import method_factory
 
     method_factory(method)
-    # The correlative search's compiled kernel likewise (numba and its cache: about 0.6 s).
     from roompose.core.align import block_scores
 
-    block_scores.warm_up()
+    if compiled_search:
+        # The correlative search's compiled kernel likewise (numba and its cache: about 0.6 s).
+        block_scores.warm_up()
+    else:
+        # This process's searches use the numpy sums: numba never loads (its memory is
+        # about 110 MB RSS a process; ``pipeline.search_kernel``).
+        os.environ[block_scores.KERNELS_ENV] = "numpy"
 
     # The imported modules live as long as the worker: out of the collector's reach, a full
     # collection does not walk them in the middle of some sensor's frame.
@@ -471,9 +476,10 @@ def handle(req: Any) -> Any:
 LANE_NICE = 5
 
 
-def worker_main(conn: Connection, method: str, options: dict[str, Any], nice: int = 0) -> None:
+def worker_main(conn: Connection, method: str, options: dict[str, Any], nice: int = 0,
+                compiled_search: bool = True) -> None:
     """The worker process: requests in order, one answer each, until the parent hangs up."""
-    w_init(method, options)
+    w_init(method, options, compiled_search)
     if nice:
         with contextlib.suppress(OSError):
             os.nice(nice)
@@ -555,9 +561,12 @@ class WorkerPool:
         call_deadline_s: float = 2.0,
         load_deadline_s: float = 60.0,
         search_lane: bool = True,
+        search_kernel: str = "lane",
     ) -> None:
         self.n = max(1, n)
         self.search_lane = search_lane
+        #: ``pipeline.search_kernel``: which workers load the compiled search kernel.
+        self.search_kernel = search_kernel
         #: Index of the search-lane process (None without one).
         self.lane: int | None = self.n if search_lane else None
         self.total = self.n + (1 if search_lane else 0)
@@ -587,7 +596,8 @@ class WorkerPool:
         parent, child = self._ctx.Pipe(duplex=True)  # a Unix socket pair
         proc = self._ctx.Process(
             target=worker_main,
-            args=(child, self.method, self.options, LANE_NICE if i == self.lane else 0),
+            args=(child, self.method, self.options, LANE_NICE if i == self.lane else 0,
+                  self.search_kernel == "all" or (self.search_kernel == "lane" and i == self.lane)),
             daemon=True,
             name=f"roompose-w{i}",
         )

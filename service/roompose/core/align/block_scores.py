@@ -8,13 +8,14 @@ the scoring of the eight CARMEN logs' searches takes 0.4x the time (docs/localiz
 search's compiled kernel").
 
 numba is imported on the first call, not with this module: importing it and loading the
-cached kernel costs about 0.8 s, which a process that never searches (a CLI call, most
-service workers' tracking frames) should not pay.
+cached kernel costs about 0.6 s and 110 MB RSS, which a process that never searches (a CLI
+call that only tracks, the service's main process) should not pay.
 """
 
 from __future__ import annotations
 
 import functools
+import importlib.util
 import os
 from collections.abc import Callable
 from typing import Any
@@ -70,11 +71,22 @@ def _sums4(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[n
         out[i, 3] = s3
 
 
+def _numpy_forced() -> bool:
+    return os.environ.get(KERNELS_ENV, "auto").strip().lower() == "numpy"
+
+
+def configured_backend() -> str:
+    """The implementation this process would use (``numba`` when it is installed and not
+    turned off), found without loading numba: a caller that only reports it does not take on
+    numba's memory (about 110 MB RSS)."""
+    return "numpy" if _numpy_forced() or importlib.util.find_spec("numba") is None else "numba"
+
+
 @functools.cache
 def _load_compiled() -> tuple[_Kernel, _Kernel] | None:
     """The numba kernels (one shift, four shifts), compiled or loaded from numba's cache, once
     per process; None when numba is missing or turned off."""
-    if os.environ.get(KERNELS_ENV, "auto").strip().lower() == "numpy":
+    if _numpy_forced():
         return None
     try:
         import numba
@@ -97,8 +109,8 @@ def backend() -> str:
 
 def warm_up() -> str:
     """Load the kernels now (numba's import and its cached machine code, about 0.6 s) instead
-    of on the first search; returns ``backend()``. A worker calls it as it starts, so a
-    sensor's first relocalization does not pay for it while frames wait."""
+    of on the first search; returns ``backend()``. A service worker that is to use them calls
+    it as it starts, so a sensor's first relocalization does not pay for it while frames wait."""
     grid = np.zeros(4, dtype=np.uint8)
     cells = np.zeros((1, 1), dtype=np.int32)
     weights = np.ones((1, 1), dtype=np.uint16)

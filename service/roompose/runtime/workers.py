@@ -31,7 +31,7 @@ import time
 from collections import OrderedDict
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -323,7 +323,7 @@ def w_init(method: str, options: dict[str, Any] | None = None, compiled_search: 
         block_scores.warm_up()
     else:
         # This process's searches use the numpy sums: numba never loads (its memory is
-        # about 110 MB RSS a process; ``pipeline.search_kernel``).
+        # about 110-120 MB RSS a process; ``pipeline.search_kernel``).
         os.environ[block_scores.KERNELS_ENV] = "numpy"
 
     # The imported modules live as long as the worker: out of the collector's reach, a full
@@ -561,7 +561,7 @@ class WorkerPool:
         call_deadline_s: float = 2.0,
         load_deadline_s: float = 60.0,
         search_lane: bool = True,
-        search_kernel: str = "lane",
+        search_kernel: Literal["numpy", "lane", "all"] = "numpy",
     ) -> None:
         self.n = max(1, n)
         self.search_lane = search_lane

@@ -4,12 +4,12 @@ One function, two implementations that return the same integers: a numba kernel 
 extra, which the lock installs) and numpy gathers, used when numba is not installed or when
 ``ROOMPOSE_KERNELS=numpy``. The kernel reads each cell once per shift and sums as it goes,
 where numpy gathers every cell into a temporary, widens, weighs and sums it in four passes:
-the scoring of the eight CARMEN logs' searches takes 0.4x the time (docs/localizer.md, "The
+the eight CARMEN logs' searches take 0.5-0.6x the CPU with it (docs/realdata.md, "The
 search's compiled kernel").
 
 numba is imported on the first call, not with this module: importing it and loading the
-cached kernel costs about 0.6 s and 110 MB RSS, which a process that never searches (a CLI
-call that only tracks, the service's main process) should not pay.
+cached kernel costs about 0.6 s and 110-120 MB RSS, which a process that never searches (a
+CLI call that only tracks, the service's main process) should not pay.
 """
 
 from __future__ import annotations
@@ -78,7 +78,7 @@ def _numpy_forced() -> bool:
 def configured_backend() -> str:
     """The implementation this process would use (``numba`` when it is installed and not
     turned off), found without loading numba: a caller that only reports it does not take on
-    numba's memory (about 110 MB RSS)."""
+    numba's memory (about 110-120 MB RSS)."""
     return "numpy" if _numpy_forced() or importlib.util.find_spec("numba") is None else "numba"
 
 

@@ -19,13 +19,15 @@ def _case(n_points: int, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray,
     and blocks placed so that every shifted read stays inside the grid."""
     rng = np.random.default_rng(seed)
     width, height = 97, 83
-    grid = rng.integers(0, 256, width * height, dtype=np.uint8)
+    # High scores, so that 300 points' sums pass 65535: the uint16 sums would wrap there.
+    grid = rng.integers(200, 256, width * height, dtype=np.uint8)
     n_theta, m = 5, 40
     rows_y = rng.integers(0, 20, (n_theta, m))
     rows_x = rng.integers(0, 20, (n_theta, m))
     cells = (rows_y * width + rows_x).astype(np.int32)
-    weights = rng.multinomial(n_points, np.full(m, 1.0 / m), size=n_theta).astype(np.uint16)
-    weights[:, -3:] = 0  # padding cells weigh nothing
+    # Every row's points over its first m - 3 cells; the last three are padding, weighing 0.
+    weights = np.zeros((n_theta, m), dtype=np.uint16)
+    weights[:, :-3] = rng.multinomial(n_points, np.full(m - 3, 1.0 / (m - 3)), size=n_theta)
     k = 300
     t = rng.integers(0, n_theta, k).astype(np.int64)
     x = rng.integers(0, width - 40, k).astype(np.int64)
@@ -47,8 +49,8 @@ def _naive(grid: np.ndarray, cells: np.ndarray, weights: np.ndarray, t: np.ndarr
 def test_both_implementations_equal_the_cell_by_cell_sum(n_points: int, shifts: tuple[int, ...]) -> None:
     case = _case(n_points, n_points + len(shifts))
     want = _naive(*case, shifts)
-    assert np.array_equal(block_scores.numpy_shifted_scores(*case, shifts), want)
-    assert np.array_equal(block_scores.shifted_scores(*case, shifts), want)
+    assert np.array_equal(block_scores.numpy_shifted_scores(*case, shifts, n_points), want)
+    assert np.array_equal(block_scores.shifted_scores(*case, shifts, n_points), want)
 
 
 def test_the_lock_installs_the_compiled_kernel() -> None:

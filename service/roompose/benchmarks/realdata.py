@@ -67,7 +67,7 @@ WRONG_M = 0.3
 QUICK_SCANS = 120  # FLASER lines read per log with --quick
 INITIAL_SIGMA_XY = 0.05
 INITIAL_SIGMA_THETA = math.radians(2.0)
-#: Scans of the AMCL peer's wiring check (``amcl_peer.wiring_check``).
+#: Scans of the AMCL peer's wiring check (``_amcl_row``).
 AMCL_CHECK_SCANS = 30
 
 
@@ -303,7 +303,6 @@ def run_peer(
     head: list[float] = []
     ms: list[float] = []
     cpu_ms: list[float] = []
-    wrong = 0
     for k, (scan, tp) in enumerate(zip(scans, truth, strict=True)):
         if k > 0 and odom is not None:
             inc = between(odom[k - 1].pose().as_array(), odom[k].pose().as_array())
@@ -317,8 +316,14 @@ def run_peer(
         e, h = _errors(pose, tp.as_array())
         pos.append(e)
         head.append(h)
-        wrong += e > WRONG_M
-    return {**_summary(len(scans), pos, head, ms, cpu_ms), "off_pct": 100.0 * wrong / max(len(scans), 1)}
+    return _peer_summary(pos, head, ms, cpu_ms)
+
+
+def _peer_summary(pos: list[float], head: list[float], ms: list[float], cpu_ms: list[float]) -> dict[str, Any]:
+    """A peer's run scored as ``_summary`` scores roompose's, and its share of scans more than
+    ``WRONG_M`` off (a peer has no status, so every pose counts)."""
+    off = sum(e > WRONG_M for e in pos)
+    return {**_summary(len(pos), pos, head, ms, cpu_ms), "off_pct": 100.0 * off / max(len(pos), 1)}
 
 
 def reference_consistency(log: LogData) -> dict[str, Any]:
@@ -429,9 +434,7 @@ def run_amcl(peer: amcl_peer.AmclPeer, scans: Sequence[Scan], truth: Sequence[Po
         e, h = _errors(est, tp.as_array())
         pos.append(e)
         head.append(h)
-    off = sum(e > WRONG_M for e in pos)
-    summary = {**_summary(len(scans), pos, head, ms, cpu_ms), "off_pct": 100.0 * off / max(len(scans), 1)}
-    return summary, pos
+    return _peer_summary(pos, head, ms, cpu_ms), pos
 
 
 # ------------------------------------------------------------------------------ entry points

@@ -115,17 +115,16 @@ def warm_up() -> str:
     cells = np.zeros((1, 1), dtype=np.int32)
     weights = np.ones((1, 1), dtype=np.uint16)
     block = np.zeros(1, dtype=np.int64)
-    shifted_scores(grid, cells, weights, block, block, block, 2, (0,))
-    shifted_scores(grid, cells, weights, block, block, block, 2, (0, 1, 2, 3))
+    shifted_scores(grid, cells, weights, block, block, block, 2, (0,), 1)
+    shifted_scores(grid, cells, weights, block, block, block, 2, (0, 1, 2, 3), 1)
     return backend()
 
 
 def numpy_shifted_scores(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[np.uint16],
                          t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64],
-                         width: int, shifts: tuple[int, ...]) -> NDArray[np.int64]:
+                         width: int, shifts: tuple[int, ...], n_points: int) -> NDArray[np.int64]:
     """``shifted_scores`` in numpy gathers (the fallback)."""
     out = np.empty((t.shape[0], len(shifts)), dtype=np.int64)
-    n_points = int(weights.sum(axis=1).max(initial=0))
     # Exact sums in the narrowest type that holds 255 x n: numpy reduces about twice as fast
     # into uint16 as into int64 (the result is the same integer).
     acc: type[np.unsignedinteger[Any]] = np.uint16 if 255 * n_points <= _UINT16_MAX else np.uint32
@@ -144,17 +143,18 @@ def numpy_shifted_scores(grid: NDArray[np.uint8], cells: NDArray[np.int32], weig
 
 def shifted_scores(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[np.uint16],
                    t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64],
-                   width: int, shifts: tuple[int, ...]) -> NDArray[np.int64]:
+                   width: int, shifts: tuple[int, ...], n_points: int) -> NDArray[np.int64]:
     """(k, len(shifts)) sums of weight x grid cell over every block's cells, the block moved
     by each flat offset in ``shifts``.
 
     ``grid`` is one level's flat uint8 grid, ``width`` its row length; block i has rotation
     ``t[i]`` and lower-left cell (``x[i]``, ``y[i]``), all (k,) int64; ``cells`` (n_theta, m)
     int32 are each rotation's distinct flat cell offsets and ``weights`` (n_theta, m) how many
-    points fall in each (0 for padding). The caller keeps every index inside the grid."""
+    points fall in each (0 for padding), ``n_points`` each rotation's points (every row of
+    ``weights`` sums to it; it bounds the sums). The caller keeps every index inside the grid."""
     kernels = _load_compiled()
     if kernels is None or len(shifts) not in (1, 4):
-        return numpy_shifted_scores(grid, cells, weights, t, x, y, width, shifts)
+        return numpy_shifted_scores(grid, cells, weights, t, x, y, width, shifts, n_points)
     sums1, sums4 = kernels
     if len(shifts) == 1:
         one = np.empty(t.shape[0], dtype=np.int64)

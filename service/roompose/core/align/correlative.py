@@ -143,6 +143,7 @@ class _Scorer:
     grids: ScoreGrids
     cells: NDArray[np.int32]  # (n_theta, m) flat offsets of the distinct cells per rotation
     weights: NDArray[np.uint16]  # (n_theta, m) points per cell
+    n_points: int  # points per rotation (every row of weights sums to it)
     ix1: int  # exclusive end of the translation box (cells)
     iy1: int
 
@@ -150,7 +151,7 @@ class _Scorer:
     def of(grids: ScoreGrids, offs: NDArray[np.int32], ix1: int, iy1: int) -> _Scorer:
         """The scorer of the points' offsets ``offs`` (n_theta, n) (``_offsets``)."""
         cells, weights = _distinct_cells(offs)
-        return _Scorer(grids, cells, weights, ix1, iy1)
+        return _Scorer(grids, cells, weights, int(offs.shape[1]), ix1, iy1)
 
     def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
         """Summed level-``level`` score of every block (an upper bound below level 0)."""
@@ -160,7 +161,7 @@ class _Scorer:
         """(k, len(shifts)) level-``level`` scores of every block moved by each flat cell
         offset in ``shifts`` (``block_scores.shifted_scores``)."""
         return block_scores.shifted_scores(self.grids.levels[level].reshape(-1), self.cells, self.weights,
-                                           b.t, b.x, b.y, self.grids.width, shifts)
+                                           b.t, b.x, b.y, self.grids.width, shifts, self.n_points)
 
     def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
         """x and y of the four half-size blocks of every block, and which lie inside the box."""

@@ -46,9 +46,10 @@ def test_frame_request_arrives_field_for_field() -> None:
     answer = W.ScanAnswer(b"sAN mNPOSGetData 1 2", "A")
     for scan in (wire, answer):
         for odometry in (None, window):
-            req = W.Localize("s1", scan, odometry)
-            got = _round_trip(req)
-            assert _same(req, got), got
+            for bridge in ((), (answer, wire)):
+                req = W.Localize("s1", scan, odometry, bridge)
+                got = _round_trip(req)
+                assert _same(req, got), got
     no_rssi = dataclasses.replace(wire, rssi=None, device_pose=None, reflectors=())
     assert _same(W.Localize("s2", no_rssi), _round_trip(W.Localize("s2", no_rssi)))
 
@@ -57,7 +58,7 @@ def test_frame_reply_arrives_field_for_field() -> None:
     est = PoseEstimate(Pose2D(1.0, 2.0, 0.3), np.diag([1.0, 2.0, 3.0]), "coasting", 0.7, 0.8,
                        99, "a reason", True, np.eye(3) * 4, "other", 5, True,
                        {"compute_ms": 0.2, "rms_m": 0.01})
-    reply = W.LocalizeReply(est, 0.003, 0.002, 1234, 0.125, _distinct(DevicePose, 7), True)
+    reply = W.LocalizeReply(est, 0.003, 0.002, 1234, 0.125, _distinct(DevicePose, 7), True, 0.004, 2)
     got = _round_trip(reply)
     assert _same(reply, got), got
     assert got.estimate.extras is not est.extras

@@ -246,6 +246,14 @@ class PipelineSettings(_Strict):
         "(`late` in `GET /sensors/{id}`, `roompose_frames_late_total`), not localized: its "
         "pose would be older than two scan periods.",
     )
+    bridge_late_frames: bool = Field(
+        default=True,
+        description="A late frame right after a localized one is fitted (not published) before "
+        "the next frame, in the same worker call: the next frame is then predicted from one "
+        "scan period back, not two, which at 8 Hz keeps its prediction tight enough to skip the "
+        "tracker's seeding search (two fits cost less than one search). Off: late frames are "
+        "only dropped.",
+    )
     search_lane: bool = Field(
         default=True,
         description="One more worker process for sensors without a track (global searches: "

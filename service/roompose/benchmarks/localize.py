@@ -574,8 +574,28 @@ def _service_drive(quick: bool) -> dict[str, Any]:
     # prediction is loose enough (position σ 14 cm, heading 10.7°, against 3.5 cm and 2.7° at
     # 8 Hz) that each frame also runs the tracker's seeding search, so an overloaded service
     # pays several times the CPU for each frame it still has time for.
-    gap = _replay_summary(_replay(setup, frames[::2]), frames[::2])
-    out["every_2nd_frame"] = {k: gap[k] for k in ("frames", "handle", "statuses")}
+    # The pipeline's answer (``bridge_late_frames``): the frames in between go along with the
+    # next one and are fitted first, unpublished; ``handle`` then covers all of them.
+    for step, key in ((2, "every_2nd_frame"), (4, "every_4th_frame")):
+        for bridged in (False, True):
+            sent = _bridged(frames, step) if bridged else frames[::step]
+            gap = _replay_summary(_replay(setup, sent), sent)
+            out[key + ("_bridged" if bridged else "")] = {
+                k: gap[k] for k in ("frames", "handle", "statuses")}
+    return out
+
+
+def _bridged(frames: list[bytes], step: int) -> list[bytes]:
+    """Every ``step``-th of the packed ``Localize`` requests, each carrying the scans of the
+    ``step - 1`` before it as its bridge."""
+    from roompose.runtime import workers as W
+
+    out = [frames[0]]
+    for k in range(step, len(frames), step):
+        env = W.unpack(frames[k])
+        req = env.body
+        bridge = tuple(W.unpack(f).body.scan for f in frames[k - step + 1:k])
+        out.append(W.pack(W.Envelope(env.call_id, W.Localize(req.sensor, req.scan, req.odometry, bridge))))
     return out
 
 
@@ -737,12 +757,16 @@ def _service_drive_rows(sd: dict[str, Any]) -> list[str]:
                      f"{_f(r['ms_p99'], 3):>8}")
     st = ", ".join(f"{s} {c}" for s, c in sd["statuses"].items())
     lines.append(f"  ({sd['frames']} frames, request {sd['request_bytes_median']} B median; {st})")
-    gap = sd.get("every_2nd_frame")
-    if gap:
-        r = gap["handle"]
-        st = ", ".join(f"{s} {c}" for s, c in gap["statuses"].items())
-        lines.append(f"{'  handle, every 2nd frame (0.25 s)':36} {_f(r['ms_median'], 3):>8} "
-                     f"{_f(r['ms_mean'], 3):>8} {_f(r['ms_p99'], 3):>8}  ({gap['frames']} frames; {st})")
+    for key, label in (("every_2nd_frame", "handle, every 2nd frame (0.25 s)"),
+                       ("every_2nd_frame_bridged", "  the one between fitted first"),
+                       ("every_4th_frame", "handle, every 4th frame (0.5 s)"),
+                       ("every_4th_frame_bridged", "  the three between fitted first")):
+        gap = sd.get(key)
+        if gap:
+            r = gap["handle"]
+            st = ", ".join(f"{s} {c}" for s, c in gap["statuses"].items())
+            lines.append(f"{'  ' + label:36} {_f(r['ms_median'], 3):>8} {_f(r['ms_mean'], 3):>8} "
+                         f"{_f(r['ms_p99'], 3):>8}  ({gap['frames']} frames; {st})")
     return lines
 
 

@@ -160,9 +160,11 @@ async def _run_level(
     n_sensors: int, seconds: float, emu_ports: list[int], first: tuple[float, float, float],
     db_dir: Path, *, http_seconds: float = 0.0, sample_rss_every: float = 0.0,
     warmup: float = WARMUP_S, kidnapped: int = 0, tokens: bool = False, profile: bool = False,
+    bridge: bool = True,
 ) -> dict[str, Any]:
     """One load level. ``kidnapped`` sensors (the first ones) get the wrong room; ``tokens``
-    configures bearer tokens (the HTTP loader sends a viewer token)."""
+    configures bearer tokens (the HTTP loader sends a viewer token); ``bridge`` is
+    ``pipeline.bridge_late_frames``."""
     import httpx
     import uvicorn
 
@@ -194,7 +196,8 @@ async def _run_level(
             for i in range(n_sensors)
         ],
         pipeline=PipelineSettings(
-            ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0"))
+            ring_size=4, workers=int(os.environ.get("ROOMPOSE_BENCH_WORKERS", "0")),
+            bridge_late_frames=bridge,
         ),
     )
     app = create_app(settings, running=lambda: compose(settings))
@@ -290,6 +293,7 @@ async def _run_level(
             lane_moves=int(getattr(svc.pool, "moves", 0)),
             worker_restarts=int(getattr(svc.pool, "restarts", 0)),
             late_drops=sum(_late(p) for p in svc.pipelines.values()),
+            late_fitted=sum(int(getattr(p.counters, "late_fitted", 0)) for p in svc.pipelines.values()),
         )
         if prof is not None and "profile" in out:
             out["profile"] = _profile_table(out["profile"], len(lat))
@@ -526,7 +530,7 @@ def _profile_table(raw: dict[str, Any], poses: int) -> dict[str, Any]:
 def _cases(quick: bool) -> set[str]:
     """The cases besides the levels: ``ROOMPOSE_BENCH_CASES`` (default all); a quick run
     always has the HTTP one (it is its only level)."""
-    raw = os.environ.get("ROOMPOSE_BENCH_CASES", "kidnapped,http")
+    raw = os.environ.get("ROOMPOSE_BENCH_CASES", "kidnapped,http,unbridged")
     cases = {c.strip() for c in raw.split(",") if c.strip()}
     return cases | {"http"} if quick else cases
 
@@ -568,6 +572,10 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
 
             for n in levels:
                 results["levels"].append(await level(n, seconds))
+            if "unbridged" in cases and levels:
+                # The same first level with late frames only dropped: the figures before
+                # ``bridge_late_frames``, in the same run.
+                results["unbridged"] = await level(levels[0], seconds, bridge=False)
             if "kidnapped" in cases:
                 results["kidnapped"] = await level(kid_n, seconds, kidnapped=1)
             if "http" in cases:
@@ -600,9 +608,10 @@ def _loadavg() -> str:
 def run(quick: bool = False, profile: bool = False) -> dict[str, Any]:
     """``quick``: 2 sensors for a few seconds (HTTP load included). Full: 32, 64, 128 sensors
     (``ROOMPOSE_BENCH_LEVELS``) for 20 s each, a kidnapped sensor among 32, the HTTP load at 64
-    sensors with and without tokens; ``profile`` adds a profiled 32-sensor level; a 10-minute
-    RSS soak at 16 sensors with ROOMPOSE_BENCH_SOAK_S=600. ``ROOMPOSE_BENCH_CASES`` picks the
-    cases besides the levels (default ``kidnapped,http``; empty: the levels only)."""
+    sensors with and without tokens, the first level again with late frames only dropped
+    (``unbridged``); ``profile`` adds a profiled 32-sensor level; a 10-minute RSS soak at 16
+    sensors with ROOMPOSE_BENCH_SOAK_S=600. ``ROOMPOSE_BENCH_CASES`` picks the cases besides
+    the levels (default ``kidnapped,http,unbridged``; empty: the levels only)."""
     soak = float(os.environ.get("ROOMPOSE_BENCH_SOAK_S", "0") or 0)
     runner_kw: dict[str, Any] = {}
     try:
@@ -622,15 +631,20 @@ def _pair(v: Any) -> str:
 def table(result: dict[str, Any]) -> str:
     rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
             f"({result.get('cpus')} CPUs, shared with whatever else runs)",
-            "sensors  frames/s (expected)  drops  late  p50 ms  p99 ms  max ms  CPU %  "
+            "sensors  frames/s (expected)  drops  late (fitted)  p50 ms  p99 ms  max ms  CPU %  "
             "CPU ms/frame  worker CPU med/mean  RSS MB  PSS MB"]
-    for lv in result.get("levels", []):
+    unbridged = result.get("unbridged")
+    named = [("", lv) for lv in result.get("levels", [])]
+    for label, lv in named + ([("late frames only dropped:", unbridged)] if unbridged else []):
+        if label:
+            rows.append(label)
         if "error" in lv:
             rows.append(f"{lv['sensors']:>7}  failed: {lv['error']}")
             continue
+        late = f"{lv.get('late_drops', 0)} ({lv.get('late_fitted', 0)})"
         rows.append(
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
-            f"{lv['drops']:>5}  {lv.get('late_drops', 0):>4}  {lv['latency_ms_p50']:>6}  "
+            f"{lv['drops']:>5}  {late:>13}  {lv['latency_ms_p50']:>6}  "
             f"{lv['latency_ms_p99']:>6}  {lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  "
             f"{lv.get('cpu_ms_per_frame', '-'):>12}  {_pair(lv.get('worker_cpu_ms_p50_mean')):>18}  "
             f"{lv['rss_mb']:>6}  {lv.get('pss_mb', '-'):>6}"

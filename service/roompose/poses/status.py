@@ -67,6 +67,11 @@ class SensorStatus:
     late: Annotated[
         int, Field(description="Frames dropped because they waited past `pipeline.frame_deadline_s`.")
     ]
+    late_fitted: Annotated[
+        int,
+        Field(description="Of the `late` frames, those fitted with the next frame and not published, "
+              "so that it is predicted from one scan period back (`pipeline.bridge_late_frames`)."),
+    ]
     undecodable: Annotated[
         int,
         Field(description="Scan answers that could not be decoded (malformed, or no scan in them), skipped."),
@@ -103,6 +108,7 @@ class SensorStatus:
             "localized": self.localized,
             "drops": self.drops,
             "late": self.late,
+            "late_fitted": self.late_fitted,
             "undecodable": self.undecodable,
             "errors": self.errors,
             "reconnects": self.reconnects,

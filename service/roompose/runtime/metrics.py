@@ -118,6 +118,12 @@ class Metrics:
             ["sensor"],
             registry=self.registry,
         )
+        self.late_fitted = Counter(
+            "roompose_frames_late_fitted",
+            "Late frames fitted with the next frame (not published): pipeline.bridge_late_frames",
+            ["sensor"],
+            registry=self.registry,
+        )
         self.poses = Counter(
             "roompose_poses", "Poses produced, by status", ["sensor", "status"], registry=self.registry
         )

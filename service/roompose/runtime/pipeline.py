@@ -5,7 +5,11 @@ frame at a time, so frames of a sensor are localized in order; a room switch or 
 pose takes the same lock, so it lands *between* two frames.
 
 A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
-dropped and counted (``late``), not localized: its pose would be older than anyone wants. A
+dropped and counted (``late``), not published: its pose would be older than anyone wants.
+When it came right after a localized frame it still goes to the worker with the next one, to
+be fitted first (``bridge_late_frames``): one dropped frame would otherwise leave the next
+predicted across two scan periods, loose enough for the tracker's seeding search, so a busy
+worker's drops would make its next frames several times dearer. A
 sensor whose frames search or cost much (a pose-less estimate, two frames in a row that the
 scan did not confirm, or ``LANE_SLOW_FRAMES`` that each took over ``LANE_SLOW_CPU_S`` of
 worker CPU: :class:`LaneRuns`) goes to the worker pool's search lane with its localizer state, so the sensors pinned with
@@ -103,6 +107,12 @@ LANE_SLOW_FACTOR = 10.0
 #: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
 #: sensors pinned with it two slow frames before it left again.
 LANE_RETURN_FRAMES = 8
+
+#: Late frames fitted at most before the next one (``Localize.bridge``): 0.5 s at 8 Hz, the
+#: ring's default depth. On the service bench's drive one frame costs 3.1 ms of CPU on average
+#: when each is fitted, a frame after a gap of 2, 3, 4 or 8 periods 13, 17, 22 and 23 ms
+#: (docs/service.md): up to here the frames in between are the cheaper way across.
+MAX_BRIDGE = 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -234,6 +244,8 @@ class PipelineCounters:
     errors: int = 0
     #: frames dropped because they waited past ``frame_deadline_s``
     late: int = 0
+    #: of those, the ones fitted as the next frame's bridge (``Localize.bridge``), unpublished
+    late_fitted: int = 0
     #: answers the worker could not decode (malformed, or no scan in them)
     undecodable: int = 0
     by_status: dict[str, int] = field(default_factory=dict)
@@ -259,6 +271,15 @@ class _ClockMap:
 
     def reset(self) -> None:
         self._offs.clear()
+
+
+def _wire(frame: ReceivedFrame) -> W.ScanWire | W.ScanAnswer:
+    """What the worker gets of a frame: a device's answer as framed (the worker decodes it), a
+    decoded scan (replays, other sources) as arrays."""
+    content = frame.content
+    if isinstance(content, Telegram):
+        return W.ScanAnswer(content.payload, content.dialect)
+    return W.ScanWire.of(content)
 
 
 class SensorPipeline:
@@ -288,7 +309,7 @@ class SensorPipeline:
         #: service, so a cursor from an earlier run must not be read as a position in this one.
         self.epoch = secrets.token_hex(4)
         #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency,
-        #: worker thread CPU) seconds of recent frames, to tell queueing from compute and
+        #: worker thread CPU, its bridge's included) seconds of recent frames, to tell queueing from compute and
         #: compute from a busy machine (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float, float]] = deque(maxlen=opts.history)
         self.latest: PoseMessage | None = None
@@ -308,6 +329,10 @@ class SensorPipeline:
         self.odometry = OdometryBuffer()
         #: the last localized scan's stamp: where the next frame's odometry window starts
         self._last_stamp_ms: int | None = None
+        #: arrival number of the last frame sent to the worker
+        self._last_sent = 0
+        #: the frames right after that one that missed their deadline: the next frame's bridge
+        self._late: list[tuple[int, ReceivedFrame]] = []
         self.odom_counters = OdometryCounters()
         self._speed_feed = SpeedFeed()
         self._generation = -1
@@ -407,6 +432,7 @@ class SensorPipeline:
                 await self._load(room)
             self.room = room
             self.last_good = None
+            self._late = []
             if room is not None and initial is not None:
                 await self._initial_locked(*initial)
 
@@ -424,6 +450,7 @@ class SensorPipeline:
         await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
         self.lane_runs = LaneRuns()
+        self._late = []  # scans from before the pose was set must not follow it
         return bool(
             await self.pool.call(
                 self.id, W.InitialPose(self.id, x, y, theta, sigma_xy, sigma_theta)
@@ -435,16 +462,21 @@ class SensorPipeline:
     async def process_forever(self) -> None:
         while True:
             try:
-                _n, frame = await self.ring.get()
+                n, frame = await self.ring.get()
             except MailboxClosed:
                 return
             if time.monotonic() - frame.received_mono > self.opts.frame_deadline_s:
                 self.counters.late += 1
                 self.metrics.late.labels(self.id).inc()
+                last = self._late[-1][0] if self._late else self._last_sent
+                if n == last + 1 and len(self._late) < MAX_BRIDGE and self.opts.bridge_late_frames:
+                    self._late.append((n, frame))
+                else:
+                    self._late = []
                 continue
             try:
                 async with self._lock:
-                    await self._process(frame)
+                    await self._process(n, frame)
             except W.WorkerGone:
                 self.counters.errors += 1  # reloaded on the next frame (generation bumped)
             except asyncio.CancelledError:
@@ -468,7 +500,16 @@ class SensorPipeline:
             return
         self._generation = pool.generation[pool.worker_of(self.id)]
 
-    async def _process(self, frame: ReceivedFrame) -> None:
+    def _bridge(self, n: int) -> tuple[W.ScanWire | W.ScanAnswer, ...]:
+        """The late frames between the last localized frame and frame ``n``, if they are all
+        of them (``Localize.bridge``): after a frame the ring dropped, the first of them
+        would be predicted across the gap and search anyway, so they would only add work."""
+        late, self._late = self._late, []
+        if not late or late[-1][0] != n - 1:
+            return ()
+        return tuple(_wire(f) for _n, f in late)
+
+    async def _process(self, n: int, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
             self._judge_here(frame)
@@ -476,16 +517,13 @@ class SensorPipeline:
         await self._route()
         if not await self._ensure_loaded():
             return
-        content = frame.content
-        wire = (
-            W.ScanAnswer(content.payload, content.dialect) if isinstance(content, Telegram)
-            else W.ScanWire.of(content)
-        )
+        bridge = self._bridge(n)
         # The scan's stamp is known once the worker has decoded it: the odometry goes along as
         # the samples from the previous frame's stamp on (any later stamp falls inside).
         window = self.odometry.window(self._last_stamp_ms) if len(self.odometry) else None
+        self._last_sent = n
         t0 = time.monotonic()
-        res = await self.pool.call(self.id, W.Localize(self.id, wire, window))
+        res = await self.pool.call(self.id, W.Localize(self.id, _wire(frame), window, bridge))
         t1 = time.monotonic()
         if isinstance(res, W.Undecodable):
             self._undecodable(res.reason)
@@ -495,6 +533,9 @@ class SensorPipeline:
             self._generation = -1
             return
         self._last_stamp_ms = res.stamp_ms
+        if res.bridged:
+            self.counters.late_fitted += res.bridged
+            self.metrics.late_fitted.labels(self.id).inc(res.bridged)
         if res.odometry:
             self.odom_counters.frames_with_odometry += 1
         elif self.odom_counters.accepted:
@@ -510,7 +551,7 @@ class SensorPipeline:
                                               self.frame_cost.slow_cpu_s)
         latency_s = self._publish(frame, res)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,
-                             res.cpu_s))
+                             res.cpu_s + res.bridge_cpu_s))
 
     def _undecodable(self, reason: str) -> None:
         self.counters.undecodable += 1
@@ -673,6 +714,7 @@ class SensorPipeline:
             localized=self.counters.localized,
             drops=self.ring.dropped,
             late=self.counters.late,
+            late_fitted=self.counters.late_fitted,
             undecodable=self.counters.undecodable,
             errors=self.counters.errors,
             reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),

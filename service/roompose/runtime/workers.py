@@ -37,7 +37,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from roompose.core.odometry import OdometryWindow
-from roompose.core.types import DevicePose, PoseEstimate, ReflectorObservation, Scan
+from roompose.core.types import DevicePose, Pose2D, PoseEstimate, ReflectorObservation, Scan
 from roompose.errors import DecodeError, WorkerError, WorkerGone
 from roompose.nav350 import Dialect, decode_scan
 from roompose.runtime.orphan import die_with_parent
@@ -166,14 +166,22 @@ class ScanAnswer:
 @dataclass(frozen=True, slots=True)
 class Localize:
     """One frame; ``odometry``: the odometry samples around its stamp (the worker reads the
-    cumulative odometry pose at the stamp, which only the decoded scan knows)."""
+    cumulative odometry pose at the stamp, which only the decoded scan knows).
+
+    ``bridge``: the sensor's frames between its last localized one and this one, which
+    waited past the pipeline's deadline, oldest first: they are fitted first and their
+    estimates thrown away (their poses would be late), so that this frame is predicted from
+    one scan period back. Two periods or more make the prediction loose enough for the
+    tracker's seeding search, or a search of the reach (docs/service.md, "A dropped frame
+    makes the next one dearer"), which costs more than fitting every frame in between."""
 
     sensor: str
     scan: ScanWire | ScanAnswer
     odometry: OdometryWindow | None = None
+    bridge: tuple[ScanWire | ScanAnswer, ...] = ()
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
-        return type(self), (self.sensor, self.scan, self.odometry)
+        return type(self), (self.sensor, self.scan, self.odometry, self.bridge)
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,7 +189,9 @@ class LocalizeReply:
     """``compute_s``: wall time of the decode and update in the worker; ``cpu_s``: their
     thread CPU time, which a busy machine does not inflate (the lane rule reads it). The
     scan's stamp (ms), duration (s) and device pose, and whether odometry covered the stamp:
-    what the caller needs of a scan it did not decode."""
+    what the caller needs of a scan it did not decode. ``bridge_cpu_s``: the thread CPU of
+    the request's ``bridge`` frames (0 without), not in ``cpu_s``; ``bridged``: how many of
+    them were decoded and fitted."""
 
     estimate: PoseEstimate
     compute_s: float
@@ -190,10 +200,13 @@ class LocalizeReply:
     duration_s: float
     device_pose: DevicePose | None
     odometry: bool
+    bridge_cpu_s: float = 0.0
+    bridged: int = 0
 
     def __reduce__(self) -> tuple[Any, tuple[Any, ...]]:
         return type(self), (self.estimate, self.compute_s, self.cpu_s, self.stamp_ms,
-                            self.duration_s, self.device_pose, self.odometry)
+                            self.duration_s, self.device_pose, self.odometry,
+                            self.bridge_cpu_s, self.bridged)
 
 
 @dataclass(frozen=True, slots=True)
@@ -394,22 +407,39 @@ def _localize(req: Localize) -> LocalizeReply | Undecodable | None:
     slot = _SLOTS.get(req.sensor)
     if slot is None:
         return None
+    bridged = 0
+    b0 = time.thread_time()
+    for wire in req.bridge:
+        try:
+            _update(slot.localizer, _scan_of(wire), req.odometry)
+            bridged += 1
+        except DecodeError:
+            pass  # counted late already; the frame itself is judged on its own answer
     t0 = time.perf_counter()
     c0 = time.thread_time()
-    wire = req.scan
-    if isinstance(wire, ScanAnswer):
-        try:
-            scan = decode_scan(wire.payload, wire.dialect)
-        except DecodeError as exc:
-            return Undecodable(str(exc))
-    else:
-        scan = wire.to_scan()
-    odom = None if req.odometry is None else req.odometry.pose_at(scan.stamp_ms)
-    est = slot.localizer.update(scan) if odom is None else slot.localizer.update(scan, odom=odom)
+    try:
+        scan = _scan_of(req.scan)
+    except DecodeError as exc:
+        return Undecodable(str(exc))
+    est, odom = _update(slot.localizer, scan, req.odometry)
     return LocalizeReply(
         est, time.perf_counter() - t0, time.thread_time() - c0,
         scan.stamp_ms, scan.duration(), scan.device_pose, odom is not None,
+        c0 - b0, bridged,
     )
+
+
+def _scan_of(wire: ScanWire | ScanAnswer) -> Scan:
+    """The frame's scan; :class:`DecodeError` for an answer that is malformed or holds none."""
+    if isinstance(wire, ScanAnswer):
+        return decode_scan(wire.payload, wire.dialect)
+    return wire.to_scan()
+
+
+def _update(loc: Any, scan: Scan, window: OdometryWindow | None) -> tuple[PoseEstimate, Pose2D | None]:
+    """One localizer update with the odometry pose at the scan's stamp, if the window has it."""
+    odom = None if window is None else window.pose_at(scan.stamp_ms)
+    return (loc.update(scan) if odom is None else loc.update(scan, odom=odom)), odom
 
 
 def _initial_pose(req: InitialPose) -> bool:

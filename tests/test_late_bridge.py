@@ -1,0 +1,120 @@
+"""Late frames fitted as the next frame's bridge (``pipeline.bridge_late_frames``).
+
+A frame that waited past its deadline is not published, but when it came right after the last
+localized frame it goes to the worker with the next one and is fitted first, so that frame is
+predicted from one scan period back instead of two (which would make the tracker search).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+
+import numpy as np
+from tests.helpers.service import wait_for
+
+from roompose.poses import PoseBus
+from roompose.runtime import workers as W
+from roompose.runtime.metrics import Metrics
+from roompose.runtime.pipeline import MAX_BRIDGE, ActiveRoom, SensorPipeline
+from roompose.runtime.sensor import ReceivedFrame
+from roompose.runtime.workers import WorkerPool, pack_scan
+from roompose.settings import PipelineSettings, SensorSettings
+from roompose.sim import DriveTrajectory, builtin_doc, builtin_room, simulate_frames
+from roompose.store import canonical_checksum
+
+
+def _drive(n: int, seed: int = 5) -> list[W.ScanWire]:
+    room = builtin_room("paper")
+    sim = simulate_frames(room, DriveTrajectory.through_room(room, speed=1.0, seed=seed), n, seed=seed)
+    return [pack_scan(s.scan) for s in sim]
+
+
+async def test_a_bridged_request_fits_its_frames_in_order_as_separate_ones_do() -> None:
+    """The worker fits the bridge's frames, then the frame, on one localizer: the frame's
+    estimate is the one it gets when every frame comes alone, bit for bit, and not the one it
+    gets with the frame in between skipped (a 0.25 s prediction). A bridge frame that does not
+    decode is skipped (it was counted late already) and the frame is still localized."""
+    paper = builtin_doc("paper")
+    checksum = canonical_checksum(paper)
+    scans = _drive(4)
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    try:
+        for s in ("alone", "bridged", "skipped", "garbage"):
+            assert await pool.call_worker(0, W.LoadRoom(s, checksum, paper)) is True
+
+        async def localize(sensor: str, k: int, bridge: tuple[W.ScanWire | W.ScanAnswer, ...] = ()
+                           ) -> W.LocalizeReply:
+            reply = await pool.call_worker(0, W.Localize(sensor, scans[k], None, bridge))
+            assert isinstance(reply, W.LocalizeReply)
+            return reply
+
+        for s in ("alone", "bridged", "skipped", "garbage"):
+            for k in (0, 1):
+                await localize(s, k)
+        alone = [await localize("alone", k) for k in (2, 3)][-1]
+        bridged = await localize("bridged", 3, (scans[2],))
+        skipped = await localize("skipped", 3)
+        garbage = await localize("garbage", 3, (W.ScanAnswer(b"sAN mNPOSGetData 1 2", "A"),))
+        assert alone.bridged == 0 and bridged.bridged == 1 and garbage.bridged == 0
+        assert bridged.bridge_cpu_s > 0.0 and alone.bridge_cpu_s < bridged.bridge_cpu_s
+        a, b, s, g = (r.estimate for r in (alone, bridged, skipped, garbage))
+        assert a.pose is not None and b.pose is not None and s.pose is not None and g.pose is not None
+        assert a.status == b.status == "tracking"
+        assert (a.pose.x, a.pose.y, a.pose.theta) == (b.pose.x, b.pose.y, b.pose.theta)
+        assert np.array_equal(a.covariance, b.covariance)
+        # Skipping the frame in between is another computation (it searches around a looser
+        # prediction); the undecodable bridge leaves the frame just as skipping does.
+        assert (s.pose.x, s.pose.y, s.pose.theta) != (a.pose.x, a.pose.y, a.pose.theta)
+        assert (g.pose.x, g.pose.y, g.pose.theta) == (s.pose.x, s.pose.y, s.pose.theta)
+    finally:
+        await pool.close()
+
+
+def _pipeline(pool: WorkerPool, bridge: bool) -> SensorPipeline:
+    return SensorPipeline(
+        SensorSettings(id="late", host="127.0.0.1"), pool=pool, bus=PoseBus(), metrics=Metrics(),
+        opts=PipelineSettings(ring_size=64, frame_deadline_s=0.25, bridge_late_frames=bridge),
+        source_factory=None,
+    )
+
+
+async def _run(pool: WorkerPool, bridge: bool, late: list[bool]) -> SensorPipeline:
+    """Frames of a drive pushed at once, those flagged ``late`` received a second ago; the
+    pipeline runs until it has localized the others."""
+    doc = builtin_doc("paper")
+    p = _pipeline(pool, bridge)
+    await p.set_room(ActiveRoom("paper", 1, canonical_checksum(doc), doc))
+    for wire, old in zip(_drive(len(late)), late, strict=True):
+        ago = 1.0 if old else 0.0
+        p.on_frame(ReceivedFrame(wire.to_scan(), time.time() - ago, time.monotonic() - ago))
+    task = asyncio.create_task(p.process_forever())
+    try:
+        await wait_for(lambda: p.counters.localized == late.count(False), timeout=60)
+    finally:
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+    return p
+
+
+async def test_late_frames_right_after_a_localized_one_are_fitted_not_published() -> None:
+    """Frames: 0 on time, 1 late, 2 on time, 3-4 late, 5 on time, then MAX_BRIDGE + 1 late
+    ones and one on time. The runs of at most MAX_BRIDGE late frames go along with the next
+    frame (3 fitted); the longer run goes as it did before, dropped (the frames after the
+    first MAX_BRIDGE would be predicted across the ones left out anyway). None is published;
+    with the setting off none is fitted."""
+    late = [False, True, False, True, True, False] + [True] * (MAX_BRIDGE + 1) + [False]
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    try:
+        on = await _run(pool, True, late)
+        off = await _run(pool, False, late)
+    finally:
+        await pool.close()
+    for p in (on, off):
+        assert p.counters.late == late.count(True) and p.status().late == late.count(True)
+        assert len(p.history_messages()) == late.count(False)
+    assert on.counters.late_fitted == on.status().late_fitted == 3
+    assert 'roompose_frames_late_fitted_total{sensor="late"} 3.0' in on.metrics.render().decode()
+    assert off.counters.late_fitted == 0

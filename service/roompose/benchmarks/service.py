@@ -572,9 +572,7 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
 
             for n in levels:
                 results["levels"].append(await level(n, seconds))
-            if "unbridged" in cases and levels:
-                # The same first level with late frames only dropped: the figures before
-                # ``bridge_late_frames``, in the same run.
+            if "unbridged" in cases and levels:  # the figures before bridge_late_frames
                 results["unbridged"] = await level(levels[0], seconds, bridge=False)
             if "kidnapped" in cases:
                 results["kidnapped"] = await level(kid_n, seconds, kidnapped=1)
@@ -628,10 +626,9 @@ def _pair(v: Any) -> str:
     return "-" if not v else f"{v[0]} / {v[1]}"
 
 
-def table(result: dict[str, Any]) -> str:
-    rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
-            f"({result.get('cpus')} CPUs, shared with whatever else runs)",
-            "sensors  frames/s (expected)  drops  late (fitted)  p50 ms  p99 ms  max ms  CPU %  "
+def _level_rows(result: dict[str, Any]) -> list[str]:
+    """The table of levels, and the unbridged case's row below it."""
+    rows = ["sensors  frames/s (expected)  drops  late (fitted)  p50 ms  p99 ms  max ms  CPU %  "
             "CPU ms/frame  worker CPU med/mean  RSS MB  PSS MB"]
     unbridged = result.get("unbridged")
     named = [("", lv) for lv in result.get("levels", [])]
@@ -649,6 +646,12 @@ def table(result: dict[str, Any]) -> str:
             f"{lv.get('cpu_ms_per_frame', '-'):>12}  {_pair(lv.get('worker_cpu_ms_p50_mean')):>18}  "
             f"{lv['rss_mb']:>6}  {lv.get('pss_mb', '-'):>6}"
         )
+    return rows
+
+
+def table(result: dict[str, Any]) -> str:
+    rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
+            f"({result.get('cpus')} CPUs, shared with whatever else runs)", *_level_rows(result)]
     if result.get("quick"):
         # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.
         rows.append("quick run (2 sensors, 2 s): a smoke test, no capacity figure; "

@@ -273,6 +273,37 @@ class _ClockMap:
         self._offs.clear()
 
 
+@dataclass
+class LateRun:
+    """The late frames that follow the last frame sent to the worker: the next frame's
+    ``Localize.bridge``. Only a run that starts right after that frame and is at most
+    ``MAX_BRIDGE`` long: after a frame the ring dropped, or beyond that, the first of them
+    would be predicted across a gap and search anyway, so they would only add work."""
+
+    enabled: bool = True
+    #: arrival number (the ring's key) of the last frame sent to the worker
+    last_sent: int = 0
+    frames: list[tuple[int, ReceivedFrame]] = field(default_factory=list)
+
+    def missed(self, n: int, frame: ReceivedFrame) -> None:
+        """Frame ``n`` waited past its deadline: it joins the run, or ends it."""
+        last = self.frames[-1][0] if self.frames else self.last_sent
+        if self.enabled and n == last + 1 and len(self.frames) < MAX_BRIDGE:
+            self.frames.append((n, frame))
+        else:
+            self.frames.clear()
+
+    def sent(self, n: int) -> list[ReceivedFrame]:
+        """Frame ``n`` goes to the worker: the run to fit before it, oldest first (empty
+        unless the run ends right before ``n``)."""
+        run, self.frames = self.frames, []
+        self.last_sent = n
+        return [f for _k, f in run] if run and run[-1][0] == n - 1 else []
+
+    def clear(self) -> None:
+        self.frames.clear()
+
+
 def _wire(frame: ReceivedFrame) -> W.ScanWire | W.ScanAnswer:
     """What the worker gets of a frame: a device's answer as framed (the worker decodes it), a
     decoded scan (replays, other sources) as arrays."""
@@ -294,12 +325,7 @@ class SensorPipeline:
         source_factory: Callable[[SensorSettings, Callable[[Any], None]], FrameSource] | None,
         frame_cost: FrameCost | None = None,
     ) -> None:
-        self.cfg = cfg
-        self.id = cfg.id
-        self.pool = pool
-        self.bus = bus
-        self.metrics = metrics
-        self.opts = opts
+        self.cfg, self.id, self.pool, self.bus, self.metrics, self.opts = cfg, cfg.id, pool, bus, metrics, opts
         #: frames by arrival number: bounded, drop-oldest (counted), never blocks the sensor
         self.ring: Mailbox[int, ReceivedFrame] = Mailbox(opts.ring_size)
         #: Bounded history as (stamp, serialised message): a JSON line is ~4x smaller than the
@@ -309,8 +335,8 @@ class SensorPipeline:
         #: service, so a cursor from an earlier run must not be read as a position in this one.
         self.epoch = secrets.token_hex(4)
         #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency,
-        #: worker thread CPU, its bridge's included) seconds of recent frames, to tell queueing from compute and
-        #: compute from a busy machine (benchmarks read it).
+        #: worker thread CPU with the bridge's) seconds of recent frames, to tell queueing
+        #: from compute and compute from a busy machine (benchmarks read it).
         self.timings: deque[tuple[int, float, float, float, float, float]] = deque(maxlen=opts.history)
         self.latest: PoseMessage | None = None
         #: ``latest`` as JSON, encoded once per pose (the same bytes go into the history).
@@ -329,10 +355,7 @@ class SensorPipeline:
         self.odometry = OdometryBuffer()
         #: the last localized scan's stamp: where the next frame's odometry window starts
         self._last_stamp_ms: int | None = None
-        #: arrival number of the last frame sent to the worker
-        self._last_sent = 0
-        #: the frames right after that one that missed their deadline: the next frame's bridge
-        self._late: list[tuple[int, ReceivedFrame]] = []
+        self._late = LateRun(opts.bridge_late_frames)  # the next frame's bridge
         self.odom_counters = OdometryCounters()
         self._speed_feed = SpeedFeed()
         self._generation = -1
@@ -432,7 +455,7 @@ class SensorPipeline:
                 await self._load(room)
             self.room = room
             self.last_good = None
-            self._late = []
+            self._late.clear()
             if room is not None and initial is not None:
                 await self._initial_locked(*initial)
 
@@ -450,7 +473,7 @@ class SensorPipeline:
         await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
         self.lane_runs = LaneRuns()
-        self._late = []  # scans from before the pose was set must not follow it
+        self._late.clear()  # scans from before the pose was set must not follow it
         return bool(
             await self.pool.call(
                 self.id, W.InitialPose(self.id, x, y, theta, sigma_xy, sigma_theta)
@@ -468,11 +491,7 @@ class SensorPipeline:
             if time.monotonic() - frame.received_mono > self.opts.frame_deadline_s:
                 self.counters.late += 1
                 self.metrics.late.labels(self.id).inc()
-                last = self._late[-1][0] if self._late else self._last_sent
-                if n == last + 1 and len(self._late) < MAX_BRIDGE and self.opts.bridge_late_frames:
-                    self._late.append((n, frame))
-                else:
-                    self._late = []
+                self._late.missed(n, frame)
                 continue
             try:
                 async with self._lock:
@@ -500,15 +519,6 @@ class SensorPipeline:
             return
         self._generation = pool.generation[pool.worker_of(self.id)]
 
-    def _bridge(self, n: int) -> tuple[W.ScanWire | W.ScanAnswer, ...]:
-        """The late frames between the last localized frame and frame ``n``, if they are all
-        of them (``Localize.bridge``): after a frame the ring dropped, the first of them
-        would be predicted across the gap and search anyway, so they would only add work."""
-        late, self._late = self._late, []
-        if not late or late[-1][0] != n - 1:
-            return ()
-        return tuple(_wire(f) for _n, f in late)
-
     async def _process(self, n: int, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():
             self.counters.no_room += 1
@@ -517,11 +527,10 @@ class SensorPipeline:
         await self._route()
         if not await self._ensure_loaded():
             return
-        bridge = self._bridge(n)
+        bridge = tuple(_wire(f) for f in self._late.sent(n))
         # The scan's stamp is known once the worker has decoded it: the odometry goes along as
         # the samples from the previous frame's stamp on (any later stamp falls inside).
         window = self.odometry.window(self._last_stamp_ms) if len(self.odometry) else None
-        self._last_sent = n
         t0 = time.monotonic()
         res = await self.pool.call(self.id, W.Localize(self.id, _wire(frame), window, bridge))
         t1 = time.monotonic()

@@ -115,6 +115,41 @@ async def test_late_frames_right_after_a_localized_one_are_fitted_not_published(
     for p in (on, off):
         assert p.counters.late == late.count(True) and p.status().late == late.count(True)
         assert len(p.history_messages()) == late.count(False)
-    assert on.counters.late_fitted == on.status().late_fitted == 3
-    assert 'roompose_frames_late_fitted_total{sensor="late"} 3.0' in on.metrics.render().decode()
-    assert off.counters.late_fitted == 0
+    assert on.counters.bridged == on.status().bridged == 3
+    assert 'roompose_frames_bridged_total{sensor="late"} 3.0' in on.metrics.render().decode()
+    assert off.counters.bridged == 0
+
+
+async def test_frames_the_full_ring_drops_bridge_like_late_ones() -> None:
+    """A ring of two: after frame 0 is localized, frames 1-3 arrive at once and frame 1 is
+    dropped from the ring (counted in ``drops``); 2 and 3 wait. Frame 1 goes along with frame
+    2 as its bridge, so the track is fitted on every frame though one was never published."""
+    doc = builtin_doc("paper")
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    p = SensorPipeline(
+        SensorSettings(id="full", host="127.0.0.1"), pool=pool, bus=PoseBus(), metrics=Metrics(),
+        opts=PipelineSettings(ring_size=2, frame_deadline_s=60.0), source_factory=None,
+    )
+    try:
+        await p.set_room(ActiveRoom("paper", 1, canonical_checksum(doc), doc))
+        scans = [w.to_scan() for w in _drive(4)]
+
+        def push(k: int) -> None:
+            p.on_frame(ReceivedFrame(scans[k], time.time(), time.monotonic()))
+
+        push(0)
+        task = asyncio.create_task(p.process_forever())
+        try:
+            await wait_for(lambda: p.counters.localized == 1, timeout=60)
+            for k in (1, 2, 3):
+                push(k)  # the ring holds two: frame 1 is dropped
+            await wait_for(lambda: p.counters.localized == 3, timeout=60)
+        finally:
+            task.cancel()
+            await asyncio.gather(task, return_exceptions=True)
+        assert p.ring.dropped == 1 and p.counters.late == 0
+        assert p.counters.bridged == 1
+        assert [m["sensor_ts_ms"] for m in p.history_messages()] == [scans[k].stamp_ms for k in (0, 2, 3)]
+    finally:
+        await pool.close()

@@ -248,11 +248,12 @@ class PipelineSettings(_Strict):
     )
     bridge_late_frames: bool = Field(
         default=True,
-        description="A late frame right after a localized one is fitted (not published) before "
-        "the next frame, in the same worker call: the next frame is then predicted from one "
-        "scan period back, not two, which at 8 Hz keeps its prediction tight enough to skip the "
-        "tracker's seeding search (two fits cost less than one search). Off: late frames are "
-        "only dropped.",
+        description="Frames right after a localized one that will not be published (late, or "
+        "dropped by the full ring; up to four in a row) are fitted before the next frame, in "
+        "the same worker call: the next frame is then predicted from one scan period back, "
+        "which at 8 Hz keeps its prediction tight enough to skip the tracker's seeding search "
+        "(fitting the frames in between costs less than that search). Off: they are only "
+        "dropped.",
     )
     search_lane: bool = Field(
         default=True,

@@ -293,7 +293,7 @@ async def _run_level(
             lane_moves=int(getattr(svc.pool, "moves", 0)),
             worker_restarts=int(getattr(svc.pool, "restarts", 0)),
             late_drops=sum(_late(p) for p in svc.pipelines.values()),
-            late_fitted=sum(int(getattr(p.counters, "late_fitted", 0)) for p in svc.pipelines.values()),
+            bridged=sum(int(getattr(p.counters, "bridged", 0)) for p in svc.pipelines.values()),
         )
         if prof is not None and "profile" in out:
             out["profile"] = _profile_table(out["profile"], len(lat))
@@ -638,7 +638,7 @@ def _level_rows(result: dict[str, Any]) -> list[str]:
         if "error" in lv:
             rows.append(f"{lv['sensors']:>7}  failed: {lv['error']}")
             continue
-        late = f"{lv.get('late_drops', 0)} ({lv.get('late_fitted', 0)})"
+        late = f"{lv.get('late_drops', 0)} ({lv.get('bridged', 0)})"
         rows.append(
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
             f"{lv['drops']:>5}  {late:>13}  {lv['latency_ms_p50']:>6}  "

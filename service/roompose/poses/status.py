@@ -67,10 +67,11 @@ class SensorStatus:
     late: Annotated[
         int, Field(description="Frames dropped because they waited past `pipeline.frame_deadline_s`.")
     ]
-    late_fitted: Annotated[
+    bridged: Annotated[
         int,
-        Field(description="Of the `late` frames, those fitted with the next frame and not published, "
-              "so that it is predicted from one scan period back (`pipeline.bridge_late_frames`)."),
+        Field(description="Frames not published (`late`, or among the ring's `drops`) but fitted "
+              "with the next frame, so that it is predicted from one scan period back "
+              "(`pipeline.bridge_late_frames`)."),
     ]
     undecodable: Annotated[
         int,
@@ -108,7 +109,7 @@ class SensorStatus:
             "localized": self.localized,
             "drops": self.drops,
             "late": self.late,
-            "late_fitted": self.late_fitted,
+            "bridged": self.bridged,
             "undecodable": self.undecodable,
             "errors": self.errors,
             "reconnects": self.reconnects,

@@ -118,9 +118,10 @@ class Metrics:
             ["sensor"],
             registry=self.registry,
         )
-        self.late_fitted = Counter(
-            "roompose_frames_late_fitted",
-            "Late frames fitted with the next frame (not published): pipeline.bridge_late_frames",
+        self.bridged = Counter(
+            "roompose_frames_bridged",
+            "Frames not published (late or dropped) but fitted with the next frame: "
+            "pipeline.bridge_late_frames",
             ["sensor"],
             registry=self.registry,
         )

@@ -6,10 +6,11 @@ pose takes the same lock, so it lands *between* two frames.
 
 A frame that has waited longer than ``pipeline.frame_deadline_s`` when its turn comes is
 dropped and counted (``late``), not published: its pose would be older than anyone wants.
-When it came right after a localized frame it still goes to the worker with the next one, to
-be fitted first (``bridge_late_frames``): one dropped frame would otherwise leave the next
-predicted across two scan periods, loose enough for the tracker's seeding search, so a busy
-worker's drops would make its next frames several times dearer. A
+When it (or a frame the full ring dropped) came right after a localized frame it still goes
+to the worker with the next one, to be fitted first (``bridge_late_frames``, ``LateRun``): a
+dropped frame would otherwise leave the next predicted across two scan periods or more,
+loose enough for the tracker's seeding search, so a busy worker's drops would make its next
+frames several times dearer. A
 sensor whose frames search or cost much (a pose-less estimate, two frames in a row that the
 scan did not confirm, or ``LANE_SLOW_FRAMES`` that each took over ``LANE_SLOW_CPU_S`` of
 worker CPU: :class:`LaneRuns`) goes to the worker pool's search lane with its localizer state, so the sensors pinned with
@@ -244,8 +245,9 @@ class PipelineCounters:
     errors: int = 0
     #: frames dropped because they waited past ``frame_deadline_s``
     late: int = 0
-    #: of those, the ones fitted as the next frame's bridge (``Localize.bridge``), unpublished
-    late_fitted: int = 0
+    #: frames not published (late, or dropped by the full ring) but fitted before the next
+    #: one, as its bridge (``Localize.bridge``)
+    bridged: int = 0
     #: answers the worker could not decode (malformed, or no scan in them)
     undecodable: int = 0
     by_status: dict[str, int] = field(default_factory=dict)
@@ -275,10 +277,10 @@ class _ClockMap:
 
 @dataclass
 class LateRun:
-    """The late frames that follow the last frame sent to the worker: the next frame's
-    ``Localize.bridge``. Only a run that starts right after that frame and is at most
-    ``MAX_BRIDGE`` long: after a frame the ring dropped, or beyond that, the first of them
-    would be predicted across a gap and search anyway, so they would only add work."""
+    """The frames that follow the last frame sent to the worker and will not be published
+    (late, or dropped by the full ring): the next frame's ``Localize.bridge``. Only a run that
+    starts right after that frame and is at most ``MAX_BRIDGE`` long: beyond that the first
+    of them would be predicted across a gap and search anyway, so they would only add work."""
 
     enabled: bool = True
     #: arrival number (the ring's key) of the last frame sent to the worker
@@ -286,7 +288,7 @@ class LateRun:
     frames: list[tuple[int, ReceivedFrame]] = field(default_factory=list)
 
     def missed(self, n: int, frame: ReceivedFrame) -> None:
-        """Frame ``n`` waited past its deadline: it joins the run, or ends it."""
+        """Frame ``n`` will not be published: it joins the run, or ends it."""
         last = self.frames[-1][0] if self.frames else self.last_sent
         if self.enabled and n == last + 1 and len(self.frames) < MAX_BRIDGE:
             self.frames.append((n, frame))
@@ -381,7 +383,10 @@ class SensorPipeline:
                 tap(self.id, frame)
             except Exception:  # a broken tap (survey recorder) must not stop tracking
                 log.exception("frame tap failed for %s", self.id)
-        self.ring.put(self.counters.frames, frame)
+        n = self.counters.frames
+        if (dropped := self.ring.put(n, frame)) is not None:
+            # The ring holds the run of arrival numbers up to n and drops its oldest.
+            self._late.missed(n - len(self.ring), dropped)
 
     def feed_odometry(self, samples: list[OdometryInput]) -> OdometryFeedResult:
         """Odometry samples into the buffer (event-loop thread, never blocks); counted."""
@@ -543,8 +548,8 @@ class SensorPipeline:
             return
         self._last_stamp_ms = res.stamp_ms
         if res.bridged:
-            self.counters.late_fitted += res.bridged
-            self.metrics.late_fitted.labels(self.id).inc(res.bridged)
+            self.counters.bridged += res.bridged
+            self.metrics.bridged.labels(self.id).inc(res.bridged)
         if res.odometry:
             self.odom_counters.frames_with_odometry += 1
         elif self.odom_counters.accepted:
@@ -723,7 +728,7 @@ class SensorPipeline:
             localized=self.counters.localized,
             drops=self.ring.dropped,
             late=self.counters.late,
-            late_fitted=self.counters.late_fitted,
+            bridged=self.counters.bridged,
             undecodable=self.counters.undecodable,
             errors=self.counters.errors,
             reconnects=int((src.get("counters") or {}).get("reconnects", 0) or 0),

@@ -323,3 +323,26 @@ async def test_garbage_from_a_client_does_not_break_the_device(emu: NavEmulator,
     await d.login_and_navigate()
     assert (await _poll(d)).error_code == 0
     await d.close()
+
+
+async def test_replay_start_begins_every_connection_further_along_the_recording(tmp_path: Path) -> None:
+    """``replay_start``: devices that share a recording each start somewhere else along it
+    (the service bench spreads its fleet over the drive this way)."""
+    room = builtin_room("racks")
+    rec = tmp_path / "r.cola"
+    write_dataset(room, StaticTrajectory(random_static_poses(room, 5, seed=3)), SensorModel(), seed=4,
+                  people=0, dialect="A", output=rec, truth=None, room_out=None)
+    answers = load_replay(rec)
+    e = NavEmulator(replay=answers, replay_start=3)
+    await e.start("127.0.0.1", 0)
+    try:
+        c = await _client(e, "A")
+        await c.login_and_navigate()
+        got = [nav350.to_scan(await _poll(c)) for _ in range(2)]
+        assert [s.stamp_ms for s in got] == [nav350.to_scan(a).stamp_ms for a in answers[3:]]
+        c.send(POLL)
+        with pytest.raises(ConnectionResetError):  # two answers from the fourth: the end
+            while True:
+                await c.answer(timeout=2.0)
+    finally:
+        await e.stop()

@@ -52,9 +52,12 @@ LEVEL_SLACK_S = 120.0
 # Emulator process
 
 
-def _emulator_main(conn: Connection, frames: int, seed: int, n: int) -> None:
+def _emulator_main(conn: Connection, frames: int, seed: int, n: int, spread: int) -> None:
     """``n`` emulated devices replaying one pre-simulated drive, their scan clocks spread
-    evenly over one period (independent devices are not phase-locked)."""
+    evenly over one period (independent devices are not phase-locked), and their starts
+    evenly over the drive's first ``spread`` frames: each device is somewhere else along it,
+    as vehicles of a fleet are, so one place's dear frames (a turn's joint fits) do not come
+    from every sensor in the same period. With ``spread`` 0 they drive in lockstep."""
     import signal
     from collections import OrderedDict
 
@@ -64,23 +67,25 @@ def _emulator_main(conn: Connection, frames: int, seed: int, n: int) -> None:
 
     room = builtin_room("paper")
     traj = DriveTrajectory.through_room(room, speed=1.0, seed=seed)
-    sim = simulate_frames(room, traj, frames, seed=seed)
+    sim = simulate_frames(room, traj, frames + spread, seed=seed)
     answers = [answer_for_frame(f) for f in sim]
-    first = sim[0].truth_start
+    starts = [i * spread // n for i in range(n)]
     # One wire cache for all devices: a frame is encoded once, not once per device, so the
     # emulators cost the shared cores little.
     wire: OrderedDict[Any, bytes] = OrderedDict()
 
     async def serve() -> None:
         emus = []
-        for _ in range(n):
-            emu = NavEmulator(replay=answers, cache_frames=frames, mode_change_delay=0.0)
+        for start in starts:
+            emu = NavEmulator(replay=answers, cache_frames=frames + spread, mode_change_delay=0.0,
+                              replay_start=start)
             emu._wire = wire
             await emu.start("127.0.0.1", 0)
             emus.append(emu)
             await asyncio.sleep(SENSOR_PERIOD_S / n)
         ports = [e.address[1] for e in emus if e.address]
-        conn.send(("ready", ports, (first.x, first.y, first.theta)))
+        firsts = [sim[k].truth_start for k in starts]
+        conn.send(("ready", ports, [(p.x, p.y, p.theta) for p in firsts]))
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
         loop.add_reader(conn.fileno(), stop.set)
@@ -92,17 +97,19 @@ def _emulator_main(conn: Connection, frames: int, seed: int, n: int) -> None:
 
 
 class EmulatorProcess:
-    def __init__(self, frames: int, n: int, seed: int = 3) -> None:
+    def __init__(self, frames: int, n: int, seed: int = 3, spread: int = 0) -> None:
         ctx = mp.get_context("spawn")
         self._parent, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_emulator_main, args=(child, frames, seed, n), daemon=True)
+        self.proc = ctx.Process(target=_emulator_main, args=(child, frames, seed, n, spread),
+                                daemon=True)
 
-    def start(self, timeout: float = 600.0) -> tuple[list[int], tuple[float, float, float]]:
+    def start(self, timeout: float = 600.0) -> tuple[list[int], list[tuple[float, float, float]]]:
+        """The devices' ports and the true vehicle pose at each one's first answer."""
         self.proc.start()
         if not self._parent.poll(timeout):
             raise RuntimeError("the emulator process did not start")
-        _tag, ports, first = self._parent.recv()
-        return list(ports), (float(first[0]), float(first[1]), float(first[2]))
+        _tag, ports, firsts = self._parent.recv()
+        return list(ports), [(float(x), float(y), float(t)) for x, y, t in firsts]
 
     def stop(self) -> None:
         with contextlib.suppress(Exception):
@@ -157,7 +164,7 @@ def _free_port() -> int:
 
 
 async def _run_level(
-    n_sensors: int, seconds: float, emu_ports: list[int], first: tuple[float, float, float],
+    n_sensors: int, seconds: float, emu_ports: list[int], firsts: list[tuple[float, float, float]],
     db_dir: Path, *, http_seconds: float = 0.0, sample_rss_every: float = 0.0,
     warmup: float = WARMUP_S, kidnapped: int = 0, tokens: bool = False, profile: bool = False,
     bridge: bool = True,
@@ -221,7 +228,7 @@ async def _run_level(
         async with httpx.AsyncClient(base_url=base, timeout=30, headers=headers) as c:
             for i in range(kidnapped, n_sensors):
                 r = await c.post(f"/api/v1/sensors/{_sid(i)}/initial-pose",
-                                 json={"x": first[0], "y": first[1], "theta": first[2]})
+                                 json=dict(zip(("x", "y", "theta"), firsts[i], strict=True)))
                 r.raise_for_status()
         await asyncio.sleep(warmup)
         drops0 = {sid: p.ring.dropped for sid, p in svc.pipelines.items()}
@@ -549,11 +556,12 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
     # for a level that starts slowly (128 sessions on a loaded machine), so no level sees its
     # devices hang up mid-window.
     longest = max(seconds + warmup + http_s, soak_s + warmup) + 65
-    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S),
-                          n=max([*levels, http_n, kid_n]))
-    port, first = await asyncio.to_thread(emu.start)
+    spread_s = _drive_spread_s()
+    emu = EmulatorProcess(frames=int(longest / SENSOR_PERIOD_S), n=max([*levels, http_n, kid_n]),
+                          spread=int(spread_s / SENSOR_PERIOD_S))
+    port, firsts = await asyncio.to_thread(emu.start)
     results: dict[str, Any] = {"levels": [], "quick": quick, "cpus": os.cpu_count(),
-                               "load_before": _loadavg()}
+                               "load_before": _loadavg(), "drive_spread_s": spread_s}
     try:
         with tempfile.TemporaryDirectory() as d:
             async def level(n: int, secs: float, **kw: Any) -> dict[str, Any]:
@@ -563,7 +571,7 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
                 bound = secs + kw.get("http_seconds", 0.0) + warmup + LEVEL_SLACK_S
                 try:
                     return await asyncio.wait_for(
-                        _run_level(n, secs, port, first, Path(d), warmup=warmup, **kw), bound
+                        _run_level(n, secs, port, firsts, Path(d), warmup=warmup, **kw), bound
                     )
                 except TimeoutError:
                     return {"sensors": n, "error": f"not finished within {bound:g} s"}
@@ -594,6 +602,13 @@ async def _main(quick: bool, soak_s: float, profile: bool) -> dict[str, Any]:
     results["max_sensors_meeting_target"] = max((lv["sensors"] for lv in ok), default=0)
     results["load_after"] = _loadavg()
     return results
+
+
+def _drive_spread_s() -> float:
+    """Seconds of the drive over which the devices' starts are spread
+    (``ROOMPOSE_BENCH_SPREAD_S``, default 60; 0: every device drives it in lockstep, as the
+    bench did before 2026-12-25)."""
+    return float(os.environ.get("ROOMPOSE_BENCH_SPREAD_S", "60") or 0)
 
 
 def _loadavg() -> str:
@@ -651,7 +666,8 @@ def _level_rows(result: dict[str, Any]) -> list[str]:
 
 def table(result: dict[str, Any]) -> str:
     rows = [f"load average before {result.get('load_before')}, after {result.get('load_after')} "
-            f"({result.get('cpus')} CPUs, shared with whatever else runs)", *_level_rows(result)]
+            f"({result.get('cpus')} CPUs, shared with whatever else runs); devices spread over "
+            f"{result.get('drive_spread_s', 0)} s of the drive", *_level_rows(result)]
     if result.get("quick"):
         # 2 sensors for 2 s cannot say how many sensors meet the target; a 0 here read as one.
         rows.append("quick run (2 sensors, 2 s): a smoke test, no capacity figure; "

@@ -221,7 +221,7 @@ class NavEmulator:
                  dialect: Dialect | None = None, faults: Faults | None = None,
                  replay: Sequence[nav350.PoseDataAnswer] | None = None, stamp0_ms: int = 0,
                  initial_mode: int = nav350.MODE_STANDBY, mode_change_delay: float = 0.02,
-                 cache_frames: int = 32) -> None:
+                 cache_frames: int = 32, replay_start: int = 0) -> None:
         if replay is None and (room is None or trajectory is None):
             raise ValueError("NavEmulator needs a room and a trajectory, or a replay")
         self.sim = (
@@ -231,6 +231,9 @@ class NavEmulator:
         )
         self.period = self.sim.model.scan_period if self.sim else 0.125
         self.replay = list(replay) if replay is not None else None
+        #: the answer a connection's replay starts from (devices sharing one recording and one
+        #: wire cache, each somewhere else along it)
+        self.replay_start = replay_start
         self.dialect = dialect
         self.faults = faults or Faults()
         self.state = DeviceState(mode=initial_mode)
@@ -390,7 +393,7 @@ class NavEmulator:
         self.connections_seen += 1
         lim = self.faults.connections
         conn = _Conn(peer=str(peer), index=self._conns, faulty=lim is None or self._conns <= lim,
-                     opened=time.monotonic())
+                     opened=time.monotonic(), replay_pos=self.replay_start)
         self._sessions.append(conn)
         framer = nav350.Framer(dialect=dialect)
         log.debug("client %s connected (#%d)", peer, conn.index)
@@ -531,7 +534,8 @@ class NavEmulator:
                 return False
         k = await self._wait_for_frame(wait)
         if self.replay is not None:
-            # Each connection hears the recording from its start, one answer per scan tick.
+            # Each connection hears the recording from its start (``replay_start``), one answer
+            # per scan tick.
             if conn.replay_pos >= len(self.replay):
                 return False  # the recording is over
             k = conn.replay_pos

@@ -55,7 +55,7 @@ LEVEL_SLACK_S = 120.0
 def _emulator_main(conn: Connection, frames: int, seed: int, n: int, spread: int) -> None:
     """``n`` emulated devices replaying one pre-simulated drive, their scan clocks spread
     evenly over one period (independent devices are not phase-locked), and their starts
-    evenly over the drive's first ``spread`` frames: each device is somewhere else along it,
+    over the drive's first ``spread`` frames: each device is somewhere else along it,
     as vehicles of a fleet are, so one place's dear frames (a turn's joint fits) do not come
     from every sensor in the same period. With ``spread`` 0 they drive in lockstep."""
     import signal
@@ -69,7 +69,9 @@ def _emulator_main(conn: Connection, frames: int, seed: int, n: int, spread: int
     traj = DriveTrajectory.through_room(room, speed=1.0, seed=seed)
     sim = simulate_frames(room, traj, frames + spread, seed=seed)
     answers = [answer_for_frame(f) for f in sim]
-    starts = [i * spread // n for i in range(n)]
+    # Golden-ratio steps: the first k devices (a level uses a prefix of them) are spread over
+    # the whole of ``spread``, not its first k/n.
+    starts = [int((i * 0.6180339887498949) % 1.0 * spread) for i in range(n)]
     # One wire cache for all devices: a frame is encoded once, not once per device, so the
     # emulators cost the shared cores little.
     wire: OrderedDict[Any, bytes] = OrderedDict()

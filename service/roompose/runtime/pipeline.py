@@ -109,10 +109,10 @@ LANE_SLOW_FACTOR = 10.0
 #: sensors pinned with it two slow frames before it left again.
 LANE_RETURN_FRAMES = 8
 
-#: Late frames fitted at most before the next one (``Localize.bridge``): 0.5 s at 8 Hz, the
-#: ring's default depth. On the service bench's drive one frame costs 3.1 ms of CPU on average
-#: when each is fitted, a frame after a gap of 2, 3, 4 or 8 periods 13, 17, 22 and 23 ms
-#: (docs/service.md): up to here the frames in between are the cheaper way across.
+#: Unpublished frames fitted at most before the next one (``Localize.bridge``): 0.5 s at
+#: 8 Hz, the ring's default depth. On the service bench's drive a frame costs 3-4 ms of CPU on
+#: average when each is fitted, a frame after a gap of 2, 3, 4 or 8 periods 13, 17, 22 and
+#: 23 ms (docs/service.md): up to here the frames in between are the cheaper way across.
 MAX_BRIDGE = 4
 
 

@@ -168,9 +168,9 @@ class Localize:
     """One frame; ``odometry``: the odometry samples around its stamp (the worker reads the
     cumulative odometry pose at the stamp, which only the decoded scan knows).
 
-    ``bridge``: the sensor's frames between its last localized one and this one, which
-    waited past the pipeline's deadline, oldest first: they are fitted first and their
-    estimates thrown away (their poses would be late), so that this frame is predicted from
+    ``bridge``: the sensor's frames between its last localized one and this one, which will
+    not be published (late, or dropped by the full ring), oldest first: they are fitted first
+    and their estimates thrown away (their poses would be late), so that this frame is predicted from
     one scan period back. Two periods or more make the prediction loose enough for the
     tracker's seeding search, or a search of the reach (docs/service.md, "A dropped frame
     makes the next one dearer"), which costs more than fitting every frame in between."""
@@ -414,7 +414,7 @@ def _localize(req: Localize) -> LocalizeReply | Undecodable | None:
             _update(slot.localizer, _scan_of(wire), req.odometry)
             bridged += 1
         except DecodeError:
-            pass  # counted late already; the frame itself is judged on its own answer
+            pass  # counted (late or dropped) already; the frame is judged on its own answer
     t0 = time.perf_counter()
     c0 = time.thread_time()
     try:

@@ -245,8 +245,12 @@ async def test_odometry_that_sticks_while_the_vehicle_drives_is_ignored_and_coun
             m = await wait_for(tracked_without_odometry, 20)
             truth = emu.truth_for_stamp(int(m["sensor_ts_ms"]))
             assert math.hypot(m["x"] - truth.x, m["y"] - truth.y) < 0.05, (m, truth)
-            st = (await http.get(f"/api/v1/sensors/{SENSOR}")).json()["odometry"]
-            assert st["frames_odometry_ignored"] >= 4 and st["frames_with_odometry"] >= 12, st
+            sensor = (await http.get(f"/api/v1/sensors/{SENSOR}")).json()
+            st = sensor["odometry"]
+            # 8 contradicted frames, then 4 ignored: each was published, or fitted unpublished
+            # with the next one (late on a busy machine: ``bridged``, not counted with odometry).
+            assert st["frames_odometry_ignored"] >= 4, st
+            assert st["frames_with_odometry"] + sensor["bridged"] >= 12, (st, sensor["bridged"])
             metrics = (await http.get("/metrics")).text
             line = next(x for x in metrics.splitlines()
                         if x.startswith(f'roompose_odometry_ignored_frames_total{{sensor="{SENSOR}"}}'))

@@ -21,7 +21,10 @@ class OdometryStatus:
     rejected: Annotated[
         Mapping[str, int], Field(description="Rejected samples by reason, since start.")
     ]
-    frames_with_odometry: Annotated[int, Field(description="Frames localized with odometry.")]
+    frames_with_odometry: Annotated[
+        int, Field(description="Published frames localized with odometry (not the unpublished "
+                               "frames fitted before them: the sensor's `bridged`).")
+    ]
     frames_without_odometry: Annotated[
         int, Field(description="Frames localized after odometry started whose stamp it did not cover.")
     ]

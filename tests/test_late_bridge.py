@@ -16,7 +16,7 @@ from tests.helpers.service import wait_for
 from roompose.poses import PoseBus
 from roompose.runtime import workers as W
 from roompose.runtime.metrics import Metrics
-from roompose.runtime.pipeline import MAX_BRIDGE, ActiveRoom, SensorPipeline
+from roompose.runtime.pipeline import BRIDGE_AFTER, MAX_BRIDGE, ActiveRoom, LateRun, SensorPipeline
 from roompose.runtime.sensor import ReceivedFrame
 from roompose.runtime.workers import WorkerPool, pack_scan
 from roompose.settings import PipelineSettings, SensorSettings
@@ -153,3 +153,17 @@ async def test_frames_the_full_ring_drops_bridge_like_late_ones() -> None:
         assert [m["sensor_ts_ms"] for m in p.history_messages()] == [scans[k].stamp_ms for k in (0, 2, 3)]
     finally:
         await pool.close()
+
+
+def test_a_sensor_without_a_track_does_not_bridge() -> None:
+    """After a ``relocalizing`` or ``lost`` estimate every frame searches whatever its gap, so
+    the run is not kept (a kidnapped sensor's late frames would each be another search)."""
+    run = LateRun()
+    frame = ReceivedFrame(_drive(1)[0].to_scan(), time.time(), time.monotonic())
+    run.sent(1)
+    run.missed(2, frame)
+    assert len(run.sent(3)) == 1
+    run.enabled = False
+    run.missed(4, frame)
+    assert run.sent(5) == []
+    assert {"relocalizing", "lost", "stale"}.isdisjoint(BRIDGE_AFTER) and "tracking" in BRIDGE_AFTER

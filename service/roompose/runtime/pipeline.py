@@ -114,6 +114,11 @@ LANE_RETURN_FRAMES = 8
 #: average when each is fitted, a frame after a gap of 2, 3, 4 or 8 periods 13, 17, 22 and
 #: 23 ms (docs/service.md): up to here the frames in between are the cheaper way across.
 MAX_BRIDGE = 4
+#: The statuses after which a sensor's unpublished frames are bridged: it has a track whose
+#: prediction the frames keep tight. After `relocalizing` or `lost` its frames search whatever
+#: their gap, so fitting them too would only multiply its searches (a kidnapped sensor, 80 ms
+#: a frame in the service bench).
+BRIDGE_AFTER = frozenset({"initializing", "tracking", "coasting"})
 
 
 @dataclass(frozen=True, slots=True)
@@ -547,6 +552,7 @@ class SensorPipeline:
             self._generation = -1
             return
         self._last_stamp_ms = res.stamp_ms
+        self._late.enabled = self.opts.bridge_late_frames and res.estimate.status in BRIDGE_AFTER
         if res.bridged:
             self.counters.bridged += res.bridged
             self.metrics.bridged.labels(self.id).inc(res.bridged)

@@ -163,7 +163,15 @@ def test_a_sensor_without_a_track_does_not_bridge() -> None:
     run.sent(1)
     run.missed(2, frame)
     assert len(run.sent(3)) == 1
-    run.enabled = False
+    run.after("relocalizing", True)
     run.missed(4, frame)
     assert run.sent(5) == []
+    # A frame missed while the searching frame was in the worker is let go with it.
+    run.after("tracking", True)
+    run.missed(6, frame)
+    run.after("lost", True)
+    assert run.sent(7) == []
+    run.after("tracking", False)  # the setting off
+    run.missed(8, frame)
+    assert run.sent(9) == []
     assert {"relocalizing", "lost", "stale"}.isdisjoint(BRIDGE_AFTER) and "tracking" in BRIDGE_AFTER

@@ -645,7 +645,7 @@ def _pair(v: Any) -> str:
 
 def _level_rows(result: dict[str, Any]) -> list[str]:
     """The table of levels, and the unbridged case's row below it."""
-    rows = ["sensors  frames/s (expected)  drops  late (fitted)  p50 ms  p99 ms  max ms  CPU %  "
+    rows = ["sensors  frames/s (expected)  drops  late (bridged)  p50 ms  p99 ms  max ms  CPU %  "
             "CPU ms/frame  worker CPU med/mean  RSS MB  PSS MB"]
     unbridged = result.get("unbridged")
     named = [("", lv) for lv in result.get("levels", [])]
@@ -658,7 +658,7 @@ def _level_rows(result: dict[str, Any]) -> list[str]:
         late = f"{lv.get('late_drops', 0)} ({lv.get('bridged', 0)})"
         rows.append(
             f"{lv['sensors']:>7}  {lv['frames_per_s']:>8} ({lv['expected_per_s']:>6})  "
-            f"{lv['drops']:>5}  {late:>13}  {lv['latency_ms_p50']:>6}  "
+            f"{lv['drops']:>5}  {late:>14}  {lv['latency_ms_p50']:>6}  "
             f"{lv['latency_ms_p99']:>6}  {lv['latency_ms_max']:>6}  {lv['cpu_percent']:>5}  "
             f"{lv.get('cpu_ms_per_frame', '-'):>12}  {_pair(lv.get('worker_cpu_ms_p50_mean')):>18}  "
             f"{lv['rss_mb']:>6}  {lv.get('pss_mb', '-'):>6}"

@@ -310,6 +310,14 @@ class LateRun:
     def clear(self) -> None:
         self.frames.clear()
 
+    def after(self, status: str, allowed: bool) -> None:
+        """The last published estimate's status: a run is kept only after ``BRIDGE_AFTER``
+        (and only with ``allowed``, the setting); frames missed while that frame was in the
+        worker are let go with it, so no run is fitted after a searching frame."""
+        self.enabled = allowed and status in BRIDGE_AFTER
+        if not self.enabled:
+            self.frames.clear()
+
 
 def _wire(frame: ReceivedFrame) -> W.ScanWire | W.ScanAnswer:
     """What the worker gets of a frame: a device's answer as framed (the worker decodes it), a
@@ -552,7 +560,7 @@ class SensorPipeline:
             self._generation = -1
             return
         self._last_stamp_ms = res.stamp_ms
-        self._late.enabled = self.opts.bridge_late_frames and res.estimate.status in BRIDGE_AFTER
+        self._late.after(res.estimate.status, self.opts.bridge_late_frames)
         if res.bridged:
             self.counters.bridged += res.bridged
             self.metrics.bridged.labels(self.id).inc(res.bridged)

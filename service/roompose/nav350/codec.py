@@ -48,6 +48,7 @@ from roompose.nav350.wire import (
     ArgWriter,
     BinReader,
     BinWriter,
+    Record,
     TokenReader,
     TokenWriter,
 )
@@ -98,28 +99,26 @@ def _reflector_field_names(i: int) -> tuple[str, ...]:
     return tuple(f"reflector {i} {name}" for name in _REFLECTOR_FIELDS)
 
 
+#: A reflector's three optional blocks, each read in one call (``ArgReader.record``).
+_CARTESIAN = Record(("i32", "i32"))
+_POLAR = Record(("u32", "u32"))
+_OPT = Record(("u16", "u16", "u8", "u16", "u16", "u32", "u16", "u16", "u16", "u16", "u16"))
+
+
 def _read_reflector(r: ArgReader, i: int) -> Reflector:
     f = _reflector_field_names(i)
     cart = pol = None
     opt = None
     if r.uint("u16", f[0]):
-        cart = (r.sint("i32", f[1]), r.sint("i32", f[2]))
+        x, y = r.record(_CARTESIAN, f[1:3])
+        cart = (x, y)
     if r.uint("u16", f[3]):
-        pol = (r.uint("u32", f[4]), r.uint("u32", f[5]))
+        dist, phi = r.record(_POLAR, f[4:6])
+        pol = (dist, phi)
     if r.uint("u16", f[6]):
-        opt = ReflectorOptData(
-            r.uint("u16", f[7]),  # local_id
-            r.uint("u16", f[8]),  # global_id
-            r.uint("u8", f[9]),  # type
-            r.uint("u16", f[10]),  # subtype
-            r.uint("u16", f[11]),  # quality
-            r.uint("u32", f[12]),  # timestamp
-            r.uint("u16", f[13]),  # size
-            r.uint("u16", f[14]),  # hit_count
-            r.uint("u16", f[15]),  # mean_echo
-            r.uint("u16", f[16]),  # start_index
-            r.uint("u16", f[17]),  # end_index
-        )
+        # local_id, global_id, type, subtype, quality, timestamp, size, hit_count,
+        # mean_echo, start_index, end_index: ReflectorOptData's fields in wire order
+        opt = ReflectorOptData(*r.record(_OPT, f[7:18]))
     return Reflector(cart, pol, opt)
 
 

@@ -8,7 +8,11 @@ arrays are converted with numpy in one pass, never token by token in Python.
 
 from __future__ import annotations
 
+import functools
+import re
 import struct
+from collections.abc import Sequence
+from dataclasses import dataclass, field
 from typing import Protocol
 
 import numpy as np
@@ -21,6 +25,7 @@ U16Array = NDArray[np.uint16]
 
 _WIDTH = {"u8": 1, "u16": 2, "u32": 4, "i8": 1, "i16": 2, "i32": 4}
 _MAX_HEX_DIGITS = {"u8": 2, "u16": 4, "u32": 8, "i8": 2, "i16": 4, "i32": 8}
+_FMT = {"u8": ">B", "u16": ">H", "u32": ">I", "i8": ">b", "i16": ">h", "i32": ">i"}
 
 # Hex digit value of every byte; 0xFF = not a hex digit, 0xFE = the token separator.
 _HEX_LUT = np.full(256, 0xFF, dtype=np.uint8)
@@ -37,6 +42,43 @@ _ARRAY_TABLE = bytes(0x10 if v == 0xFE else int(v) for v in _HEX_LUT)
 _ARANGE = np.arange(1 << 16, dtype=np.intp)
 
 
+@dataclass(frozen=True)
+class Record:
+    """A fixed run of integer fields (``kinds`` in wire order, e.g. ``("u16", "i32")``) that
+    :meth:`ArgReader.record` reads in one call: a reflector's blocks, 17 fields of the ~25
+    tokens of each, were a third of a scan answer's decode when read one by one."""
+
+    kinds: tuple[str, ...]
+    #: the whole run as one big-endian struct format (CoLa B), and its bytes
+    struct_format: str = field(init=False)
+    size: int = field(init=False)
+    #: the run as CoLa A sends it: plain hex tokens of at most their kind's digits, each
+    #: followed by a separator or the end of the telegram
+    hex_run: re.Pattern[bytes] = field(init=False)
+    #: bits of each signed field, 0 for an unsigned one
+    signed_bits: tuple[int, ...] = field(init=False)
+    #: the indices of the signed fields
+    signed: tuple[int, ...] = field(init=False)
+    #: 16 per field, ``int``'s base in one ``map``
+    bases: tuple[int, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        put = functools.partial(object.__setattr__, self)
+        put("struct_format", ">" + "".join(_FMT[k][1] for k in self.kinds))
+        put("size", sum(_WIDTH[k] for k in self.kinds))
+        put("hex_run", re.compile(
+            b" ".join(b"([0-9A-Fa-f]{1,%d})" % _MAX_HEX_DIGITS[k] for k in self.kinds) + rb"(?: |\Z)"))
+        put("signed_bits", tuple(8 * _WIDTH[k] if k[0] == "i" else 0 for k in self.kinds))
+        put("signed", tuple(i for i, k in enumerate(self.kinds) if k[0] == "i"))
+        put("bases", (16,) * len(self.kinds))
+
+
+def _read_fields(r: ArgReader, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
+    """``rec``'s fields one by one: the path that names the offending field in its error."""
+    return tuple(r.sint(k, n) if bits else r.uint(k, n)
+                 for k, n, bits in zip(rec.kinds, names, rec.signed_bits, strict=True))
+
+
 class ArgReader(Protocol):
     def uint(self, kind: str, field: str) -> int: ...
     def sint(self, kind: str, field: str) -> int: ...
@@ -44,6 +86,10 @@ class ArgReader(Protocol):
     def name5(self, field: str) -> str: ...
     def string(self, field: str) -> str: ...
     def array(self, kind: str, n: int, field: str) -> NDArray[np.uint32]: ...
+    def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
+        """``rec``'s fields, named ``names`` in errors; the same values and errors as reading
+        them one by one with :meth:`uint` / :meth:`sint`."""
+        ...
     def rest(self) -> bytes: ...
     def done(self) -> bool: ...
     def finish(self, what: str) -> None: ...
@@ -233,6 +279,21 @@ class TokenReader:
         self._pos = end + 1
         return parse_hex_array(data[start:end], n, kind, field, sp[k : k + n - 1] - start)
 
+    def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
+        # One regular-expression match checks the whole run when every token is plain hex
+        # that fits its kind (what a device sends); anything else goes field by field, which
+        # names the offending field.
+        m = rec.hex_run.match(self._data, self._pos)
+        if m is None:
+            return _read_fields(self, rec, names)
+        self._pos = m.end() if m.end() < len(self._data) else len(self._data) + 1
+        vals = list(map(int, m.groups(), rec.bases))
+        for i in rec.signed:
+            bits = rec.signed_bits[i]
+            if vals[i] >= 1 << (bits - 1):
+                vals[i] -= 1 << bits
+        return tuple(vals)
+
     def rest(self) -> bytes:
         r = self._data[self._pos :]
         self._pos = len(self._data) + 1
@@ -300,7 +361,6 @@ class TokenWriter:
 
 
 # ---------------------------------------------------------------------------- CoLa B
-_FMT = {"u8": ">B", "u16": ">H", "u32": ">I", "i8": ">b", "i16": ">h", "i32": ">i"}
 _NP = {"u8": ">u1", "u16": ">u2", "u32": ">u4"}
 
 
@@ -347,6 +407,14 @@ class BinReader:
             raise DecodeError(f"count {n} of {field} exceeds the telegram ({left} bytes left)")
         p = self._take(n * w, field)
         return np.frombuffer(self._data, dtype=_NP[kind], count=n, offset=p).astype(np.uint32)
+
+    def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
+        p = self._pos
+        end = p + rec.size
+        if end > len(self._data):
+            return _read_fields(self, rec, names)  # names the first field that is cut off
+        self._pos = end
+        return struct.unpack_from(rec.struct_format, self._data, p)
 
     def rest(self) -> bytes:
         r = self._data[self._pos :]

@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import copy
+import ctypes
 import gc
 import itertools
 import logging
@@ -345,6 +346,19 @@ def w_init(method: str, options: dict[str, Any] | None = None, compiled_search: 
     gc.freeze()
 
 
+def _return_freed_heap() -> None:
+    """Hand the heap's free pages back to the OS (glibc's ``malloc_trim``; elsewhere nothing).
+
+    Building a room's localizer peaks at 3-4x what it keeps (the distance transform's and the
+    labelling's temporaries: the paper hall peaks at 72 MB for 21 MB kept), and glibc keeps
+    the freed heap mapped: each worker stayed 63 MB bigger after its first room, 24 MB once
+    trimmed."""
+    try:
+        ctypes.CDLL("libc.so.6").malloc_trim(0)
+    except (OSError, AttributeError):
+        pass  # not glibc: its allocator returns memory its own way
+
+
 def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any | None:
     from roompose.core.methods import make_localizer
     from roompose.core.room import parse_room
@@ -362,6 +376,7 @@ def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any |
         _PROTOTYPES[key] = proto
         while len(_PROTOTYPES) > _MAX_PROTOTYPES:
             _PROTOTYPES.popitem(last=False)
+        _return_freed_heap()
     else:
         _PROTOTYPES.move_to_end(key)
     return proto

@@ -482,3 +482,40 @@ def test_the_lane_rule_moves_searching_and_costly_sensors_and_only_those() -> No
     assert not r.back_from_lane and r.after(*track).back_from_lane
     assert not r.after("tracking", True, slow).after(*track).back_from_lane
     assert not r.after("coasting", True, cheap).after(*track).back_from_lane
+
+
+def test_a_sensor_that_bounces_back_to_the_lane_stays_there_longer_each_time() -> None:
+    """``LaneRuns.moved``: a sensor that goes back to the lane within ``LANE_SETTLE_FRAMES``
+    of leaving it bounced, and its next return takes twice the cheap frames (up to
+    ``LANE_MAX_BOUNCES`` doublings); one that stayed out that long is settled and starts
+    again at ``LANE_RETURN_FRAMES``; the first move to the lane is no bounce."""
+    from roompose.runtime.pipeline import (
+        LANE_MAX_BOUNCES,
+        LANE_RETURN_FRAMES,
+        LANE_SETTLE_FRAMES,
+        LaneRuns,
+    )
+
+    track = ("tracking", True, 0.3e-3)
+
+    def cheap_frames_to_return(r: LaneRuns) -> int:
+        k = 0
+        while not r.back_from_lane:
+            r = r.after(*track)
+            k += 1
+        return k
+
+    def stay_out(r: LaneRuns, frames: int) -> LaneRuns:
+        for _ in range(frames):
+            r = r.after("relocalizing", True, 0.05)
+        return r
+
+    r = LaneRuns().moved(True)  # first time in the lane
+    assert r.bounces == 0 and cheap_frames_to_return(r) == LANE_RETURN_FRAMES
+    needed = []
+    for _ in range(LANE_MAX_BOUNCES + 2):  # back, and in again two frames later
+        r = stay_out(r.moved(False), 2).moved(True)
+        needed.append(cheap_frames_to_return(r))
+    assert needed == [LANE_RETURN_FRAMES << min(k, LANE_MAX_BOUNCES) for k in range(1, LANE_MAX_BOUNCES + 3)]
+    settled = stay_out(r.moved(False), LANE_SETTLE_FRAMES).moved(True)
+    assert settled.bounces == 0 and cheap_frames_to_return(settled) == LANE_RETURN_FRAMES

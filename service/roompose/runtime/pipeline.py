@@ -33,7 +33,7 @@ import statistics
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from typing import Any, Protocol, runtime_checkable
 
@@ -108,6 +108,15 @@ LANE_SLOW_FACTOR = 10.0
 #: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
 #: sensors pinned with it two slow frames before it left again.
 LANE_RETURN_FRAMES = 8
+#: A sensor that goes back to the lane within this many frames of coming out of it (8 s at
+#: 8 Hz) bounced: each bounce doubles the cheap frames its next return takes, up to
+#: ``LANE_RETURN_FRAMES`` x 2^``LANE_MAX_BOUNCES`` (32 s). In the wrong room a sensor tracks
+#: a look-alike for a second now and then: it came back four times in 20 s of the service
+#: bench, and each time its first relocalization on the tracking worker (176-212 ms of CPU)
+#: held up the sensors pinned with it. A sensor that stays out this long is settled: its
+#: bounces are forgotten.
+LANE_SETTLE_FRAMES = 64
+LANE_MAX_BOUNCES = 5
 
 #: Unpublished frames fitted at most before the next one (``Localize.bridge``): 0.5 s at
 #: 8 Hz, the ring's default depth. On the service bench's drive a frame costs 3-4 ms of CPU on
@@ -132,6 +141,10 @@ class LaneRuns:
     cheap_tracked: int = 0
     #: the last estimate had no pose
     no_pose: bool = False
+    #: frames since the sensor last moved between the lane and its worker (None: never)
+    since_move: int | None = None
+    #: returns from the lane in a row that went back to it unsettled (``LANE_SETTLE_FRAMES``)
+    bounces: int = 0
 
     def after(self, status: str, has_pose: bool, cpu_s: float,
               slow_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
@@ -139,12 +152,21 @@ class LaneRuns:
         frame over ``slow_cpu_s`` (:attr:`FrameCost.slow_cpu_s`) is slow."""
         slow = cpu_s > slow_cpu_s
         untracked = status not in ("tracking", "initializing")
-        return LaneRuns(
+        return replace(
+            self,
             untracked=self.untracked + 1 if untracked else 0,
             slow=self.slow + 1 if slow else 0,
             cheap_tracked=self.cheap_tracked + 1 if status == "tracking" and not slow else 0,
             no_pose=not has_pose,
+            since_move=None if self.since_move is None else self.since_move + 1,
         )
+
+    def moved(self, to_lane: bool) -> LaneRuns:
+        """The runs once the sensor has moved to the lane (``to_lane``) or back from it."""
+        bounces = self.bounces
+        if to_lane and self.since_move is not None:  # out of the lane before: did it settle?
+            bounces = 0 if self.since_move >= LANE_SETTLE_FRAMES else min(bounces + 1, LANE_MAX_BOUNCES)
+        return replace(self, since_move=0, bounces=bounces)
 
     @property
     def to_lane(self) -> bool:
@@ -160,7 +182,9 @@ class LaneRuns:
 
     @property
     def back_from_lane(self) -> bool:
-        return self.cheap_tracked >= LANE_RETURN_FRAMES
+        """The next frame should run on the sensor's tracking worker again: ``LANE_RETURN_FRAMES``
+        cheap tracked frames in a row, twice as many for every bounce."""
+        return self.cheap_tracked >= LANE_RETURN_FRAMES << self.bounces
 
 
 class FrameCost:
@@ -536,6 +560,7 @@ class SensorPipeline:
             self._generation = -1  # the state did not follow: reload where it is now
             return
         self._generation = pool.generation[pool.worker_of(self.id)]
+        self.lane_runs = self.lane_runs.moved(go)
 
     async def _process(self, n: int, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():

@@ -228,10 +228,17 @@ async def _run_level(
     headers = {"Authorization": f"Bearer {OPERATOR_TOKEN}"} if token else {}
     try:
         async with httpx.AsyncClient(base_url=base, timeout=30, headers=headers) as c:
-            for i in range(kidnapped, n_sensors):
+            async def initial_pose(i: int) -> None:
                 r = await c.post(f"/api/v1/sensors/{_sid(i)}/initial-pose",
                                  json=dict(zip(("x", "y", "theta"), firsts[i], strict=True)))
                 r.raise_for_status()
+
+            # All at once: one after the other, each waits for a worker that the sensors
+            # already streaming keep busy, and on a slow machine 128 of them outlasted the
+            # devices' drive.
+            t_setup = time.monotonic()
+            await asyncio.gather(*(initial_pose(i) for i in range(kidnapped, n_sensors)))
+            out["initial_poses_s"] = round(time.monotonic() - t_setup, 2)
         await asyncio.sleep(warmup)
         drops0 = {sid: p.ring.dropped for sid, p in svc.pipelines.items()}
         frames0 = {sid: p.counters.frames for sid, p in svc.pipelines.items()}

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from dataclasses import replace
 
 import numpy as np
 from tests.helpers.service import wait_for
@@ -163,15 +164,57 @@ def test_a_sensor_without_a_track_does_not_bridge() -> None:
     run.sent(1)
     run.missed(2, frame)
     assert len(run.sent(3)) == 1
-    run.after("relocalizing", True)
+    run.after("relocalizing", True, True)
     run.missed(4, frame)
     assert run.sent(5) == []
     # A frame missed while the searching frame was in the worker is let go with it.
-    run.after("tracking", True)
+    run.after("tracking", True, True)
     run.missed(6, frame)
-    run.after("lost", True)
+    run.after("lost", True, True)
     assert run.sent(7) == []
-    run.after("tracking", False)  # the setting off
+    run.after("tracking", True, False)  # the setting off
     run.missed(8, frame)
     assert run.sent(9) == []
+    run.after("initializing", False, True)  # no pose: no track to keep tight
+    run.missed(10, frame)
+    assert run.sent(11) == []
+    run.after("initializing", True, True)
+    run.missed(12, frame)
+    assert len(run.sent(13)) == 1
     assert {"relocalizing", "lost", "stale"}.isdisjoint(BRIDGE_AFTER) and "tracking" in BRIDGE_AFTER
+
+
+async def test_late_frames_after_a_frame_that_found_no_pose_are_only_dropped() -> None:
+    """The pipeline's side of the rule: a blind sensor (every return cut off: no track, each
+    estimate without a pose, ``initializing`` before the first fix) has its late frames
+    dropped, not sent along with the next frame; the same frames with their returns are
+    bridged."""
+    doc = builtin_doc("paper")
+    late = [False, True, False, True, False]
+    wires = _drive(len(late))
+    blind = [W.ScanWire.of(replace(w.to_scan(), ranges=np.full_like(w.to_scan().ranges, np.nan)))
+             for w in wires]
+    pool = WorkerPool(1, search_lane=False)
+    await pool.start()
+    try:
+        runs = {}
+        for name, frames in (("seeing", wires), ("blind", blind)):
+            p = _pipeline(pool, True)
+            await p.set_room(ActiveRoom("paper", 1, canonical_checksum(doc), doc))
+            for wire, old in zip(frames, late, strict=True):
+                ago = 1.0 if old else 0.0
+                p.on_frame(ReceivedFrame(wire.to_scan(), time.time() - ago, time.monotonic() - ago))
+            task = asyncio.create_task(p.process_forever())
+            try:
+                await wait_for(lambda p=p: p.counters.localized == late.count(False), timeout=60)
+            finally:
+                task.cancel()
+                await asyncio.gather(task, return_exceptions=True)
+            runs[name] = p
+    finally:
+        await pool.close()
+    seeing, blind_p = runs["seeing"], runs["blind"]
+    assert seeing.counters.late == blind_p.counters.late == late.count(True)
+    assert seeing.counters.bridged == late.count(True)
+    assert all(m["x"] is None for m in blind_p.history_messages())
+    assert blind_p.counters.bridged == 0

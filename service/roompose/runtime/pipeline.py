@@ -334,11 +334,14 @@ class LateRun:
     def clear(self) -> None:
         self.frames.clear()
 
-    def after(self, status: str, allowed: bool) -> None:
-        """The last published estimate's status: a run is kept only after ``BRIDGE_AFTER``
-        (and only with ``allowed``, the setting); frames missed while that frame was in the
-        worker are let go with it, so no run is fitted after a searching frame."""
-        self.enabled = allowed and status in BRIDGE_AFTER
+    def after(self, status: str, has_pose: bool, allowed: bool) -> None:
+        """The last published estimate's status and whether it had a pose: a run is kept only
+        after a pose with a status in ``BRIDGE_AFTER`` (and only with ``allowed``, the
+        setting); frames missed while that frame was in the worker are let go with it, so no
+        run is fitted after a searching frame. Without a pose there is no track whatever the
+        status (a sensor that sees nothing yet is ``initializing``): its next frame is a
+        global search, and so would each bridged one be."""
+        self.enabled = allowed and has_pose and status in BRIDGE_AFTER
         if not self.enabled:
             self.frames.clear()
 
@@ -585,7 +588,8 @@ class SensorPipeline:
             self._generation = -1
             return
         self._last_stamp_ms = res.stamp_ms
-        self._late.after(res.estimate.status, self.opts.bridge_late_frames)
+        self._late.after(res.estimate.status, res.estimate.pose is not None,
+                         self.opts.bridge_late_frames)
         if res.bridged:
             self.counters.bridged += res.bridged
             self.metrics.bridged.labels(self.id).inc(res.bridged)

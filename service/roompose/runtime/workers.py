@@ -353,10 +353,9 @@ def _return_freed_heap() -> None:
     labelling's temporaries: the paper hall peaks at 72 MB for 21 MB kept), and glibc keeps
     the freed heap mapped: each worker stayed 63 MB bigger after its first room, 24 MB once
     trimmed."""
-    try:
+    # Not glibc (no libc.so.6, or no malloc_trim in it): that allocator returns memory its own way.
+    with contextlib.suppress(OSError, AttributeError):
         ctypes.CDLL("libc.so.6").malloc_trim(0)
-    except (OSError, AttributeError):
-        pass  # not glibc: its allocator returns memory its own way
 
 
 def _prototype(checksum: str, doc: dict[str, Any] | None, mount: Mount) -> Any | None:

@@ -519,3 +519,20 @@ def test_a_sensor_that_bounces_back_to_the_lane_stays_there_longer_each_time() -
     assert needed == [LANE_RETURN_FRAMES << min(k, LANE_MAX_BOUNCES) for k in range(1, LANE_MAX_BOUNCES + 3)]
     settled = stay_out(r.moved(False), LANE_SETTLE_FRAMES).moved(True)
     assert settled.bounces == 0 and cheap_frames_to_return(settled) == LANE_RETURN_FRAMES
+
+
+def test_one_search_moves_a_sensor_that_had_tracked_but_not_one_starting_up() -> None:
+    """``LaneRuns``: an unconfirmed frame that cost more than a slow frame searched; once the
+    sensor has tracked cheaply, that one frame sends it to the lane (its next frame would
+    search again on the tracking worker). A starting sensor's first, slow relocalization does
+    not, and neither does a cheap unconfirmed frame (a recovery)."""
+    from roompose.runtime.pipeline import LANE_SLOW_CPU_S, LaneRuns
+
+    cheap, slow = 0.3e-3, 2 * LANE_SLOW_CPU_S
+    start = LaneRuns().after("relocalizing", True, slow)
+    assert not start.to_lane and not start.after("tracking", True, cheap).to_lane
+    tracked = LaneRuns().after("initializing", True, slow).after("tracking", True, cheap)
+    assert tracked.after("relocalizing", True, slow).to_lane
+    assert tracked.after("coasting", True, slow).to_lane
+    assert not tracked.after("relocalizing", True, cheap).to_lane
+    assert not tracked.after("tracking", True, slow).to_lane  # a joint fit: tracked

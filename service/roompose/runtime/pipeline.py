@@ -145,6 +145,10 @@ class LaneRuns:
     since_move: int | None = None
     #: returns from the lane in a row that went back to it unsettled (``LANE_SETTLE_FRAMES``)
     bounces: int = 0
+    #: the sensor has tracked cheaply since its room or initial pose was set
+    had_track: bool = False
+    #: the last frame was not tracked and cost more than a slow frame: it searched
+    searched: bool = False
 
     def after(self, status: str, has_pose: bool, cpu_s: float,
               slow_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
@@ -159,6 +163,8 @@ class LaneRuns:
             cheap_tracked=self.cheap_tracked + 1 if status == "tracking" and not slow else 0,
             no_pose=not has_pose,
             since_move=None if self.since_move is None else self.since_move + 1,
+            had_track=self.had_track or (status == "tracking" and not slow),
+            searched=untracked and slow,
         )
 
     def moved(self, to_lane: bool) -> LaneRuns:
@@ -177,8 +183,14 @@ class LaneRuns:
         takes two in a row (``initializing``, a fresh initial pose, tracks next). A sensor
         whose frames cost many times a tracking frame goes too, whatever its status (the
         wrong room's look-alike tracked at 6 ms a frame in the service bench); a slow frame or
-        two (a joint fit, the first frames after an initial pose) do not move it."""
-        return self.no_pose or self.untracked >= 2 or self.slow >= LANE_SLOW_FRAMES
+        two (a joint fit, the first frames after an initial pose) do not move it. One slow
+        unconfirmed frame does, once the sensor has tracked: it searched, and the search
+        after it would run where the others track too (a wrong-room sensor's look-alike
+        breaking: two 170-250 ms relocalizations in a row on its tracking worker). Before it
+        has tracked, a slow unconfirmed frame is a sensor starting up (the first frame after an
+        initial pose relocalizes), and every starting sensor would go."""
+        return self.no_pose or self.untracked >= 2 or self.slow >= LANE_SLOW_FRAMES \
+            or (self.searched and self.had_track)
 
     @property
     def back_from_lane(self) -> bool:

@@ -45,8 +45,9 @@ _ARANGE = np.arange(1 << 16, dtype=np.intp)
 @dataclass(frozen=True)
 class Record:
     """A fixed run of integer fields (``kinds`` in wire order, e.g. ``("u16", "i32")``) that
-    :meth:`ArgReader.record` reads in one call: a reflector's blocks, 17 fields of the ~25
-    tokens of each, were a third of a scan answer's decode when read one by one."""
+    :meth:`ArgReader.record` reads in one call: read one by one, the 15 fields of a
+    reflector's three blocks were about half of a scan answer's decode in CoLa A (8 reflectors)
+    and most of it in CoLa B."""
 
     kinds: tuple[str, ...]
     #: the whole run as one big-endian struct format (CoLa B), and its bytes

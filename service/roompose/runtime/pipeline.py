@@ -112,7 +112,7 @@ LANE_RETURN_FRAMES = 8
 #: 8 Hz) bounced: each bounce doubles the cheap frames its next return takes, up to
 #: ``LANE_RETURN_FRAMES`` x 2^``LANE_MAX_BOUNCES`` (32 s). In the wrong room a sensor tracks
 #: a look-alike for a second now and then: it came back four times in 20 s of the service
-#: bench, and each time its first relocalization on the tracking worker (176-212 ms of CPU)
+#: bench, and each time its next relocalization on the tracking worker (150-270 ms of CPU)
 #: held up the sensors pinned with it. A sensor that stays out this long is settled: its
 #: bounces are forgotten.
 LANE_SETTLE_FRAMES = 64

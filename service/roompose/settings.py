@@ -253,8 +253,8 @@ class PipelineSettings(_Strict):
         "the same worker call: the next frame is then predicted from one scan period back, "
         "which at 8 Hz keeps its prediction tight enough to skip the tracker's seeding search "
         "(fitting the frames in between costs less than that search). Not after a "
-        "`relocalizing` or `lost` estimate, whose next frames search anyway. Off: they are "
-        "only dropped.",
+        "`relocalizing` or `lost` estimate, or one without a pose, whose next frames search "
+        "anyway. Off: they are only dropped.",
     )
     search_lane: bool = Field(
         default=True,

@@ -26,6 +26,7 @@ U16Array = NDArray[np.uint16]
 _WIDTH = {"u8": 1, "u16": 2, "u32": 4, "i8": 1, "i16": 2, "i32": 4}
 _MAX_HEX_DIGITS = {"u8": 2, "u16": 4, "u32": 8, "i8": 2, "i16": 4, "i32": 8}
 _FMT = {"u8": ">B", "u16": ">H", "u32": ">I", "i8": ">b", "i16": ">h", "i32": ">i"}
+_HEX_CHARS = b"0123456789ABCDEFabcdef"
 
 # Hex digit value of every byte; 0xFF = not a hex digit, 0xFE = the token separator.
 _HEX_LUT = np.full(256, 0xFF, dtype=np.uint8)
@@ -68,7 +69,8 @@ class Record:
         put("struct_format", ">" + "".join(_FMT[k][1] for k in self.kinds))
         put("size", sum(_WIDTH[k] for k in self.kinds))
         put("hex_run", re.compile(
-            b" ".join(b"([0-9A-Fa-f]{1,%d})" % _MAX_HEX_DIGITS[k] for k in self.kinds) + rb"(?: |\Z)"))
+            b" ".join(b"([%s]{1,%d})" % (_HEX_CHARS, _MAX_HEX_DIGITS[k]) for k in self.kinds)
+            + rb"(?: |\Z)"))
         put("signed_bits", tuple(8 * _WIDTH[k] if k[0] == "i" else 0 for k in self.kinds))
         put("signed", tuple(i for i, k in enumerate(self.kinds) if k[0] == "i"))
         put("bases", (16,) * len(self.kinds))
@@ -161,7 +163,6 @@ def parse_hex_array(
     return np.add.reduceat(digits << shifts, starts, dtype=np.uint32)
 
 
-_HEX_CHARS = b"0123456789ABCDEFabcdef"
 _DEC_CHARS = b"0123456789"
 
 

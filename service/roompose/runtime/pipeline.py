@@ -147,8 +147,6 @@ class LaneRuns:
     bounces: int = 0
     #: the sensor has tracked cheaply since its room or initial pose was set
     had_track: bool = False
-    #: the last frame was not tracked and cost more than a slow frame: it searched
-    searched: bool = False
 
     def after(self, status: str, has_pose: bool, cpu_s: float,
               slow_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
@@ -156,15 +154,15 @@ class LaneRuns:
         frame over ``slow_cpu_s`` (:attr:`FrameCost.slow_cpu_s`) is slow."""
         slow = cpu_s > slow_cpu_s
         untracked = status not in ("tracking", "initializing")
+        cheap = status == "tracking" and not slow
         return replace(
             self,
             untracked=self.untracked + 1 if untracked else 0,
             slow=self.slow + 1 if slow else 0,
-            cheap_tracked=self.cheap_tracked + 1 if status == "tracking" and not slow else 0,
+            cheap_tracked=self.cheap_tracked + 1 if cheap else 0,
             no_pose=not has_pose,
             since_move=None if self.since_move is None else self.since_move + 1,
-            had_track=self.had_track or (status == "tracking" and not slow),
-            searched=untracked and slow,
+            had_track=self.had_track or cheap,
         )
 
     def moved(self, to_lane: bool) -> LaneRuns:
@@ -189,8 +187,9 @@ class LaneRuns:
         breaking: two 170-250 ms relocalizations in a row on its tracking worker). Before it
         has tracked, a slow unconfirmed frame is a sensor starting up (the first frame after an
         initial pose relocalizes), and every starting sensor would go."""
+        searched = self.untracked >= 1 and self.slow >= 1  # the last frame: unconfirmed and slow
         return self.no_pose or self.untracked >= 2 or self.slow >= LANE_SLOW_FRAMES \
-            or (self.searched and self.had_track)
+            or (searched and self.had_track)
 
     @property
     def back_from_lane(self) -> bool:

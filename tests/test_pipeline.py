@@ -235,10 +235,11 @@ def _spy_frames(
 
 
 async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
-    """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
-    search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
-    pinned with it is ever queued behind one of its searches; a tracking sensor moved to the
-    lane and back keeps its track (its state travels)."""
+    """One tracking worker and the search lane: a sensor with a room but no initial pose
+    searches the whole room from its first frame, and a sensor whose scans fit nowhere (a
+    global search every frame) keeps searching, so every frame of it runs in the lane and no
+    frame of the tracking sensor pinned with it is ever queued behind one of its searches; a
+    tracking sensor moved to the lane and back keeps its track (its state travels)."""
     paper = builtin_doc("paper")
     pool = WorkerPool(1)
     await pool.start()
@@ -269,7 +270,7 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         assert kid.latest is not None and kid.latest.status != "tracking"
         assert pool.searching("kid") and not pool.searching("good")
         kid_workers = [i for s, i, _ in calls if s == "kid"]
-        assert kid_workers[0] == 0 and set(kid_workers[1:]) == {1}, kid_workers
+        assert kid_workers == [1] * 6, kid_workers
         good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
         assert good_calls == [(0, False)] * 5, good_calls
         assert good.latest is not None and good.latest.status == "tracking"
@@ -343,6 +344,11 @@ async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane()
         tasks = [asyncio.create_task(p.process_forever()) for p in (kid, good)]
         room = builtin_room("paper")
         jumps = simulate_frames(room, StaticTrajectory(random_static_poses(room, 8, seed=4)), seed=4)
+        # With an initial pose its first frame fits around it on the tracking worker (without
+        # one, a fresh localizer's first frame is a global search and runs in the lane).
+        t0 = jumps[0].truth_start
+        await kid.set_initial_pose(t0.x, t0.y, t0.theta)
+        assert not pool.searching("kid")
         kf = _fresh([ReceivedFrame(f.scan, 0.0, 0.0) for f in jumps])
         for f in kf[:3]:
             kid.on_frame(f)
@@ -407,8 +413,11 @@ def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
     below ``LANE_SLOW_CPU_S``. On a machine whose tracking frames cost 4 ms (4-7x slower than
     the one the floor was measured on) the floor alone called every frame slow, so a sensor
     went to the search lane at its start and, with no frame under 3 ms, never came back. A
-    sensor tracking a look-alike at ten times the others' cost is still slow among them."""
+    sensor tracking a look-alike at ten times the others' cost is still slow among them, and
+    one tracking it at five times their cost does not come back from the lane
+    (``LANE_RETURN_FACTOR``)."""
     from roompose.runtime.pipeline import (
+        LANE_RETURN_FACTOR,
         LANE_RETURN_FRAMES,
         LANE_SLOW_CPU_S,
         LANE_SLOW_FACTOR,
@@ -425,13 +434,23 @@ def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
     for _ in range(40):
         cost.add(0.3e-3)  # a quiet machine: the floor decides
     assert cost.slow_cpu_s == LANE_SLOW_CPU_S
+    assert cost.typical_cpu_s == LANE_SLOW_CPU_S
     slow_machine = FrameCost()
     runs = LaneRuns()
     for _ in range(LANE_RETURN_FRAMES):
         slow_machine.add(4e-3)
-        runs = runs.after("tracking", True, 4e-3, slow_machine.slow_cpu_s)
+        runs = runs.after("tracking", True, 4e-3, slow_machine.slow_cpu_s, slow_machine.typical_cpu_s)
         assert not runs.to_lane
     assert runs.back_from_lane  # a sensor sent to the lane comes back on such frames
+    assert math.isclose(slow_machine.typical_cpu_s, LANE_RETURN_FACTOR * 4e-3)
+    # ... but not on frames that are not slow yet cost several of the others' (a look-alike
+    # tracked with a joint fit or a check elsewhere on every frame), nor after one of those
+    lookalike = LaneRuns()
+    for _ in range(2 * LANE_RETURN_FRAMES):
+        lookalike = lookalike.after("tracking", True, 5 * 4e-3, slow_machine.slow_cpu_s,
+                                    slow_machine.typical_cpu_s)
+        assert not lookalike.to_lane and not lookalike.back_from_lane
+    assert lookalike.had_track  # it did track, at a cost that is not slow
     assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 4e-3)
     # a few expensive frames (searches, joint fits) do not move the median
     for _ in range(5):

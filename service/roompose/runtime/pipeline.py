@@ -108,6 +108,14 @@ LANE_SLOW_FACTOR = 10.0
 #: sensor in the wrong room has a cheap frame now and then, and each trip back cost the
 #: sensors pinned with it two slow frames before it left again.
 LANE_RETURN_FRAMES = 8
+#: A frame that brings a sensor back must cost what the others' frames cost: at most this
+#: many median tracking frames (never less than ``LANE_SLOW_CPU_S``), not just "not slow".
+#: A wrong-room sensor tracks its look-alike at 8-16 ms a frame where the median is 1.2 ms,
+#: under the tenfold of a slow frame: it came back after eight of them, and its next
+#: relocalization (190 ms) on its tracking worker held up the 15 sensors pinned with it.
+#: A sensor that has recovered tracks like the others (9 % of the service drive's frames
+#: cost 3-7x the median: a joint fit, a check elsewhere; they only delay the return).
+LANE_RETURN_FACTOR = 3.0
 #: A sensor that goes back to the lane within this many frames of coming out of it (8 s at
 #: 8 Hz) bounced: each bounce doubles the cheap frames its next return takes, up to
 #: ``LANE_RETURN_FRAMES`` x 2^``LANE_MAX_BOUNCES`` (32 s). In the wrong room a sensor tracks
@@ -133,11 +141,12 @@ BRIDGE_AFTER = frozenset({"initializing", "tracking", "coasting"})
 @dataclass(frozen=True, slots=True)
 class LaneRuns:
     """What the search-lane rule remembers of a sensor's last frames: frames in a row that
-    were neither ``tracking`` nor ``initializing``, that cost more than ``LANE_SLOW_CPU_S``
-    of worker CPU, and that were tracked cheaply."""
+    were neither ``tracking`` nor ``initializing``, that were slow (:attr:`FrameCost.slow_cpu_s`),
+    and that were tracked at a typical frame's cost (:attr:`FrameCost.typical_cpu_s`)."""
 
     untracked: int = 0
     slow: int = 0
+    #: tracked frames in a row at a typical frame's cost (what brings a sensor back)
     cheap_tracked: int = 0
     #: the last estimate had no pose
     no_pose: bool = False
@@ -149,20 +158,21 @@ class LaneRuns:
     had_track: bool = False
 
     def after(self, status: str, has_pose: bool, cpu_s: float,
-              slow_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
+              slow_cpu_s: float = LANE_SLOW_CPU_S, typical_cpu_s: float = LANE_SLOW_CPU_S) -> LaneRuns:
         """The runs after a frame with this estimate status, pose and worker CPU time; a
-        frame over ``slow_cpu_s`` (:attr:`FrameCost.slow_cpu_s`) is slow."""
+        frame over ``slow_cpu_s`` (:attr:`FrameCost.slow_cpu_s`) is slow, one at most
+        ``typical_cpu_s`` (:attr:`FrameCost.typical_cpu_s`) costs what the others' do."""
         slow = cpu_s > slow_cpu_s
         untracked = status not in ("tracking", "initializing")
-        cheap = status == "tracking" and not slow
+        tracked = status == "tracking"
         return replace(
             self,
             untracked=self.untracked + 1 if untracked else 0,
             slow=self.slow + 1 if slow else 0,
-            cheap_tracked=self.cheap_tracked + 1 if cheap else 0,
+            cheap_tracked=self.cheap_tracked + 1 if tracked and cpu_s <= typical_cpu_s else 0,
             no_pose=not has_pose,
             since_move=None if self.since_move is None else self.since_move + 1,
-            had_track=self.had_track or cheap,
+            had_track=self.had_track or (tracked and not slow),
         )
 
     def moved(self, to_lane: bool) -> LaneRuns:
@@ -194,7 +204,7 @@ class LaneRuns:
     @property
     def back_from_lane(self) -> bool:
         """The next frame should run on the sensor's tracking worker again: ``LANE_RETURN_FRAMES``
-        cheap tracked frames in a row, twice as many for every bounce."""
+        tracked frames in a row at a typical frame's cost, twice as many for every bounce."""
         return self.cheap_tracked >= LANE_RETURN_FRAMES << self.bounces
 
 
@@ -233,6 +243,14 @@ class FrameCost:
         if self._median_s is None:
             return LANE_SLOW_CPU_S
         return max(LANE_SLOW_CPU_S, LANE_SLOW_FACTOR * self._median_s)
+
+    @property
+    def typical_cpu_s(self) -> float:
+        """Up to this a tracked frame costs what the others' do: ``LANE_RETURN_FACTOR``
+        typical frames, at least ``LANE_SLOW_CPU_S``; the floor alone before any frame."""
+        if self._median_s is None:
+            return LANE_SLOW_CPU_S
+        return max(LANE_SLOW_CPU_S, LANE_RETURN_FACTOR * self._median_s)
 
 
 #: Rejection reasons of the pipeline itself (the buffer names its own).
@@ -497,7 +515,10 @@ class SensorPipeline:
     async def _load(self, room: ActiveRoom) -> None:
         """A fresh localizer on the sensor's tracking worker (it leaves the search lane)."""
         self.pool.forget(self.id)
-        self.lane_runs = LaneRuns()
+        # A fresh localizer has no pose: unless an initial pose follows, its first frame
+        # searches the whole room, which is the lane's work (a sensor in the wrong room ran
+        # its first 150-250 ms global search where 15 others track).
+        self.lane_runs = LaneRuns(no_pose=True)
         await self.pool.call(self.id, W.LoadRoom(self.id, room.checksum, room.doc, self.mount))
         self._generation = self.pool.generation[self.pool.worker_of(self.id)]
 
@@ -527,6 +548,15 @@ class SensorPipeline:
         self, x: float, y: float, theta: float, sigma_xy: float = 0.25, sigma_theta: float = 0.1
     ) -> bool:
         await self._ensure_loaded()
+        # The first frame after an initial pose fits around it, a tracking worker's work: a
+        # sensor that searched in the lane goes back at once instead of after
+        # LANE_RETURN_FRAMES (at start-up every sensor is in the lane until its pose arrives).
+        if self.pool.searching(self.id) and self.room is not None:
+            if not await self.pool.move_lane(self.id, False, self.room.doc):
+                self._generation = -1
+                await self._ensure_loaded()
+            else:
+                self._generation = self.pool.generation[self.pool.worker_of(self.id)]
         # A vehicle pose: the localizer applies the mounting transform itself.
         self.lane_runs = LaneRuns()
         self._late.clear()  # scans from before the pose was set must not follow it
@@ -616,7 +646,8 @@ class SensorPipeline:
         if est.status == "tracking":
             self.frame_cost.add(res.cpu_s)
         self.lane_runs = self.lane_runs.after(est.status, est.pose is not None, res.cpu_s,
-                                              self.frame_cost.slow_cpu_s)
+                                              self.frame_cost.slow_cpu_s,
+                                              self.frame_cost.typical_cpu_s)
         latency_s = self._publish(frame, res)
         self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,
                              res.cpu_s + res.bridge_cpu_s))

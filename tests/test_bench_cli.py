@@ -40,6 +40,22 @@ def test_quick_service_table_has_no_capacity_figure() -> None:
     assert "max sensors with p50<=5 ms, p99<=20 ms, no drops: 8" in full
 
 
+def test_kidnapped_row_says_what_the_sensor_ran_on_its_tracking_worker() -> None:
+    """The others' p99 swings with the machine by more than a wrong-room sensor's few frames
+    on its tracking worker move it, so the table also says how many ran there and their CPU."""
+    level = {"sensors": 32, "frames_per_s": 256.0, "expected_per_s": 256, "drops": 0,
+             "latency_ms_p50": 3.0, "latency_ms_p99": 20.0, "latency_ms_max": 50.0,
+             "cpu_percent": 60.0, "rss_mb": 500.0}
+    kid = {**level, "latency_ms_p99": 24.0, "others_latency_ms_p99": 22.5, "kidnapped_compute_ms_p50": 11.8,
+           "kidnapped_on_tracking_worker": {"frames": 14, "lane_frames": 133, "cpu_ms": 109.0,
+                                            "max_cpu_ms": 17.4}}
+    out = service_bench.table({"quick": False, "levels": [level], "kidnapped": kid,
+                               "max_sensors_meeting_target": 32})
+    assert "the others' p99 22.5 ms vs 20.0 ms without it" in out
+    assert "its frames on its tracking worker: 14 (109.0 ms of CPU, the dearest 17.4 ms), " \
+           "in the search lane: 133" in out
+
+
 def test_cluster_bench_counts_lost_poses_and_says_when_it_cannot_run() -> None:
     from roompose.benchmarks import cluster
 

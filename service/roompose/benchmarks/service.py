@@ -262,31 +262,37 @@ async def _run_level(
         if prof is not None:
             out["profile"] = await prof.stop()
         statuses: dict[str, int] = {}
-        tim = [t for sid, p in svc.pipelines.items() for t in p.timings if t[0] > seq0[sid]]
+        window = {sid: [t for t in p.timings if t.seq > seq0[sid]] for sid, p in svc.pipelines.items()}
+        tim = [t for ts in window.values() for t in ts]
         if tim:
-            ta = np.asarray(tim)[:, 1:] * 1000.0
-            for col, name in enumerate(("queue", "worker_roundtrip", "compute")):
-                out[f"{name}_ms_p50_p99"] = [
-                    round(float(np.percentile(ta[:, col], q)), 2) for q in (50, 99)
-                ]
+            for name, field in (("queue", "queued_s"), ("worker_roundtrip", "roundtrip_s"),
+                                ("compute", "compute_s")):
+                ms = 1000.0 * np.array([getattr(t, field) for t in tim])
+                out[f"{name}_ms_p50_p99"] = [round(float(np.percentile(ms, q)), 2) for q in (50, 99)]
             # The localizing work itself, as the worker's thread clock saw it (decode and
             # update): what `roompose bench --only localize`'s service drive measures offline.
-            out["worker_cpu_ms_p50_mean"] = [round(float(np.median(ta[:, 4])), 3),
-                                             round(float(ta[:, 4].mean()), 3)]
+            cpu_ms = 1000.0 * np.array([t.cpu_s for t in tim])
+            out["worker_cpu_ms_p50_mean"] = [round(float(np.median(cpu_ms)), 3), round(float(cpu_ms.mean()), 3)]
         for p in svc.pipelines.values():
             for k, v in p.counters.by_status.items():
                 statuses[k] = statuses.get(k, 0) + v
-        lat = [1000.0 * t[4] for t in tim]
+        lat = [1000.0 * t.latency_s for t in tim]
         if kidnapped:
             good = {_sid(i) for i in range(kidnapped, n_sensors)}
-            others = [1000.0 * t[4] for sid, p in svc.pipelines.items() if sid in good
-                      for t in p.timings if t[0] > seq0[sid]]
-            kid = [1000.0 * t[3] for sid, p in svc.pipelines.items() if sid not in good
-                   for t in p.timings if t[0] > seq0[sid]]
+            others = [1000.0 * t.latency_s for sid in good for t in window[sid]]
+            kid = [t for sid, ts in window.items() if sid not in good for t in ts]
             if others:
                 out["others_latency_ms_p99"] = round(float(np.percentile(others, 99)), 2)
             if kid:
-                out["kidnapped_compute_ms_p50"] = round(float(np.percentile(kid, 50)), 2)
+                out["kidnapped_compute_ms_p50"] = round(float(np.percentile([1000.0 * t.compute_s for t in kid], 50)), 2)
+                # What the kidnapped sensor cost the workers it shares with the others: its
+                # frames outside the lane, their CPU and the dearest (the others' p99 above
+                # swings with the machine by more than these frames move it).
+                pinned_ms = [1000.0 * t.cpu_s for t in kid if not t.in_lane]
+                out["kidnapped_on_tracking_worker"] = {
+                    "frames": len(pinned_ms), "lane_frames": len(kid) - len(pinned_ms),
+                    "cpu_ms": round(sum(pinned_ms), 1), "max_cpu_ms": round(max(pinned_ms, default=0.0), 1),
+                }
         frames = sum(p.counters.frames - frames0[sid] for sid, p in svc.pipelines.items())
         drops = sum(p.ring.dropped - drops0[sid] for sid, p in svc.pipelines.items())
         arr = np.asarray(lat) if lat else np.zeros(1)
@@ -697,6 +703,12 @@ def table(result: dict[str, Any]) -> str:
             + (f" vs {base['latency_ms_p99']} ms without it" if base else "")
             + f"; drops {k['drops']}, late {k.get('late_drops', 0)}"
         )
+        pinned = k.get("kidnapped_on_tracking_worker")
+        if pinned:
+            rows.append(
+                f"  its frames on its tracking worker: {pinned['frames']} ({pinned['cpu_ms']} ms of CPU, "
+                f"the dearest {pinned['max_cpu_ms']} ms), in the search lane: {pinned['lane_frames']}"
+            )
     for key in ("http", "http_tokens"):
         h = result.get(key, {})
         if "error" in h:

@@ -35,7 +35,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 from roompose.core.odometry import OdometryBuffer, OdometrySample
 from roompose.core.types import Pose2D
@@ -136,6 +136,25 @@ MAX_BRIDGE = 4
 #: their gap, so fitting them too would only multiply its searches (a kidnapped sensor, 80 ms
 #: a frame in the service bench).
 BRIDGE_AFTER = frozenset({"initializing", "tracking", "coasting"})
+
+
+class FrameTiming(NamedTuple):
+    """One localized frame's times, to tell queueing from compute and compute from a busy
+    machine (the benchmarks read them)."""
+
+    seq: int
+    #: waited in the ring and for the sensor's lock (s)
+    queued_s: float
+    #: the worker call, sent to answered (s)
+    roundtrip_s: float
+    #: the worker's wall time on it (s)
+    compute_s: float
+    #: frame received to pose published (s)
+    latency_s: float
+    #: the worker's thread CPU on it, the bridged frames' included (s)
+    cpu_s: float
+    #: it ran in the search lane, not on the sensor's tracking worker
+    in_lane: bool
 
 
 @dataclass(frozen=True, slots=True)
@@ -405,10 +424,8 @@ class SensorPipeline:
         #: Names this run's ``seq`` numbering in history cursors: ``seq`` restarts with the
         #: service, so a cursor from an earlier run must not be read as a position in this one.
         self.epoch = secrets.token_hex(4)
-        #: (seq, waited in ring + lock, worker round trip, worker compute, end-to-end latency,
-        #: worker thread CPU with the bridge's) seconds of recent frames, to tell queueing
-        #: from compute and compute from a busy machine (benchmarks read it).
-        self.timings: deque[tuple[int, float, float, float, float, float]] = deque(maxlen=opts.history)
+        #: the recent frames' times
+        self.timings: deque[FrameTiming] = deque(maxlen=opts.history)
         self.latest: PoseMessage | None = None
         #: ``latest`` as JSON, encoded once per pose (the same bytes go into the history).
         self.latest_json: bytes | None = None
@@ -618,6 +635,7 @@ class SensorPipeline:
         # The scan's stamp is known once the worker has decoded it: the odometry goes along as
         # the samples from the previous frame's stamp on (any later stamp falls inside).
         window = self.odometry.window(self._last_stamp_ms) if len(self.odometry) else None
+        in_lane = self.pool.searching(self.id)
         t0 = time.monotonic()
         res = await self.pool.call(self.id, W.Localize(self.id, _wire(frame), window, bridge))
         t1 = time.monotonic()
@@ -649,8 +667,8 @@ class SensorPipeline:
                                               self.frame_cost.slow_cpu_s,
                                               self.frame_cost.typical_cpu_s)
         latency_s = self._publish(frame, res)
-        self.timings.append((self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s, latency_s,
-                             res.cpu_s + res.bridge_cpu_s))
+        self.timings.append(FrameTiming(self.seq, t0 - frame.received_mono, t1 - t0, res.compute_s,
+                                        latency_s, res.cpu_s + res.bridge_cpu_s, in_lane))
 
     def _undecodable(self, reason: str) -> None:
         self.counters.undecodable += 1

@@ -235,11 +235,11 @@ def _spy_frames(
 
 
 async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> None:
-    """One tracking worker and the search lane: a sensor with a room but no initial pose
-    searches the whole room from its first frame, and a sensor whose scans fit nowhere (a
-    global search every frame) keeps searching, so every frame of it runs in the lane and no
-    frame of the tracking sensor pinned with it is ever queued behind one of its searches; a
-    tracking sensor moved to the lane and back keeps its track (its state travels)."""
+    """One tracking worker and the search lane: a sensor whose scans fit nowhere (a global
+    search every frame) moves to the lane after its first frame, so no frame of the tracking sensor
+    pinned with it is ever queued behind one of its searches, and an initial pose brings it
+    back at once (the frame after it fits around the pose); a tracking sensor moved to the
+    lane and back keeps its track (its state travels)."""
     paper = builtin_doc("paper")
     pool = WorkerPool(1)
     await pool.start()
@@ -270,10 +270,12 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         assert kid.latest is not None and kid.latest.status != "tracking"
         assert pool.searching("kid") and not pool.searching("good")
         kid_workers = [i for s, i, _ in calls if s == "kid"]
-        assert kid_workers == [1] * 6, kid_workers
+        assert kid_workers[0] == 0 and set(kid_workers[1:]) == {1}, kid_workers
         good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
         assert good_calls == [(0, False)] * 5, good_calls
         assert good.latest is not None and good.latest.status == "tracking"
+        assert await kid.set_initial_pose(*_truth(first))
+        assert not pool.searching("kid") and pool.worker_of("kid") == 0
 
         # The state travels: to the lane and back, and the next frame is still tracked.
         assert await pool.move_lane("good", True, paper) and pool.worker_of("good") == 1
@@ -344,11 +346,6 @@ async def test_a_sensor_relocalizing_with_a_pose_every_frame_moves_to_the_lane()
         tasks = [asyncio.create_task(p.process_forever()) for p in (kid, good)]
         room = builtin_room("paper")
         jumps = simulate_frames(room, StaticTrajectory(random_static_poses(room, 8, seed=4)), seed=4)
-        # With an initial pose its first frame fits around it on the tracking worker (without
-        # one, a fresh localizer's first frame is a global search and runs in the lane).
-        t0 = jumps[0].truth_start
-        await kid.set_initial_pose(t0.x, t0.y, t0.theta)
-        assert not pool.searching("kid")
         kf = _fresh([ReceivedFrame(f.scan, 0.0, 0.0) for f in jumps])
         for f in kf[:3]:
             kid.on_frame(f)

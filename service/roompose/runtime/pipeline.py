@@ -532,10 +532,12 @@ class SensorPipeline:
     async def _load(self, room: ActiveRoom) -> None:
         """A fresh localizer on the sensor's tracking worker (it leaves the search lane)."""
         self.pool.forget(self.id)
-        # A fresh localizer has no pose: unless an initial pose follows, its first frame
-        # searches the whole room, which is the lane's work (a sensor in the wrong room ran
-        # its first 150-250 ms global search where 15 others track).
-        self.lane_runs = LaneRuns(no_pose=True)
+        # Not sent to the lane although a fresh localizer's first frame searches the whole
+        # room unless an initial pose follows: at the service bench's start every sensor's
+        # first frame came before its initial pose, and 128 sensors moving to the lane and
+        # back (256 moves, the lane's global searches in front of each move back) outlasted
+        # the warm-up. Such a sensor moves after that first frame, pose-less or unconfirmed.
+        self.lane_runs = LaneRuns()
         await self.pool.call(self.id, W.LoadRoom(self.id, room.checksum, room.doc, self.mount))
         self._generation = self.pool.generation[self.pool.worker_of(self.id)]
 
@@ -566,8 +568,8 @@ class SensorPipeline:
     ) -> bool:
         await self._ensure_loaded()
         # The first frame after an initial pose fits around it, a tracking worker's work: a
-        # sensor that searched in the lane goes back at once instead of after
-        # LANE_RETURN_FRAMES (at start-up every sensor is in the lane until its pose arrives).
+        # sensor that searched in the lane (lost, or pose-less since its room was loaded) goes
+        # back at once instead of after LANE_RETURN_FRAMES tracked there.
         if self.pool.searching(self.id) and self.room is not None:
             if not await self.pool.move_lane(self.id, False, self.room.doc):
                 self._generation = -1

@@ -448,6 +448,11 @@ def test_slow_is_relative_to_the_machines_tracking_frames() -> None:
                                     slow_machine.typical_cpu_s)
         assert not lookalike.to_lane and not lookalike.back_from_lane
     assert lookalike.had_track  # it did track, at a cost that is not slow
+    almost = LaneRuns()
+    for _ in range(LANE_RETURN_FRAMES - 1):
+        almost = almost.after("tracking", True, 4e-3, slow_machine.slow_cpu_s, slow_machine.typical_cpu_s)
+    almost = almost.after("tracking", True, 5 * 4e-3, slow_machine.slow_cpu_s, slow_machine.typical_cpu_s)
+    assert almost.cheap_tracked == 0 and not almost.back_from_lane
     assert math.isclose(slow_machine.slow_cpu_s, LANE_SLOW_FACTOR * 4e-3)
     # a few expensive frames (searches, joint fits) do not move the median
     for _ in range(5):

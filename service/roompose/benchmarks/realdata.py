@@ -44,6 +44,7 @@ import numpy as np
 import roompose
 from roompose.benchmarks import amcl_peer
 from roompose.benchmarks.calibration import PoseSample, calibrate
+from roompose.core.align import block_scores
 from roompose.core.geom import between, compose
 from roompose.core.mapping import map_from_poses
 from roompose.core.methods import make_localizer
@@ -443,6 +444,13 @@ def run(quick: bool = False, shared: Path | None = None, swapped: bool = False) 
     if not logs:
         return {"skipped": f"no CARMEN logs under {(shared or shared_dir()) / 'data' / 'carmen'}"}
     res: dict[str, Any] = {"quick_scans": QUICK_SCANS if quick else None, "swapped": swapped, "logs": {}}
+    # The search kernel's import and cached machine code (0.5-0.8 s) are the process's
+    # start-up, which the service's workers pay when they start (``workers.w_init``): left
+    # to the first search, they went into one scan of the first log (belgioioso's second
+    # without odometry: 497-804 ms of CPU, the slowest scan of the whole bench).
+    t0 = time.perf_counter()
+    block_scores.warm_up()
+    res["kernel_warm_up_s"] = round(time.perf_counter() - t0, 3)
     samples: dict[str, list[PoseSample]] = {"no_odometry": [], "odometry": []}
     for path in logs:
         log = load_log(path, QUICK_SCANS if quick else None)

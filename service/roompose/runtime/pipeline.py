@@ -255,21 +255,23 @@ class FrameCost:
         """The median tracking frame's CPU (s); None before the first."""
         return self._median_s
 
-    @property
-    def slow_cpu_s(self) -> float:
-        """Above this a frame is slow: ``LANE_SLOW_FACTOR`` typical frames, at least
-        ``LANE_SLOW_CPU_S``; the floor alone before any frame was tracked."""
+    def _typical_times(self, factor: float) -> float:
+        """``factor`` typical frames, at least ``LANE_SLOW_CPU_S``; the floor alone before any
+        frame was tracked."""
         if self._median_s is None:
             return LANE_SLOW_CPU_S
-        return max(LANE_SLOW_CPU_S, LANE_SLOW_FACTOR * self._median_s)
+        return max(LANE_SLOW_CPU_S, factor * self._median_s)
+
+    @property
+    def slow_cpu_s(self) -> float:
+        """Above this a frame is slow: ``LANE_SLOW_FACTOR`` typical frames (``_typical_times``)."""
+        return self._typical_times(LANE_SLOW_FACTOR)
 
     @property
     def typical_cpu_s(self) -> float:
         """Up to this a tracked frame costs what the others' do: ``LANE_RETURN_FACTOR``
-        typical frames, at least ``LANE_SLOW_CPU_S``; the floor alone before any frame."""
-        if self._median_s is None:
-            return LANE_SLOW_CPU_S
-        return max(LANE_SLOW_CPU_S, LANE_RETURN_FACTOR * self._median_s)
+        typical frames (``_typical_times``)."""
+        return self._typical_times(LANE_RETURN_FACTOR)
 
 
 #: Rejection reasons of the pipeline itself (the buffer names its own).
@@ -570,12 +572,9 @@ class SensorPipeline:
         # The first frame after an initial pose fits around it, a tracking worker's work: a
         # sensor that searched in the lane (lost, or pose-less since its room was loaded) goes
         # back at once instead of after LANE_RETURN_FRAMES tracked there.
-        if self.pool.searching(self.id) and self.room is not None:
-            if not await self.pool.move_lane(self.id, False, self.room.doc):
-                self._generation = -1
-                await self._ensure_loaded()
-            else:
-                self._generation = self.pool.generation[self.pool.worker_of(self.id)]
+        if self.pool.searching(self.id) and self.room is not None \
+                and not await self._move_lane(False):
+            await self._ensure_loaded()
         # A vehicle pose: the localizer applies the mounting transform itself.
         self.lane_runs = LaneRuns()
         self._late.clear()  # scans from before the pose was set must not follow it
@@ -618,12 +617,21 @@ class SensorPipeline:
         go = self.lane_runs.to_lane if not there else not self.lane_runs.back_from_lane
         if go == there:
             return
-        gen_ok = self._generation == pool.generation[pool.worker_of(self.id)]
-        if not gen_ok or not await pool.move_lane(self.id, go, self.room.doc):
-            self._generation = -1  # the state did not follow: reload where it is now
+        if self._generation != pool.generation[pool.worker_of(self.id)]:
+            self._generation = -1  # the state is not there to follow: reload where it is now
             return
-        self._generation = pool.generation[pool.worker_of(self.id)]
-        self.lane_runs = self.lane_runs.moved(go)
+        if await self._move_lane(go):
+            self.lane_runs = self.lane_runs.moved(go)
+
+    async def _move_lane(self, to_lane: bool) -> bool:
+        """Move the sensor with its state to the lane (``to_lane``) or back; False when the
+        state did not follow (the next frame reloads the room where the sensor is now)."""
+        assert self.room is not None
+        if not await self.pool.move_lane(self.id, to_lane, self.room.doc):
+            self._generation = -1
+            return False
+        self._generation = self.pool.generation[self.pool.worker_of(self.id)]
+        return True
 
     async def _process(self, n: int, frame: ReceivedFrame) -> None:
         if not await self._ensure_loaded():

@@ -271,6 +271,8 @@ async def test_a_searching_sensor_leaves_the_tracking_worker_to_the_others() -> 
         assert pool.searching("kid") and not pool.searching("good")
         kid_workers = [i for s, i, _ in calls if s == "kid"]
         assert kid_workers[0] == 0 and set(kid_workers[1:]) == {1}, kid_workers
+        # the frames' timings say where each ran (the service bench counts them)
+        assert [t.in_lane for t in kid.timings] == [i == pool.lane for i in kid_workers]
         good_calls = [(i, blocked) for s, i, blocked in calls if s == "good"]
         assert good_calls == [(0, False)] * 5, good_calls
         assert good.latest is not None and good.latest.status == "tracking"

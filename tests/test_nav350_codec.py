@@ -879,3 +879,57 @@ def test_an_error_answer_has_no_name() -> None:
     name, and a log or matcher keyed by (command, name) must not invent one."""
     assert nav350.msg_name(nav350.ErrorAnswer(3)) == ""
     assert nav350.msg_cmd(nav350.ErrorAnswer(3)) == "sFA"
+
+
+@pytest.mark.parametrize("dialect", ["A", "B"])
+def test_a_reflector_with_every_block_reads_as_block_by_block(dialect: str) -> None:
+    """A reflector with all three blocks is read in one call (`_FULL`); one whose flag is another
+    non-zero value, or whose fields are not in the plain form, goes block by block. Either way
+    the values (negative coordinates included) are the same, and a bad field is named. Catches
+    the one-call path taken for a flag of 2 with the blocks then misread, its signed fields
+    left unsigned, and a refusal that no longer names the field."""
+    from roompose.nav350 import codec
+    from roompose.nav350.wire import (
+        ArgReader,
+        ArgWriter,
+        BinReader,
+        BinWriter,
+        TokenReader,
+        TokenWriter,
+    )
+
+    opt = nav350.ReflectorOptData(0, 11, 1, 2, 100, 0x12D64E, 80, 5, 1000, 118, 122)
+    want = nav350.Reflector((-4330, 2500), (5000, 30000), opt)
+    w: ArgWriter = TokenWriter() if dialect == "A" else BinWriter()
+    codec._write_reflector(w, want)
+    body = w.getvalue()
+
+    def reader(b: bytes) -> ArgReader:
+        return TokenReader(b) if dialect == "A" else BinReader(b)
+
+    r = reader(body)
+    assert codec._read_reflector(r, 0) == want and r.done()
+    # a block missing, with enough tokens after it to fill the one-call layout
+    # (small values: shifted by a block, every token still fits the field it would be read as)
+    small = nav350.ReflectorOptData(1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1)
+    for partial in (nav350.Reflector(None, (1, 1), small), nav350.Reflector((1, 1), None, small),
+                    nav350.Reflector((1, 1), (1, 1), None)):
+        w2: ArgWriter = TokenWriter() if dialect == "A" else BinWriter()
+        full = nav350.Reflector((1, 1), (1, 1), small)
+        for refl in (partial, full, full):
+            codec._write_reflector(w2, refl)
+        r2 = reader(w2.getvalue())
+        assert [codec._read_reflector(r2, i) for i in range(3)] == [partial, full, full]
+        assert r2.done()
+    # flags of 2: present (any non-zero is), read the general way
+    if dialect == "A":
+        two = body.replace(b"1 ", b"2 ", 1)
+        assert two != body
+    else:
+        two = b"\x00\x02" + body[2:]
+    assert codec._read_reflector(reader(two), 0) == want
+    if dialect == "A":
+        toks = body.split(b" ")
+        toks[11] = b"1FFFF"  # quality, a u16: five hex digits
+        with pytest.raises(DecodeError, match=r"reflector 0 quality"):
+            codec._read_reflector(reader(b" ".join(toks)), 0)

@@ -103,9 +103,17 @@ def _reflector_field_names(i: int) -> tuple[str, ...]:
 _CARTESIAN = Record(("i32", "i32"))
 _POLAR = Record(("u32", "u32"))
 _OPT = Record(("u16", "u16", "u8", "u16", "u16", "u32", "u16", "u16", "u16", "u16", "u16"))
+#: A reflector with all three blocks (what a NAV-350 in navigation mode sends), its flags
+#: included: one call instead of six. Its fields are the three flags' and blocks' in wire
+#: order, so the values are the same as reading it block by block.
+_FULL = Record(("u16", *_CARTESIAN.kinds, "u16", *_POLAR.kinds, "u16", *_OPT.kinds),
+               require=((0, 1), (3, 1), (6, 1)))
 
 
 def _read_reflector(r: ArgReader, i: int) -> Reflector:
+    full = r.try_record(_FULL)
+    if full is not None:
+        return Reflector((full[1], full[2]), (full[4], full[5]), ReflectorOptData(*full[7:]))
     f = _reflector_field_names(i)
     cart = pol = None
     opt = None

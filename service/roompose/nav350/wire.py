@@ -51,6 +51,9 @@ class Record:
     and most of it in CoLa B."""
 
     kinds: tuple[str, ...]
+    #: (index, value) of fields that must hold that value for :meth:`ArgReader.try_record`
+    #: to take the run (a reflector's three block flags, all 1: every block present)
+    require: tuple[tuple[int, int], ...] = ()
     #: the whole run as one big-endian struct format (CoLa B), and its bytes
     struct_format: str = field(init=False)
     size: int = field(init=False)
@@ -92,6 +95,11 @@ class ArgReader(Protocol):
     def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
         """``rec``'s fields, named ``names`` in errors; the same values and errors as reading
         them one by one with :meth:`uint` / :meth:`sint`."""
+        ...
+    def try_record(self, rec: Record) -> tuple[int, ...] | None:
+        """``rec``'s fields when they are all there in the plain form a device sends and hold
+        ``rec.require``'s values, consumed; otherwise None and nothing consumed (the caller
+        reads the general way, which names any offending field)."""
         ...
     def rest(self) -> bytes: ...
     def done(self) -> bool: ...
@@ -285,11 +293,23 @@ class TokenReader:
         # One regular-expression match checks the whole run when every token is plain hex
         # that fits its kind (what a device sends); anything else goes field by field, which
         # names the offending field.
+        vals = self._hex_run(rec)
+        if vals is None:
+            return _read_fields(self, rec, names)
+        return vals
+
+    def try_record(self, rec: Record) -> tuple[int, ...] | None:
+        return self._hex_run(rec)
+
+    def _hex_run(self, rec: Record) -> tuple[int, ...] | None:
         m = rec.hex_run.match(self._data, self._pos)
         if m is None:
-            return _read_fields(self, rec, names)
-        self._pos = m.end() if m.end() < len(self._data) else len(self._data) + 1
+            return None
         vals = list(map(int, m.groups(), rec.bases))
+        for i, want in rec.require:
+            if vals[i] != want:
+                return None
+        self._pos = m.end() if m.end() < len(self._data) else len(self._data) + 1
         for i in rec.signed:
             bits = rec.signed_bits[i]
             if vals[i] >= 1 << (bits - 1):
@@ -417,6 +437,17 @@ class BinReader:
             return _read_fields(self, rec, names)  # names the first field that is cut off
         self._pos = end
         return struct.unpack_from(rec.struct_format, self._data, p)
+
+    def try_record(self, rec: Record) -> tuple[int, ...] | None:
+        p = self._pos
+        if p + rec.size > len(self._data):
+            return None
+        vals: tuple[int, ...] = struct.unpack_from(rec.struct_format, self._data, p)
+        for i, want in rec.require:
+            if vals[i] != want:
+                return None
+        self._pos = p + rec.size
+        return vals
 
     def rest(self) -> bytes:
         r = self._data[self._pos :]

@@ -40,7 +40,7 @@ _HEX_LUT[0x20] = 0xFE
 #: is shifted by at most 28 bits and the digits of one token never overlap.
 _ARRAY_TABLE = bytes(0x10 if v == 0xFE else int(v) for v in _HEX_LUT)
 # Index vector reused by every array parse (a CoLa A telegram is at most 35 kB).
-_ARANGE = np.arange(1 << 16, dtype=np.intp)
+_ARANGE16 = np.arange(1 << 16, dtype=np.uint16)
 
 
 @dataclass(frozen=True)
@@ -162,13 +162,19 @@ def parse_hex_array(
     span = np.empty(n, dtype=np.intp)  # bytes of each token plus its separator
     span[:-1] = lengths[:-1] + 1
     span[-1] = lengths[-1]
-    idx = _ARANGE[:size] if size <= _ARANGE.size else np.arange(size, dtype=np.intp)
-    dist = np.repeat(ends, span) - idx - 1  # separators get -1: digit value 0
+    # Each byte's distance to its token's last digit, in uint16 that wrap: only its low three
+    # bits are used, and 2**16 is a multiple of 8, so the wrap changes none of them, while
+    # the arrays are a quarter of intp's size. Separators get -1: their digit value is 0.
+    dist = np.repeat(ends.astype(np.uint16), span)
+    dist -= _ARANGE16[:size] if size <= _ARANGE16.size else np.arange(size).astype(np.uint16)
+    dist -= 1
     # (dist & 7) * 4: a digit's shift (a token has at most 8 digits); a separator's value is
     # 0 whatever it is shifted by.
-    shifts = ((dist & 7) << 2).astype(np.uint32)
+    dist &= 7
+    dist <<= 2
     digits = (d & 0x0F).astype(np.uint32)  # the separator's 0x10 becomes 0
-    return np.add.reduceat(digits << shifts, starts, dtype=np.uint32)
+    digits <<= dist
+    return np.add.reduceat(digits, starts, dtype=np.uint32)
 
 
 _DEC_CHARS = b"0123456789"

@@ -332,16 +332,25 @@ def reference_consistency(log: LogData) -> dict[str, Any]:
     own fit: each odd scan aligned by the peer's ICP (0.2 m correspondences) to a map of only
     its two neighbouring even scans at their logged poses, from its own logged pose. The
     distance it moves is a floor under any localizer's error against these poses."""
-    scans, poses = log.scans, log.poses
+    poses = log.poses
     moved: list[float] = []
-    for k in range(1, len(scans) - 1, 2):
-        local = map_from_poses([scans[k - 1], scans[k + 1]], [poses[k - 1], poses[k + 1]], "local")
-        if local.points is None or len(local.points) < 50:
-            continue
-        est, ok = IcpPeer(local, max_correspondence=0.2).align(scans[k], poses[k].as_array())
-        if ok:
+    for k in range(1, len(log.scans) - 1, 2):
+        est = neighbour_fit(log, k)
+        if est is not None:
             moved.append(math.hypot(float(est[0]) - poses[k].x, float(est[1]) - poses[k].y))
     return {"scans": len(moved), "median_mm": 1000.0 * _pct(moved, 50), "p95_mm": 1000.0 * _pct(moved, 95)}
+
+
+def neighbour_fit(log: LogData, k: int) -> FloatArray | None:
+    """Scan ``k``'s pose (3,) by the peer's ICP (0.2 m correspondences) on a map of only scans
+    ``k - 1`` and ``k + 1`` at their logged poses, from its own logged pose; None when those two
+    give too few points or the ICP does not converge."""
+    scans, poses = log.scans, log.poses
+    local = map_from_poses([scans[k - 1], scans[k + 1]], [poses[k - 1], poses[k + 1]], "local")
+    if local.points is None or len(local.points) < 50:
+        return None
+    est, ok = IcpPeer(local, max_correspondence=0.2).align(scans[k], poses[k].as_array())
+    return est if ok else None
 
 
 def protocol(
@@ -526,4 +535,4 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["load_log", "localize_sequence", "protocol", "run", "synthetic_odometry", "table"]
+__all__ = ["load_log", "localize_sequence", "neighbour_fit", "protocol", "run", "synthetic_odometry", "table"]

@@ -883,11 +883,11 @@ def test_an_error_answer_has_no_name() -> None:
 
 @pytest.mark.parametrize("dialect", ["A", "B"])
 def test_a_reflector_with_every_block_reads_as_block_by_block(dialect: str) -> None:
-    """A reflector with all three blocks is read in one call (`_FULL`); one whose flag is another
-    non-zero value, or whose fields are not in the plain form, goes block by block. Either way
-    the values (negative coordinates included) are the same, and a bad field is named. Catches
-    the one-call path taken for a flag of 2 with the blocks then misread, its signed fields
-    left unsigned, and a refusal that no longer names the field."""
+    """A reflector with all three blocks is read in one call (`_FULL`); one with a block missing,
+    a flag of another non-zero value, or a field not in the plain form goes block by block.
+    Either way the values (negative coordinates included) are the same, and a bad field is
+    named. Catches the one-call path taken when a flag is 0 (the blocks after it then misread),
+    its signed fields left unsigned, and a refusal that no longer names the field."""
     from roompose.nav350 import codec
     from roompose.nav350.wire import (
         ArgReader,

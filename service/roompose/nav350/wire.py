@@ -299,15 +299,12 @@ class TokenReader:
         # One regular-expression match checks the whole run when every token is plain hex
         # that fits its kind (what a device sends); anything else goes field by field, which
         # names the offending field.
-        vals = self._hex_run(rec)
+        vals = self.try_record(rec)
         if vals is None:
             return _read_fields(self, rec, names)
         return vals
 
     def try_record(self, rec: Record) -> tuple[int, ...] | None:
-        return self._hex_run(rec)
-
-    def _hex_run(self, rec: Record) -> tuple[int, ...] | None:
         m = rec.hex_run.match(self._data, self._pos)
         if m is None:
             return None
@@ -437,12 +434,10 @@ class BinReader:
         return np.frombuffer(self._data, dtype=_NP[kind], count=n, offset=p).astype(np.uint32)
 
     def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
-        p = self._pos
-        end = p + rec.size
-        if end > len(self._data):
+        vals = self.try_record(rec)
+        if vals is None:
             return _read_fields(self, rec, names)  # names the first field that is cut off
-        self._pos = end
-        return struct.unpack_from(rec.struct_format, self._data, p)
+        return vals
 
     def try_record(self, rec: Record) -> tuple[int, ...] | None:
         p = self._pos

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from tests.helpers.localize import inside_poses, lshape, make_scan
 
-from roompose.core.align import correlative
+from roompose.core.align import block_scores, correlative
 from roompose.core.fields import build_field
 from roompose.core.room import parse_room
 from roompose.core.scanpoints import scan_to_points
@@ -57,9 +57,9 @@ def _scorer_and_blocks(n_points: int, seed: int) -> tuple[correlative._Scorer, c
     pts = scan_to_points(make_scan(room, np.array([3.0, 6.5, 0.4]), rng)).xy
     pts = np.resize(pts, (n_points, 2))
     thetas = np.linspace(-math.pi, math.pi, 24, endpoint=False)
-    offs = correlative._offsets(pts, thetas, grids.res, grids.width)
+    offs = block_scores.numpy_offsets(pts, thetas, grids.res, grids.width)
     ix0, iy0, ix1, iy1 = grids.box
-    sc = correlative._Scorer.of(grids, offs, ix1, iy1)
+    sc = correlative._Scorer.of(grids, pts, thetas, ix1, iy1)
     k = 500
     blocks = correlative._Blocks(rng.integers(0, len(thetas), k), rng.integers(ix0, ix1, k),
                                  rng.integers(iy0, iy1, k))
@@ -68,7 +68,7 @@ def _scorer_and_blocks(n_points: int, seed: int) -> tuple[correlative._Scorer, c
 
 def _naive(grids: correlative.ScoreGrids, offs: np.ndarray, level: int, b: correlative._Blocks) -> np.ndarray:
     """Every point's cell read one by one: the score the distinct-cell sums must equal."""
-    grid = grids.levels[level].reshape(-1).astype(np.int64)
+    grid = grids.stack[level].reshape(-1).astype(np.int64)
     return np.array([int(grid[offs[t] + y * grids.width + x].sum()) for t, x, y in zip(b.t, b.x, b.y, strict=True)])
 
 
@@ -78,7 +78,7 @@ def test_block_scores_equal_the_sum_over_every_point() -> None:
         sc, blocks, offs, grids = _scorer_and_blocks(n_points, 7)
         assert int(sc.weights.sum(axis=1).min()) == n_points == int(sc.weights.sum(axis=1).max())
         assert sc.cells.shape[1] < n_points  # points do share cells: the weights are exercised
-        for level in (0, 2, len(grids.levels) - 1):
+        for level in (0, 2, grids.stack.shape[0] - 1):
             assert np.array_equal(sc.score(level, blocks), _naive(grids, offs, level, blocks))
             kids, got = sc.score_children(level, blocks, 2)
             want = sc.children(blocks, 2)
@@ -148,8 +148,8 @@ def test_descents_only_add_leaves_the_budget_cut_the_way_to(monkeypatch: pytest.
     sel = correlative._select_points(pts, grids.max_range, 120)
     thetas = correlative._rotations(sel, grids.res, 0.0, math.pi, None)
     ix0, iy0, ix1, iy1 = grids.box
-    sc = correlative._Scorer.of(grids, correlative._offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
-    top = len(grids.levels) - 1
+    sc = correlative._Scorer.of(grids, sel, thetas, ix1, iy1)
+    top = grids.stack.shape[0] - 1
     sz = 1 << top
     bx, by = np.arange(ix0, ix1, sz), np.arange(iy0, iy1, sz)
     blocks = correlative._Blocks(np.repeat(np.arange(len(thetas)), len(bx) * len(by)),
@@ -180,10 +180,9 @@ def test_score_grids_report_their_bytes() -> None:
     """Bug caught: ``nbytes`` (the grids' memory, reported with the room's field) not the sum
     over every level: one uint8 per cell of one padded shape."""
     grids = correlative.build_score_grids(build_field(lshape(), res=0.02))
-    h, w = grids.levels[0].shape
-    assert all(lv.shape == (h, w) and lv.dtype == np.uint8 for lv in grids.levels)
-    assert len(grids.levels) > 2
-    assert grids.nbytes() == len(grids.levels) * h * w
+    depth, h, w = grids.stack.shape
+    assert grids.stack.dtype == np.uint8 and depth > 2
+    assert grids.nbytes() == depth * h * w
 
 
 # --------------------------------------------------------------------------------------------
@@ -194,7 +193,7 @@ def _brute(grids: correlative.ScoreGrids, sel: FloatArray, thetas: FloatArray,
            window: tuple[int, int, int, int]) -> FloatArray:
     """The level-0 score of every (heading, x cell, y cell) of the window, point by point."""
     ix0, iy0, ix1, iy1 = window
-    grid = grids.levels[0].astype(np.int64)
+    grid = grids.stack[0].astype(np.int64)
     out = np.zeros((len(thetas), ix1 - ix0, iy1 - iy0), dtype=np.int64)
     for k, th in enumerate(thetas):
         c, s = math.cos(th), math.sin(th)
@@ -303,7 +302,7 @@ def test_score_grid_cells_are_the_gaussian_of_their_blocks_nearest_wall() -> Non
         grids = correlative.build_score_grids(field)
         assert grids.res == pytest.approx(want_res) and grids.max_range == 30.0
         k = round(want_res / 0.1)
-        depth = len(grids.levels) - 1
+        depth = grids.stack.shape[0] - 1
         assert grids.pad == math.ceil(30.0 / want_res - 1e-9) + (1 << depth) + 2
         pad = grids.pad
         rng = np.random.default_rng(38)
@@ -314,9 +313,32 @@ def test_score_grid_cells_are_the_gaussian_of_their_blocks_nearest_wall() -> Non
         for i, j in cells:
             dmin = float(field.dist[i * k:(i + 1) * k, j * k:(j + 1) * k].min())
             want = round(255.0 * math.exp(-0.5 * (dmin / grids.res) ** 2))
-            assert int(grids.levels[0][pad + i, pad + j]) == want
+            assert int(grids.stack[0][pad + i, pad + j]) == want
     # Field cells already 0.1 m: one field cell per score cell.
     small = build_field(lshape(), res=0.1)
     g = correlative.build_score_grids(small)
     assert g.res == pytest.approx(0.1)
     assert g.box[2] - g.box[0] == small.shape[1] and g.box[3] - g.box[1] == small.shape[0]
+
+
+def test_the_compiled_search_reports_what_the_numpy_search_does(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Bug caught: any step of the compiled path (the rotated cells, the children kept above
+    the cut, the descents) that changes a candidate. Oracle: the same searches on the numpy
+    implementations, whole room and hinted, with the sparse frames' wide keep."""
+    room = lshape()
+    grids = correlative.build_score_grids(build_field(room, res=0.02))
+    rng = np.random.default_rng(74)
+    cases = []
+    for pose in inside_poses(room, 6, rng):
+        pts = scan_to_points(make_scan(room, pose, rng)).xy
+        cases.append((pts, {}))
+        cases.append((pts, {"region": (pose[0] - 2.0, pose[1] - 2.0, pose[0] + 2.0, pose[1] + 2.0),
+                            "theta_center": float(pose[2]), "theta_halfwidth": 1.0, "n_points": 250,
+                            "keep": 0.85, "max_candidates": 10, "max_blocks": 400}))
+    assert block_scores.warm_up() == "numba"
+    fast = [correlative.search(grids, pts, **kw) for pts, kw in cases]
+    monkeypatch.setattr(block_scores, "_load_compiled", lambda: None)
+    slow = [correlative.search(grids, pts, **kw) for pts, kw in cases]
+    assert all(fast)
+    for a, b in zip(fast, slow, strict=True):
+        assert [(c.pose.tolist(), c.score) for c in a] == [(c.pose.tolist(), c.score) for c in b]

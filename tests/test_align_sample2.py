@@ -47,9 +47,9 @@ def _two_heading_search() -> tuple[correlative._Scorer, correlative._Blocks, int
     base[iy0 + 3, ix0 + 3] = 250
     base[iy0:iy0 + 3, ix0 + 10:ix0 + 13] = 10
     base[iy0 + 1, ix0 + 11] = 200
-    grids = correlative.ScoreGrids(_pooled(base, 2), (0.0, 0.0), 0.1, 0, (ix0, iy0, ix0 + 3, iy0 + 3), 30.0)
-    offs = np.array([[0], [10]], dtype=np.int32)
-    sc = correlative._Scorer.of(grids, offs, ix0 + 3, iy0 + 3)
+    grids = correlative.ScoreGrids(np.stack(_pooled(base, 2)), (0.0, 0.0), 0.1, 0, (ix0, iy0, ix0 + 3, iy0 + 3), 30.0)
+    cells = np.array([[0], [10]], dtype=np.int32)
+    sc = correlative._Scorer(grids, cells, np.ones((2, 1), dtype=np.uint16), 1, ix0 + 3, iy0 + 3)
     blocks = correlative._Blocks(np.array([0, 1], dtype=np.int64), np.array([ix0, ix0], dtype=np.int64),
                                  np.array([iy0, iy0], dtype=np.int64))
     return sc, blocks, ix0, iy0

@@ -1,11 +1,17 @@
 """Summed score-grid cells of search blocks: the correlative search's inner loop.
 
-One function, two implementations that return the same integers: a numba kernel (the ``fast``
-extra, which the lock installs) and numpy gathers, used when numba is not installed or when
-``ROOMPOSE_KERNELS=numpy``. The kernel reads each cell once per shift and sums as it goes,
-where numpy gathers every cell into a temporary, widens, weighs and sums it in four passes:
-the eight CARMEN logs' searches take 0.5-0.6x the CPU with it (docs/realdata.md, "The
-search's compiled kernel").
+Each function has two implementations that return the same integers: numba kernels (the
+``fast`` extra, which the lock installs) and numpy, used when numba is not installed or when
+``ROOMPOSE_KERNELS=numpy``.
+
+- ``shifted_scores``, the block sums: the kernel reads each cell once per shift and sums as it
+  goes, where numpy gathers every cell into a temporary, widens, weighs and sums it in four
+  passes. The eight CARMEN logs' searches take 0.5-0.6x the CPU with it (docs/realdata.md,
+  "The search's compiled kernel").
+- ``rotated_cells``, ``inside_children`` and ``descend``: the search's steps around the sums
+  (the turned points' distinct cells, the children kept at each level, the greedy descents),
+  whose numpy passes over temporaries took about 40 % of a search's time once the sums were
+  compiled (docs/realdata.md, "The search's other steps compiled").
 
 numba is imported on the first call, not with this module: importing it and loading the
 cached kernel costs about 0.6 s and 110-120 MB RSS, which a process that never searches (a
@@ -16,8 +22,10 @@ from __future__ import annotations
 
 import functools
 import importlib.util
+import math
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -31,7 +39,7 @@ _UINT16_MAX = int(np.iinfo(np.uint16).max)
 #: ``ROOMPOSE_KERNELS``: ``auto`` (numba when installed) or ``numpy``.
 KERNELS_ENV = "ROOMPOSE_KERNELS"
 
-_Kernel = Callable[..., None]
+_Kernel = Callable[..., Any]
 
 
 def _sums1(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[np.uint16],
@@ -71,6 +79,92 @@ def _sums4(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[n
         out[i, 3] = s3
 
 
+def _descend_k(levels: NDArray[np.uint8], plane: int, cells: NDArray[np.int32], weights: NDArray[np.uint16],
+               t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], width: int, top: int,
+               ix1: int, iy1: int, leaf: NDArray[np.int64]) -> None:
+    """The kernel of ``descend`` (x and y are overwritten with the leaves' cells): per level,
+    ``_sums4``'s four sums of the block's children and the first best inside the box."""
+    m = cells.shape[1]
+    for i in range(t.shape[0]):
+        ti = t[i]
+        xi = x[i]
+        yi = y[i]
+        best = 0
+        for level in range(top, 0, -1):
+            half = 1 << (level - 1)
+            o2 = half * width
+            base = yi * width + xi + (level - 1) * plane
+            s0 = s1 = s2 = s3 = 0
+            for c in range(m):
+                p = cells[ti, c] + base
+                w = int(weights[ti, c])
+                s0 += int(levels[p]) * w
+                s1 += int(levels[p + half]) * w
+                s2 += int(levels[p + o2]) * w
+                s3 += int(levels[p + o2 + half]) * w
+            # The first child (the block's own corner) is always inside; ties go to the first.
+            best, dx, dy = s0, 0, 0
+            if xi + half < ix1 and s1 > best:
+                best, dx, dy = s1, half, 0
+            if yi + half < iy1:
+                if s2 > best:
+                    best, dx, dy = s2, 0, half
+                if xi + half < ix1 and s3 > best:
+                    best, dx, dy = s3, half, half
+            xi += dx
+            yi += dy
+        x[i] = xi
+        y[i] = yi
+        leaf[i] = best
+
+
+def _inside_k(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], s4: NDArray[np.int64],
+              half: int, ix1: int, iy1: int, min_score: float, ot: NDArray[np.int64],
+              ox: NDArray[np.int64], oy: NDArray[np.int64], os: NDArray[np.int64]) -> int:
+    """The kernel of ``inside_children``: writes the children kept, returns how many."""
+    k = 0
+    for i in range(t.shape[0]):
+        for j in range(4):
+            cx = x[i] + half * (j & 1)
+            cy = y[i] + half * (j >> 1)
+            if cx < ix1 and cy < iy1 and s4[i, j] >= min_score:
+                ot[k] = t[i]
+                ox[k] = cx
+                oy[k] = cy
+                os[k] = s4[i, j]
+                k += 1
+    return k
+
+
+def _rotated_cells_k(px: NDArray[np.float64], py: NDArray[np.float64], cos_t: NDArray[np.float64],
+                     sin_t: NDArray[np.float64], res: float, width: int, srt: NDArray[np.int32],
+                     counts: NDArray[np.uint16]) -> NDArray[np.int64]:
+    """The kernel of ``rotated_cells``: each rotation's sorted distinct cells and their counts
+    into the first entries of its rows of ``srt`` and ``counts``; returns how many per row."""
+    n = px.shape[0]
+    distinct = np.zeros(cos_t.shape[0], dtype=np.int64)
+    row = np.empty(n, dtype=np.int64)
+    for t in range(cos_t.shape[0]):
+        c = cos_t[t]
+        s = sin_t[t]
+        for i in range(n):
+            # The same operations in the same order as ``numpy_offsets``: the same cells.
+            ox = math.floor((c * px[i] - s * py[i]) / res + 0.5)
+            oy = math.floor((s * px[i] + c * py[i]) / res + 0.5)
+            row[i] = oy * width + ox
+        row.sort()
+        d = 0
+        for i in range(n):
+            if i == 0 or row[i] != row[i - 1]:
+                srt[t, d] = row[i]
+                counts[t, d] = 1
+                d += 1
+            else:
+                counts[t, d - 1] += 1
+        distinct[t] = d
+    return distinct
+
+
 def _numpy_forced() -> bool:
     return os.environ.get(KERNELS_ENV, "auto").strip().lower() == "numpy"
 
@@ -82,10 +176,22 @@ def configured_backend() -> str:
     return "numpy" if _numpy_forced() or importlib.util.find_spec("numba") is None else "numba"
 
 
+_KERNELS = (_sums1, _sums4, _descend_k, _inside_k, _rotated_cells_k)
+
+
+@dataclass(frozen=True, slots=True)
+class _Kernels:
+    sums1: _Kernel
+    sums4: _Kernel
+    descend: _Kernel
+    inside: _Kernel
+    rotated_cells: _Kernel
+
+
 @functools.cache
-def _load_compiled() -> tuple[_Kernel, _Kernel] | None:
-    """The numba kernels (one shift, four shifts), compiled or loaded from numba's cache, once
-    per process; None when numba is missing or turned off."""
+def _load_compiled() -> _Kernels | None:
+    """The numba kernels, compiled or loaded from numba's cache, once per process; None when
+    numba is missing or turned off."""
     if _numpy_forced():
         return None
     try:
@@ -94,12 +200,12 @@ def _load_compiled() -> tuple[_Kernel, _Kernel] | None:
         return None
     try:
         jit: Any = numba.njit(cache=True, nogil=True, boundscheck=False)
-        return jit(_sums1), jit(_sums4)
+        return _Kernels(*(jit(f) for f in _KERNELS))
     except RuntimeError:
         # No writable cache directory (a read-only install and home): compile in memory,
         # about 1 s per process more.
         jit = numba.njit(cache=False, nogil=True, boundscheck=False)
-        return jit(_sums1), jit(_sums4)
+        return _Kernels(*(jit(f) for f in _KERNELS))
 
 
 def backend() -> str:
@@ -155,11 +261,108 @@ def shifted_scores(grid: NDArray[np.uint8], cells: NDArray[np.int32], weights: N
     kernels = _load_compiled()
     if kernels is None or len(shifts) not in (1, 4):
         return numpy_shifted_scores(grid, cells, weights, t, x, y, width, shifts, n_points)
-    sums1, sums4 = kernels
     if len(shifts) == 1:
         one = np.empty(t.shape[0], dtype=np.int64)
-        sums1(grid, cells, weights, t, x, y, width, shifts[0], one)
+        kernels.sums1(grid, cells, weights, t, x, y, width, shifts[0], one)
         return one[:, None]
     out = np.empty((t.shape[0], 4), dtype=np.int64)
-    sums4(grid, cells, weights, t, x, y, width, *shifts, out)
+    kernels.sums4(grid, cells, weights, t, x, y, width, *shifts, out)
     return out
+
+
+def numpy_offsets(pts: NDArray[np.float64], thetas: NDArray[np.float64], res: float, width: int) -> NDArray[np.int32]:
+    """Flat grid offsets (n_theta, n) of the points (n, 2) turned by every heading (``thetas``,
+    rad) on a grid of cell ``res`` (m) and row length ``width``."""
+    # All rotations at once as one outer product: this batch is the search's flat kernel, so
+    # the rotation is written here rather than one geom.rotate_points call per heading.
+    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
+    # The +0.5 centres the translation in its cell.
+    ox = np.floor((c * pts[:, 0] - s * pts[:, 1]) / res + 0.5).astype(np.int64)
+    oy = np.floor((s * pts[:, 0] + c * pts[:, 1]) / res + 0.5).astype(np.int64)
+    return (oy * width + ox).astype(np.int32)  # int32 halves the gather traffic
+
+
+def numpy_distinct_cells(offs: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray[np.uint16]]:
+    """Per row of ``offs`` (n_theta, n): its distinct values in ascending order and how often
+    each occurs, padded to one width with the row's first value at weight 0."""
+    T, n = offs.shape
+    srt = np.sort(offs, axis=1)
+    first = np.ones((T, n), dtype=bool)
+    first[:, 1:] = srt[:, 1:] != srt[:, :-1]
+    starts = np.flatnonzero(first)
+    rows = starts // n
+    ends = np.minimum(np.append(starts[1:], T * n), (rows + 1) * n)
+    rank = (np.cumsum(first, axis=1) - 1).reshape(-1)[starts]
+    m = int(rank.max()) + 1
+    cells = np.repeat(srt[:, :1], m, axis=1)
+    weights = np.zeros((T, m), dtype=np.uint16)
+    cells[rows, rank] = srt.reshape(-1)[starts]
+    weights[rows, rank] = ends - starts
+    return cells, weights
+
+
+def rotated_cells(pts: NDArray[np.float64], thetas: NDArray[np.float64], res: float,
+                  width: int) -> tuple[NDArray[np.int32], NDArray[np.uint16]]:
+    """``numpy_distinct_cells(numpy_offsets(pts, thetas, res, width))``: per heading, the
+    distinct flat offsets (n_theta, m) of the turned points (n, 2), n >= 1, and how many points
+    fall in each (``shifted_scores``' ``cells`` and ``weights``)."""
+    kernels = _load_compiled()
+    if kernels is None:
+        return numpy_distinct_cells(numpy_offsets(pts, thetas, res, width))
+    T, n = thetas.shape[0], pts.shape[0]
+    srt = np.empty((T, n), dtype=np.int32)
+    counts = np.empty((T, n), dtype=np.uint16)
+    distinct = kernels.rotated_cells(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
+                                     np.cos(thetas), np.sin(thetas), float(res), int(width), srt, counts)
+    m = int(distinct.max())
+    pad = np.arange(m)[None, :] >= distinct[:, None]
+    cells = np.where(pad, srt[:, :1], srt[:, :m])
+    weights = np.where(pad, np.uint16(0), counts[:, :m])
+    return cells, weights
+
+
+def inside_children(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], s4: NDArray[np.int64],
+                    half: int, ix1: int, iy1: int, min_score: float = -math.inf) -> tuple[NDArray[np.int64], ...]:
+    """The children of the blocks (``t``, ``x``, ``y``, all (k,)) with their scores ``s4``
+    (k, 4) (children at dx, dy = (0, 0), (half, 0), (0, half), (half, half)) that lie inside
+    x < ``ix1``, y < ``iy1`` and score at least ``min_score``: their t, x, y and score, each
+    (k',), in that order."""
+    kernels = _load_compiled()
+    if kernels is None:
+        x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x))
+        y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y))
+        flat = s4.reshape(-1)
+        ok = (x4 < ix1) & (y4 < iy1) & (flat >= min_score)
+        return np.repeat(t, 4)[ok], x4[ok], y4[ok], flat[ok]
+    k = 4 * t.shape[0]
+    out = tuple(np.empty(k, dtype=np.int64) for _ in range(4))
+    n = kernels.inside(t, x, y, s4, half, ix1, iy1, float(min_score), *out)
+    return tuple(a[:n] for a in out)
+
+
+def descend(stack: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray[np.uint16],
+            t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], top: int,
+            ix1: int, iy1: int, n_points: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+    """Greedy descents from the level-``top`` blocks (``t``, ``x``, ``y``, all (k,)) of the
+    grids ``stack`` (L, H, W) (level 0 exact), each to the first best child inside the box at
+    every level: the leaves' x and y and their scores."""
+    width = int(stack.shape[2])
+    kernels = _load_compiled()
+    if kernels is None or top == 0:
+        leaf = np.zeros(len(t), dtype=np.int64)
+        rows = np.arange(len(t))
+        for level in range(top, 0, -1):
+            half = 1 << (level - 1)
+            x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x))
+            y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y))
+            ok = (x4 < ix1) & (y4 < iy1)
+            s4 = numpy_shifted_scores(stack[level - 1].reshape(-1), cells, weights, t, x, y, width,
+                                      (0, half, half * width, half * width + half), n_points)
+            s4 = np.where(ok.reshape(-1, 4), s4, -1)
+            j = rows * 4 + s4.argmax(axis=1)
+            x, y, leaf = x4[j], y4[j], s4.reshape(-1)[j]
+        return x, y, leaf
+    x, y = x.copy(), y.copy()
+    leaf = np.empty(len(t), dtype=np.int64)
+    kernels.descend(stack.reshape(-1), stack.shape[1] * width, cells, weights, t, x, y, width, top, ix1, iy1, leaf)
+    return x, y, leaf

@@ -38,7 +38,7 @@ _PROBE_LEVEL = 4
 class ScoreGrids:
     """uint8 score grids per level (level 0 = exact), all of one shape, flat-indexable."""
 
-    levels: tuple[NDArray[np.uint8], ...]
+    stack: NDArray[np.uint8]  # (L, H, W): level h holds the max over 2^h x 2^h windows
     origin: tuple[float, float]
     res: float
     pad: int  # cells of padding around the room's translation box
@@ -47,10 +47,10 @@ class ScoreGrids:
 
     @property
     def width(self) -> int:
-        return int(self.levels[0].shape[1])
+        return int(self.stack.shape[2])
 
     def nbytes(self) -> int:
-        return sum(int(lv.nbytes) for lv in self.levels)
+        return int(self.stack.nbytes)
 
 
 @dataclass(frozen=True, slots=True)
@@ -89,23 +89,22 @@ def build_score_grids(
         depth = max(1, min(7, math.ceil(math.log2(max(2, max(h0, w0) / 3.0)))))
     pad = math.ceil(max_range / res) + (1 << depth) + 2
     h, w = h0 + 2 * pad, w0 + 2 * pad
-    base = np.zeros((h, w), dtype=np.uint8)
-    base[pad : pad + h0, pad : pad + w0] = core
-    levels = [base]
-    cur = base
+    # One array for all levels: the compiled descents read every level from it.
+    stack = np.zeros((depth + 1, h, w), dtype=np.uint8)
+    stack[0, pad : pad + h0, pad : pad + w0] = core
     for lv in range(1, depth + 1):
         s = 1 << (lv - 1)
+        cur = stack[lv - 1]
         nxt = cur.copy()
         # max over [i, i + 2^lv) from two windows of 2^(lv-1), per axis.
         np.maximum(nxt[:, :-s], cur[:, s:], out=nxt[:, :-s])
-        tmp = nxt.copy()
-        np.maximum(tmp[:-s, :], nxt[s:, :], out=tmp[:-s, :])
-        levels.append(tmp)
-        cur = tmp
+        out = stack[lv]
+        out[:] = nxt
+        np.maximum(out[:-s, :], nxt[s:, :], out=out[:-s, :])
     ox = field.origin[0] - pad * res
     oy = field.origin[1] - pad * res
     box = (pad, pad, pad + w0, pad + h0)
-    return ScoreGrids(tuple(levels), (ox, oy), res, pad, box, max_range)
+    return ScoreGrids(stack, (ox, oy), res, pad, box, max_range)
 
 
 def _select_points(pts: FloatArray, max_range: float, n_points: int) -> FloatArray:
@@ -148,10 +147,10 @@ class _Scorer:
     iy1: int
 
     @staticmethod
-    def of(grids: ScoreGrids, offs: NDArray[np.int32], ix1: int, iy1: int) -> _Scorer:
-        """The scorer of the points' offsets ``offs`` (n_theta, n) (``_offsets``)."""
-        cells, weights = _distinct_cells(offs)
-        return _Scorer(grids, cells, weights, int(offs.shape[1]), ix1, iy1)
+    def of(grids: ScoreGrids, pts: FloatArray, thetas: FloatArray, ix1: int, iy1: int) -> _Scorer:
+        """The scorer of the sensor-frame points ``pts`` (n, 2) turned by each of ``thetas``."""
+        cells, weights = block_scores.rotated_cells(pts, thetas, grids.res, grids.width)
+        return _Scorer(grids, cells, weights, int(pts.shape[0]), ix1, iy1)
 
     def score(self, level: int, b: _Blocks) -> NDArray[np.int64]:
         """Summed level-``level`` score of every block (an upper bound below level 0)."""
@@ -160,7 +159,7 @@ class _Scorer:
     def _shifted_scores(self, level: int, b: _Blocks, shifts: tuple[int, ...]) -> NDArray[np.int64]:
         """(k, len(shifts)) level-``level`` scores of every block moved by each flat cell
         offset in ``shifts`` (``block_scores.shifted_scores``)."""
-        return block_scores.shifted_scores(self.grids.levels[level].reshape(-1), self.cells, self.weights,
+        return block_scores.shifted_scores(self.grids.stack[level].reshape(-1), self.cells, self.weights,
                                            b.t, b.x, b.y, self.grids.width, shifts, self.n_points)
 
     def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
@@ -184,10 +183,13 @@ class _Scorer:
         W = self.grids.width
         return self._shifted_scores(level, b, (0, half, half * W, half * W + half))
 
-    def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
-        """``children(b, half)`` and their level-``level`` scores (``score``), in that order."""
-        x4, y4, ok = self._child_mask(b, half)
-        return _Blocks(np.repeat(b.t, 4)[ok], x4[ok], y4[ok]), self.child_scores(level, b, half).reshape(-1)[ok]
+    def score_children(self, level: int, b: _Blocks, half: int,
+                       min_score: float = -math.inf) -> tuple[_Blocks, NDArray[np.int64]]:
+        """``children(b, half)`` and their level-``level`` scores (``score``), in that order,
+        without those scored below ``min_score``."""
+        t, x, y, s = block_scores.inside_children(b.t, b.x, b.y, self.child_scores(level, b, half),
+                                                  half, self.ix1, self.iy1, min_score)
+        return _Blocks(t, x, y), s
 
     def leaves(self, b: _Blocks, bounds: NDArray[np.int64], keep: float,
                best_lb: int) -> tuple[_Blocks, NDArray[np.int64], int]:
@@ -202,7 +204,7 @@ class _Scorer:
         x4, y4, ok = self._child_mask(b, 1)
         ok4 = ok.reshape(-1, 4)
         out = np.full((len(b), 4), -1, dtype=np.int64)  # -1: not scored
-        first = _top(bounds, _FIRST_LEAF_BLOCKS)
+        first = _top(bounds, b, _FIRST_LEAF_BLOCKS)
         done = np.zeros(len(b), dtype=bool)
         for sel in (first, None):
             if sel is None:
@@ -218,12 +220,12 @@ class _Scorer:
         return _Blocks(np.repeat(b.t, 4)[scored], x4[scored], y4[scored]), flat[scored], best_lb
 
 
-def _top(scores: NDArray[np.int64], k: int) -> NDArray[np.intp]:
-    """Indices of ``k`` highest scores (all when there are no more), in no order."""
+def _top(scores: NDArray[np.int64], b: _Blocks, k: int) -> NDArray[np.intp]:
+    """Indices of the ``k`` highest ``scores`` of the blocks ``b`` (all when there are no
+    more), ascending; ties at the cut broken as ``_best_first`` breaks them."""
     if len(scores) <= k:
         return np.arange(len(scores))
-    out: NDArray[np.intp] = np.argpartition(-scores, k)[:k]
-    return out
+    return np.flatnonzero(_best_first(scores, b, k))
 
 
 def _best_first(scores: NDArray[np.int64], b: _Blocks, k: int) -> NDArray[np.bool_]:
@@ -273,52 +275,15 @@ def _rotations(sel: FloatArray, res: float, theta_center: float, theta_halfwidth
     return out
 
 
-def _offsets(sel: FloatArray, thetas: FloatArray, res: float, width: int) -> NDArray[np.int32]:
-    """Flat grid offsets (n_theta, n) of the points (n, 2) turned by every heading."""
-    # All rotations at once as one outer product: this batch is the search's flat kernel, so
-    # the rotation is written here rather than one geom.rotate_points call per heading.
-    c, s = np.cos(thetas)[:, None], np.sin(thetas)[:, None]
-    # The +0.5 centres the translation in its cell.
-    ox = np.floor((c * sel[:, 0] - s * sel[:, 1]) / res + 0.5).astype(np.int64)
-    oy = np.floor((s * sel[:, 0] + c * sel[:, 1]) / res + 0.5).astype(np.int64)
-    return (oy * width + ox).astype(np.int32)  # int32 halves the gather traffic
-
-
-def _distinct_cells(offs: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray[np.uint16]]:
-    """Per row of ``offs`` (n_theta, n): its distinct values and how often each occurs, padded
-    to one width with the row's first value at weight 0."""
-    T, n = offs.shape
-    srt = np.sort(offs, axis=1)
-    first = np.ones((T, n), dtype=bool)
-    first[:, 1:] = srt[:, 1:] != srt[:, :-1]
-    starts = np.flatnonzero(first)
-    rows = starts // n
-    ends = np.minimum(np.append(starts[1:], T * n), (rows + 1) * n)
-    rank = (np.cumsum(first, axis=1) - 1).reshape(-1)[starts]
-    m = int(rank.max()) + 1
-    cells = np.repeat(srt[:, :1], m, axis=1)
-    weights = np.zeros((T, m), dtype=np.uint16)
-    cells[rows, rank] = srt.reshape(-1)[starts]
-    weights[rows, rank] = ends - starts
-    return cells, weights
-
-
 def _descend(sc: _Scorer, lv: int, b: _Blocks) -> tuple[_Blocks, NDArray[np.int64]]:
     """Greedy descents from the level-``lv`` blocks ``b``: the leaf each reaches and its score
     (the best of them is a lower bound of the best score).
 
-    The descents run side by side, one scoring per level for all of them; each takes its
-    first best child inside the box (a block's first child, at its own corner, always is)."""
-    rows = np.arange(len(b))
-    leaf = np.zeros(len(b), dtype=np.int64)
-    for level in range(lv, 0, -1):
-        half = 1 << (level - 1)
-        x4, y4, ok = sc._child_mask(b, half)
-        s4 = np.where(ok.reshape(-1, 4), sc.child_scores(level - 1, b, half), -1)
-        j = rows * 4 + s4.argmax(axis=1)
-        b = _Blocks(b.t, x4[j], y4[j])
-        leaf = s4.reshape(-1)[j]
-    return b, leaf
+    The descents run side by side (``block_scores.descend``); each takes its first best child
+    inside the box (a block's first child, at its own corner, always is)."""
+    x, y, leaf = block_scores.descend(sc.grids.stack, sc.cells, sc.weights, b.t, b.x, b.y, lv,
+                                      sc.ix1, sc.iy1, sc.n_points)
+    return _Blocks(b.t, x, y), leaf
 
 
 def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np.int64],
@@ -328,11 +293,11 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
     # Greedy descents from the best few blocks give the lower bound the pruning needs. From the
     # top they reach 30-70 % of the best on the real logs' searches, which prunes nothing (the
     # budget alone cut those levels); from 16-cell blocks down they reach within a few % of it.
-    probes = [_descend(sc, top, blocks[_top(scores, _PROBE_BLOCKS)])] if top > 0 else []
+    probes = [_descend(sc, top, blocks[_top(scores, blocks, _PROBE_BLOCKS)])] if top > 0 else []
     best_lb = max((int(p[1].max(initial=0)) for p in probes), default=0)
     for lv in range(top, 0, -1):
         if lv <= _PROBE_LEVEL and lv < top and len(blocks):
-            probes.append(_descend(sc, lv, blocks[_top(scores, _PROBE_BLOCKS)]))
+            probes.append(_descend(sc, lv, blocks[_top(scores, blocks, _PROBE_BLOCKS)]))
             best_lb = max(best_lb, int(probes[-1][1].max(initial=0)))
         alive = scores >= keep * best_lb
         blocks, scores = blocks[alive], scores[alive]
@@ -343,7 +308,9 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
         if lv == 1:
             blocks, scores, best_lb = sc.leaves(blocks, scores, keep, best_lb)
         else:
-            blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
+            # The next level's cut with the bound known now: it drops only blocks that cut
+            # (whose bound can only rise) would drop, so the search is the same.
+            blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1), keep * best_lb)
     # The descents' leaves that the levels did not reach (the budget cut the way to them) join
     # the result: the search reports the best it has seen. Appended, so that when the levels
     # found them all the list and its order are what the levels alone give.
@@ -419,10 +386,10 @@ def search(
     if ix1 <= ix0 or iy1 <= iy0:
         return []
     thetas = _rotations(sel, grids.res, theta_center, theta_halfwidth, theta_step)
-    sc = _Scorer.of(grids, _offsets(sel, thetas, grids.res, grids.width), ix1, iy1)
+    sc = _Scorer.of(grids, sel, thetas, ix1, iy1)
     # The coarsest level actually useful for this box.
     span = max(ix1 - ix0, iy1 - iy0)
-    top = min(len(grids.levels) - 1, max(0, math.ceil(math.log2(max(span, 1)))))
+    top = min(grids.stack.shape[0] - 1, max(0, math.ceil(math.log2(max(span, 1)))))
     sz = 1 << top
     bx = np.arange(ix0, ix1, sz, dtype=np.int64)
     by = np.arange(iy0, iy1, sz, dtype=np.int64)

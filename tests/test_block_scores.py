@@ -115,22 +115,22 @@ def _blocks_near_the_edge(rng: np.random.Generator, k: int, ix1: int, iy1: int,
     return t, x, y
 
 
-def test_children_inside_the_box_and_above_a_score(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_children_inside_the_box(monkeypatch: pytest.MonkeyPatch) -> None:
     """Bugs caught: a child past the box's end kept or one inside dropped, the children's
-    order (dx first, then dy), the score cut kept strict or ignored."""
+    order (dx first, then dy), a child's score taken from another."""
     rng = np.random.default_rng(72)
     t, x, y = _blocks_near_the_edge(rng, 400, 90, 70, 5)
-    s4 = rng.integers(0, 6, (400, 4)).astype(np.int64) * 10
-    for half, cut in ((4, -math.inf), (2, 30.0), (8, 30.5)):
-        got = block_scores.inside_children(t, x, y, s4, half, 90, 70, cut)
+    s4 = rng.integers(0, 1000, (400, 4)).astype(np.int64)
+    for half in (2, 4, 8):
+        got = block_scores.inside_children(t, x, y, s4, half, 90, 70)
         dx, dy = np.array([0, half, 0, half]), np.array([0, 0, half, half])
         want = [(ti, xi + a, yi + b, s) for ti, xi, yi, row in zip(t, x, y, s4, strict=True)
-                for a, b, s in zip(dx, dy, row, strict=True) if xi + a < 90 and yi + b < 70 and s >= cut]
+                for a, b, s in zip(dx, dy, row, strict=True) if xi + a < 90 and yi + b < 70]
         assert 0 < len(want) < 4 * len(t)
         assert [tuple(int(v) for v in c) for c in zip(*got, strict=True)] == want
         with monkeypatch.context() as m:
             _numpy_only(m)
-            slow = block_scores.inside_children(t, x, y, s4, half, 90, 70, cut)
+            slow = block_scores.inside_children(t, x, y, s4, half, 90, 70)
         assert all(np.array_equal(a, b) for a, b in zip(got, slow, strict=True))
 
 

@@ -119,15 +119,15 @@ def _descend_k(levels: NDArray[np.uint8], plane: int, cells: NDArray[np.int32], 
 
 
 def _inside_k(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], s4: NDArray[np.int64],
-              half: int, ix1: int, iy1: int, min_score: float, ot: NDArray[np.int64],
-              ox: NDArray[np.int64], oy: NDArray[np.int64], os: NDArray[np.int64]) -> int:
-    """The kernel of ``inside_children``: writes the children kept, returns how many."""
+              half: int, ix1: int, iy1: int, ot: NDArray[np.int64], ox: NDArray[np.int64],
+              oy: NDArray[np.int64], os: NDArray[np.int64]) -> int:
+    """The kernel of ``inside_children``: writes the children inside the box, returns how many."""
     k = 0
     for i in range(t.shape[0]):
         for j in range(4):
             cx = x[i] + half * (j & 1)
             cy = y[i] + half * (j >> 1)
-            if cx < ix1 and cy < iy1 and s4[i, j] >= min_score:
+            if cx < ix1 and cy < iy1:
                 ot[k] = t[i]
                 ox[k] = cx
                 oy[k] = cy
@@ -322,21 +322,19 @@ def rotated_cells(pts: NDArray[np.float64], thetas: NDArray[np.float64], res: fl
 
 
 def inside_children(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], s4: NDArray[np.int64],
-                    half: int, ix1: int, iy1: int, min_score: float = -math.inf) -> tuple[NDArray[np.int64], ...]:
+                    half: int, ix1: int, iy1: int) -> tuple[NDArray[np.int64], ...]:
     """The children of the blocks (``t``, ``x``, ``y``, all (k,)) with their scores ``s4``
     (k, 4) (children at dx, dy = (0, 0), (half, 0), (0, half), (half, half)) that lie inside
-    x < ``ix1``, y < ``iy1`` and score at least ``min_score``: their t, x, y and score, each
-    (k',), in that order."""
+    x < ``ix1``, y < ``iy1``: their t, x, y and score, each (k',), in that order."""
     kernels = _load_compiled()
     if kernels is None:
         x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x))
         y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y))
-        flat = s4.reshape(-1)
-        ok = (x4 < ix1) & (y4 < iy1) & (flat >= min_score)
-        return np.repeat(t, 4)[ok], x4[ok], y4[ok], flat[ok]
+        ok = (x4 < ix1) & (y4 < iy1)
+        return np.repeat(t, 4)[ok], x4[ok], y4[ok], s4.reshape(-1)[ok]
     k = 4 * t.shape[0]
     out = tuple(np.empty(k, dtype=np.int64) for _ in range(4))
-    n = kernels.inside(t, x, y, s4, half, ix1, iy1, float(min_score), *out)
+    n = kernels.inside(t, x, y, s4, half, ix1, iy1, *out)
     return tuple(a[:n] for a in out)
 
 

@@ -183,12 +183,10 @@ class _Scorer:
         W = self.grids.width
         return self._shifted_scores(level, b, (0, half, half * W, half * W + half))
 
-    def score_children(self, level: int, b: _Blocks, half: int,
-                       min_score: float = -math.inf) -> tuple[_Blocks, NDArray[np.int64]]:
-        """``children(b, half)`` and their level-``level`` scores (``score``), in that order,
-        without those scored below ``min_score``."""
+    def score_children(self, level: int, b: _Blocks, half: int) -> tuple[_Blocks, NDArray[np.int64]]:
+        """``children(b, half)`` and their level-``level`` scores (``score``), in that order."""
         t, x, y, s = block_scores.inside_children(b.t, b.x, b.y, self.child_scores(level, b, half),
-                                                  half, self.ix1, self.iy1, min_score)
+                                                  half, self.ix1, self.iy1)
         return _Blocks(t, x, y), s
 
     def leaves(self, b: _Blocks, bounds: NDArray[np.int64], keep: float,
@@ -204,7 +202,7 @@ class _Scorer:
         x4, y4, ok = self._child_mask(b, 1)
         ok4 = ok.reshape(-1, 4)
         out = np.full((len(b), 4), -1, dtype=np.int64)  # -1: not scored
-        first = _top(bounds, b, _FIRST_LEAF_BLOCKS)
+        first = _top(bounds, _FIRST_LEAF_BLOCKS)
         done = np.zeros(len(b), dtype=bool)
         for sel in (first, None):
             if sel is None:
@@ -220,12 +218,12 @@ class _Scorer:
         return _Blocks(np.repeat(b.t, 4)[scored], x4[scored], y4[scored]), flat[scored], best_lb
 
 
-def _top(scores: NDArray[np.int64], b: _Blocks, k: int) -> NDArray[np.intp]:
-    """Indices of the ``k`` highest ``scores`` of the blocks ``b`` (all when there are no
-    more), ascending; ties at the cut broken as ``_best_first`` breaks them."""
+def _top(scores: NDArray[np.int64], k: int) -> NDArray[np.intp]:
+    """Indices of ``k`` highest scores (all when there are no more), in no order."""
     if len(scores) <= k:
         return np.arange(len(scores))
-    return np.flatnonzero(_best_first(scores, b, k))
+    out: NDArray[np.intp] = np.argpartition(-scores, k)[:k]
+    return out
 
 
 def _best_first(scores: NDArray[np.int64], b: _Blocks, k: int) -> NDArray[np.bool_]:
@@ -293,11 +291,11 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
     # Greedy descents from the best few blocks give the lower bound the pruning needs. From the
     # top they reach 30-70 % of the best on the real logs' searches, which prunes nothing (the
     # budget alone cut those levels); from 16-cell blocks down they reach within a few % of it.
-    probes = [_descend(sc, top, blocks[_top(scores, blocks, _PROBE_BLOCKS)])] if top > 0 else []
+    probes = [_descend(sc, top, blocks[_top(scores, _PROBE_BLOCKS)])] if top > 0 else []
     best_lb = max((int(p[1].max(initial=0)) for p in probes), default=0)
     for lv in range(top, 0, -1):
         if lv <= _PROBE_LEVEL and lv < top and len(blocks):
-            probes.append(_descend(sc, lv, blocks[_top(scores, blocks, _PROBE_BLOCKS)]))
+            probes.append(_descend(sc, lv, blocks[_top(scores, _PROBE_BLOCKS)]))
             best_lb = max(best_lb, int(probes[-1][1].max(initial=0)))
         alive = scores >= keep * best_lb
         blocks, scores = blocks[alive], scores[alive]
@@ -308,9 +306,7 @@ def _branch_and_bound(sc: _Scorer, top: int, blocks: _Blocks, scores: NDArray[np
         if lv == 1:
             blocks, scores, best_lb = sc.leaves(blocks, scores, keep, best_lb)
         else:
-            # The next level's cut with the bound known now: it drops only blocks that cut
-            # (whose bound can only rise) would drop, so the search is the same.
-            blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1), keep * best_lb)
+            blocks, scores = sc.score_children(lv - 1, blocks, 1 << (lv - 1))
     # The descents' leaves that the levels did not reach (the budget cut the way to them) join
     # the result: the search reports the best it has seen. Appended, so that when the levels
     # found them all the list and its order are what the levels alone give.

@@ -321,6 +321,13 @@ def rotated_cells(pts: NDArray[np.float64], thetas: NDArray[np.float64], res: fl
     return cells, weights
 
 
+def children_xy(x: NDArray[np.int64], y: NDArray[np.int64], half: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """x and y (4k,) of the four half-size children of each block at (``x``, ``y``), (k,):
+    block by block, at dx, dy = (0, 0), (half, 0), (0, half), (half, half)."""
+    return (np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x)),
+            np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y)))
+
+
 def inside_children(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], s4: NDArray[np.int64],
                     half: int, ix1: int, iy1: int) -> tuple[NDArray[np.int64], ...]:
     """The children of the blocks (``t``, ``x``, ``y``, all (k,)) with their scores ``s4``
@@ -328,8 +335,7 @@ def inside_children(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.in
     x < ``ix1``, y < ``iy1``: their t, x, y and score, each (k',), in that order."""
     kernels = _load_compiled()
     if kernels is None:
-        x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x))
-        y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y))
+        x4, y4 = children_xy(x, y, half)
         ok = (x4 < ix1) & (y4 < iy1)
         return np.repeat(t, 4)[ok], x4[ok], y4[ok], s4.reshape(-1)[ok]
     k = 4 * t.shape[0]
@@ -351,8 +357,7 @@ def descend(stack: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray
         rows = np.arange(len(t))
         for level in range(top, 0, -1):
             half = 1 << (level - 1)
-            x4 = np.repeat(x, 4) + np.tile(np.array([0, half, 0, half]), len(x))
-            y4 = np.repeat(y, 4) + np.tile(np.array([0, 0, half, half]), len(y))
+            x4, y4 = children_xy(x, y, half)
             ok = (x4 < ix1) & (y4 < iy1)
             s4 = numpy_shifted_scores(stack[level - 1].reshape(-1), cells, weights, t, x, y, width,
                                       (0, half, half * width, half * width + half), n_points)

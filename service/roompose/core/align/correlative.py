@@ -164,8 +164,7 @@ class _Scorer:
 
     def _child_mask(self, b: _Blocks, half: int) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
         """x and y of the four half-size blocks of every block, and which lie inside the box."""
-        x4 = np.repeat(b.x, 4) + np.tile(np.array([0, half, 0, half]), len(b))
-        y4 = np.repeat(b.y, 4) + np.tile(np.array([0, 0, half, half]), len(b))
+        x4, y4 = block_scores.children_xy(b.x, b.y, half)
         return x4, y4, (x4 < self.ix1) & (y4 < self.iy1)
 
     def children(self, b: _Blocks, half: int) -> _Blocks:

@@ -136,33 +136,41 @@ def _inside_k(t: NDArray[np.int64], x: NDArray[np.int64], y: NDArray[np.int64], 
     return k
 
 
-def _rotated_cells_k(px: NDArray[np.float64], py: NDArray[np.float64], cos_t: NDArray[np.float64],
-                     sin_t: NDArray[np.float64], res: float, width: int, srt: NDArray[np.int32],
-                     counts: NDArray[np.uint16]) -> NDArray[np.int64]:
-    """The kernel of ``rotated_cells``: each rotation's sorted distinct cells and their counts
-    into the first entries of its rows of ``srt`` and ``counts``; returns how many per row."""
-    n = px.shape[0]
-    distinct = np.zeros(cos_t.shape[0], dtype=np.int64)
-    row = np.empty(n, dtype=np.int64)
+def _offsets_k(px: NDArray[np.float64], py: NDArray[np.float64], cos_t: NDArray[np.float64],
+               sin_t: NDArray[np.float64], res: float, width: int, out: NDArray[np.int32]) -> None:
+    """The kernel of ``numpy_offsets`` into ``out`` (n_theta, n)."""
     for t in range(cos_t.shape[0]):
         c = cos_t[t]
         s = sin_t[t]
-        for i in range(n):
+        for i in range(px.shape[0]):
             # The same operations in the same order as ``numpy_offsets``: the same cells.
             ox = math.floor((c * px[i] - s * py[i]) / res + 0.5)
             oy = math.floor((s * px[i] + c * py[i]) / res + 0.5)
-            row[i] = oy * width + ox
-        row.sort()
+            out[t, i] = oy * width + ox
+
+
+def _distinct_k(srt: NDArray[np.int32]) -> tuple[NDArray[np.int32], NDArray[np.uint16]]:
+    """The kernel of ``numpy_distinct_cells`` on rows already sorted."""
+    T, n = srt.shape
+    m = 1
+    for t in range(T):
+        d = 1
+        for i in range(1, n):
+            d += srt[t, i] != srt[t, i - 1]
+        m = max(m, d)
+    cells = np.empty((T, m), dtype=np.int32)
+    weights = np.zeros((T, m), dtype=np.uint16)
+    for t in range(T):
         d = 0
-        for i in range(n):
-            if i == 0 or row[i] != row[i - 1]:
-                srt[t, d] = row[i]
-                counts[t, d] = 1
+        cells[t, 0] = srt[t, 0]
+        weights[t, 0] = 1
+        for i in range(1, n):
+            if srt[t, i] != srt[t, i - 1]:
                 d += 1
-            else:
-                counts[t, d - 1] += 1
-        distinct[t] = d
-    return distinct
+                cells[t, d] = srt[t, i]
+            weights[t, d] += 1
+        cells[t, d + 1:] = srt[t, 0]
+    return cells, weights
 
 
 def _numpy_forced() -> bool:
@@ -176,7 +184,7 @@ def configured_backend() -> str:
     return "numpy" if _numpy_forced() or importlib.util.find_spec("numba") is None else "numba"
 
 
-_KERNELS = (_sums1, _sums4, _descend_k, _inside_k, _rotated_cells_k)
+_KERNELS = (_sums1, _sums4, _descend_k, _inside_k, _offsets_k, _distinct_k)
 
 
 @dataclass(frozen=True, slots=True)
@@ -185,7 +193,8 @@ class _Kernels:
     sums4: _Kernel
     descend: _Kernel
     inside: _Kernel
-    rotated_cells: _Kernel
+    offsets: _Kernel
+    distinct: _Kernel
 
 
 @functools.cache
@@ -223,6 +232,9 @@ def warm_up() -> str:
     block = np.zeros(1, dtype=np.int64)
     shifted_scores(grid, cells, weights, block, block, block, 2, (0,), 1)
     shifted_scores(grid, cells, weights, block, block, block, 2, (0, 1, 2, 3), 1)
+    rotated_cells(np.zeros((1, 2)), np.zeros(1), 1.0, 2)
+    inside_children(block, block, block, np.zeros((1, 4), dtype=np.int64), 1, 2, 2)
+    descend(np.zeros((2, 2, 2), dtype=np.uint8), cells, weights, block, block, block, 1, 2, 2, 1)
     return backend()
 
 
@@ -309,15 +321,12 @@ def rotated_cells(pts: NDArray[np.float64], thetas: NDArray[np.float64], res: fl
     kernels = _load_compiled()
     if kernels is None:
         return numpy_distinct_cells(numpy_offsets(pts, thetas, res, width))
-    T, n = thetas.shape[0], pts.shape[0]
-    srt = np.empty((T, n), dtype=np.int32)
-    counts = np.empty((T, n), dtype=np.uint16)
-    distinct = kernels.rotated_cells(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]),
-                                     np.cos(thetas), np.sin(thetas), float(res), int(width), srt, counts)
-    m = int(distinct.max())
-    pad = np.arange(m)[None, :] >= distinct[:, None]
-    cells = np.where(pad, srt[:, :1], srt[:, :m])
-    weights = np.where(pad, np.uint16(0), counts[:, :m])
+    offs = np.empty((thetas.shape[0], pts.shape[0]), dtype=np.int32)
+    kernels.offsets(np.ascontiguousarray(pts[:, 0]), np.ascontiguousarray(pts[:, 1]), np.cos(thetas),
+                    np.sin(thetas), float(res), int(width), offs)
+    # numpy's sort (vectorised) is far faster than a compiled one on rows of a few hundred.
+    offs.sort(axis=1)
+    cells, weights = kernels.distinct(offs)
     return cells, weights
 
 

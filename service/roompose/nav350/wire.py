@@ -78,11 +78,22 @@ class Record:
         put("signed", tuple(i for i, k in enumerate(self.kinds) if k[0] == "i"))
         put("bases", (16,) * len(self.kinds))
 
+    def holds_required(self, vals: Sequence[int]) -> bool:
+        """Whether the run's values ``vals`` hold every ``require`` value."""
+        return all(vals[i] == want for i, want in self.require)
+
 
 def _read_fields(r: ArgReader, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
     """``rec``'s fields one by one: the path that names the offending field in its error."""
     return tuple(r.sint(k, n) if bits else r.uint(k, n)
                  for k, n, bits in zip(rec.kinds, names, rec.signed_bits, strict=True))
+
+
+def _read_record(r: ArgReader, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
+    """Both readers' ``record``: the run in one piece where ``try_record`` takes it, else
+    field by field (which names the offending field)."""
+    vals = r.try_record(rec)
+    return _read_fields(r, rec, names) if vals is None else vals
 
 
 class ArgReader(Protocol):
@@ -296,22 +307,17 @@ class TokenReader:
         return parse_hex_array(data[start:end], n, kind, field, sp[k : k + n - 1] - start)
 
     def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
-        # One regular-expression match checks the whole run when every token is plain hex
-        # that fits its kind (what a device sends); anything else goes field by field, which
-        # names the offending field.
-        vals = self.try_record(rec)
-        if vals is None:
-            return _read_fields(self, rec, names)
-        return vals
+        return _read_record(self, rec, names)
 
     def try_record(self, rec: Record) -> tuple[int, ...] | None:
+        # One regular-expression match checks the whole run when every token is plain hex
+        # that fits its kind (what a device sends).
         m = rec.hex_run.match(self._data, self._pos)
         if m is None:
             return None
         vals = list(map(int, m.groups(), rec.bases))
-        for i, want in rec.require:
-            if vals[i] != want:
-                return None
+        if rec.require and not rec.holds_required(vals):
+            return None
         self._pos = m.end() if m.end() < len(self._data) else len(self._data) + 1
         for i in rec.signed:
             bits = rec.signed_bits[i]
@@ -434,19 +440,15 @@ class BinReader:
         return np.frombuffer(self._data, dtype=_NP[kind], count=n, offset=p).astype(np.uint32)
 
     def record(self, rec: Record, names: Sequence[str]) -> tuple[int, ...]:
-        vals = self.try_record(rec)
-        if vals is None:
-            return _read_fields(self, rec, names)  # names the first field that is cut off
-        return vals
+        return _read_record(self, rec, names)  # a run cut off: its first missing field is named
 
     def try_record(self, rec: Record) -> tuple[int, ...] | None:
         p = self._pos
         if p + rec.size > len(self._data):
             return None
         vals: tuple[int, ...] = struct.unpack_from(rec.struct_format, self._data, p)
-        for i, want in rec.require:
-            if vals[i] != want:
-                return None
+        if rec.require and not rec.holds_required(vals):
+            return None
         self._pos = p + rec.size
         return vals
 

@@ -361,7 +361,7 @@ def descend(stack: NDArray[np.uint8], cells: NDArray[np.int32], weights: NDArray
     every level: the leaves' x and y and their scores."""
     width = int(stack.shape[2])
     kernels = _load_compiled()
-    if kernels is None or top == 0:
+    if kernels is None:
         leaf = np.zeros(len(t), dtype=np.int64)
         rows = np.arange(len(t))
         for level in range(top, 0, -1):
